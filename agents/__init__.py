@@ -1,0 +1,1 @@
+"""Onboard software: guidance, safety layer, altitude filter, autopilot and GCS link clients."""

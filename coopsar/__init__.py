@@ -1,0 +1,1 @@
+"""Shared core of coopsar: scenario schema, geometry, waypoint graph, frames, CLI."""

@@ -1,0 +1,5 @@
+import sys
+
+from coopsar.cli.main import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""The ``coopsar`` command line: one entry point, subcommands contributed by each package."""

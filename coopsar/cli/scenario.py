@@ -1,0 +1,79 @@
+"""``coopsar scenario validate|show|schema|generate``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from coopsar.cli.main import CommandLine
+
+
+def register(cli: CommandLine) -> None:
+    p = cli.subcommand(
+        "scenario", "validate", "validate a scenario file; exit 1 with the JSON path of each problem", _validate
+    )
+    p.add_argument("file")
+    p = cli.subcommand("scenario", "show", "print a human summary of a scenario", _show)
+    p.add_argument("file")
+    cli.subcommand("scenario", "schema", "print the scenario JSON Schema", _schema)
+    p = cli.subcommand("scenario", "generate", "write a seeded procedural scenario as JSON", _generate)
+    p.add_argument("--seed", type=int, required=True)
+    p.add_argument("--uavs", type=int, default=2)
+    p.add_argument("--tasks", type=int, default=10)
+    p.add_argument("--walls", type=int, default=2)
+    p.add_argument("--obstacles", type=int, default=3)
+    p.add_argument("--platform", action="store_true")
+    p.add_argument("-o", "--output", help="file to write (default: stdout)")
+
+
+def _load(path: str):
+    from coopsar.scenario import ScenarioError, load_scenario, shipped_scenario
+
+    try:
+        return load_scenario(path if path.endswith(".json") else shipped_scenario(path))
+    except ScenarioError as exc:
+        print(exc, file=sys.stderr)
+        return None
+
+
+def _validate(args: argparse.Namespace) -> int:
+    s = _load(args.file)
+    if s is None:
+        return 1
+    print(f"{args.file}: valid ({len(s.graph.nodes)} nodes, {len(s.uavs)} UAVs, {len(s.missions)} missions)")
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    s = _load(args.file)
+    if s is None:
+        return 1
+    from coopsar.summary import summarise
+
+    print(summarise(s))
+    return 0
+
+
+def _schema(_args: argparse.Namespace) -> int:
+    from coopsar.scenario import Scenario
+
+    print(json.dumps(Scenario.model_json_schema(), indent=2))
+    return 0
+
+
+def _generate(args: argparse.Namespace) -> int:
+    from coopsar.generate import GeneratorConfig, generate_scenario
+
+    cfg = GeneratorConfig(
+        n_uavs=args.uavs, n_tasks=args.tasks, n_walls=args.walls, n_obstacles=args.obstacles, platform=args.platform
+    )
+    s = generate_scenario(args.seed, cfg)
+    text = json.dumps(s.model_dump(mode="json", exclude_none=True), indent=2)
+    if args.output:
+        with open(args.output, "w") as f:
+            f.write(text + "\n")
+        print(f"wrote {args.output}")
+    else:
+        print(text)
+    return 0

@@ -1,0 +1,1 @@
+"""Ground-station domain: allocation, missions, conflicts, mapping, persistence."""

@@ -1,0 +1,1 @@
+"""The world stand-in: dynamics, sensors, gymnasium envs, MAVLink SITL vehicle."""

@@ -1,0 +1,79 @@
+"""Geometry primitives against brute-force sampling and analytic cases."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from coopsar.geometry import (
+    Boxes,
+    clearance,
+    floor_height,
+    points_in_boxes,
+    raycast,
+    segment_box_distance,
+    segment_clear,
+)
+
+coord = st.floats(-3.0, 3.0, allow_nan=False)
+point = st.tuples(coord, coord, coord)
+
+
+def one_box(lo=(0.0, 0.0, 0.0), hi=(1.0, 1.0, 1.0), floor=False) -> Boxes:
+    return Boxes(np.array([lo], float), np.array([hi], float), np.array([floor]))
+
+
+@settings(max_examples=150, deadline=None)
+@given(point, point)
+def test_segment_distance_matches_sampling(a, b) -> None:
+    boxes = one_box()
+    exact = segment_box_distance(np.array(a), np.array(b), boxes)[0, 0]
+    t = np.linspace(0.0, 1.0, 4001)[:, None]
+    pts = np.array(a) + t * (np.array(b) - np.array(a))
+    sampled = clearance(pts, boxes).min()
+    step = np.linalg.norm(np.array(b) - np.array(a)) / 4000
+    assert exact <= sampled + 1e-9
+    assert exact >= sampled - step - 1e-6
+
+
+def test_segment_clear_radius() -> None:
+    boxes = one_box()
+    # A segment 0.5 m above the box top: clear at radius 0.4, blocked at 0.6.
+    a, b = np.array([[-1.0, 0.5, 1.5]]), np.array([[2.0, 0.5, 1.5]])
+    assert segment_clear(a, b, boxes, 0.4)[0]
+    assert not segment_clear(a, b, boxes, 0.6)[0]
+    assert not segment_clear([[-1, 0.5, 0.5]], [[2, 0.5, 0.5]], boxes, 0.01)[0]
+
+
+def test_points_in_boxes_and_clearance() -> None:
+    boxes = one_box()
+    pts = np.array([[0.5, 0.5, 0.5], [2.0, 0.5, 0.5], [1.3, 0.5, 0.5]])
+    assert points_in_boxes(pts, boxes).tolist() == [True, False, False]
+    assert points_in_boxes(pts, boxes, margin=0.35).tolist() == [True, False, True]
+    assert np.allclose(clearance(pts, boxes), [0.0, 1.0, 0.3])
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.floats(0.5, 5.0), st.floats(-0.4, 0.4), st.floats(-0.4, 0.4))
+def test_raycast_wall_at_known_distance(dist, dy, dz) -> None:
+    wall = one_box((dist, -2.0, -2.0), (dist + 0.1, 2.0, 2.0))
+    d = np.array([1.0, dy, dz])
+    d /= np.linalg.norm(d)
+    r = raycast(np.zeros((1, 3)), d[None], wall)[0]
+    assert np.isclose(r, dist / d[0])
+
+
+def test_raycast_miss_inside_and_range() -> None:
+    boxes = one_box()
+    assert np.isinf(raycast([[-1, 0.5, 0.5]], [[-1, 0, 0]], boxes)[0])
+    assert raycast([[0.5, 0.5, 0.5]], [[1, 0, 0]], boxes)[0] == 0.0
+    assert np.isinf(raycast([[-5, 0.5, 0.5]], [[1, 0, 0]], boxes, max_range=4.0)[0])
+    axis_aligned = raycast([[-1, 0.5, 0.5]], [[1, 0, 0]], boxes)[0]
+    assert axis_aligned == 1.0
+
+
+def test_floor_height_with_platform(sapience) -> None:
+    boxes = Boxes.from_scenario(sapience)
+    h = floor_height(np.array([[10.5, 3.2], [1.0, 0.0], [6.0, 3.0]]), boxes)
+    assert h.tolist() == [1.0, 0.0, 0.0]

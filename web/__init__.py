@@ -1,0 +1,1 @@
+"""The FastAPI app: REST and websocket endpoints, operator auth, the viser scene."""
