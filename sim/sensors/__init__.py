@@ -1,0 +1,1 @@
+"""Sensor models, ray-cast against the scenario geometry and batched across UAVs and envs."""
