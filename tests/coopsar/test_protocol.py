@@ -1,0 +1,207 @@
+"""Drone link protocol: message parsing, error codes, and the binary scan format."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from coopsar import protocol as p
+
+finite = st.floats(min_value=-1e4, max_value=1e4, allow_nan=False, allow_infinity=False)
+vec3 = st.tuples(finite, finite, finite)
+ident = st.text(alphabet=st.characters(min_codepoint=33, max_codepoint=0x2FF), min_size=1, max_size=20)
+
+
+def test_hello_round_trip() -> None:
+    msg = p.Hello(uav_id="uav1", token="secret", version=p.PROTOCOL_VERSION)
+    back = p.parse_uav_message(p.encode(msg))
+    assert back == msg
+    assert json.loads(p.encode(msg))["type"] == "hello"
+
+
+@given(t=finite, pos=vec3, vel=vec3, yaw=finite, battery=st.floats(0, 1), armed=st.booleans(), landed=st.booleans())
+def test_telemetry_round_trip(
+    t: float, pos: tuple, vel: tuple, yaw: float, battery: float, armed: bool, landed: bool
+) -> None:
+    msg = p.Telemetry(t=t, position=pos, velocity=vel, yaw=yaw, battery=battery, armed=armed, landed=landed)
+    assert p.parse_uav_message(p.encode(msg)) == msg
+
+
+@given(
+    aid=st.integers(0, 2**31),
+    nodes=st.lists(st.tuples(ident, vec3), min_size=1, max_size=8),
+    speed=st.floats(0.01, 5),
+    arrival=st.sampled_from(["none", "land", "ready", "finish"]),
+)
+def test_assignment_round_trip(aid: int, nodes: list, speed: float, arrival: str) -> None:
+    path = [p.PathPoint(node=n, position=x) for n, x in nodes]
+    msg = p.Assignment(assignment_id=aid, mission_id="m", path=path, speed=speed, on_arrival=arrival)
+    assert p.parse_server_message(p.encode(msg)) == msg
+
+
+def test_welcome_carries_resumed_assignment() -> None:
+    a = p.Assignment(assignment_id=3, mission_id="m", path=[p.PathPoint(node="T1", position=(1, 2, 3))], speed=0.6)
+    w = p.Welcome(uav_id="uav1", server_time=1.0, assignment=a)
+    assert p.parse_server_message(p.encode(w)).assignment == a
+
+
+@pytest.mark.parametrize(
+    ("text", "code"),
+    [
+        ("{not json", "malformed_json"),
+        ("[1, 2]", "invalid_message"),
+        ('{"no_type": 1}', "invalid_message"),
+        ('{"type": 5}', "invalid_message"),
+        ('{"type": "fly_to_moon"}', "unknown_type"),
+        ('{"type": "telemetry", "t": "soon", "position": [0, 0, 0]}', "invalid_message"),
+        ('{"type": "telemetry", "t": 0, "position": [0, 0]}', "invalid_message"),
+        ('{"type": "telemetry", "t": 0, "position": [0, 0, NaN]}', "invalid_message"),
+        ('{"type": "telemetry", "t": 0, "position": [0, 0, 0], "battery": 3}', "invalid_message"),
+        ('{"type": "task_request", "request_id": 1, "extra": true}', "invalid_message"),
+        ('{"type": "assignment", "assignment_id": 1}', "unknown_type"),
+    ],
+)
+def test_bad_messages_get_named_errors(text: str, code: str) -> None:
+    with pytest.raises(p.ProtocolError) as exc:
+        p.parse_uav_message(text)
+    assert exc.value.code == code
+    assert exc.value.message
+
+
+def test_wrong_field_error_names_the_field() -> None:
+    with pytest.raises(p.ProtocolError) as exc:
+        p.parse_uav_message('{"type": "reached", "assignment_id": "x", "node": "T1"}')
+    assert "assignment_id" in exc.value.message
+    assert exc.value.ref == "reached"
+
+
+def test_oversized_text_refused() -> None:
+    big = json.dumps({"type": "hello", "uav_id": "u", "token": "x" * p.MAX_TEXT_BYTES, "version": 1})
+    with pytest.raises(p.ProtocolError) as exc:
+        p.parse_uav_message(big)
+    assert exc.value.code == "oversized"
+
+
+@settings(max_examples=150)
+@given(st.one_of(st.text(max_size=200), st.binary(max_size=200)))
+def test_arbitrary_text_only_raises_protocol_error(data: str | bytes) -> None:
+    try:
+        p.parse_uav_message(data)
+    except p.ProtocolError as exc:
+        assert exc.code in {"malformed_json", "invalid_message", "unknown_type", "oversized"}
+
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | finite | st.text(max_size=10),
+    lambda c: st.lists(c, max_size=4) | st.dictionaries(st.text(max_size=8), c, max_size=4),
+    max_leaves=12,
+)
+
+
+@settings(max_examples=150)
+@given(kind=st.sampled_from(sorted(p.UAV_TYPES)), fields=st.dictionaries(st.text(max_size=12), json_values, max_size=6))
+def test_structured_fuzz_only_raises_protocol_error(kind: str, fields: dict) -> None:
+    try:
+        msg = p.parse_uav_message(json.dumps({**fields, "type": kind}))
+    except p.ProtocolError as exc:
+        assert exc.code == "invalid_message"
+        assert exc.ref == kind
+    else:
+        assert msg.type == kind
+
+
+points_strategy = st.integers(0, 64).flatmap(
+    lambda k: st.lists(vec3, min_size=k, max_size=k).map(lambda rows: np.array(rows, dtype=np.float32).reshape(-1, 3))
+)
+
+
+@given(uav=ident, seq=st.integers(0, 2**32 - 1), stamp=finite, pose=st.tuples(finite, finite, finite, finite),
+       pts=points_strategy)  # fmt: skip
+def test_scan_round_trip(uav: str, seq: int, stamp: float, pose: tuple, pts: np.ndarray) -> None:
+    frame = p.ScanFrame(uav_id=uav, seq=seq, stamp=stamp, pose=pose, points=pts)
+    data = p.encode_scan(frame)
+    assert len(data) == p.SCAN_HEADER_BYTES + len(uav.encode()) + 12 * len(pts)
+    back = p.decode_scan(data)
+    assert (back.uav_id, back.seq, back.stamp) == (uav, seq, stamp)
+    np.testing.assert_allclose(back.pose, np.float32(pose))
+    assert back.points.dtype == np.float32
+    np.testing.assert_array_equal(back.points, pts)
+
+
+def _frame(n: int = 4) -> bytes:
+    pts = np.arange(n * 3, dtype=np.float32).reshape(n, 3)
+    return p.encode_scan(p.ScanFrame("uav1", 7, 1.5, (1.0, 2.0, 3.0, 0.5), pts))
+
+
+def test_scan_header_layout() -> None:
+    data = _frame()
+    magic, version, id_len, _r, seq, stamp, x, y, z, yaw, count = struct.unpack_from("<4sBBHIdffffI", data)
+    assert (magic, version, id_len, seq, stamp, count) == (b"CSCN", 1, 4, 7, 1.5, 4)
+    assert (x, y, z, yaw) == (1.0, 2.0, 3.0, 0.5)
+    assert p.SCAN_HEADER_BYTES == 40
+
+
+@pytest.mark.parametrize(
+    ("mutate", "code"),
+    [
+        (lambda d: b"XXXX" + d[4:], "bad_frame"),
+        (lambda d: d[:4] + b"\x09" + d[5:], "bad_frame"),
+        (lambda d: d[:-1], "bad_frame"),
+        (lambda d: d + b"\x00" * 12, "bad_frame"),
+        (lambda d: d[:10], "bad_frame"),
+        (lambda d: d[:36] + struct.pack("<I", p.MAX_SCAN_POINTS + 1) + d[40:], "oversized"),
+        (lambda d: d[:-4] + struct.pack("<f", float("nan")), "bad_frame"),
+        (lambda d: d[:5] + b"\x00" + d[6:], "bad_frame"),
+    ],
+)
+def test_corrupt_scans_refused(mutate, code: str) -> None:
+    with pytest.raises(p.ProtocolError) as exc:
+        p.decode_scan(mutate(_frame()))
+    assert exc.value.code == code
+
+
+def test_scan_byte_limit() -> None:
+    with pytest.raises(p.ProtocolError) as exc:
+        p.decode_scan(_frame(100), max_bytes=200)
+    assert exc.value.code == "oversized"
+
+
+@settings(max_examples=150)
+@given(st.binary(max_size=256))
+def test_random_bytes_only_raise_protocol_error(data: bytes) -> None:
+    try:
+        p.decode_scan(data)
+    except p.ProtocolError as exc:
+        assert exc.code in {"bad_frame", "oversized"}
+
+
+@given(st.binary(min_size=1, max_size=80), st.integers(0, 200))
+def test_mutated_valid_frames_never_crash(noise: bytes, at: int) -> None:
+    data = bytearray(_frame())
+    at = min(at, len(data) - 1)
+    data[at : at + len(noise)] = noise
+    try:
+        frame = p.decode_scan(bytes(data))
+    except p.ProtocolError:
+        return
+    assert frame.points.shape[1] == 3
+
+
+def test_encode_refuses_bad_shapes() -> None:
+    with pytest.raises(p.ProtocolError):
+        p.encode_scan(p.ScanFrame("u", 1, 0.0, (0, 0, 0, 0), np.zeros((3, 2), np.float32)))
+    with pytest.raises(p.ProtocolError):
+        p.encode_scan(p.ScanFrame("", 1, 0.0, (0, 0, 0, 0), np.zeros((3, 3), np.float32)))
+    with pytest.raises(p.ProtocolError):
+        p.encode_scan(p.ScanFrame("u", -1, 0.0, (0, 0, 0, 0), np.zeros((3, 3), np.float32)))
+
+
+def test_path_points() -> None:
+    pos = {"A": (0.0, 1.0, 2.0), "B": (3.0, 4.0, 5.0)}
+    pts = p.path_points(["A", "B"], pos.__getitem__)
+    assert [q.node for q in pts] == ["A", "B"] and pts[1].position == (3.0, 4.0, 5.0)
