@@ -1,0 +1,520 @@
+"""MAVLink autopilot client: the onboard agent's one door to PX4, ArduPilot or the SITL vehicle.
+
+The agent talks to the flight controller the way a companion computer does: it waits for
+the autopilot's heartbeat, arms, switches to offboard (PX4) or guided (ArduPilot), streams
+velocity and yaw-rate setpoints continuously (PX4 drops out of offboard when setpoints stop
+for 0.5 s, so a background thread re-sends the latest one at ``setpoint_rate_hz``), lands,
+disarms, reads telemetry and feeds the SLAM pose back as ``VISION_POSITION_ESTIMATE``.
+
+Everything the rest of the agent sees is in the world ENU frame (z up, yaw CCW from +x).
+MAVLink's LOCAL_NED appears only inside this module, converted with :mod:`coopsar.frames`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from coopsar.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu, yaw_rate_enu_to_ned
+
+#: PX4 custom modes as (main, sub), from PX4's ``px4_custom_mode.h``.
+PX4_MODES: dict[str, tuple[int, int]] = {
+    "MANUAL": (1, 0),
+    "ALTCTL": (2, 0),
+    "POSCTL": (3, 0),
+    "TAKEOFF": (4, 2),
+    "HOLD": (4, 3),
+    "MISSION": (4, 4),
+    "RTL": (4, 5),
+    "LAND": (4, 6),
+    "OFFBOARD": (6, 0),
+}
+#: ArduCopter flight modes (``custom_mode`` numbers).
+ARDUPILOT_MODES: dict[str, int] = {"STABILIZE": 0, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17}
+#: The mode names the agent asks for, per firmware: offboard control, hold, land, return.
+ROLE_MODES: dict[str, dict[str, str]] = {
+    "px4": {"offboard": "OFFBOARD", "hold": "HOLD", "land": "LAND", "rtl": "RTL"},
+    "ardupilot": {"offboard": "GUIDED", "hold": "BRAKE", "land": "LAND", "rtl": "RTL"},
+}
+
+#: Velocity + yaw-rate only: ignore position, acceleration and yaw.
+VELOCITY_TYPE_MASK = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+)
+
+LANDED_STATES = {
+    mavlink.MAV_LANDED_STATE_UNDEFINED: "undefined",
+    mavlink.MAV_LANDED_STATE_ON_GROUND: "on_ground",
+    mavlink.MAV_LANDED_STATE_IN_AIR: "in_air",
+    mavlink.MAV_LANDED_STATE_TAKEOFF: "takeoff",
+    mavlink.MAV_LANDED_STATE_LANDING: "landing",
+}
+
+
+class AutopilotError(RuntimeError):
+    """The autopilot did not answer, or refused a command (the message says which)."""
+
+
+@dataclass(frozen=True)
+class AutopilotConfig:
+    """How to reach and drive one flight controller.
+
+    Attributes:
+        address: pymavlink connection string, e.g. ``udpin:127.0.0.1:14540`` (listen, as
+            PX4's offboard API port), ``udpout:127.0.0.1:14580`` or ``/dev/ttyACM0``.
+        source_system: our MAVLink system id (the companion computer shares the vehicle's
+            system id on a real airframe; 1 is PX4's default).
+        source_component: our component id (``MAV_COMP_ID_ONBOARD_COMPUTER``).
+        heartbeat_timeout_s: how long :meth:`Autopilot.connect` waits for a heartbeat.
+        command_timeout_s: wait for one ``COMMAND_ACK`` before re-sending.
+        command_retries: sends of one command before giving up.
+        setpoint_rate_hz: setpoint stream rate in vehicle time (PX4 needs more than 2 Hz;
+            10 Hz or more is the documented requirement for offboard).
+        time_scale: vehicle seconds per wall second (a SITL run faster than real time);
+            the stream rate and the timeouts scale with it.
+    """
+
+    address: str
+    source_system: int = 1
+    source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+    heartbeat_timeout_s: float = 30.0
+    command_timeout_s: float = 1.0
+    command_retries: int = 5
+    setpoint_rate_hz: float = 20.0
+    time_scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """The latest vehicle state, in the world ENU frame.
+
+    Attributes:
+        position: ENU metres (from ``LOCAL_POSITION_NED``), ``nan`` until received.
+        velocity: ENU m/s.
+        yaw: radians CCW from +x; ``roll``, ``pitch`` radians as ``ATTITUDE`` reports them.
+        yaw_rate: rad/s CCW.
+        armed: from the heartbeat's safety-armed flag.
+        mode: flight mode name (``OFFBOARD``, ``AUTO.LAND`` style for PX4; ArduPilot names).
+        landed_state: ``on_ground``, ``in_air``, ``takeoff``, ``landing`` or ``undefined``.
+        battery_remaining: percent, or ``-1`` when unknown; ``voltage`` volts.
+        distance_bottom: downward range sensor reading, metres (``nan`` if none).
+        vehicle_time_s: the vehicle's ``time_boot_ms`` of the latest position, seconds.
+        heartbeat_age_s: wall seconds since the last heartbeat.
+        crashed: the vehicle reported a critical/emergency system state.
+    """
+
+    position: NDArray[np.float64]
+    velocity: NDArray[np.float64]
+    yaw: float
+    roll: float
+    pitch: float
+    yaw_rate: float
+    armed: bool
+    mode: str
+    landed_state: str
+    battery_remaining: int
+    voltage: float
+    distance_bottom: float
+    vehicle_time_s: float
+    heartbeat_age_s: float
+    crashed: bool
+
+    @property
+    def landed(self) -> bool:
+        return self.landed_state == "on_ground"
+
+    @property
+    def in_air(self) -> bool:
+        return self.landed_state in ("in_air", "takeoff", "landing")
+
+
+@dataclass
+class _State:
+    position: NDArray[np.float64] = field(default_factory=lambda: np.full(3, np.nan))
+    velocity: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    yaw: float = 0.0
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw_rate: float = 0.0
+    armed: bool = False
+    mode: str = "UNKNOWN"
+    landed_state: str = "undefined"
+    battery_remaining: int = -1
+    voltage: float = float("nan")
+    distance_bottom: float = float("nan")
+    vehicle_time_s: float = 0.0
+    heartbeat_wall: float = 0.0
+    crashed: bool = False
+
+
+@dataclass(frozen=True)
+class VelocitySetpoint:
+    """A world-frame velocity command: ENU m/s and a CCW yaw rate, rad/s."""
+
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_rate: float = 0.0
+
+
+class Autopilot:
+    """A MAVLink client for one vehicle.
+
+    A receiver thread keeps :meth:`telemetry` current and collects ``COMMAND_ACK``; a
+    streamer thread sends a 1 Hz companion heartbeat and, while streaming is on, the latest
+    velocity setpoint at ``setpoint_rate_hz``. Use as a context manager or call
+    :meth:`close`.
+
+    Args:
+        config: the connection and timing settings.
+        connection: an already open pymavlink connection (tests); default opens
+            ``config.address``.
+    """
+
+    def __init__(self, config: AutopilotConfig, connection: mavutil.mavfile | None = None) -> None:
+        self.config = config
+        self.conn = connection or mavutil.mavlink_connection(
+            config.address,
+            source_system=config.source_system,
+            source_component=config.source_component,
+            dialect="common",
+            autoreconnect=True,
+        )
+        self.target_system = 0
+        self.target_component = 0
+        self.firmware = "px4"
+        self._state = _State()
+        self._lock = threading.Lock()
+        self._send_lock = threading.Lock()
+        self._acks: dict[int, int] = {}
+        self._ack_cond = threading.Condition(self._lock)
+        self._heartbeat_event = threading.Event()
+        self._setpoint = VelocitySetpoint()
+        self._streaming = False
+        self._stop = threading.Event()
+        self._on_message: list[Callable[[object], None]] = []
+        self._rx = threading.Thread(target=self._receive_loop, name="mavlink-rx", daemon=True)
+        self._tx = threading.Thread(target=self._stream_loop, name="mavlink-tx", daemon=True)
+        self._rx.start()
+        self._tx.start()
+
+    # ------------------------------------------------------------------ lifecycle
+    def __enter__(self) -> Autopilot:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop the threads and close the connection."""
+        self._stop.set()
+        for t in (self._tx, self._rx):
+            if t.is_alive() and t is not threading.current_thread():
+                t.join(timeout=2.0)
+        with contextlib.suppress(OSError):
+            self.conn.close()
+
+    def connect(self, timeout_s: float | None = None) -> None:
+        """Wait for the autopilot's heartbeat and learn its ids and firmware.
+
+        Raises:
+            AutopilotError: when no autopilot heartbeat arrives in time.
+        """
+        wait = self.config.heartbeat_timeout_s if timeout_s is None else timeout_s
+        if not self._heartbeat_event.wait(wait):
+            raise AutopilotError(f"no autopilot heartbeat on {self.config.address} within {wait:.0f} s")
+
+    @property
+    def connected(self) -> bool:
+        return self._heartbeat_event.is_set()
+
+    def on_message(self, callback: Callable[[object], None]) -> None:
+        """Call ``callback(msg)`` from the receiver thread for every message received."""
+        self._on_message.append(callback)
+
+    # ------------------------------------------------------------------ receive
+    def _receive_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=0.05)
+            except (OSError, ValueError):
+                time.sleep(0.05)
+                continue
+            if msg is None:
+                continue
+            self._handle(msg)
+            for cb in self._on_message:
+                cb(msg)
+
+    def _handle(self, msg: object) -> None:
+        kind = msg.get_type()
+        with self._lock:
+            s = self._state
+            if kind == "HEARTBEAT":
+                if msg.type == mavlink.MAV_TYPE_GCS or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+                    return
+                self.target_system = msg.get_srcSystem()
+                self.target_component = msg.get_srcComponent()
+                self.firmware = "ardupilot" if msg.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA else "px4"
+                s.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                s.mode = self._mode_name(msg.custom_mode, msg.base_mode)
+                s.crashed = msg.system_status in (mavlink.MAV_STATE_EMERGENCY, mavlink.MAV_STATE_FLIGHT_TERMINATION)
+                s.heartbeat_wall = time.monotonic()
+                self._heartbeat_event.set()
+            elif kind == "LOCAL_POSITION_NED":
+                s.position = ned_to_enu([msg.x, msg.y, msg.z])
+                s.velocity = ned_to_enu([msg.vx, msg.vy, msg.vz])
+                s.vehicle_time_s = msg.time_boot_ms / 1000.0
+            elif kind == "ATTITUDE":
+                s.yaw = yaw_ned_to_enu(msg.yaw)
+                s.roll, s.pitch = float(msg.roll), float(msg.pitch)
+                s.yaw_rate = -float(msg.yawspeed)
+            elif kind == "EXTENDED_SYS_STATE":
+                s.landed_state = LANDED_STATES.get(msg.landed_state, "undefined")
+            elif kind == "SYS_STATUS":
+                s.battery_remaining = int(msg.battery_remaining)
+                if msg.voltage_battery not in (0, 65535):
+                    s.voltage = msg.voltage_battery / 1000.0
+            elif kind == "BATTERY_STATUS":
+                s.battery_remaining = int(msg.battery_remaining)
+            elif kind == "DISTANCE_SENSOR":
+                if msg.orientation == mavlink.MAV_SENSOR_ROTATION_PITCH_270:
+                    s.distance_bottom = msg.current_distance / 100.0
+            elif kind == "COMMAND_ACK":
+                self._acks[msg.command] = msg.result
+                self._ack_cond.notify_all()
+
+    def _mode_name(self, custom_mode: int, base_mode: int) -> str:
+        if not base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return "UNKNOWN"
+        if self.firmware == "ardupilot":
+            names = {v: k for k, v in ARDUPILOT_MODES.items()}
+            return names.get(custom_mode, f"MODE_{custom_mode}")
+        main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+        for name, (m, s) in PX4_MODES.items():
+            if m == main and (s == sub or m != 4):
+                return name
+        return f"PX4_{main}_{sub}"
+
+    def telemetry(self) -> Telemetry:
+        """A snapshot of the latest state (ENU)."""
+        with self._lock:
+            s = self._state
+            return Telemetry(
+                position=s.position.copy(),
+                velocity=s.velocity.copy(),
+                yaw=s.yaw,
+                roll=s.roll,
+                pitch=s.pitch,
+                yaw_rate=s.yaw_rate,
+                armed=s.armed,
+                mode=s.mode,
+                landed_state=s.landed_state,
+                battery_remaining=s.battery_remaining,
+                voltage=s.voltage,
+                distance_bottom=s.distance_bottom,
+                vehicle_time_s=s.vehicle_time_s,
+                heartbeat_age_s=time.monotonic() - s.heartbeat_wall if s.heartbeat_wall else math.inf,
+                crashed=s.crashed,
+            )
+
+    def wait_for(self, predicate: Callable[[Telemetry], bool], timeout_s: float, what: str) -> Telemetry:
+        """Poll telemetry until ``predicate`` holds (vehicle seconds scaled to wall).
+
+        Raises:
+            AutopilotError: naming ``what`` when it does not hold in time.
+        """
+        deadline = time.monotonic() + timeout_s / self.config.time_scale
+        while time.monotonic() < deadline:
+            tel = self.telemetry()
+            if predicate(tel):
+                return tel
+            time.sleep(0.01)
+        raise AutopilotError(f"timed out after {timeout_s:.1f} s waiting for {what}")
+
+    # ------------------------------------------------------------------ send
+    def _send(self, msg: object) -> None:
+        with self._send_lock:
+            self.conn.mav.send(msg)
+
+    def command(self, command: int, *params: float, wait_ack: bool = True) -> int:
+        """Send ``COMMAND_LONG`` and wait for its ``COMMAND_ACK``, re-sending on timeout.
+
+        Returns:
+            The ``MAV_RESULT`` received.
+        Raises:
+            AutopilotError: when no ack arrives after ``command_retries`` sends, or the
+                autopilot answers with anything but ``MAV_RESULT_ACCEPTED``.
+        """
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        name = mavlink.enums["MAV_CMD"][command].name if command in mavlink.enums["MAV_CMD"] else str(command)
+        for attempt in range(self.config.command_retries):
+            with self._lock:
+                self._acks.pop(command, None)
+            self._send(
+                self.conn.mav.command_long_encode(self.target_system, self.target_component, command, attempt, *p)
+            )
+            if not wait_ack:
+                return mavlink.MAV_RESULT_ACCEPTED
+            with self._ack_cond:
+                self._ack_cond.wait_for(
+                    lambda: command in self._acks, timeout=self.config.command_timeout_s / self.config.time_scale
+                )
+                result = self._acks.get(command)
+            if result is None:
+                continue
+            if result == mavlink.MAV_RESULT_IN_PROGRESS:
+                continue
+            if result != mavlink.MAV_RESULT_ACCEPTED:
+                label = mavlink.enums["MAV_RESULT"][result].name if result in mavlink.enums["MAV_RESULT"] else result
+                raise AutopilotError(f"{name} refused by the autopilot: {label}")
+            return result
+        raise AutopilotError(f"no COMMAND_ACK for {name} after {self.config.command_retries} tries")
+
+    def arm(self, force: bool = False) -> None:
+        """Arm the motors (``MAV_CMD_COMPONENT_ARM_DISARM``) and wait until the heartbeat says so."""
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196 if force else 0)
+        self.wait_for(lambda t: t.armed, 5.0, "the vehicle to report armed")
+
+    def disarm(self, force: bool = False) -> None:
+        """Disarm the motors and wait until the heartbeat says so."""
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196 if force else 0)
+        self.wait_for(lambda t: not t.armed, 5.0, "the vehicle to report disarmed")
+
+    def set_mode(self, role: str) -> None:
+        """Switch flight mode by role: ``offboard`` (PX4 OFFBOARD / ArduPilot GUIDED), ``hold``, ``land``, ``rtl``.
+
+        Raises:
+            ValueError: for an unknown role.
+        """
+        if role not in ROLE_MODES["px4"]:
+            raise ValueError(f"unknown mode role {role!r}; expected one of {sorted(ROLE_MODES['px4'])}")
+        name = ROLE_MODES[self.firmware][role]
+        flag = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.firmware == "ardupilot":
+            self.command(mavlink.MAV_CMD_DO_SET_MODE, flag, ARDUPILOT_MODES[name])
+        else:
+            main, sub = PX4_MODES[name]
+            self.command(mavlink.MAV_CMD_DO_SET_MODE, flag, main, sub)
+
+    def start_offboard(self) -> None:
+        """Stream a zero setpoint, then switch to offboard (PX4 refuses offboard without a stream)."""
+        self.set_velocity((0.0, 0.0, 0.0), 0.0)
+        self._streaming = True
+        time.sleep(0.3 / self.config.time_scale)
+        self.set_mode("offboard")
+        self.wait_for(lambda t: t.mode in ("OFFBOARD", "GUIDED"), 5.0, "offboard mode")
+
+    def takeoff(self, altitude: float) -> None:
+        """Command ``MAV_CMD_NAV_TAKEOFF`` to ``altitude`` metres above the take-off point (world z)."""
+        self.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, altitude)
+
+    def land(self) -> None:
+        """Stop streaming and switch to land mode (``MAV_CMD_NAV_LAND`` on PX4-style vehicles)."""
+        self._streaming = False
+        self.set_mode("land")
+
+    def hold(self) -> None:
+        """Stop streaming and switch to hold (position hold / brake)."""
+        self._streaming = False
+        self.set_mode("hold")
+
+    def return_to_launch(self) -> None:
+        """Stop streaming and switch to return-to-launch."""
+        self._streaming = False
+        self.set_mode("rtl")
+
+    def set_velocity(self, velocity_enu: ArrayLike, yaw_rate: float) -> None:
+        """Set the streamed setpoint: ENU velocity (m/s) and CCW yaw rate (rad/s).
+
+        It is sent at once and then re-sent by the streamer while offboard is active.
+        """
+        v = np.asarray(velocity_enu, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(v)) or not math.isfinite(yaw_rate):
+            raise ValueError(f"non-finite setpoint: velocity={v.tolist()} yaw_rate={yaw_rate}")
+        self._setpoint = VelocitySetpoint(velocity=tuple(float(x) for x in v), yaw_rate=float(yaw_rate))
+        self._send_setpoint(self._setpoint)
+
+    def set_body_velocity(self, forward: float, left: float, up: float, yaw_rate: float) -> None:
+        """Set a body-frame (forward, left, up) velocity, rotated to ENU with the current yaw."""
+        yaw = self.telemetry().yaw
+        c, s = math.cos(yaw), math.sin(yaw)
+        self.set_velocity((c * forward - s * left, s * forward + c * left, up), yaw_rate)
+
+    def _send_setpoint(self, sp: VelocitySetpoint) -> None:
+        vn = enu_to_ned(sp.velocity)
+        boot_ms = int(time.monotonic() * 1000) & 0xFFFFFFFF
+        self._send(
+            self.conn.mav.set_position_target_local_ned_encode(
+                boot_ms,
+                self.target_system,
+                self.target_component,
+                mavlink.MAV_FRAME_LOCAL_NED,
+                VELOCITY_TYPE_MASK,
+                0.0,
+                0.0,
+                0.0,
+                float(vn[0]),
+                float(vn[1]),
+                float(vn[2]),
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                yaw_rate_enu_to_ned(sp.yaw_rate),
+            )
+        )
+
+    def stream(self, enabled: bool) -> None:
+        """Turn the background setpoint stream on or off (``start_offboard`` turns it on)."""
+        self._streaming = enabled
+
+    @property
+    def setpoint(self) -> VelocitySetpoint:
+        return replace(self._setpoint)
+
+    def send_vision_pose(self, position_enu: ArrayLike, yaw: float, roll: float = 0.0, pitch: float = 0.0) -> None:
+        """Send the SLAM pose as ``VISION_POSITION_ESTIMATE`` (ENU in, NED on the wire).
+
+        Args:
+            position_enu: world position, metres.
+            yaw: world yaw, radians CCW from +x.
+            roll, pitch: radians, in the autopilot's own convention (as ``ATTITUDE`` reports).
+        """
+        p = enu_to_ned(position_enu)
+        usec = int(time.time() * 1e6)
+        self._send(
+            self.conn.mav.vision_position_estimate_encode(
+                usec, float(p[0]), float(p[1]), float(p[2]), float(roll), float(pitch), yaw_enu_to_ned(yaw)
+            )
+        )
+
+    def _stream_loop(self) -> None:
+        next_hb = 0.0
+        while not self._stop.is_set():
+            now = time.monotonic()
+            if now >= next_hb:
+                with contextlib.suppress(OSError):
+                    self._send(
+                        self.conn.mav.heartbeat_encode(
+                            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+                        )
+                    )
+                next_hb = now + 1.0 / self.config.time_scale
+            if self._streaming and self._heartbeat_event.is_set():
+                with contextlib.suppress(OSError):
+                    self._send_setpoint(self._setpoint)
+            self._stop.wait(1.0 / (self.config.setpoint_rate_hz * self.config.time_scale))

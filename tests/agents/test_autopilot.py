@@ -1,0 +1,125 @@
+"""The autopilot client against a real MAVLink endpoint over UDP (a kinematic PX4-like peer)."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from agents.autopilot import Autopilot, AutopilotConfig, AutopilotError
+from tests.agents.mavlink_peer import MavlinkPeer
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture
+def pair() -> Iterator[tuple[Autopilot, MavlinkPeer]]:
+    ap = Autopilot(AutopilotConfig(address="udpin:127.0.0.1:0", command_timeout_s=0.5, heartbeat_timeout_s=5))
+    port = ap.conn.port.getsockname()[1]
+    peer = MavlinkPeer(port)
+    try:
+        ap.connect()
+        yield ap, peer
+    finally:
+        ap.close()
+        peer.close()
+
+
+def test_connect_learns_ids_and_firmware(pair: tuple[Autopilot, MavlinkPeer]) -> None:
+    ap, _ = pair
+    assert ap.target_system == 1 and ap.firmware == "px4"
+    tel = ap.wait_for(lambda t: np.all(np.isfinite(t.position)), 2.0, "a position")
+    assert tel.landed and not tel.armed
+
+
+def test_no_heartbeat_is_a_clear_error() -> None:
+    with (
+        Autopilot(AutopilotConfig(address="udpin:127.0.0.1:0")) as ap,
+        pytest.raises(AutopilotError, match="heartbeat"),
+    ):
+        ap.connect(timeout_s=0.3)
+
+
+def test_arm_offboard_fly_east_and_climb(pair: tuple[Autopilot, MavlinkPeer]) -> None:
+    ap, peer = pair
+    ap.arm()
+    ap.start_offboard()
+    assert ap.telemetry().mode == "OFFBOARD"
+    ap.set_velocity((1.0, 0.0, 0.5), 0.5)  # ENU: east and up, turning CCW
+    time.sleep(1.0)
+    tel = ap.telemetry()
+    assert tel.position[0] > 0.5 and abs(tel.position[1]) < 0.05 and tel.position[2] > 0.25
+    assert peer.ned[1] > 0.5 and peer.ned[2] < -0.25  # NED on the wire: east is +y, up is -z
+    assert tel.yaw > 0.2 and peer.yaw < -0.2  # CCW in ENU is negative NED yaw
+    assert tel.in_air
+
+
+def test_stream_rate_keeps_offboard_alive(pair: tuple[Autopilot, MavlinkPeer]) -> None:
+    ap, peer = pair
+    ap.arm()
+    ap.start_offboard()
+    n0 = peer.setpoints
+    time.sleep(1.0)
+    assert peer.setpoints - n0 >= 10
+    assert peer.failsafe_events == 0 and ap.telemetry().mode == "OFFBOARD"
+    ap.stream(False)
+    ap.wait_for(lambda t: t.mode == "HOLD", 2.0, "the peer's offboard-loss failsafe")
+
+
+def test_body_velocity_rotates_with_yaw(pair: tuple[Autopilot, MavlinkPeer]) -> None:
+    ap, peer = pair
+    peer.yaw = -math.pi / 2  # NED yaw -90 deg (facing west) is ENU yaw pi (facing -x)
+    ap.wait_for(lambda t: abs(abs(t.yaw) - math.pi) < 1e-3, 2.0, "yaw telemetry")
+    ap.arm()
+    ap.start_offboard()
+    ap.set_body_velocity(1.0, 0.0, 0.0, 0.0)
+    time.sleep(0.6)
+    tel = ap.telemetry()
+    assert tel.position[0] < -0.3 and abs(tel.position[1]) < 0.05
+
+
+def test_land_and_disarm(pair: tuple[Autopilot, MavlinkPeer]) -> None:
+    ap, _ = pair
+    ap.arm()
+    ap.start_offboard()
+    ap.set_velocity((0.0, 0.0, 1.0), 0.0)
+    ap.wait_for(lambda t: t.position[2] > 0.5, 3.0, "climb")
+    ap.land()
+    ap.wait_for(lambda t: t.landed and not t.armed, 5.0, "landed and disarmed")
+
+
+def test_refused_command_names_it(pair: tuple[Autopilot, MavlinkPeer]) -> None:
+    ap, peer = pair
+    peer.refuse_arm = True
+    with pytest.raises(AutopilotError, match="COMPONENT_ARM_DISARM refused"):
+        ap.arm()
+
+
+def test_offboard_refused_without_stream_is_not_our_failure(pair: tuple[Autopilot, MavlinkPeer]) -> None:
+    ap, _ = pair
+    with pytest.raises(AutopilotError, match="DO_SET_MODE refused"):
+        ap.set_mode("offboard")  # no setpoints streamed yet: PX4 refuses too
+    ap.start_offboard()  # which is why start_offboard streams first
+    assert ap.telemetry().mode == "OFFBOARD"
+
+
+def test_vision_pose_is_ned_on_the_wire(pair: tuple[Autopilot, MavlinkPeer]) -> None:
+    ap, peer = pair
+    ap.send_vision_pose((1.0, 2.0, 3.0), yaw=0.0)
+    deadline = time.monotonic() + 2.0
+    while not peer.vision and time.monotonic() < deadline:
+        time.sleep(0.01)
+    msg = peer.vision[-1]
+    assert (msg.x, msg.y, msg.z) == pytest.approx((2.0, 1.0, -3.0))
+    assert msg.yaw == pytest.approx(math.pi / 2)
+
+
+def test_bad_setpoint_and_mode_are_refused(pair: tuple[Autopilot, MavlinkPeer]) -> None:
+    ap, _ = pair
+    with pytest.raises(ValueError, match="non-finite"):
+        ap.set_velocity((math.nan, 0, 0), 0.0)
+    with pytest.raises(ValueError, match="unknown mode role"):
+        ap.set_mode("warp")
