@@ -1,0 +1,151 @@
+"""Conflict detection and resolution on constructed scenarios, one per conflict kind."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from coopsar.graph import WaypointGraph
+from coopsar.scenario import Scenario, parse_scenario
+from gcs.conflicts import ConflictConfig, Trajectory, alternative_paths, detect, resolve, timed_path
+
+
+def _scenario(nodes: dict[str, tuple[float, float, float]], boxes: list[dict] | None = None) -> Scenario:
+    return parse_scenario(
+        {
+            "name": "conflicts",
+            "arena": {"min": [-6, -6, 0], "max": [12, 6, 3], "boxes": boxes or []},
+            "uavs": [
+                {"id": "uav1", "home": {"position": [-5, -5, 0]}, "radius": 0.3},
+                {"id": "uav2", "home": {"position": [-5, 5, 0]}, "radius": 0.3},
+            ],
+            "graph": {"nodes": [{"id": k, "position": list(v)} for k, v in nodes.items()]},
+        }
+    )
+
+
+@pytest.fixture(scope="module")
+def open_graph() -> WaypointGraph:
+    nodes = {
+        "A": (0.0, 0.0, 1.0),
+        "B": (8.0, 0.0, 1.0),
+        "D": (4.0, 3.0, 1.0),
+        "E": (4.0, -3.0, 1.0),
+        "P1": (0.0, -2.0, 1.5),
+        "P2": (0.0, 2.0, 1.5),
+        "Q1": (-2.0, 0.0, 1.5),
+        "Q2": (2.0, 0.0, 1.5),
+    }
+    return WaypointGraph(_scenario(nodes))
+
+
+def kinds(a: Trajectory, b: Trajectory, cfg: ConflictConfig | None = None) -> set[str]:
+    return {c.kind for c in detect(a, b, cfg)}
+
+
+def test_timed_path_uses_cruise_speed(open_graph: WaypointGraph) -> None:
+    t = timed_path("uav1", ["A", "B"], open_graph, speed=2.0, start=10.0, start_dwell=1.0, goal_dwell=3.0)
+    assert t.visits[0].leave == 11.0
+    assert t.arrival == pytest.approx(15.0)
+    assert t.end == pytest.approx(18.0)
+    np.testing.assert_allclose(t.position_at(13.0), [4.0, 0.0, 1.0])
+
+
+def test_vertex_conflict_at_shared_goal(open_graph: WaypointGraph) -> None:
+    a = timed_path("uav1", ["A", "B"], open_graph, 1.0, 0.0)
+    b = timed_path("uav2", ["D", "B"], open_graph, 1.0, 3.0)  # D-B is 5 m: both reach B at t=8
+    found = detect(a, b)
+    vertex = [c for c in found if c.kind == "vertex"]
+    assert vertex and vertex[0].where == "B"
+
+
+def test_vertex_clear_when_time_apart(open_graph: WaypointGraph) -> None:
+    a = timed_path("uav1", ["A", "B"], open_graph, 1.0, 0.0, goal_dwell=2.0)
+    b = timed_path("uav2", ["D", "B"], open_graph, 1.0, 20.0)
+    assert detect(a, b) == []
+
+
+def test_head_on_edge_conflict(open_graph: WaypointGraph) -> None:
+    a = timed_path("uav1", ["A", "B"], open_graph, 1.0, 0.0, goal_dwell=0.0)
+    b = timed_path("uav2", ["B", "A"], open_graph, 1.0, 2.0, goal_dwell=0.0)
+    assert "edge_head_on" in kinds(a, b)
+
+
+def test_following_conflict(open_graph: WaypointGraph) -> None:
+    a = timed_path("uav1", ["A", "B"], open_graph, 1.0, 0.0, goal_dwell=0.0)
+    b = timed_path("uav2", ["A", "B"], open_graph, 1.0, 2.5, goal_dwell=0.0)
+    assert "edge_following" in kinds(a, b)
+    far = timed_path("uav2", ["A", "B"], open_graph, 1.0, 4.0, goal_dwell=0.0)
+    cfg = ConflictConfig(min_separation=0.5, time_margin_s=0.5)
+    assert "edge_following" not in kinds(a, far, cfg)
+
+
+def test_overtaking_is_a_following_conflict(open_graph: WaypointGraph) -> None:
+    slow = timed_path("uav1", ["A", "B"], open_graph, 0.5, 0.0, goal_dwell=0.0)
+    fast = timed_path("uav2", ["A", "B"], open_graph, 4.0, 5.0, goal_dwell=0.0)
+    cfg = ConflictConfig(following_headway_s=1.0)
+    assert "edge_following" in kinds(slow, fast, cfg)
+
+
+def test_crossing_segments_only_separation(open_graph: WaypointGraph) -> None:
+    a = timed_path("uav1", ["P1", "P2"], open_graph, 1.0, 0.0, goal_dwell=0.0)
+    b = timed_path("uav2", ["Q1", "Q2"], open_graph, 1.0, 0.0, goal_dwell=0.0)
+    found = detect(a, b)
+    assert [c.kind for c in found] == ["separation"]
+    assert found[0].distance == pytest.approx(0.0, abs=1e-6)
+    assert found[0].time == pytest.approx(2.0)
+    late = timed_path("uav2", ["Q1", "Q2"], open_graph, 1.0, 2.0, goal_dwell=0.0)
+    # b reaches the centre at t=4 when a is 2 m past it: clear.
+    assert detect(a, late) == []
+
+
+def test_resolve_without_conflict_keeps_shortest(open_graph: WaypointGraph) -> None:
+    other = timed_path("uav1", ["P1", "P2"], open_graph, 1.0, 0.0)
+    res = resolve("uav2", "D", "B", open_graph, 1.0, 100.0, [other])
+    assert res.resolved and res.hold_s == 0 and not res.rerouted and res.found == []
+
+
+def test_resolve_holds_for_a_landing_at_the_same_point(open_graph: WaypointGraph) -> None:
+    # The paper's first delivery: uav1 lands at B for 5 s; uav2 is held until it is clear.
+    landing = timed_path("uav1", ["A", "B"], open_graph, 1.0, 0.0, goal_dwell=5.0)
+    res = resolve("uav2", "E", "B", open_graph, 1.0, 0.0, [landing])
+    assert res.found and res.resolved
+    assert res.hold_s > 0 and not res.rerouted
+    assert res.trajectory.arrival >= landing.end + ConflictConfig().time_margin_s
+    assert detect(res.trajectory, landing) == []
+
+
+def test_resolve_reroutes_when_holding_cannot_help() -> None:
+    nodes = {"A": (0.0, 0.0, 1.0), "B": (8.0, 0.0, 1.0), "D": (4.0, 3.0, 1.0)}
+    g = WaypointGraph(_scenario(nodes))
+    # uav1 crawls A->B and then sits at B; uav2 at B wants A. Holding at B meets uav1 there.
+    crawl = timed_path("uav1", ["A", "B"], g, 0.2, 0.0, goal_dwell=30.0)
+    res = resolve("uav2", "B", "A", g, 1.0, 0.0, [crawl])
+    assert res.found and res.resolved and res.rerouted
+    assert res.nodes == ["B", "D", "A"]
+    assert detect(res.trajectory, crawl) == []
+
+
+def test_unresolvable_conflict_is_reported() -> None:
+    nodes = {"A": (0.0, 0.0, 1.0), "B": (8.0, 0.0, 1.0)}
+    g = WaypointGraph(_scenario(nodes))
+    parked = timed_path("uav1", ["B"], g, 1.0, 0.0, goal_dwell=1e6)
+    res = resolve("uav2", "A", "B", g, 1.0, 0.0, [parked], ConflictConfig(max_hold_s=10.0))
+    assert not res.resolved and res.remaining
+    assert {c.kind for c in res.remaining} >= {"vertex"}
+
+
+def test_alternatives_avoid_walls() -> None:
+    nodes = {"A": (0.0, 0.0, 1.0), "B": (8.0, 0.0, 1.0), "N": (4.0, 4.0, 1.0), "S": (4.0, -4.0, 1.0)}
+    wall = {"id": "w", "kind": "wall", "min": [3.9, -1.0, 0.0], "max": [4.1, 1.0, 3.0]}
+    g = WaypointGraph(_scenario(nodes, [wall]))
+    paths = alternative_paths(g, "A", "B", count=3, max_ratio=3.0)
+    assert len(paths) >= 2
+    assert all(len(p) == 3 and p[1] in {"N", "S"} for p in paths)
+
+
+def test_delayed_shifts_everything_but_the_start(open_graph: WaypointGraph) -> None:
+    t = timed_path("uav1", ["A", "D", "B"], open_graph, 1.0, 0.0)
+    d = t.delayed(4.0)
+    assert d.start == t.start and d.visits[0].leave == t.visits[0].leave + 4.0
+    assert d.arrival == pytest.approx(t.arrival + 4.0)
