@@ -149,7 +149,7 @@ def touches(
     return False
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True)
 def _step_kernel(
     pos: F64,
     vel: F64,
@@ -174,7 +174,7 @@ def _step_kernel(
     vmax_xy, vmax_z, tau, yacc_max, yr_max = pv[4], pv[5], pv[6], pv[7], pv[8]
     radius, takeoff, touchdown_max = pv[9], pv[10], pv[11]
     h = dt / n_sub
-    for i in nb.prange(pos.shape[0]):
+    for i in range(pos.shape[0]):
         if not active[i] or collided[i]:
             continue
         cf, cl = cmd[i, 0], cmd[i, 1]
@@ -233,9 +233,9 @@ def _step_kernel(
                 break
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True)
 def _touching(pos: F64, radius: float, lo: F64, hi: F64, is_floor: NDArray[np.bool_], blo: F64, bhi: F64, out):
-    for i in nb.prange(pos.shape[0]):
+    for i in range(pos.shape[0]):
         out[i] = touches(pos[i, 0], pos[i, 1], pos[i, 2], radius, lo, hi, is_floor, blo, bhi)
 
 

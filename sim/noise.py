@@ -44,3 +44,37 @@ def normal(key: np.uint64, counter: np.uint64, index: np.uint64) -> float:
     u1 = uniform(key, counter, index * np.uint64(2))
     u2 = uniform(key, counter, index * np.uint64(2) + np.uint64(1))
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+
+
+NORMAL_TABLE_BITS = 16
+NORMAL_TABLE = np.random.default_rng(20240612).standard_normal(1 << NORMAL_TABLE_BITS)
+"""A fixed table of standard normals; one 64-bit hash picks a deviate and two uniforms."""
+_MASK16 = np.uint64(0xFFFF)
+_MASK24 = np.uint64(0xFFFFFF)
+_S16 = np.uint64(16)
+_S40 = np.uint64(40)
+_INV24 = 1.0 / 16777216.0
+
+
+@nb.njit(cache=True, inline="always")
+def hash3(key: np.uint64, counter: np.uint64, index: np.uint64) -> np.uint64:
+    """One 64-bit hash of ``(key, counter, index)`` (a single SplitMix64 round)."""
+    return mix64(key + counter * _GOLD + index * _M2)
+
+
+@nb.njit(cache=True, inline="always")
+def table_normal(h: np.uint64, table: np.ndarray) -> float:
+    """Standard normal from the low 16 bits of a hash."""
+    return table[h & _MASK16]
+
+
+@nb.njit(cache=True, inline="always")
+def hash_uniform_a(h: np.uint64) -> float:
+    """Uniform in [0, 1) from bits 16..39 of a hash."""
+    return float((h >> _S16) & _MASK24) * _INV24
+
+
+@nb.njit(cache=True, inline="always")
+def hash_uniform_b(h: np.uint64) -> float:
+    """Uniform in [0, 1) from bits 40..63 of a hash."""
+    return float(h >> _S40) * _INV24

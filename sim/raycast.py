@@ -20,6 +20,22 @@ F64 = NDArray[np.float64]
 
 _INF = np.inf
 
+_PARALLEL = [False]
+
+
+def set_parallel(enabled: bool) -> None:
+    """Use numba's thread pool across vehicles (default off).
+
+    Off by default: on a shared machine whose cores are busy, the pool's barrier waits cost
+    more than the work (measured 2.4x slower at load 3.7 on 2 cores); on an idle multi-core
+    machine turn it on (``numba.set_num_threads`` sets the pool size).
+    """
+    _PARALLEL[0] = bool(enabled)
+
+
+def parallel_enabled() -> bool:
+    return _PARALLEL[0]
+
 
 @nb.njit(cache=True, inline="always")
 def _slab_axis(o: float, d: float, lo: float, hi: float, t0: float, t1: float) -> tuple[float, float]:
@@ -79,20 +95,104 @@ def _cast_rays(o: F64, d: F64, lo: F64, hi: F64, ground_z: float, max_range: flo
         out[i] = ray_first_hit(o[i, 0], o[i, 1], o[i, 2], d[i, 0], d[i, 1], d[i, 2], lo, hi, ground_z, max_range)
 
 
+_FASTMATH = {"nsz", "arcp", "contract", "afn"}
+"""LLVM fast-math flags that keep ``inf`` semantics (no ``nnan``/``ninf``): misses are ``inf``."""
+
+_TINY = 1e-30
+
+
+@nb.njit(cache=True, fastmath=_FASTMATH)
+def _cast_pattern(
+    ox: float,
+    oy: float,
+    oz: float,
+    c: float,
+    s: float,
+    dirs: F64,
+    lo: F64,
+    hi: F64,
+    ground_z: float,
+    max_range: float,
+    inv: F64,
+    best: F64,
+) -> None:
+    """Cast one turned ray pattern from one origin into ``best`` (``(K,)``).
+
+    Box-major loop order with branch-free slab arithmetic so the inner loop over rays
+    vectorises (AVX2). A zero direction component becomes ``1e-30``: its slab then either
+    bounds nothing (origin inside the slab) or excludes the ray, which is the nan rule of
+    :func:`coopsar.geometry.raycast`.
+    """
+    k = dirs.shape[0]
+    for j in range(k):
+        dx = c * dirs[j, 0] - s * dirs[j, 1]
+        dy = s * dirs[j, 0] + c * dirs[j, 1]
+        dz = dirs[j, 2]
+        inv[0, j] = 1.0 / (dx if dx != 0.0 else _TINY)
+        inv[1, j] = 1.0 / (dy if dy != 0.0 else _TINY)
+        inv[2, j] = 1.0 / (dz if dz != 0.0 else _TINY)
+        tg = (ground_z - oz) * inv[2, j]
+        best[j] = tg if (dz < 0.0 and tg >= 0.0) else _INF
+    for b in range(lo.shape[0]):
+        lx, ly, lz = lo[b, 0] - ox, lo[b, 1] - oy, lo[b, 2] - oz
+        hx, hy, hz = hi[b, 0] - ox, hi[b, 1] - oy, hi[b, 2] - oz
+        for j in range(k):
+            ix, iy, iz = inv[0, j], inv[1, j], inv[2, j]
+            ax, bx = lx * ix, hx * ix
+            ay, by = ly * iy, hy * iy
+            az, bz = lz * iz, hz * iz
+            tn = max(max(min(ax, bx), min(ay, by)), min(az, bz))
+            tf = min(min(max(ax, bx), max(ay, by)), max(az, bz))
+            t = max(tn, 0.0)
+            hit = (tn <= tf) & (tf >= 0.0) & (t < best[j])
+            best[j] = t if hit else best[j]
+    for j in range(k):
+        if best[j] > max_range:
+            best[j] = _INF
+
+
 @nb.njit(cache=True, parallel=True)
-def _cast_body_rays(
+def _cast_body_rays_par(
     pos: F64, yaw: F64, dirs: F64, lo: F64, hi: F64, ground_z: float, max_range: float, out: F64
 ) -> None:
-    n_veh = pos.shape[0]
     k = dirs.shape[0]
-    for idx in nb.prange(n_veh * k):
-        v = idx // k
-        j = idx - v * k
-        c = math.cos(yaw[v])
-        s = math.sin(yaw[v])
-        bx, by, bz = dirs[j, 0], dirs[j, 1], dirs[j, 2]
-        out[v, j] = ray_first_hit(
-            pos[v, 0], pos[v, 1], pos[v, 2], c * bx - s * by, s * bx + c * by, bz, lo, hi, ground_z, max_range
+    for v in nb.prange(pos.shape[0]):
+        inv = np.empty((3, k))
+        _cast_pattern(
+            pos[v, 0],
+            pos[v, 1],
+            pos[v, 2],
+            math.cos(yaw[v]),
+            math.sin(yaw[v]),
+            dirs,
+            lo,
+            hi,
+            ground_z,
+            max_range,
+            inv,
+            out[v],
+        )
+
+
+@nb.njit(cache=True)
+def _cast_body_rays_seq(
+    pos: F64, yaw: F64, dirs: F64, lo: F64, hi: F64, ground_z: float, max_range: float, out: F64
+) -> None:
+    inv = np.empty((3, dirs.shape[0]))
+    for v in range(pos.shape[0]):
+        _cast_pattern(
+            pos[v, 0],
+            pos[v, 1],
+            pos[v, 2],
+            math.cos(yaw[v]),
+            math.sin(yaw[v]),
+            dirs,
+            lo,
+            hi,
+            ground_z,
+            max_range,
+            inv,
+            out[v],
         )
 
 
@@ -148,7 +248,8 @@ def cast_body_rays(
     d = np.ascontiguousarray(np.asarray(dirs_body, dtype=np.float64).reshape(-1, 3))
     if out is None:
         out = np.empty((p.shape[0], d.shape[0]))
-    _cast_body_rays(p, y, d, _boxes(lo), _boxes(hi), float(ground_z), float(max_range), out)
+    kernel = _cast_body_rays_par if parallel_enabled() else _cast_body_rays_seq
+    kernel(p, y, d, _boxes(lo), _boxes(hi), float(ground_z), float(max_range), out)
     return out
 
 

@@ -23,7 +23,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sim.noise import normal, uniform
+from sim.noise import NORMAL_TABLE, hash3, hash_uniform_a, hash_uniform_b
 from sim.raycast import cast_body_rays
 from sim.scene import SimScene
 
@@ -87,7 +87,51 @@ class DepthCameraParams:
         return np.ascontiguousarray(d), np.ascontiguousarray(d[:, 0])
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True)
+def _post_one(
+    ranges: F64,
+    fwd: F64,
+    h: int,
+    w: int,
+    key: np.uint64,
+    ctr: np.uint64,
+    min_r: float,
+    max_r: float,
+    c: float,
+    dropout: float,
+    shadow: float,
+    edge: float,
+    noisy: bool,
+    table: F64,
+    out: F32,
+) -> None:
+    for v in range(h):
+        for u in range(w):
+            k = v * w + u
+            z = ranges[k] * fwd[k]
+            if not math.isfinite(z):
+                out[v, u] = np.inf
+                continue
+            if noisy:
+                hs = hash3(key, ctr, np.uint64(k))
+                z += c * z * z * table[hs & np.uint64(0xFFFF)]
+                if hash_uniform_a(hs) < dropout:
+                    out[v, u] = np.nan
+                    continue
+                if u + 1 < w:
+                    zr = ranges[k + 1] * fwd[k + 1]
+                    if zr < z * (1.0 - edge) and hash_uniform_b(hs) < shadow:
+                        out[v, u] = np.nan
+                        continue
+            if z < min_r:
+                out[v, u] = np.nan
+            elif z > max_r:
+                out[v, u] = np.inf
+            else:
+                out[v, u] = z
+
+
+@nb.njit(cache=True)
 def _post(
     ranges: F64,
     fwd: F64,
@@ -102,33 +146,13 @@ def _post(
     shadow: float,
     edge: float,
     noisy: bool,
+    table: F64,
     out: F32,
 ) -> None:
-    for i in nb.prange(ranges.shape[0]):
-        key, ctr = keys[i], counters[i]
-        for v in range(h):
-            for u in range(w):
-                k = v * w + u
-                z = ranges[i, k] * fwd[k]
-                if not math.isfinite(z):
-                    out[i, v, u] = np.inf
-                    continue
-                if noisy:
-                    z += c * z * z * normal(key, ctr, np.uint64(3 * k))
-                    if uniform(key, ctr, np.uint64(3 * k + 2)) < dropout:
-                        out[i, v, u] = np.nan
-                        continue
-                    if u + 1 < w:
-                        zr = ranges[i, k + 1] * fwd[k + 1]
-                        if zr < z * (1.0 - edge) and uniform(key, ctr, np.uint64(3 * k + 1) * np.uint64(7)) < shadow:
-                            out[i, v, u] = np.nan
-                            continue
-                if z < min_r:
-                    out[i, v, u] = np.nan
-                elif z > max_r:
-                    out[i, v, u] = np.inf
-                else:
-                    out[i, v, u] = z
+    for i in range(ranges.shape[0]):
+        _post_one(
+            ranges[i], fwd, h, w, keys[i], counters[i], min_r, max_r, c, dropout, shadow, edge, noisy, table, out[i]
+        )
 
 
 class DepthCamera:
@@ -193,6 +217,7 @@ class DepthCamera:
             p.shadow_prob,
             p.edge_ratio,
             noisy,
+            NORMAL_TABLE,
             out,
         )
         return out

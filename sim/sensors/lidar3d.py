@@ -14,7 +14,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sim.noise import normal
+from sim.noise import NORMAL_TABLE, hash3
 from sim.raycast import cast_body_rays
 from sim.scene import SimScene
 
@@ -63,13 +63,15 @@ class Lidar3DParams:
         return np.ascontiguousarray(d.reshape(-1, 3))
 
 
-@nb.njit(cache=True, parallel=True)
-def _noise(ranges: F64, keys: NDArray[np.uint64], counters: NDArray[np.uint64], std: float, lo: float, hi: float):
-    for i in nb.prange(ranges.shape[0]):
+@nb.njit(cache=True)
+def _noise(
+    ranges: F64, keys: NDArray[np.uint64], counters: NDArray[np.uint64], std: float, lo: float, hi: float, table: F64
+):
+    for i in range(ranges.shape[0]):
         for j in range(ranges.shape[1]):
             r = ranges[i, j]
             if std > 0.0 and np.isfinite(r):
-                r += std * normal(keys[i], counters[i], np.uint64(j))
+                r += std * table[hash3(keys[i], counters[i], np.uint64(j)) & np.uint64(0xFFFF)]
             ranges[i, j] = r if lo <= r <= hi else np.inf
 
 
@@ -92,7 +94,7 @@ class Lidar3D:
         n = pos.shape[0]
         k = np.zeros(n, np.uint64) if keys is None else np.ascontiguousarray(keys, dtype=np.uint64)
         c = np.zeros(n, np.uint64) if counters is None else np.ascontiguousarray(counters, dtype=np.uint64)
-        _noise(r, k, c, p.noise_std if keys is not None else 0.0, p.min_range, p.max_range)
+        _noise(r, k, c, p.noise_std if keys is not None else 0.0, p.min_range, p.max_range, NORMAL_TABLE)
         return r.reshape(n, p.channels, p.columns)
 
     def point_cloud(self, pos: ArrayLike, yaw: float, key: int | None = None, counter: int = 0) -> F32:

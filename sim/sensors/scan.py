@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from coopsar.guidance_io import SCAN_SECTORS
-from sim.noise import normal
+from sim.noise import NORMAL_TABLE, hash3
 from sim.raycast import cast_body_rays
 from sim.scene import SimScene
 
@@ -57,7 +57,7 @@ class PlanarScanParams:
         return (np.arange(SCAN_SECTORS)[:, None] * width + offsets[None, :]).reshape(-1)
 
 
-@nb.njit(cache=True, parallel=True)
+@nb.njit(cache=True)
 def _sectorise(
     ranges: F64,
     k: int,
@@ -66,17 +66,18 @@ def _sectorise(
     noise: float,
     min_r: float,
     max_r: float,
+    table: F64,
     raw: F64,
     out: F64,
 ) -> None:
-    for i in nb.prange(ranges.shape[0]):
+    for i in range(ranges.shape[0]):
         for s in range(out.shape[1]):
             best = np.inf
             for j in range(k):
                 b = s * k + j
                 r = ranges[i, b]
                 if math.isfinite(r) and noise > 0.0:
-                    r += noise * normal(keys[i], counters[i], np.uint64(b))
+                    r += noise * table[hash3(keys[i], counters[i], np.uint64(b)) & np.uint64(0xFFFF)]
                 if not (min_r <= r <= max_r):
                     r = np.inf
                 raw[i, b] = r
@@ -127,5 +128,5 @@ class PlanarScanner:
         noise = p.noise_std if keys is not None else 0.0
         k = np.zeros(n, np.uint64) if keys is None else np.ascontiguousarray(keys, dtype=np.uint64)
         c = np.zeros(n, np.uint64) if counters is None else np.ascontiguousarray(counters, dtype=np.uint64)
-        _sectorise(self._ranges, p.rays_per_sector, k, c, noise, p.min_range, p.max_range, self.raw, out)
+        _sectorise(self._ranges, p.rays_per_sector, k, c, noise, p.min_range, p.max_range, NORMAL_TABLE, self.raw, out)
         return out
