@@ -1,0 +1,288 @@
+"""Per-client GUI panels: the graph editor (operators only) and map inspection (everyone).
+
+Each browser tab connected to the scene gets its own panels, so selections, gizmos and the
+inspected map belong to that tab. Edits themselves go to the shared :class:`GraphEditor`
+and so reach every open client.
+"""
+
+from __future__ import annotations
+
+import html
+import logging
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import viser
+
+from web.scene.edits import (
+    NODE_KINDS,
+    AddNode,
+    Connect,
+    DeleteNode,
+    Disconnect,
+    EditRefused,
+    EditResult,
+    GraphEdit,
+    MoveNode,
+    SetKind,
+)
+from web.scene.map_view import MapView
+from web.scene.picking import pick_floor
+from web.scene.ply import ply_bytes
+
+if TYPE_CHECKING:
+    from web.scene.server import SceneServer
+
+log = logging.getLogger(__name__)
+
+
+def _ray_passes_node(
+    origin: np.ndarray, direction: np.ndarray, positions: dict[str, tuple[float, float, float]], radius: float
+) -> str | None:
+    """The node a click ray passes within ``radius`` of (nearest to the camera), if any."""
+    if not positions:
+        return None
+    d = direction / max(float(np.linalg.norm(direction)), 1e-12)
+    ids = list(positions)
+    p = np.array([positions[i] for i in ids]) - origin
+    t = p @ d
+    perp = np.linalg.norm(p - t[:, None] * d, axis=1)
+    ok = (t > 0) & (perp <= radius)
+    if not ok.any():
+        return None
+    return ids[int(np.argmin(np.where(ok, t, np.inf)))]
+
+
+class EditorPanel:
+    """The graph-editor controls of one operator client.
+
+    Args:
+        client: the viser client.
+        owner: the scene server holding the shared editor and views.
+    """
+
+    def __init__(self, client: viser.ClientHandle, owner: SceneServer) -> None:
+        self.client = client
+        self.owner = owner
+        self.selected: str | None = None
+        self._gizmo: viser.TransformControlsHandle | None = None
+        gui = client.gui
+        with gui.add_folder("Graph editor", order=10):
+            self.add_mode = gui.add_checkbox("Add node on click", initial_value=False, hint="Click the floor")
+            self.new_kind = gui.add_dropdown("New node kind", NODE_KINDS, initial_value="waypoint")
+            self.selected_text = gui.add_text("Selected node", "", disabled=True)
+            self.kind = gui.add_dropdown("Node kind", NODE_KINDS, initial_value="waypoint")
+            self.set_kind_btn = gui.add_button("Set kind")
+            self.delete_btn = gui.add_button("Delete node", color="red")
+            self.other = gui.add_text("Edge to node", "", hint="Id of the other end")
+            self.link_mode = gui.add_checkbox(
+                "Link on click", initial_value=False, hint="Click a node to toggle an edge"
+            )
+            self.connect_btn = gui.add_button("Connect")
+            self.disconnect_btn = gui.add_button("Disconnect")
+            self.undo_btn = gui.add_button("Undo")
+            self.save_btn = gui.add_button("Save scenario")
+            self.save_name = gui.add_text("Save as", "", hint="new-name.json")
+            self.save_as_btn = gui.add_button("Save as new file")
+            self.status = gui.add_markdown("Click a node to select it.")
+        self.set_kind_btn.on_click(lambda _: self._with_selected(lambda n: SetKind(n, self.kind.value)))
+        self.delete_btn.on_click(lambda _: self._with_selected(DeleteNode))
+        self.connect_btn.on_click(lambda _: self._edge(Connect))
+        self.disconnect_btn.on_click(lambda _: self._edge(Disconnect))
+        self.undo_btn.on_click(lambda _: self._undo())
+        self.save_btn.on_click(lambda _: self._save(None))
+        self.save_as_btn.on_click(lambda _: self._save(self.save_name.value))
+        client.scene.on_click()(self._scene_click)
+
+    # -- reporting -------------------------------------------------------------------
+    def say(self, text: str, error: bool = False) -> None:
+        """Show a status line (and, for errors, a red notification) in this client."""
+        safe = html.escape(text)
+        self.status.content = f'<span style="color:#c62828">**Refused:** {safe}</span>' if error else safe
+        if error:
+            self.client.add_notification("Edit refused", text, color="red", auto_close_seconds=10.0)
+
+    def _run(self, edit: GraphEdit) -> EditResult | None:
+        try:
+            result = self.owner.apply_edit(edit, source=f"viser client {self.client.client_id}")
+        except EditRefused as exc:
+            self.say(exc.reason, error=True)
+            return None
+        self.say(result.summary)
+        return result
+
+    # -- interactions ----------------------------------------------------------------
+    def node_clicked(self, node_id: str) -> None:
+        """A node sphere was clicked in this client."""
+        if self.link_mode.value and self.selected and node_id != self.selected:
+            op = Disconnect if self.owner.graph.has_edge(self.selected, node_id) else Connect
+            self._run(op(self.selected, node_id))
+            return
+        self.select(node_id)
+
+    def select(self, node_id: str | None) -> None:
+        self.selected = node_id
+        if self._gizmo is not None:
+            self._gizmo.remove()
+            self._gizmo = None
+        if node_id is None:
+            self.selected_text.value = ""
+            return
+        node = self.owner.editor.scenario.node(node_id)
+        self.selected_text.value = node_id
+        self.kind.value = node.kind
+        self._gizmo = self.client.scene.add_transform_controls(
+            "/editor/gizmo",
+            scale=self.owner.config.gizmo_scale,
+            disable_rotations=True,
+            depth_test=False,
+            position=tuple(float(v) for v in node.position),
+        )
+        gizmo = self._gizmo
+
+        @gizmo.on_drag_end
+        def _(_: viser.TransformControlsEvent) -> None:
+            if self.selected is None:
+                return
+            moved = self._run(MoveNode(self.selected, tuple(float(v) for v in gizmo.position)))  # type: ignore[arg-type]
+            if moved is None:
+                gizmo.position = tuple(float(v) for v in self.owner.editor.scenario.node(self.selected).position)
+
+        self.say(f"Selected {node_id} ({node.kind}). Drag the gizmo to move it.")
+
+    def _scene_click(self, event: viser.SceneClickEvent) -> None:
+        if not self.add_mode.value:
+            return
+        origin = np.asarray(event.ray_origin, dtype=np.float64)
+        direction = np.asarray(event.ray_direction, dtype=np.float64)
+        if _ray_passes_node(origin, direction, self.owner.graph_view.positions, self.owner.config.node_radius * 1.6):
+            return
+        scenario = self.owner.editor.scenario
+        hit = pick_floor(origin, direction, self.owner.graph.boxes, ground_z=scenario.arena.min[2])
+        if hit is None:
+            self.say("the click did not meet the floor", error=True)
+            return
+        if not hit.on_floor:
+            self.say(f"the click hit {hit.box_id}, not the floor or a platform", error=True)
+            return
+        pos = (hit.point[0], hit.point[1], hit.floor_z + self.owner.config.node_height)
+        result = self._run(AddNode(pos, self.new_kind.value))  # type: ignore[arg-type]
+        if result is not None and result.node_id is not None:
+            self.select(result.node_id)
+
+    def _with_selected(self, make: Callable[[str], GraphEdit]) -> None:
+        if self.selected is None:
+            self.say("select a node first", error=True)
+            return
+        self._run(make(self.selected))
+
+    def _edge(self, op: type[Connect] | type[Disconnect]) -> None:
+        other = self.other.value.strip()
+        if self.selected is None or not other:
+            self.say("select a node and type the id of the other end", error=True)
+            return
+        self._run(op(self.selected, other))
+
+    def _undo(self) -> None:
+        try:
+            self.owner.undo()
+        except EditRefused as exc:
+            self.say(exc.reason, error=True)
+            return
+        self.say("undone")
+
+    def _save(self, name: str | None) -> None:
+        try:
+            path = self.owner.save(name or None)
+        except EditRefused as exc:
+            self.say(exc.reason, error=True)
+            return
+        self.say(f"saved to {path.name}")
+
+    def graph_changed(self) -> None:
+        """Keep the selection and gizmo in step after any client's edit."""
+        ids = {n.id for n in self.owner.editor.scenario.graph.nodes}
+        if self.selected is not None and self.selected not in ids:
+            self.select(None)
+        elif self.selected is not None and self._gizmo is not None:
+            self._gizmo.position = tuple(float(v) for v in self.owner.editor.scenario.node(self.selected).position)
+
+
+class InspectPanel:
+    """Post-flight map inspection for one client: pick a completed mission, toggle layers."""
+
+    def __init__(self, client: viser.ClientHandle, owner: SceneServer) -> None:
+        self.client = client
+        self.owner = owner
+        self.view = MapView(client.scene, point_size=owner.config.map_point_size)
+        self._layer_boxes: list[viser.GuiCheckboxHandle] = []
+        gui = client.gui
+        with gui.add_folder("Inspect map", order=20, expand_by_default=False) as self.folder:
+            self.mission = gui.add_dropdown("Completed mission", ("(none)",), initial_value="(none)")
+            self.refresh_btn = gui.add_button("Refresh list")
+            self.open_btn = gui.add_button("Open map")
+            self.point_size = gui.add_slider(
+                "Point size", min=0.005, max=0.15, step=0.005, initial_value=owner.config.map_point_size
+            )
+            self.color_mode = gui.add_dropdown("Colour by", ("height", "uav"), initial_value="height")
+            self.trajectories = gui.add_checkbox("Trajectories", initial_value=True)
+            self.download_btn = gui.add_button("Download PLY")
+            self.layers_folder = gui.add_folder("Layers")
+            self.info = gui.add_markdown("")
+        self.refresh_btn.on_click(lambda _: self.refresh())
+        self.open_btn.on_click(lambda _: self.open(self.mission.value))
+        self.point_size.on_update(lambda _: self.view.set_point_size(self.point_size.value))
+        self.color_mode.on_update(lambda _: self.view.set_color_mode(self.color_mode.value))  # type: ignore[arg-type]
+        self.trajectories.on_update(lambda _: self.view.set_trajectories_visible(self.trajectories.value))
+        self.download_btn.on_click(lambda _: self._download())
+        self.refresh()
+
+    def refresh(self) -> None:
+        ids = self.owner.completed_missions()
+        options = tuple(ids) if ids else ("(none)",)
+        self.mission.options = options
+        if self.mission.value not in options:
+            self.mission.value = options[0]
+
+    def open(self, mission_id: str) -> bool:
+        """Load a completed mission's map into this client's scene."""
+        if mission_id == "(none)":
+            self.info.content = "No completed mission yet."
+            return False
+        try:
+            mission_map = self.owner.load_map(mission_id)
+        except (KeyError, LookupError, ValueError) as exc:
+            self.info.content = f"Cannot open {html.escape(mission_id)}: {html.escape(str(exc))}"
+            return False
+        self.view.load(mission_map)
+        self.folder.expand_by_default = True
+        for box in self._layer_boxes:
+            box.remove()
+        self._layer_boxes.clear()
+        with self.layers_folder:
+            for layer in self.view.layers:
+                box = self.client.gui.add_checkbox(
+                    "merged map" if layer == "merged" else layer.replace("uav:", "cloud "),
+                    initial_value=layer == "merged",
+                )
+                box.on_update(lambda _, layer=layer, box=box: self.view.set_visible(layer, box.value))
+                self._layer_boxes.append(box)
+        n = len(mission_map.merged)
+        self.info.content = (
+            f"Map of **{html.escape(mission_id)}** open: {n:,} points, {len(mission_map.per_uav)} UAV clouds."
+        )
+        return True
+
+    def _download(self) -> None:
+        m = self.view.mission
+        if m is None:
+            self.info.content = "Open a map first."
+            return
+        pts = np.asarray(m.merged, dtype=np.float32)
+        from web.scene.colors import height_colors
+
+        self.client.send_file_download(f"{m.mission_id}_map.ply", ply_bytes(pts, height_colors(pts[:, 2])))
+
+    def describe(self) -> dict[str, Any]:
+        return {"mission": self.view.mission.mission_id if self.view.mission else None, "layers": self.view.layers}

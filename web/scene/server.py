@@ -1,0 +1,310 @@
+"""The 3-D scene server: one loopback viser instance showing the arena, graph, UAVs, clouds.
+
+:class:`SceneServer` owns the viser server (bound to 127.0.0.1 on an OS-chosen port that
+callers read back from :attr:`SceneServer.port`), the shared views and the graph editor.
+The mission server feeds it (``update_uav``, ``set_path``, ``set_node_states``,
+``add_scan``); browsers reach it only through the token-checked proxy in
+:mod:`web.scene.proxy`, which tells it each connection's role before the connection opens,
+so viewers get no editing controls and their edit attempts are ignored.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import viser
+from numpy.typing import NDArray
+
+from coopsar.graph import WaypointGraph
+from coopsar.scenario import Scenario
+from web.scene.arena_view import ArenaView
+from web.scene.clouds import LiveClouds
+from web.scene.colors import uav_color
+from web.scene.config import SceneConfig
+from web.scene.editor import EditGuard, GraphEditor
+from web.scene.edits import EditRefused, EditResult, GraphEdit
+from web.scene.graph_view import GraphView
+from web.scene.map_view import MissionMap
+from web.scene.panels import EditorPanel, InspectPanel
+from web.scene.uav_view import UavView
+
+log = logging.getLogger(__name__)
+
+Role = str
+MapLister = Callable[[], list[str]]
+MapLoader = Callable[[str], MissionMap]
+EditNotice = Callable[[EditResult | None, str], None]
+
+
+@dataclass
+class ClientInfo:
+    """What the scene knows about one connected browser tab."""
+
+    role: Role
+    view_id: str | None
+    editor: EditorPanel | None = None
+    inspect: InspectPanel | None = None
+    connected_at: float = field(default_factory=time.time)
+
+
+class _Handoff:
+    """Passes the role of the next viser connection from the proxy to the connect callback."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.pending: tuple[Role, str | None] | None = None
+        self.claimed = threading.Event()
+        self.client_id: int | None = None
+
+
+class SceneServer:
+    """The viser scene of one scenario, its editor and its per-client panels.
+
+    Args:
+        scenario: the scenario shown and edited.
+        path: the scenario's file, where "Save" writes.
+        config: scene settings.
+        guard: veto for edits while a mission runs (see :data:`web.scene.editor.EditGuard`).
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        path: Path | None = None,
+        config: SceneConfig | None = None,
+        guard: EditGuard | None = None,
+    ) -> None:
+        self.config = config or SceneConfig()
+        self.editor = GraphEditor(scenario, path, guard)
+        self.graph = WaypointGraph(scenario)
+        self.clients: dict[int, ClientInfo] = {}
+        self.list_maps: MapLister = list
+        self.load_map_fn: MapLoader | None = None
+        self._edit_notices: list[EditNotice] = []
+        self._handoff = _Handoff()
+        self._lock = threading.RLock()
+        self._viser: viser.ViserServer | None = None
+        self.editor.on_edit(self._after_edit)
+
+    # -- lifecycle -------------------------------------------------------------------
+    def start(self) -> SceneServer:
+        """Start viser on loopback and draw the scenario."""
+        server = viser.ViserServer(host=self.config.host, port=self.config.port, label="coopsar", verbose=False)
+        self._viser = server
+        server.gui.configure_theme(show_logo=False, show_share_button=False, control_width="medium")
+        server.scene.set_up_direction("+z")
+        scenario = self.editor.scenario
+        lo, hi = np.array(scenario.arena.min), np.array(scenario.arena.max)
+        centre = (lo + hi) / 2.0
+        span = float(max(hi[0] - lo[0], hi[1] - lo[1]))
+        server.initial_camera.look_at = (float(centre[0]), float(centre[1]), 0.0)
+        server.initial_camera.position = (float(centre[0]), float(centre[1]) - 0.5 * span, 0.75 * span)
+        self.arena_view = ArenaView(server.scene, self.config)
+        self.graph_view = GraphView(server.scene, self.config, on_click=self._node_clicked)
+        self.uav_view = UavView(server.scene, self.config)
+        self.clouds = LiveClouds(server.scene, self.config)
+        self._draw_all()
+        server.on_client_connect(self._client_connected)
+        server.on_client_disconnect(self._client_disconnected)
+        return self
+
+    def stop(self) -> None:
+        if self._viser is not None:
+            self._viser.stop()
+            self._viser = None
+
+    @property
+    def viser(self) -> viser.ViserServer:
+        if self._viser is None:
+            raise RuntimeError("scene server not started")
+        return self._viser
+
+    @property
+    def host(self) -> str:
+        return self.viser.get_host()
+
+    @property
+    def port(self) -> int:
+        """The port viser actually bound (never assume the requested one)."""
+        return self.viser.get_port()
+
+    def _draw_all(self) -> None:
+        scenario = self.editor.scenario
+        self.arena_view.draw(scenario)
+        self.graph_view.draw(scenario, self.graph)
+        self.uav_view.draw(scenario)
+        for i, uav in enumerate(scenario.uavs):
+            self.clouds.add_uav(uav.id, uav_color(i))
+
+    # -- roles and clients -----------------------------------------------------------
+    def expect_connection(self, role: Role, view_id: str | None, timeout: float = 10.0) -> _PendingConnection:
+        """Context manager for the proxy: the next viser connection gets ``role``."""
+        return _PendingConnection(self._handoff, role, view_id, timeout)
+
+    def _client_connected(self, client: viser.ClientHandle) -> None:
+        h = self._handoff
+        pending = h.pending
+        if pending is not None and not h.claimed.is_set():
+            role, view_id = pending
+            h.client_id = client.client_id
+            h.claimed.set()
+        else:
+            role, view_id = "viewer", None
+        info = ClientInfo(role=role, view_id=view_id)
+        with self._lock:
+            self.clients[client.client_id] = info
+        try:
+            client.gui.add_markdown(f"Signed in as **{role}**", order=0)
+            if role == "operator":
+                info.editor = EditorPanel(client, self)
+            info.inspect = InspectPanel(client, self)
+        except Exception:
+            log.exception("building panels for client %s failed", client.client_id)
+
+    def _client_disconnected(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self.clients.pop(client.client_id, None)
+
+    def role_of(self, client_id: int) -> Role:
+        with self._lock:
+            info = self.clients.get(client_id)
+            return info.role if info is not None else "viewer"
+
+    def client_for_view(self, view_id: str) -> tuple[viser.ClientHandle, ClientInfo] | None:
+        """The connected client opened with ``view_id`` (from the dashboard's iframe)."""
+        with self._lock:
+            match = [cid for cid, info in self.clients.items() if info.view_id == view_id]
+        if not match:
+            return None
+        client = self.viser.get_clients().get(match[-1])
+        return (client, self.clients[match[-1]]) if client is not None else None
+
+    def _node_clicked(self, node_id: str, client: viser.ClientHandle) -> None:
+        with self._lock:
+            info = self.clients.get(client.client_id)
+        if info is not None and info.role == "operator" and info.editor is not None:
+            info.editor.node_clicked(node_id)
+
+    # -- editing ---------------------------------------------------------------------
+    def on_edit_notice(self, notice: EditNotice) -> None:
+        """Call ``notice(result, source)`` after each accepted edit (``result`` None for undo)."""
+        self._edit_notices.append(notice)
+
+    def apply_edit(self, edit: GraphEdit, source: str = "scene") -> EditResult:
+        """Apply an edit through the shared editor (validated like a loaded file).
+
+        Raises:
+            EditRefused: with the reason.
+        """
+        result = self.editor.apply(edit)
+        for notice in list(self._edit_notices):
+            try:
+                notice(result, source)
+            except Exception:
+                log.exception("edit notice failed")
+        return result
+
+    def undo(self) -> None:
+        self.editor.undo()
+        for notice in list(self._edit_notices):
+            try:
+                notice(None, "undo")
+            except Exception:
+                log.exception("edit notice failed")
+
+    def save(self, name: str | None = None) -> Path:
+        return self.editor.save(name)
+
+    def replace_scenario(self, scenario: Scenario, path: Path | None = None) -> None:
+        """Show another scenario, or the same one edited elsewhere (e.g. through REST)."""
+        self.editor.replace(scenario, path)
+        self._after_edit(None)
+
+    def _after_edit(self, _: EditResult | None) -> None:
+        scenario = self.editor.scenario
+        with self._lock:
+            self.graph = WaypointGraph(scenario)
+            if self._viser is not None:
+                with self.viser.atomic():
+                    self.graph_view.draw(scenario, self.graph)
+            panels = [info.editor for info in self.clients.values() if info.editor is not None]
+        for panel in panels:
+            try:
+                panel.graph_changed()
+            except Exception:
+                log.exception("editor panel refresh failed")
+
+    # -- live feed -------------------------------------------------------------------
+    def update_uav(self, uav_id: str, position: tuple[float, float, float], yaw: float = 0.0) -> None:
+        """Move a UAV (telemetry)."""
+        self.uav_view.update_pose(uav_id, position, yaw)
+
+    def set_path(self, uav_id: str, node_ids: list[str]) -> None:
+        """Show a UAV's planned node path (unknown node ids are skipped)."""
+        pos = self.graph_view.positions
+        self.uav_view.set_path(uav_id, [pos[n] for n in node_ids if n in pos])
+
+    def set_node_states(self, states: dict[str, str]) -> None:
+        """Colour nodes by state: ``free``, ``assigned`` or ``visited``."""
+        self.graph_view.set_states(states)
+
+    def add_scan(self, uav_id: str, points: NDArray[np.floating]) -> int:
+        """Add one LiDAR scan (world-frame points) to a UAV's live cloud."""
+        return self.clouds.add_scan(uav_id, points)
+
+    # -- maps ------------------------------------------------------------------------
+    def completed_missions(self) -> list[str]:
+        try:
+            return list(self.list_maps())
+        except Exception:
+            log.exception("listing completed missions failed")
+            return []
+
+    def load_map(self, mission_id: str) -> MissionMap:
+        if self.load_map_fn is None:
+            raise LookupError("no map store is attached")
+        return self.load_map_fn(mission_id)
+
+    def open_map_for_view(self, view_id: str, mission_id: str) -> bool:
+        """Open a completed mission's map in the browser tab that owns ``view_id``."""
+        found = self.client_for_view(view_id)
+        if found is None or found[1].inspect is None:
+            return False
+        panel = found[1].inspect
+        panel.refresh()
+        if mission_id in panel.mission.options:
+            panel.mission.value = mission_id
+        return panel.open(mission_id)
+
+
+class _PendingConnection:
+    def __init__(self, handoff: _Handoff, role: Role, view_id: str | None, timeout: float) -> None:
+        self._h = handoff
+        self._role = role
+        self._view_id = view_id
+        self._timeout = timeout
+
+    def __enter__(self) -> _PendingConnection:
+        if not self._h.lock.acquire(timeout=self._timeout):
+            raise TimeoutError("another scene connection is being set up")
+        self._h.claimed.clear()
+        self._h.client_id = None
+        self._h.pending = (self._role, self._view_id)
+        return self
+
+    def wait_claimed(self) -> int | None:
+        """Block until viser has seen the connection; returns its client id (None on timeout)."""
+        return self._h.client_id if self._h.claimed.wait(self._timeout) else None
+
+    def __exit__(self, *exc: object) -> None:
+        self._h.pending = None
+        self._h.lock.release()
+
+
+__all__ = ["ClientInfo", "EditRefused", "SceneServer"]
