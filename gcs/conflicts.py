@@ -53,6 +53,8 @@ class ConflictConfig:
         reroutes: how many alternative node paths are tried (each avoids one edge of the
             shortest path).
         max_reroute_ratio: an alternative longer than this times the shortest is not tried.
+        reroute_penalty_s: a reroute is chosen over a hold only when it arrives this much
+            sooner (flying further costs battery and meets more traffic than hovering).
     """
 
     vertex_radius: float = 0.9
@@ -64,6 +66,7 @@ class ConflictConfig:
     max_hold_s: float = 180.0
     reroutes: int = 4
     max_reroute_ratio: float = 1.8
+    reroute_penalty_s: float = 10.0
 
 
 @dataclass(frozen=True)
@@ -365,12 +368,13 @@ def resolve(
     best: tuple[float, int, float] | None = None
     steps = int(cfg.max_hold_s / cfg.hold_step_s) + 1
     for k, traj in enumerate(base):
+        penalty = cfg.reroute_penalty_s if k > 0 else 0.0
         for s in range(steps):
             hold = s * cfg.hold_step_s
-            if best is not None and traj.arrival + hold >= best[0]:
+            if best is not None and traj.arrival + hold + penalty >= best[0]:
                 break
             if not detect_all(traj.delayed(hold), others, cfg):
-                best = (traj.arrival + hold, k, hold)
+                best = (traj.arrival + hold + penalty, k, hold)
                 break
     if best is None:
         fewest = min(

@@ -1,0 +1,376 @@
+"""Persistence of scenarios, missions, tasks, assignments, events and telemetry summaries.
+
+:class:`Store` is the interface the mission and the server use; :class:`SqliteStore` fills
+it with an embedded SQLite file in WAL mode (readers never block the writer, a crash
+loses at most the last transaction). A server database (PostgreSQL...) can fill the same
+interface: every method takes and returns the plain records of :mod:`gcs.mission.records`.
+
+Writes are synchronous and each is its own transaction, because a restart must find every
+completed task that was acknowledged: a mission marks a task done in the store before it
+tells anyone. Telemetry is not stored per message (20 Hz x N UAVs would dominate the disk);
+the server keeps a :class:`~gcs.mission.records.TelemetrySummary` per UAV and flushes it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sqlite3
+import threading
+import time
+from abc import ABC, abstractmethod
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from gcs.mission.records import (
+    AssignmentRecord,
+    Event,
+    MissionRecord,
+    MissionState,
+    TaskRecord,
+    TelemetrySummary,
+    UavRecord,
+)
+
+SCHEMA_VERSION = 1
+
+
+def scenario_hash(data: dict[str, Any]) -> str:
+    """Content id of a scenario: sha256 of its canonical JSON (first 16 hex digits)."""
+    canon = json.dumps(data, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(canon.encode()).hexdigest()[:16]
+
+
+class Store(ABC):
+    """What the ground station persists. All methods are safe to call from one thread at a time."""
+
+    @abstractmethod
+    def add_scenario(self, name: str, data: dict[str, Any], path: str | None = None) -> str:
+        """Record a scenario used by a mission; returns its content id (idempotent)."""
+
+    @abstractmethod
+    def scenario(self, scenario_id: str) -> dict[str, Any]:
+        """The scenario JSON of a content id. Raises KeyError when unknown."""
+
+    @abstractmethod
+    def save_mission(self, record: MissionRecord) -> None:
+        """Insert or update a mission's identity and state."""
+
+    @abstractmethod
+    def mission(self, mission_id: str) -> MissionRecord:
+        """One mission. Raises KeyError when unknown."""
+
+    @abstractmethod
+    def missions(self, states: tuple[MissionState, ...] | None = None) -> list[MissionRecord]:
+        """All missions (optionally only those in ``states``), oldest first."""
+
+    @abstractmethod
+    def save_task(self, mission_id: str, task: TaskRecord) -> None:
+        """Insert or update a task."""
+
+    @abstractmethod
+    def tasks(self, mission_id: str) -> list[TaskRecord]:
+        """A mission's tasks in their original order."""
+
+    @abstractmethod
+    def save_assignment(self, mission_id: str, record: AssignmentRecord) -> None:
+        """Insert or update an assignment."""
+
+    @abstractmethod
+    def assignments(self, mission_id: str, uav_id: str | None = None) -> list[AssignmentRecord]:
+        """A mission's assignments by id (optionally one UAV's)."""
+
+    @abstractmethod
+    def save_uav(self, mission_id: str, record: UavRecord) -> None:
+        """Insert or update a UAV's standing in a mission."""
+
+    @abstractmethod
+    def uavs(self, mission_id: str) -> list[UavRecord]:
+        """A mission's UAV records."""
+
+    @abstractmethod
+    def add_event(self, event: Event) -> int:
+        """Append an event; returns its sequence number (also set on ``event.seq``)."""
+
+    @abstractmethod
+    def events(
+        self, mission_id: str | None = None, since: int = 0, limit: int = 1000, kind: str | None = None
+    ) -> list[Event]:
+        """Events after sequence ``since``, oldest first."""
+
+    @abstractmethod
+    def save_telemetry(self, summary: TelemetrySummary) -> None:
+        """Insert or update a UAV's telemetry summary (keyed by mission, UAV and source)."""
+
+    @abstractmethod
+    def telemetry(self, mission_id: str | None = None) -> list[TelemetrySummary]:
+        """Telemetry summaries (of one mission, or all)."""
+
+    def close(self) -> None:  # noqa: B027 - optional for implementations without resources
+        """Release resources."""
+
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS scenarios (
+    id TEXT PRIMARY KEY, name TEXT NOT NULL, path TEXT, data TEXT NOT NULL, created REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS missions (
+    id TEXT PRIMARY KEY, scenario_id TEXT NOT NULL REFERENCES scenarios(id), name TEXT NOT NULL,
+    kind TEXT NOT NULL, allocator TEXT NOT NULL, requested_allocator TEXT NOT NULL, state TEXT NOT NULL,
+    created REAL NOT NULL, updated REAL NOT NULL);
+CREATE TABLE IF NOT EXISTS tasks (
+    mission_id TEXT NOT NULL REFERENCES missions(id), id TEXT NOT NULL, ord INTEGER NOT NULL,
+    node TEXT NOT NULL, kind TEXT NOT NULL, status TEXT NOT NULL, uav TEXT, assignment_id INTEGER,
+    sync INTEGER NOT NULL, land_duration_s REAL NOT NULL, landing_height REAL, done_at REAL,
+    PRIMARY KEY (mission_id, id));
+CREATE TABLE IF NOT EXISTS assignments (
+    mission_id TEXT NOT NULL REFERENCES missions(id), id INTEGER NOT NULL, uav TEXT NOT NULL, task TEXT,
+    kind TEXT NOT NULL, nodes TEXT NOT NULL, status TEXT NOT NULL, message TEXT NOT NULL, created REAL NOT NULL,
+    finished REAL, reached TEXT NOT NULL, hold_s REAL NOT NULL, rerouted INTEGER NOT NULL,
+    PRIMARY KEY (mission_id, id));
+CREATE TABLE IF NOT EXISTS uavs (
+    mission_id TEXT NOT NULL REFERENCES missions(id), id TEXT NOT NULL, node TEXT NOT NULL, phase TEXT NOT NULL,
+    active INTEGER NOT NULL, travelled REAL NOT NULL, assignment_id INTEGER, drop_reason TEXT NOT NULL,
+    PRIMARY KEY (mission_id, id));
+CREATE TABLE IF NOT EXISTS events (
+    seq INTEGER PRIMARY KEY AUTOINCREMENT, t REAL NOT NULL, kind TEXT NOT NULL, mission_id TEXT, uav_id TEXT,
+    data TEXT NOT NULL);
+CREATE INDEX IF NOT EXISTS events_mission ON events (mission_id, seq);
+CREATE TABLE IF NOT EXISTS telemetry (
+    mission_id TEXT NOT NULL, uav_id TEXT NOT NULL, source TEXT NOT NULL, count INTEGER NOT NULL,
+    first_t REAL, last_t REAL, last_position TEXT, min_battery REAL, max_speed REAL NOT NULL,
+    distance REAL NOT NULL, PRIMARY KEY (mission_id, uav_id, source));
+"""
+
+
+class SqliteStore(Store):
+    """The embedded store: one SQLite file in WAL mode.
+
+    Args:
+        path: database file (created with its folder if missing); ``":memory:"`` for tests.
+        synchronous: SQLite ``synchronous`` pragma; ``NORMAL`` is durable across process
+            crashes in WAL mode (only a power cut can lose the last commits); ``FULL`` also
+            survives power loss at some write cost.
+    """
+
+    def __init__(self, path: str | Path, synchronous: str = "NORMAL") -> None:
+        self.path = str(path)
+        if self.path != ":memory:":
+            Path(self.path).parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._lock = threading.Lock()
+        mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+        self.journal_mode = str(mode).lower()
+        if synchronous.upper() not in {"OFF", "NORMAL", "FULL", "EXTRA"}:
+            raise ValueError(f"synchronous must be OFF, NORMAL, FULL or EXTRA, got {synchronous!r}")
+        self._db.execute(f"PRAGMA synchronous={synchronous.upper()}")
+        self._db.execute("PRAGMA foreign_keys=ON")
+        self._db.executescript(_SCHEMA)
+        row = self._db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
+        if row is None:
+            self._db.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
+        elif int(row[0]) != SCHEMA_VERSION:
+            raise RuntimeError(f"database {self.path} has schema {row[0]}, this code needs {SCHEMA_VERSION}")
+
+    def _exec(self, sql: str, args: tuple = ()) -> sqlite3.Cursor:
+        with self._lock:
+            return self._db.execute(sql, args)
+
+    def _all(self, sql: str, args: tuple = ()) -> list[tuple]:
+        with self._lock:
+            return self._db.execute(sql, args).fetchall()
+
+    # scenarios
+    def add_scenario(self, name: str, data: dict[str, Any], path: str | None = None) -> str:
+        sid = scenario_hash(data)
+        self._exec(
+            "INSERT OR IGNORE INTO scenarios VALUES (?, ?, ?, ?, ?)", (sid, name, path, json.dumps(data), time.time())
+        )
+        return sid
+
+    def scenario(self, scenario_id: str) -> dict[str, Any]:
+        rows = self._all("SELECT data FROM scenarios WHERE id=?", (scenario_id,))
+        if not rows:
+            raise KeyError(scenario_id)
+        return json.loads(rows[0][0])
+
+    # missions
+    def save_mission(self, record: MissionRecord) -> None:
+        self._exec(
+            "INSERT INTO missions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT(id) DO UPDATE SET "
+            "allocator=excluded.allocator, state=excluded.state, updated=excluded.updated",
+            (
+                record.id,
+                record.scenario_id,
+                record.name,
+                record.kind,
+                record.allocator,
+                record.requested_allocator or record.allocator,
+                str(record.state),
+                record.created,
+                record.updated,
+            ),
+        )
+
+    @staticmethod
+    def _mission(row: tuple) -> MissionRecord:
+        mid, sid, name, kind, alloc, req, state, created, updated = row
+        return MissionRecord(mid, sid, name, kind, alloc, MissionState(state), created, updated, req)
+
+    def mission(self, mission_id: str) -> MissionRecord:
+        rows = self._all("SELECT * FROM missions WHERE id=?", (mission_id,))
+        if not rows:
+            raise KeyError(mission_id)
+        return self._mission(rows[0])
+
+    def missions(self, states: tuple[MissionState, ...] | None = None) -> list[MissionRecord]:
+        out = [self._mission(r) for r in self._all("SELECT * FROM missions ORDER BY created, id")]
+        return [m for m in out if states is None or m.state in states]
+
+    # tasks
+    def save_task(self, mission_id: str, task: TaskRecord) -> None:
+        self._exec(
+            "INSERT OR REPLACE INTO tasks VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                mission_id,
+                task.id,
+                task.order,
+                task.node,
+                task.kind,
+                task.status,
+                task.uav,
+                task.assignment_id,
+                int(task.sync),
+                task.land_duration_s,
+                task.landing_height,
+                task.done_at,
+            ),
+        )
+
+    def tasks(self, mission_id: str) -> list[TaskRecord]:
+        rows = self._all("SELECT * FROM tasks WHERE mission_id=? ORDER BY ord", (mission_id,))
+        return [
+            TaskRecord(tid, node, kind, status, uav, aid, bool(sync), land, height, done, order)
+            for _m, tid, order, node, kind, status, uav, aid, sync, land, height, done in rows
+        ]
+
+    # assignments
+    def save_assignment(self, mission_id: str, record: AssignmentRecord) -> None:
+        self._exec(
+            "INSERT OR REPLACE INTO assignments VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                mission_id,
+                record.id,
+                record.uav,
+                record.task,
+                record.kind,
+                json.dumps(record.nodes),
+                record.status,
+                record.message,
+                record.created,
+                record.finished,
+                json.dumps(record.reached),
+                record.hold_s,
+                int(record.rerouted),
+            ),
+        )
+
+    def assignments(self, mission_id: str, uav_id: str | None = None) -> list[AssignmentRecord]:
+        rows = self._all("SELECT * FROM assignments WHERE mission_id=? ORDER BY id", (mission_id,))
+        out = [
+            AssignmentRecord(
+                aid, uav, task, kind, json.loads(nodes), status, msg, created, fin, json.loads(reached), hold, bool(rr)
+            )
+            for _m, aid, uav, task, kind, nodes, status, msg, created, fin, reached, hold, rr in rows
+        ]
+        return [a for a in out if uav_id is None or a.uav == uav_id]
+
+    # uavs
+    def save_uav(self, mission_id: str, record: UavRecord) -> None:
+        self._exec(
+            "INSERT OR REPLACE INTO uavs VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                mission_id,
+                record.id,
+                record.node,
+                record.phase,
+                int(record.active),
+                record.travelled,
+                record.assignment_id,
+                record.drop_reason,
+            ),
+        )
+
+    def uavs(self, mission_id: str) -> list[UavRecord]:
+        rows = self._all("SELECT * FROM uavs WHERE mission_id=? ORDER BY rowid", (mission_id,))
+        return [
+            UavRecord(uid, node, phase, bool(active), trav, aid, reason)
+            for _m, uid, node, phase, active, trav, aid, reason in rows
+        ]
+
+    # events
+    def add_event(self, event: Event) -> int:
+        cur = self._exec(
+            "INSERT INTO events (t, kind, mission_id, uav_id, data) VALUES (?, ?, ?, ?, ?)",
+            (event.t, event.kind, event.mission_id, event.uav_id, json.dumps(event.data, default=str)),
+        )
+        event.seq = int(cur.lastrowid or 0)
+        return event.seq
+
+    def events(
+        self, mission_id: str | None = None, since: int = 0, limit: int = 1000, kind: str | None = None
+    ) -> list[Event]:
+        sql = "SELECT seq, t, kind, mission_id, uav_id, data FROM events WHERE seq > ?"
+        args: list[Any] = [since]
+        if mission_id is not None:
+            sql += " AND mission_id = ?"
+            args.append(mission_id)
+        if kind is not None:
+            sql += " AND kind = ?"
+            args.append(kind)
+        sql += " ORDER BY seq LIMIT ?"
+        args.append(limit)
+        return [Event(t, k, m, u, json.loads(d), seq) for seq, t, k, m, u, d in self._all(sql, tuple(args))]
+
+    # telemetry
+    def save_telemetry(self, summary: TelemetrySummary) -> None:
+        s = summary
+        self._exec(
+            "INSERT OR REPLACE INTO telemetry VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                s.mission_id or "",
+                s.uav_id,
+                s.source,
+                s.count,
+                s.first_t,
+                s.last_t,
+                json.dumps(s.last_position) if s.last_position is not None else None,
+                s.min_battery,
+                s.max_speed,
+                s.distance,
+            ),
+        )
+
+    def telemetry(self, mission_id: str | None = None) -> list[TelemetrySummary]:
+        rows = self._all("SELECT * FROM telemetry ORDER BY mission_id, uav_id, source")
+        out = []
+        for mid, uid, src, count, t0, t1, pos, batt, vmax, dist in rows:
+            if mission_id is not None and mid != mission_id:
+                continue
+            p = tuple(json.loads(pos)) if pos else None
+            out.append(TelemetrySummary(uid, mid or None, count, t0, t1, p, batt, vmax, dist, src))  # type: ignore[arg-type]
+        return out
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    def dump(self, mission_id: str) -> dict[str, Any]:
+        """Everything stored about one mission, as JSON-ready data (for reports and debugging)."""
+        return {
+            "mission": asdict(self.mission(mission_id)),
+            "tasks": [asdict(t) for t in self.tasks(mission_id)],
+            "assignments": [asdict(a) for a in self.assignments(mission_id)],
+            "uavs": [asdict(u) for u in self.uavs(mission_id)],
+        }

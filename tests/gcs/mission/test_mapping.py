@@ -1,0 +1,185 @@
+"""Mapping mission on sapience with scripted UAVs: coverage, conflicts, views, drops."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from coopsar import protocol as proto
+from gcs.allocation.base import IDLE
+from gcs.mission import MissionState
+
+
+def run_mapping(rig, allocator: str = "greedy"):
+    m = rig.mission("mapping", allocator)
+    fleet = rig.fleet(m)
+    fleet.connect_all()
+    fleet.deliver(m.start())
+    for u in m.uavs:
+        fleet.request(u)
+    fleet.run()
+    return m, fleet
+
+
+def test_mapping_visits_every_task_once_and_returns_home(rig) -> None:
+    m, fleet = run_mapping(rig)
+    done = Counter(e.data["task"] for e in rig.kinds("task_completed"))
+    assert set(done) == set(rig.scenario.mission("mapping").tasks)
+    assert all(c == 1 for c in done.values())
+    assert m.state == MissionState.COMPLETED
+    assert rig.kinds("conflict_unresolved") == []
+    for u, log in fleet.log.items():
+        assert log.errors == []
+        assert log.complete
+        assert m.uavs[u].node == m.graph.home_node(u)
+    by = Counter(e.uav_id for e in rig.kinds("task_completed"))
+    assert len(by) == 2, "both UAVs must share the work"
+
+
+def test_assignment_paths_are_graph_paths(rig) -> None:
+    m, _ = run_mapping(rig)
+    for a in m.assignments.values():
+        for x, y in zip(a.nodes[:-1], a.nodes[1:], strict=True):
+            assert m.graph.has_edge(x, y), f"{x}-{y} is not a flyable edge"
+
+
+def test_lifecycle_transitions_are_events(rig) -> None:
+    m = rig.mission("mapping")
+    fleet = rig.fleet(m)
+    fleet.connect_all()
+    fleet.deliver(m.start())
+    fleet.request("uav1")
+    fleet.request("uav2")
+    fleet.run(until=rig.clock.t + 3.0)
+    holds = m.pause()
+    assert holds and all(isinstance(msg, proto.Hold) for _, msg in holds)
+    idle = m.handle_request("uav1", proto.TaskRequest(request_id=99))
+    assert isinstance(idle[0][1], (proto.Idle, proto.Assignment))
+    with pytest.raises(ValueError, match="cannot go from paused to paused"):
+        m.pause()
+    resumed = m.resume()
+    assert any(isinstance(msg, proto.Resume) for _, msg in resumed)
+    m.abort("test")
+    with pytest.raises(ValueError, match="final state"):
+        m.resume()
+    moves = [(e.data["from"], e.data["to"]) for e in rig.kinds("mission_state")]
+    assert moves == [("draft", "running"), ("running", "paused"), ("paused", "running"), ("running", "aborted")]
+    assert rig.store.mission("m1").state == MissionState.ABORTED
+
+
+def test_request_before_start_is_idle(rig) -> None:
+    m = rig.mission("mapping")
+    out = m.handle_request("uav1", proto.TaskRequest(request_id=1))
+    assert isinstance(out[0][1], proto.Idle) and "not started" in out[0][1].reason
+
+
+def test_graph_views_follow_assignments(rig) -> None:
+    m = rig.mission("mapping")
+    m.set_online("uav1", True)
+    m.start()
+    out = m.handle_request("uav1", proto.TaskRequest(request_id=1))
+    a = out[0][1]
+    assert isinstance(a, proto.Assignment)
+    assert m.view("uav1").status[a.task] == "mine"
+    assert m.view("uav2").status[a.task] == "claimed"
+    assert m.view("uav2").holder[a.task] == "uav1"
+    v = m.view("uav2").version
+    m.handle_reached("uav1", proto.Reached(assignment_id=a.assignment_id, node=a.path[-1].node))
+    assert m.view("uav2").status[a.task] == "visited" and m.view("uav2").version > v
+
+
+def test_dropped_uav_tasks_finished_by_the_other(rig) -> None:
+    m = rig.mission("mapping")
+    fleet = rig.fleet(m)
+    fleet.connect_all()
+    fleet.deliver(m.start())
+    fleet.request("uav1")
+    fleet.request("uav2")
+    fleet.run(until=rig.clock.t + 12.0)
+    held = [t.id for t in m.tasks.values() if t.status == "assigned" and t.uav == "uav2"]
+    assert held, "uav2 should be flying to a task when it drops"
+    fleet.offline.add("uav2")
+    m.set_online("uav2", False)
+    fleet.deliver(m.drop("uav2", "link lost for 5.0 s"))
+    fleet.run()
+    done = Counter(e.data["task"] for e in rig.kinds("task_completed"))
+    assert set(done) == set(m.tasks) and all(c == 1 for c in done.values())
+    assert held[0] in {e.data["task"] for e in rig.kinds("task_completed") if e.uav_id == "uav1"}
+    assert [e.data["task"] for e in rig.kinds("task_released")] == held
+    assert m.state == MissionState.COMPLETED
+
+
+def test_drop_after_return_retasks_a_finished_uav(rig) -> None:
+    m = rig.mission("mapping")
+    fleet = rig.fleet(m)
+    fleet.connect_all()
+    fleet.deliver(m.start())
+    fleet.request("uav1")
+    fleet.request("uav2")
+    # Run until uav1 is finished or returning, then drop uav2 holding a task.
+    for _ in range(5000):
+        if not fleet.step():
+            break
+        pending = [t for t in m.tasks.values() if t.status != "done"]
+        if m.uavs["uav1"].phase in {"returning", "finished"} and any(t.uav == "uav2" for t in pending):
+            break
+    if m.uavs["uav1"].phase not in {"returning", "finished"}:
+        pytest.skip("allocation never left uav1 idle while uav2 held a task")
+    fleet.offline.add("uav2")
+    m.set_online("uav2", False)
+    fleet.deliver(m.drop("uav2", "battery 12%"))
+    fleet.run()
+    assert all(t.status == "done" for t in m.tasks.values())
+    assert m.state == MissionState.COMPLETED
+
+
+def test_invalid_allocator_output_is_replaced(rig) -> None:
+    m = rig.mission("mapping")
+
+    class Broken:
+        name = "broken"
+
+        def reset(self) -> None: ...
+
+        def allocate(self, state):
+            return np.array([999] * state.n_uavs)
+
+    m.allocator = Broken()
+    m.set_online("uav1", True)
+    m.start()
+    out = m.handle_request("uav1", proto.TaskRequest(request_id=1))
+    assert isinstance(out[0][1], proto.Assignment)
+    assert rig.kinds("allocator_error")
+
+
+def test_allocator_idle_with_tasks_left_means_wait(rig) -> None:
+    m = rig.mission("mapping")
+
+    class Lazy:
+        name = "lazy"
+
+        def reset(self) -> None: ...
+
+        def allocate(self, state):
+            return np.full(state.n_uavs, IDLE)
+
+    m.allocator = Lazy()
+    m.set_online("uav1", True)
+    m.start()
+    out = m.handle_request("uav1", proto.TaskRequest(request_id=1))
+    assert isinstance(out[0][1], proto.Idle)
+    assert m.uavs["uav1"].phase == "waiting"
+
+
+def test_unknown_reached_is_refused(rig) -> None:
+    from gcs.mission import MissionInputError
+
+    m = rig.mission("mapping")
+    m.start()
+    a = m.handle_request("uav1", proto.TaskRequest(request_id=1))[0][1]
+    with pytest.raises(MissionInputError, match="not on assignment"):
+        m.handle_reached("uav1", proto.Reached(assignment_id=a.assignment_id, node="H2"))
+    with pytest.raises(MissionInputError, match="not one of uav2"):
+        m.handle_reached("uav2", proto.Reached(assignment_id=a.assignment_id, node="T1"))
