@@ -98,7 +98,7 @@ def _cast_rays(o: F64, d: F64, lo: F64, hi: F64, ground_z: float, max_range: flo
 _FASTMATH = {"nsz", "arcp", "contract", "afn"}
 """LLVM fast-math flags that keep ``inf`` semantics (no ``nnan``/``ninf``): misses are ``inf``."""
 
-_TINY = 1e-30
+_TINY = 1e-300
 
 
 @nb.njit(cache=True, fastmath=_FASTMATH)
@@ -119,9 +119,10 @@ def _cast_pattern(
     """Cast one turned ray pattern from one origin into ``best`` (``(K,)``).
 
     Box-major loop order with branch-free slab arithmetic so the inner loop over rays
-    vectorises (AVX2). A zero direction component becomes ``1e-30``: its slab then either
-    bounds nothing (origin inside the slab) or excludes the ray, which is the nan rule of
-    :func:`coopsar.geometry.raycast`.
+    vectorises (AVX2). A zero direction component becomes ``1e-300``: its slab then either
+    bounds nothing (origin inside the slab) or excludes the ray, which is the rule of
+    :func:`coopsar.geometry.raycast`; only an origin within ~1e-290 m of that slab's plane
+    (physically the plane itself) counts as inside it.
     """
     k = dirs.shape[0]
     for j in range(k):
