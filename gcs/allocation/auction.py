@@ -35,16 +35,25 @@ class AuctionAllocator:
         """Bundles are rebuilt at every epoch; nothing to forget."""
 
     def allocate(self, state: AllocationState) -> Assignment:
-        n = state.n_uavs
-        out = np.full(n, IDLE, dtype=np.int64)
-        free = state.available()
-        if not free.any() or not state.needs.any():
+        out = np.full(state.n_uavs, IDLE, dtype=np.int64)
+        if not state.available().any() or not state.needs.any():
             return out
+        won = self.bundles(state)
+        for u in np.flatnonzero(state.needs):
+            if won[u]:
+                out[u] = won[u][0]
+        return out
+
+    def bundles(self, state: AllocationState) -> list[list[int]]:
+        """The bundle (ordered free tasks) each UAV wins in this epoch's auction."""
+        n = state.n_uavs
+        free = state.available()
         d = state.dist
         bidders = np.arange(n) if self.bundle else np.flatnonzero(state.needs)
         length = state.travelled.astype(np.float64).copy()
         last = np.arange(n)
         first = np.full(n, IDLE, dtype=np.int64)
+        won: list[list[int]] = [[] for _ in range(n)]
         open_tasks = free.copy()
         while open_tasks.any():
             tasks = np.flatnonzero(open_tasks)
@@ -59,7 +68,6 @@ class AuctionAllocator:
             last[u] = n + k
             if first[u] == IDLE:
                 first[u] = k
+            won[u].append(k)
             open_tasks[k] = False
-        for u in np.flatnonzero(state.needs):
-            out[u] = first[u]
-        return out
+        return won

@@ -1,0 +1,113 @@
+"""The GAT allocation network: a graph encoder, a per-UAV task scorer and twin critics.
+
+- Preprocessing: linear layer from the node features to 64, BatchNorm, LeakyReLU.
+- Encoder: two stacked ``torch_geometric`` ``GATConv`` layers, five heads each (16 wide,
+  concatenated to 80), with the scaled shortest-path distances as ``edge_attr`` and
+  GATConv's residual projection.
+- Actor: an MLP scores every (UAV, task) pair from the two embeddings, the graph mean and
+  the pair features, plus an idle score per UAV; a masked ``(M+1)``-way softmax per UAV
+  gives the joint action of all UAVs from one forward pass. Completed tasks and tasks a
+  peer holds are masked; idle is masked while any task is free.
+- Critics: two Q heads sharing the encoder; each takes the chosen action (an ``(M+1)``
+  probability row per UAV) concatenated, as the action-weighted task embedding and the
+  idle probability, before its final layers (used by TD3).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch_geometric.nn import GATConv
+
+from gcs.allocation.features import NODE_DIM, PAIR_DIM, EpochBatch, edge_attr, full_edges, node_features, pair_features
+
+NEG = -1e9
+
+
+class GATAllocatorNet(nn.Module):
+    """Actor (and optional twin critics) over the UAV-task graph.
+
+    Args:
+        hidden: embedding width (the paper's 64).
+        heads: attention heads per GATConv layer (the paper's 5).
+        head_dim: width of each head; the heads are concatenated (``heads * head_dim``).
+        critics: build the twin Q heads (TD3 training).
+    """
+
+    def __init__(self, hidden: int = 64, heads: int = 5, head_dim: int = 16, critics: bool = False) -> None:
+        super().__init__()
+        self.pre = nn.Linear(NODE_DIM, hidden)
+        self.bn = nn.BatchNorm1d(hidden)
+        self.act = nn.LeakyReLU(0.1)
+        width = head_dim * heads
+        self.gat1 = GATConv(hidden, head_dim, heads=heads, concat=True, edge_dim=1, residual=True)
+        self.gat2 = GATConv(width, head_dim, heads=heads, concat=True, edge_dim=1, residual=True)
+        hidden = width
+        # The scorer's first layer acts on [h_uav, h_task, h_graph, pair]; it is split
+        # into one linear map per part so each embedding is projected once, not per pair.
+        self.score_u = nn.Linear(hidden, 2 * hidden)
+        self.score_t = nn.Linear(hidden, 2 * hidden, bias=False)
+        self.score_g = nn.Linear(hidden, 2 * hidden, bias=False)
+        self.score_p = nn.Linear(PAIR_DIM, 2 * hidden, bias=False)
+        self.score = nn.Sequential(
+            nn.LeakyReLU(0.1),
+            nn.Linear(2 * hidden, hidden),
+            nn.LeakyReLU(0.1),
+            nn.Linear(hidden, 1),
+        )
+        self.idle = nn.Sequential(nn.Linear(2 * hidden, hidden), nn.LeakyReLU(0.1), nn.Linear(hidden, 1))
+        self.q_heads = (
+            nn.ModuleList(
+                nn.Sequential(nn.Linear(4 * hidden + 1, 2 * hidden), nn.LeakyReLU(0.1), nn.Linear(2 * hidden, 1))
+                for _ in range(2)
+            )
+            if critics
+            else None
+        )
+
+    def encode(self, ep: EpochBatch) -> torch.Tensor:
+        """``(B, P, hidden)`` node embeddings."""
+        b, p = ep.dist.shape[:2]
+        x = node_features(ep).reshape(b * p, -1)
+        x = self.act(self.bn(self.pre(x)))
+        ei, ea = full_edges(b, p), edge_attr(ep)
+        x = self.act(self.gat1(x, ei, ea))
+        x = self.act(self.gat2(x, ei, ea))
+        return x.reshape(b, p, -1)
+
+    def mask(self, ep: EpochBatch) -> torch.Tensor:
+        """``(B, N, M+1)`` True where an action is allowed (column 0 is idle)."""
+        free = ep.available()
+        any_free = free.any(dim=1, keepdim=True)
+        idle_ok = (~any_free).expand(-1, ep.n_uavs)[..., None]
+        return torch.cat([idle_ok, free[:, None, :].expand(-1, ep.n_uavs, -1)], dim=-1)
+
+    def logits(self, ep: EpochBatch, h: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B, N, M+1)`` masked logits; column 0 is idle, column ``k+1`` task ``k``."""
+        h = self.encode(ep) if h is None else h
+        n = ep.n_uavs
+        hu, ht = h[:, :n], h[:, n:]
+        g = h.mean(dim=1)
+        first = (
+            (self.score_u(hu) + self.score_g(g)[:, None, :])[:, :, None, :]
+            + self.score_t(ht)[:, None, :, :]
+            + self.score_p(pair_features(ep))
+        )
+        task_logit = self.score(first).squeeze(-1)
+        idle_logit = self.idle(torch.cat([hu, g[:, None, :].expand(-1, n, -1)], dim=-1))
+        out = torch.cat([idle_logit, task_logit], dim=-1)
+        return out.masked_fill(~self.mask(ep), NEG)
+
+    def q_values(self, ep: EpochBatch, action: torch.Tensor, h: torch.Tensor | None = None) -> list[torch.Tensor]:
+        """Twin ``(B,)`` Q-values of ``action`` (``(B, N, M+1)`` probabilities), over askers."""
+        if self.q_heads is None:
+            raise RuntimeError("this network was built without critics")
+        h = self.encode(ep) if h is None else h
+        n = ep.n_uavs
+        hu, ht = h[:, :n], h[:, n:]
+        g = h.mean(dim=1)
+        chosen = torch.einsum("bnm,bmh->bnh", action[..., 1:], ht)
+        x = torch.cat([hu, g[:, None, :].expand(-1, n, -1), chosen, hu * chosen, action[..., :1]], dim=-1)
+        w = ep.needs.float()
+        denom = w.sum(dim=1).clamp(min=1.0)
+        return [(head(x).squeeze(-1) * w).sum(dim=1) / denom for head in self.q_heads]

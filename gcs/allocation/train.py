@@ -1,0 +1,248 @@
+"""Training of the GAT allocator: DAgger warm start, then policy-gradient fine-tuning.
+
+Default scheme (``scheme="reinforce"``):
+
+1. DAgger from :class:`gcs.allocation.teacher.PlanTeacher` (exact search or a polished
+   auction plan) for ``imitation_minutes``: the policy flies the missions (states from
+   its own distribution, half the actions the teacher's), the teacher labels each asking
+   UAV's task, and the loss is the cross-entropy to those labels. This gives a sane policy in
+   minutes on a CPU.
+2. REINFORCE with a shared per-instance baseline (POMO style): ``samples`` rollouts per
+   instance, advantage = cost minus the mean cost of the same instance's rollouts, cost
+   = makespan + ``total_weight`` x total distance. The objective is the benchmark's
+   makespan itself, which is what the targets are written in.
+
+The paper's TD3 is in :mod:`gcs.allocation.td3` (``scheme="td3"``), measured against
+this one in the weights README. Instances: a pool of generated scenarios (seeds from
+:data:`gcs.allocation.groups.TRAIN_SEED_BASE`, disjoint from the benchmark), from which
+every batch draws random sub-instances of 2-5 UAVs and 10-50 tasks (a subset of the
+homes and tasks of a larger generated hall keeps the shortest-path costs valid).
+Checkpoints are written every minute and training resumes from them.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from gcs.allocation.groups import TRAIN_SEED_BASE
+
+
+@dataclass
+class TrainConfig:
+    """Training options.
+
+    Attributes:
+        run_dir: checkpoints, log and the best weights go here.
+        minutes: wall-clock budget for the whole run (both phases).
+        imitation_minutes: DAgger phase length.
+        pool_sizes: (UAVs, tasks, count) of generated pool scenarios.
+        min_uavs: smallest UAV count drawn.
+        max_uavs: largest UAV count drawn.
+        min_tasks: smallest task count drawn.
+        max_tasks: largest task count drawn.
+        small_max_tasks: most batches draw at most this many tasks (cost grows ~M^3).
+        large_share: share of batches drawn up to ``max_tasks``.
+        samples: rollouts per instance for the shared baseline.
+        episode_budget: instances per batch x tasks ~ this (keeps batch cost even).
+        lr_imitation: Adam learning rate of the DAgger phase.
+        lr_rl: Adam learning rate of the policy-gradient phase.
+        total_weight: weight of the total distance in the cost.
+        entropy_weight: entropy bonus.
+        eval_every_s: validation period.
+        threads: torch intra-op threads.
+        seed: random seed.
+    """
+
+    run_dir: str = "runs/allocation/gat"
+    minutes: float = 55.0
+    imitation_minutes: float = 30.0
+    pool_sizes: tuple[tuple[int, int, int], ...] = ((2, 12, 120), (3, 22, 120), (4, 34, 100), (5, 50, 100))
+    min_uavs: int = 2
+    max_uavs: int = 5
+    min_tasks: int = 10
+    max_tasks: int = 50
+    small_max_tasks: int = 30
+    large_share: float = 0.2
+    samples: int = 8
+    episode_budget: int = 160
+    lr_imitation: float = 1e-3
+    lr_rl: float = 2e-4
+    total_weight: float = 0.02
+    entropy_weight: float = 0.002
+    eval_every_s: float = 180.0
+    threads: int = 1
+    seed: int = 0
+    sizes_seen: list[str] = field(default_factory=list)
+
+
+def build_pool(cfg: TrainConfig, cache: Path) -> list[tuple[np.ndarray, int]]:
+    """Generated (dist, n_uavs) pairs, cached as ``.npz`` so a resumed run skips generation."""
+    if cache.exists():
+        z = np.load(cache, allow_pickle=False)
+        return [(z[f"d{i}"], int(z[f"n{i}"])) for i in range(int(z["count"]))]
+    from gcs.allocation.instance import generated
+
+    pool = []
+    seed = TRAIN_SEED_BASE
+    for n, m, count in cfg.pool_sizes:
+        for _ in range(count):
+            inst = generated(seed, n, m)
+            seed += 1
+            pool.append((inst.dist.astype(np.float32), n))
+    arrays = {f"d{i}": d for i, (d, _) in enumerate(pool)} | {f"n{i}": np.array(n) for i, (_, n) in enumerate(pool)}
+    np.savez_compressed(cache, count=np.array(len(pool)), **arrays)
+    return pool
+
+
+def sample_batch(pool, rng: np.random.Generator, cfg: TrainConfig) -> tuple[np.ndarray, int, int]:
+    """``(I, P, P)`` scaled distances of ``I`` random sub-instances of one size."""
+    from gcs.allocation.features import instance_scale
+
+    n = int(rng.integers(cfg.min_uavs, cfg.max_uavs + 1))
+    hi = cfg.max_tasks if rng.random() < cfg.large_share else min(cfg.small_max_tasks, cfg.max_tasks)
+    m = int(rng.integers(cfg.min_tasks, hi + 1))
+    fits = [i for i, (d, nu) in enumerate(pool) if nu >= n and d.shape[0] - nu >= m]
+    smallest = min(pool[i][0].shape[0] for i in fits)
+    fits = [i for i in fits if pool[i][0].shape[0] <= smallest + 12] or fits
+    count = max(2, cfg.episode_budget // m)
+    out = []
+    for i in rng.choice(fits, size=count):
+        d, nu = pool[int(i)]
+        us = rng.choice(nu, size=n, replace=False)
+        ts = nu + rng.choice(d.shape[0] - nu, size=m, replace=False)
+        idx = np.concatenate([us, ts])
+        sub = d[np.ix_(idx, idx)].astype(np.float64)
+        out.append(sub / instance_scale(sub, n))
+    return np.stack(out).astype(np.float32), n, m
+
+
+def validation_set() -> list[tuple[np.ndarray, int, float]]:
+    """Fixed (scaled dist, N, auction makespan) triples for model selection."""
+    from gcs.allocation.auction import AuctionAllocator
+    from gcs.allocation.features import instance_scale
+    from gcs.allocation.instance import AllocationInstance, generated
+    from gcs.allocation.rollout import rollout
+
+    out = []
+    base = TRAIN_SEED_BASE + 500_000
+    for j, (n, m) in enumerate([(2, 10)] * 8 + [(3, 20)] * 8 + [(5, 50)] * 6):
+        inst = generated(base + j, n, m)
+        s = instance_scale(inst.dist, n)
+        scaled = AllocationInstance(inst.dist / s, n)
+        out.append((scaled.dist.astype(np.float32), n, rollout(AuctionAllocator(), scaled).makespan))
+    return out
+
+
+def evaluate(net, val) -> float:
+    """Mean ratio of greedy-decoded makespan to the auction's on the validation set."""
+    import torch
+
+    from gcs.allocation.batch_env import run_batch
+
+    net.eval()
+    ratios = []
+    with torch.no_grad():
+        for d, n, ref in val:
+            res = run_batch(net, torch.as_tensor(d)[None], n, sample=False)
+            ratios.append(float(res.makespan[0]) / ref)
+    net.train()
+    return float(np.mean(ratios))
+
+
+def train(cfg: TrainConfig) -> Path:
+    """Run (or resume) training; returns the path of the best weights."""
+    import torch
+
+    from gcs.allocation.batch_env import run_batch
+    from gcs.allocation.model import GATAllocatorNet
+    from gcs.allocation.teacher import PlanTeacher
+
+    torch.set_num_threads(cfg.threads)
+    run = Path(cfg.run_dir)
+    run.mkdir(parents=True, exist_ok=True)
+    log = (run / "log.jsonl").open("a")
+    ckpt_path, best_path = run / "ckpt.pt", run / "best.pt"
+    net = GATAllocatorNet()
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr_imitation)
+    state = {"elapsed": 0.0, "it": 0, "best": float("inf"), "phase": "imitation"}
+    if ckpt_path.exists():
+        ck = torch.load(ckpt_path, weights_only=False)
+        net.load_state_dict(ck["net"])
+        opt.load_state_dict(ck["opt"])
+        state = ck["state"]
+        print(f"resumed at {state['elapsed'] / 60:.1f} min, iteration {state['it']}", flush=True)
+    pool = build_pool(cfg, run.parent / "pool.npz")
+    val = validation_set()
+    rng = np.random.default_rng(cfg.seed + state["it"])
+    teacher = PlanTeacher()
+    start = time.time() - state["elapsed"]
+    last_ckpt = last_eval = time.time()
+    if state["it"] == 0:
+        last_eval = 0.0
+    net.train()
+    while time.time() - start < cfg.minutes * 60:
+        elapsed = time.time() - start
+        if state["phase"] == "imitation" and elapsed > cfg.imitation_minutes * 60:
+            state["phase"] = "rl"
+            if best_path.exists():
+                net.load_state_dict(torch.load(best_path, weights_only=False)["net"])
+            opt = torch.optim.Adam(net.parameters(), lr=cfg.lr_rl)
+        dist, n, m = sample_batch(pool, rng, cfg)
+        if state["phase"] == "imitation":
+            res = run_batch(net, torch.as_tensor(dist), n, sample=True, teacher=teacher, follow_teacher=0.5)
+            loss = res.imitation
+            info = {"imitation": float(loss.detach())}
+        else:
+            d = torch.as_tensor(dist).repeat_interleave(cfg.samples, dim=0)
+            res = run_batch(net, d, n, sample=True)
+            cost = (res.makespan + cfg.total_weight * res.total).reshape(-1, cfg.samples)
+            mk = res.makespan.reshape(-1, cfg.samples)
+            adv = (cost - cost.mean(dim=1, keepdim=True)) / mk.mean(dim=1, keepdim=True).clamp(min=1e-6)
+            lp = res.log_prob.reshape(-1, cfg.samples)
+            loss = (adv.detach() * lp).mean() - cfg.entropy_weight * res.entropy.mean() / m
+            info = {"makespan": float(mk.mean()), "entropy": float(res.entropy.mean() / m)}
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+        opt.step()
+        state["it"] += 1
+        now = time.time()
+        if now - last_eval > cfg.eval_every_s:
+            score = evaluate(net, val)
+            last_eval = now
+            improved = score < state["best"]
+            if improved:
+                state["best"] = score
+                torch.save({"net": net.state_dict(), "config": asdict(cfg), "val_ratio_to_auction": score}, best_path)
+            print(
+                f"[{(now - start) / 60:5.1f} min] it {state['it']} {state['phase']} val/auction {score:.4f}"
+                + (" *" if improved else ""),
+                flush=True,
+            )
+            log.write(json.dumps({"t": now - start, "it": state["it"], "phase": state["phase"], "val": score}) + "\n")
+        if now - last_ckpt > 60:
+            state["elapsed"] = now - start
+            torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "state": state}, ckpt_path)
+            last_ckpt = now
+        if state["it"] % 20 == 0:
+            log.write(json.dumps({"t": now - start, "it": state["it"], "n": n, "m": m, **info}) + "\n")
+            log.flush()
+    state["elapsed"] = time.time() - start
+    torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "state": state}, ckpt_path)
+    score = evaluate(net, val)
+    if score < state["best"]:
+        state["best"] = score
+        torch.save({"net": net.state_dict(), "config": asdict(cfg), "val_ratio_to_auction": score}, best_path)
+    print(f"done: best val/auction {state['best']:.4f}", flush=True)
+    return best_path
+
+
+if __name__ == "__main__":
+    import sys
+
+    train(TrainConfig(**json.loads(sys.argv[1]) if len(sys.argv) > 1 else {}))
