@@ -229,7 +229,7 @@ function renderUavs() {
     const path = u.path ?? u.assignment?.nodes ?? [];
     const cmds = S.role === 'operator'
       ? el('div', { class: 'cmds' },
-        ['hold', 'Hold'], ['land', 'Land'], ['return_home', 'Return home']].map(([c, l]) =>
+        [['hold', 'Hold'], ['land', 'Land'], ['return_home', 'Return home']].map(([c, l]) =>
           el('button', { type: 'button', dataset: { command: c, uav: u.id }, onclick: () => uavCommand(u.id, c) }, l)))
       : null;
     return el('div', { class: 'uav', style: `--uav:${uavColor(u.id)}`, dataset: { uav: u.id } },
