@@ -183,6 +183,7 @@ class BatchedGuidanceEnv(VectorEnv):
                     self._rngs[i] = np.random.default_rng(s)
         idx = np.flatnonzero(mask)
         self._reset_envs(idx)
+        self._dist = np.linalg.norm(self._goal - self.quad.pos, axis=1)
         obs = self._observe()
         return obs, self._info(np.zeros(n, bool), np.zeros(n, bool))
 

@@ -11,10 +11,10 @@ from sim.scene import SimScene
 def wall_scenario(wall_x: float = 3.0, platform: bool = False) -> Scenario:
     """An open 20 x 20 m hall with one wall whose face is the plane ``x = wall_x``.
 
-    The wall spans y in [-5, 5] and z in [0, 2.5], 0.2 m thick. With ``platform`` a
+    The wall spans y in [-5, 5] and z in [0, 4] (floor to ceiling), 0.2 m thick. With ``platform`` a
     1 m-high platform occupies x in [-6, -3], y in [-2, 2].
     """
-    boxes = [{"id": "wall", "kind": "wall", "min": [wall_x, -5.0, 0.0], "max": [wall_x + 0.2, 5.0, 2.5]}]
+    boxes = [{"id": "wall", "kind": "wall", "min": [wall_x, -5.0, 0.0], "max": [wall_x + 0.2, 5.0, 4.0]}]
     if platform:
         boxes.append({"id": "plat", "kind": "platform", "min": [-6.0, -2.0, 0.0], "max": [-3.0, 2.0, 1.0]})
     data = {
