@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -13,6 +15,9 @@ from sim.envs.config import GoalSequence, GraphWalk, RandomGoals
 from sim.scene import SimScene
 
 F64 = NDArray[np.float64]
+
+_POOLS: dict[tuple[object, ...], tuple[F64, F64]] = {}
+"""Start/goal pools per (scenario, source, radius, spawn height): envs of one process share them."""
 
 
 class Episode:
@@ -52,7 +57,10 @@ class GoalSampler:
         self._pool: tuple[F64, F64] | None = None
         self._graph: WaypointGraph | None = None
         if isinstance(source, RandomGoals):
-            self._pool = _pair_pool(scene, source, radius, spawn_height)
+            key = (hashlib.sha1(scenario.model_dump_json().encode()).hexdigest(), source, radius, spawn_height)
+            if key not in _POOLS:
+                _POOLS[key] = _pair_pool(scene, source, radius, spawn_height)
+            self._pool = _POOLS[key]
         elif isinstance(source, GraphWalk):
             self._graph = WaypointGraph(scenario)
             nbrs: list[list[int]] = [[] for _ in self._graph.ids]

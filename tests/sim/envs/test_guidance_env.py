@@ -79,11 +79,11 @@ def test_goal_reached_and_sequence_advances() -> None:
     goals = ((1.5, 0.0, 1.2), (3.0, 0.3, 1.0))
     cfg = GuidanceEnvConfig(scenario=scen, goals=GoalSequence(start=(0.0, 0.0, 0.0), goals=goals, start_yaw=0.0))
     env = GuidanceEnv(cfg)
-    obs, info = env.reset(seed=0)
+    _, info = env.reset(seed=0)
     assert info["goals_total"] == 2
     rewards, idx = [], []
     for _ in range(300):
-        obs, r, te, tr, info = env.step(info["ref_action"])
+        _, r, te, tr, info = env.step(info["ref_action"])
         rewards.append(r)
         idx.append(info["goal_index"])
         if te or tr:
