@@ -24,10 +24,11 @@ class MavlinkPeer:
 
     Args:
         port: the client's listening UDP port.
-        offboard_timeout_s: setpoint silence after which offboard falls back to hold.
+        offboard_timeout_s: setpoint silence after which offboard falls back to hold (vehicle time).
+        time_scale: vehicle seconds per wall second (runs faster than real time when > 1).
     """
 
-    def __init__(self, port: int, offboard_timeout_s: float = 0.5) -> None:
+    def __init__(self, port: int, offboard_timeout_s: float = 0.5, time_scale: float = 1.0) -> None:
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
         self.ned = [0.0, 0.0, 0.0]
         self.vel = [0.0, 0.0, 0.0]
@@ -41,7 +42,8 @@ class MavlinkPeer:
         self.vision: list[object] = []
         self.commands: list[int] = []
         self.refuse_arm = False
-        self.offboard_timeout_s = offboard_timeout_s
+        self.offboard_timeout_s = offboard_timeout_s / time_scale
+        self.time_scale = time_scale
         self.failsafe_events = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -98,8 +100,8 @@ class MavlinkPeer:
                 self.vel, self.yaw_rate = [0.0, 0.0, 0.5], 0.0
             if self.armed:
                 for i in range(3):
-                    self.ned[i] += self.vel[i] * dt
-                self.yaw += self.yaw_rate * dt
+                    self.ned[i] += self.vel[i] * dt * self.time_scale
+                self.yaw += self.yaw_rate * dt * self.time_scale
             if self.ned[2] >= 0.0:
                 self.ned[2] = 0.0
                 self.in_air = False
@@ -109,7 +111,7 @@ class MavlinkPeer:
                 self.in_air = True
             if now >= next_tel:
                 self._telemetry(now)
-                next_tel = now + 0.05
+                next_tel = now + 0.05 / self.time_scale
             time.sleep(dt)
 
     def _telemetry(self, now: float) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import threading
 import time
+from collections.abc import Callable
 
 import websockets
 from pydantic import BaseModel
@@ -28,6 +29,7 @@ class ScriptedServer:
         self.scan_seqs: list[int] = []
         self.acked: set[int] = set()
         self.ack_filter = lambda seq: True
+        self.reply: Callable[[BaseModel], list[BaseModel]] = lambda msg: []
         self.hellos = 0
         self._ws: set[websockets.ServerConnection] = set()
         self._loop = asyncio.new_event_loop()
@@ -67,7 +69,10 @@ class ScriptedServer:
                         self.acked.add(frame.seq)
                         await ws.send(encode(ScanAck(seq=frame.seq, stored=True)))
                 else:
-                    self.messages.append(parse_uav_message(raw))
+                    msg = parse_uav_message(raw)
+                    self.messages.append(msg)
+                    for out in self.reply(msg):
+                        await ws.send(encode(out))
         except websockets.exceptions.ConnectionClosed:
             pass
         finally:

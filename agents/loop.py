@@ -1,0 +1,811 @@
+"""The onboard loop: sensors -> altitude filter -> guidance policy -> safety layer -> MAVLink setpoint.
+
+One :class:`OnboardLoop` flies one UAV for as many missions as the ground station gives it.
+Each tick (``rate_hz``, 15 Hz by default, in vehicle time) it:
+
+1. reads the newest sensor frame and estimates the pose: x, y and yaw from LiDAR-SLAM, z
+   from the altitude filter (SLAM's z drifts, the paper's lesson), and feeds that pose back
+   to the autopilot as a vision estimate;
+2. handles the ground station's messages strictly in the order they came;
+3. runs the current phase (on the ground, taking off, following a path, hovering, landing,
+   landed for a delivery) and streams the resulting velocity setpoint;
+4. sends telemetry and LiDAR sweeps for the map.
+
+Path following: the policy steers towards the current node; nodes are reported
+``reached`` one by one; at the goal the assignment's ``on_arrival`` runs (request the next
+task, land for a delivery, hover and send ``ready`` for a synchronised landing, or land and
+finish). ``hold`` hovers until ``resume``; ``land`` lands now (and takes off again after its
+``duration_s``); ``abort`` hovers and lands.
+
+Link-loss failsafe (like PX4's data-link loss): when the ground link drops the UAV hovers
+where it is; if the link stays down ``link_loss_timeout_s`` it flies back along the nodes it
+came through and lands at home (``link_loss_action="rtl"``) or lands where it is
+(``"land"``). A link that returns before the timeout resumes the interrupted phase.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Literal, Protocol, TextIO
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel
+
+from agents.autopilot import Autopilot, AutopilotError, Telemetry
+from agents.link import GcsLink
+from agents.path import FollowConfig, PathFollower, Waypoint
+from agents.safety import SafetyLayer
+from agents.sensors import SensorFrame, SensorSource, resize_depth
+from coopsar import protocol as P
+from coopsar.guidance_io import normalise_depth, normalise_scan, state_vector
+
+log = logging.getLogger(__name__)
+
+
+class Phase(StrEnum):
+    """What the UAV is doing."""
+
+    GROUND = "ground"
+    TAKEOFF = "takeoff"
+    FLY = "fly"
+    HOVER = "hover"
+    LANDING = "landing"
+    LANDED = "landed"
+
+
+class Policy(Protocol):
+    def act(self, depth: NDArray, scan: NDArray, state: NDArray) -> NDArray[np.float64]: ...
+
+
+class AltitudeEstimator(Protocol):
+    """The altitude filter's interface: downward depth + IMU vertical velocity -> drift-free z."""
+
+    def update(self, depth_m: Any, imu_vz: float, t: float) -> Any: ...
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Onboard behaviour.
+
+    Attributes:
+        uav_id: this UAV's id.
+        rate_hz: control rate in vehicle time (the paper's loop ran at 14-20 Hz).
+        time_scale: vehicle seconds per wall second (a SITL run faster than real time).
+        takeoff_speed: climb rate while taking off, m/s.
+        land_time_s: every landing descends from hover to the surface in this time (clipped
+            to ``land_speed_range``), so two UAVs told to land at the same instant touch
+            down together whatever their height.
+        land_speed_range: slowest and fastest descent, m/s.
+        hover_gain: position-hold gain while hovering, 1/s.
+        hover_speed: fastest correction while hovering, m/s.
+        telemetry_hz: telemetry rate (vehicle time).
+        scan_hz: rate of LiDAR sweeps sent for the map (vehicle time).
+        scan_max_points: sweeps are thinned to at most this many points.
+        request_retry_s: re-ask for a task this often while none is assigned.
+        link_loss_timeout_s: link down this long (vehicle time) triggers the failsafe.
+        link_loss_action: ``rtl`` (back along the flown nodes, land at home) or ``land``.
+        sensor_timeout_s: no sensor frame this long while flying: hover on the autopilot.
+        follow: node reach tolerances.
+        max_run_s: stop the loop after this long (vehicle time); ``None`` runs until stopped.
+    """
+
+    uav_id: str
+    rate_hz: float = 15.0
+    time_scale: float = 1.0
+    takeoff_speed: float = 0.5
+    land_time_s: float = 4.0
+    land_speed_range: tuple[float, float] = (0.1, 0.5)
+    hover_gain: float = 1.0
+    hover_speed: float = 0.3
+    telemetry_hz: float = 5.0
+    scan_hz: float = 2.0
+    scan_max_points: int = 4000
+    request_retry_s: float = 1.0
+    link_loss_timeout_s: float = 20.0
+    link_loss_action: Literal["rtl", "land"] = "rtl"
+    sensor_timeout_s: float = 1.0
+    follow: FollowConfig = field(default_factory=FollowConfig)
+    max_run_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.rate_hz <= 100.0:
+            raise ValueError(f"rate_hz must be in [1, 100], got {self.rate_hz}")
+        if self.time_scale <= 0.0:
+            raise ValueError(f"time_scale must be positive, got {self.time_scale}")
+        if self.link_loss_action not in ("rtl", "land"):
+            raise ValueError(f"link_loss_action must be 'rtl' or 'land', got {self.link_loss_action!r}")
+
+
+class EventLog:
+    """One JSON object per line (``{"event": ..., "uav": ..., "t": ..., "wall": ...}``) for the demo and logs."""
+
+    def __init__(self, uav_id: str, stream: TextIO | None = None) -> None:
+        self.uav_id = uav_id
+        self.stream = stream if stream is not None else sys.stdout
+        self.events: list[dict[str, Any]] = []
+        self._lock = threading.Lock()
+
+    def __call__(self, event: str, t: float, **fields: Any) -> None:
+        rec = {"event": event, "uav": self.uav_id, "t": round(t, 3), "wall": round(time.time(), 3), **fields}
+        with self._lock:
+            self.events.append(rec)
+            self.stream.write(json.dumps(rec) + "\n")
+            self.stream.flush()
+
+
+@dataclass
+class _Job:
+    """The current assignment (or return path) being flown."""
+
+    assignment_id: int
+    kind: str
+    task: str | None
+    follower: PathFollower
+    on_arrival: str
+    land_duration_s: float = 0.0
+    landing_height: float | None = None
+    start_at: float = 0.0
+    arrived: bool = False
+
+
+@dataclass
+class _Landing:
+    """A landing in progress and what follows it."""
+
+    surface_z: float | None
+    duration_s: float | None
+    then: Literal["takeoff", "stay"]
+    assignment_id: int | None
+    node: str | None
+    speed: float = 0.3
+    touchdown_t: float | None = None
+
+
+@dataclass
+class Estimate:
+    """The loop's pose estimate (world ENU)."""
+
+    position: NDArray[np.float64]
+    yaw: float
+    floor_z: float
+    t: float
+
+
+class OnboardLoop:
+    """Flies one UAV: see the module docstring.
+
+    Args:
+        config: behaviour settings.
+        autopilot: a connected :class:`Autopilot`.
+        link: a started :class:`GcsLink`.
+        sensors: the sensor source.
+        policy: guidance policy (``act(depth, scan, state)``), e.g. ``GuidancePolicy.load()`` or ``ApfPolicy()``.
+        safety: the deployment safety layer.
+        altitude: the altitude filter (``update(depth_m, imu_vz, t)``).
+        events: where events go (default: JSON lines on stdout).
+        depth_shape: the depth resolution the policy expects (``None``: as the camera gives it).
+    """
+
+    def __init__(
+        self,
+        config: LoopConfig,
+        autopilot: Autopilot,
+        link: GcsLink,
+        sensors: SensorSource,
+        policy: Policy,
+        safety: SafetyLayer,
+        altitude: AltitudeEstimator,
+        events: EventLog | None = None,
+        depth_shape: tuple[int, int] | None = None,
+    ) -> None:
+        self.cfg = config
+        self.ap = autopilot
+        self.link = link
+        self.sensors = sensors
+        self.policy = policy
+        self.safety = safety
+        self.altitude = altitude
+        self.events = events or EventLog(config.uav_id)
+        self.depth_shape = depth_shape
+        self.phase = Phase.GROUND
+        self.job: _Job | None = None
+        self.job_mission: str | None = None
+        self.resume_phase = Phase.FLY
+        self.landing: _Landing | None = None
+        self.node: str | None = None
+        self.hold_reason: str | None = None
+        self.prev_action = np.zeros(3)
+        self.est: Estimate | None = None
+        self.frame: SensorFrame | None = None
+        self.frame_wall = 0.0
+        self.home: NDArray[np.float64] | None = None
+        self.breadcrumb: list[Waypoint] = []
+        self.hover_at: NDArray[np.float64] | None = None
+        self.cruise_z: float | None = None
+        self.request_id = 0
+        self.outstanding_request: int | None = None
+        self.next_request_t = 0.0
+        self.link_down_since: float | None = None
+        self.failsafe: str | None = None
+        self.mission_done = False
+        self.after_takeoff: Callable[[], None] | None = None
+        self.takeoff_z = 0.0
+        self.next_telemetry_t = 0.0
+        self.next_scan_t = 0.0
+        self.distance_m = 0.0
+        self._last_xy: NDArray[np.float64] | None = None
+        self.flight_time_s = 0.0
+        self.tasks_done: list[str] = []
+        self.collisions = 0
+        self._crashed = False
+        self._ever_connected = False
+        self._stop = threading.Event()
+        self._t0: float | None = None
+
+    # ------------------------------------------------------------------ running
+    def stop(self) -> None:
+        self._stop.set()
+
+    @property
+    def now(self) -> float:
+        """Vehicle time: the last sensor stamp, advanced by wall time since it arrived."""
+        if self.frame is None:
+            return 0.0
+        return self.frame.t + (time.monotonic() - self.frame_wall) * self.cfg.time_scale
+
+    def run(self) -> None:
+        """Tick at ``rate_hz`` until :meth:`stop` (or ``max_run_s``)."""
+        period = 1.0 / (self.cfg.rate_hz * self.cfg.time_scale)
+        next_tick = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                self.step(timeout_s=period)
+            except Exception as exc:  # a bug in one tick must not drop the airframe out of the sky
+                log.exception("onboard loop tick failed")
+                self.events("loop_error", self.now, error=f"{type(exc).__name__}: {exc}", phase=self.phase.value)
+                if self.phase not in (Phase.GROUND, Phase.LANDED):
+                    with contextlib.suppress(Exception):
+                        self.ap.set_velocity((0.0, 0.0, 0.0), 0.0)
+            if self.cfg.max_run_s is not None and self._t0 is not None and self.now - self._t0 > self.cfg.max_run_s:
+                break
+            next_tick += period
+            delay = next_tick - time.monotonic()
+            if delay > 0:
+                self._stop.wait(delay)
+            else:
+                next_tick = time.monotonic()
+
+    def step(self, timeout_s: float = 0.05) -> None:
+        """One control tick."""
+        frame = self.sensors.read(timeout_s)
+        if frame is not None:
+            self.frame, self.frame_wall = frame, time.monotonic()
+            self._estimate(frame)
+            if self._t0 is None:
+                self._t0 = frame.t
+                self.events("start", frame.t, position=self.est.position.round(3).tolist())
+        if self.est is None:
+            return
+        tel = self.ap.telemetry()
+        self._watch_vehicle(tel)
+        for msg in self.link.poll():
+            self._handle(msg)
+        self._watch_link()
+        stale = (time.monotonic() - self.frame_wall) * self.cfg.time_scale > self.cfg.sensor_timeout_s
+        if stale and self.phase in (Phase.FLY, Phase.TAKEOFF, Phase.HOVER, Phase.LANDING):
+            self._command_zero()
+        else:
+            self._run_phase(tel)
+        self._report(tel)
+
+    # ------------------------------------------------------------------ estimation
+    def _estimate(self, f: SensorFrame) -> None:
+        x, y, _slam_z, yaw = f.slam_pose
+        z = _as_float(self.altitude.update(f.down_depth, f.imu_vz, f.t))
+        floor = f.floor_range
+        if math.isfinite(floor):
+            floor_z = z - floor * math.cos(f.roll) * math.cos(f.pitch)
+        else:
+            floor_z = self.est.floor_z if self.est is not None else z
+        pos = np.array([x, y, z])
+        if self.home is None:
+            self.home = pos.copy()
+        if self._last_xy is not None and self.phase not in (Phase.GROUND, Phase.LANDED):
+            self.distance_m += float(np.linalg.norm(pos[:2] - self._last_xy))
+            if self.est is not None:
+                self.flight_time_s += max(0.0, f.t - self.est.t)
+        self._last_xy = pos[:2].copy()
+        self.est = Estimate(position=pos, yaw=float(yaw), floor_z=float(floor_z), t=f.t)
+        self.ap.send_vision_pose(pos, float(yaw), f.roll, f.pitch)
+
+    def _watch_vehicle(self, tel: Telemetry) -> None:
+        if tel.crashed and not self._crashed:
+            self.collisions += 1
+            self.events("collision", self.now, position=self.est.position.round(3).tolist(), phase=self.phase.value)
+        self._crashed = tel.crashed
+
+    # ------------------------------------------------------------------ ground messages
+    def _handle(self, msg: BaseModel) -> None:
+        t = self.now
+        if isinstance(msg, P.Welcome):
+            self.events("connected", t, mission=msg.mission_id, state=msg.mission_state)
+            if self.failsafe is None and self.hold_reason == "link lost":
+                self._resume_after_hold()
+            self.outstanding_request = None
+            self.next_request_t = t
+            if msg.node and self.node is None:
+                self.node = msg.node
+            if msg.assignment is not None and (
+                self.job is None or self.job.assignment_id != msg.assignment.assignment_id
+            ):
+                self._accept_assignment(msg.assignment, resume=True)
+        elif isinstance(msg, P.Assignment):
+            if msg.request_id is not None and self.outstanding_request not in (None, msg.request_id):
+                log.info("ignoring stale assignment %s for request %s", msg.assignment_id, msg.request_id)
+                return
+            self.outstanding_request = None
+            self._accept_assignment(msg)
+        elif isinstance(msg, P.ReturnHome):
+            self.outstanding_request = None
+            ret = P.Assignment(
+                assignment_id=msg.assignment_id,
+                mission_id=self.job_mission or "",
+                kind="return",
+                path=msg.path,
+                speed=msg.speed,
+                on_arrival="finish",
+            )
+            self._accept_assignment(ret)
+        elif isinstance(msg, P.Idle):
+            self.outstanding_request = None
+            self.next_request_t = t + msg.retry_after_s * self.cfg.time_scale
+            if self.phase in (Phase.FLY, Phase.TAKEOFF) and self.job is None:
+                self._hover("idle")
+        elif isinstance(msg, P.Hold):
+            self.events("hold", t, reason=msg.reason, node=msg.node)
+            if self.phase in (Phase.FLY, Phase.TAKEOFF, Phase.HOVER):
+                self._hover(msg.reason)
+            elif self.phase == Phase.GROUND and self.job is not None:
+                self.job.start_at = math.inf
+                self.hold_reason = msg.reason
+        elif isinstance(msg, P.Resume):
+            self.events("resume", t, reason=msg.reason)
+            if self.phase == Phase.GROUND and self.job is not None:
+                self.job.start_at = t
+                self.hold_reason = None
+            else:
+                self._resume_after_hold()
+        elif isinstance(msg, P.Land):
+            self.events("land_command", t, reason=msg.reason, sync_id=msg.sync_id, issued_at=msg.issued_at)
+            self._start_landing(
+                surface_z=msg.landing_height,
+                duration_s=msg.duration_s,
+                assignment_id=msg.assignment_id if msg.assignment_id is not None else self._job_id(),
+                node=msg.node or self.node,
+            )
+        elif isinstance(msg, P.Abort):
+            self.events("abort", t, reason=msg.reason)
+            self.job = None
+            if msg.land and self.phase not in (Phase.GROUND, Phase.LANDED):
+                self._start_landing(None, None, None, self.node)
+            elif self.phase in (Phase.FLY, Phase.TAKEOFF):
+                self._hover("abort")
+        elif isinstance(msg, P.MissionComplete):
+            self.mission_done = True
+            self.events("mission_complete", t, mission=msg.mission_id, reason=msg.reason)
+            self.next_request_t = t + 2.0 * self.cfg.time_scale
+        elif isinstance(msg, P.Error):
+            self.outstanding_request = None
+            if msg.code == "no_mission":
+                self.next_request_t = t + 2.0 * self.cfg.time_scale
+            else:
+                self.events("server_error", t, code=msg.code, message=msg.message)
+                self.next_request_t = t + self.cfg.request_retry_s
+
+    def _job_id(self) -> int | None:
+        return self.job.assignment_id if self.job is not None else None
+
+    def _accept_assignment(self, a: P.Assignment, resume: bool = False) -> None:
+        t = self.now
+        points = [Waypoint(p.node, p.position) for p in a.path]
+        start_index = 1
+        if resume and self.est is not None and len(points) > 1:
+            d = [np.linalg.norm(np.array(p.position[:2]) - self.est.position[:2]) for p in points]
+            start_index = max(1, int(np.argmin(d)))
+        follower = PathFollower(points, self.cfg.follow, start_index=start_index)
+        self.job_mission = a.mission_id
+        self.mission_done = False
+        self.job = _Job(
+            assignment_id=a.assignment_id,
+            kind=a.kind,
+            task=a.task,
+            follower=follower,
+            on_arrival=a.on_arrival,
+            land_duration_s=a.land_duration_s,
+            landing_height=a.landing_height,
+            start_at=t + a.start_delay_s,
+        )
+        self.events(
+            "assignment",
+            t,
+            assignment=a.assignment_id,
+            kind=a.kind,
+            task=a.task,
+            path=[p.node for p in a.path],
+            on_arrival=a.on_arrival,
+            start_delay_s=a.start_delay_s,
+        )
+        if self.cruise_z is None or a.path:
+            self.cruise_z = float(a.path[min(start_index, len(a.path) - 1)].position[2])
+        self.hold_reason = None
+        if self.phase in (Phase.FLY, Phase.HOVER):
+            self.phase = Phase.FLY if a.start_delay_s <= 0 else Phase.HOVER
+            if self.phase == Phase.HOVER:
+                self.hold_reason = "start delay"
+                self._set_hover_point()
+
+    # ------------------------------------------------------------------ phases
+    def _run_phase(self, tel: Telemetry) -> None:
+        t = self.now
+        if self.phase == Phase.GROUND:
+            self._ground(tel, t)
+        elif self.phase == Phase.TAKEOFF:
+            self._takeoff(t)
+        elif self.phase == Phase.FLY:
+            self._fly(t)
+        elif self.phase == Phase.HOVER:
+            self._hover_tick(t)
+        elif self.phase == Phase.LANDING:
+            self._landing_tick(tel, t)
+        elif self.phase == Phase.LANDED:
+            self._landed_tick(t)
+
+    def _ground(self, tel: Telemetry, t: float) -> None:
+        if self.job is not None:
+            if t >= self.job.start_at:
+                z = float(self.job.follower.points[0].position[2])
+                self._take_off(z, then=self._begin_job)
+            return
+        self._maybe_request(t)
+
+    def _maybe_request(self, t: float) -> None:
+        if not self.link.connected or self.outstanding_request is not None or t < self.next_request_t:
+            return
+        self.request_id += 1
+        self.outstanding_request = self.request_id
+        self.link.send(P.TaskRequest(request_id=self.request_id, node=self.node))
+        self.next_request_t = t + self.cfg.request_retry_s
+        self._request_sent_t = t
+
+    def _take_off(self, z: float, then: Callable[[], None]) -> None:
+        """Arm, enter offboard and climb to world altitude ``z``; then call ``then``."""
+        try:
+            if not self.ap.telemetry().armed:
+                self.ap.arm()
+            self.ap.start_offboard()
+        except AutopilotError as exc:
+            self.events("takeoff_failed", self.now, error=str(exc))
+            if self.job is not None:
+                self.job.start_at = self.now + 2.0
+            return
+        self.takeoff_z = z
+        self.after_takeoff = then
+        self.phase = Phase.TAKEOFF
+        self.hover_at = self.est.position.copy()
+        self.hover_at[2] = z
+        if not self.breadcrumb:
+            self.breadcrumb = [Waypoint(None, (float(self.est.position[0]), float(self.est.position[1]), z))]
+        self.events("takeoff", self.now, target_z=round(z, 3))
+
+    def _takeoff(self, t: float) -> None:
+        p = self.est.position
+        dz = self.takeoff_z - p[2]
+        if abs(dz) < 0.1:
+            self.phase = Phase.HOVER
+            self.hold_reason = None
+            self._set_hover_point()
+            then, self.after_takeoff = self.after_takeoff, None
+            self.events("airborne", t, z=round(float(p[2]), 3))
+            if then is not None:
+                then()
+            return
+        vz = float(np.clip(1.5 * dz, -self.cfg.takeoff_speed, self.cfg.takeoff_speed))
+        self._command_world(self._hold_xy(self.hover_at), vz, 0.0)
+
+    def _begin_job(self) -> None:
+        if self.job is None:
+            self._maybe_request(self.now)
+            return
+        if self.now < self.job.start_at:
+            self.hold_reason = "start delay"
+            return
+        self.phase = Phase.FLY
+
+    def _fly(self, t: float) -> None:
+        job = self.job
+        if job is None:
+            self._hover("no task")
+            return
+        if t < job.start_at:
+            self._hover("start delay")
+            return
+        pos = self.est.position
+        for wp in job.follower.update(pos):
+            self._reached(job, wp)
+        if job.follower.done:
+            self._arrive(job)
+            return
+        target = job.follower.target_position()
+        self._steer(target, job.follower.stop_distance(pos))
+
+    def _steer(self, target: NDArray[np.float64], stop_distance: float) -> None:
+        f, e = self.frame, self.est
+        depth = f.depth if self.depth_shape is None else resize_depth(f.depth, self.depth_shape)
+        depth_n = normalise_depth(depth)[None]
+        scan_n = normalise_scan(f.scan)
+        state = state_vector(e.position, e.yaw, target, e.floor_z, self.prev_action)
+        action = np.asarray(self.policy.act(depth_n, scan_n, state), dtype=np.float64)
+        self.prev_action = np.clip(action, -1.0, 1.0)
+        down = f.down_depth[np.isfinite(f.down_depth)] if f.down_depth is not None else None
+        cmd = self.safety.apply(action, f.scan, stop_distance, down if down is not None and down.size else None)
+        self._command_body(cmd.v_forward, cmd.v_left, cmd.v_z, cmd.yaw_rate)
+
+    def _reached(self, job: _Job, wp: Waypoint) -> None:
+        if wp.node is not None:
+            self.node = wp.node
+        if wp.node is not None and job.assignment_id >= 0:
+            self.link.send(P.Reached(assignment_id=job.assignment_id, node=wp.node))
+        self.breadcrumb.append(wp)
+        self.events("reached", self.now, assignment=job.assignment_id, node=wp.node)
+
+    def _arrive(self, job: _Job) -> None:
+        t = self.now
+        goal = job.follower.goal
+        self.events("arrived", t, assignment=job.assignment_id, node=goal.node, task=job.task, kind=job.kind)
+        if job.task is not None and job.kind == "task":
+            self.tasks_done.append(job.task)
+        self.cruise_z = float(goal.position[2])
+        if job.on_arrival == "none":
+            self.job = None
+            self._hover("awaiting task")
+            self.next_request_t = t
+            self._maybe_request(t)
+        elif job.on_arrival == "land":
+            job.arrived = True
+            self._start_landing(job.landing_height, job.land_duration_s, job.assignment_id, goal.node)
+        elif job.on_arrival == "ready":
+            job.arrived = True
+            self._hover("ready")
+            self.link.send(P.Ready(assignment_id=job.assignment_id, node=goal.node or ""))
+            self.events("ready", t, assignment=job.assignment_id, node=goal.node)
+        else:  # finish
+            self.job = None
+            self._start_landing(None, None, job.assignment_id, goal.node, finish=True)
+
+    def _hover(self, reason: str) -> None:
+        if self.phase != Phase.HOVER:
+            self.resume_phase = self.phase if self.phase in (Phase.FLY, Phase.TAKEOFF) else Phase.FLY
+            self.phase = Phase.HOVER
+            self._set_hover_point()
+        self.hold_reason = reason
+
+    def _set_hover_point(self) -> None:
+        self.hover_at = self.est.position.copy()
+        if self.cruise_z is not None and abs(self.cruise_z - self.hover_at[2]) < 0.5:
+            self.hover_at[2] = self.cruise_z
+
+    def _resume_after_hold(self) -> None:
+        if self.phase != Phase.HOVER:
+            return
+        self.hold_reason = None
+        if self.job is not None and not self.job.arrived:
+            self.phase = Phase.FLY
+        elif self.job is None:
+            self.next_request_t = self.now
+            self._maybe_request(self.now)
+
+    def _hover_tick(self, t: float) -> None:
+        if self.hold_reason == "start delay" and self.job is not None and t >= self.job.start_at:
+            self.hold_reason = None
+            self.phase = Phase.FLY
+            return
+        if self.hold_reason == "awaiting task" or (self.job is None and self.hold_reason in (None, "idle")):
+            self._maybe_request(t)
+        if self.hold_reason is None and self.job is not None and not self.job.arrived:
+            self.phase = Phase.FLY
+            return
+        p = self.est.position
+        vz = float(np.clip(self.cfg.hover_gain * (self.hover_at[2] - p[2]), -0.3, 0.3))
+        self._command_world(self._hold_xy(self.hover_at), vz, 0.0)
+
+    def _hold_xy(self, at: NDArray[np.float64]) -> NDArray[np.float64]:
+        d = (at[:2] - self.est.position[:2]) * self.cfg.hover_gain
+        n = float(np.linalg.norm(d))
+        if n > self.cfg.hover_speed:
+            d *= self.cfg.hover_speed / n
+        return d
+
+    def _start_landing(
+        self,
+        surface_z: float | None,
+        duration_s: float | None,
+        assignment_id: int | None,
+        node: str | None,
+        finish: bool = False,
+    ) -> None:
+        if self.phase in (Phase.GROUND, Phase.LANDED):
+            return
+        p = self.est.position
+        surface = surface_z if surface_z is not None else self.est.floor_z
+        height = max(0.0, float(p[2] - surface))
+        lo, hi = self.cfg.land_speed_range
+        speed = float(np.clip(height / self.cfg.land_time_s, lo, hi))
+        self.landing = _Landing(
+            surface_z=surface_z,
+            duration_s=None if finish else duration_s,
+            then="stay" if finish or duration_s is None else "takeoff",
+            assignment_id=assignment_id,
+            node=node,
+            speed=speed,
+        )
+        self.phase = Phase.LANDING
+        self.hover_at = p.copy()
+        self.events("landing", self.now, node=node, height=round(height, 3), speed=round(speed, 3))
+
+    def _landing_tick(self, tel: Telemetry, t: float) -> None:
+        lg = self.landing
+        p = self.est.position
+        height = float(p[2] - (lg.surface_z if lg.surface_z is not None else self.est.floor_z))
+        if tel.landed or (height < 0.05 and abs(tel.velocity[2]) < 0.05 and t > 0):
+            self._touchdown(t)
+            return
+        self._command_world(self._hold_xy(self.hover_at), -lg.speed, 0.0)
+
+    def _touchdown(self, t: float) -> None:
+        lg = self.landing
+        lg.touchdown_t = t
+        self.ap.stream(False)
+        try:
+            self.ap.disarm()
+        except AutopilotError as exc:
+            self.events("disarm_failed", t, error=str(exc))
+        self.events("landed", t, node=lg.node, assignment=lg.assignment_id)
+        self.phase = Phase.LANDED
+        if lg.then == "stay":
+            self.phase = Phase.GROUND
+            self.landing = None
+            self.breadcrumb = []
+            if self.failsafe is not None:
+                self.events("failsafe_done", t, action=self.failsafe)
+            self.next_request_t = t + self.cfg.request_retry_s
+
+    def _landed_tick(self, t: float) -> None:
+        lg = self.landing
+        if lg is None:
+            self.phase = Phase.GROUND
+            return
+        if lg.duration_s is not None and t - lg.touchdown_t >= lg.duration_s:
+            z = self.cruise_z if self.cruise_z is not None else self.est.position[2] + 1.0
+
+            def done() -> None:
+                if lg.assignment_id is not None and lg.node is not None:
+                    self.link.send(P.ActionDone(assignment_id=lg.assignment_id, node=lg.node))
+                    self.events("action_done", self.now, assignment=lg.assignment_id, node=lg.node)
+                if self.job is not None and self.job.assignment_id == lg.assignment_id:
+                    self.job = None
+                self.landing = None
+                self._hover("awaiting task")
+                self.next_request_t = self.now
+                self._maybe_request(self.now)
+
+            self._take_off(z, then=done)
+
+    # ------------------------------------------------------------------ link loss
+    def _watch_link(self) -> None:
+        t = self.now
+        if self.link.connected:
+            self._ever_connected = True
+            if self.link_down_since is not None:
+                self.events("link_restored", t, down_s=round(t - self.link_down_since, 3))
+            self.link_down_since = None
+            return
+        if not self._ever_connected:
+            return
+        if self.link_down_since is None:
+            self.link_down_since = t
+            self.events("link_lost", t, phase=self.phase.value)
+            if self.phase in (Phase.FLY, Phase.TAKEOFF):
+                self._hover("link lost")
+        elif (
+            self.failsafe is None
+            and t - self.link_down_since > self.cfg.link_loss_timeout_s
+            and self.phase in (Phase.FLY, Phase.HOVER, Phase.TAKEOFF)
+        ):
+            self._failsafe(self.cfg.link_loss_action)
+
+    def _failsafe(self, action: str) -> None:
+        self.failsafe = action
+        self.events("failsafe", self.now, action=action)
+        self.job = None
+        if action == "land" or len(self.breadcrumb) < 1:
+            self._start_landing(None, None, None, self.node, finish=True)
+            return
+        back = list(reversed(self.breadcrumb))
+        here = Waypoint(None, tuple(float(v) for v in self.est.position))
+        follower = PathFollower([here, *back], self.cfg.follow, start_index=1)
+        self.job = _Job(-1, "return", None, follower, "finish", start_at=self.now)
+        self.phase = Phase.FLY
+        self.hold_reason = None
+
+    # ------------------------------------------------------------------ commands and reports
+    def _command_body(self, forward: float, left: float, up: float, yaw_rate: float) -> None:
+        c, s = math.cos(self.est.yaw), math.sin(self.est.yaw)
+        self.ap.set_velocity((c * forward - s * left, s * forward + c * left, up), yaw_rate)
+
+    def _command_world(self, vxy: NDArray[np.float64], vz: float, yaw_rate: float) -> None:
+        self.ap.set_velocity((float(vxy[0]), float(vxy[1]), vz), yaw_rate)
+
+    def _command_zero(self) -> None:
+        if self.phase != Phase.GROUND:
+            self.ap.set_velocity((0.0, 0.0, 0.0), 0.0)
+
+    def _report(self, tel: Telemetry) -> None:
+        t = self.now
+        e = self.est
+        if t >= self.next_telemetry_t:
+            self.next_telemetry_t = t + 1.0 / self.cfg.telemetry_hz
+            battery = min(1.0, max(0.0, tel.battery_remaining / 100.0)) if tel.battery_remaining >= 0 else 1.0
+            v = tel.velocity if np.all(np.isfinite(tel.velocity)) else np.zeros(3)
+            self.link.send_telemetry(
+                P.Telemetry(
+                    t=float(t),
+                    position=tuple(float(x) for x in e.position),
+                    velocity=tuple(float(x) for x in v),
+                    yaw=e.yaw,
+                    battery=battery,
+                    mode=tel.mode[:32],
+                    armed=tel.armed,
+                    landed=self.phase in (Phase.GROUND, Phase.LANDED),
+                    node=self.node,
+                )
+            )
+        f = self.frame
+        if f.cloud is not None and len(f.cloud) and t >= self.next_scan_t and self.phase != Phase.GROUND:
+            self.next_scan_t = t + 1.0 / self.cfg.scan_hz
+            pts = f.cloud
+            if len(pts) > self.cfg.scan_max_points:
+                step = math.ceil(len(pts) / self.cfg.scan_max_points)
+                pts = pts[::step]
+            self.link.send_scan(pts, (float(e.position[0]), float(e.position[1]), float(e.position[2]), e.yaw), f.t)
+
+    def summary(self) -> dict[str, Any]:
+        """Per-UAV figures for the mission report."""
+        return {
+            "uav": self.cfg.uav_id,
+            "distance_m": round(self.distance_m, 2),
+            "flight_time_s": round(self.flight_time_s, 2),
+            "tasks": list(self.tasks_done),
+            "collisions": self.collisions,
+            "scans_sent": self.link.stats.scans_sent,
+            "scans_acked": self.link.stats.scans_acked,
+        }
+
+
+def _as_float(z: Any) -> float:
+    """The altitude filter may return a float or an estimate object with ``z``/``altitude``."""
+    if isinstance(z, int | float | np.floating):
+        return float(z)
+    for name in ("z", "altitude", "height"):
+        if hasattr(z, name):
+            return float(getattr(z, name))
+    raise TypeError(f"altitude filter returned {type(z).__name__}, expected a float or an object with .z")

@@ -1,0 +1,129 @@
+"""Following an assigned node path one node at a time.
+
+The server sends a path of graph nodes with positions; ``path[0]`` is where the UAV is.
+:class:`PathFollower` keeps the current target node, decides when a node counts as reached
+(a tighter radius for the goal than for intermediate nodes, which the UAV passes through),
+and tells the safety layer how far the UAV may still run before it has to stop: the whole
+remaining path while the route ahead is straight, only up to the next node before a sharp
+turn (with a quadrotor's momentum, arriving at a corner at full speed means clipping it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    """One point of a path: a graph node id (``None`` for an off-graph point) and its position."""
+
+    node: str | None
+    position: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class FollowConfig:
+    """Reach tolerances.
+
+    Attributes:
+        goal_radius: horizontal distance at which the final node is reached, metres.
+        pass_radius: horizontal distance at which an intermediate node is reached, metres.
+        z_tolerance: altitude error allowed when reaching a node, metres.
+        straight_angle: turns at a node below this angle (radians) are flown through at
+            speed; sharper ones make the UAV slow down to the node first.
+    """
+
+    goal_radius: float = 0.25
+    pass_radius: float = 0.4
+    z_tolerance: float = 0.25
+    straight_angle: float = math.radians(30.0)
+
+
+class PathFollower:
+    """Progress along one path.
+
+    Args:
+        points: the path, start first.
+        config: reach tolerances.
+        start_index: the first point still to be reached (1 skips the start node the UAV is at).
+    """
+
+    def __init__(self, points: list[Waypoint], config: FollowConfig | None = None, start_index: int = 1) -> None:
+        if not points:
+            raise ValueError("a path needs at least one point")
+        self.points = points
+        self.config = config or FollowConfig()
+        self.index = min(max(start_index, 0), len(points) - 1) if len(points) > 1 else 0
+        self._pos = np.array([p.position for p in points], dtype=np.float64)
+        self._done = False
+
+    @property
+    def target(self) -> Waypoint:
+        return self.points[self.index]
+
+    @property
+    def goal(self) -> Waypoint:
+        return self.points[-1]
+
+    @property
+    def on_final(self) -> bool:
+        return self.index == len(self.points) - 1
+
+    def target_position(self) -> NDArray[np.float64]:
+        return self._pos[self.index].copy()
+
+    def update(self, position: ArrayLike) -> list[Waypoint]:
+        """Advance past every point reached from ``position``; returns the points reached (in order)."""
+        p = np.asarray(position, dtype=np.float64)
+        reached: list[Waypoint] = []
+        while not self._done:
+            t = self._pos[self.index]
+            radius = self.config.goal_radius if self.on_final else self.config.pass_radius
+            horiz = float(np.linalg.norm(t[:2] - p[:2]))
+            if horiz > radius or abs(t[2] - p[2]) > self.config.z_tolerance:
+                break
+            reached.append(self.points[self.index])
+            if self.on_final:
+                self.index = len(self.points)  # done
+                break
+            self.index += 1
+        if self.index >= len(self.points):
+            self.index = len(self.points) - 1
+            self._done = True
+        return reached
+
+    @property
+    def done(self) -> bool:
+        """True once the final point was reached."""
+        return self._done
+
+    def stop_distance(self, position: ArrayLike) -> float:
+        """Horizontal distance the UAV may still cover before it must be at rest, metres."""
+        p = np.asarray(position, dtype=np.float64)
+        d = float(np.linalg.norm(self._pos[self.index, :2] - p[:2]))
+        i = self.index
+        while i < len(self.points) - 1:
+            a = self._pos[i, :2] - (p[:2] if i == self.index else self._pos[i - 1, :2])
+            b = self._pos[i + 1, :2] - self._pos[i, :2]
+            na, nb = float(np.linalg.norm(a)), float(np.linalg.norm(b))
+            if na < 1e-6 or nb < 1e-6:
+                i += 1
+                continue
+            turn = math.acos(float(np.clip(np.dot(a, b) / (na * nb), -1.0, 1.0)))
+            if turn > self.config.straight_angle:
+                break
+            d += nb
+            i += 1
+        return d
+
+    def remaining_length(self, position: ArrayLike) -> float:
+        """Path length still to fly from ``position`` through the goal, metres."""
+        p = np.asarray(position, dtype=np.float64)
+        d = float(np.linalg.norm(self._pos[self.index] - p))
+        if self.index < len(self.points) - 1:
+            d += float(np.linalg.norm(np.diff(self._pos[self.index :], axis=0), axis=1).sum())
+        return d

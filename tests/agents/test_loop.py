@@ -1,0 +1,248 @@
+"""The onboard loop end to end over its real links: MAVLink (UDP) to a kinematic vehicle and a websocket GCS.
+
+The vehicle is the PX4-like peer of ``mavlink_peer``; perception comes from a sensor source
+that reads the peer's true state in an empty room (floor at z = 0, no obstacles), so these
+tests exercise the loop's protocol and phase logic, not obstacle avoidance (that is the
+SITL end-to-end test's job).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from pydantic import BaseModel
+
+from agents.autopilot import Autopilot, AutopilotConfig
+from agents.guidance.policy import ApfPolicy
+from agents.link import GcsLink, LinkConfig
+from agents.loop import EventLog, LoopConfig, OnboardLoop, Phase
+from agents.safety import SafetyLayer
+from agents.sensors import SensorFrame
+from coopsar import protocol as P
+from coopsar.frames import ned_to_enu, yaw_ned_to_enu
+from tests.agents.mavlink_peer import MavlinkPeer
+from tests.agents.ws_server import ScriptedServer
+
+pytestmark = pytest.mark.integration
+
+
+SCALE = 3.0
+"""Vehicle seconds per wall second in these tests (peer, sensors and loop agree)."""
+
+
+class PeerSensors:
+    """Ground-truth sensors of the kinematic peer in an empty room."""
+
+    def __init__(self, peer: MavlinkPeer) -> None:
+        self.peer = peer
+        self.t0 = time.monotonic()
+        self.last = 0.0
+
+    def read(self, timeout_s: float) -> SensorFrame | None:
+        now = time.monotonic()
+        if now - self.last < 0.01:
+            time.sleep(min(timeout_s, 0.01))
+            now = time.monotonic()
+        self.last = now
+        p = ned_to_enu(self.peer.ned)
+        h = max(float(p[2]), 0.0)
+        return SensorFrame(
+            t=(now - self.t0) * SCALE,
+            slam_pose=(float(p[0]), float(p[1]), float(p[2]), yaw_ned_to_enu(self.peer.yaw)),
+            depth=np.full((24, 32), np.inf, np.float32),
+            scan=np.full(72, np.inf),
+            down_depth=np.full((4, 4), h if h > 0.05 else 0.05, np.float32),
+            imu_vz=-float(self.peer.vel[2]),
+            cloud=np.random.default_rng(0).normal(size=(100, 3)).astype(np.float32),
+        )
+
+    def close(self) -> None:
+        pass
+
+
+class RangeAltitude:
+    """Stand-in altitude source for the empty room: height above the floor at z = 0."""
+
+    def update(self, depth_m: np.ndarray, imu_vz: float, t: float) -> float:
+        return float(np.median(depth_m)) if float(np.median(depth_m)) > 0.06 else 0.0
+
+
+def pp(node: str, x: float, y: float, z: float) -> P.PathPoint:
+    return P.PathPoint(node=node, position=(x, y, z))
+
+
+class Rig:
+    def __init__(self, link_loss_timeout_s: float = 20.0) -> None:
+        self.server = ScriptedServer()
+        self.ap = Autopilot(AutopilotConfig(address="udpin:127.0.0.1:0", command_timeout_s=1.0, time_scale=SCALE))
+        self.peer = MavlinkPeer(self.ap.conn.port.getsockname()[1], time_scale=SCALE)
+        self.ap.connect(5)
+        self.link = GcsLink(LinkConfig(url=self.server.url, uav_id="uav1", token="secret", backoff_max_s=0.3)).start()
+        self.events = EventLog("uav1", stream=open("/dev/null", "w"))  # noqa: SIM115
+        cfg = LoopConfig(uav_id="uav1", rate_hz=15, time_scale=SCALE, link_loss_timeout_s=link_loss_timeout_s)
+        self.loop = OnboardLoop(
+            cfg, self.ap, self.link, PeerSensors(self.peer), ApfPolicy(), SafetyLayer(), RangeAltitude(), self.events
+        )
+        self.thread = threading.Thread(target=self.loop.run, daemon=True)
+        self.thread.start()
+
+    def close(self) -> None:
+        self.loop.stop()
+        self.thread.join(5)
+        self.link.close()
+        self.ap.close()
+        self.peer.close()
+        self.server.close()
+
+    def kinds(self) -> list[str]:
+        return [e["event"] for e in self.events.events]
+
+
+def wait(cond, timeout: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.fixture
+def rig() -> Iterator[Rig]:
+    r = Rig()
+    yield r
+    r.close()
+
+
+def test_task_then_synchronised_delivery_then_return_home(rig: Rig) -> None:
+    """Take off, fly a two-node path, hover with ready, land on command, take off again, go home."""
+    script: list[list[BaseModel]] = [
+        [
+            P.Assignment(
+                assignment_id=1,
+                mission_id="m",
+                task="T1",
+                path=[pp("H1", 0, 0, 1), pp("W", 1.5, 0, 1), pp("T1", 1.5, 1.5, 1)],
+                speed=0.6,
+            )
+        ],
+        [
+            P.Assignment(
+                assignment_id=2,
+                mission_id="m",
+                kind="delivery",
+                task="D1",
+                path=[pp("T1", 1.5, 1.5, 1), pp("D1", 0, 1.5, 1)],
+                speed=0.6,
+                on_arrival="ready",
+                landing_height=0.0,
+            )
+        ],
+        [P.ReturnHome(assignment_id=3, reason="all done", path=[pp("D1", 0, 1.5, 1), pp("H1", 0, 0, 1)], speed=0.6)],
+    ]
+
+    def reply(msg: BaseModel) -> list[BaseModel]:
+        if isinstance(msg, P.TaskRequest) and script:
+            out = script.pop(0)
+            return [m.model_copy(update={"request_id": msg.request_id}) for m in out]
+        if isinstance(msg, P.Ready):
+            return [
+                P.Land(
+                    reason="sync",
+                    assignment_id=msg.assignment_id,
+                    node=msg.node,
+                    duration_s=1.0,
+                    sync_id="s1",
+                    issued_at=time.time(),
+                )
+            ]
+        return []
+
+    rig.server.reply = reply
+    assert wait(
+        lambda: "failsafe_done" in rig.kinds() or (rig.kinds().count("landed") >= 2 and rig.loop.phase == Phase.GROUND),
+        60,
+    )
+    got = [m for m in rig.server.messages if not isinstance(m, P.Telemetry)]
+    reached = [m.node for m in got if isinstance(m, P.Reached)]
+    assert reached == ["W", "T1", "D1", "H1"]
+    kinds = [m.type for m in got]
+    assert kinds.index("ready") < kinds.index("action_done")
+    assert kinds.count("task_request") >= 3
+    ev = rig.kinds()
+    assert ev.index("land_command") < ev.index("landed") < ev.index("action_done")
+    assert rig.loop.phase == Phase.GROUND and not rig.ap.telemetry().armed
+    assert np.linalg.norm(ned_to_enu(rig.peer.ned)[:2]) < 0.35  # home
+    assert rig.loop.tasks_done == ["T1"] and rig.loop.distance_m > 5.0
+    assert rig.link.stats.scans_acked > 0
+    assert wait(lambda: [m for m in rig.server.messages if isinstance(m, P.Telemetry)][-1].landed, 3)
+    assert any(isinstance(m, P.Telemetry) and not m.landed for m in rig.server.messages)
+
+
+def test_hold_resume_and_commands_in_order(rig: Rig) -> None:
+    done = {"sent": False}
+
+    def reply(msg: BaseModel) -> list[BaseModel]:
+        if isinstance(msg, P.TaskRequest) and not done["sent"]:
+            done["sent"] = True
+            return [
+                P.Assignment(
+                    assignment_id=5,
+                    mission_id="m",
+                    task="T",
+                    request_id=msg.request_id,
+                    path=[pp("H1", 0, 0, 1), pp("T", 3, 0, 1)],
+                    speed=0.6,
+                )
+            ]
+        return []
+
+    rig.server.reply = reply
+    assert wait(lambda: rig.loop.phase == Phase.FLY and rig.loop.est.position[0] > 0.5, 30)
+    rig.server.push(P.Hold(reason="conflict with uav2"))
+    assert wait(lambda: rig.loop.phase == Phase.HOVER, 5)
+    x_hold = rig.loop.est.position[0]
+    time.sleep(1.0)
+    assert abs(rig.loop.est.position[0] - x_hold) < 0.5  # holding, not flying on
+    rig.server.push(P.Resume(reason="clear"), P.Land(reason="operator", issued_at=time.time()))
+    assert wait(lambda: rig.loop.phase == Phase.GROUND, 20)
+    ev = rig.kinds()
+    assert ev.index("hold") < ev.index("resume") < ev.index("land_command") < ev.index("landed")
+    assert rig.loop.est.position[0] < 2.9  # the land came before it reached T
+
+
+def test_link_loss_hovers_then_returns_home() -> None:
+    rig = Rig(link_loss_timeout_s=4.0)
+    try:
+
+        def reply(msg: BaseModel) -> list[BaseModel]:
+            if isinstance(msg, P.TaskRequest) and msg.request_id == 1:
+                return [
+                    P.Assignment(
+                        assignment_id=1,
+                        mission_id="m",
+                        task="T",
+                        request_id=1,
+                        path=[pp("H1", 0, 0, 1), pp("A", 1.5, 0, 1), pp("T", 1.5, 3, 1)],
+                        speed=0.6,
+                    )
+                ]
+            return []
+
+        rig.server.reply = reply
+        assert wait(lambda: "A" in [e.get("node") for e in rig.events.events if e["event"] == "reached"], 30)
+        rig.server.close()  # the ground station disappears
+        assert wait(lambda: "link_lost" in rig.kinds(), 10)
+        assert rig.loop.phase == Phase.HOVER, rig.events.events[-6:]
+        assert wait(lambda: "failsafe_done" in rig.kinds(), 40)
+        ev = rig.kinds()
+        assert ev.index("link_lost") < ev.index("failsafe") < ev.index("failsafe_done")
+        p = ned_to_enu(rig.peer.ned)
+        assert math.hypot(p[0], p[1]) < 0.35 and p[2] < 0.1  # back home, on the ground
+    finally:
+        rig.close()
