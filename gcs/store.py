@@ -199,7 +199,8 @@ class SqliteStore(Store):
     def save_mission(self, record: MissionRecord) -> None:
         self._exec(
             "INSERT INTO missions VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) ON CONFLICT(id) DO UPDATE SET "
-            "allocator=excluded.allocator, state=excluded.state, updated=excluded.updated",
+            "scenario_id=excluded.scenario_id, allocator=excluded.allocator, state=excluded.state, "
+            "updated=excluded.updated",
             (
                 record.id,
                 record.scenario_id,

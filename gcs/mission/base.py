@@ -26,7 +26,7 @@ from coopsar import protocol as proto
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario
 from gcs.allocation.base import IDLE, AllocationState, Allocator
-from gcs.conflicts import ConflictConfig, Trajectory, Visit, resolve, timed_path
+from gcs.conflicts import ConflictConfig, Resolution, Trajectory, Visit, resolve, timed_path
 from gcs.mission.events import EventBus
 from gcs.mission.records import (
     TRANSITIONS,
@@ -595,7 +595,7 @@ class Mission:
         )
         return self._issue(u, a, msg, res)
 
-    def _resolve(self, uav_id: str, goal: str, dwell: float):
+    def _resolve(self, uav_id: str, goal: str, dwell: float) -> Resolution:
         now = self.clock()
         res = resolve(
             uav_id,
@@ -635,7 +635,7 @@ class Mission:
             )
         return res
 
-    def _record(self, uav_id: str, task: str | None, kind: str, res) -> AssignmentRecord:
+    def _record(self, uav_id: str, task: str | None, kind: str, res: Resolution) -> AssignmentRecord:
         return AssignmentRecord(
             id=self._take_id(),
             uav=uav_id,
@@ -647,7 +647,7 @@ class Mission:
             rerouted=res.rerouted,
         )
 
-    def _issue(self, u: UavRecord, a: AssignmentRecord, msg: BaseModel, res) -> list[Command]:
+    def _issue(self, u: UavRecord, a: AssignmentRecord, msg: BaseModel, res: Resolution) -> list[Command]:
         a.message = proto.encode(msg)
         self.assignments[a.id] = a
         u.assignment_id = a.id

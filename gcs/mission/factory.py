@@ -74,8 +74,9 @@ def create_mission(
     spec = scenario.mission(spec_id)
     alloc, used = build_allocator(allocator, bus, mission_id)
     now = clock()
-    record = MissionRecord(mission_id, scenario_id, spec_id, spec.type, used, created=now, updated=now,
-                           requested_allocator=allocator)  # fmt: skip
+    record = MissionRecord(
+        mission_id, scenario_id, spec_id, spec.type, used, created=now, updated=now, requested_allocator=allocator
+    )
     if isinstance(spec, MappingSpec):
         mission: Mission = MappingMission(
             record, scenario, graph, alloc, mapping_tasks(spec, scenario.task_ids()), bus, store, clock, config
@@ -85,8 +86,9 @@ def create_mission(
     else:  # pragma: no cover - the schema has only these two
         raise ValueError(f"unsupported mission type {spec.type!r}")
     mission.persist_all()
-    bus.publish("mission_created", mission_id, None, name=spec_id, kind=spec.type, allocator=used,
-                tasks=len(mission.tasks))  # fmt: skip
+    bus.publish(
+        "mission_created", mission_id, None, name=spec_id, kind=spec.type, allocator=used, tasks=len(mission.tasks)
+    )
     return mission
 
 
@@ -117,6 +119,13 @@ def restore_mission(
         assignments=store.assignments(record.id),
     )
     done = sum(1 for t in mission.tasks.values() if t.status == "done")
-    bus.publish("mission_restored", record.id, None, state=record.state.value, done=done, total=len(mission.tasks),
-                open_assignments=len(mission.open_assignments()))  # fmt: skip
+    bus.publish(
+        "mission_restored",
+        record.id,
+        None,
+        state=record.state.value,
+        done=done,
+        total=len(mission.tasks),
+        open_assignments=len(mission.open_assignments()),
+    )
     return mission

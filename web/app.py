@@ -1,0 +1,60 @@
+"""The FastAPI app factory.
+
+``create_app(settings)`` builds the :class:`web.runtime.Runtime`, includes the routers
+and, when the module ``web.ui`` exists, calls ``web.ui.attach(app, runtime)`` so the
+dashboard and the 3-D scene mount themselves (see :mod:`web.runtime` for what they may use).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from coopsar import protocol as proto
+from web import errors
+from web.routes import live, maps, missions, scenarios, system, uavs
+from web.runtime import Runtime
+from web.settings import Settings
+
+log = logging.getLogger(__name__)
+
+DESCRIPTION = f"""
+Ground station of coopsar: missions, waypoint graph edits, UAV commands, maps.
+
+Authenticate every call with `Authorization: Bearer <token>`: viewer tokens read,
+operator tokens also command. Websockets: `/ws/events?token=...` (live events) and
+`/ws/uav` (drone link, protocol version {proto.PROTOCOL_VERSION}, see `coopsar.protocol`).
+"""
+
+
+def create_app(settings: Settings, runtime: Runtime | None = None, ui: bool = True) -> FastAPI:
+    """Build the app.
+
+    Args:
+        settings: configuration (tokens must be set: nothing is served unauthenticated).
+        runtime: an existing runtime (tests); default one built from ``settings``.
+        ui: mount ``web.ui`` when it exists.
+    """
+    rt = runtime or Runtime(settings)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        await rt.start()
+        try:
+            yield
+        finally:
+            await rt.stop()
+
+    app = FastAPI(title="coopsar ground station", version="1", description=DESCRIPTION, lifespan=lifespan)
+    app.state.runtime = rt
+    errors.install(app)
+    for r in (system, scenarios, missions, uavs, maps, live):
+        app.include_router(r.router)
+    if ui and importlib.util.find_spec("web.ui") is not None:
+        importlib.import_module("web.ui").attach(app, rt)
+    return app

@@ -1,0 +1,182 @@
+"""The drone link websocket (``/ws/uav``): hello, then typed JSON messages and binary scans.
+
+One coroutine reads the socket and one writes it (from the link's queue), so replies to
+one UAV and pushes caused by another (a synchronised landing, a reassignment) never
+interleave mid-frame. Every bad frame gets an :class:`~coopsar.protocol.Error` naming the
+problem and the connection carries on; only a refused hello (wrong token, wrong version,
+unknown UAV, a second connection for a connected UAV) closes it, with the reason both in
+the error and in the close frame.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import secrets
+import time
+
+from fastapi import WebSocket, WebSocketDisconnect
+from starlette.websockets import WebSocketState
+
+from coopsar import protocol as proto
+from gcs.mission import MissionInputError
+from web.runtime import Link, Runtime
+
+log = logging.getLogger(__name__)
+
+POLICY_VIOLATION = 1008
+
+
+def _error(code: str, message: str, ref: str | None = None, fatal: bool = False) -> str:
+    return proto.encode(proto.Error(code=code, message=message, ref=ref, fatal=fatal))
+
+
+async def _refuse(ws: WebSocket, code: str, message: str) -> None:
+    with contextlib.suppress(Exception):
+        await ws.send_text(_error(code, message, "hello", fatal=True))
+        await ws.close(POLICY_VIOLATION, f"{code}: {message}"[:120])
+
+
+async def _hello(ws: WebSocket, runtime: Runtime) -> proto.Hello | None:
+    settings = runtime.settings
+    try:
+        first = await asyncio.wait_for(ws.receive(), timeout=settings.hello_timeout_s)
+    except TimeoutError:
+        await _refuse(ws, "not_hello", f"no hello within {settings.hello_timeout_s} s")
+        return None
+    if first.get("type") == "websocket.disconnect":
+        return None
+    text = first.get("text")
+    if text is None:
+        await _refuse(ws, "not_hello", "the first message must be a JSON hello, not a binary frame")
+        return None
+    try:
+        msg = proto.parse_uav_message(text)
+    except proto.ProtocolError as exc:
+        await _refuse(ws, "not_hello" if exc.code == "unknown_type" else exc.code, exc.message)
+        return None
+    if not isinstance(msg, proto.Hello):
+        await _refuse(ws, "not_hello", f"the first message must be 'hello', got {msg.type!r}")
+        return None
+    if msg.version != proto.PROTOCOL_VERSION:
+        await _refuse(
+            ws,
+            "bad_version",
+            f"protocol version {msg.version} is not supported; the server speaks {proto.PROTOCOL_VERSION}",
+        )
+        return None
+    if msg.uav_id not in {u.id for u in runtime.scenario.uavs}:
+        await _refuse(ws, "unknown_uav", f"UAV {msg.uav_id!r} is not in scenario {runtime.scenario.name!r}")
+        return None
+    expected = settings.uav_tokens.get(msg.uav_id)
+    if expected is None or not secrets.compare_digest(msg.token, expected):
+        await _refuse(ws, "bad_token", f"wrong or missing link token for {msg.uav_id!r}")
+        return None
+    if msg.uav_id in runtime.links:
+        await _refuse(ws, "duplicate_connection", f"{msg.uav_id!r} is already connected; close that link first")
+        return None
+    return msg
+
+
+async def _writer(ws: WebSocket, link: Link) -> None:
+    while True:
+        text = await link.queue.get()
+        await ws.send_text(text)
+
+
+def _handle_text(runtime: Runtime, link: Link, text: str) -> None:
+    try:
+        msg = proto.parse_uav_message(text)
+    except proto.ProtocolError as exc:
+        link.errors += 1
+        runtime.send_text(link, _error(exc.code, exc.message, exc.ref))
+        return
+    try:
+        out = runtime.handle_uav_message(link.uav_id, msg)
+    except MissionInputError as exc:
+        link.errors += 1
+        runtime.send_text(link, _error(exc.code, str(exc), msg.type))
+        return
+    except Exception as exc:  # the link and the mission must survive a server bug
+        log.exception("handling %s from %s failed", msg.type, link.uav_id)
+        link.errors += 1
+        runtime.send_text(link, _error("internal", f"server error handling {msg.type!r}: {exc}", msg.type))
+        return
+    runtime.send(out)
+
+
+async def _handle_scan(runtime: Runtime, link: Link, data: bytes) -> None:
+    try:
+        frame = proto.decode_scan(data, runtime.settings.max_scan_bytes)
+    except proto.ProtocolError as exc:
+        link.errors += 1
+        runtime.send_text(link, _error(exc.code, exc.message, "scan"))
+        return
+    if frame.uav_id != link.uav_id:
+        link.errors += 1
+        runtime.send_text(
+            link, _error("bad_frame", f"scan says uav {frame.uav_id!r} on {link.uav_id!r}'s link", "scan")
+        )
+        return
+    builder = runtime.scan_builder()
+    try:
+        stored = await asyncio.to_thread(builder.add_scan, frame.uav_id, frame.seq, frame.pose, frame.points)
+    except ValueError as exc:
+        link.errors += 1
+        runtime.send_text(link, _error("bad_frame", str(exc), "scan"))
+        return
+    link.scans += 1
+    runtime.counters["scans"] += 1
+    runtime.send_text(link, proto.encode(proto.ScanAck(seq=frame.seq, stored=stored)))
+
+
+async def uav_link(ws: WebSocket) -> None:
+    """Serve one UAV's websocket until it closes."""
+    runtime: Runtime = ws.app.state.runtime
+    await ws.accept()
+    hello = await _hello(ws, runtime)
+    if hello is None:
+        return
+    remote = f"{ws.client.host}:{ws.client.port}" if ws.client else ""
+    link = Link(hello.uav_id, asyncio.Queue(), time.time(), remote)
+    runtime.send(runtime.link_opened(link))
+    await ws.send_text(proto.encode(runtime.welcome(hello.uav_id)))
+    writer = asyncio.create_task(_writer(ws, link))
+    reason = "closed by UAV"
+    max_text = runtime.settings.max_text_bytes
+    try:
+        while True:
+            frame = await ws.receive()
+            if frame["type"] == "websocket.disconnect":
+                break
+            link.received += 1
+            if frame.get("text") is not None:
+                text: str = frame["text"]
+                if len(text) > max_text:
+                    link.errors += 1
+                    runtime.send_text(link, _error("oversized", f"message of {len(text)} bytes exceeds {max_text}"))
+                    continue
+                _handle_text(runtime, link, text)
+            elif frame.get("bytes") is not None:
+                await _handle_scan(runtime, link, frame["bytes"])
+            if writer.done():
+                reason = "send failed"
+                break
+    except WebSocketDisconnect:
+        pass
+    except Exception as exc:
+        reason = f"link error: {exc}"
+        log.exception("drone link %s failed", link.uav_id)
+    finally:
+        link.closing = True
+        runtime.link_closed(link, reason)
+        # Flush what is queued (a final error or ack) before closing.
+        while not link.queue.empty() and not writer.done():
+            await asyncio.sleep(0)
+        writer.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await writer
+        if ws.application_state != WebSocketState.DISCONNECTED:
+            with contextlib.suppress(Exception):
+                await ws.close()

@@ -1,0 +1,1 @@
+"""Thin FastAPI routers: parse, call one :class:`web.runtime.Runtime` method, shape the answer."""

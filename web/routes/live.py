@@ -1,0 +1,67 @@
+"""Websockets: the drone link (``/ws/uav``) and the dashboard's live events (``/ws/events``)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+
+from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+
+from web.auth import websocket_role
+from web.link import POLICY_VIOLATION, uav_link
+from web.runtime import DashboardClient, Runtime
+
+router = APIRouter()
+
+
+@router.websocket("/ws/uav")
+async def ws_uav(ws: WebSocket) -> None:
+    """Drone link: see :mod:`coopsar.protocol` for the messages and :mod:`web.link` for the rules."""
+    await uav_link(ws)
+
+
+@router.websocket("/ws/events")
+async def ws_events(ws: WebSocket) -> None:
+    """Live events for the dashboard (``?token=`` or a bearer header).
+
+    Sends ``{"type": "hello", "role": ...}``, then the recent events, then every new
+    ``{"type": "event", "event": {...}}`` and ``{"type": "telemetry", ...}`` frames at
+    ``settings.dashboard_hz``. Messages from the client are ignored.
+    """
+    runtime: Runtime = ws.app.state.runtime
+    role = websocket_role(ws)
+    await ws.accept()
+    if role is None:
+        await ws.send_text(json.dumps({"type": "error", "code": "unauthorised", "message": "missing or invalid token"}))
+        await ws.close(POLICY_VIOLATION, "missing or invalid token")
+        return
+    client = DashboardClient(role)
+    await ws.send_text(json.dumps({"type": "hello", "role": role}))
+    for e in runtime.bus.recent(200):
+        client.put(json.dumps({"type": "event", "event": e.to_dict()}, default=str))
+    runtime.dashboards.add(client)
+
+    async def drain() -> None:
+        with contextlib.suppress(WebSocketDisconnect, RuntimeError):
+            while True:
+                msg = await ws.receive()
+                if msg["type"] == "websocket.disconnect":
+                    return
+
+    reader = asyncio.create_task(drain())
+    try:
+        while not reader.done():
+            getter = asyncio.create_task(client.queue.get())
+            done, _ = await asyncio.wait({getter, reader}, return_when=asyncio.FIRST_COMPLETED)
+            if getter in done:
+                await ws.send_text(getter.result())
+            else:
+                getter.cancel()
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+    finally:
+        runtime.dashboards.discard(client)
+        reader.cancel()
+        with contextlib.suppress(asyncio.CancelledError, Exception):
+            await reader

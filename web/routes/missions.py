@@ -1,0 +1,122 @@
+"""Missions: create with an allocator, start, pause, resume, abort, report, events, views."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from fastapi import APIRouter, HTTPException
+
+from gcs.allocation.registry import DEFAULT, names
+from web.auth import Operator, Viewer
+from web.routes.deps import ERRORS, RuntimeDep
+from web.runtime import Conflict, NotFound
+from web.schemas import AllocatorsOut, EventOut, MissionIn, MissionOut, MissionRecordOut, MissionReport, ViewOut
+
+router = APIRouter(prefix="/api", tags=["missions"], responses=ERRORS)
+NOT_FOUND = {404: {"description": "No such mission"}}
+
+
+@router.get("/allocators", response_model=AllocatorsOut)
+def allocators(_: Viewer) -> AllocatorsOut:
+    """Allocation methods a mission can use."""
+    return AllocatorsOut(names=names(), default=DEFAULT)
+
+
+@router.get("/missions", response_model=list[MissionOut])
+def list_missions(rt: RuntimeDep, _: Viewer) -> list[MissionOut]:
+    """Missions created since this server started or resumed from the store."""
+    return [MissionOut(**m.snapshot()) for m in rt.missions.values()]
+
+
+@router.get("/missions/history", response_model=list[MissionRecordOut])
+def history(rt: RuntimeDep, _: Viewer) -> list[MissionRecordOut]:
+    """Every mission in the store, including those of earlier runs."""
+    return [
+        MissionRecordOut(
+            id=r.id,
+            kind=r.kind,
+            name=r.name,
+            state=r.state.value,
+            allocator=r.allocator,
+            created=r.created,
+            updated=r.updated,
+        )
+        for r in rt.store.missions()
+    ]
+
+
+@router.post("/missions", response_model=MissionOut, status_code=201, responses={404: {}, 422: {}})
+def create(body: MissionIn, rt: RuntimeDep, _: Operator) -> MissionOut:
+    """Create a draft mission from the scenario's mission ``mission`` with an allocator."""
+    try:
+        m = rt.create_mission(body.mission, body.allocator)
+    except NotFound as exc:
+        raise HTTPException(404, str(exc)) from None
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from None
+    return MissionOut(**m.snapshot())
+
+
+@router.get("/missions/{mission_id}", response_model=MissionOut, responses=NOT_FOUND)
+def get_mission(mission_id: str, rt: RuntimeDep, _: Viewer) -> MissionOut:
+    try:
+        return MissionOut(**rt.mission(mission_id).snapshot())
+    except NotFound as exc:
+        raise HTTPException(404, str(exc)) from None
+
+
+@router.post(
+    "/missions/{mission_id}/{action}",
+    response_model=MissionOut,
+    responses={**NOT_FOUND, 409: {"description": "Not allowed in the mission's state"}},
+)
+def act(
+    mission_id: str, action: Literal["start", "pause", "resume", "abort"], rt: RuntimeDep, _: Operator
+) -> MissionOut:
+    """Move a mission through its lifecycle (every move is an event)."""
+    try:
+        m = rt.mission_action(mission_id, action)
+    except NotFound as exc:
+        raise HTTPException(404, str(exc)) from None
+    except Conflict as exc:
+        raise HTTPException(409, str(exc)) from None
+    return MissionOut(**m.snapshot())
+
+
+@router.get("/missions/{mission_id}/report", response_model=MissionReport, responses=NOT_FOUND)
+def report(mission_id: str, rt: RuntimeDep, _: Viewer) -> MissionReport:
+    """Who did what, how far, how long, and every conflict found."""
+    try:
+        return MissionReport(**rt.mission(mission_id).report())
+    except NotFound as exc:
+        raise HTTPException(404, str(exc)) from None
+
+
+@router.get("/missions/{mission_id}/events", response_model=list[EventOut], responses=NOT_FOUND)
+def mission_events(
+    mission_id: str, rt: RuntimeDep, _: Viewer, since: int = 0, limit: int = 1000, kind: str | None = None
+) -> list[EventOut]:
+    """The mission's stored events after sequence ``since``."""
+    if mission_id not in rt.missions and mission_id not in {r.id for r in rt.store.missions()}:
+        raise HTTPException(404, f"no mission {mission_id!r}")
+    limit = max(1, min(limit, 10000))
+    return [EventOut(**e.to_dict()) for e in rt.store.events(mission_id, since, limit, kind)]
+
+
+@router.get("/missions/{mission_id}/views/{uav_id}", response_model=ViewOut, responses=NOT_FOUND)
+def graph_view(mission_id: str, uav_id: str, rt: RuntimeDep, _: Viewer) -> ViewOut:
+    """The server's graph view for one UAV, as in the paper."""
+    try:
+        m = rt.mission(mission_id)
+    except NotFound as exc:
+        raise HTTPException(404, str(exc)) from None
+    if uav_id not in m.views:
+        raise HTTPException(404, f"no UAV {uav_id!r} in mission {mission_id}")
+    return ViewOut(**m.view(uav_id).to_dict())
+
+
+@router.get("/events", response_model=list[EventOut])
+def events(rt: RuntimeDep, _: Viewer, since: int = 0, limit: int = 1000, kind: str | None = None) -> list[EventOut]:
+    """All stored events after sequence ``since``."""
+    limit = max(1, min(limit, 10000))
+    return [EventOut(**e.to_dict()) for e in rt.store.events(None, since, limit, kind)]

@@ -1,0 +1,46 @@
+"""UAVs: status (link, telemetry, MAVLink, mission phase), commands, and the emergency land-all."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, HTTPException
+
+from web.auth import Operator, Viewer
+from web.routes.deps import ERRORS, RuntimeDep
+from web.runtime import Conflict, NotFound
+from web.schemas import CommandIn, CommandOut, LandAllIn, LandAllOut, UavOut
+
+router = APIRouter(prefix="/api", tags=["uavs"], responses=ERRORS)
+CONFIRM = "LAND ALL"
+
+
+@router.get("/uavs", response_model=list[UavOut])
+def list_uavs(rt: RuntimeDep, _: Viewer) -> list[UavOut]:
+    """Every UAV of the scenario."""
+    return [UavOut(**u) for u in rt.uav_status()]
+
+
+@router.post("/uavs/land-all", response_model=LandAllOut, responses={422: {"description": "Not confirmed"}})
+def land_all(body: LandAllIn, rt: RuntimeDep, _: Operator) -> LandAllOut:
+    """Emergency: land every UAV now (drone link and/or MAVLink) and abort the live mission."""
+    if body.confirm != CONFIRM:
+        raise HTTPException(422, f'land-all needs confirm="{CONFIRM}" (got {body.confirm!r})')
+    return LandAllOut(**rt.land_all(body.reason, body.via))
+
+
+@router.get("/uavs/{uav_id}", response_model=UavOut, responses={404: {}})
+def get_uav(uav_id: str, rt: RuntimeDep, _: Viewer) -> UavOut:
+    for u in rt.uav_status():
+        if u["id"] == uav_id:
+            return UavOut(**u)
+    raise HTTPException(404, f"no UAV {uav_id!r}")
+
+
+@router.post("/uavs/{uav_id}/command", response_model=CommandOut, responses={404: {}, 409: {}})
+def command(uav_id: str, body: CommandIn, rt: RuntimeDep, _: Operator) -> CommandOut:
+    """hold, resume, land, return_home or abort one UAV over its drone link and/or MAVLink."""
+    try:
+        return CommandOut(**rt.command_uav(uav_id, body.command, body.via, body.reason))
+    except NotFound as exc:
+        raise HTTPException(404, str(exc)) from None
+    except Conflict as exc:
+        raise HTTPException(409, str(exc)) from None

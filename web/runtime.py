@@ -1,0 +1,694 @@
+"""The server's live state and the operations routes call: one :class:`Runtime` per app.
+
+Routes stay thin: they parse the request, call one method here, and shape the answer.
+Everything runs on the app's event loop (the MAVLink receive thread only hands updates over
+with ``call_soon_threadsafe``), so missions need no locks.
+
+What the UI (``web.ui``) may use, read-only unless noted:
+
+* ``runtime.scenario`` / ``runtime.graph`` / ``runtime.scenario_path``: the current scenario;
+* ``runtime.editor``: the shared :class:`web.scene.editor.GraphEditor` (apply edits through it
+  and the mission guard and graph refresh happen here);
+* ``runtime.bus``: the :class:`gcs.mission.events.EventBus` (``subscribe(fn)`` gets every event);
+* ``runtime.active`` and ``runtime.missions``: the missions (``snapshot()``, ``report()``,
+  ``view(uav)``);
+* ``runtime.uav_status()``: link, telemetry, MAVLink and mission phase per UAV;
+* ``runtime.maps``: per-mission :class:`gcs.mapping.ingest.MapBuilder` (``maps.get(mission_id)``);
+* ``runtime.store``: the :class:`gcs.store.Store`;
+* ``runtime.settings``: the :class:`web.settings.Settings`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel
+
+from coopsar import protocol as proto
+from coopsar.graph import WaypointGraph
+from coopsar.scenario import Scenario, load_scenario, parse_scenario
+from gcs.mapping.ingest import MapBuilder
+from gcs.mavlink_ground import GroundStation, Vehicle, signing_key
+from gcs.mission import EventBus, Mission, MissionState, create_mission, restore_mission
+from gcs.mission.base import Command
+from gcs.mission.records import Event, MissionRecord, TelemetrySummary
+from gcs.store import SqliteStore, Store
+from web.scene.editor import GraphEditor
+from web.scene.edits import AddNode, DeleteNode, Disconnect, EditRefused, EditResult, GraphEdit, MoveNode
+from web.settings import Settings
+
+log = logging.getLogger(__name__)
+
+LIVE = (MissionState.RUNNING, MissionState.PAUSED)
+
+
+class Conflict(Exception):
+    """An operation the current state forbids (HTTP 409); the message says why."""
+
+
+class NotFound(LookupError):
+    """A named thing that does not exist (HTTP 404)."""
+
+
+class MissionClock:
+    """Server clock for missions: wall time, optionally sped up for simulation."""
+
+    def __init__(self, scale: float = 1.0) -> None:
+        self.scale = scale
+        self.t0 = time.time()
+
+    def __call__(self) -> float:
+        return self.t0 + (time.time() - self.t0) * self.scale
+
+
+@dataclass
+class Link:
+    """A connected drone link: where to send, and its counters."""
+
+    uav_id: str
+    queue: asyncio.Queue[str]
+    connected_at: float
+    remote: str = ""
+    received: int = 0
+    sent: int = 0
+    errors: int = 0
+    scans: int = 0
+    closing: bool = False
+
+
+@dataclass
+class UavLive:
+    """Per-UAV live state kept beside the mission: telemetry and link history."""
+
+    uav_id: str
+    telemetry: proto.Telemetry | None = None
+    received_at: float | None = None
+    offline_since: float | None = None
+    summary: TelemetrySummary | None = None
+    mavlink: dict[str, Any] | None = None
+    mavlink_sysid: int | None = None
+
+
+@dataclass
+class DashboardClient:
+    """A live events websocket: a bounded queue (oldest dropped when the client is slow)."""
+
+    role: str
+    queue: asyncio.Queue[str] = field(default_factory=lambda: asyncio.Queue(maxsize=2000))
+    dropped: int = 0
+
+    def put(self, text: str) -> None:
+        if self.queue.full():
+            with contextlib.suppress(asyncio.QueueEmpty):
+                self.queue.get_nowait()
+                self.dropped += 1
+        self.queue.put_nowait(text)
+
+
+class Runtime:
+    """Live state of one ground station.
+
+    Args:
+        settings: configuration.
+        store: persistence; default a :class:`SqliteStore` at ``settings.db``.
+    """
+
+    def __init__(self, settings: Settings, store: Store | None = None) -> None:
+        self.settings = settings
+        self.clock = MissionClock(settings.time_scale)
+        self.scenario_path = Path(settings.scenario)
+        scenario = load_scenario(self.scenario_path)
+        self.editor = GraphEditor(scenario, self.scenario_path, guard=self._edit_guard)
+        self.editor.on_edit(self._on_edit)
+        self.graph = WaypointGraph(scenario)
+        self.store = store or SqliteStore(settings.db)
+        self.bus = EventBus(history=5000, clock=self.clock)
+        self.bus.subscribe(self._persist_event)
+        self.bus.subscribe(self._fan_out)
+        self.missions: dict[str, Mission] = {}
+        self.finished: dict[str, MissionRecord] = {}
+        self.active: Mission | None = None
+        self.links: dict[str, Link] = {}
+        self.live: dict[str, UavLive] = {u.id: UavLive(u.id) for u in scenario.uavs}
+        self.maps: dict[str, MapBuilder] = {}
+        self.dashboards: set[DashboardClient] = set()
+        self.mavlink: GroundStation | None = None
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        self.counters = {"uav_messages": 0, "uav_errors": 0, "scans": 0, "commands_sent": 0}
+        self._resume_missions()
+
+    # ------------------------------------------------------------------ scenario
+    @property
+    def scenario(self) -> Scenario:
+        return self.editor.scenario
+
+    def _scenario_id(self, scenario: Scenario) -> str:
+        return self.store.add_scenario(scenario.name, scenario.model_dump(mode="json"), str(self.scenario_path))
+
+    def _edit_guard(self, scenario: Scenario, edit: GraphEdit) -> str | None:
+        """Refuse edits that touch work already started in a live mission."""
+        m = self.active
+        if m is None:
+            return None
+        busy: dict[str, str] = {}
+        for a in m.open_assignments():
+            for n in a.nodes:
+                busy.setdefault(n, f"it is on {a.uav}'s current path (assignment {a.id})")
+        for t in m.tasks.values():
+            if t.status == "done":
+                busy.setdefault(t.node, f"task {t.id} there is already done")
+        for u in m.uavs.values():
+            busy.setdefault(u.node, f"{u.id} is there")
+            busy.setdefault(m.graph.home_node(u.id), f"it is {u.id}'s home node")
+        touched: list[str] = []
+        if isinstance(edit, MoveNode | DeleteNode):
+            touched = [edit.node_id]
+        elif isinstance(edit, Disconnect):
+            for a in m.open_assignments():
+                pairs = set(zip(a.nodes[:-1], a.nodes[1:], strict=True))
+                if (edit.a, edit.b) in pairs or (edit.b, edit.a) in pairs:
+                    return f"mission {m.id} is running: edge {edit.a}-{edit.b} is on {a.uav}'s current path"
+        elif hasattr(edit, "node_id") and not isinstance(edit, AddNode):
+            touched = [edit.node_id]  # type: ignore[attr-defined]
+        for n in touched:
+            if n in busy:
+                return f"mission {m.id} is running: node {n} cannot change because {busy[n]}"
+        return None
+
+    def _on_edit(self, result: EditResult | None) -> None:
+        scenario = self.editor.scenario
+        self.graph = WaypointGraph(scenario)
+        for m in self.missions.values():
+            if m.state in LIVE:
+                m.scenario, m.graph = scenario, self.graph
+                m.record.scenario_id = self._scenario_id(scenario)
+                self.store.save_mission(m.record)
+        summary = result.summary if result is not None else "undo"
+        self.bus.publish(
+            "graph_edited",
+            self.active.id if self.active else None,
+            None,
+            summary=summary,
+            nodes=len(scenario.graph.nodes),
+        )
+
+    def edit(self, edit: GraphEdit) -> EditResult:
+        """Apply one graph edit (validated like a file load; guarded while a mission runs).
+
+        Raises:
+            EditRefused: with the reason.
+        """
+        return self.editor.apply(edit)
+
+    def save_scenario(self, name: str | None) -> Path:
+        """Write the current scenario to its file, or to ``name`` beside it."""
+        path = self.editor.save(name)
+        self.scenario_path = path
+        self.bus.publish("scenario_saved", None, None, path=str(path))
+        return path
+
+    def load_scenario_file(self, name: str) -> Scenario:
+        """Switch to another scenario file in the scenario folder (not while a mission is live).
+
+        Raises:
+            Conflict: a mission is live.
+            NotFound: no such file.
+            coopsar.scenario.ScenarioError: the file is invalid.
+        """
+        if self.active is not None:
+            raise Conflict(f"mission {self.active.id} is {self.active.state.value}; finish or abort it first")
+        folder = self.scenario_path.parent
+        path = folder / Path(name).name
+        if path.suffix != ".json":
+            path = path.with_suffix(".json")
+        if not path.exists():
+            raise NotFound(f"no scenario file {path.name} in {folder}")
+        scenario = load_scenario(path)
+        self.editor.replace(scenario, path)
+        self.scenario_path = path
+        self.graph = WaypointGraph(scenario)
+        self.live = {u.id: self.live.get(u.id) or UavLive(u.id) for u in scenario.uavs}
+        self.bus.publish("scenario_loaded", None, None, path=str(path), name=scenario.name)
+        return scenario
+
+    def scenario_files(self) -> list[dict[str, Any]]:
+        folder = self.scenario_path.parent
+        return [
+            {"name": p.name, "path": str(p), "current": p.resolve() == self.scenario_path.resolve()}
+            for p in sorted(folder.glob("*.json"))
+        ]
+
+    # ------------------------------------------------------------------ missions
+    def _resume_missions(self) -> None:
+        for record in self.store.missions(LIVE):
+            try:
+                scenario = parse_scenario(self.store.scenario(record.scenario_id), f"mission {record.id}")
+            except Exception as exc:
+                log.error("cannot resume mission %s: %s", record.id, exc)
+                continue
+            graph = WaypointGraph(scenario)
+            m = restore_mission(record, scenario, graph, self.bus, self.store, self.clock)
+            self.missions[m.id] = m
+            self.active = m
+            self.editor.replace(scenario)
+            self.graph = graph
+            log.info("resumed mission %s (%s)", m.id, m.state.value)
+        for record in self.store.missions():
+            if record.id not in self.missions:
+                self.finished[record.id] = record
+
+    def _new_mission_id(self) -> str:
+        n = len(self.store.missions()) + 1
+        while f"m{n:04d}" in {m.id for m in self.store.missions()}:
+            n += 1
+        return f"m{n:04d}"
+
+    def create_mission(self, spec_id: str, allocator: str | None = None) -> Mission:
+        """A new draft mission for one of the scenario's missions.
+
+        Raises:
+            NotFound: no such mission in the scenario.
+            ValueError: an unknown allocator.
+        """
+        try:
+            self.scenario.mission(spec_id)
+        except KeyError:
+            names = ", ".join(m.id for m in self.scenario.missions) or "none"
+            raise NotFound(f"scenario {self.scenario.name!r} has no mission {spec_id!r}; it has: {names}") from None
+        m = create_mission(
+            self.scenario,
+            self.graph,
+            spec_id,
+            self._new_mission_id(),
+            self._scenario_id(self.scenario),
+            self.bus,
+            self.store,
+            allocator or self.settings.default_allocator,
+            self.clock,
+        )
+        self.missions[m.id] = m
+        return m
+
+    def mission(self, mission_id: str) -> Mission:
+        m = self.missions.get(mission_id)
+        if m is None:
+            raise NotFound(f"no mission {mission_id!r}")
+        return m
+
+    def mission_action(self, mission_id: str, action: str) -> Mission:
+        """start, pause, resume or abort a mission and send what follows to the UAVs.
+
+        Raises:
+            NotFound, Conflict: unknown mission, or another mission live / a forbidden move.
+        """
+        m = self.mission(mission_id)
+        if action == "start":
+            if self.active is not None and self.active is not m:
+                raise Conflict(f"mission {self.active.id} is {self.active.state.value}; only one mission flies at once")
+            for uid, link in self.links.items():
+                if uid in m.uavs and not link.closing:
+                    m.set_online(uid, True)
+        from gcs.mission import TransitionError
+
+        try:
+            commands = getattr(m, action)()
+        except TransitionError as exc:
+            raise Conflict(str(exc)) from None
+        if m.state in LIVE:
+            self.active = m
+        elif self.active is m:
+            self.active = None
+        self.send(commands)
+        return m
+
+    def after_mission_message(self, m: Mission) -> None:
+        if self.active is m and m.state not in LIVE:
+            self.active = None
+
+    # ------------------------------------------------------------------ UAV link
+    def send(self, commands: list[Command]) -> None:
+        """Queue protocol messages to their UAVs (dropped for UAVs that are not connected)."""
+        for uav_id, msg in commands:
+            link = self.links.get(uav_id)
+            if link is None or link.closing:
+                continue
+            self.send_text(link, proto.encode(msg))
+
+    def send_text(self, link: Link, text: str) -> None:
+        link.queue.put_nowait(text)
+        link.sent += 1
+        self.counters["commands_sent"] += 1
+
+    def link_opened(self, link: Link) -> list[Command]:
+        self.links[link.uav_id] = link
+        live = self.live.setdefault(link.uav_id, UavLive(link.uav_id))
+        live.offline_since = None
+        out: list[Command] = []
+        m = self.active
+        if m is not None and link.uav_id in m.uavs:
+            m.set_online(link.uav_id, True)
+            battery = live.telemetry.battery if live.telemetry else 1.0
+            if not m.uavs[link.uav_id].active and battery > self.settings.low_battery:
+                m.rejoin(link.uav_id)
+        self.bus.publish("link_up", m.id if m else None, link.uav_id, remote=link.remote)
+        return out
+
+    def link_closed(self, link: Link, reason: str) -> None:
+        if self.links.get(link.uav_id) is link:
+            del self.links[link.uav_id]
+        live = self.live.setdefault(link.uav_id, UavLive(link.uav_id))
+        live.offline_since = time.time()
+        m = self.active
+        if m is not None and link.uav_id in m.uavs:
+            m.set_online(link.uav_id, False)
+        self.bus.publish("link_down", m.id if m else None, link.uav_id, reason=reason)
+
+    def welcome(self, uav_id: str) -> proto.Welcome:
+        m = self.active
+        msg = m.current_message(uav_id) if m is not None and uav_id in m.uavs else None
+        return proto.Welcome(
+            uav_id=uav_id,
+            server_time=self.clock(),
+            mission_id=m.id if m else None,
+            mission_state=m.state.value if m else None,
+            node=m.uavs[uav_id].node if m is not None and uav_id in m.uavs else None,
+            assignment=msg if isinstance(msg, proto.Assignment) else None,
+        )
+
+    def handle_uav_message(self, uav_id: str, msg: BaseModel) -> list[Command]:
+        """Route one parsed drone-link message; returns the replies and pushes.
+
+        Raises:
+            gcs.mission.MissionInputError: a message that does not fit the mission state.
+        """
+        self.counters["uav_messages"] += 1
+        if isinstance(msg, proto.Telemetry):
+            self.on_telemetry(uav_id, msg)
+            return []
+        if isinstance(msg, proto.Hello):
+            from gcs.mission import MissionInputError
+
+            raise MissionInputError("unexpected", "already said hello on this connection")
+        m = self.active
+        if m is None or uav_id not in m.uavs:
+            if isinstance(msg, proto.TaskRequest):
+                return [(uav_id, proto.Idle(request_id=msg.request_id, reason="no mission running", retry_after_s=2.0))]
+            from gcs.mission import MissionInputError
+
+            raise MissionInputError("no_mission", f"no mission running to take a {msg.type!r} message")
+        handler: dict[type, Callable[[str, Any], list[Command]]] = {
+            proto.TaskRequest: m.handle_request,
+            proto.Reached: m.handle_reached,
+            proto.Ready: m.handle_ready,
+            proto.ActionDone: m.handle_action_done,
+        }
+        out = handler[type(msg)](uav_id, msg)
+        self.after_mission_message(m)
+        return out
+
+    def on_telemetry(self, uav_id: str, msg: proto.Telemetry) -> None:
+        live = self.live.setdefault(uav_id, UavLive(uav_id))
+        now = time.time()
+        s = live.summary
+        mission_id = self.active.id if self.active else None
+        if s is None or s.mission_id != mission_id:
+            s = live.summary = TelemetrySummary(uav_id, mission_id, first_t=msg.t)
+        if live.telemetry is not None:
+            s.distance += math.dist(live.telemetry.position, msg.position)
+        s.count += 1
+        s.last_t = msg.t
+        s.last_position = msg.position
+        s.min_battery = msg.battery if s.min_battery is None else min(s.min_battery, msg.battery)
+        s.max_speed = max(s.max_speed, math.hypot(*msg.velocity))
+        live.telemetry, live.received_at = msg, now
+
+    def scan_builder(self) -> MapBuilder:
+        key = self.active.id if self.active else "unassigned"
+        b = self.maps.get(key)
+        if b is None:
+            b = self.maps[key] = MapBuilder()
+        return b
+
+    # ------------------------------------------------------------------ operator commands
+    def command_uav(self, uav_id: str, command: str, via: str, reason: str) -> dict[str, Any]:
+        """Send hold/resume/land/return_home/abort over the drone link and/or MAVLink.
+
+        Raises:
+            NotFound: unknown UAV. Conflict: no route to it (not connected, no MAVLink).
+        """
+        if uav_id not in {u.id for u in self.scenario.uavs}:
+            raise NotFound(f"no UAV {uav_id!r} in scenario {self.scenario.name!r}")
+        sent: dict[str, Any] = {"uav_id": uav_id, "command": command, "link": False, "mavlink": False}
+        if via in ("link", "both"):
+            msg = self._link_command(uav_id, command, reason)
+            link = self.links.get(uav_id)
+            if link is not None and msg is not None:
+                self.send_text(link, proto.encode(msg))
+                sent["link"] = True
+        if via in ("mavlink", "both"):
+            live = self.live.get(uav_id)
+            mav_cmd = {"hold": "hold", "land": "land", "return_home": "rtl", "abort": "land"}.get(command)
+            if self.mavlink is not None and live is not None and live.mavlink_sysid is not None and mav_cmd:
+                self.mavlink.command(mav_cmd, live.mavlink_sysid)  # type: ignore[arg-type]
+                sent["mavlink"] = True
+        if not (sent["link"] or sent["mavlink"]):
+            raise Conflict(f"{uav_id} is not reachable via {via} (link connected: {uav_id in self.links})")
+        self.bus.publish(
+            "operator_command",
+            self.active.id if self.active else None,
+            uav_id,
+            command=command,
+            via=via,
+            reason=reason,
+            link=sent["link"],
+            mavlink=sent["mavlink"],
+        )
+        return sent
+
+    def _link_command(self, uav_id: str, command: str, reason: str) -> BaseModel | None:
+        now = self.clock()
+        m = self.active
+        a = m.current(uav_id) if m is not None and uav_id in m.uavs else None
+        if command == "hold":
+            return proto.Hold(reason=reason, assignment_id=a.id if a else None)
+        if command == "resume":
+            return proto.Resume(reason=reason, assignment_id=a.id if a else None)
+        if command == "land":
+            return proto.Land(reason=reason, issued_at=now)
+        if command == "abort":
+            return proto.Abort(reason=reason)
+        if command == "return_home":
+            graph = m.graph if m is not None else self.graph
+            node = m.uavs[uav_id].node if m is not None and uav_id in m.uavs else graph.home_node(uav_id)
+            nodes = graph.path(node, graph.home_node(uav_id))
+            speed = self.scenario.uav(uav_id).cruise_speed
+            return proto.ReturnHome(
+                assignment_id=0, reason=reason, path=proto.path_points(nodes, graph.position), speed=speed
+            )
+        raise ValueError(f"unknown command {command!r}")
+
+    def land_all(self, reason: str, via: str) -> dict[str, Any]:
+        """Emergency: land every UAV now, over every route asked for, in one step."""
+        issued = self.clock()
+        link_sent = []
+        if via in ("link", "both"):
+            text = proto.encode(proto.Land(reason=reason, issued_at=issued, sync_id="land-all"))
+            for uid, link in list(self.links.items()):
+                self.send_text(link, text)
+                link_sent.append(uid)
+        mav_sent: list[int] = []
+        if via in ("mavlink", "both") and self.mavlink is not None:
+            mav_sent = self.mavlink.command("land")
+        if self.active is not None and self.active.state in LIVE:
+            with contextlib.suppress(Exception):
+                self.active.abort(f"emergency land-all: {reason}")
+            self.active = None
+        self.bus.publish("land_all", None, None, reason=reason, link=link_sent, mavlink=mav_sent, issued_at=issued)
+        return {"issued_at": issued, "link": sorted(link_sent), "mavlink": mav_sent}
+
+    # ------------------------------------------------------------------ status
+    def uav_status(self) -> list[dict[str, Any]]:
+        out = []
+        m = self.active
+        for u in self.scenario.uavs:
+            live = self.live.get(u.id) or UavLive(u.id)
+            link = self.links.get(u.id)
+            rec = m.uavs.get(u.id) if m is not None else None
+            out.append(
+                {
+                    "id": u.id,
+                    "connected": link is not None,
+                    "link": None
+                    if link is None
+                    else {
+                        "remote": link.remote,
+                        "received": link.received,
+                        "sent": link.sent,
+                        "errors": link.errors,
+                        "scans": link.scans,
+                        "connected_at": link.connected_at,
+                    },
+                    "offline_since": live.offline_since,
+                    "telemetry": live.telemetry.model_dump() if live.telemetry else None,
+                    "telemetry_age_s": None if live.received_at is None else round(time.time() - live.received_at, 3),
+                    "mavlink": live.mavlink,
+                    "mission": None
+                    if rec is None
+                    else {
+                        "mission_id": m.id,
+                        "phase": rec.phase,
+                        "node": rec.node,
+                        "active": rec.active,  # type: ignore[union-attr]
+                        "assignment_id": rec.assignment_id,
+                        "drop_reason": rec.drop_reason,
+                    },
+                }
+            )
+        return out
+
+    # ------------------------------------------------------------------ events
+    def _persist_event(self, event: Event) -> None:
+        self.store.add_event(event)
+
+    def _fan_out(self, event: Event) -> None:
+        if not self.dashboards:
+            return
+        import json
+
+        text = json.dumps({"type": "event", "event": event.to_dict()}, default=str)
+        for c in list(self.dashboards):
+            c.put(text)
+
+    # ------------------------------------------------------------------ background work
+    async def start(self) -> None:
+        """Start the watchdog, telemetry flushing, dashboard telemetry and MAVLink."""
+        self.loop = asyncio.get_running_loop()
+        if self.settings.mavlink_enabled:
+            key = signing_key(self.settings.mavlink_signing_key) if self.settings.mavlink_signing_key else None
+            try:
+                self.mavlink = GroundStation(
+                    self.settings.mavlink_host,
+                    self.settings.mavlink_port,
+                    key,
+                    self.settings.mavlink_allow_unsigned,
+                    on_update=self._on_mavlink,
+                ).start()
+            except OSError as exc:
+                log.error(
+                    "MAVLink listener not started on udp %s:%d: %s",
+                    self.settings.mavlink_host,
+                    self.settings.mavlink_port,
+                    exc,
+                )
+                self.bus.publish("mavlink_unavailable", None, None, error=str(exc))
+        self._tasks = [
+            asyncio.create_task(self._watchdog(), name="watchdog"),
+            asyncio.create_task(self._flush_telemetry(), name="telemetry-flush"),
+            asyncio.create_task(self._dashboard_telemetry(), name="dashboard-telemetry"),
+        ]
+
+    async def stop(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        self._tasks = []
+        self._flush_now()
+        if self.mavlink is not None:
+            self.mavlink.stop()
+            self.mavlink = None
+        self.store.close()
+
+    def _on_mavlink(self, vehicle: Vehicle) -> None:
+        if self.loop is None:
+            return
+        self.loop.call_soon_threadsafe(self._apply_mavlink, vehicle.sysid, vehicle.to_dict())
+
+    def _apply_mavlink(self, sysid: int, data: dict[str, Any]) -> None:
+        ids = [u.id for u in self.scenario.uavs]
+        # MAVLink system ids map to UAVs by scenario order (sysid 1 -> first UAV), the SITL convention.
+        if 1 <= sysid <= len(ids):
+            live = self.live.setdefault(ids[sysid - 1], UavLive(ids[sysid - 1]))
+            live.mavlink, live.mavlink_sysid = data, sysid
+
+    def check_links(self) -> list[Command]:
+        """Drop UAVs offline past the timeout or under the battery floor (called by the watchdog)."""
+        m = self.active
+        if m is None or m.state != MissionState.RUNNING:
+            return []
+        out: list[Command] = []
+        now = time.time()
+        for uid, rec in m.uavs.items():
+            if not rec.active or rec.phase == "finished":
+                continue
+            live = self.live.get(uid)
+            if uid not in self.links:
+                since = live.offline_since if live and live.offline_since else None
+                if since is None and live is not None:
+                    live.offline_since = since = now
+                if since is not None and now - since >= self.settings.link_timeout_s:
+                    out += m.drop(uid, f"link lost for {now - since:.1f} s (timeout {self.settings.link_timeout_s} s)")
+            elif live is not None and live.telemetry is not None and live.telemetry.battery < self.settings.low_battery:
+                pct = round(live.telemetry.battery * 100)
+                out += m.drop(uid, f"battery {pct}% under {round(self.settings.low_battery * 100)}%", send_home=True)
+        self.after_mission_message(m)
+        return out
+
+    async def _watchdog(self) -> None:
+        while True:
+            await asyncio.sleep(min(0.5, self.settings.link_timeout_s / 4))
+            try:
+                self.send(self.check_links())
+            except Exception:
+                log.exception("watchdog failed")
+
+    def _flush_now(self) -> None:
+        for live in self.live.values():
+            if live.summary is not None:
+                with contextlib.suppress(Exception):
+                    self.store.save_telemetry(live.summary)
+
+    async def _flush_telemetry(self) -> None:
+        while True:
+            await asyncio.sleep(self.settings.telemetry_flush_s)
+            self._flush_now()
+
+    async def _dashboard_telemetry(self) -> None:
+        import json
+
+        while True:
+            await asyncio.sleep(1.0 / self.settings.dashboard_hz)
+            if not self.dashboards:
+                continue
+            frame = []
+            for uid, live in self.live.items():
+                t = live.telemetry
+                frame.append(
+                    {
+                        "id": uid,
+                        "connected": uid in self.links,
+                        "position": t.position if t else None,
+                        "velocity": t.velocity if t else None,
+                        "yaw": t.yaw if t else None,
+                        "battery": t.battery if t else None,
+                        "mode": t.mode if t else None,
+                        "landed": t.landed if t else None,
+                        "mavlink_position": (live.mavlink or {}).get("position"),
+                    }
+                )
+            text = json.dumps({"type": "telemetry", "t": self.clock(), "uavs": frame})
+            for c in list(self.dashboards):
+                c.put(text)
+
+
+__all__ = ["Conflict", "EditRefused", "Link", "NotFound", "Runtime"]

@@ -1,0 +1,270 @@
+"""Request and response bodies of the operator REST API (they make the OpenAPI schema complete)."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+Vec3 = tuple[float, float, float]
+NodeKind = Literal["task", "waypoint", "home", "delivery"]
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class Problem(BaseModel):
+    """One validation problem: where (JSON path) and what."""
+
+    path: str
+    message: str
+
+
+class ErrorOut(BaseModel):
+    """Every refusal: a one-line reason, plus validation problems when there are any."""
+
+    detail: str
+    problems: list[Problem] = Field(default_factory=list)
+
+
+class WhoAmI(BaseModel):
+    role: Literal["viewer", "operator"]
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+    scenario: str
+    active_mission: str | None
+    uavs_connected: int
+    mavlink_port: int | None
+    protocol_version: int
+
+
+class ScenarioFile(BaseModel):
+    name: str
+    path: str
+    current: bool
+
+
+class ScenarioOut(BaseModel):
+    """The current scenario (as its file would hold it) and where it lives."""
+
+    path: str
+    dirty: bool
+    scenario: dict[str, Any]
+
+
+class GraphNode(BaseModel):
+    id: str
+    kind: NodeKind
+    position: Vec3
+
+
+class GraphEdge(BaseModel):
+    a: str
+    b: str
+    length: float
+
+
+class GraphOut(BaseModel):
+    """The waypoint graph as the planner sees it (explicit or line-of-sight edges)."""
+
+    nodes: list[GraphNode]
+    edges: list[GraphEdge]
+    explicit_edges: bool
+    clearance: float
+
+
+class EditIn(_In):
+    """One graph edit in the editor's JSON form (``op`` plus its fields)."""
+
+    op: Literal["add_node", "move_node", "delete_node", "connect", "disconnect", "set_kind"]
+    node_id: str | None = None
+    position: Vec3 | None = None
+    kind: NodeKind | None = None
+    a: str | None = None
+    b: str | None = None
+
+
+class NodeIn(_In):
+    position: Vec3
+    kind: NodeKind = "waypoint"
+    id: str | None = Field(None, min_length=1, max_length=64)
+
+
+class NodePatch(_In):
+    position: Vec3 | None = None
+    kind: NodeKind | None = None
+
+
+class EdgeIn(_In):
+    a: str
+    b: str
+
+
+class EditOut(BaseModel):
+    summary: str
+    node_id: str | None
+    graph: GraphOut
+
+
+class SaveIn(_In):
+    name: str | None = Field(None, description="File name beside the current one; omit to overwrite it.")
+
+
+class SaveOut(BaseModel):
+    path: str
+
+
+class LoadIn(_In):
+    name: str = Field(description="Scenario file name in the scenario folder.")
+
+
+class AllocatorsOut(BaseModel):
+    names: list[str]
+    default: str
+
+
+class MissionIn(_In):
+    mission: str = Field(description="Mission id inside the scenario (e.g. 'mapping', 'delivery').")
+    allocator: str | None = Field(None, description="Allocator method; default from the server settings (gat).")
+
+
+class MissionTask(BaseModel):
+    id: str
+    node: str
+    status: Literal["pending", "assigned", "done"]
+    uav: str | None
+    sync: bool
+
+
+class MissionUav(BaseModel):
+    id: str
+    node: str
+    phase: str
+    active: bool
+    online: bool
+    travelled: float
+    assignment_id: int | None
+    drop_reason: str
+
+
+class MissionOut(BaseModel):
+    """A mission's live state."""
+
+    id: str
+    kind: str
+    name: str
+    state: Literal["draft", "running", "paused", "completed", "aborted"]
+    allocator: str
+    requested_allocator: str
+    tasks: list[MissionTask]
+    uavs: list[MissionUav]
+    done: int
+    total: int
+
+
+class MissionReport(MissionOut):
+    """Live or final report: per-UAV work, distances, conflicts, events."""
+
+    per_uav: dict[str, dict[str, Any]]
+    event_counts: dict[str, int]
+    conflicts_detected: int
+    conflicts_unresolved: int
+    duration_s: float | None
+    total_travelled_m: float
+    makespan_m: float
+
+
+class MissionRecordOut(BaseModel):
+    """A stored mission not loaded in memory (finished before this server started)."""
+
+    id: str
+    kind: str
+    name: str
+    state: str
+    allocator: str
+    created: float
+    updated: float
+
+
+class ViewOut(BaseModel):
+    """The server's graph view for one UAV (see gcs.mission.views)."""
+
+    uav_id: str
+    version: int
+    status: dict[str, Literal["free", "mine", "claimed", "visited", "locked"]]
+    holder: dict[str, str]
+
+
+class EventOut(BaseModel):
+    seq: int
+    t: float
+    kind: str
+    mission_id: str | None
+    uav_id: str | None
+    data: dict[str, Any]
+
+
+class UavOut(BaseModel):
+    """A UAV: its link, latest telemetry (drone link and MAVLink) and mission standing."""
+
+    id: str
+    connected: bool
+    link: dict[str, Any] | None
+    offline_since: float | None
+    telemetry: dict[str, Any] | None
+    telemetry_age_s: float | None
+    mavlink: dict[str, Any] | None
+    mission: dict[str, Any] | None
+
+
+class CommandIn(_In):
+    command: Literal["hold", "resume", "land", "return_home", "abort"]
+    via: Literal["link", "mavlink", "both"] = "link"
+    reason: str = Field("operator command", max_length=200)
+
+
+class CommandOut(BaseModel):
+    uav_id: str
+    command: str
+    link: bool
+    mavlink: bool
+
+
+class LandAllIn(_In):
+    """Emergency landing of every UAV. ``confirm`` must be exactly ``"LAND ALL"``."""
+
+    confirm: str = Field(description='Type "LAND ALL" to confirm.')
+    via: Literal["link", "mavlink", "both"] = "both"
+    reason: str = Field("emergency land-all by operator", max_length=200)
+
+
+class LandAllOut(BaseModel):
+    issued_at: float
+    link: list[str]
+    mavlink: list[int]
+
+
+class MapInfo(BaseModel):
+    mission_id: str
+    uavs: dict[str, dict[str, Any]]
+    points: int
+    download: str
+
+
+class MavlinkOut(BaseModel):
+    port: int | None
+    signing: bool
+    rejected: int
+    vehicles: list[dict[str, Any]]
+
+
+class MavlinkCommandIn(_In):
+    command: Literal["hold", "land", "rtl"]
+    sysid: int | None = Field(None, ge=1, le=255, description="One vehicle; omit for all.")
+
+
+class MavlinkCommandOut(BaseModel):
+    sent_to: list[int]

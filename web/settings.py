@@ -1,0 +1,98 @@
+"""The server's configuration: one pydantic-settings object, from the environment or a file.
+
+Every field can be set by an environment variable ``COOPSAR_<FIELD>`` (lists and dicts as
+JSON, e.g. ``COOPSAR_UAV_TOKENS='{"uav1": "s3cret"}'``) or in a JSON/TOML file named by
+``COOPSAR_CONFIG`` or ``coopsar serve --config``. Precedence: command-line flags, then
+environment, then the file, then the defaults below.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+from coopsar import protocol
+from coopsar.scenario import shipped_scenario
+
+
+class Settings(BaseSettings):
+    """Configuration of ``coopsar serve``."""
+
+    model_config = SettingsConfigDict(env_prefix="COOPSAR_", extra="forbid", validate_default=True)
+
+    scenario: Path = Field(shipped_scenario("sapience"), description="Scenario file the server starts with.")
+    host: str = Field("127.0.0.1", description="Bind address; loopback unless told otherwise.")
+    port: int = Field(8000, ge=0, le=65535, description="HTTP port (0: let the OS pick).")
+    db: Path = Field(Path("runs/gcs/gcs.db"), description="SQLite database file (WAL mode).")
+    data_dir: Path = Field(Path("runs/gcs/data"), description="Where maps and exports are written.")
+    operator_tokens: list[str] = Field(default_factory=list, description="Bearer tokens with the operator role.")
+    viewer_tokens: list[str] = Field(default_factory=list, description="Bearer tokens with the viewer role.")
+    uav_tokens: dict[str, str] = Field(default_factory=dict, description="UAV id -> drone-link token.")
+    default_allocator: str = Field("gat", description="Allocator of missions created without one.")
+    link_timeout_s: float = Field(5.0, gt=0, description="A UAV offline this long is dropped from its mission.")
+    hello_timeout_s: float = Field(5.0, gt=0, description="Time a new drone link has to send its hello.")
+    low_battery: float = Field(0.2, ge=0, le=1, description="Battery fraction under which a UAV is sent home.")
+    max_text_bytes: int = Field(protocol.MAX_TEXT_BYTES, gt=0, description="Largest JSON message accepted.")
+    max_scan_bytes: int = Field(8 * 1024 * 1024, gt=0, description="Largest binary scan frame accepted.")
+    time_scale: float = Field(
+        1.0, gt=0, description="Mission clock rate (>1 for faster-than-real-time simulation; 1 on real vehicles)."
+    )
+    telemetry_flush_s: float = Field(2.0, gt=0, description="How often telemetry summaries are written.")
+    dashboard_hz: float = Field(5.0, gt=0, description="Rate of telemetry frames on the events websocket.")
+    mavlink_enabled: bool = Field(True, description="Listen for vehicles' MAVLink telemetry on UDP.")
+    mavlink_host: str = Field("127.0.0.1", description="MAVLink UDP bind address (0.0.0.0 for vehicles on a LAN).")
+    mavlink_port: int = Field(14550, ge=0, le=65535, description="MAVLink UDP port (14550 is the usual GCS port).")
+    mavlink_signing_key: str | None = Field(
+        None, description="MAVLink 2 signing secret: 64 hex digits, or a passphrase hashed with SHA-256."
+    )
+    mavlink_allow_unsigned: bool = Field(False, description="Accept unsigned MAVLink when a key is set.")
+
+    @field_validator("operator_tokens", "viewer_tokens")
+    @classmethod
+    def _tokens(cls, v: list[str]) -> list[str]:
+        for t in v:
+            if len(t) < 8:
+                raise ValueError("tokens must be at least 8 characters")
+        return v
+
+    @classmethod
+    def load(cls, file: str | Path | None = None, **overrides: Any) -> Settings:
+        """Defaults < file < environment < ``overrides`` (None values are ignored).
+
+        Raises:
+            ValueError: for an unreadable file or invalid values (pydantic names the field).
+        """
+        file = file or os.environ.get("COOPSAR_CONFIG")
+        base: dict[str, Any] = {}
+        if file:
+            p = Path(file)
+            try:
+                text = p.read_text()
+            except OSError as exc:
+                raise ValueError(f"cannot read settings file {p}: {exc.strerror}") from None
+            base = tomllib.loads(text) if p.suffix == ".toml" else json.loads(text)
+            if not isinstance(base, dict):
+                raise ValueError(f"settings file {p} must hold an object")
+        env = cls(**base)
+        merged = {**base, **env.model_dump(exclude_unset=True)}
+        merged.update({k: v for k, v in overrides.items() if v is not None})
+        return cls(**merged)
+
+    def with_generated_tokens(self) -> tuple[Settings, dict[str, str]]:
+        """Fill missing tokens with random ones (printed by ``coopsar serve``), so nothing runs open."""
+        made: dict[str, str] = {}
+        update: dict[str, Any] = {}
+        if not self.operator_tokens:
+            made["operator"] = secrets.token_urlsafe(18)
+            update["operator_tokens"] = [made["operator"]]
+        if not self.viewer_tokens:
+            made["viewer"] = secrets.token_urlsafe(18)
+            update["viewer_tokens"] = [made["viewer"]]
+        return (self.model_copy(update=update) if update else self), made
