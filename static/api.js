@@ -1,8 +1,9 @@
 // The REST/websocket paths the dashboard uses, in one place (they mirror the server's OpenAPI schema).
 export const PATHS = {
-  whoami: '/ui/whoami',
-  config: '/ui/config',
+  whoami: '/api/whoami',
   scenarios: '/api/scenarios',
+  scenario: '/api/scenario',
+  loadScenario: '/api/scenario/load',
   allocators: '/api/allocators',
   missions: '/api/missions',
   mission: (id) => `/api/missions/${encodeURIComponent(id)}`,
@@ -10,9 +11,10 @@ export const PATHS = {
   uavs: '/api/uavs',
   uavCommand: (id) => `/api/uavs/${encodeURIComponent(id)}/command`,
   landAll: '/api/uavs/land-all',
+  maps: '/api/maps',
+  mapPly: (id) => `/api/maps/${encodeURIComponent(id)}/map.ply`,
   sceneViews: '/ui/scene/views',
   sceneInspect: (view) => `/ui/scene/views/${encodeURIComponent(view)}/inspect`,
-  mapPly: (id) => `/ui/maps/${encodeURIComponent(id)}.ply`,
   events: '/ws/events',
 };
 

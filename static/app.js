@@ -20,7 +20,7 @@ const S = {
   api: null, role: null, ws: null, wsOpen: false,
   missions: new Map(), uavs: new Map(), uavOrder: [], focus: null,
   scenarios: [], allocators: [], events: [], view: null,
-  plot: null, startedAt: new Map(), lastEventSeq: 0,
+  plot: null, startedAt: new Map(), endedAt: new Map(), lastEventSeq: 0, scenario: null,
 };
 window.coopsar = S; // for debugging from the console and for tests
 
@@ -59,37 +59,34 @@ $('#logout').addEventListener('click', () => {
 
 // ---------------------------------------------------------------- catalog / create
 async function loadCatalog() {
-  const [scen, alloc] = await Promise.allSettled([S.api.get(PATHS.scenarios), S.api.get(PATHS.allocators)]);
-  S.scenarios = scen.status === 'fulfilled' ? normaliseList(scen.value, 'scenarios') : [];
-  S.allocators = alloc.status === 'fulfilled' ? normaliseList(alloc.value, 'allocators') : [];
+  const [files, current, alloc] = await Promise.allSettled([
+    S.api.get(PATHS.scenarios), S.api.get(PATHS.scenario), S.api.get(PATHS.allocators)]);
+  S.scenarios = files.status === 'fulfilled' ? files.value : [];
+  S.scenario = current.status === 'fulfilled' ? current.value.scenario : null;
+  const names = alloc.status === 'fulfilled' ? alloc.value.names : [];
+  const def = alloc.status === 'fulfilled' ? alloc.value.default : null;
   const sSel = $('#c-scenario');
-  sSel.replaceChildren(...S.scenarios.map((s) => el('option', { value: s.id ?? s.name }, s.name ?? s.id)));
+  sSel.replaceChildren(...S.scenarios.map((f) => el('option', { value: f.name, selected: f.current }, f.name.replace(/\.json$/, ''))));
   const aSel = $('#c-allocator');
-  aSel.replaceChildren(...S.allocators.map((a) => {
-    const name = typeof a === 'string' ? a : (a.name ?? a.id);
-    return el('option', { value: name }, name + (a.default ? ' (default)' : ''));
-  }));
-  const def = S.allocators.find((a) => a.default);
-  if (def) aSel.value = def.name ?? def.id;
-  fillMissionKinds();
+  aSel.replaceChildren(...names.map((n) => el('option', { value: n }, n + (n === def ? ' (default)' : ''))));
+  if (def) aSel.value = def;
+  const ms = S.scenario?.missions ?? [];
+  $('#c-mission').replaceChildren(...ms.map((m) => el('option', { value: m.id }, `${m.id} (${m.type})`)));
+  S.uavOrder = (S.scenario?.uavs ?? []).map((u) => u.id);
 }
 function normaliseList(v, key) { return Array.isArray(v) ? v : (v?.[key] ?? v?.items ?? []); }
-function fillMissionKinds() {
-  const s = S.scenarios.find((x) => (x.id ?? x.name) === $('#c-scenario').value);
-  const ms = s?.missions ?? [];
-  $('#c-mission').replaceChildren(...ms.map((m) => {
-    const id = typeof m === 'string' ? m : m.id;
-    return el('option', { value: id }, typeof m === 'string' ? m : `${m.id} (${m.type ?? m.kind ?? ''})`);
-  }));
+async function switchScenario() {
+  $('#mission-error').textContent = '';
+  try { await S.api.post(PATHS.loadScenario, { name: $('#c-scenario').value }); }
+  catch (e) { $('#mission-error').textContent = `Cannot switch scenario: ${e.message}`; }
+  await loadCatalog();
 }
-$('#c-scenario').addEventListener('change', fillMissionKinds);
+$('#c-scenario').addEventListener('change', switchScenario);
 $('#create-form').addEventListener('submit', async (ev) => {
   ev.preventDefault();
   $('#mission-error').textContent = '';
   try {
-    const m = await S.api.post(PATHS.missions, {
-      scenario: $('#c-scenario').value, mission: $('#c-mission').value, allocator: $('#c-allocator').value,
-    });
+    const m = await S.api.post(PATHS.missions, { mission: $('#c-mission').value, allocator: $('#c-allocator').value });
     upsertMission(m.mission ?? m);
     S.focus = (m.mission ?? m).id;
     renderMissions();
@@ -101,7 +98,6 @@ function upsertMission(m) {
   if (!m || !m.id) return;
   const old = S.missions.get(m.id) || {};
   S.missions.set(m.id, { ...old, ...m });
-  if (m.state === 'running' && !S.startedAt.has(m.id)) S.startedAt.set(m.id, m.started_at ?? m.started ?? Date.now() / 1000);
 }
 async function refreshMissions() {
   try {
@@ -161,7 +157,7 @@ async function missionAction(m, action) {
     if (!ok) return;
   }
   try {
-    const r = await S.api.post(PATHS.missionAction(m.id, action), action === 'abort' ? { confirm: true, reason: 'aborted by operator' } : {});
+    const r = await S.api.post(PATHS.missionAction(m.id, action));
     upsertMission(r?.mission ?? r ?? {});
     S.focus = m.id;
     await refreshMission(m.id);
@@ -180,8 +176,8 @@ function renderProgress() {
   $('#p-mission').textContent = `${m.name ?? m.id} (${m.state})`;
   $('#p-done').textContent = done; $('#p-total').textContent = total;
   $('#p-bar').style.width = total ? `${(100 * done) / total}%` : '0';
-  const start = m.started_at ?? S.startedAt.get(m.id);
-  const end = m.ended_at ?? (m.state === 'running' || m.state === 'paused' ? Date.now() / 1000 : m.updated);
+  const start = S.startedAt.get(m.id);
+  const end = S.endedAt.get(m.id) ?? Date.now() / 1000;
   $('#p-elapsed').textContent = start ? fmtDuration((end ?? Date.now() / 1000) - start) : '0:00';
 }
 
@@ -193,13 +189,20 @@ function uavColor(id) {
 function upsertUav(u) {
   const id = u.id ?? u.uav_id;
   if (!id) return;
-  const old = S.uavs.get(id) || { id };
-  const merged = { ...old, ...u, id };
+  const merged = { ...(S.uavs.get(id) || { id }) };
   const tel = u.telemetry ?? (u.position ? u : null);
-  if (tel?.position) {
-    merged.position = tel.position;
-    merged.lastSeen = Date.now() / 1000 - (u.age_s ?? 0);
-    S.plot?.add(id, uavColor(id), tel.t ?? tel.stamp ?? Date.now() / 1000, tel.position[2]);
+  if ('connected' in u) merged.connected = u.connected;
+  if (u.mission) merged.missionState = u.mission;
+  if (tel && tel.position) {
+    const changed = !merged.position || tel.position.some((v, i) => v !== merged.position[i]);
+    Object.assign(merged, {
+      position: tel.position, battery: tel.battery, mode: tel.mode, landed: tel.landed,
+      armed: tel.armed ?? merged.armed, node: tel.node ?? merged.node,
+    });
+    const age = u.telemetry_age_s;
+    if (age !== undefined && age !== null) merged.lastSeen = Date.now() / 1000 - age;
+    else if (changed || !merged.lastSeen) merged.lastSeen = Date.now() / 1000;
+    S.plot?.add(id, uavColor(id), Date.now() / 1000, tel.position[2]);
   }
   S.uavs.set(id, merged);
 }
@@ -212,7 +215,7 @@ async function refreshUavs() {
 }
 function linkStatus(u) {
   const age = u.lastSeen ? Date.now() / 1000 - u.lastSeen : (u.age_s ?? Infinity);
-  const connected = u.connected ?? u.online ?? Number.isFinite(age);
+  const connected = u.connected ?? Number.isFinite(age);
   if (!connected || !Number.isFinite(age)) return ['lost', 'no link', age];
   if (age > 3) return ['lost', `lost (${age.toFixed(1)} s)`, age];
   if (age > 1) return ['stale', `stale (${age.toFixed(1)} s)`, age];
@@ -223,10 +226,10 @@ function renderUavs() {
   const cards = [...S.uavs.values()].map((u) => {
     const [cls, text] = linkStatus(u);
     const p = u.position ? u.position.map((v) => Number(v).toFixed(2)).join(', ') : '—';
-    const batt = u.battery ?? u.telemetry?.battery;
+    const batt = u.battery;
     const pct = batt === undefined || batt === null ? null : (batt <= 1 ? batt * 100 : batt);
-    const task = u.task ?? u.current_task ?? u.assignment?.task ?? '—';
-    const path = u.path ?? u.assignment?.nodes ?? [];
+    const task = u.task ?? '—';
+    const path = u.path ?? [];
     const cmds = S.role === 'operator'
       ? el('div', { class: 'cmds' },
         [['hold', 'Hold'], ['land', 'Land'], ['return_home', 'Return home']].map(([c, l]) =>
@@ -235,7 +238,7 @@ function renderUavs() {
     return el('div', { class: 'uav', style: `--uav:${uavColor(u.id)}`, dataset: { uav: u.id } },
       el('h3', {}, u.id, el('span', { class: `link-${cls} small`, dataset: { field: 'link' } }, text)),
       el('dl', {},
-        el('dt', {}, 'state'), el('dd', { dataset: { field: 'state' } }, [u.mode ?? u.telemetry?.mode, u.phase, u.landed ? 'landed' : (u.armed ? 'armed' : null)].filter(Boolean).join(' · ') || '—'),
+        el('dt', {}, 'state'), el('dd', { dataset: { field: 'state' } }, [u.mode, u.missionState?.phase, u.landed ? 'landed' : (u.armed ? 'armed' : 'flying'), u.missionState && !u.missionState.active ? `dropped: ${u.missionState.drop_reason}` : null].filter(Boolean).join(' · ') || '—'),
         el('dt', {}, 'battery'), el('dd', {}, pct === null ? '—' : [el('span', { class: 'battery' }, el('i', { style: `width:${Math.max(0, Math.min(100, pct))}%` })), ` ${pct.toFixed(0)}%`]),
         el('dt', {}, 'position'), el('dd', { dataset: { field: 'position' } }, p),
         el('dt', {}, 'task'), el('dd', {}, task),
@@ -256,7 +259,7 @@ $('#land-all').addEventListener('click', () => {
   landDialog.showModal();
 });
 $('#land-cancel').addEventListener('click', () => landDialog.close());
-$('#land-word').addEventListener('input', () => { $('#land-hold').disabled = $('#land-word').value.trim().toUpperCase() !== 'LAND'; });
+$('#land-word').addEventListener('input', () => { $('#land-hold').disabled = $('#land-word').value.trim().toUpperCase() !== 'LAND ALL'; });
 (() => {
   const btn = $('#land-hold'), fill = btn.querySelector('.fill');
   let timer = null, t0 = 0, raf = 0;
@@ -269,7 +272,7 @@ $('#land-word').addEventListener('input', () => { $('#land-hold').disabled = $('
     timer = setTimeout(async () => {
       reset();
       try {
-        await S.api.post(PATHS.landAll, { confirm: true });
+        await S.api.post(PATHS.landAll, { confirm: 'LAND ALL' });
         logLocal('EMERGENCY LAND ALL sent', 'fault');
         landDialog.close();
       } catch (e) { $('#land-status').textContent = `Land-all failed: ${e.message}`; }
@@ -292,17 +295,42 @@ function confirmDialog(title, text, okLabel = 'Confirm') {
 const EVENT_CLASS = (k) => (/conflict/.test(k) ? 'conflict' : /drop|fault|error|lost|low_battery|abort|unresolved/.test(k) ? 'fault' : /sync|ready/.test(k) ? 'sync' : /assign/.test(k) ? 'assign' : '');
 function describeEvent(e) {
   const d = e.data || {};
+  const who = e.uav_id ?? '';
   switch (e.kind) {
-    case 'task_assigned': return `${e.uav_id} assigned ${d.task} (node ${d.node})`;
-    case 'task_completed': return `${e.uav_id} completed ${d.task ?? d.node ?? ''}`;
-    case 'conflict_detected': return `conflict ${d.kind ?? ''} ${d.uavs ?? e.uav_id ?? ''} ${d.node ?? d.edge ?? ''}`.trim();
-    case 'conflict_resolved': return `conflict resolved: ${d.resolution ?? d.action ?? ''} ${e.uav_id ?? ''} ${d.hold_s ? `hold ${Number(d.hold_s).toFixed(1)} s` : ''}`.trim();
-    case 'uav_ready': return `${e.uav_id} ready at ${d.node ?? ''} (synchronised)`;
-    case 'sync_land': return `synchronised landing: ${(d.uavs || []).join(' + ')}`;
-    case 'mission_state': return `mission ${e.mission_id}: ${d.from ?? ''} → ${d.to ?? ''}${d.reason ? ` (${d.reason})` : ''}`;
-    case 'uav_dropped': return `${e.uav_id} dropped: ${d.reason ?? ''}`;
-    case 'graph_edit': return `graph edit: ${d.summary ?? ''} (${d.source ?? ''})`;
-    default: return `${e.kind}${e.uav_id ? ` ${e.uav_id}` : ''} ${Object.keys(d).length ? JSON.stringify(d) : ''}`;
+    case 'assignment': return `${who} ${d.kind ?? ''} ${d.task ?? ''}: ${(d.path || []).join(' → ')}${d.hold_s ? ` (hold ${Number(d.hold_s).toFixed(1)} s)` : ''}${d.rerouted ? ' rerouted' : ''}`;
+    case 'task_assigned': return `${who} assigned ${d.task} (node ${d.node})`;
+    case 'task_completed': return `${who} completed ${d.task} (${d.done}/${d.total})`;
+    case 'delivery_completed': return `${who} delivered at ${d.node}${d.sync ? ' (synchronised)' : ''}`;
+    case 'conflict_detected': return `conflict found: ${d.conflict} between ${who} and ${d.other} at ${d.where} (t=${d.t}, ${d.distance} m)`;
+    case 'conflict_resolved': return `conflict resolved for ${who}: ${d.how}${d.hold_s ? ` ${Number(d.hold_s).toFixed(1)} s` : ''} (${d.conflicts} found)`;
+    case 'conflict_unresolved': return `conflict UNRESOLVED for ${who}`;
+    case 'uav_ready': return `${who} ready at ${d.node} for the synchronised landing`;
+    case 'sync_land': return `synchronised landing commanded: ${(d.uavs || []).join(' + ')}`;
+    case 'sync_degraded': return `synchronised landing degraded: ${d.reason}`;
+    case 'mission_state': return `mission ${e.mission_id}: ${d.from} → ${d.to}${d.reason ? ` (${d.reason})` : ''}`;
+    case 'mission_created': return `mission ${e.mission_id} created`;
+    case 'uav_dropped': return `${who} dropped: ${d.reason}`;
+    case 'task_released': return `${d.task} released by ${who} (${d.reason})`;
+    case 'link_up': return `${who} link up`;
+    case 'link_down': return `${who} link down (${d.reason ?? ''})`;
+    case 'graph_edited': return `graph edited: ${d.summary}`;
+    case 'scenario_saved': return `scenario saved to ${d.path}`;
+    case 'land_all': return `EMERGENCY LAND ALL (${d.reason})`;
+    case 'operator_command': return `operator: ${d.command} → ${who}`;
+    case 'node_reached': return `${who} reached ${d.node}`;
+    default: return `${e.kind}${who ? ` ${who}` : ''} ${Object.keys(d).length ? JSON.stringify(d) : ''}`;
+  }
+}
+function trackEvent(e) {
+  const d = e.data || {};
+  if (e.kind === 'assignment' && e.uav_id) {
+    const u = S.uavs.get(e.uav_id) || { id: e.uav_id };
+    u.task = d.task ?? d.kind; u.path = d.path || []; S.uavs.set(e.uav_id, u); scheduleUavRender();
+  } else if ((e.kind === 'uav_finished' || e.kind === 'uav_dropped') && e.uav_id) {
+    const u = S.uavs.get(e.uav_id); if (u) { u.task = e.kind === 'uav_finished' ? 'finished' : 'dropped'; u.path = []; scheduleUavRender(); }
+  } else if (e.kind === 'mission_state' && e.mission_id) {
+    if (d.to === 'running' && !S.startedAt.has(e.mission_id)) S.startedAt.set(e.mission_id, e.t);
+    if (d.to === 'completed' || d.to === 'aborted') S.endedAt.set(e.mission_id, e.t);
   }
 }
 function addEvent(e) {
@@ -320,22 +348,20 @@ function logLocal(text, cls = '') {
 
 let missionRefresh = null;
 function handleMessage(msg) {
-  const type = msg.type ?? (msg.kind ? 'event' : null);
-  if (type === 'telemetry' || type === 'uav') {
-    upsertUav({ ...(msg.uav ?? msg), id: msg.uav_id ?? msg.id ?? msg.uav?.id, lastSeen: Date.now() / 1000, age_s: 0 });
-    scheduleUavRender();
-  } else if (type === 'uavs') {
+  if (msg.type === 'telemetry') {
     for (const u of msg.uavs || []) upsertUav(u);
     scheduleUavRender();
-  } else if (type === 'mission' || type === 'snapshot') {
-    upsertMission(msg.mission ?? msg.snapshot ?? msg); renderMissions();
-  } else if (type === 'event' || msg.kind) {
-    const e = msg.event ?? msg;
+  } else if (msg.type === 'event') {
+    const e = msg.event;
+    trackEvent(e);
     addEvent(e);
-    if (e.mission_id) {
+    if (e.mission_id && S.missions.has(e.mission_id) || e.kind === 'mission_created') {
       clearTimeout(missionRefresh);
-      missionRefresh = setTimeout(() => refreshMission(e.mission_id), 50);
+      missionRefresh = setTimeout(() => (e.kind === 'mission_created' ? refreshMissions() : refreshMission(e.mission_id)), 30);
     }
+    if (e.kind === 'scenario_loaded') loadCatalog();
+  } else if (msg.type === 'error') {
+    showLogin(msg.message);
   }
 }
 let uavRenderQueued = false;

@@ -48,6 +48,7 @@ class GraphEditor:
         self._history_len = history
         self._lock = threading.RLock()
         self._listeners: list[EditListener] = []
+        self._replace_listeners: list[Callable[[Scenario], None]] = []
         self.dirty = False
 
     @property
@@ -57,6 +58,10 @@ class GraphEditor:
     def on_edit(self, listener: EditListener) -> None:
         """Call ``listener`` after every accepted edit (and undo)."""
         self._listeners.append(listener)
+
+    def on_replace(self, listener: Callable[[Scenario], None]) -> None:
+        """Call ``listener`` with the new scenario after :meth:`replace` (another file loaded)."""
+        self._replace_listeners.append(listener)
 
     def apply(self, edit: GraphEdit) -> EditResult:
         """Validate and apply one edit.
@@ -85,6 +90,11 @@ class GraphEditor:
                 self.path = path
             self._history.clear()
             self.dirty = False
+        for listener in list(self._replace_listeners):
+            try:
+                listener(scenario)
+            except Exception:
+                log.exception("scenario replace listener failed")
 
     def undo(self) -> Scenario:
         """Restore the scenario before the last accepted edit.

@@ -98,21 +98,31 @@ def _bearer(request: Request) -> str:
     return token.strip()
 
 
-def scene_router(scene: SceneServer, authorise: Authorise, registry: ViewRegistry | None = None) -> APIRouter:
-    """Routes that embed ``scene`` behind the app's token auth."""
+def scene_router(
+    get_scene: Callable[[], SceneServer], authorise: Authorise, registry: ViewRegistry | None = None
+) -> APIRouter:
+    """Routes that embed the scene behind the app's token auth.
+
+    Args:
+        get_scene: returns the (started) scene server; called on first use, so an app that
+            never shows the scene never starts viser.
+        authorise: token -> role, from the server's auth.
+        registry: issued views (a fresh one by default).
+    """
     views = registry or ViewRegistry()
     router = APIRouter()
     page_cache: dict[tuple[str, bool], tuple[int, dict[str, str], bytes]] = {}
 
-    def upstream_http() -> str:
-        return f"http://127.0.0.1:{scene.port}"
+    async def scene_async() -> SceneServer:
+        return await asyncio.to_thread(get_scene)
 
     @router.post("/ui/scene/views", response_model=ViewOut, tags=["ui"])
-    def create_view(request: Request) -> ViewOut:
+    async def create_view(request: Request) -> ViewOut:
         """Grant a scene view for the caller's token (its role decides the controls shown)."""
         role = authorise(_bearer(request))
         if role is None:
             raise HTTPException(401, "invalid token")
+        await scene_async()
         view = views.issue(role)
         return ViewOut(
             view_id=view.view_id,
@@ -124,6 +134,7 @@ def scene_router(scene: SceneServer, authorise: Authorise, registry: ViewRegistr
     @router.post("/ui/scene/views/{view_id}/inspect", tags=["ui"])
     def inspect(view_id: str, body: InspectIn, request: Request) -> dict[str, object]:
         """Open a completed mission's map in the scene tab owning ``view_id``."""
+        scene = get_scene()
         if authorise(_bearer(request)) is None:
             raise HTTPException(401, "invalid token")
         if views.get(view_id) is None:
@@ -145,9 +156,12 @@ def scene_router(scene: SceneServer, authorise: Authorise, registry: ViewRegistr
         gzip_ok = "gzip" in request.headers.get("accept-encoding", "")
         key = (path, gzip_ok)
         if key not in page_cache:
+            scene = await scene_async()
             async with httpx.AsyncClient(timeout=30.0) as client:
                 req = client.build_request(
-                    "GET", f"{upstream_http()}/{path}", headers={"accept-encoding": "gzip" if gzip_ok else "identity"}
+                    "GET",
+                    f"http://127.0.0.1:{scene.port}/{path}",
+                    headers={"accept-encoding": "gzip" if gzip_ok else "identity"},
                 )
                 r = await client.send(req, stream=True)
                 body = b"".join([chunk async for chunk in r.aiter_raw()])
@@ -173,6 +187,7 @@ def scene_router(scene: SceneServer, authorise: Authorise, registry: ViewRegistr
         subprotocol = next((p for p in offered if p.startswith("viser-v")), None)
         await ws.accept(subprotocol=subprotocol)
         try:
+            scene = await scene_async()
             upstream = await _open_upstream(scene, view.role, view_id, subprotocol)
         except Exception as exc:
             log.warning("cannot reach the scene server: %s", exc)

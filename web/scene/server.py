@@ -16,6 +16,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import viser
@@ -40,6 +41,8 @@ Role = str
 MapLister = Callable[[], list[str]]
 MapLoader = Callable[[str], MissionMap]
 EditNotice = Callable[[EditResult | None, str], None]
+CallInApp = Callable[[Callable[[], Any]], Any]
+"""Runs a function where the app's state lives (its event loop) and returns the result."""
 
 
 @dataclass
@@ -79,18 +82,23 @@ class SceneServer:
         path: Path | None = None,
         config: SceneConfig | None = None,
         guard: EditGuard | None = None,
+        editor: GraphEditor | None = None,
+        call_in_app: CallInApp | None = None,
     ) -> None:
         self.config = config or SceneConfig()
-        self.editor = GraphEditor(scenario, path, guard)
-        self.graph = WaypointGraph(scenario)
+        self.editor = editor or GraphEditor(scenario, path, guard)
+        self.graph = WaypointGraph(self.editor.scenario)
+        self._call: CallInApp = call_in_app or (lambda fn: fn())
         self.clients: dict[int, ClientInfo] = {}
         self.list_maps: MapLister = list
+        self.save_fn: Callable[[str | None], Path] = self.editor.save
         self.load_map_fn: MapLoader | None = None
         self._edit_notices: list[EditNotice] = []
         self._handoff = _Handoff()
         self._lock = threading.RLock()
         self._viser: viser.ViserServer | None = None
         self.editor.on_edit(self._after_edit)
+        self.editor.on_replace(self._after_replace)
 
     # -- lifecycle -------------------------------------------------------------------
     def start(self) -> SceneServer:
@@ -202,7 +210,7 @@ class SceneServer:
         Raises:
             EditRefused: with the reason.
         """
-        result = self.editor.apply(edit)
+        result = self._call(lambda: self.editor.apply(edit))
         for notice in list(self._edit_notices):
             try:
                 notice(result, source)
@@ -211,7 +219,7 @@ class SceneServer:
         return result
 
     def undo(self) -> None:
-        self.editor.undo()
+        self._call(self.editor.undo)
         for notice in list(self._edit_notices):
             try:
                 notice(None, "undo")
@@ -219,12 +227,20 @@ class SceneServer:
                 log.exception("edit notice failed")
 
     def save(self, name: str | None = None) -> Path:
-        return self.editor.save(name)
+        return self._call(lambda: self.save_fn(name))
 
-    def replace_scenario(self, scenario: Scenario, path: Path | None = None) -> None:
-        """Show another scenario, or the same one edited elsewhere (e.g. through REST)."""
-        self.editor.replace(scenario, path)
-        self._after_edit(None)
+    def _after_replace(self, scenario: Scenario) -> None:
+        """Another scenario file was loaded: redraw everything."""
+        with self._lock:
+            self.graph = WaypointGraph(scenario)
+            if self._viser is None:
+                return
+            with self.viser.atomic():
+                self.clouds.clear()
+                self._draw_all()
+            panels = [info.editor for info in self.clients.values() if info.editor is not None]
+        for panel in panels:
+            panel.select(None)
 
     def _after_edit(self, _: EditResult | None) -> None:
         scenario = self.editor.scenario
