@@ -1,0 +1,299 @@
+"""A PX4-like autopilot state machine over one simulated airframe (no I/O).
+
+It owns what PX4's commander and navigator decide: arming, flight mode, take-off, landing,
+position hold, the offboard setpoint stream and its loss failsafe, auto-disarm and the
+crash state. Each physics tick it turns the active mode into the body-frame velocity
+command the :class:`sim.dynamics.Quadrotor` flies. It works on the vehicle's *estimated*
+position (as PX4 does on its EKF), so an odometry z drift makes hold and take-off
+altitudes drift too, which is the problem the onboard altitude filter solves.
+
+Frames: world ENU throughout; the MAVLink layer converts NED setpoints before they get here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim.sitl.modes import Mode
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class AutopilotParams:
+    """Autopilot behaviour, named after the PX4 parameters they mirror.
+
+    Attributes:
+        offboard_loss_s: offboard setpoint timeout before the failsafe (COM_OF_LOSS_T;
+            0.5 s here as the issue asks).
+        failsafe_land_s: after an offboard loss, hold this long, then land.
+        takeoff_alt: default take-off height above the take-off point, m (MIS_TAKEOFF_ALT).
+        takeoff_speed: climb rate in take-off, m/s (MPC_TKO_SPEED).
+        land_speed: descent rate in land, m/s (MPC_LAND_SPEED).
+        pos_gain: position-hold proportional gain, 1/s (MPC_XY_P / MPC_Z_P).
+        hold_speed_max: largest correction speed of position hold, m/s.
+        yaw_gain: yaw-hold proportional gain, 1/s (MC_YAW_P).
+        disarm_land_s: disarm this long after landing (COM_DISARM_LAND).
+        disarm_preflight_s: disarm when armed this long without taking off (COM_DISARM_PRFLT).
+    """
+
+    offboard_loss_s: float = 0.5
+    failsafe_land_s: float = 5.0
+    takeoff_alt: float = 1.0
+    takeoff_speed: float = 0.5
+    land_speed: float = 0.4
+    pos_gain: float = 1.0
+    hold_speed_max: float = 0.5
+    yaw_gain: float = 1.5
+    disarm_land_s: float = 2.0
+    disarm_preflight_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ("offboard_loss_s", "takeoff_alt", "takeoff_speed", "land_speed", "pos_gain", "hold_speed_max"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"AutopilotParams.{name} must be > 0, got {getattr(self, name)}")
+        if self.failsafe_land_s < 0.0:
+            raise ValueError("AutopilotParams.failsafe_land_s must be >= 0")
+
+
+class SetpointKind(Enum):
+    VELOCITY = "velocity"
+    POSITION = "position"
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """One offboard setpoint in the world frame (ENU).
+
+    Attributes:
+        kind: velocity or position.
+        vector: world velocity (m/s) or position (m).
+        yaw_rate: rad/s CCW, or ``None`` to hold yaw.
+        yaw: absolute yaw target (rad, CCW from +x), used when ``yaw_rate`` is ``None``.
+    """
+
+    kind: SetpointKind
+    vector: tuple[float, float, float]
+    yaw_rate: float | None = None
+    yaw: float | None = None
+
+
+class CommandResult(Enum):
+    """Outcome of a command, mapped to MAV_RESULT by the MAVLink layer."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+
+
+class Autopilot:
+    """The state machine. Call :meth:`update` every physics tick.
+
+    Args:
+        params: behaviour parameters.
+    """
+
+    def __init__(self, params: AutopilotParams | None = None) -> None:
+        self.params = params or AutopilotParams()
+        self.armed = False
+        self.mode = Mode.HOLD
+        self.crashed = False
+        self.failsafe = False
+        self.messages: list[str] = []
+        self._setpoint: Setpoint | None = None
+        self._last_sp_t = -math.inf
+        self._failsafe_t = 0.0
+        self._hold_pos: F64 | None = None
+        self._hold_yaw = 0.0
+        self._takeoff_z = 0.0
+        self._armed_t = 0.0
+        self._landed_t: float | None = None
+        self._flown = False
+        self._t = 0.0
+
+    # ---------------------------------------------------------------- commands
+    def arm(self, t: float, landed: bool, force: bool = False) -> CommandResult:
+        if self.crashed:
+            self._say("Arming denied: vehicle crashed")
+            return CommandResult.DENIED
+        if self.armed:
+            return CommandResult.ACCEPTED
+        if not landed and not force:
+            return CommandResult.DENIED
+        self.armed = True
+        self._armed_t = t
+        self._flown = not landed
+        self._landed_t = None
+        self._say("Armed")
+        return CommandResult.ACCEPTED
+
+    def disarm(self, landed: bool, force: bool = False) -> CommandResult:
+        if not self.armed:
+            return CommandResult.ACCEPTED
+        if not landed and not force:
+            self._say("Disarming denied: not landed")
+            return CommandResult.DENIED
+        self.armed = False
+        self._say("Disarmed")
+        return CommandResult.ACCEPTED
+
+    def set_mode(self, mode: Mode, t: float, est_pos: F64, est_yaw: float) -> CommandResult:
+        if self.crashed:
+            return CommandResult.DENIED
+        if mode == Mode.OFFBOARD and t - self._last_sp_t > self.params.offboard_loss_s:
+            self._say("Switching to Offboard denied: no setpoint stream")
+            return CommandResult.TEMPORARILY_REJECTED
+        if mode == Mode.TAKEOFF:
+            return self.takeoff(t, est_pos, est_yaw, None)
+        self.mode = mode
+        self.failsafe = False
+        if mode in (Mode.HOLD, Mode.POSCTL):
+            self._hold(est_pos, est_yaw)
+        return CommandResult.ACCEPTED
+
+    def takeoff(self, t: float, est_pos: F64, est_yaw: float, altitude: float | None) -> CommandResult:
+        if self.crashed:
+            return CommandResult.DENIED
+        if not self.armed:
+            self._say("Takeoff denied: disarmed")
+            return CommandResult.DENIED
+        alt = self.params.takeoff_alt if altitude is None or not math.isfinite(altitude) or altitude <= 0 else altitude
+        self._takeoff_z = float(est_pos[2]) + alt
+        self._hold(est_pos, est_yaw)
+        self.mode = Mode.TAKEOFF
+        self.failsafe = False
+        return CommandResult.ACCEPTED
+
+    def land(self, est_pos: F64, est_yaw: float) -> CommandResult:
+        if self.crashed:
+            return CommandResult.DENIED
+        self._hold(est_pos, est_yaw)
+        self.mode = Mode.LAND
+        return CommandResult.ACCEPTED
+
+    def setpoint(self, sp: Setpoint, t: float) -> None:
+        """Record an offboard setpoint (streamed; it counts for the loss timer in any mode)."""
+        self._setpoint = sp
+        self._last_sp_t = t
+
+    def crash(self) -> None:
+        if not self.crashed:
+            self.crashed = True
+            self.armed = False
+            self._say("Crash detected: collision")
+
+    # ---------------------------------------------------------------- the tick
+    def update(
+        self, t: float, est_pos: F64, est_yaw: float, true_yaw: float, landed: bool
+    ) -> tuple[float, float, float, float]:
+        """Advance timers and return the body-frame command ``(forward, left, up, yaw_rate)``.
+
+        Args:
+            t: vehicle time, s.
+            est_pos: estimated position (what PX4's EKF believes), world ENU.
+            est_yaw: estimated yaw.
+            true_yaw: the airframe's yaw, to express world velocities in the body frame.
+            landed: whether the airframe rests on a floor.
+        """
+        self._t = t
+        p = self.params
+        if self.crashed or not self.armed:
+            return (0.0, 0.0, 0.0, 0.0)
+        if landed:
+            if self._landed_t is None:
+                self._landed_t = t
+            if self._flown and t - self._landed_t >= p.disarm_land_s:
+                self.disarm(landed=True)
+                self._say("Auto-disarmed after landing")
+                return (0.0, 0.0, 0.0, 0.0)
+            if not self._flown and t - self._armed_t >= p.disarm_preflight_s:
+                self.disarm(landed=True)
+                self._say("Auto-disarmed: no take-off")
+                return (0.0, 0.0, 0.0, 0.0)
+        else:
+            self._landed_t = None
+            self._flown = True
+
+        if self.mode == Mode.OFFBOARD and t - self._last_sp_t > p.offboard_loss_s:
+            self.failsafe = True
+            self._failsafe_t = t
+            self.mode = Mode.HOLD
+            self._hold(est_pos, est_yaw)
+            self._say("Failsafe: offboard setpoints lost, holding")
+        if self.failsafe and self.mode == Mode.HOLD and t - self._failsafe_t >= p.failsafe_land_s:
+            self.mode = Mode.LAND
+            self._say("Failsafe: landing")
+
+        v_world = np.zeros(3)
+        yaw_rate = 0.0
+        if self.mode == Mode.OFFBOARD and self._setpoint is not None:
+            sp = self._setpoint
+            if sp.kind == SetpointKind.VELOCITY:
+                v_world = np.array(sp.vector, dtype=np.float64)
+            else:
+                v_world = self._toward(np.array(sp.vector, dtype=np.float64), est_pos)
+            if sp.yaw_rate is not None:
+                yaw_rate = sp.yaw_rate
+            elif sp.yaw is not None:
+                yaw_rate = p.yaw_gain * _wrap(sp.yaw - est_yaw)
+        elif self.mode in (Mode.HOLD, Mode.POSCTL, Mode.TAKEOFF, Mode.LAND):
+            if self._hold_pos is None:
+                self._hold(est_pos, est_yaw)
+            assert self._hold_pos is not None
+            target = self._hold_pos.copy()
+            if self.mode == Mode.TAKEOFF:
+                target[2] = self._takeoff_z
+            v_world = self._toward(target, est_pos)
+            if self.mode == Mode.TAKEOFF:
+                v_world[2] = min(p.takeoff_speed, max(-p.takeoff_speed, p.pos_gain * (self._takeoff_z - est_pos[2])))
+                v_world[2] = max(v_world[2], 0.1) if self._takeoff_z - est_pos[2] > 0.05 else v_world[2]
+                if abs(self._takeoff_z - est_pos[2]) < 0.05:
+                    self.mode = Mode.HOLD
+                    self._hold_pos = np.array([target[0], target[1], self._takeoff_z])
+                    self._say("Takeoff complete, holding")
+            elif self.mode == Mode.LAND:
+                v_world[2] = -p.land_speed
+            yaw_rate = p.yaw_gain * _wrap(self._hold_yaw - est_yaw)
+        c, s = math.cos(true_yaw), math.sin(true_yaw)
+        fwd = c * v_world[0] + s * v_world[1]
+        left = -s * v_world[0] + c * v_world[1]
+        return (float(fwd), float(left), float(v_world[2]), float(yaw_rate))
+
+    # ---------------------------------------------------------------- helpers
+    @property
+    def landed_state_hint(self) -> str:
+        """``"takeoff"``, ``"landing"`` or ``""`` for EXTENDED_SYS_STATE."""
+        return {Mode.TAKEOFF: "takeoff", Mode.LAND: "landing"}.get(self.mode, "")
+
+    def seconds_since_setpoint(self, t: float) -> float:
+        return t - self._last_sp_t
+
+    def drain_messages(self) -> list[str]:
+        out, self.messages = self.messages, []
+        return out
+
+    def _hold(self, est_pos: F64, est_yaw: float) -> None:
+        self._hold_pos = np.array(est_pos, dtype=np.float64).copy()
+        self._hold_yaw = float(est_yaw)
+
+    def _toward(self, target: F64, est_pos: F64) -> F64:
+        p = self.params
+        v = p.pos_gain * (target - est_pos)
+        n = float(np.linalg.norm(v))
+        if n > p.hold_speed_max:
+            v *= p.hold_speed_max / n
+        return v
+
+    def _say(self, text: str) -> None:
+        self.messages.append(text)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
