@@ -1,18 +1,94 @@
-"""The GAT allocator behind the :class:`~gcs.allocation.base.Allocator` interface."""
+"""The GAT allocator behind the :class:`~gcs.allocation.base.Allocator` interface.
+
+Loads the shipped weights (``weights/gat.pt``), builds the epoch's graph from an
+:class:`~gcs.allocation.base.AllocationState` and decodes the joint action of all asking
+UAVs from one forward pass, in UAV order, each masking the tasks already chosen (the same
+decoding as training, :func:`gcs.allocation.batch_env.run_batch`).
+
+The distance unit (the mean start-to-task distance) is fixed at the first decision after
+:meth:`GATAllocator.reset`, so features keep one scale for a whole mission.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+import torch
+
+from gcs.allocation.base import IDLE, AllocationState, Assignment
+from gcs.allocation.features import from_state, instance_scale
+from gcs.allocation.model import NEG, GATAllocatorNet
+
 WEIGHTS = Path(__file__).parent / "weights" / "gat.pt"
 
 
 class GATAllocator:
-    """Placeholder until the trained weights ship (see gcs/allocation/weights/README.md)."""
+    """Trained GAT policy.
+
+    Args:
+        net: the network (eval mode is set here).
+        sample: sample from the policy instead of taking the most likely task.
+        seed: random seed for sampling.
+    """
 
     name = "gat"
 
+    def __init__(self, net: GATAllocatorNet, sample: bool = False, seed: int | None = None) -> None:
+        self.net = net.eval()
+        self.sample = sample
+        self._gen = torch.Generator()
+        if seed is not None:
+            self._gen.manual_seed(seed)
+        self._scale: float | None = None
+
     @classmethod
-    def load(cls, weights: str | Path | None = None, **_: object) -> GATAllocator:
+    def load(
+        cls, weights: str | Path | None = None, sample: bool = False, seed: int | None = None, threads: int = 1
+    ) -> GATAllocator:
+        """The allocator with weights from ``weights`` (default: the shipped file).
+
+        Raises:
+            FileNotFoundError: when the weights file does not exist.
+        """
         path = Path(weights) if weights else WEIGHTS
-        raise FileNotFoundError(f"GAT weights not found at {path}; train them with `coopsar train allocation`")
+        if not path.exists():
+            raise FileNotFoundError(f"GAT weights not found at {path}; train them with `coopsar train allocation`")
+        torch.set_num_threads(threads)
+        blob = torch.load(path, map_location="cpu", weights_only=False)
+        net = GATAllocatorNet(**blob.get("arch", {}))
+        net.load_state_dict(blob["net"])
+        return cls(net, sample=sample, seed=seed)
+
+    def reset(self) -> None:
+        self._scale = None
+
+    @torch.no_grad()
+    def probabilities(self, state: AllocationState) -> np.ndarray:
+        """``(N, M+1)`` action probabilities of every UAV (column 0 idle), before decoding."""
+        if self._scale is None:
+            self._scale = instance_scale(state.dist, state.n_uavs)
+        logits = self.net.logits(from_state(state, self._scale))[0]
+        return torch.softmax(logits, dim=-1).numpy()
+
+    @torch.no_grad()
+    def allocate(self, state: AllocationState) -> Assignment:
+        out = np.full(state.n_uavs, IDLE, dtype=np.int64)
+        if not state.needs.any():
+            return out
+        if self._scale is None:
+            self._scale = instance_scale(state.dist, state.n_uavs)
+        logits = self.net.logits(from_state(state, self._scale))[0]
+        taken = torch.zeros(state.n_tasks + 1, dtype=torch.bool)
+        for u in np.flatnonzero(state.needs):
+            lg = logits[u].masked_fill(taken, NEG)
+            if (lg[1:] <= NEG / 2).all():
+                continue
+            lg[0] = NEG
+            if self.sample:
+                choice = int(torch.multinomial(torch.softmax(lg, dim=-1), 1, generator=self._gen))
+            else:
+                choice = int(torch.argmax(lg))
+            taken[choice] = True
+            out[u] = choice - 1
+        return out

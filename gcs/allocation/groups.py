@@ -100,14 +100,14 @@ def save_cache(entries: dict[str, ReferenceEntry], path: Path = CACHE) -> None:
 
 def solve_reference(instance: AllocationInstance, time_limit_s: float) -> tuple[ReferenceEntry, float]:
     """Solve one instance with the reference solver, warm-started from the best baseline."""
-    from gcs.allocation.reference import EXACT_MAX_TASKS, solve_exact, solve_ortools
+    from gcs.allocation.reference import exact_limit, solve_exact, solve_ortools
     from gcs.allocation.registry import make_allocator
     from gcs.allocation.rollout import rollout
 
     n = instance.n_uavs
     st, tt = instance.dist[:n, n:], instance.dist[n:, n:]
     t0 = time.perf_counter()
-    if instance.n_tasks <= EXACT_MAX_TASKS:
+    if instance.n_tasks <= exact_limit(n):
         plan = solve_exact(st, tt)
     else:
         seeds = [rollout(make_allocator(name), instance) for name in ("greedy", "auction", "matching")]

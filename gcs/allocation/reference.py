@@ -5,8 +5,8 @@ visit every task once and minimise the makespan: the largest distance one UAV fl
 (open paths: no return home), ties broken by total distance.
 
 - :func:`solve_exact`: exact dynamic programming, Held-Karp per UAV over task subsets,
-  then an optimal split of the tasks between UAVs. Used up to :data:`EXACT_MAX_TASKS`
-  tasks (2x10 and the shipped scenarios).
+  then an optimal split of the tasks between UAVs. Used up to :func:`exact_limit` tasks
+  (12, or 13 for two UAVs: 2x10 and the shipped scenarios).
 - :func:`solve_ortools`: OR-Tools routing for larger instances, an open-path model (every
   route ends at a dummy node at zero cost) with a distance dimension and a global span
   cost; several (span coefficient, guided-local-search lambda) settings are tried, each
@@ -24,7 +24,10 @@ from numpy.typing import NDArray
 from gcs.allocation.base import IDLE, AllocationState, Assignment
 
 EXACT_MAX_TASKS = 12
-"""Largest task count solved exactly (2^12 subsets per UAV)."""
+"""Largest task count solved exactly for any UAV count (2^12 subsets per UAV)."""
+
+EXACT_MAX_TASKS_TWO = 13
+"""Largest task count solved exactly for two UAVs (the split needs no subset enumeration)."""
 
 SETTINGS: tuple[tuple[int, float], ...] = ((1, 1.0), (10, 1.0))
 """(global span cost coefficient, guided local search lambda) pairs tried by OR-Tools."""
@@ -101,6 +104,11 @@ def _unwind(f: NDArray, parent: NDArray, s: int) -> list[int]:
     return out[::-1]
 
 
+def exact_limit(n_uavs: int) -> int:
+    """Largest task count :func:`solve_exact` accepts for ``n_uavs`` UAVs."""
+    return EXACT_MAX_TASKS_TWO if n_uavs <= 2 else EXACT_MAX_TASKS
+
+
 def solve_exact(
     start_to_task: NDArray[np.float64], task_to_task: NDArray[np.float64], offsets: NDArray[np.float64] | None = None
 ) -> Plan:
@@ -115,8 +123,8 @@ def solve_exact(
         ValueError: when ``M`` exceeds :data:`EXACT_MAX_TASKS`.
     """
     n, m = start_to_task.shape
-    if m > EXACT_MAX_TASKS:
-        raise ValueError(f"exact search handles at most {EXACT_MAX_TASKS} tasks, got {m}")
+    if m > exact_limit(n):
+        raise ValueError(f"exact search handles at most {exact_limit(n)} tasks for {n} UAVs, got {m}")
     off = np.zeros(n) if offsets is None else np.asarray(offsets, dtype=np.float64)
     if m == 0:
         return Plan([[] for _ in range(n)], off.copy(), float(off.max()), "exact")
@@ -237,8 +245,8 @@ def solve(
     time_limit_s: float = 5.0,
     initial: list[list[int]] | None = None,
 ) -> Plan:
-    """Exact search when ``M <= EXACT_MAX_TASKS``, otherwise :func:`solve_ortools`."""
-    if start_to_task.shape[1] <= EXACT_MAX_TASKS:
+    """Exact search when ``M <= exact_limit(N)``, otherwise :func:`solve_ortools`."""
+    if start_to_task.shape[1] <= exact_limit(start_to_task.shape[0]):
         return solve_exact(start_to_task, task_to_task, offsets)
     return solve_ortools(start_to_task, task_to_task, offsets, time_limit_s, initial=initial)
 

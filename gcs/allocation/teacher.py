@@ -58,7 +58,10 @@ class PlanTeacher:
         return improve(state.dist, n, routes, state.travelled)
 
     def __call__(self, i: int, ep: EpochBatch) -> np.ndarray:
-        state = state_of(ep, i)
+        return self.label(i, state_of(ep, i))
+
+    def label(self, i: int, state: AllocationState) -> np.ndarray:
+        """The teacher's task for every asking UAV of episode ``i`` (``-1``: none)."""
         free = state.available()
         plan = self.plans[i]
         if plan is None:

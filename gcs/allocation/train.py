@@ -2,11 +2,13 @@
 
 Default scheme (``scheme="reinforce"``):
 
-1. DAgger from :class:`gcs.allocation.teacher.PlanTeacher` (exact search or a polished
-   auction plan) for ``imitation_minutes``: the policy flies the missions (states from
-   its own distribution, half the actions the teacher's), the teacher labels each asking
-   UAV's task, and the loss is the cross-entropy to those labels. This gives a sane policy in
-   minutes on a CPU.
+1. Imitation of :class:`gcs.allocation.teacher.PlanTeacher` (exact search for small
+   two-UAV problems, else the auction plan polished by local search) for
+   ``imitation_minutes``: teacher-driven missions with injected mistakes
+   (:func:`gcs.allocation.imitation.collect`) give labelled decision epochs, and the
+   loss is the cross-entropy of each asking UAV's softmax to the teacher's task. This is
+   the cheapest way to a sound policy on a starved CPU (the teacher plans once per
+   mission plus once per injected mistake; the network runs in big batches).
 2. REINFORCE with a shared per-instance baseline (POMO style): ``samples`` rollouts per
    instance, advantage = cost minus the mean cost of the same instance's rollouts, cost
    = makespan + ``total_weight`` x total distance. The objective is the benchmark's
@@ -48,6 +50,11 @@ class TrainConfig:
         small_max_tasks: most batches draw at most this many tasks (cost grows ~M^3).
         large_share: share of batches drawn up to ``max_tasks``.
         samples: rollouts per instance for the shared baseline.
+        collect_every: imitation steps between two rounds of data collection.
+        collect_missions: teacher missions flown per collection round.
+        noise: probability that an asking UAV deviates from the teacher while collecting.
+        bc_batch: imitation minibatch (decision epochs of one size).
+        max_samples_per_size: imitation samples kept per (UAVs, tasks) size (newest).
         episode_budget: instances per batch x tasks ~ this (keeps batch cost even).
         lr_imitation: Adam learning rate of the DAgger phase.
         lr_rl: Adam learning rate of the policy-gradient phase.
@@ -61,7 +68,7 @@ class TrainConfig:
     run_dir: str = "runs/allocation/gat"
     minutes: float = 55.0
     imitation_minutes: float = 30.0
-    pool_sizes: tuple[tuple[int, int, int], ...] = ((2, 12, 120), (3, 22, 120), (4, 34, 100), (5, 50, 100))
+    pool_sizes: tuple[tuple[int, int, int], ...] = ((2, 12, 40), (3, 22, 40), (4, 34, 30), (5, 50, 30))
     min_uavs: int = 2
     max_uavs: int = 5
     min_tasks: int = 10
@@ -69,6 +76,11 @@ class TrainConfig:
     small_max_tasks: int = 30
     large_share: float = 0.2
     samples: int = 8
+    collect_every: int = 4
+    collect_missions: int = 2
+    noise: float = 0.15
+    bc_batch: int = 32
+    max_samples_per_size: int = 400
     episode_budget: int = 160
     lr_imitation: float = 1e-3
     lr_rl: float = 2e-4
@@ -159,6 +171,7 @@ def train(cfg: TrainConfig) -> Path:
     import torch
 
     from gcs.allocation.batch_env import run_batch
+    from gcs.allocation.imitation import collect, imitation_loss, stack
     from gcs.allocation.model import GATAllocatorNet
     from gcs.allocation.teacher import PlanTeacher
 
@@ -180,6 +193,8 @@ def train(cfg: TrainConfig) -> Path:
     val = validation_set()
     rng = np.random.default_rng(cfg.seed + state["it"])
     teacher = PlanTeacher()
+    data: dict[tuple[int, int], list] = {}
+    data_count: list[int] = []
     start = time.time() - state["elapsed"]
     last_ckpt = last_eval = time.time()
     if state["it"] == 0:
@@ -192,12 +207,23 @@ def train(cfg: TrainConfig) -> Path:
             if best_path.exists():
                 net.load_state_dict(torch.load(best_path, weights_only=False)["net"])
             opt = torch.optim.Adam(net.parameters(), lr=cfg.lr_rl)
-        dist, n, m = sample_batch(pool, rng, cfg)
         if state["phase"] == "imitation":
-            res = run_batch(net, torch.as_tensor(dist), n, sample=True, teacher=teacher, follow_teacher=0.5)
-            loss = res.imitation
-            info = {"imitation": float(loss.detach())}
+            if len(data_count) == 0 or state["it"] % cfg.collect_every == 0:
+                dist, n, m = sample_batch(pool, rng, cfg)
+                for d in dist[: cfg.collect_missions]:
+                    data.setdefault((n, m), []).extend(collect(d, n, teacher, rng, cfg.noise))
+                    data[(n, m)] = data[(n, m)][-cfg.max_samples_per_size :]
+                data_count[:] = [sum(len(v) for v in data.values())]
+            keys = list(data)
+            weights = np.array([len(data[k]) for k in keys], dtype=float)
+            key = keys[int(rng.choice(len(keys), p=weights / weights.sum()))]
+            pick = rng.choice(len(data[key]), size=min(cfg.bc_batch, len(data[key])), replace=False)
+            ep, labels = stack([data[key][int(i)] for i in pick])
+            loss, agree = imitation_loss(net, ep, labels)
+            n, m = key
+            info = {"imitation": float(loss.detach()), "agree": agree, "samples": data_count[0]}
         else:
+            dist, n, m = sample_batch(pool, rng, cfg)
             d = torch.as_tensor(dist).repeat_interleave(cfg.samples, dim=0)
             res = run_batch(net, d, n, sample=True)
             cost = (res.makespan + cfg.total_weight * res.total).reshape(-1, cfg.samples)

@@ -1,0 +1,261 @@
+"""``coopsar bench allocation``: every method side by side on the shipped scenarios and the
+seeded random groups, with the paper's columns and the makespan gap to the reference.
+
+Columns per method: total distance, makespan (largest distance flown by one UAV, open
+paths), steps (moves of the busiest UAV) and decision latency (wall time of one
+``allocate`` call). On the random groups: mean, median and p95 of the makespan gap to the
+cached reference (:mod:`gcs.allocation.groups`) and the share of instances where the GAT
+beats each baseline. ``gat`` is greedy decoding; ``gat16`` the best of 16 sampled
+rollouts (its latency is that of one sampled mission, not a single decision).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gcs.allocation.groups import GROUPS, Group, fingerprint, load_cache, solve_reference
+from gcs.allocation.instance import AllocationInstance, from_scenario
+from gcs.allocation.rollout import rollout
+
+BASELINES = ("greedy", "auction", "matching")
+TARGETS = {"2x10": 5.0, "3x20": 8.0, "5x50": 10.0}
+"""Greedy-decoding mean gap targets (percent) per group."""
+SAMPLED_TARGET = 5.0
+
+
+@dataclass
+class MethodRuns:
+    """Per-instance results of one method on one set of instances."""
+
+    makespan: list[float] = field(default_factory=list)
+    total: list[float] = field(default_factory=list)
+    steps: list[int] = field(default_factory=list)
+    latencies_s: list[float] = field(default_factory=list)
+
+    def add(self, makespan: float, total: float, steps: int, latencies: list[float]) -> None:
+        self.makespan.append(makespan)
+        self.total.append(total)
+        self.steps.append(steps)
+        self.latencies_s.extend(latencies)
+
+    def summary(self) -> dict[str, float]:
+        lat = np.array(self.latencies_s) * 1000 if self.latencies_s else np.array([np.nan])
+        return {
+            "total_distance": float(np.mean(self.total)),
+            "makespan": float(np.mean(self.makespan)),
+            "steps": float(np.mean(self.steps)),
+            "latency_p50_ms": float(np.percentile(lat, 50)),
+            "latency_p95_ms": float(np.percentile(lat, 95)),
+        }
+
+
+def best_of_samples(weights: str | None, instance: AllocationInstance, samples: int, seed: int):
+    """Best (by makespan, then total) of ``samples`` sampled GAT missions, run as one batch.
+
+    Returns ``(makespan, total, steps, seconds)`` in metres.
+    """
+    import torch
+
+    from gcs.allocation.batch_env import run_batch
+    from gcs.allocation.features import instance_scale
+    from gcs.allocation.gat_allocator import GATAllocator
+
+    net = GATAllocator.load(weights).net
+    s = instance_scale(instance.dist, instance.n_uavs)
+    d = torch.as_tensor(instance.dist / s, dtype=torch.float32)[None].repeat(samples, 1, 1)
+    gen = torch.Generator().manual_seed(seed)
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        res = run_batch(net, d, instance.n_uavs, sample=True, generator=gen)
+    dt = time.perf_counter() - t0
+    mk = res.makespan.numpy() * s
+    tot = res.total.numpy() * s
+    i = int(np.lexsort((tot, np.round(mk, 9)))[0])
+    return float(mk[i]), float(tot[i]), -1, dt
+
+
+def _make(name: str, weights: str | None):
+    from gcs.allocation.registry import make_allocator
+
+    return make_allocator(name, weights=weights) if name == "gat" else make_allocator(name)
+
+
+def run_scenarios(methods: tuple[str, ...], weights: str | None) -> dict[str, dict[str, dict[str, float]]]:
+    """Paper's table for the shipped scenarios (reference solved live, exactly)."""
+    from coopsar.scenario import load_scenario, shipped_scenario
+
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for name in ("sapience", "demo"):
+        inst = from_scenario(load_scenario(shipped_scenario(name)))
+        rows: dict[str, dict[str, float]] = {}
+        for method in methods:
+            runs = MethodRuns()
+            if method == "gat16":
+                mk, tot, _, dt = best_of_samples(weights, inst, 16, 0)
+                runs.add(mk, tot, -1, [dt])
+            elif method == "reference":
+                entry, dt = solve_reference(inst, 10.0)
+                runs.add(entry.makespan, entry.total_distance, max(len(r) for r in entry.routes), [dt])
+            else:
+                r = rollout(_make(method, weights), inst)
+                runs.add(r.makespan, r.total_distance, r.steps, r.latencies_s)
+            rows[method] = runs.summary()
+        out[name] = rows
+    return out
+
+
+def run_group(
+    group: Group, methods: tuple[str, ...], weights: str | None, limit: int | None, samples: int
+) -> dict[str, object]:
+    """All methods on one random group, with gaps to the cached reference."""
+    cache = load_cache()
+    runs = {m: MethodRuns() for m in methods}
+    refs: list[float] = []
+    ref_runs = MethodRuns()
+    stale = 0
+    for inst in group.instances(limit):
+        key = f"{group.label}#{inst.seed}"
+        entry = cache.get(key)
+        if entry is None or entry.fingerprint != fingerprint(inst):
+            entry, _ = solve_reference(inst, group.time_limit_s)
+            stale += 1
+        refs.append(entry.makespan)
+        ref_runs.add(entry.makespan, entry.total_distance, max(len(r) for r in entry.routes), [entry.solve_s])
+        for method in methods:
+            if method == "gat16":
+                mk, tot, st, dt = best_of_samples(weights, inst, samples, int(inst.seed or 0))
+                runs[method].add(mk, tot, st, [dt])
+            else:
+                r = rollout(_make(method, weights), inst)
+                runs[method].add(r.makespan, r.total_distance, r.steps, r.latencies_s)
+    ref = np.array(refs)
+    table: dict[str, dict[str, float]] = {}
+    for method, mr in runs.items():
+        gap = (np.array(mr.makespan) / ref - 1.0) * 100.0
+        row = mr.summary()
+        row.update(
+            gap_mean_pct=float(gap.mean()),
+            gap_median_pct=float(np.median(gap)),
+            gap_p95_pct=float(np.percentile(gap, 95)),
+        )
+        if method == "gat16":
+            row["steps"] = float("nan")
+        table[method] = row
+    table["reference"] = ref_runs.summary() | {"gap_mean_pct": 0.0, "gap_median_pct": 0.0, "gap_p95_pct": 0.0}
+    beats: dict[str, dict[str, float]] = {}
+    for gat in ("gat", "gat16"):
+        if gat not in runs:
+            continue
+        g = np.array(runs[gat].makespan)
+        beats[gat] = {b: float(np.mean(g < np.array(runs[b].makespan) - 1e-6)) for b in BASELINES if b in runs}
+    return {"instances": len(refs), "reference_recomputed": stale, "methods": table, "gat_beats_share": beats}
+
+
+def check_targets(groups: dict[str, dict]) -> list[dict[str, object]]:
+    """The issue's targets, each with the figure reached and whether it is met."""
+    out = []
+    for label, res in groups.items():
+        t = res["methods"]
+        if "gat" in t and label in TARGETS:
+            out.append(
+                {
+                    "target": f"{label}: gat greedy mean gap <= {TARGETS[label]}%",
+                    "value": t["gat"]["gap_mean_pct"],
+                    "met": t["gat"]["gap_mean_pct"] <= TARGETS[label],
+                }
+            )
+        if "gat16" in t:
+            out.append(
+                {
+                    "target": f"{label}: gat best-of-16 mean gap <= {SAMPLED_TARGET}%",
+                    "value": t["gat16"]["gap_mean_pct"],
+                    "met": t["gat16"]["gap_mean_pct"] <= SAMPLED_TARGET,
+                }
+            )
+        if "gat" in t:
+            for b in BASELINES:
+                if b in t:
+                    out.append(
+                        {
+                            "target": f"{label}: gat mean makespan < {b}",
+                            "value": t["gat"]["makespan"] - t[b]["makespan"],
+                            "met": t["gat"]["makespan"] < t[b]["makespan"],
+                        }
+                    )
+            share = res["gat_beats_share"].get("gat", {}).get("greedy")
+            if share is not None:
+                out.append(
+                    {"target": f"{label}: gat beats greedy on >= 90%", "value": share * 100, "met": share >= 0.9}
+                )
+        if label == "5x50" and "gat" in t:
+            p50, p95 = t["gat"]["latency_p50_ms"], t["gat"]["latency_p95_ms"]
+            out.append({"target": "5x50: gat decision p50 <= 10 ms", "value": p50, "met": p50 <= 10})
+            out.append({"target": "5x50: gat decision p95 <= 25 ms", "value": p95, "met": p95 <= 25})
+    return out
+
+
+def run(
+    methods: tuple[str, ...],
+    groups: tuple[Group, ...] = GROUPS,
+    weights: str | None = None,
+    limit: int | None = None,
+    samples: int = 16,
+    scenarios: bool = True,
+) -> dict[str, object]:
+    """The whole benchmark as one JSON-able object."""
+    import torch
+
+    torch.set_num_threads(1)
+    t0 = time.time()
+    out: dict[str, object] = {
+        "makespan_model": "open paths (no return home); makespan = largest distance flown by one UAV",
+        "reference": {
+            g.label: ("exact DP" if g.time_limit_s == 0 else f"OR-Tools, {g.time_limit_s:g} s per setting")
+            for g in groups
+        },
+    }
+    if scenarios:
+        out["scenarios"] = run_scenarios((*methods, "reference"), weights)
+    res = {g.label: run_group(g, methods, weights, limit, samples) for g in groups}
+    out["groups"] = res
+    out["targets"] = check_targets(res)
+    out["wall_s"] = round(time.time() - t0, 1)
+    return out
+
+
+def _fmt(v: float, nd: int = 2) -> str:
+    return "-" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{v:.{nd}f}"
+
+
+def render(result: dict[str, object]) -> str:
+    """Plain-text tables of :func:`run`'s result."""
+    lines = [f"makespan model: {result['makespan_model']}"]
+    for name, rows in result.get("scenarios", {}).items():
+        lines.append(f"\n{name}: total distance (m) | makespan (m) | steps | latency p50 (ms)")
+        for m, r in rows.items():
+            lines.append(
+                f"  {m:<10} {_fmt(r['total_distance']):>8} {_fmt(r['makespan']):>8} {_fmt(r['steps'], 0):>5}"
+                f" {_fmt(r['latency_p50_ms'], 3):>9}"
+            )
+    for label, g in result["groups"].items():
+        lines.append(
+            f"\n{label} ({g['instances']} instances, reference: {result['reference'][label]}):"
+            "\n  method       total   makespan  steps  gap mean  median    p95   lat p50   lat p95 (ms)"
+        )
+        for m, r in g["methods"].items():
+            lines.append(
+                f"  {m:<10} {_fmt(r['total_distance']):>8} {_fmt(r['makespan']):>9} {_fmt(r['steps'], 1):>6}"
+                f" {_fmt(r['gap_mean_pct']):>8}% {_fmt(r['gap_median_pct']):>6}% {_fmt(r['gap_p95_pct']):>6}%"
+                f" {_fmt(r['latency_p50_ms'], 3):>9} {_fmt(r['latency_p95_ms'], 3):>9}"
+            )
+        for gat, shares in g["gat_beats_share"].items():
+            txt = ", ".join(f"{b} {100 * s:.0f}%" for b, s in shares.items())
+            lines.append(f"  {gat} beats: {txt}")
+    lines.append("\ntargets:")
+    for t in result["targets"]:
+        lines.append(f"  [{'met' if t['met'] else 'MISSED'}] {t['target']}: {_fmt(float(t['value']))}")
+    lines.append(f"\nwall time {result['wall_s']} s")
+    return "\n".join(lines)

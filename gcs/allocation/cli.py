@@ -1,0 +1,94 @@
+"""``coopsar train allocation`` and ``coopsar bench allocation``.
+
+Registration imports nothing heavy; the handlers import torch and the solvers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from coopsar.cli.main import CommandLine
+
+METHODS = ("gat", "gat16", "greedy", "auction", "matching")
+
+
+def _train(args: argparse.Namespace) -> int:
+    if args.scheme == "td3":
+        from gcs.allocation.td3 import TD3Config, train_td3
+
+        best = train_td3(TD3Config(run_dir=args.run_dir or "runs/allocation/td3", minutes=args.minutes, seed=args.seed))
+    else:
+        from gcs.allocation.train import TrainConfig, train
+
+        cfg = TrainConfig(
+            run_dir=args.run_dir or "runs/allocation/gat",
+            minutes=args.minutes,
+            imitation_minutes=min(args.imitation_minutes, args.minutes),
+            seed=args.seed,
+        )
+        best = train(cfg)
+    if args.export:
+        import torch
+
+        blob = torch.load(best, weights_only=False)
+        out = Path(args.export)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(
+            {
+                "net": blob["net"],
+                "config": blob.get("config"),
+                "val_ratio_to_auction": blob.get("val_ratio_to_auction"),
+            },
+            out,
+        )
+        print(f"exported {best} -> {out}")
+    else:
+        print(f"best weights: {best}")
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from gcs.allocation.bench import render, run
+    from gcs.allocation.groups import GROUPS, fill_cache
+
+    groups = tuple(g for g in GROUPS if not args.groups or g.label in args.groups.split(","))
+    unknown = set(args.groups.split(",")) - {g.label for g in GROUPS} if args.groups else set()
+    if unknown:
+        print(f"unknown group(s) {', '.join(sorted(unknown))}; choose from {', '.join(g.label for g in GROUPS)}")
+        return 2
+    methods = tuple(args.methods.split(",")) if args.methods else METHODS
+    bad = set(methods) - set(METHODS)
+    if bad:
+        print(f"unknown method(s) {', '.join(sorted(bad))}; choose from {', '.join(METHODS)}")
+        return 2
+    if args.refresh_reference:
+        fill_cache(groups)
+    result = run(methods, groups, args.weights, args.limit, args.samples, scenarios=not args.no_scenarios)
+    print(json.dumps(result, indent=1) if args.json else render(result))
+    return 0
+
+
+def register(cli: CommandLine) -> None:
+    p = cli.subcommand("train", "allocation", "train the GAT task allocator", _train)
+    p.add_argument(
+        "--scheme",
+        choices=("reinforce", "td3"),
+        default="reinforce",
+        help="DAgger warm start + REINFORCE with a shared baseline (default), or the paper's TD3",
+    )
+    p.add_argument("--minutes", type=float, default=55.0, help="wall-clock budget")
+    p.add_argument("--imitation-minutes", type=float, default=30.0, help="DAgger phase length (reinforce scheme)")
+    p.add_argument("--run-dir", default=None, help="checkpoints and logs (resumes when a checkpoint exists)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--export", default=None, help="copy the best weights here (e.g. gcs/allocation/weights/gat.pt)")
+    b = cli.subcommand("bench", "allocation", "compare the GAT allocator with the baselines and the reference", _bench)
+    b.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
+    b.add_argument("--groups", default=None, help="comma-separated subset of 2x10,3x20,5x50")
+    b.add_argument("--methods", default=None, help=f"comma-separated subset of {','.join(METHODS)}")
+    b.add_argument("--limit", type=int, default=None, help="instances per group (default: all)")
+    b.add_argument("--samples", type=int, default=16, help="sampled rollouts of gat16")
+    b.add_argument("--weights", default=None, help="GAT weights (default: the shipped file)")
+    b.add_argument("--no-scenarios", action="store_true", help="skip the sapience and demo tables")
+    b.add_argument("--refresh-reference", action="store_true", help="solve missing or stale reference entries first")

@@ -1,0 +1,89 @@
+"""Imitation data: teacher-driven missions with injected mistakes, and the imitation loss.
+
+:func:`collect` flies missions in :class:`~gcs.allocation.env.AllocationEnv` following the
+:class:`~gcs.allocation.teacher.PlanTeacher`, except that with probability ``noise`` an
+asking UAV takes a random one of its few nearest free tasks instead; the teacher then
+re-plans from the state that mistake produced, so the data covers recoveries (DART-style
+noise injection, far cheaper than running the network in the loop). Every epoch yields
+one sample: the state and the teacher's task for each asking UAV.
+
+:func:`imitation_loss` is the cross-entropy of the network's per-UAV softmax to those
+labels, with the tasks of lower-index askers masked as at decoding time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from gcs.allocation.base import IDLE
+from gcs.allocation.env import AllocationEnv, EnvConfig
+from gcs.allocation.features import EpochBatch, from_state
+from gcs.allocation.instance import AllocationInstance
+from gcs.allocation.model import NEG, GATAllocatorNet
+from gcs.allocation.teacher import PlanTeacher
+
+
+@dataclass
+class Sample:
+    """One labelled decision epoch (scaled units)."""
+
+    epoch: EpochBatch
+    labels: np.ndarray
+
+
+def collect(
+    dist: np.ndarray, n_uavs: int, teacher: PlanTeacher, rng: np.random.Generator, noise: float
+) -> list[Sample]:
+    """Samples of one teacher-driven mission on scaled distances ``dist``."""
+    env = AllocationEnv(AllocationInstance(dist.astype(np.float64), n_uavs), EnvConfig())
+    state = env.reset()
+    teacher.start(1)
+    out: list[Sample] = []
+    done = False
+    while not done:
+        labels = teacher.label(0, state)
+        if (labels >= 0).any():
+            out.append(Sample(from_state(state, 1.0), labels.copy()))
+        action = np.where(labels >= 0, labels, IDLE)
+        free = state.available()
+        for u in np.flatnonzero(state.needs):
+            if action[u] == IDLE or rng.random() >= noise:
+                continue
+            others = set(action[state.needs].tolist()) - {action[u]}
+            cand = [k for k in np.argsort(state.dist[u, n_uavs:]) if free[k] and k not in others][:3]
+            if cand:
+                action[u] = int(rng.choice(cand))
+        state, _, done, _ = env.step(action)
+    return out
+
+
+def stack(samples: list[Sample]) -> tuple[EpochBatch, torch.Tensor]:
+    """One batch (all samples of the same size) and its ``(B, N)`` labels."""
+    fields = ("dist", "visited", "held", "needs", "travelled")
+    ep = EpochBatch(*(torch.cat([getattr(s.epoch, f) for s in samples]) for f in fields))
+    return ep, torch.as_tensor(np.stack([s.labels for s in samples]), dtype=torch.long)
+
+
+def imitation_loss(net: GATAllocatorNet, ep: EpochBatch, labels: torch.Tensor) -> tuple[torch.Tensor, float]:
+    """Mean cross-entropy over labelled (epoch, UAV) pairs, and the top-1 agreement."""
+    logits = net.logits(ep)
+    b, n, k = logits.shape
+    taken = torch.zeros(b, k, dtype=torch.bool)
+    losses, hits = [], []
+    for u in range(n):
+        lab = labels[:, u]
+        ok = lab >= 0
+        lg = logits[:, u].masked_fill(taken, NEG)
+        if ok.any():
+            logp = torch.log_softmax(lg[ok], dim=-1)
+            target = lab[ok] + 1
+            losses.append(-logp.gather(1, target[:, None]).squeeze(1))
+            hits.append((logp.argmax(dim=-1) == target).float())
+        onehot = torch.nn.functional.one_hot((lab + 1).clamp(min=0), k).bool() & ok[:, None]
+        taken = taken | onehot
+    if not losses:
+        return torch.zeros((), requires_grad=True), 0.0
+    return torch.cat(losses).mean(), float(torch.cat(hits).mean())

@@ -1,0 +1,81 @@
+"""The benchmark: figures per method, gaps to the reference, the GAT share, the CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from coopsar.cli.main import main
+from gcs.allocation.bench import check_targets, render, run
+from gcs.allocation.groups import Group
+from gcs.allocation.model import GATAllocatorNet
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("w") / "gat.pt"
+    torch.save({"net": GATAllocatorNet().state_dict()}, path)
+    return path
+
+
+def test_group_figures_against_exact_reference(weights: Path) -> None:
+    group = Group(2, 6, 3, 424_242, 0.0)  # not in the cache: the exact reference is solved live
+    out = run(("gat", "gat16", "greedy", "auction", "matching"), (group,), str(weights), samples=4, scenarios=False)
+    res = out["groups"]["2x6"]
+    assert res["instances"] == 3 and res["reference_recomputed"] == 3
+    methods = res["methods"]
+    for name in ("gat", "gat16", "greedy", "auction", "matching"):
+        assert methods[name]["gap_mean_pct"] >= -1e-6, name  # nothing beats the exact optimum
+        assert methods[name]["makespan"] >= methods["reference"]["makespan"] - 1e-6
+    assert methods["gat"]["latency_p50_ms"] > 0
+    assert set(res["gat_beats_share"]["gat"]) == {"greedy", "auction", "matching"}
+    assert all(0 <= v <= 1 for v in res["gat_beats_share"]["gat"].values())
+    text = render(out)
+    assert "2x6 (3 instances" in text and "gat beats:" in text
+
+
+def test_targets_report_misses() -> None:
+    groups = {
+        "2x10": {
+            "methods": {
+                "gat": {"gap_mean_pct": 7.0, "makespan": 10.0},
+                "greedy": {"makespan": 12.0},
+                "auction": {"makespan": 9.0},
+            },
+            "gat_beats_share": {"gat": {"greedy": 0.95}},
+        }
+    }
+    got = {t["target"]: t["met"] for t in check_targets(groups)}
+    assert got["2x10: gat greedy mean gap <= 5.0%"] is False
+    assert got["2x10: gat mean makespan < greedy"] is True
+    assert got["2x10: gat mean makespan < auction"] is False
+    assert got["2x10: gat beats greedy on >= 90%"] is True
+
+
+def test_cli_json_and_errors(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = main(
+        [
+            "bench",
+            "allocation",
+            "--json",
+            "--groups",
+            "2x10",
+            "--limit",
+            "2",
+            "--methods",
+            "greedy,auction",
+            "--no-scenarios",
+        ]
+    )
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    row = out["groups"]["2x10"]["methods"]
+    assert row["greedy"]["gap_mean_pct"] >= 0 and out["groups"]["2x10"]["instances"] == 2
+    assert main(["bench", "allocation", "--groups", "9x9"]) == 2
+    assert "unknown group" in capsys.readouterr().out
+    assert main(["bench", "allocation", "--methods", "magic"]) == 2
+    assert "unknown method" in capsys.readouterr().out

@@ -1,0 +1,80 @@
+"""GAT masking: completed and peer-held tasks get zero probability; no task twice."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from gcs.allocation.base import IDLE, AllocationState
+from gcs.allocation.batch_env import run_batch
+from gcs.allocation.features import instance_scale
+from gcs.allocation.gat_allocator import GATAllocator
+from gcs.allocation.model import GATAllocatorNet
+from gcs.allocation.rollout import rollout
+from tests.gcs.allocation.strategies import random_instance
+
+
+def _net(seed: int = 0, **kw) -> GATAllocatorNet:
+    torch.manual_seed(seed)
+    return GATAllocatorNet(**kw).eval()
+
+
+def test_completed_and_held_tasks_are_masked() -> None:
+    inst = random_instance(1, 3, 8)
+    visited = np.array([True, False, True, False, False, False, False, False])
+    held = np.full(8, IDLE, dtype=np.int64)
+    held[3] = 2
+    state = AllocationState(inst.dist, visited, held, np.array([True, True, False]))
+    probs = GATAllocator(_net()).probabilities(state)
+    assert probs.shape == (3, 9)
+    assert np.allclose(probs[:, 1 + 0], 0) and np.allclose(probs[:, 1 + 2], 0) and np.allclose(probs[:, 1 + 3], 0)
+    assert np.allclose(probs[:, 0], 0), "idle must be masked while tasks are free"
+    np.testing.assert_allclose(probs.sum(axis=1), 1.0, rtol=1e-5)
+
+
+def test_idle_only_when_nothing_is_free() -> None:
+    inst = random_instance(2, 2, 3)
+    held = np.array([1, IDLE, IDLE])
+    state = AllocationState(inst.dist, np.array([False, True, True]), held, np.array([True, False]))
+    alloc = GATAllocator(_net())
+    assert np.allclose(alloc.probabilities(state)[0], [1, 0, 0, 0])
+    assert alloc.allocate(state).tolist() == [IDLE, IDLE]
+
+
+class _SameFavourite(GATAllocatorNet):
+    """A network whose logits make every UAV want task 0 most."""
+
+    def logits(self, ep, h=None):
+        out = super().logits(ep, h)
+        bonus = torch.zeros_like(out)
+        bonus[..., 1] = 50.0
+        return torch.where(out > -1e8, out + bonus, out)
+
+
+def test_two_uavs_never_share_a_task_even_when_both_prefer_it() -> None:
+    inst = random_instance(3, 4, 6)
+    torch.manual_seed(0)
+    for sample in (False, True):
+        alloc = GATAllocator(_SameFavourite().eval(), sample=sample, seed=0)
+        state = AllocationState(inst.dist, np.zeros(6, bool), np.full(6, IDLE), np.ones(4, bool))
+        a = alloc.allocate(state)
+        assert a[0] == 0 and len(set(a.tolist())) == 4
+        res = rollout(GATAllocator(_SameFavourite().eval(), sample=sample, seed=0), inst)
+        assert sorted(k for r in res.routes for k in r) == list(range(6))
+    d = torch.as_tensor(inst.dist / instance_scale(inst.dist, 4), dtype=torch.float32)[None].repeat(8, 1, 1)
+    out = run_batch(_SameFavourite().eval(), d, 4, sample=True)
+    assert torch.isfinite(out.makespan).all()
+
+
+def test_batched_training_env_matches_the_benchmark_rollout() -> None:
+    net = _net(3)
+    for seed, (n, m) in enumerate([(2, 7), (3, 9), (5, 12)]):
+        inst = random_instance(seed, n, m)
+        s = instance_scale(inst.dist, n)
+        res = rollout(GATAllocator(net), inst)
+        d = torch.as_tensor(inst.dist / s, dtype=torch.float32)[None]
+        with torch.no_grad():
+            batch = run_batch(net, d, n, sample=False)
+        assert float(batch.makespan[0]) * s == np.float32(res.makespan) or abs(
+            float(batch.makespan[0]) * s - res.makespan
+        ) < 1e-3 * max(1.0, res.makespan)
