@@ -19,7 +19,7 @@ Wire format of one message (all integers little-endian)::
                           u8 name length, name (ascii),
                           u8 dtype code (see DTYPES), u8 ndim, ndim x u32 shape,
                           the C-order data (prod(shape) * itemsize bytes)
-    crc     u32       zlib.crc32 of topic + body
+    crc     u32       zlib.crc32 of header + topic + body
 
 Flags: bit 0 ``FLAG_TRUTH`` marks ground truth (for evaluation only; an onboard agent
 must not read it). Topics the vehicle publishes each sensor tick, all with the tick's
@@ -90,7 +90,9 @@ def encode(topic: str, seq: int, stamp: float, arrays: dict[str, NDArray], flags
     t = topic.encode("ascii")
     parts = [struct.pack("<H", len(arrays))]
     for name, arr in arrays.items():
-        a = np.ascontiguousarray(arr)
+        a = np.asarray(arr)
+        if not a.flags.c_contiguous:
+            a = a.copy(order="C")
         dt = a.dtype.newbyteorder("<") if a.dtype.byteorder == ">" else a.dtype
         code = _CODES.get(np.dtype(dt))
         if code is None:
@@ -102,13 +104,9 @@ def encode(topic: str, seq: int, stamp: float, arrays: dict[str, NDArray], flags
         parts.append(struct.pack(f"<{a.ndim}I", *a.shape))
         parts.append(a.astype(DTYPES[code], copy=False).tobytes())
     body = b"".join(parts)
-    crc = zlib.crc32(body, zlib.crc32(t))
-    return (
-        HEADER.pack(MAGIC, VERSION, flags, len(t), seq & 0xFFFFFFFF, stamp, len(body))
-        + t
-        + body
-        + struct.pack("<I", crc)
-    )
+    head = HEADER.pack(MAGIC, VERSION, flags, len(t), seq & 0xFFFFFFFF, stamp, len(body))
+    crc = zlib.crc32(body, zlib.crc32(t, zlib.crc32(head)))
+    return head + t + body + struct.pack("<I", crc)
 
 
 def decode_body(topic: str, seq: int, stamp: float, flags: int, body: bytes) -> Message:
@@ -170,8 +168,9 @@ class FrameReader:
             topic_b = bytes(self._buf[t0 : t0 + tlen])
             body = bytes(self._buf[t0 + tlen : t0 + tlen + blen])
             (crc,) = struct.unpack_from("<I", self._buf, t0 + tlen + blen)
+            head = bytes(self._buf[:t0])
             del self._buf[:total]
-            if zlib.crc32(body, zlib.crc32(topic_b)) != crc:
+            if zlib.crc32(body, zlib.crc32(topic_b, zlib.crc32(head))) != crc:
                 raise ChannelError("checksum mismatch")
             out.append(decode_body(topic_b.decode("ascii", "replace"), seq, stamp, flags, body))
         return out

@@ -1,0 +1,199 @@
+"""SITL round trip with pymavlink's mavutil as a plain, unmodified GCS client.
+
+The vehicle runs as a real process (``python -m coopsar sim vehicle``); the test is the
+external client: it arms, takes off, streams body-frame velocity setpoints in OFFBOARD,
+sees LOCAL_POSITION_NED move, then stops streaming and watches the failsafe hold, land and
+auto-disarm. It also reads the sensor channel with the subscriber the onboard agent uses.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim.channel import SensorSubscriber
+
+pytestmark = pytest.mark.integration
+
+ROOT = Path(__file__).resolve().parents[3]
+SPEED = 2.0
+
+
+@pytest.fixture(scope="module")
+def vehicle() -> Iterator[dict]:
+    cmd = [
+        sys.executable,
+        "-m",
+        "coopsar",
+        "sim",
+        "vehicle",
+        "--scenario",
+        "sapience",
+        "--uav",
+        "uav1",
+        "--mavlink",
+        "udpin:127.0.0.1:0",
+        "--speed",
+        str(SPEED),
+        "--failsafe-land",
+        "1.0",
+        "--cloud-hz",
+        "2",
+    ]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline() if proc.stdout else ""
+        if not line:
+            raise RuntimeError(f"vehicle did not start: {proc.stderr.read() if proc.stderr else ''}")
+        info = json.loads(line)
+        assert info["event"] == "ready"
+        info["proc"] = proc
+        yield info
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+@pytest.fixture(scope="module")
+def gcs(vehicle: dict):
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    mavutil.set_dialect("common")
+    m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{vehicle['mavlink']['port']}", source_system=255)
+    m.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    hb = m.wait_heartbeat(timeout=20)
+    assert hb is not None, "no HEARTBEAT from the vehicle"
+    yield m
+    m.close()
+
+
+def _wait(m, pred: Callable[[object], bool], types: list[str], timeout: float = 20.0, pump: Callable | None = None):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pump is not None:
+            pump()
+        msg = m.recv_match(type=types, blocking=True, timeout=0.05)
+        if msg is not None and pred(msg):
+            return msg
+    return None
+
+
+def _ack(m, command: int, timeout: float = 10.0):
+    return _wait(m, lambda a: a.command == command, ["COMMAND_ACK"], timeout)
+
+
+def test_full_flight_with_failsafe(vehicle: dict, gcs) -> None:
+    from pymavlink import mavutil
+
+    mav = mavutil.mavlink
+    m = gcs
+    assert m.messages["HEARTBEAT"].autopilot == mav.MAV_AUTOPILOT_PX4
+    assert m.flightmode == "LOITER"
+    assert _wait(m, lambda s: s.landed_state == mav.MAV_LANDED_STATE_ON_GROUND, ["EXTENDED_SYS_STATE"])
+    for t in ("SYS_STATUS", "BATTERY_STATUS", "ATTITUDE", "DISTANCE_SENSOR", "LOCAL_POSITION_NED"):
+        assert _wait(m, lambda _msg: True, [t]) is not None, f"no {t}"
+
+    # a mode nobody can fly without RC is refused
+    m.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 1, 0, 0, 0, 0, 0)
+    assert _ack(m, mav.MAV_CMD_DO_SET_MODE).result == mav.MAV_RESULT_UNSUPPORTED
+
+    m.arducopter_arm()
+    assert _ack(m, mav.MAV_CMD_COMPONENT_ARM_DISARM).result == mav.MAV_RESULT_ACCEPTED
+    assert _wait(m, lambda h: h.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, ["HEARTBEAT"])
+
+    m.mav.command_long_send(1, 1, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, float("nan"), 0, 0, 1.2)
+    assert _ack(m, mav.MAV_CMD_NAV_TAKEOFF).result == mav.MAV_RESULT_ACCEPTED
+    lp = _wait(m, lambda p: p.z < -1.0, ["LOCAL_POSITION_NED"], timeout=30)
+    assert lp is not None, "did not climb"
+    assert _wait(m, lambda s: s.landed_state == mav.MAV_LANDED_STATE_IN_AIR, ["EXTENDED_SYS_STATE"], timeout=20)
+    ds = _wait(m, lambda d: d.current_distance > 90, ["DISTANCE_SENSOR"])
+    assert ds is not None and ds.orientation == mav.MAV_SENSOR_ROTATION_PITCH_270
+
+    # offboard is refused without a setpoint stream, accepted with one
+    m.set_mode("OFFBOARD")
+    assert _ack(m, mav.MAV_CMD_DO_SET_MODE).result == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    start = m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+    last = [0.0]
+
+    def stream() -> None:
+        if time.monotonic() - last[0] > 0.05:
+            last[0] = time.monotonic()
+            ignore = 0b0000_0101_1100_0111  # position, accel, yaw ignored: velocity + yaw rate
+            m.mav.set_position_target_local_ned_send(
+                0, 1, 1, mav.MAV_FRAME_BODY_NED, ignore, 0, 0, 0, 0.6, 0, 0, 0, 0, 0, 0, 0
+            )
+
+    for _ in range(10):
+        stream()
+        time.sleep(0.05)
+    m.set_mode("OFFBOARD")
+    assert _wait(m, lambda a: a.command == mav.MAV_CMD_DO_SET_MODE, ["COMMAND_ACK"], pump=stream).result == 0
+    assert _wait(m, lambda _h: m.flightmode == "OFFBOARD", ["HEARTBEAT"], pump=stream)
+    moved = _wait(m, lambda p: p.y - start.y > 1.0, ["LOCAL_POSITION_NED"], timeout=20, pump=stream)
+    # uav1 faces world +x (east): forward flight increases NED y (east), x (north) stays
+    assert moved is not None, "position did not change under the velocity setpoint"
+    assert abs(moved.x - start.x) < 0.2
+    assert moved.vy > 0.3
+
+    # stop streaming: hold (LOITER) after 0.5 s, land after 1 s more, then auto-disarm
+    t_stop = time.monotonic()
+    assert _wait(m, lambda _h: m.flightmode == "LOITER", ["HEARTBEAT"], timeout=10)
+    assert (time.monotonic() - t_stop) * SPEED >= 0.4
+    text = _wait(m, lambda s: "Failsafe" in s.text, ["STATUSTEXT"], timeout=5)
+    assert text is not None
+    assert _wait(m, lambda _h: m.flightmode == "LAND", ["HEARTBEAT"], timeout=15)
+    assert _wait(m, lambda s: s.landed_state == mav.MAV_LANDED_STATE_ON_GROUND, ["EXTENDED_SYS_STATE"], timeout=30)
+    assert _wait(m, lambda h: not h.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, ["HEARTBEAT"], timeout=15)
+
+
+def test_parameters_and_capabilities(vehicle: dict, gcs) -> None:
+    from pymavlink import mavutil
+
+    mav = mavutil.mavlink
+    m = gcs
+    m.mav.param_request_read_send(1, 1, b"COM_OF_LOSS_T", -1)
+    pv = _wait(m, lambda p: p.param_id == "COM_OF_LOSS_T", ["PARAM_VALUE"])
+    assert pv is not None and pv.param_value == pytest.approx(0.5)
+    m.mav.command_long_send(
+        1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0
+    )
+    av = _wait(m, lambda _a: True, ["AUTOPILOT_VERSION"])
+    assert av is not None and av.capabilities & mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    m.mav.command_long_send(1, 1, 31337, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert _ack(m, 31337).result == mav.MAV_RESULT_UNSUPPORTED
+
+
+def test_sensor_channel_bundle(vehicle: dict) -> None:
+    sub = SensorSubscriber(f"127.0.0.1:{vehicle['sensors']['port']}")
+    try:
+        bundle = None
+        for _ in range(40):
+            bundle = sub.read_bundle(timeout_s=2.0)
+            if bundle is not None and "cloud" in bundle.messages:
+                break
+        assert bundle is not None
+        for topic in ("slam", "depth", "scan", "down", "truth", "imu"):
+            assert topic in bundle.messages, topic
+        assert bundle.messages["truth"].is_truth and not bundle.messages["slam"].is_truth
+        depth = bundle.array("depth", "depth")
+        assert depth is not None and depth.shape == (48, 64) and depth.dtype == np.float32
+        assert bundle.array("scan", "ranges").shape == (72,)
+        pose = bundle.array("slam", "pose")
+        truth = bundle.array("truth", "pos")
+        assert np.linalg.norm(pose[:2] - truth[:2]) < 0.1
+        cloud = bundle.array("cloud", "points")
+        assert cloud is not None and cloud.ndim == 2 and cloud.shape[1] == 3 and len(cloud) > 100
+    finally:
+        sub.close()
