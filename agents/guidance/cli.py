@@ -1,0 +1,176 @@
+"""``coopsar train guidance``, ``coopsar eval guidance``, ``coopsar bench reward``, ``coopsar bench policy``.
+
+Registration imports nothing heavy; each handler imports torch and the simulator itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from coopsar.cli.main import CommandLine
+
+
+def register(cli: CommandLine) -> None:
+    p = cli.subcommand("train", "guidance", "train the guidance policy (BC warm start + TD3); resumable", _train)
+    p.add_argument("--reward", choices=("apf", "distance"), default="apf", help="TD3 reward (default: apf)")
+    p.add_argument(
+        "--teacher",
+        choices=("blend", "apf", "none"),
+        default="blend",
+        help="behaviour-cloning teacher for the warm start; none = TD3 from scratch (default: blend)",
+    )
+    p.add_argument("--steps", type=int, default=60_000, help="TD3 env steps after the warm start (default: 60000)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--bc-weight",
+        type=float,
+        default=1.0,
+        help="TD3+BC pull towards the teacher during fine-tuning (0 = plain TD3; default 1.0)",
+    )
+    p.add_argument("--envs-per-group", type=int, default=8, help="copies per env group (5 groups)")
+    p.add_argument("--eval-every", type=int, default=20_000, help="env steps between snapshot evaluations")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--out", help="run directory (default: runs/guidance/<reward>-<teacher>-s<seed>)")
+    p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
+    p.add_argument("--no-select", action="store_true", help="skip model selection at the end")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    p = cli.subcommand("eval", "guidance", "fly the guidance policy and the APF controller through a course", _eval)
+    p.add_argument("--weights", help="actor .pt or checkpoint (default: the shipped weights)")
+    p.add_argument("--course", default="validation", help="validation, training, generated:SEED or a course JSON")
+    p.add_argument("--runs", type=int, default=20)
+    p.add_argument("--seed", type=int, default=10_000)
+    p.add_argument("--no-reference", action="store_true", help="skip the APF controllers")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+
+    p = cli.subcommand(
+        "bench", "reward", "APF vs distance reward under the same TD3 set-up, several seeds", _bench_reward
+    )
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--steps", type=int, default=12_000, help="TD3 env steps per run (default 12000)")
+    p.add_argument("--eval-every", type=int, default=3_000)
+    p.add_argument("--eval-runs", type=int, default=2, help="validation runs per evaluation point")
+    p.add_argument(
+        "--teacher",
+        choices=("none", "apf"),
+        default="none",
+        help="warm start for both rewards (default none: TD3 from scratch)",
+    )
+    p.add_argument("--rewards", nargs="+", choices=("apf", "distance"), default=["apf", "distance"])
+    p.add_argument("--envs-per-group", type=int, default=2, help="copies per env group (5 groups; default 2)")
+    p.add_argument("--out", default="runs/bench_reward", help="directory of the runs (resumable)")
+    p.add_argument("--json", action="store_true")
+
+    p = cli.subcommand("bench", "policy", "guidance actor forward-pass latency and CPU-technique costs", _bench_policy)
+    p.add_argument("--weights", help="actor .pt (default: the shipped weights)")
+    p.add_argument("--repeats", type=int, default=500)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--json", action="store_true")
+
+
+def _train(args: argparse.Namespace) -> int:
+    from agents.guidance.td3 import TD3Config
+    from agents.guidance.train import TrainConfig, Trainer
+
+    if args.resume:
+        run_dir = Path(args.resume)
+        if not (run_dir / "checkpoint.pt").is_file():
+            print(f"error: no checkpoint.pt in {run_dir}", file=sys.stderr)
+            return 2
+        trainer = Trainer.resume(run_dir, progress=not args.quiet, steps=args.steps)
+    else:
+        if args.steps < 0:
+            print("error: --steps must be >= 0", file=sys.stderr)
+            return 2
+        cfg = TrainConfig(
+            reward=args.reward,
+            teacher=args.teacher,
+            steps=args.steps,
+            seed=args.seed,
+            envs_per_group=args.envs_per_group,
+            eval_every=args.eval_every,
+            threads=args.threads,
+            td3=TD3Config(bc_weight=args.bc_weight if args.teacher != "none" else 0.0),
+        )
+        run_dir = Path(args.out or f"runs/guidance/{args.reward}-{args.teacher}-s{args.seed}")
+        if (run_dir / "checkpoint.pt").exists():
+            print(f"error: {run_dir} already holds a run; use --resume {run_dir} or another --out", file=sys.stderr)
+            return 2
+        trainer = Trainer(cfg, run_dir, progress=not args.quiet)
+    out = trainer.run()
+    print(f"run directory: {out} (log.csv, learning_curve.png, snapshots/)")
+    if not args.no_select:
+        from agents.guidance.select import format_selection, select_model
+
+        sel = select_model(out)
+        print(format_selection(sel))
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    import torch
+
+    from agents.guidance.courses import load_course
+    from agents.guidance.evaluate import apf_act, evaluate_course, format_results, policy_act
+    from agents.guidance.policy import GuidancePolicy
+    from agents.guidance.teacher import blend_teacher
+
+    torch.set_num_threads(1)
+    if args.runs < 1:
+        print("error: --runs must be >= 1", file=sys.stderr)
+        return 2
+    try:
+        course = load_course(args.course)
+        policy = GuidancePolicy.load(args.weights)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    rows = {"learned policy": evaluate_course(policy_act(policy), course, args.runs, args.seed, policy.depth_shape)}
+    if not args.no_reference:
+        rows["APF (paper a*)"] = evaluate_course(apf_act, course, args.runs, args.seed, policy.depth_shape)
+        rows["APF blend (teacher)"] = evaluate_course(blend_teacher, course, args.runs, args.seed, policy.depth_shape)
+    if args.json:
+        print(
+            json.dumps(
+                {
+                    "course": args.course,
+                    "runs": args.runs,
+                    "weights": args.weights or "shipped",
+                    "results": {k: v.to_dict() for k, v in rows.items()},
+                }
+            )
+        )
+    else:
+        print(format_results(rows, args.course, args.runs))
+    return 0
+
+
+def _bench_reward(args: argparse.Namespace) -> int:
+    from agents.guidance.bench_reward import format_bench, run_bench
+
+    res = run_bench(
+        args.seeds,
+        args.steps,
+        args.eval_every,
+        args.eval_runs,
+        args.teacher,
+        Path(args.out),
+        tuple(args.rewards),
+        args.envs_per_group,
+    )
+    print(json.dumps(res) if args.json else format_bench(res))
+    return 0
+
+
+def _bench_policy(args: argparse.Namespace) -> int:
+    import torch
+
+    from agents.guidance.bench_policy import format_table, run_bench
+
+    torch.set_num_threads(args.threads)
+    res = run_bench(args.weights, repeats=args.repeats)
+    print(json.dumps(res) if args.json else format_table(res))
+    return 0

@@ -1,0 +1,421 @@
+"""``coopsar train guidance``: BC warm start (DAgger), critic pre-training, then TD3 fine-tuning.
+
+Phases (each named and measured in the CSV log, ``phase`` column):
+
+1. ``bc``: DAgger behaviour cloning of a teacher (``--teacher blend|apf``, see
+   :mod:`agents.guidance.teacher`). Round 0 flies the teacher; later rounds fly a mixture
+   of teacher and the cloned policy (teacher share 0.5, 0.25, 0 ...), always labelled with
+   the teacher's action at the visited observation, so the policy learns to recover from
+   its own mistakes. ``--teacher none`` skips it (TD3 from scratch, as the reward bench does).
+2. ``critic``: the twin critics regress the chosen reward's returns of the cloned policy on
+   the BC rollouts (TD3 critic steps with the actor fixed), so TD3 starts from a critic that
+   already values the warm-started actor.
+3. ``td3``: TD3 on the env mix (:mod:`agents.guidance.envs`) with the chosen reward
+   (``--reward apf|distance``). After a BC warm start the encoder is frozen and the actor
+   keeps a TD3+BC pull towards the teacher (``bc_weight``).
+
+Every ``eval_every`` env steps the actor is exported (``snapshots/actor_<steps>.pt``) and
+flown on the training course and the validation course; the CSV log and the learning-curve
+PNG are rewritten. ``checkpoint.pt`` (networks, optimisers, counters, phase) makes the run
+resumable (``--resume DIR``); the replay buffer is not saved and refills after a resume.
+At the end, model selection (:mod:`agents.guidance.select`) picks the weights.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from agents.guidance.networks import NetworkConfig
+from agents.guidance.replay import ReplayBuffer, obs_to_tensors
+from agents.guidance.td3 import TD3, TD3Config, export_actor
+
+CSV_FIELDS = (
+    "env_steps",
+    "phase",
+    "updates",
+    "wall_s",
+    "episodes",
+    "goals",
+    "crashes",
+    "mean_reward",
+    "critic_loss",
+    "actor_loss",
+    "bc_loss",
+    "train_success",
+    "train_crash",
+    "val_success",
+    "val_crash",
+    "snapshot",
+)
+
+
+@dataclass
+class TrainConfig:
+    """A training run.
+
+    Attributes:
+        reward: ``apf`` (the paper's) or ``distance`` (progress per step).
+        teacher: BC teacher, ``blend``, ``apf`` or ``none`` (no warm start).
+        steps: TD3 env steps (after BC).
+        seed: seeds torch, numpy and the envs.
+        envs_per_group: copies per env group (5 groups: about 4.6x this many envs).
+        dagger_rounds: BC rounds; bc_round_steps: env steps collected per round.
+        bc_updates: BC minibatch updates per round; bc_batch: their batch size.
+        critic_updates: critic pre-training updates after BC.
+        updates_per_iter: TD3 updates per batched env step.
+        warmup_steps: random-action env steps before TD3 updates when there is no warm start.
+        buffer: replay capacity (transitions).
+        eval_every: env steps between snapshots/evaluations.
+        eval_runs_val: validation runs per evaluation; eval_runs_train: training-course runs.
+        threads: torch threads.
+        net: network sizes; td3: TD3 settings.
+    """
+
+    reward: str = "apf"
+    teacher: str = "blend"
+    steps: int = 60_000
+    seed: int = 0
+    envs_per_group: int = 8
+    dagger_rounds: int = 4
+    bc_round_steps: int = 6_000
+    bc_updates: int = 400
+    bc_batch: int = 256
+    critic_updates: int = 300
+    updates_per_iter: int = 1
+    warmup_steps: int = 2_000
+    buffer: int = 150_000
+    eval_every: int = 10_000
+    eval_runs_val: int = 4
+    eval_runs_train: int = 2
+    threads: int = 1
+    net: NetworkConfig = field(default_factory=NetworkConfig)
+    td3: TD3Config = field(default_factory=TD3Config)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["net"] = self.net.to_dict()
+        d["td3"] = self.td3.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainConfig:
+        d = dict(d)
+        net = NetworkConfig.from_dict(d.pop("net"))
+        td3 = TD3Config(**d.pop("td3"))
+        return cls(**d, net=net, td3=td3)
+
+
+class Trainer:
+    """One resumable training run in ``out_dir``."""
+
+    def __init__(self, cfg: TrainConfig, out_dir: Path, progress: bool = True) -> None:
+        self.cfg = cfg
+        self.out = out_dir
+        self.progress = progress
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "snapshots").mkdir(exist_ok=True)
+        torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.agent = TD3(cfg.net, cfg.td3)
+        self.buffer = ReplayBuffer(cfg.buffer, cfg.net.depth_shape)
+        self.state = {
+            "phase": "bc" if cfg.teacher != "none" else "td3",
+            "round": 0,
+            "env_steps": 0,
+            "td3_steps": 0,
+            "wall_s": 0.0,
+            "next_eval": 0,
+        }
+        self.rows: list[dict] = []
+        self._t0 = time.perf_counter()
+        self._ep = {"episodes": 0, "goals": 0, "crashes": 0, "reward_sum": 0.0, "reward_n": 0}
+        self._losses: dict[str, list[float]] = {"critic": [], "actor": [], "bc": []}
+
+    # ------------------------------------------------------------------ persistence
+    def save_checkpoint(self) -> None:
+        self.state["wall_s"] = self._wall()
+        d = {
+            "agent": self.agent.state_dict(),
+            "state": self.state,
+            "config": self.cfg.to_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "np_rng": self.rng.bit_generator.state,
+        }
+        tmp = self.out / "checkpoint.pt.tmp"
+        torch.save(d, tmp)
+        tmp.replace(self.out / "checkpoint.pt")
+
+    @classmethod
+    def resume(cls, out_dir: Path, progress: bool = True, steps: int | None = None) -> Trainer:
+        d = torch.load(out_dir / "checkpoint.pt", map_location="cpu", weights_only=False)
+        cfg = TrainConfig.from_dict(d["config"])
+        if steps is not None:
+            cfg.steps = steps
+        tr = cls(cfg, out_dir, progress)
+        tr.agent = TD3.from_state_dict(d["agent"])
+        tr.state = d["state"]
+        torch.set_rng_state(d["torch_rng"])
+        tr.rng.bit_generator.state = d["np_rng"]
+        tr._t0 = time.perf_counter() - float(tr.state["wall_s"])
+        log = out_dir / "log.csv"
+        if log.exists():
+            with log.open() as f:
+                tr.rows = list(csv.DictReader(f))
+        return tr
+
+    def _wall(self) -> float:
+        return time.perf_counter() - self._t0
+
+    # ------------------------------------------------------------------ rollouts
+    def _teacher_labels(self, obs: dict, ref: np.ndarray) -> np.ndarray:
+        if self.cfg.teacher == "blend":
+            from agents.guidance.teacher import blend_teacher
+
+            return blend_teacher(obs).astype(np.float32)
+        return ref.astype(np.float32)
+
+    def _collect(
+        self,
+        env,
+        obs: dict,
+        ref: np.ndarray,
+        n_iters: int,
+        mode: str,
+        teacher_share: float = 0.0,
+        noise: float = 0.0,
+        bar=None,
+    ) -> tuple[dict, np.ndarray]:
+        """Fly ``n_iters`` batched steps, storing transitions (labelled with the teacher)."""
+        n = env.num_envs
+        for _ in range(n_iters):
+            label = self._teacher_labels(obs, ref)
+            if mode == "random":
+                a = self.rng.uniform(-1.0, 1.0, (n, 3))
+            else:
+                a = self.agent.act(obs_to_tensors(obs)).numpy().astype(np.float64)
+                if teacher_share > 0.0:
+                    use_t = self.rng.random(n) < teacher_share
+                    a[use_t] = label[use_t]
+                if noise > 0.0:
+                    a = np.clip(a + noise * self.rng.standard_normal(a.shape), -1.0, 1.0)
+            res = env.step(a)
+            self.buffer.add(
+                obs,
+                a.astype(np.float32),
+                res.reward.astype(np.float32),
+                res.next_obs,
+                res.terminated.astype(np.float32),
+                label,
+            )
+            done = res.terminated | res.truncated
+            self._ep["episodes"] += int(done.sum())
+            self._ep["goals"] += int(res.reached.sum())
+            self._ep["crashes"] += int(res.collided.sum())
+            self._ep["reward_sum"] += float(res.reward.sum())
+            self._ep["reward_n"] += n
+            self.state["env_steps"] += n
+            obs, ref = res.obs, res.ref_action
+            if bar is not None:
+                bar.update(n)
+        return obs, ref
+
+    def _bc_update(self) -> float:
+        net = self.agent.net
+        net.encoder.train()
+        net.actor.train()
+        b = self.buffer.sample(self.cfg.bc_batch, self.rng)
+        pred = net.act(b.obs)
+        loss = ((pred - b.ref_action) ** 2).sum(-1).mean()
+        self._bc_opt.zero_grad(set_to_none=True)
+        loss.backward()
+        self._bc_opt.step()
+        return float(loss.detach())
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate_snapshot(self, label: str) -> dict:
+        from agents.guidance.courses import load_course
+        from agents.guidance.evaluate import evaluate_course, policy_act
+        from agents.guidance.policy import GuidancePolicy
+
+        path = self.out / "snapshots" / f"actor_{label}.pt"
+        export_actor(
+            self.agent.net,
+            path,
+            {"env_steps": self.state["env_steps"], "phase": self.state["phase"], "config": self.cfg.to_dict()},
+        )
+        pol = GuidancePolicy.load(path)
+        depth = tuple(self.cfg.net.depth_shape)
+        tr = evaluate_course(
+            policy_act(pol), load_course("training"), runs=self.cfg.eval_runs_train, seed=500, depth_shape=depth
+        )
+        va = evaluate_course(
+            policy_act(pol), load_course("validation"), runs=self.cfg.eval_runs_val, seed=900, depth_shape=depth
+        )
+        return {
+            "train_success": tr.success,
+            "train_crash": tr.crash_rate,
+            "val_success": va.success,
+            "val_crash": va.crash_rate,
+            "snapshot": path.name,
+        }
+
+    def log_row(self, evaluate: bool) -> None:
+        ep = self._ep
+        row = {
+            "env_steps": self.state["env_steps"],
+            "phase": self.state["phase"],
+            "updates": self.agent.updates,
+            "wall_s": round(self._wall(), 1),
+            "episodes": ep["episodes"],
+            "goals": ep["goals"],
+            "crashes": ep["crashes"],
+            "mean_reward": round(ep["reward_sum"] / max(1, ep["reward_n"]), 4),
+            "critic_loss": _mean(self._losses["critic"]),
+            "actor_loss": _mean(self._losses["actor"]),
+            "bc_loss": _mean(self._losses["bc"]),
+            "train_success": "",
+            "train_crash": "",
+            "val_success": "",
+            "val_crash": "",
+            "snapshot": "",
+        }
+        if evaluate:
+            row.update(self.evaluate_snapshot(f"{self.state['env_steps']:07d}"))
+        self.rows.append(row)
+        self._ep = {k: 0 if k != "reward_sum" else 0.0 for k in self._ep}
+        self._losses = {k: [] for k in self._losses}
+        with (self.out / "log.csv").open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
+            w.writeheader()
+            w.writerows(self.rows)
+        plot_curve(self.rows, self.out / "learning_curve.png", title=f"{self.cfg.reward} reward, seed {self.cfg.seed}")
+        self.save_checkpoint()
+        if self.progress and evaluate:
+            print(
+                f"[{row['wall_s']:7.0f}s] steps {row['env_steps']:7d} {row['phase']:6s} "
+                f"val {row['val_success']:.3f} (crash {row['val_crash']:.3f}) train {row['train_success']:.3f} "
+                f"reward {row['mean_reward']}",
+                flush=True,
+            )
+
+    # ------------------------------------------------------------------ main loop
+    def run(self) -> Path:
+        from tqdm import tqdm
+
+        from agents.guidance.envs import EnvMix
+
+        cfg = self.cfg
+        (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+        env = EnvMix(
+            cfg.reward,
+            cfg.envs_per_group,
+            tuple(cfg.net.depth_shape),
+            generated_seeds=(100 + cfg.seed * 2, 101 + cfg.seed * 2),
+        )
+        obs, ref = env.reset(seed=cfg.seed * 7919 + self.state["env_steps"])
+        n = env.num_envs
+        self._bc_opt = torch.optim.Adam(self.agent.net.actor_parameters(), lr=1e-3)
+        total = (cfg.dagger_rounds * cfg.bc_round_steps if cfg.teacher != "none" else 0) + cfg.steps
+        bar = tqdm(
+            total=total,
+            initial=min(self.state["env_steps"], total),
+            unit="step",
+            disable=not self.progress,
+            desc=f"train {cfg.reward}",
+            mininterval=5.0,
+        )
+        if self.state["phase"] == "bc":
+            while self.state["round"] < cfg.dagger_rounds:
+                r = self.state["round"]
+                share = 1.0 if r == 0 else 0.5**r if r < cfg.dagger_rounds - 1 else 0.0
+                iters = max(1, cfg.bc_round_steps // n)
+                obs, ref = self._collect(env, obs, ref, iters, "policy", teacher_share=share, noise=0.1, bar=bar)
+                for _ in range(cfg.bc_updates):
+                    self._losses["bc"].append(self._bc_update())
+                self.state["round"] += 1
+                self.log_row(evaluate=self.state["round"] == cfg.dagger_rounds)
+            self.state["phase"] = "critic"
+        if self.state["phase"] == "critic":
+            if len(self.buffer) == 0:
+                obs, ref = self._collect(env, obs, ref, max(1, cfg.bc_round_steps // n), "policy", noise=0.1, bar=bar)
+            self.agent.set_freeze_encoder(cfg.teacher != "none")
+            self.agent.sync_target()
+            for _ in range(cfg.critic_updates):
+                st = self.agent.update(self.buffer.sample(cfg.td3.batch_size, self.rng), train_actor=False)
+                self._losses["critic"].append(st.critic_loss)
+            self.agent.sync_target()
+            self.log_row(evaluate=False)
+            self.state["phase"] = "td3"
+        # TD3
+        warm = cfg.teacher != "none"
+        if warm and not self.agent.cfg.freeze_encoder:
+            self.agent.set_freeze_encoder(True)
+        if self.state["next_eval"] <= self.state["td3_steps"]:
+            self.state["next_eval"] = self.state["td3_steps"] + cfg.eval_every
+        while self.state["td3_steps"] < cfg.steps:
+            random_phase = not warm and self.state["td3_steps"] < cfg.warmup_steps
+            before = self.state["env_steps"]
+            obs, ref = self._collect(
+                env,
+                obs,
+                ref,
+                1,
+                "random" if random_phase else "policy",
+                noise=self.agent.cfg.exploration_noise,
+                bar=bar,
+            )
+            self.state["td3_steps"] += self.state["env_steps"] - before
+            if len(self.buffer) >= cfg.td3.batch_size and not random_phase:
+                for _ in range(cfg.updates_per_iter):
+                    st = self.agent.update(self.buffer.sample(cfg.td3.batch_size, self.rng))
+                    self._losses["critic"].append(st.critic_loss)
+                    if not np.isnan(st.actor_loss):
+                        self._losses["actor"].append(st.actor_loss)
+            if self.state["td3_steps"] >= self.state["next_eval"]:
+                self.state["next_eval"] += cfg.eval_every
+                self.log_row(evaluate=True)
+        if not self.rows or self.rows[-1]["env_steps"] != self.state["env_steps"] or not self.rows[-1]["snapshot"]:
+            self.log_row(evaluate=True)
+        bar.close()
+        env.close()
+        return self.out
+
+
+def _mean(v: list[float]) -> str:
+    v = [x for x in v if np.isfinite(x)]
+    return f"{np.mean(v):.4f}" if v else ""
+
+
+def plot_curve(rows: list[dict], path: Path, title: str) -> None:
+    """Validation/training success and crash rate against env steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = [r for r in rows if str(r.get("val_success", "")) != ""]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    if pts:
+        x = [int(r["env_steps"]) for r in pts]
+        ax.plot(x, [float(r["val_success"]) for r in pts], "o-", label="validation success")
+        ax.plot(x, [float(r["train_success"]) for r in pts], "s--", label="training-course success")
+        ax.plot(x, [float(r["val_crash"]) for r in pts], "x:", label="validation crash rate")
+    ax.axhline(0.95, color="grey", lw=0.8, ls="--")
+    bc_end = [int(r["env_steps"]) for r in rows if r.get("phase") == "critic"]
+    if bc_end:
+        ax.axvline(bc_end[0], color="k", lw=0.8, ls=":", label="end of BC")
+    ax.set_xlabel("env steps")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

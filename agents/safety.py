@@ -1,0 +1,164 @@
+"""The deployment layer between the guidance policy and the autopilot (the paper's sim-to-real lessons).
+
+The policy outputs a normalised ``[v_x, omega, v_z]`` in [-1, 1]^3. Before it reaches the
+flight controller, :class:`SafetyLayer` applies, in order:
+
+1. **Scaling** to m/s and rad/s with :func:`coopsar.guidance_io.scale_action`, capped at
+   ``max_speed`` (1 m/s, the paper's limit).
+2. **Vertical limit**: ``|v_z| <= vz_max`` (0.3 m/s; the paper's fix for vertical
+   oscillation when the policy drove ``v_z`` directly).
+3. **Slow-down near the target**: the forward speed is capped at
+   ``max_speed * (d - arrive_radius) / (slow_radius - arrive_radius)`` inside
+   ``slow_radius`` and at zero inside ``arrive_radius`` (20 cm), so the UAV comes to rest
+   within 20 cm of the goal instead of overshooting it on momentum.
+4. **Ledge rule**: no descent while the floor under the airframe is not one level, i.e.
+   while part of the footprint still sees the raised ledge (downward depth samples differ
+   by more than ``ledge_step``), or while the nearest surface below is closer than
+   ``min_floor_clearance``. The UAV clears the ledge completely before it descends.
+5. **Emergency avoidance**: when the planar scan reads under ``emergency_range`` (0.6 m),
+   the horizontal command is overridden with ``v_x = -0.2 cos(pi s/36)``,
+   ``v_y = -0.2 sin(pi s/36)`` where ``s`` (0..71) is the sector of the closest return, and
+   the yaw rate is zeroed: the UAV backs straight away from the obstacle.
+
+Every command reports which rules changed it (:attr:`Command.overrides`), for the
+onboard log.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from coopsar.guidance_io import SCAN_SECTORS, ActionScale, scale_action
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Deployment limits.
+
+    Attributes:
+        max_speed: horizontal speed limit, m/s (the paper's 1 m/s).
+        yaw_rate_max: yaw rate at a normalised ``omega = 1``, rad/s.
+        vz_max: vertical speed limit, m/s (the paper's 0.3 m/s).
+        slow_radius: goal distance below which forward speed is reduced, metres.
+        arrive_radius: goal distance inside which the UAV holds, metres (the 20 cm stop).
+        emergency_range: planar-scan range that triggers emergency avoidance, metres.
+        emergency_speed: speed of the emergency back-off, m/s (the paper's 0.2).
+        ledge_step: floor-height spread under the footprint that counts as a ledge, metres.
+        min_floor_clearance: descent is blocked when the surface below is closer, metres.
+    """
+
+    max_speed: float = 1.0
+    yaw_rate_max: float = 1.0
+    vz_max: float = 0.3
+    slow_radius: float = 1.0
+    arrive_radius: float = 0.2
+    emergency_range: float = 0.6
+    emergency_speed: float = 0.2
+    ledge_step: float = 0.25
+    min_floor_clearance: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.arrive_radius < self.slow_radius:
+            raise ValueError(f"need 0 < arrive_radius ({self.arrive_radius}) < slow_radius ({self.slow_radius})")
+        for name in ("max_speed", "yaw_rate_max", "vz_max", "emergency_range", "emergency_speed"):
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True)
+class Command:
+    """A body-frame (FLU) velocity command for the autopilot.
+
+    Attributes:
+        v_forward: m/s along the nose; v_left: m/s to the left; v_z: m/s up; yaw_rate: rad/s CCW.
+        overrides: names of the rules that changed the policy's command
+            (``"slow_down"``, ``"arrived"``, ``"vz_limit"``, ``"ledge"``, ``"emergency"``).
+    """
+
+    v_forward: float
+    v_left: float
+    v_z: float
+    yaw_rate: float
+    overrides: tuple[str, ...] = ()
+
+
+class SafetyLayer:
+    """Turns a normalised policy action into a safe physical command (see module docstring)."""
+
+    def __init__(self, config: SafetyConfig | None = None) -> None:
+        self.config = config or SafetyConfig()
+
+    def apply(
+        self,
+        action_norm: ArrayLike,
+        scan_m: ArrayLike,
+        goal_distance_m: float,
+        floor_ranges_m: ArrayLike | None = None,
+    ) -> Command:
+        """Apply every rule to one action.
+
+        Args:
+            action_norm: ``[v_x, omega, v_z]``, normalised (clipped to [-1, 1]).
+            scan_m: ``(72,)`` planar scan, min range per 5-degree sector in metres
+                (``inf``/``nan`` = no return).
+            goal_distance_m: horizontal distance to the current goal, metres.
+            floor_ranges_m: downward depth samples across the footprint, metres (e.g. the
+                altitude filter's five image areas); ``None`` disables the ledge rule.
+
+        Raises:
+            ValueError: on a wrongly shaped action or scan, or a negative goal distance.
+        """
+        cfg = self.config
+        a = np.asarray(action_norm, dtype=np.float64)
+        if a.shape != (3,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action_norm must be 3 finite values, got shape {a.shape}")
+        scan = np.asarray(scan_m, dtype=np.float64)
+        if scan.shape != (SCAN_SECTORS,):
+            raise ValueError(f"scan_m must have shape ({SCAN_SECTORS},), got {scan.shape}")
+        if not goal_distance_m >= 0.0:
+            raise ValueError(f"goal_distance_m must be >= 0, got {goal_distance_m}")
+        overrides: list[str] = []
+
+        vx, yaw_rate, vz = scale_action(a, ActionScale(v_x=cfg.max_speed, yaw_rate=cfg.yaw_rate_max, v_z=1.0))
+        vx = float(np.clip(vx, -cfg.max_speed, cfg.max_speed))
+        vy = 0.0
+        if abs(vz) > cfg.vz_max:
+            vz = math.copysign(cfg.vz_max, vz)
+            overrides.append("vz_limit")
+
+        if goal_distance_m <= cfg.arrive_radius:
+            if vx != 0.0 or yaw_rate != 0.0:
+                overrides.append("arrived")
+            vx, yaw_rate = 0.0, 0.0
+        elif goal_distance_m < cfg.slow_radius:
+            frac = (goal_distance_m - cfg.arrive_radius) / (cfg.slow_radius - cfg.arrive_radius)
+            cap = cfg.max_speed * frac
+            if abs(vx) > cap:
+                vx = math.copysign(cap, vx)
+                overrides.append("slow_down")
+
+        if vz < 0.0 and floor_ranges_m is not None and self._over_ledge(floor_ranges_m):
+            vz = 0.0
+            overrides.append("ledge")
+
+        finite = np.where(np.isfinite(scan), scan, np.inf)
+        s = int(np.argmin(finite))
+        if finite[s] < cfg.emergency_range:
+            vx = -cfg.emergency_speed * math.cos(math.pi * s / 36.0)
+            vy = -cfg.emergency_speed * math.sin(math.pi * s / 36.0)
+            yaw_rate = 0.0
+            overrides.append("emergency")
+
+        return Command(float(vx), float(vy), float(vz), float(yaw_rate), tuple(overrides))
+
+    def _over_ledge(self, floor_ranges_m: ArrayLike) -> bool:
+        """True while descending is unsafe: the footprint straddles a ledge or the floor is close."""
+        r = np.asarray(floor_ranges_m, dtype=np.float64).ravel()
+        r = r[np.isfinite(r)]
+        if r.size == 0:
+            return True
+        return bool(r.max() - r.min() > self.config.ledge_step or r.min() < self.config.min_floor_clearance)

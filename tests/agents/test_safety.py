@@ -1,0 +1,110 @@
+"""Each deployment rule of agents.safety, checked against its specification."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from agents.safety import SafetyConfig, SafetyLayer
+
+OPEN = np.full(72, np.inf)
+
+
+def test_scaling_to_physical_units_with_1ms_cap() -> None:
+    cmd = SafetyLayer().apply([1.0, -0.5, 0.0], OPEN, goal_distance_m=5.0)
+    assert cmd.v_forward == pytest.approx(1.0)
+    assert cmd.yaw_rate == pytest.approx(-0.5)
+    assert cmd.v_left == 0.0
+    assert cmd.overrides == ()
+    over = SafetyLayer().apply([7.0, 0.0, 0.0], OPEN, goal_distance_m=5.0)
+    assert over.v_forward == pytest.approx(1.0)
+
+
+@given(st.floats(-1.0, 1.0), st.floats(-1.0, 1.0), st.floats(-1.0, 1.0))
+def test_vertical_speed_never_exceeds_03(vx: float, om: float, vz: float) -> None:
+    cmd = SafetyLayer().apply([vx, om, vz], OPEN, goal_distance_m=3.0)
+    assert abs(cmd.v_z) <= 0.3 + 1e-12
+    assert abs(cmd.v_forward) <= 1.0 + 1e-12
+    if abs(vz) > 0.3:
+        assert "vz_limit" in cmd.overrides
+
+
+def test_slow_down_near_target_and_hold_inside_20cm() -> None:
+    layer = SafetyLayer()
+    speeds = [layer.apply([1.0, 0.0, 0.0], OPEN, d).v_forward for d in (2.0, 0.8, 0.5, 0.3, 0.21)]
+    assert speeds[0] == pytest.approx(1.0)
+    assert all(a > b for a, b in itertools.pairwise(speeds))
+    assert speeds[-1] < 0.02
+    held = layer.apply([1.0, 0.7, 0.0], OPEN, 0.15)
+    assert (held.v_forward, held.yaw_rate) == (0.0, 0.0)
+    assert "arrived" in held.overrides
+
+
+def test_slow_down_stops_a_lagged_vehicle_within_20cm() -> None:
+    """A first-order velocity lag (tau 0.3 s) approaching at full speed comes to rest within 20 cm."""
+    layer = SafetyLayer()
+    x, v, dt, tau, goal = 0.0, 0.0, 0.05, 0.3, 4.0
+    for _ in range(400):
+        cmd = layer.apply([1.0, 0.0, 0.0], OPEN, abs(goal - x))
+        v += (cmd.v_forward - v) * dt / tau
+        x += v * dt
+    assert abs(goal - x) <= 0.2
+    assert abs(v) < 0.01
+
+
+@pytest.mark.parametrize("sector", [0, 9, 18, 36, 50, 71])
+def test_emergency_avoidance_backs_away_from_closest_return(sector: int) -> None:
+    scan = np.full(72, 3.0)
+    scan[sector] = 0.5
+    scan[(sector + 10) % 72] = 0.55
+    cmd = SafetyLayer().apply([1.0, 0.5, 0.2], scan, goal_distance_m=5.0)
+    assert cmd.v_forward == pytest.approx(-0.2 * math.cos(math.pi * sector / 36))
+    assert cmd.v_left == pytest.approx(-0.2 * math.sin(math.pi * sector / 36))
+    assert cmd.yaw_rate == 0.0
+    assert "emergency" in cmd.overrides
+    # The motion is away from the obstacle: its direction is opposite the sector bearing.
+    bearing = math.radians(5 * sector)
+    assert cmd.v_forward * math.cos(bearing) + cmd.v_left * math.sin(bearing) == pytest.approx(-0.2)
+
+
+def test_no_emergency_at_or_above_06m() -> None:
+    scan = np.full(72, 0.6)
+    cmd = SafetyLayer().apply([0.5, 0.0, 0.0], scan, goal_distance_m=5.0)
+    assert "emergency" not in cmd.overrides
+    assert cmd.v_forward == pytest.approx(0.5)
+
+
+def test_ledge_blocks_descent_until_cleared_completely() -> None:
+    layer = SafetyLayer()
+    straddling = [1.0, 1.0, 2.0, 2.0, 1.5]  # part of the footprint still over the 1 m ledge
+    cmd = layer.apply([0.5, 0.0, -1.0], OPEN, 3.0, floor_ranges_m=straddling)
+    assert cmd.v_z == 0.0
+    assert "ledge" in cmd.overrides
+    cleared = [2.0, 2.02, 1.98, 2.0, 2.01]
+    cmd = layer.apply([0.5, 0.0, -1.0], OPEN, 3.0, floor_ranges_m=cleared)
+    assert cmd.v_z == pytest.approx(-0.3)
+    climbing = layer.apply([0.5, 0.0, 1.0], OPEN, 3.0, floor_ranges_m=straddling)
+    assert climbing.v_z == pytest.approx(0.3)
+
+
+def test_ledge_blocks_descent_onto_a_close_floor_or_blind_camera() -> None:
+    layer = SafetyLayer()
+    assert layer.apply([0.0, 0.0, -1.0], OPEN, 3.0, floor_ranges_m=[0.2] * 5).v_z == 0.0
+    assert layer.apply([0.0, 0.0, -1.0], OPEN, 3.0, floor_ranges_m=[np.nan] * 5).v_z == 0.0
+
+
+def test_bad_input_is_refused_with_a_clear_message() -> None:
+    layer = SafetyLayer()
+    with pytest.raises(ValueError, match="action_norm"):
+        layer.apply([1.0, 0.0], OPEN, 1.0)
+    with pytest.raises(ValueError, match="scan_m"):
+        layer.apply([1.0, 0.0, 0.0], np.ones(10), 1.0)
+    with pytest.raises(ValueError, match="goal_distance_m"):
+        layer.apply([1.0, 0.0, 0.0], OPEN, -1.0)
+    with pytest.raises(ValueError, match="arrive_radius"):
+        SafetyConfig(arrive_radius=2.0, slow_radius=1.0)
