@@ -1,0 +1,446 @@
+"""Registration of one UAV's cloud onto another's, seeded by a prior, with refusal.
+
+The prior is the relative pose of the two odometry frames (from the scenario's home poses,
+or typed by an operator). It is trusted only to within bounds (default: 20 degrees of yaw
+and 1.5 m), and the result is checked against those bounds, not merely polished:
+
+1. **Coarse search** inside the bounds: point-to-plane ICP on a 25 cm voxel cloud from a
+   fan of yaw seeds around the prior (a single start is not enough for a 15-degree error:
+   points 10 m from the pivot are 2.6 m off).
+2. **Refinement**, coarse to fine (10 cm, then 5 cm), point-to-plane ICP with a Tukey loss
+   so that non-overlapping parts of the two clouds do not pull the solution.
+3. **Fitness and inlier RMSE** at the finest level.
+4. **Symmetry check.** Indoor halls are often symmetric, so a fit can be perfect and wrong.
+   The same search runs from the prior turned by 90, 180 and 270 degrees about the overlap
+   centre; if any of those (outside the bounds by construction) fits about as well as the
+   chosen solution, the merge is refused as ambiguous, or as inconsistent with the prior
+   when the alternative fits better. The geometry then cannot confirm the prior.
+5. **Global fallback** (FPFH + RANSAC, :mod:`gcs.mapping.global_reg`) only when the local
+   result fails; its answer is accepted only inside the prior's bounds.
+
+Refusals carry a reason in words. Nothing here writes files; see :mod:`gcs.mapping.mission`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gcs.mapping.icp4 import icp_4dof
+from gcs.mapping.transforms import matrix_to_pose, rotation_angle_deg, tilt_deg, yaw_matrix
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class MergeConfig:
+    """Registration settings. Distances are metres; scale them together for other units.
+
+    Attributes:
+        voxel_sizes: coarse-to-fine voxel sizes; the first drives the seeded search.
+        correspondence_factors: max correspondence distance per level, as a multiple of its voxel.
+        iterations: ICP iterations per level.
+        loss_factors: Tukey loss width per level, as a multiple of its voxel (tight at the
+            finest level, so the far face of a thin wall seen from the other side does not pull).
+        yaw_search_deg: half-width of the yaw fan of coarse seeds around the prior.
+        yaw_step_deg: spacing of that fan.
+        max_yaw_correction_deg: the prior's yaw bound: larger corrections are refused.
+        max_translation_correction: the prior's position bound (of the source frame's origin).
+        max_tilt_deg: largest roll/pitch a correction may contain (both frames are gravity-aligned).
+        min_fitness: least share of source points with a partner within ``inlier_distance``.
+        inlier_distance: distance for fitness and RMSE at the finest level (default 2x finest voxel).
+        symmetry_check: test the 90/180/270-degree alternatives.
+        symmetry_fan_deg: yaw offsets of the seeds tried around each alternative.
+        ambiguity_ratio: an alternative whose fitness reaches this share of the chosen one's
+            makes the merge ambiguous.
+        global_fallback: method tried when the local result fails ("ransac", "fgr" or "none").
+        normal_max_nn: neighbours for normal estimation.
+        dof: 4 solves the finest levels for x, y, z and yaw only (both frames gravity-aligned,
+            as UAV odometry frames are); 6 keeps open3d's full 6-DOF point-to-plane ICP.
+        four_dof_from_level: first level (0 = coarsest) refined with the 4-DOF solver.
+        max_source_points: the moving cloud is thinned evenly to at most this many points per
+            level (the target keeps its density, for its normals); None keeps all.
+    """
+
+    voxel_sizes: tuple[float, ...] = (0.25, 0.1, 0.05)
+    correspondence_factors: tuple[float, ...] = (4.0, 3.0, 2.0)
+    iterations: tuple[int, ...] = (30, 20, 30)
+    loss_factors: tuple[float, ...] = (1.0, 1.0, 0.6)
+    yaw_search_deg: float = 20.0
+    yaw_step_deg: float = 10.0
+    max_yaw_correction_deg: float = 20.0
+    max_translation_correction: float = 1.5
+    max_tilt_deg: float = 3.0
+    min_fitness: float = 0.2
+    inlier_distance: float | None = None
+    symmetry_check: bool = True
+    ambiguity_ratio: float = 0.85
+    global_fallback: Literal["ransac", "fgr", "none"] = "ransac"
+    normal_max_nn: int = 15
+    max_source_points: int | None = 8_000
+    dof: Literal[4, 6] = 4
+    four_dof_from_level: int = 2
+    symmetry_fan_deg: tuple[float, ...] = (0.0,)
+
+    def __post_init__(self) -> None:
+        n = len(self.voxel_sizes)
+        if n == 0 or not len(self.correspondence_factors) == len(self.iterations) == len(self.loss_factors) == n:
+            raise ValueError(
+                "voxel_sizes, correspondence_factors, iterations and loss_factors need one entry per level"
+            )
+        if any(not (v > 0 and math.isfinite(v)) for v in self.voxel_sizes):
+            raise ValueError(f"voxel sizes must be positive, got {self.voxel_sizes}")
+        if not 0.0 < self.ambiguity_ratio <= 1.0:
+            raise ValueError("ambiguity_ratio must be in (0, 1]")
+
+    @classmethod
+    def for_voxel(cls, finest: float, **overrides: Any) -> MergeConfig:
+        """Config scaled to a finest voxel size (for clouds in other units or densities)."""
+        s = finest / 0.05
+        base = cls()
+        return cls(
+            voxel_sizes=tuple(v * s for v in base.voxel_sizes),
+            max_translation_correction=base.max_translation_correction * s,
+            **overrides,
+        )
+
+    @property
+    def fine_inlier_distance(self) -> float:
+        return self.inlier_distance if self.inlier_distance is not None else 2.0 * self.voxel_sizes[-1]
+
+
+@dataclass
+class Candidate:
+    """One alignment hypothesis met during the search."""
+
+    transformation: F64
+    fitness: float
+    rmse: float
+    origin: str
+
+    def summary(self) -> dict[str, Any]:
+        x, y, z, yaw = matrix_to_pose(self.transformation)
+        return {
+            "origin": self.origin,
+            "pose": [round(x, 4), round(y, 4), round(z, 4), round(math.degrees(yaw), 3)],
+            "fitness": round(self.fitness, 4),
+            "rmse": round(self.rmse, 5),
+        }
+
+
+@dataclass
+class MergeResult:
+    """The outcome of registering ``source`` onto ``target``.
+
+    Attributes:
+        transformation: 4x4 taking source coordinates into the target frame (the prior when
+            refused before any estimate).
+        prior: the 4x4 prior it was seeded with.
+        accepted: whether the transform may be used.
+        reason: why it was refused ("" when accepted).
+        fitness: share of (downsampled) source points with a target point within ``inlier_distance``.
+        inlier_rmse: RMS distance of those pairs, metres.
+        method: "icp" (seeded local search) or "global" (fallback).
+        correction_yaw_deg, correction_translation, correction_tilt_deg: how far the result
+            moved from the prior (yaw and origin position of the source frame, and tilt).
+        alternatives: symmetric or global hypotheses examined, best first.
+        timings: seconds per stage.
+    """
+
+    transformation: F64
+    prior: F64
+    accepted: bool
+    reason: str
+    fitness: float
+    inlier_rmse: float
+    inlier_distance: float
+    method: str
+    correction_yaw_deg: float
+    correction_translation: float
+    correction_tilt_deg: float
+    source_points: int
+    target_points: int
+    alternatives: list[dict[str, Any]] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["transformation"] = np.asarray(self.transformation).tolist()
+        d["prior"] = np.asarray(self.prior).tolist()
+        x, y, z, yaw = matrix_to_pose(self.transformation)
+        d["pose"] = {"x": x, "y": y, "z": z, "yaw_deg": math.degrees(yaw)}
+        return d
+
+
+def _o3d():
+    import open3d as o3d
+
+    return o3d
+
+
+def to_pcd(points: F64):
+    """An open3d point cloud from an ``(N, 3)`` array."""
+    o3d = _o3d()
+    pcd = o3d.geometry.PointCloud()
+    pcd.points = o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64))
+    return pcd
+
+
+@dataclass
+class _Level:
+    voxel: float
+    corr: float
+    iters: int
+    loss_k: float
+    source: Any
+    target: Any
+    _arrays: tuple[F64, F64, F64, Any] | None = None
+
+    def arrays(self) -> tuple[F64, F64, F64, Any]:
+        """Source points, target points, target normals and a k-d tree of the target."""
+        if self._arrays is None:
+            from scipy.spatial import cKDTree
+
+            tgt = np.asarray(self.target.points)
+            self._arrays = (np.asarray(self.source.points), tgt, np.asarray(self.target.normals), cKDTree(tgt))
+        return self._arrays
+
+
+def _levels(source: F64, target: F64, cfg: MergeConfig) -> list[_Level]:
+    """Downsampled clouds per level, with target normals (point-to-plane needs only those)."""
+    o3d = _o3d()
+    src, tgt = to_pcd(source), to_pcd(target)
+    out = []
+    for v, f, it, lf in zip(cfg.voxel_sizes, cfg.correspondence_factors, cfg.iterations, cfg.loss_factors, strict=True):
+        s = src.voxel_down_sample(v)
+        if cfg.max_source_points and len(s.points) > cfg.max_source_points:
+            s = s.uniform_down_sample(math.ceil(len(s.points) / cfg.max_source_points))
+        t = tgt.voxel_down_sample(v)
+        t.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * v, max_nn=cfg.normal_max_nn))
+        out.append(_Level(v, f * v, it, lf * v, s, t))
+    return out
+
+
+def _icp(level: _Level, init: F64, cfg: MergeConfig, corr: float | None = None) -> Candidate:
+    o3d = _o3d()
+    reg = o3d.pipelines.registration
+    est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=level.loss_k))
+    r = reg.registration_icp(
+        level.source,
+        level.target,
+        level.corr if corr is None else corr,
+        init,
+        est,
+        reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=level.iters),
+    )
+    return Candidate(np.asarray(r.transformation).copy(), float(r.fitness), float(r.inlier_rmse), "icp")
+
+
+def _evaluate(level: _Level, t: F64, distance: float) -> tuple[float, float]:
+    r = _o3d().pipelines.registration.evaluate_registration(level.source, level.target, distance, t)
+    return float(r.fitness), float(r.inlier_rmse)
+
+
+def correction(prior: F64, estimate: F64) -> tuple[float, float, float]:
+    """Yaw (deg), origin displacement (m) and tilt (deg) of ``estimate`` relative to ``prior``."""
+    d = np.linalg.inv(prior) @ estimate
+    yaw = math.degrees(math.atan2(d[1, 0], d[0, 0]))
+    return abs(yaw), float(np.linalg.norm(estimate[:3, 3] - prior[:3, 3])), tilt_deg(d)
+
+
+def _within(prior: F64, t: F64, cfg: MergeConfig) -> bool:
+    yaw, trans, tilt = correction(prior, t)
+    return yaw <= cfg.max_yaw_correction_deg and trans <= cfg.max_translation_correction and tilt <= cfg.max_tilt_deg
+
+
+def _spin(t: F64, angle: float, pivot: F64) -> F64:
+    """Turn a transform by ``angle`` about the vertical through ``pivot`` (target frame)."""
+    m = np.eye(4)
+    m[:3, :3] = yaw_matrix(angle)
+    m[:3, 3] = pivot - m[:3, :3] @ pivot
+    return m @ t
+
+
+def _turn_at_origin(prior: F64, angle: float) -> F64:
+    """Turn the prior's yaw by ``angle`` keeping the source frame's origin where the prior puts it.
+
+    The prior's uncertainty is in the pose of the source origin (x, y, z, yaw), so this is
+    the seed that stays within the prior's position error while sweeping its yaw error.
+    """
+    m = np.eye(4)
+    m[:3, :3] = yaw_matrix(angle)
+    return prior @ m
+
+
+def _seeded_search(level: _Level, prior: F64, cfg: MergeConfig) -> Candidate:
+    """Best coarse ICP result over a fan of yaw seeds turned about the source origin."""
+    half = cfg.yaw_search_deg
+    step = max(cfg.yaw_step_deg, 1e-3)
+    offsets = np.arange(-half, half + 1e-9, step)
+    base = prior
+    best: Candidate | None = None
+    for off in offsets:
+        c = _icp(level, _turn_at_origin(base, math.radians(off)), cfg)
+        c.fitness, c.rmse = _evaluate(level, c.transformation, level.voxel)
+        if best is None or (c.fitness, -c.rmse) > (best.fitness, -best.rmse):
+            best = c
+    assert best is not None
+    return best
+
+
+def _refine(levels: list[_Level], init: F64, cfg: MergeConfig) -> F64:
+    """ICP down the finer levels; the 4-DOF solver replaces open3d's where ``cfg.dof == 4``."""
+    t = init
+    for i, level in enumerate(levels[1:], start=1):
+        if cfg.dof == 4 and i >= cfg.four_dof_from_level:
+            src, tgt, nrm, tree = level.arrays()
+            t = icp_4dof(src, tgt, nrm, t, level.corr, level.loss_k, level.iters, tree).transformation
+        else:
+            t = _icp(level, t, cfg).transformation
+    return t
+
+
+def register(source: F64, target: F64, prior: F64, config: MergeConfig | None = None) -> MergeResult:
+    """Register ``source`` onto ``target`` starting from ``prior`` (4x4, source -> target).
+
+    Args:
+        source: ``(N, 3)`` cloud to move.
+        target: ``(M, 3)`` reference cloud.
+        prior: approximate 4x4 transform source -> target.
+        config: settings; see :class:`MergeConfig`.
+
+    Returns:
+        A :class:`MergeResult`; check ``accepted`` and ``reason``.
+
+    Raises:
+        ValueError: when a cloud is not ``(N, 3)`` finite, or has too few points to register.
+    """
+    cfg = config or MergeConfig()
+    source = _check_cloud(source, "source")
+    target = _check_cloud(target, "target")
+    prior = np.asarray(prior, dtype=np.float64)
+    if prior.shape != (4, 4) or not np.isfinite(prior).all():
+        raise ValueError(f"prior must be a finite 4x4 matrix, got shape {prior.shape}")
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    levels = _levels(source, target, cfg)
+    timings["preprocess"] = time.perf_counter() - t0
+    coarse, fine = levels[0], levels[-1]
+    n_src, n_tgt = len(fine.source.points), len(fine.target.points)
+
+    def result(t: F64, accepted: bool, reason: str, method: str, alts: list[Candidate]) -> MergeResult:
+        fit, rmse = _evaluate(fine, t, cfg.fine_inlier_distance)
+        yaw, trans, tilt = correction(prior, t)
+        timings["total"] = time.perf_counter() - t0
+        alts = sorted(alts, key=lambda a: -a.fitness)
+        return MergeResult(
+            t, prior, accepted, reason, fit, rmse, cfg.fine_inlier_distance, method, yaw, trans, tilt,
+            n_src, n_tgt, [a.summary() for a in alts], dict(timings),
+        )  # fmt: skip
+
+    if len(coarse.source.points) < 10 or len(coarse.target.points) < 10:
+        return result(prior, False, "too few points to register (fewer than 10 at the coarse voxel size)", "none", [])
+
+    t1 = time.perf_counter()
+    local = _seeded_search(coarse, prior, cfg)
+    timings["coarse"] = time.perf_counter() - t1
+    t1 = time.perf_counter()
+    chosen = _refine(levels, local.transformation, cfg)
+    timings["refine"] = time.perf_counter() - t1
+    method = "icp"
+    fit, _ = _evaluate(fine, chosen, cfg.fine_inlier_distance)
+    ok = fit >= cfg.min_fitness and _within(prior, chosen, cfg)
+    alternatives: list[Candidate] = []
+
+    if not ok and cfg.global_fallback != "none":
+        from gcs.mapping.global_reg import global_register
+
+        t1 = time.perf_counter()
+        g = global_register(levels[1].source, levels[1].target, levels[1].voxel, cfg.global_fallback)
+        timings["global"] = time.perf_counter() - t1
+        if g is not None:
+            g_t = _refine(levels, g, cfg)
+            g_fit, g_rmse = _evaluate(fine, g_t, cfg.fine_inlier_distance)
+            if _within(prior, g_t, cfg) and g_fit >= cfg.min_fitness and g_fit > fit:
+                chosen, fit, method, ok = g_t, g_fit, "global", True
+            else:
+                alternatives.append(Candidate(g_t, g_fit, g_rmse, f"global ({cfg.global_fallback})"))
+
+    if not ok:
+        yaw, trans, tilt = correction(prior, chosen)
+        if fit < cfg.min_fitness:
+            reason = f"fitness {fit:.3f} below the minimum {cfg.min_fitness:.3f}: the clouds do not overlap enough"
+        else:
+            reason = (
+                f"correction beyond the prior's bounds (yaw {yaw:.1f} deg of {cfg.max_yaw_correction_deg:.0f}, "
+                f"origin {trans:.2f} m of {cfg.max_translation_correction:.2f}, tilt {tilt:.1f} deg "
+                f"of {cfg.max_tilt_deg:.0f})"
+            )
+        return result(chosen, False, reason, method, alternatives)
+
+    if cfg.symmetry_check:
+        t1 = time.perf_counter()
+        verdict = _symmetry(levels, prior, chosen, fit, cfg, alternatives)
+        timings["symmetry"] = time.perf_counter() - t1
+        if verdict:
+            return result(chosen, False, verdict, method, alternatives)
+    return result(chosen, True, "", method, alternatives)
+
+
+def _symmetry(levels: list[_Level], prior: F64, chosen: F64, fit: float, cfg: MergeConfig, out: list[Candidate]) -> str:
+    """Try the chosen alignment turned 90/180/270 degrees about the target's centre.
+
+    If the space has a rotational symmetry, its axis sits near the centre of the target
+    cloud's footprint, and the chosen alignment turned about it fits just as well: that is
+    the hypothesis to beat. Returns a refusal reason, or "" when no alternative competes.
+    """
+    coarse, fine = levels[0], levels[-1]
+    lo, hi = np.asarray(coarse.target.get_min_bound()), np.asarray(coarse.target.get_max_bound())
+    pivot = (lo + hi) / 2.0
+    c_fit, _ = _evaluate(coarse, chosen, coarse.voxel)
+    contenders: list[Candidate] = []
+    for angle in (90.0, 180.0, 270.0):
+        best: Candidate | None = None
+        for off in cfg.symmetry_fan_deg:
+            c = _icp(coarse, _spin(chosen, math.radians(angle + off), pivot), cfg)
+            c.fitness, c.rmse = _evaluate(coarse, c.transformation, coarse.voxel)
+            if best is None or (c.fitness, -c.rmse) > (best.fitness, -best.rmse):
+                best = c
+        assert best is not None
+        if rotation_angle_deg(np.linalg.inv(chosen) @ best.transformation) < 2.0 * cfg.max_yaw_correction_deg:
+            continue
+        best.origin = f"chosen alignment turned {angle:.0f} deg"
+        contenders.append(best)
+    contenders.sort(key=lambda c: -c.fitness)
+    for cand in contenders:
+        out.append(cand)
+        if cand.fitness < cfg.ambiguity_ratio * c_fit:
+            continue
+        refined = _refine(levels, cand.transformation, cfg)
+        r_fit, r_rmse = _evaluate(fine, refined, cfg.fine_inlier_distance)
+        out[-1] = Candidate(refined, r_fit, r_rmse, cand.origin)
+        if r_fit >= cfg.ambiguity_ratio * fit:
+            _, _, _, yaw = matrix_to_pose(np.linalg.inv(prior) @ refined)
+            kind = "inconsistent with the prior" if r_fit > fit / cfg.ambiguity_ratio else "ambiguous"
+            return (
+                f"{kind}: an alignment {abs(math.degrees(yaw)):.0f} deg from the prior fits "
+                f"{'better' if r_fit > fit else 'as well'} (fitness {r_fit:.3f} vs {fit:.3f}); "
+                "the geometry (a symmetric space?) cannot confirm the prior"
+            )
+    return ""
+
+
+def _check_cloud(points: F64, name: str) -> F64:
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"{name} cloud must have shape (N, 3), got {p.shape}")
+    if not np.isfinite(p).all():
+        raise ValueError(f"{name} cloud contains NaN or infinite coordinates")
+    if p.shape[0] < 10:
+        raise ValueError(f"{name} cloud has {p.shape[0]} points; at least 10 are needed")
+    return p
