@@ -97,7 +97,7 @@ class DeliveryMission(_Mission):
         open_sync = [t for t in self.tasks.values() if t.sync and t.status != "done"]
         holders = {t.uav for t in open_sync if t.status == "assigned" and t.uav}
         pending = [t for t in open_sync if t.status == "pending"]
-        free = [u for u, r in self.uavs.items() if r.active and u not in holders and r.phase != "landing"]
+        free = [u for u, r in self.uavs.items() if r.active and u not in holders and r.phase != "finished"]
         missing = sorted(holders - self.sync_ready)
         if missing or (pending and free):
             if new_ready is None:

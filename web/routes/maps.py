@@ -39,6 +39,7 @@ def list_maps(rt: RuntimeDep, _: Viewer) -> list[MapInfo]:
 
 @router.get("/maps/{mission_id}", response_model=MapInfo, responses={404: {}})
 def get_map(mission_id: str, rt: RuntimeDep, _: Viewer) -> MapInfo:
+    """Point counts and ingest statistics of one mission's map."""
     if mission_id not in rt.maps:
         raise HTTPException(404, f"no scans for mission {mission_id!r}")
     return _info(rt, mission_id)

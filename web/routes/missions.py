@@ -59,6 +59,7 @@ def create(body: MissionIn, rt: RuntimeDep, _: Operator) -> MissionOut:
 
 @router.get("/missions/{mission_id}", response_model=MissionOut, responses=NOT_FOUND)
 def get_mission(mission_id: str, rt: RuntimeDep, _: Viewer) -> MissionOut:
+    """A mission's live state: tasks, UAV standings, progress."""
     try:
         return MissionOut(**rt.mission(mission_id).snapshot())
     except NotFound as exc:

@@ -29,6 +29,7 @@ def land_all(body: LandAllIn, rt: RuntimeDep, _: Operator) -> LandAllOut:
 
 @router.get("/uavs/{uav_id}", response_model=UavOut, responses={404: {}})
 def get_uav(uav_id: str, rt: RuntimeDep, _: Viewer) -> UavOut:
+    """One UAV's link, telemetry, MAVLink state and mission standing."""
     for u in rt.uav_status():
         if u["id"] == uav_id:
             return UavOut(**u)

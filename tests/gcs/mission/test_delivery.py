@@ -140,3 +140,20 @@ def test_ready_on_unsynchronised_delivery_refused(rig) -> None:
     assert a.on_arrival == "land"
     with pytest.raises(MissionInputError, match="not synchronised"):
         m.handle_ready("uav1", proto.Ready(assignment_id=a.assignment_id, node=a.path[-1].node))
+
+
+def test_ready_uav_waits_for_a_peer_that_is_landed_at_another_delivery(rig) -> None:
+    m = rig.mission("delivery")
+    plain = [t for t in m.tasks.values() if not t.sync]
+    for t in plain[:-1]:
+        t.status = "done"
+    m.start()
+    a2 = m.handle_request("uav2", proto.TaskRequest(request_id=1))[0][1]
+    assert a2.task == plain[-1].id
+    m.handle_reached("uav2", proto.Reached(assignment_id=a2.assignment_id, node=a2.path[-1].node))
+    assert m.uavs["uav2"].phase == "landing"
+    a1 = m.handle_request("uav1", proto.TaskRequest(request_id=2))[0][1]
+    assert a1.on_arrival == "ready"
+    out = m.handle_ready("uav1", proto.Ready(assignment_id=a1.assignment_id, node=a1.path[-1].node))
+    assert [type(msg) for _, msg in out] == [proto.Hold]
+    assert rig.kinds("sync_land") == []
