@@ -99,6 +99,35 @@ _FASTMATH = {"nsz", "arcp", "contract", "afn"}
 """LLVM fast-math flags that keep ``inf`` semantics (no ``nnan``/``ninf``): misses are ``inf``."""
 
 _TINY = 1e-300
+_NO_PLANES = np.zeros((0, 3))
+
+
+@nb.njit(cache=True, inline="always")
+def _culled(
+    b: int, ox: float, oy: float, oz: float, c: float, s: float, lo: F64, hi: F64, planes: F64, cull_range: float
+) -> bool:
+    """True when no ray of the pattern can hit box ``b``.
+
+    A box is culled when it lies farther than ``cull_range`` from the origin, or wholly on
+    the outer side of one of the pattern's bounding planes (body-frame normals through
+    the origin, turned by the yaw): the minimum of ``n . (corner - origin)`` over the
+    box's corners is positive.
+    """
+    gx = max(lo[b, 0] - ox, 0.0, ox - hi[b, 0])
+    gy = max(lo[b, 1] - oy, 0.0, oy - hi[b, 1])
+    gz = max(lo[b, 2] - oz, 0.0, oz - hi[b, 2])
+    if gx * gx + gy * gy + gz * gz > cull_range * cull_range:
+        return True
+    for p in range(planes.shape[0]):
+        nx = c * planes[p, 0] - s * planes[p, 1]
+        ny = s * planes[p, 0] + c * planes[p, 1]
+        nz = planes[p, 2]
+        m = min(nx * (lo[b, 0] - ox), nx * (hi[b, 0] - ox))
+        m += min(ny * (lo[b, 1] - oy), ny * (hi[b, 1] - oy))
+        m += min(nz * (lo[b, 2] - oz), nz * (hi[b, 2] - oz))
+        if m > 0.0:
+            return True
+    return False
 
 
 @nb.njit(cache=True, fastmath=_FASTMATH)
@@ -113,6 +142,8 @@ def _cast_pattern(
     hi: F64,
     ground_z: float,
     max_range: float,
+    planes: F64,
+    cull_range: float,
     inv: F64,
     best: F64,
 ) -> None:
@@ -122,7 +153,8 @@ def _cast_pattern(
     vectorises (AVX2). A zero direction component becomes ``1e-300``: its slab then either
     bounds nothing (origin inside the slab) or excludes the ray, which is the rule of
     :func:`coopsar.geometry.raycast`; only an origin within ~1e-290 m of that slab's plane
-    (physically the plane itself) counts as inside it.
+    (physically the plane itself) counts as inside it. Boxes that :func:`_culled` rules
+    out are skipped (exactly: no ray of the pattern could reach them).
     """
     k = dirs.shape[0]
     for j in range(k):
@@ -135,6 +167,8 @@ def _cast_pattern(
         tg = (ground_z - oz) * inv[2, j]
         best[j] = tg if (dz < 0.0 and tg >= 0.0) else _INF
     for b in range(lo.shape[0]):
+        if _culled(b, ox, oy, oz, c, s, lo, hi, planes, cull_range):
+            continue
         lx, ly, lz = lo[b, 0] - ox, lo[b, 1] - oy, lo[b, 2] - oz
         hx, hy, hz = hi[b, 0] - ox, hi[b, 1] - oy, hi[b, 2] - oz
         for j in range(k):
@@ -154,47 +188,71 @@ def _cast_pattern(
 
 @nb.njit(cache=True, parallel=True)
 def _cast_body_rays_par(
-    pos: F64, yaw: F64, dirs: F64, lo: F64, hi: F64, ground_z: float, max_range: float, out: F64
+    pos: F64,
+    yaw: F64,
+    dirs: F64,
+    lo: F64,
+    hi: F64,
+    ground_z: float,
+    max_range: float,
+    planes: F64,
+    cull_range: float,
+    out: F64,
 ) -> None:
     k = dirs.shape[0]
     for v in nb.prange(pos.shape[0]):
         inv = np.empty((3, k))
+        c, s = math.cos(yaw[v]), math.sin(yaw[v])
         _cast_pattern(
-            pos[v, 0],
-            pos[v, 1],
-            pos[v, 2],
-            math.cos(yaw[v]),
-            math.sin(yaw[v]),
-            dirs,
-            lo,
-            hi,
-            ground_z,
-            max_range,
-            inv,
-            out[v],
+            pos[v, 0], pos[v, 1], pos[v, 2], c, s, dirs, lo, hi, ground_z, max_range, planes, cull_range, inv, out[v]
         )
 
 
 @nb.njit(cache=True)
 def _cast_body_rays_seq(
-    pos: F64, yaw: F64, dirs: F64, lo: F64, hi: F64, ground_z: float, max_range: float, out: F64
+    pos: F64,
+    yaw: F64,
+    dirs: F64,
+    lo: F64,
+    hi: F64,
+    ground_z: float,
+    max_range: float,
+    planes: F64,
+    cull_range: float,
+    out: F64,
 ) -> None:
     inv = np.empty((3, dirs.shape[0]))
     for v in range(pos.shape[0]):
+        c, s = math.cos(yaw[v]), math.sin(yaw[v])
         _cast_pattern(
-            pos[v, 0],
-            pos[v, 1],
-            pos[v, 2],
-            math.cos(yaw[v]),
-            math.sin(yaw[v]),
-            dirs,
-            lo,
-            hi,
-            ground_z,
-            max_range,
-            inv,
-            out[v],
+            pos[v, 0], pos[v, 1], pos[v, 2], c, s, dirs, lo, hi, ground_z, max_range, planes, cull_range, inv, out[v]
         )
+
+
+def bounding_planes(dirs_body: ArrayLike) -> F64:
+    """Body-frame outward normals of planes through the origin that bound a ray pattern.
+
+    Tries the planes that matter for the sensors here: ``x = 0`` (a forward camera), the
+    horizontal plane (a level planar scan: both sides), and the left/right/top/bottom planes
+    of a camera frustum through the pattern's extreme rays. Only planes with every ray on
+    their inner side (``n . d <= 0``) are returned, so culling with them is exact.
+    """
+    d = np.asarray(dirs_body, dtype=np.float64).reshape(-1, 3)
+    cand = [np.array([-1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, -1.0])]
+    fwd = d[:, 0] > 1e-9
+    if fwd.all():
+        yaw_max = float(np.max(d[:, 1] / d[:, 0]))
+        yaw_min = float(np.min(d[:, 1] / d[:, 0]))
+        el_max = float(np.max(d[:, 2] / d[:, 0]))
+        el_min = float(np.min(d[:, 2] / d[:, 0]))
+        cand += [
+            np.array([-yaw_max, 1.0, 0.0]),
+            np.array([yaw_min, -1.0, 0.0]),
+            np.array([-el_max, 0.0, 1.0]),
+            np.array([el_min, 0.0, -1.0]),
+        ]
+    keep = [n / np.linalg.norm(n) for n in cand if np.all(d @ n <= 1e-12)]
+    return np.ascontiguousarray(np.array(keep, dtype=np.float64).reshape(-1, 3))
 
 
 def cast_rays(
@@ -232,6 +290,8 @@ def cast_body_rays(
     max_range: float = np.inf,
     ground_z: float = -np.inf,
     out: F64 | None = None,
+    planes: ArrayLike | None = None,
+    cull_range: float = np.inf,
 ) -> F64:
     """Cast one body-frame ray pattern from each of ``V`` vehicles: ranges ``(V, K)``.
 
@@ -243,6 +303,10 @@ def cast_body_rays(
         max_range: hits beyond this are ``inf``.
         ground_z: ground plane height (``-inf``: none).
         out: optional ``(V, K)`` float64 buffer to fill.
+        planes: optional ``(P, 3)`` body-frame bounding planes of the pattern
+            (:func:`bounding_planes`) for exact box culling.
+        cull_range: boxes farther than this from the origin are skipped (use it only when
+            every hit beyond it would be discarded anyway).
     """
     p = np.ascontiguousarray(np.asarray(pos, dtype=np.float64).reshape(-1, 3))
     y = np.ascontiguousarray(np.broadcast_to(np.asarray(yaw, dtype=np.float64), (p.shape[0],)))
@@ -250,7 +314,9 @@ def cast_body_rays(
     if out is None:
         out = np.empty((p.shape[0], d.shape[0]))
     kernel = _cast_body_rays_par if parallel_enabled() else _cast_body_rays_seq
-    kernel(p, y, d, _boxes(lo), _boxes(hi), float(ground_z), float(max_range), out)
+    pl = _NO_PLANES if planes is None else np.ascontiguousarray(np.asarray(planes, dtype=np.float64).reshape(-1, 3))
+    cull = min(float(cull_range), float(max_range))
+    kernel(p, y, d, _boxes(lo), _boxes(hi), float(ground_z), float(max_range), pl, cull, out)
     return out
 
 

@@ -138,7 +138,9 @@ class BatchedGuidanceEnv(VectorEnv):
         self.quad = Quadrotor(num_envs, self.scene, quad)
         h, w = cfg.depth_shape
         self.camera = DepthCamera(self.scene, DepthCameraParams(width=w, height=h))
-        self.scanner = PlanarScanner(self.scene, PlanarScanParams(rays_per_sector=cfg.scan_rays_per_sector))
+        self.scanner = PlanarScanner(
+            self.scene, PlanarScanParams(rays_per_sector=cfg.scan_rays_per_sector, max_range=cfg.scan_max_range)
+        )
         self.sampler = GoalSampler(self.scenario, self.scene, cfg.goals, cfg.uav_radius, cfg.spawn_height)
         a = cfg.action_scale
         self._max_step = cfg.dt * float(np.hypot(a.v_x, a.v_z))

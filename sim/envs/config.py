@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from coopsar.guidance_io import ActionScale
+from coopsar.guidance_io import SCAN_MAX, ActionScale
 from coopsar.scenario import Scenario
 from sim.dynamics import QuadrotorParams
 
@@ -132,6 +132,10 @@ class GuidanceEnvConfig:
         quad: airframe dynamics.
         sensor_noise: depth/scan noise and holes on (False: exact geometry).
         scan_rays_per_sector: planar LiDAR beams per 5-degree sector.
+        scan_max_range: planar LiDAR range used in training, m. The policy's scan input is
+            clipped at ``SCAN_MAX`` (6 m) and the APF reference only reacts within 1 m, so
+            returns beyond 6 m change nothing the env produces; dropping them lets the ray
+            caster skip far boxes.
     """
 
     scenario: str | Scenario = "sapience"
@@ -147,6 +151,7 @@ class GuidanceEnvConfig:
     quad: QuadrotorParams = field(default_factory=QuadrotorParams)
     sensor_noise: bool = True
     scan_rays_per_sector: int = 2
+    scan_max_range: float = SCAN_MAX
 
     def __post_init__(self) -> None:
         h, w = self.depth_shape

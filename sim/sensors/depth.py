@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sim.noise import NORMAL_TABLE, hash3, hash_uniform_a, hash_uniform_b
-from sim.raycast import cast_body_rays
+from sim.raycast import bounding_planes, cast_body_rays
 from sim.scene import SimScene
 
 F64 = NDArray[np.float64]
@@ -167,6 +167,9 @@ class DepthCamera:
         self.scene = scene
         self.params = params or DepthCameraParams()
         self.dirs, self.forward = self.params.ray_directions()
+        self.planes = bounding_planes(self.dirs)
+        # a box farther than this can only give depths beyond max_range (reported as inf)
+        self.cull_range = self.params.max_range / float(self.forward.min())
         self._ranges: F64 | None = None
 
     def render(
@@ -197,7 +200,9 @@ class DepthCamera:
         if self._ranges is None or self._ranges.shape[0] != n:
             self._ranges = np.empty((n, self.dirs.shape[0]))
         s = self.scene
-        cast_body_rays(origin, yaw, self.dirs, s.lo, s.hi, np.inf, s.ground_z, out=self._ranges)
+        cast_body_rays(
+            origin, yaw, self.dirs, s.lo, s.hi, np.inf, s.ground_z, self._ranges, self.planes, self.cull_range
+        )
         if out is None:
             out = np.empty((n, p.height, p.width), dtype=np.float32)
         noisy = keys is not None

@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from coopsar.guidance_io import SCAN_SECTORS
 from sim.noise import NORMAL_TABLE, hash3
-from sim.raycast import cast_body_rays
+from sim.raycast import bounding_planes, cast_body_rays
 from sim.scene import SimScene
 
 F64 = NDArray[np.float64]
@@ -95,6 +95,7 @@ class PlanarScanner:
         b = self.params.bearings()
         self.beam_bearings = b
         self.dirs = np.ascontiguousarray(np.stack([np.cos(b), np.sin(b), np.zeros_like(b)], axis=-1))
+        self.planes = bounding_planes(self.dirs)
         self.raw: F64 = np.empty((0, b.size))
         self._ranges: F64 = np.empty((0, b.size))
 
@@ -122,7 +123,9 @@ class PlanarScanner:
             self._ranges = np.empty((n, self.dirs.shape[0]))
             self.raw = np.empty((n, self.dirs.shape[0]))
         s = self.scene
-        cast_body_rays(pos, yaw, self.dirs, s.lo, s.hi, np.inf, s.ground_z, out=self._ranges)
+        cast_body_rays(
+            pos, yaw, self.dirs, s.lo, s.hi, np.inf, s.ground_z, self._ranges, self.planes, p.max_range + 0.1
+        )
         if out is None:
             out = np.empty((n, SCAN_SECTORS))
         noise = p.noise_std if keys is not None else 0.0

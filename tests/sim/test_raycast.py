@@ -94,3 +94,32 @@ def test_parallel_kernel_agrees(sapience: Scenario) -> None:
     finally:
         set_parallel(was)
     assert _same(seq, par)
+
+
+def test_culling_is_exact_for_sensor_patterns(sapience: Scenario) -> None:
+    from sim.raycast import bounding_planes
+    from sim.sensors.depth import DepthCameraParams
+    from sim.sensors.scan import PlanarScanParams
+
+    b = Boxes.from_scenario(sapience)
+    rng = np.random.default_rng(3)
+    pos = rng.uniform([-1, -1.5, 0.3], [11.5, 5.5, 2.8], (40, 3))
+    yaw = rng.uniform(-np.pi, np.pi, 40)
+    cam_dirs, _ = DepthCameraParams(width=40, height=30).ray_directions()
+    planes = bounding_planes(cam_dirs)
+    assert len(planes) == 5
+    full = cast_body_rays(pos, yaw, cam_dirs, b.lo, b.hi, ground_z=0.0)
+    culled = cast_body_rays(pos, yaw, cam_dirs, b.lo, b.hi, ground_z=0.0, planes=planes)
+    assert _same(full, culled)
+    # range culling: every hit within the cull range is kept, the rest are beyond it anyway
+    far = cast_body_rays(pos, yaw, cam_dirs, b.lo, b.hi, ground_z=0.0, planes=planes, cull_range=4.0)
+    near = full <= 4.0
+    np.testing.assert_array_equal(far[near], full[near])
+    assert np.all((far[~near] > 4.0) | np.isinf(far[~near]))
+    bearings = PlanarScanParams().bearings()
+    scan_dirs = np.stack([np.cos(bearings), np.sin(bearings), np.zeros_like(bearings)], -1)
+    sp = bounding_planes(scan_dirs)
+    assert len(sp) == 2
+    assert _same(
+        cast_body_rays(pos, yaw, scan_dirs, b.lo, b.hi, planes=sp), cast_body_rays(pos, yaw, scan_dirs, b.lo, b.hi)
+    )
