@@ -9,6 +9,11 @@ Cases, side by side in one run:
 
 Actions are uniform random (seeded), episodes autoreset; the first steps (numba compile,
 pool building) are excluded from the timing. An env-step is one step of one env.
+
+Each case reports wall-clock env-steps/s and env-steps per CPU-second (the CPU time of
+this process and, for (c), of its worker processes, read from ``/proc``). On a shared
+machine the wall-clock rate falls with the load of other processes while the CPU-time
+rate is what the code costs; both are printed, with the 1-minute load average.
 """
 
 from __future__ import annotations
@@ -33,11 +38,13 @@ def _time_batched(num_envs: int, shape: tuple[int, int], steps: int, scenario: s
     for i in range(10):
         env.step(acts[i])
     episodes = 0
+    c0 = time.process_time()
     t0 = time.perf_counter()
     for i in range(steps):
         _, _, te, tr, _ = env.step(acts[10 + i])
         episodes += int(np.count_nonzero(te | tr))
     dt = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     env.close()
     return {
         "num_envs": num_envs,
@@ -45,6 +52,8 @@ def _time_batched(num_envs: int, shape: tuple[int, int], steps: int, scenario: s
         "steps": steps,
         "seconds": round(dt, 4),
         "env_steps_per_s": round(steps * num_envs / dt, 1),
+        "cpu_seconds": round(cpu, 4),
+        "env_steps_per_cpu_s": round(steps * num_envs / cpu, 1),
         "episodes_ended": episodes,
     }
 
@@ -67,10 +76,14 @@ def _time_async(num_envs: int, shape: tuple[int, int], steps: int, scenario: str
     acts = rng.uniform(-1, 1, (steps + 5, num_envs, 3)).astype(np.float32)
     for i in range(5):
         env.step(acts[i])
+    pids = [p.pid for p in env.processes]
+    w0 = sum(_proc_cpu(pid) for pid in pids)
+    c0 = time.process_time()
     t0 = time.perf_counter()
     for i in range(steps):
         env.step(acts[5 + i])
     dt = time.perf_counter() - t0
+    cpu = time.process_time() - c0 + sum(_proc_cpu(pid) for pid in pids) - w0
     env.close()
     return {
         "num_envs": num_envs,
@@ -78,7 +91,19 @@ def _time_async(num_envs: int, shape: tuple[int, int], steps: int, scenario: str
         "steps": steps,
         "seconds": round(dt, 4),
         "env_steps_per_s": round(steps * num_envs / dt, 1),
+        "cpu_seconds": round(cpu, 4),
+        "env_steps_per_cpu_s": round(steps * num_envs / cpu, 1) if cpu > 0 else None,
     }
+
+
+def _proc_cpu(pid: int) -> float:
+    """User + system CPU seconds of a live process (Linux ``/proc``; 0 elsewhere)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def run_bench(
@@ -127,6 +152,8 @@ def run_bench(
         print(f"case (c): AsyncVectorEnv {n_async} workers, depth 32x24 ...", file=sys.stderr, flush=True)
     out["c"] = _time_async(n_async, (24, 32), async_steps, scenario)
     out["ratio_a_over_c"] = round(out["a"]["env_steps_per_s"] / out["c"]["env_steps_per_s"], 2)
+    c_cpu = out["c"]["env_steps_per_cpu_s"]
+    out["ratio_a_over_c_cpu"] = round(out["a"]["env_steps_per_cpu_s"] / c_cpu, 2) if c_cpu else None
     out["load_avg_1m_after"] = os.getloadavg()[0]
     set_parallel(False)
     return out
@@ -142,7 +169,8 @@ def format_table(r: dict[str, Any]) -> str:
     lines = [
         f"coopsar bench sim  scenario={r['scenario']}  cpus={r['cpu_count']}  "
         f"load(1m)={r['load_avg_1m']:.2f} -> {r['load_avg_1m_after']:.2f}",
-        f"{'case':34s} {'envs':>5s} {'depth WxH':>10s} {'steps':>6s} {'env-steps/s':>12s} {'target':>8s} {'met':>4s}",
+        f"{'case':34s} {'envs':>5s} {'depth WxH':>10s} {'steps':>6s} {'env-steps/s':>12s} {'target':>8s} {'met':>4s}"
+        f" {'per CPU-s':>10s}",
     ]
     for name, c, target in rows:
         h, w = c["depth_hw"]
@@ -150,6 +178,14 @@ def format_table(r: dict[str, Any]) -> str:
         met = ("yes" if c["env_steps_per_s"] >= target else "no") if target else "-"
         size = f"{w}x{h}"
         rate = c["env_steps_per_s"]
-        lines.append(f"{name:34s} {c['num_envs']:>5d} {size:>10s} {c['steps']:>6d} {rate:>12.0f} {tgt} {met:>4s}")
-    lines.append(f"ratio (a)/(c): {r['ratio_a_over_c']:.2f}x")
+        per_cpu = c.get("env_steps_per_cpu_s")
+        cpu_s = f"{per_cpu:>10.0f}" if per_cpu else f"{'-':>10s}"
+        lines.append(
+            f"{name:34s} {c['num_envs']:>5d} {size:>10s} {c['steps']:>6d} {rate:>12.0f} {tgt} {met:>4s} {cpu_s}"
+        )
+    ratio_cpu = r.get("ratio_a_over_c_cpu")
+    lines.append(
+        f"ratio (a)/(c): {r['ratio_a_over_c']:.2f}x wall-clock"
+        + (f", {ratio_cpu:.2f}x per CPU-second" if ratio_cpu else "")
+    )
     return "\n".join(lines)
