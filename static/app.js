@@ -125,9 +125,14 @@ function actionsFor(m) {
   if (st === 'draft' || st === 'running' || st === 'paused') a.push(['abort', 'Abort', 'danger']);
   return a;
 }
+let missionsSig = '';
 function renderMissions() {
   const body = $('#missions tbody');
   const focus = focusMission();
+  const sig = JSON.stringify([focus?.id, [...S.missions.values()].map((m) => [m.id, m.state, m.done, m.total])]);
+  renderProgress();
+  if (sig === missionsSig) return;
+  missionsSig = sig;
   const rows = [...S.missions.values()].reverse().map((m) => {
     const done = m.done ?? (m.tasks || []).filter((t) => t.status === 'done').length;
     const total = m.total ?? (m.tasks || []).length;
@@ -148,7 +153,6 @@ function renderMissions() {
       el('td', { class: 'actions-cell' }, cells));
   });
   body.replaceChildren(...rows);
-  renderProgress();
 }
 async function missionAction(m, action) {
   $('#mission-error').textContent = '';
@@ -221,31 +225,41 @@ function linkStatus(u) {
   if (age > 1) return ['stale', `stale (${age.toFixed(1)} s)`, age];
   return ['ok', `ok (${age.toFixed(1)} s)`, age];
 }
+function uavCard(u) {
+  const field = (name) => el('dd', { dataset: { field: name } }, '—');
+  const cmds = S.role === 'operator'
+    ? el('div', { class: 'cmds' },
+      [['hold', 'Hold'], ['land', 'Land'], ['return_home', 'Return home']].map(([c, l]) =>
+        el('button', { type: 'button', dataset: { command: c, uav: u.id }, onclick: () => uavCommand(u.id, c) }, l)))
+    : null;
+  return el('div', { class: 'uav', style: `--uav:${uavColor(u.id)}`, dataset: { uav: u.id } },
+    el('h3', {}, u.id, el('span', { class: 'small', dataset: { field: 'link' } }, '')),
+    el('dl', {},
+      el('dt', {}, 'state'), field('state'),
+      el('dt', {}, 'battery'), el('dd', { dataset: { field: 'battery' } }, el('span', { class: 'battery' }, el('i', {})), el('span', {}, '')),
+      el('dt', {}, 'position'), field('position'),
+      el('dt', {}, 'task'), field('task'),
+      el('dt', {}, 'path'), field('path')),
+    cmds);
+}
 function renderUavs() {
   const box = $('#uavs');
-  const cards = [...S.uavs.values()].map((u) => {
+  for (const u of S.uavs.values()) {
+    let card = box.querySelector(`.uav[data-uav="${CSS.escape(u.id)}"]`);
+    if (!card) { card = uavCard(u); box.append(card); }
+    const set = (name, text) => { const n = card.querySelector(`[data-field="${name}"]`); if (n.textContent !== text) n.textContent = text; };
     const [cls, text] = linkStatus(u);
-    const p = u.position ? u.position.map((v) => Number(v).toFixed(2)).join(', ') : '—';
-    const batt = u.battery;
-    const pct = batt === undefined || batt === null ? null : (batt <= 1 ? batt * 100 : batt);
-    const task = u.task ?? '—';
-    const path = u.path ?? [];
-    const cmds = S.role === 'operator'
-      ? el('div', { class: 'cmds' },
-        [['hold', 'Hold'], ['land', 'Land'], ['return_home', 'Return home']].map(([c, l]) =>
-          el('button', { type: 'button', dataset: { command: c, uav: u.id }, onclick: () => uavCommand(u.id, c) }, l)))
-      : null;
-    return el('div', { class: 'uav', style: `--uav:${uavColor(u.id)}`, dataset: { uav: u.id } },
-      el('h3', {}, u.id, el('span', { class: `link-${cls} small`, dataset: { field: 'link' } }, text)),
-      el('dl', {},
-        el('dt', {}, 'state'), el('dd', { dataset: { field: 'state' } }, [u.mode, u.missionState?.phase, u.landed ? 'landed' : (u.armed ? 'armed' : 'flying'), u.missionState && !u.missionState.active ? `dropped: ${u.missionState.drop_reason}` : null].filter(Boolean).join(' · ') || '—'),
-        el('dt', {}, 'battery'), el('dd', {}, pct === null ? '—' : [el('span', { class: 'battery' }, el('i', { style: `width:${Math.max(0, Math.min(100, pct))}%` })), ` ${pct.toFixed(0)}%`]),
-        el('dt', {}, 'position'), el('dd', { dataset: { field: 'position' } }, p),
-        el('dt', {}, 'task'), el('dd', {}, task),
-        el('dt', {}, 'path'), el('dd', {}, path.length ? path.join(' → ') : '—')),
-      cmds);
-  });
-  box.replaceChildren(...cards);
+    const link = card.querySelector('[data-field="link"]'); link.textContent = text; link.className = `link-${cls} small`;
+    set('state', [u.mode, u.missionState?.phase, u.landed ? 'landed' : (u.armed ? 'flying' : null),
+      u.missionState && !u.missionState.active ? `dropped: ${u.missionState.drop_reason}` : null].filter(Boolean).join(' · ') || '—');
+    set('position', u.position ? u.position.map((v) => Number(v).toFixed(2)).join(', ') : '—');
+    set('task', u.task ?? '—');
+    set('path', u.path && u.path.length ? u.path.join(' → ') : '—');
+    const pct = u.battery === undefined || u.battery === null ? null : u.battery * 100;
+    const batt = card.querySelector('[data-field="battery"]');
+    batt.querySelector('i').style.width = `${pct === null ? 0 : Math.max(0, Math.min(100, pct))}%`;
+    batt.lastChild.textContent = pct === null ? ' —' : ` ${pct.toFixed(0)}%`;
+  }
 }
 async function uavCommand(id, command) {
   try { await S.api.post(PATHS.uavCommand(id), { command }); logLocal(`sent ${command} to ${id}`); }
@@ -409,7 +423,7 @@ async function downloadPly(missionId) {
 }
 
 // ---------------------------------------------------------------- timers and start-up
-setInterval(() => { if (S.api) { renderProgress(); document.querySelectorAll('[data-field="link"]').forEach((n) => { const u = S.uavs.get(n.closest('.uav').dataset.uav); if (u) { const [cls, text] = linkStatus(u); n.textContent = text; n.className = `link-${cls} small`; } }); } }, 500);
+setInterval(() => { if (S.api) { renderProgress(); renderUavs(); } }, 500);
 setInterval(() => { if (S.api) { refreshMissions(); if (!S.wsOpen) refreshUavs(); } }, 3000);
 
 const saved = sessionStorage.getItem('coopsar_token') || new URLSearchParams(location.hash.slice(1)).get('token');

@@ -66,6 +66,19 @@ class _Handoff:
         self.client_id: int | None = None
 
 
+INITIAL_FOV_DEG = 75.0
+"""Vertical field of view of viser's default camera (three.js's default)."""
+
+
+def initial_camera(scenario: Scenario) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Camera position and look-at point of a new client: the arena from the south, above."""
+    lo, hi = np.array(scenario.arena.min), np.array(scenario.arena.max)
+    centre = (lo + hi) / 2.0
+    span = float(max(hi[0] - lo[0], hi[1] - lo[1]))
+    look_at = (float(centre[0]), float(centre[1]), float(lo[2]))
+    return (float(centre[0]), float(centre[1]) - 0.5 * span, float(lo[2]) + 0.75 * span), look_at
+
+
 class SceneServer:
     """The viser scene of one scenario, its editor and its per-client panels.
 
@@ -107,12 +120,9 @@ class SceneServer:
         self._viser = server
         server.gui.configure_theme(show_logo=False, show_share_button=False, control_width="medium")
         server.scene.set_up_direction("+z")
-        scenario = self.editor.scenario
-        lo, hi = np.array(scenario.arena.min), np.array(scenario.arena.max)
-        centre = (lo + hi) / 2.0
-        span = float(max(hi[0] - lo[0], hi[1] - lo[1]))
-        server.initial_camera.look_at = (float(centre[0]), float(centre[1]), 0.0)
-        server.initial_camera.position = (float(centre[0]), float(centre[1]) - 0.5 * span, 0.75 * span)
+        position, look_at = initial_camera(self.editor.scenario)
+        server.initial_camera.look_at = look_at
+        server.initial_camera.position = position
         self.arena_view = ArenaView(server.scene, self.config)
         self.graph_view = GraphView(server.scene, self.config, on_click=self._node_clicked)
         self.uav_view = UavView(server.scene, self.config)
