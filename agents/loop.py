@@ -68,9 +68,14 @@ class Policy(Protocol):
 
 
 class AltitudeEstimator(Protocol):
-    """The altitude filter's interface: downward depth + IMU vertical velocity -> drift-free z."""
+    """The altitude filter's interface (:class:`agents.altitude.AltitudeFilter`).
 
-    def update(self, depth_m: Any, imu_vz: float, t: float) -> Any: ...
+    ``update`` takes the downward depth image, the IMU vertical velocity (up), the sample
+    time and ``(roll, pitch)``, and returns an estimate with the world ``z`` and the
+    ``floor_z`` under the vehicle (or a bare float z).
+    """
+
+    def update(self, depth_m: Any, imu_vz: float, t: float, attitude: tuple[float, float] | None = None) -> Any: ...
 
 
 @dataclass(frozen=True)
@@ -97,6 +102,17 @@ class LoopConfig:
         sensor_timeout_s: no sensor frame this long while flying: hover on the autopilot.
         follow: node reach tolerances.
         max_run_s: stop the loop after this long (vehicle time); ``None`` runs until stopped.
+        trace_hz: rate of ``trace`` events (pose, target, action, command) while following a path; 0: off.
+        approach_radius: inside this horizontal distance of the target node the loop flies
+            straight at it (see :meth:`OnboardLoop._track`), metres.
+        stall_s: the policy getting no ``stall_progress_m`` closer to the node for this long
+            hands over to straight tracking until the node is reached, seconds.
+        stall_progress_m: progress that counts, metres.
+        climb_first_dz: a node more than this above or below is approached by tracking, climbing first, metres.
+        track_speed: cruise speed while tracking, m/s.
+        track_gain: tracking speed per metre of remaining stop distance, 1/s.
+        footprint_radius: radius of the floor patch under the airframe the ledge rule looks at, metres.
+        down_hfov_deg, down_vfov_deg: the downward camera's field of view (D455: 87 x 58 degrees).
     """
 
     uav_id: str
@@ -116,6 +132,16 @@ class LoopConfig:
     sensor_timeout_s: float = 1.0
     follow: FollowConfig = field(default_factory=FollowConfig)
     max_run_s: float | None = None
+    trace_hz: float = 0.0
+    approach_radius: float = 0.8
+    stall_s: float = 4.0
+    stall_progress_m: float = 0.3
+    climb_first_dz: float = 0.5
+    track_speed: float = 0.6
+    track_gain: float = 0.8
+    footprint_radius: float = 0.5
+    down_hfov_deg: float = 87.0
+    down_vfov_deg: float = 58.0
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 100.0:
@@ -133,10 +159,18 @@ class EventLog:
         self.uav_id = uav_id
         self.stream = stream if stream is not None else sys.stdout
         self.events: list[dict[str, Any]] = []
+        self.context: Callable[[], dict[str, Any]] = dict
         self._lock = threading.Lock()
 
     def __call__(self, event: str, t: float, **fields: Any) -> None:
-        rec = {"event": event, "uav": self.uav_id, "t": round(t, 3), "wall": round(time.time(), 3), **fields}
+        rec = {
+            "event": event,
+            "uav": self.uav_id,
+            "t": round(t, 3),
+            "wall": round(time.time(), 3),
+            **self.context(),
+            **fields,
+        }
         with self._lock:
             self.events.append(rec)
             self.stream.write(json.dumps(rec) + "\n")
@@ -216,6 +250,11 @@ class OnboardLoop:
         self.safety = safety
         self.altitude = altitude
         self.events = events or EventLog(config.uav_id)
+        self.events.context = lambda: {
+            "odo": round(self.distance_m, 3),
+            "airtime": round(self.flight_time_s, 3),
+            "policy_share": round(self.policy_ticks / max(1, self.policy_ticks + self.track_ticks), 3),
+        }
         self.depth_shape = depth_shape
         self.phase = Phase.GROUND
         self.job: _Job | None = None
@@ -229,6 +268,7 @@ class OnboardLoop:
         self.frame: SensorFrame | None = None
         self.frame_wall = 0.0
         self.home: NDArray[np.float64] | None = None
+        self.odom_yaw0 = 0.0
         self.breadcrumb: list[Waypoint] = []
         self.hover_at: NDArray[np.float64] | None = None
         self.cruise_z: float | None = None
@@ -249,6 +289,13 @@ class OnboardLoop:
         self.collisions = 0
         self._crashed = False
         self._ever_connected = False
+        self._next_trace = 0.0
+        self._progress_key: tuple[int, int] | None = None
+        self._best_dist = math.inf
+        self._best_t = 0.0
+        self._stalled_key: tuple[int, int] | None = None
+        self.policy_ticks = 0
+        self.track_ticks = 0
         self._stop = threading.Event()
         self._t0: float | None = None
 
@@ -311,15 +358,18 @@ class OnboardLoop:
     # ------------------------------------------------------------------ estimation
     def _estimate(self, f: SensorFrame) -> None:
         x, y, _slam_z, yaw = f.slam_pose
-        z = _as_float(self.altitude.update(f.down_depth, f.imu_vz, f.t))
-        floor = f.floor_range
-        if math.isfinite(floor):
-            floor_z = z - floor * math.cos(f.roll) * math.cos(f.pitch)
+        alt = self.altitude.update(f.down_depth, f.imu_vz, f.t, attitude=(f.roll, f.pitch))
+        z = _as_float(alt)
+        if hasattr(alt, "floor_z"):
+            floor_z = float(alt.floor_z)
+        elif math.isfinite(f.floor_range):
+            floor_z = z - f.floor_range * math.cos(f.roll) * math.cos(f.pitch)
         else:
             floor_z = self.est.floor_z if self.est is not None else z
         pos = np.array([x, y, z])
         if self.home is None:
             self.home = pos.copy()
+            self.odom_yaw0 = float(yaw)
         if self._last_xy is not None and self.phase not in (Phase.GROUND, Phase.LANDED):
             self.distance_m += float(np.linalg.norm(pos[:2] - self._last_xy))
             if self.est is not None:
@@ -350,13 +400,14 @@ class OnboardLoop:
             ):
                 self._accept_assignment(msg.assignment, resume=True)
         elif isinstance(msg, P.Assignment):
-            if msg.request_id is not None and self.outstanding_request not in (None, msg.request_id):
-                log.info("ignoring stale assignment %s for request %s", msg.assignment_id, msg.request_id)
-                return
             self.outstanding_request = None
+            if self.job is not None and self.job.assignment_id == msg.assignment_id:
+                return  # the server repeating the assignment already being flown
             self._accept_assignment(msg)
         elif isinstance(msg, P.ReturnHome):
             self.outstanding_request = None
+            if self.job is not None and self.job.assignment_id == msg.assignment_id:
+                return
             ret = P.Assignment(
                 assignment_id=msg.assignment_id,
                 mission_id=self.job_mission or "",
@@ -368,7 +419,7 @@ class OnboardLoop:
             self._accept_assignment(ret)
         elif isinstance(msg, P.Idle):
             self.outstanding_request = None
-            self.next_request_t = t + msg.retry_after_s * self.cfg.time_scale
+            self.next_request_t = t + msg.retry_after_s
             if self.phase in (Phase.FLY, Phase.TAKEOFF) and self.job is None:
                 self._hover("idle")
         elif isinstance(msg, P.Hold):
@@ -402,12 +453,15 @@ class OnboardLoop:
                 self._hover("abort")
         elif isinstance(msg, P.MissionComplete):
             self.mission_done = True
+            self.outstanding_request = None
             self.events("mission_complete", t, mission=msg.mission_id, reason=msg.reason)
-            self.next_request_t = t + 2.0 * self.cfg.time_scale
+            self.next_request_t = t + 2.0
+            if self.job is None and self.phase in (Phase.HOVER, Phase.FLY, Phase.TAKEOFF):
+                self._start_landing(None, None, None, self.node, finish=True)
         elif isinstance(msg, P.Error):
             self.outstanding_request = None
             if msg.code == "no_mission":
-                self.next_request_t = t + 2.0 * self.cfg.time_scale
+                self.next_request_t = t + 2.0
             else:
                 self.events("server_error", t, code=msg.code, message=msg.message)
                 self.next_request_t = t + self.cfg.request_retry_s
@@ -546,7 +600,72 @@ class OnboardLoop:
             self._arrive(job)
             return
         target = job.follower.target_position()
-        self._steer(target, job.follower.stop_distance(pos))
+        key = (job.assignment_id, job.follower.index)
+        dist = float(np.linalg.norm(target[:2] - pos[:2]))
+        if self._progress_key != key or dist < self._best_dist - self.cfg.stall_progress_m:
+            self._progress_key, self._best_dist, self._best_t = key, dist, t
+        if t - self._best_t > self.cfg.stall_s:
+            self._stalled_key = key
+        stalled = self._stalled_key == key
+        if dist < self.cfg.approach_radius or stalled or abs(target[2] - pos[2]) > self.cfg.climb_first_dz:
+            self._track(target, job.follower.stop_distance(pos), "stalled" if stalled else "approach")
+        else:
+            self._steer(target, job.follower.stop_distance(pos))
+
+    def _track(self, target: NDArray[np.float64], stop_distance: float, why: str) -> None:
+        """Fly straight at ``target`` (a graph node: free space, edges clear by construction).
+
+        Used for the last metre to a node, for large altitude changes (the node graph's
+        edges climb and descend where the policy, limited to 0.3 m/s vertically and trained
+        for near-level goals, would circle), and when the policy has made no progress for
+        ``stall_s`` (the APF-style repulsion can balance the attraction to a goal near a
+        wall). The safety layer's emergency back-off and ledge rule still apply.
+        """
+        e, f = self.est, self.frame
+        d = target - e.position
+        horiz = float(np.linalg.norm(d[:2]))
+        speed = min(self.cfg.track_speed, self.cfg.track_gain * max(stop_distance, horiz))
+        v_xy = d[:2] / horiz * speed if horiz > 1e-6 else np.zeros(2)
+        vz = float(np.clip(self.cfg.hover_gain * d[2], -self.safety.config.vz_max, self.safety.config.vz_max))
+        if abs(d[2]) > self.cfg.climb_first_dz:
+            v_xy = v_xy * 0.25  # mostly climb or descend first, then go
+        heading = math.atan2(d[1], d[0]) if horiz > 0.3 else e.yaw
+        err = math.atan2(math.sin(heading - e.yaw), math.cos(heading - e.yaw))
+        yaw_rate = float(np.clip(1.5 * err, -self.safety.config.yaw_rate_max, self.safety.config.yaw_rate_max))
+        guard = self.safety.apply(np.array([0.0, 0.0, vz]), f.scan, max(stop_distance, 1.0), self._footprint())
+        c, s = math.cos(e.yaw), math.sin(e.yaw)
+        fwd, left = c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1]
+        if "emergency" in guard.overrides:
+            fwd, left, yaw_rate = guard.v_forward, guard.v_left, 0.0
+        if "ledge" in guard.overrides:
+            vz = 0.0
+        self.track_ticks += 1
+        self._command_body(fwd, left, vz, yaw_rate)
+        self._maybe_trace(target, None, (fwd, left, vz, yaw_rate), [f"track:{why}", *guard.overrides])
+
+    def _maybe_trace(
+        self,
+        target: NDArray[np.float64],
+        action: NDArray[np.float64] | None,
+        cmd: tuple[float, float, float, float],
+        overrides: list[str],
+    ) -> None:
+        if self.cfg.trace_hz <= 0 or self.now < self._next_trace:
+            return
+        self._next_trace = self.now + 1.0 / self.cfg.trace_hz
+        e, f = self.est, self.frame
+        self.events(
+            "trace",
+            self.now,
+            pos=[round(float(v), 3) for v in e.position],
+            slam_z=round(float(f.slam_pose[2]), 3),
+            yaw=round(e.yaw, 3),
+            target=[round(float(v), 3) for v in target],
+            action=None if action is None else [round(float(v), 3) for v in action],
+            cmd=[round(float(v), 3) for v in cmd],
+            overrides=overrides,
+            scan_min=round(float(np.min(f.scan)), 3),
+        )
 
     def _steer(self, target: NDArray[np.float64], stop_distance: float) -> None:
         f, e = self.frame, self.est
@@ -556,9 +675,33 @@ class OnboardLoop:
         state = state_vector(e.position, e.yaw, target, e.floor_z, self.prev_action)
         action = np.asarray(self.policy.act(depth_n, scan_n, state), dtype=np.float64)
         self.prev_action = np.clip(action, -1.0, 1.0)
-        down = f.down_depth[np.isfinite(f.down_depth)] if f.down_depth is not None else None
-        cmd = self.safety.apply(action, f.scan, stop_distance, down if down is not None and down.size else None)
+        cmd = self.safety.apply(action, f.scan, stop_distance, self._footprint())
         self._command_body(cmd.v_forward, cmd.v_left, cmd.v_z, cmd.yaw_rate)
+        self.policy_ticks += 1
+        self._maybe_trace(target, action, (cmd.v_forward, cmd.v_left, cmd.v_z, cmd.yaw_rate), list(cmd.overrides))
+
+    def _footprint(self) -> NDArray[np.float64] | None:
+        """Downward ranges under the airframe only (radius ``footprint_radius``), for the ledge rule.
+
+        The downward camera's 87 x 58 degree view covers metres of floor at cruise height;
+        a platform edge that far to the side must not stop a descent over open floor. The
+        pixels kept are those whose ray meets the floor within the footprint radius.
+        """
+        d = self.frame.down_depth
+        if d is None or d.ndim != 2:
+            return None
+        finite = d[np.isfinite(d)]
+        if not finite.size:
+            return None
+        h = max(float(np.median(finite)), 0.05)
+        tan_r = self.cfg.footprint_radius / h
+        rows, cols = d.shape
+        half_c = max(1, round(cols / 2 * tan_r / math.tan(math.radians(self.cfg.down_hfov_deg) / 2)))
+        half_r = max(1, round(rows / 2 * tan_r / math.tan(math.radians(self.cfg.down_vfov_deg) / 2)))
+        r0, c0 = rows // 2, cols // 2
+        patch = d[max(0, r0 - half_r) : r0 + half_r, max(0, c0 - half_c) : c0 + half_c]
+        vals = patch[np.isfinite(patch)]
+        return vals.astype(np.float64) if vals.size else None
 
     def _reached(self, job: _Job, wp: Waypoint) -> None:
         if wp.node is not None:
@@ -705,8 +848,8 @@ class OnboardLoop:
                     self.job = None
                 self.landing = None
                 self._hover("awaiting task")
-                self.next_request_t = self.now
-                self._maybe_request(self.now)
+                # The server normally pushes the return leg on action_done; ask only if it does not.
+                self.next_request_t = self.now + 2.0
 
             self._take_off(z, then=done)
 
@@ -786,7 +929,14 @@ class OnboardLoop:
             if len(pts) > self.cfg.scan_max_points:
                 step = math.ceil(len(pts) / self.cfg.scan_max_points)
                 pts = pts[::step]
-            self.link.send_scan(pts, (float(e.position[0]), float(e.position[1]), float(e.position[2]), e.yaw), f.t)
+            self.link.send_scan(pts, self.odometry_pose(), f.t)
+
+    def odometry_pose(self) -> tuple[float, float, float, float]:
+        """The pose in the odometry frame the map expects: origin and heading at the take-off pose."""
+        d = self.est.position - self.home
+        c, s = math.cos(-self.odom_yaw0), math.sin(-self.odom_yaw0)
+        yaw = math.atan2(math.sin(self.est.yaw - self.odom_yaw0), math.cos(self.est.yaw - self.odom_yaw0))
+        return (float(c * d[0] - s * d[1]), float(s * d[0] + c * d[1]), float(d[2]), yaw)
 
     def summary(self) -> dict[str, Any]:
         """Per-UAV figures for the mission report."""
@@ -798,6 +948,7 @@ class OnboardLoop:
             "collisions": self.collisions,
             "scans_sent": self.link.stats.scans_sent,
             "scans_acked": self.link.stats.scans_acked,
+            "policy_share": round(self.policy_ticks / max(1, self.policy_ticks + self.track_ticks), 3),
         }
 
 

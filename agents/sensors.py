@@ -11,6 +11,7 @@ loop only ever sees :class:`SensorFrame` objects in SI units and the conventions
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -94,3 +95,82 @@ def resize_depth(depth: F32, shape: tuple[int, int]) -> F32:
     rows = ((np.arange(h) + 0.5) * d.shape[0] / h).astype(np.int64)
     cols = ((np.arange(w) + 0.5) * d.shape[1] / w).astype(np.int64)
     return d[np.ix_(rows, cols)]
+
+
+class SimSensorSource:
+    """The simulation adapter: reads the SITL vehicle's sensor channel (:mod:`sim.channel`).
+
+    The vehicle publishes each sensor tick as topics ``slam`` (``pose`` = x, y, z, yaw),
+    ``imu`` (``vz``, ``attitude`` = roll, pitch, yaw), ``depth`` (``depth``), ``scan``
+    (``ranges``, 72 sectors), ``down`` (``depth``) and, at the LiDAR rate, ``cloud``
+    (``points``, body frame), closed by a ``tick``. Ground-truth messages (the channel's
+    truth flag) are evaluation data and are never read here.
+
+    Args:
+        address: ``host:port`` of the vehicle's channel.
+        connect_timeout_s: how long to keep trying to connect.
+
+    Raises:
+        ConnectionError: no channel answered in time. ValueError: a malformed address.
+    """
+
+    def __init__(self, address: str, connect_timeout_s: float = 10.0) -> None:
+        from sim.channel import SensorSubscriber
+
+        self.address = address
+        self._sub = SensorSubscriber(address, connect_timeout_s=connect_timeout_s)
+        self._last_seq: int | None = None
+        self._imu: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self.frames = 0
+        self.incomplete = 0
+
+    @property
+    def connected(self) -> bool:
+        return self._sub.connected
+
+    def read(self, timeout_s: float) -> SensorFrame | None:
+        """The newest complete tick as a :class:`SensorFrame` (``None`` if none arrived in time).
+
+        A tick missing a topic (the first one after connecting usually is) is skipped.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            frame = self._read_once(max(0.0, deadline - time.monotonic()))
+            if frame is not None or time.monotonic() >= deadline:
+                return frame
+
+    def _read_once(self, timeout_s: float) -> SensorFrame | None:
+        bundle = self._sub.read_bundle(timeout_s, latest=True)
+        if bundle is None or bundle.seq == self._last_seq:
+            return None
+        msgs = {k: m for k, m in bundle.messages.items() if not m.is_truth}
+        imu = msgs.get("imu")
+        if imu is not None:
+            att = np.asarray(imu.arrays.get("attitude", np.zeros(3)), dtype=np.float64).ravel()
+            self._imu = (float(np.asarray(imu.arrays["vz"]).ravel()[0]), float(att[0]), float(att[1]))
+        try:
+            pose = np.asarray(msgs["slam"].arrays["pose"], dtype=np.float64).ravel()
+            depth = msgs["depth"].arrays["depth"]
+            scan = np.asarray(msgs["scan"].arrays["ranges"], dtype=np.float64).ravel()
+            down = msgs["down"].arrays["depth"]
+        except KeyError:
+            self.incomplete += 1
+            return None
+        cloud = msgs["cloud"].arrays["points"] if "cloud" in msgs else None
+        self._last_seq = bundle.seq
+        self.frames += 1
+        vz, roll, pitch = self._imu
+        return SensorFrame(
+            t=float(bundle.stamp),
+            slam_pose=(float(pose[0]), float(pose[1]), float(pose[2]), float(pose[3])),
+            depth=np.asarray(depth, dtype=np.float32),
+            scan=scan,
+            down_depth=np.asarray(down, dtype=np.float32),
+            imu_vz=vz,
+            roll=roll,
+            pitch=pitch,
+            cloud=None if cloud is None else np.asarray(cloud, dtype=np.float32),
+        )
+
+    def close(self) -> None:
+        self._sub.close()

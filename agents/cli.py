@@ -1,0 +1,122 @@
+"""``coopsar agent``: run the onboard agent of one UAV (heavy imports inside the handler)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from coopsar.cli.main import CommandLine
+
+
+def _policy(args: argparse.Namespace) -> tuple[object, tuple[int, int] | None, str]:
+    """The guidance policy named by ``--policy``, the depth size it needs, and its description."""
+    from agents.guidance.policy import ApfPolicy, GuidancePolicy
+
+    if args.policy == "apf":
+        return ApfPolicy(), None, "apf"
+    try:
+        policy = GuidancePolicy.load(args.weights)
+    except (FileNotFoundError, ValueError) as exc:
+        if args.policy == "learned":
+            raise SystemExit(f"error: cannot load the learned guidance policy: {exc} (use --policy apf)") from None
+        print(f"agent: learned policy unavailable ({exc}); flying the APF controller", file=sys.stderr)
+        return ApfPolicy(), None, "apf (fallback)"
+    return policy, policy.depth_shape, f"learned ({args.weights or 'shipped weights'})"
+
+
+def _run(args: argparse.Namespace) -> int:
+    from agents.altitude import AltitudeFilter
+    from agents.autopilot import Autopilot, AutopilotConfig, AutopilotError
+    from agents.link import GcsLink, LinkConfig
+    from agents.loop import EventLog, LoopConfig, OnboardLoop
+    from agents.safety import SafetyLayer
+    from agents.sensors import SimSensorSource
+
+    logging.basicConfig(level=getattr(logging, args.log_level.upper()), format="%(asctime)s %(levelname)s %(message)s")
+    if args.speed <= 0:
+        print(f"error: --speed must be positive, got {args.speed}", file=sys.stderr)
+        return 2
+    if args.sensors is None:
+        print(
+            "error: --sensors is required: the built-in sensor source is the simulator's channel (host:port); "
+            "a real airframe needs a driver implementing agents.sensors.SensorSource",
+            file=sys.stderr,
+        )
+        return 2
+    token = args.token if args.token is not None else os.environ.get("COOPSAR_UAV_TOKEN", "")
+    policy, depth_shape, policy_name = _policy(args)
+    events = EventLog(args.uav)
+    try:
+        sensors = SimSensorSource(args.sensors, connect_timeout_s=args.connect_timeout)
+    except (ConnectionError, ValueError) as exc:
+        print(f"error: sensor channel: {exc}", file=sys.stderr)
+        return 1
+    ap = Autopilot(AutopilotConfig(address=args.mavlink, time_scale=args.speed))
+    link = GcsLink(LinkConfig(url=args.gcs, uav_id=args.uav, token=token, agent=f"coopsar-agent/{policy_name}"))
+    try:
+        try:
+            ap.connect(timeout_s=args.connect_timeout)
+        except AutopilotError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
+        first = sensors.read(args.connect_timeout)
+        if first is None:
+            print(f"error: no sensor frame from {args.sensors} within {args.connect_timeout} s", file=sys.stderr)
+            return 1
+        home_floor = args.home_floor_z if args.home_floor_z is not None else first.slam_pose[2]
+        altitude = AltitudeFilter(home_floor_z=home_floor)
+        link.start()
+        cfg = LoopConfig(
+            uav_id=args.uav,
+            rate_hz=args.rate,
+            time_scale=args.speed,
+            link_loss_timeout_s=args.link_loss_timeout,
+            link_loss_action=args.link_loss_action,
+            max_run_s=args.max_time,
+            trace_hz=args.trace_hz,
+        )
+        loop = OnboardLoop(cfg, ap, link, sensors, policy, SafetyLayer(), altitude, events, depth_shape)
+        events("agent_start", first.t, policy=policy_name, mavlink=args.mavlink, gcs=args.gcs, firmware=ap.firmware)
+
+        def _stop(_signum: int, _frame: object) -> None:
+            loop.stop()
+
+        signal.signal(signal.SIGTERM, _stop)
+        signal.signal(signal.SIGINT, _stop)
+        loop.run()
+        events("summary", loop.now, **loop.summary())
+        return 0
+    finally:
+        link.close()
+        ap.close()
+        sensors.close()
+
+
+def register(cli: CommandLine) -> None:
+    p = cli.command("agent", "run the onboard agent of one UAV (autopilot + GCS link + guidance)", _run)
+    p.add_argument("--uav", required=True, help="UAV id in the server's scenario")
+    p.add_argument("--gcs", required=True, help="ground-station drone link, e.g. ws://127.0.0.1:8000/ws/uav")
+    p.add_argument("--mavlink", required=True, help="autopilot address (pymavlink form), e.g. udpin:127.0.0.1:14540")
+    p.add_argument("--sensors", default=None, help="simulator sensor channel host:port")
+    p.add_argument("--token", default=None, help="drone-link token (default: $COOPSAR_UAV_TOKEN)")
+    p.add_argument(
+        "--policy",
+        choices=["learned", "apf", "auto"],
+        default="auto",
+        help="guidance: the learned TD3 actor, the APF controller, or learned if its weights load (default)",
+    )
+    p.add_argument("--weights", default=None, help="guidance weights file (default: the shipped ones)")
+    p.add_argument("--speed", type=float, default=1.0, help="vehicle seconds per wall second (match the SITL)")
+    p.add_argument("--rate", type=float, default=15.0, help="control rate, Hz of vehicle time (default 15)")
+    p.add_argument("--link-loss-timeout", type=float, default=20.0, help="seconds of lost link before the failsafe")
+    p.add_argument("--link-loss-action", choices=["rtl", "land"], default="rtl", help="failsafe action (default rtl)")
+    p.add_argument("--home-floor-z", type=float, default=None, help="world z of the take-off floor (default: SLAM z)")
+    p.add_argument("--connect-timeout", type=float, default=30.0, help="seconds to wait for autopilot and sensors")
+    p.add_argument("--max-time", type=float, default=None, help="stop after this many vehicle seconds")
+    p.add_argument("--trace-hz", type=float, default=0.0, help="rate of trace events while flying (0: off)")
+    p.add_argument("--log-level", default="warning", help="python log level (default warning)")

@@ -1,0 +1,118 @@
+"""The demo's mission report: per-UAV figures, totals, and the delivery landing times.
+
+Figures come from two independent witnesses: the ground station's mission report (tasks,
+graph distance, conflicts, the mission clock's duration, the map) and the agents' own event
+logs (distance actually flown, time, collisions reported by the autopilot, the instants of
+touchdown). Times are vehicle/mission seconds (wall seconds times the speed factor).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+
+@dataclass
+class UavFigures:
+    """One UAV's share of one mission."""
+
+    uav: str
+    tasks: list[str]
+    graph_distance_m: float
+    flown_distance_m: float
+    time_s: float
+    collisions: int
+    dropped: str = ""
+
+
+@dataclass
+class Landing:
+    """A touchdown during a delivery mission."""
+
+    uav: str
+    node: str | None
+    t_s: float
+    synchronised: bool = False
+
+
+@dataclass
+class MissionFigures:
+    """One mission's outcome."""
+
+    mission_id: str
+    kind: str
+    state: str
+    duration_s: float | None
+    tasks_done: int
+    tasks_total: int
+    conflicts_detected: int
+    conflicts_unresolved: int
+    collisions: int
+    map_points: int | None
+    uavs: list[UavFigures] = field(default_factory=list)
+    landings: list[Landing] = field(default_factory=list)
+    final_landing_gap_s: float | None = None
+    deliveries: int | None = None
+
+    @property
+    def completed(self) -> bool:
+        return self.state == "completed"
+
+
+@dataclass
+class DemoReport:
+    """Everything ``coopsar demo`` measured."""
+
+    scenario: str
+    uavs: int
+    speed: float
+    policy: str
+    missions: list[MissionFigures] = field(default_factory=list)
+    total_time_s: float = 0.0
+    ok: bool = False
+    problems: list[str] = field(default_factory=list)
+    run_dir: str = ""
+    url: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _fmt(v: float | None, nd: int = 1) -> str:
+    return "-" if v is None else f"{v:.{nd}f}"
+
+
+def format_report(r: DemoReport) -> str:
+    """The report as plain-text tables."""
+    lines = [
+        f"coopsar demo: scenario {r.scenario}, {r.uavs} UAV(s), speed x{r.speed:g}, policy {r.policy}",
+        "",
+    ]
+    for m in r.missions:
+        lines.append(
+            f"mission {m.mission_id} ({m.kind}): {m.state}, {m.tasks_done}/{m.tasks_total} tasks, "
+            f"time {_fmt(m.duration_s)} s, conflicts {m.conflicts_detected} found / "
+            f"{m.conflicts_unresolved} unresolved, collisions {m.collisions}"
+            + (f", map {m.map_points} points" if m.map_points is not None else "")
+        )
+        lines.append(f"  {'uav':<8} {'tasks':>5} {'graph m':>8} {'flown m':>8} {'time s':>7} {'coll':>4}  task list")
+        for u in m.uavs:
+            note = f"  (dropped: {u.dropped})" if u.dropped else ""
+            lines.append(
+                f"  {u.uav:<8} {len(u.tasks):>5} {u.graph_distance_m:>8.1f} {u.flown_distance_m:>8.1f} "
+                f"{u.time_s:>7.1f} {u.collisions:>4}  {', '.join(u.tasks)}{note}"
+            )
+        if m.kind == "delivery":
+            lines.append(f"  deliveries: {m.deliveries}; landings (mission time, s):")
+            for ld in m.landings:
+                lines.append(
+                    f"    {ld.t_s:8.2f}  {ld.uav:<8} at {ld.node}{'  (synchronised)' if ld.synchronised else ''}"
+                )
+            lines.append(f"  final two landings {_fmt(m.final_landing_gap_s, 2)} s apart")
+        lines.append("")
+    lines.append(f"total time {r.total_time_s:.1f} s; result: {'OK' if r.ok else 'FAILED'}")
+    for p in r.problems:
+        lines.append(f"  problem: {p}")
+    if r.run_dir:
+        lines.append(f"logs: {r.run_dir}")
+    return "\n".join(lines)
