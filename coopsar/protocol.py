@@ -270,6 +270,7 @@ class MissionComplete(_Msg):
     type: Literal["mission_complete"] = "mission_complete"
     mission_id: str
     reason: str = ""
+    request_id: int | None = Field(None, description="Set when it answers a task_request.")
 
 
 class Error(_Msg):

@@ -82,8 +82,10 @@ class Vehicle:
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
         d["address"] = f"{self.address[0]}:{self.address[1]}"
-        d["acks"] = {mavlink.enums["MAV_CMD"][k].name if k in mavlink.enums["MAV_CMD"] else str(k): v
-                     for k, v in self.acks.items()}  # fmt: skip
+        d["acks"] = {
+            mavlink.enums["MAV_CMD"][k].name if k in mavlink.enums["MAV_CMD"] else str(k): v
+            for k, v in self.acks.items()
+        }
         return d
 
 
@@ -156,8 +158,9 @@ class GroundStation:
         if self._thread is None:
             self._thread = threading.Thread(target=self._loop, name="mavlink-ground", daemon=True)
             self._thread.start()
-            log.info("MAVLink ground station on udp %s:%d (signing %s)", self.host, self.port,
-                     "on" if self.key else "off")  # fmt: skip
+            log.info(
+                "MAVLink ground station on udp %s:%d (signing %s)", self.host, self.port, "on" if self.key else "off"
+            )
         return self
 
     def stop(self) -> None:

@@ -35,7 +35,9 @@ def _settings(request: Request) -> Settings:
     return request.app.state.runtime.settings
 
 
-def require_viewer(request: Request, creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]) -> Role:
+async def require_viewer(
+    request: Request, creds: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+) -> Role:
     """Any valid token (viewer or operator)."""
     if creds is None:
         raise HTTPException(401, "missing bearer token", headers={"WWW-Authenticate": "Bearer"})
@@ -45,7 +47,7 @@ def require_viewer(request: Request, creds: Annotated[HTTPAuthorizationCredentia
     return role
 
 
-def require_operator(role: Annotated[Role, Depends(require_viewer)]) -> Role:
+async def require_operator(role: Annotated[Role, Depends(require_viewer)]) -> Role:
     """An operator token."""
     if role != "operator":
         raise HTTPException(403, "this needs an operator token; yours is a viewer token")

@@ -185,6 +185,19 @@ class Runtime:
         return None
 
     def _on_edit(self, result: EditResult | None) -> None:
+        """Editor listener; hops onto the event loop when an edit comes from another thread (the 3-D scene)."""
+        loop = self.loop
+        if loop is not None and loop.is_running():
+            try:
+                running = asyncio.get_running_loop()
+            except RuntimeError:
+                running = None
+            if running is not loop:
+                loop.call_soon_threadsafe(self._edit_applied, result)
+                return
+        self._edit_applied(result)
+
+    def _edit_applied(self, result: EditResult | None) -> None:
         scenario = self.editor.scenario
         self.graph = WaypointGraph(scenario)
         for m in self.missions.values():

@@ -357,7 +357,7 @@ class Mission:
         if self.state == MissionState.ABORTED:
             return [(uav_id, proto.Abort(reason="mission aborted"))]
         if self.state == MissionState.COMPLETED:
-            return [(uav_id, proto.MissionComplete(mission_id=self.id, reason="mission completed"))]
+            return [(uav_id, proto.MissionComplete(mission_id=self.id, reason="mission completed", request_id=rid))]
         if not u.active:
             return [(uav_id, proto.Idle(request_id=rid, reason=f"dropped: {u.drop_reason}", retry_after_s=5.0))]
         again = self.current_message(uav_id)
@@ -444,13 +444,14 @@ class Mission:
         done = sum(1 for x in self.tasks.values() if x.status == "done")
         self.emit("task_completed", uav_id, task=t.id, node=t.node, done=done, total=len(self.tasks))
 
-    def _finish(self, u: UavRecord) -> list[Command]:
+    def _finish(self, u: UavRecord, request_id: int | None = None) -> list[Command]:
         u.phase = "finished"
         self._save_uav(u)
         self.trajectories[u.id] = self._plan(u.id, [u.node], self.clock(), PARKED_S)
         self.emit("uav_finished", u.id, node=u.node, travelled=round(u.travelled, 3))
         self._check_complete()
-        return [(u.id, proto.MissionComplete(mission_id=self.id, reason="no tasks left; land and stay"))]
+        done = proto.MissionComplete(mission_id=self.id, reason="no tasks left; land and stay", request_id=request_id)
+        return [(u.id, done)]
 
     # ------------------------------------------------------------------ allocation and paths
     def _take_id(self) -> int:
@@ -583,7 +584,7 @@ class Mission:
     def _go_final(self, u: UavRecord, request_id: int | None) -> list[Command]:
         target = self.final_node(u.id)
         if u.node == target:
-            return self._finish(u)
+            return self._finish(u, request_id)
         res = self._resolve(u.id, target, PARKED_S)
         a = self._record(u.id, None, "final", res)
         msg = proto.ReturnHome(

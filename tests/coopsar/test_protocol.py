@@ -120,8 +120,13 @@ points_strategy = st.integers(0, 64).flatmap(
 )
 
 
-@given(uav=ident, seq=st.integers(0, 2**32 - 1), stamp=finite, pose=st.tuples(finite, finite, finite, finite),
-       pts=points_strategy)  # fmt: skip
+@given(
+    uav=ident,
+    seq=st.integers(0, 2**32 - 1),
+    stamp=finite,
+    pose=st.tuples(finite, finite, finite, finite),
+    pts=points_strategy,
+)
 def test_scan_round_trip(uav: str, seq: int, stamp: float, pose: tuple, pts: np.ndarray) -> None:
     frame = p.ScanFrame(uav_id=uav, seq=seq, stamp=stamp, pose=pose, points=pts)
     data = p.encode_scan(frame)

@@ -9,7 +9,7 @@ from fastapi import Depends, Request
 from web.runtime import Runtime
 
 
-def get_runtime(request: Request) -> Runtime:
+async def get_runtime(request: Request) -> Runtime:
     """The app's :class:`Runtime` (one per app, created by :func:`web.app.create_app`)."""
     return request.app.state.runtime
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+
 from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse
 
@@ -32,13 +34,13 @@ def _info(rt: Runtime, mission_id: str) -> MapInfo:
 
 
 @router.get("/maps", response_model=list[MapInfo])
-def list_maps(rt: RuntimeDep, _: Viewer) -> list[MapInfo]:
+async def list_maps(rt: RuntimeDep, _: Viewer) -> list[MapInfo]:
     """Missions with scans, and their point counts."""
     return [_info(rt, k) for k in sorted(rt.maps)]
 
 
 @router.get("/maps/{mission_id}", response_model=MapInfo, responses={404: {}})
-def get_map(mission_id: str, rt: RuntimeDep, _: Viewer) -> MapInfo:
+async def get_map(mission_id: str, rt: RuntimeDep, _: Viewer) -> MapInfo:
     """Point counts and ingest statistics of one mission's map."""
     if mission_id not in rt.maps:
         raise HTTPException(404, f"no scans for mission {mission_id!r}")
@@ -50,10 +52,10 @@ def get_map(mission_id: str, rt: RuntimeDep, _: Viewer) -> MapInfo:
     response_class=FileResponse,
     responses={200: {"content": {"application/octet-stream": {}}}, 404: {}},
 )
-def download(mission_id: str, rt: RuntimeDep, _: Viewer) -> FileResponse:
+async def download(mission_id: str, rt: RuntimeDep, _: Viewer) -> FileResponse:
     """The mission's map: every UAV's cloud placed by its take-off pose, binary PLY."""
     if mission_id not in rt.maps:
         raise HTTPException(404, f"no scans for mission {mission_id!r}")
-    pts, owners = world_cloud(rt.maps[mission_id], rt.scenario)
-    path = write_ply(rt.settings.data_dir / "maps" / f"{mission_id}.ply", pts, owners)
+    pts, owners = await asyncio.to_thread(world_cloud, rt.maps[mission_id], rt.scenario)
+    path = await asyncio.to_thread(write_ply, rt.settings.data_dir / "maps" / f"{mission_id}.ply", pts, owners)
     return FileResponse(path, media_type="application/octet-stream", filename=f"{mission_id}.ply")

@@ -17,19 +17,19 @@ NOT_FOUND = {404: {"description": "No such mission"}}
 
 
 @router.get("/allocators", response_model=AllocatorsOut)
-def allocators(_: Viewer) -> AllocatorsOut:
+async def allocators(_: Viewer) -> AllocatorsOut:
     """Allocation methods a mission can use."""
     return AllocatorsOut(names=names(), default=DEFAULT)
 
 
 @router.get("/missions", response_model=list[MissionOut])
-def list_missions(rt: RuntimeDep, _: Viewer) -> list[MissionOut]:
+async def list_missions(rt: RuntimeDep, _: Viewer) -> list[MissionOut]:
     """Missions created since this server started or resumed from the store."""
     return [MissionOut(**m.snapshot()) for m in rt.missions.values()]
 
 
 @router.get("/missions/history", response_model=list[MissionRecordOut])
-def history(rt: RuntimeDep, _: Viewer) -> list[MissionRecordOut]:
+async def history(rt: RuntimeDep, _: Viewer) -> list[MissionRecordOut]:
     """Every mission in the store, including those of earlier runs."""
     return [
         MissionRecordOut(
@@ -46,7 +46,7 @@ def history(rt: RuntimeDep, _: Viewer) -> list[MissionRecordOut]:
 
 
 @router.post("/missions", response_model=MissionOut, status_code=201, responses={404: {}, 422: {}})
-def create(body: MissionIn, rt: RuntimeDep, _: Operator) -> MissionOut:
+async def create(body: MissionIn, rt: RuntimeDep, _: Operator) -> MissionOut:
     """Create a draft mission from the scenario's mission ``mission`` with an allocator."""
     try:
         m = rt.create_mission(body.mission, body.allocator)
@@ -58,7 +58,7 @@ def create(body: MissionIn, rt: RuntimeDep, _: Operator) -> MissionOut:
 
 
 @router.get("/missions/{mission_id}", response_model=MissionOut, responses=NOT_FOUND)
-def get_mission(mission_id: str, rt: RuntimeDep, _: Viewer) -> MissionOut:
+async def get_mission(mission_id: str, rt: RuntimeDep, _: Viewer) -> MissionOut:
     """A mission's live state: tasks, UAV standings, progress."""
     try:
         return MissionOut(**rt.mission(mission_id).snapshot())
@@ -71,7 +71,7 @@ def get_mission(mission_id: str, rt: RuntimeDep, _: Viewer) -> MissionOut:
     response_model=MissionOut,
     responses={**NOT_FOUND, 409: {"description": "Not allowed in the mission's state"}},
 )
-def act(
+async def act(
     mission_id: str, action: Literal["start", "pause", "resume", "abort"], rt: RuntimeDep, _: Operator
 ) -> MissionOut:
     """Move a mission through its lifecycle (every move is an event)."""
@@ -85,7 +85,7 @@ def act(
 
 
 @router.get("/missions/{mission_id}/report", response_model=MissionReport, responses=NOT_FOUND)
-def report(mission_id: str, rt: RuntimeDep, _: Viewer) -> MissionReport:
+async def report(mission_id: str, rt: RuntimeDep, _: Viewer) -> MissionReport:
     """Who did what, how far, how long, and every conflict found."""
     try:
         return MissionReport(**rt.mission(mission_id).report())
@@ -94,7 +94,7 @@ def report(mission_id: str, rt: RuntimeDep, _: Viewer) -> MissionReport:
 
 
 @router.get("/missions/{mission_id}/events", response_model=list[EventOut], responses=NOT_FOUND)
-def mission_events(
+async def mission_events(
     mission_id: str, rt: RuntimeDep, _: Viewer, since: int = 0, limit: int = 1000, kind: str | None = None
 ) -> list[EventOut]:
     """The mission's stored events after sequence ``since``."""
@@ -105,7 +105,7 @@ def mission_events(
 
 
 @router.get("/missions/{mission_id}/views/{uav_id}", response_model=ViewOut, responses=NOT_FOUND)
-def graph_view(mission_id: str, uav_id: str, rt: RuntimeDep, _: Viewer) -> ViewOut:
+async def graph_view(mission_id: str, uav_id: str, rt: RuntimeDep, _: Viewer) -> ViewOut:
     """The server's graph view for one UAV, as in the paper."""
     try:
         m = rt.mission(mission_id)
@@ -117,7 +117,9 @@ def graph_view(mission_id: str, uav_id: str, rt: RuntimeDep, _: Viewer) -> ViewO
 
 
 @router.get("/events", response_model=list[EventOut])
-def events(rt: RuntimeDep, _: Viewer, since: int = 0, limit: int = 1000, kind: str | None = None) -> list[EventOut]:
+async def events(
+    rt: RuntimeDep, _: Viewer, since: int = 0, limit: int = 1000, kind: str | None = None
+) -> list[EventOut]:
     """All stored events after sequence ``since``."""
     limit = max(1, min(limit, 10000))
     return [EventOut(**e.to_dict()) for e in rt.store.events(None, since, limit, kind)]

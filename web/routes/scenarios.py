@@ -54,13 +54,13 @@ def _apply(rt: Runtime, data: dict) -> EditOut:
 
 
 @router.get("/scenarios", response_model=list[ScenarioFile])
-def list_scenarios(rt: RuntimeDep, _: Viewer) -> list[ScenarioFile]:
+async def list_scenarios(rt: RuntimeDep, _: Viewer) -> list[ScenarioFile]:
     """Scenario files beside the current one."""
     return [ScenarioFile(**f) for f in rt.scenario_files()]
 
 
 @router.get("/scenario", response_model=ScenarioOut)
-def get_scenario(rt: RuntimeDep, _: Viewer) -> ScenarioOut:
+async def get_scenario(rt: RuntimeDep, _: Viewer) -> ScenarioOut:
     """The current scenario, with unsaved edits."""
     return ScenarioOut(
         path=str(rt.scenario_path),
@@ -70,25 +70,25 @@ def get_scenario(rt: RuntimeDep, _: Viewer) -> ScenarioOut:
 
 
 @router.get("/scenario/graph", response_model=GraphOut)
-def get_graph(rt: RuntimeDep, _: Viewer) -> GraphOut:
+async def get_graph(rt: RuntimeDep, _: Viewer) -> GraphOut:
     """Nodes and the edges the planner uses."""
     return graph_out(rt)
 
 
 @router.post("/scenario/edits", response_model=EditOut, responses=REFUSED)
-def post_edit(body: EditIn, rt: RuntimeDep, _: Operator) -> EditOut:
+async def post_edit(body: EditIn, rt: RuntimeDep, _: Operator) -> EditOut:
     """Apply one edit in the editor's form (``{"op": "connect", "a": "T1", "b": "T2"}``)."""
     return _apply(rt, body.model_dump())
 
 
 @router.post("/scenario/nodes", response_model=EditOut, status_code=201, responses=REFUSED)
-def add_node(body: NodeIn, rt: RuntimeDep, _: Operator) -> EditOut:
+async def add_node(body: NodeIn, rt: RuntimeDep, _: Operator) -> EditOut:
     """Add a node (refused inside obstacles, outside the arena or too close to walls)."""
     return _apply(rt, {"op": "add_node", "position": list(body.position), "kind": body.kind, "node_id": body.id})
 
 
 @router.patch("/scenario/nodes/{node_id}", response_model=EditOut, responses=REFUSED)
-def patch_node(node_id: str, body: NodePatch, rt: RuntimeDep, _: Operator) -> EditOut:
+async def patch_node(node_id: str, body: NodePatch, rt: RuntimeDep, _: Operator) -> EditOut:
     """Move a node and/or change its kind."""
     if body.position is None and body.kind is None:
         raise HTTPException(422, "give a position and/or a kind")
@@ -102,25 +102,25 @@ def patch_node(node_id: str, body: NodePatch, rt: RuntimeDep, _: Operator) -> Ed
 
 
 @router.delete("/scenario/nodes/{node_id}", response_model=EditOut, responses=REFUSED)
-def delete_node(node_id: str, rt: RuntimeDep, _: Operator) -> EditOut:
+async def delete_node(node_id: str, rt: RuntimeDep, _: Operator) -> EditOut:
     """Delete a node and its edges (refused when a mission or the graph needs it)."""
     return _apply(rt, {"op": "delete_node", "node_id": node_id})
 
 
 @router.post("/scenario/edges", response_model=EditOut, status_code=201, responses=REFUSED)
-def add_edge(body: EdgeIn, rt: RuntimeDep, _: Operator) -> EditOut:
+async def add_edge(body: EdgeIn, rt: RuntimeDep, _: Operator) -> EditOut:
     """Add an explicit edge (refused through walls or obstacles, with the reason)."""
     return _apply(rt, {"op": "connect", "a": body.a, "b": body.b})
 
 
 @router.delete("/scenario/edges/{a}/{b}", response_model=EditOut, responses=REFUSED)
-def delete_edge(a: str, b: str, rt: RuntimeDep, _: Operator) -> EditOut:
+async def delete_edge(a: str, b: str, rt: RuntimeDep, _: Operator) -> EditOut:
     """Remove an edge (refused when it would disconnect the graph)."""
     return _apply(rt, {"op": "disconnect", "a": a, "b": b})
 
 
 @router.post("/scenario/undo", response_model=EditOut, responses=REFUSED)
-def undo(rt: RuntimeDep, _: Operator) -> EditOut:
+async def undo(rt: RuntimeDep, _: Operator) -> EditOut:
     """Undo the last accepted edit."""
     try:
         rt.editor.undo()
@@ -130,7 +130,7 @@ def undo(rt: RuntimeDep, _: Operator) -> EditOut:
 
 
 @router.post("/scenario/save", response_model=SaveOut, responses=REFUSED)
-def save(body: SaveIn, rt: RuntimeDep, _: Operator) -> SaveOut:
+async def save(body: SaveIn, rt: RuntimeDep, _: Operator) -> SaveOut:
     """Write the scenario to its file, or to a new file beside it."""
     try:
         return SaveOut(path=str(rt.save_scenario(body.name)))
@@ -139,7 +139,7 @@ def save(body: SaveIn, rt: RuntimeDep, _: Operator) -> SaveOut:
 
 
 @router.post("/scenario/load", response_model=ScenarioOut, responses={404: {}, 409: {}, **REFUSED})
-def load(body: LoadIn, rt: RuntimeDep, _: Operator) -> ScenarioOut:
+async def load(body: LoadIn, rt: RuntimeDep, _: Operator) -> ScenarioOut:
     """Switch to another scenario file (not while a mission is live)."""
     try:
         rt.load_scenario_file(body.name)
@@ -149,4 +149,4 @@ def load(body: LoadIn, rt: RuntimeDep, _: Operator) -> ScenarioOut:
         raise HTTPException(404, str(exc)) from None
     except ScenarioError as exc:
         raise Refused(422, str(exc).splitlines()[0], exc.problems) from None
-    return get_scenario(rt, "operator")
+    return await get_scenario(rt, "operator")

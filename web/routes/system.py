@@ -13,7 +13,7 @@ router = APIRouter(prefix="/api", responses=ERRORS)
 
 
 @router.get("/health", response_model=Health, tags=["system"])
-def health(rt: RuntimeDep, _: Viewer) -> Health:
+async def health(rt: RuntimeDep, _: Viewer) -> Health:
     """Server status at a glance."""
     return Health(
         scenario=rt.scenario.name,
@@ -25,13 +25,13 @@ def health(rt: RuntimeDep, _: Viewer) -> Health:
 
 
 @router.get("/whoami", response_model=WhoAmI, tags=["system"])
-def whoami(role: Viewer) -> WhoAmI:
+async def whoami(role: Viewer) -> WhoAmI:
     """The role of the caller's token."""
     return WhoAmI(role=role)
 
 
 @router.get("/mavlink", response_model=MavlinkOut, tags=["mavlink"])
-def mavlink_status(rt: RuntimeDep, _: Viewer) -> MavlinkOut:
+async def mavlink_status(rt: RuntimeDep, _: Viewer) -> MavlinkOut:
     """Vehicles heard on the ground MAVLink port."""
     gs = rt.mavlink
     if gs is None:
@@ -40,7 +40,7 @@ def mavlink_status(rt: RuntimeDep, _: Viewer) -> MavlinkOut:
 
 
 @router.post("/mavlink/command", response_model=MavlinkCommandOut, tags=["mavlink"], responses={404: {}, 409: {}})
-def mavlink_command(body: MavlinkCommandIn, rt: RuntimeDep, _: Operator) -> MavlinkCommandOut:
+async def mavlink_command(body: MavlinkCommandIn, rt: RuntimeDep, _: Operator) -> MavlinkCommandOut:
     """Send hold, land or RTL over MAVLink to one vehicle or all (independent of the drone link)."""
     if rt.mavlink is None:
         raise HTTPException(409, "the MAVLink listener is not running")

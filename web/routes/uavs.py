@@ -14,13 +14,13 @@ CONFIRM = "LAND ALL"
 
 
 @router.get("/uavs", response_model=list[UavOut])
-def list_uavs(rt: RuntimeDep, _: Viewer) -> list[UavOut]:
+async def list_uavs(rt: RuntimeDep, _: Viewer) -> list[UavOut]:
     """Every UAV of the scenario."""
     return [UavOut(**u) for u in rt.uav_status()]
 
 
 @router.post("/uavs/land-all", response_model=LandAllOut, responses={422: {"description": "Not confirmed"}})
-def land_all(body: LandAllIn, rt: RuntimeDep, _: Operator) -> LandAllOut:
+async def land_all(body: LandAllIn, rt: RuntimeDep, _: Operator) -> LandAllOut:
     """Emergency: land every UAV now (drone link and/or MAVLink) and abort the live mission."""
     if body.confirm != CONFIRM:
         raise HTTPException(422, f'land-all needs confirm="{CONFIRM}" (got {body.confirm!r})')
@@ -28,7 +28,7 @@ def land_all(body: LandAllIn, rt: RuntimeDep, _: Operator) -> LandAllOut:
 
 
 @router.get("/uavs/{uav_id}", response_model=UavOut, responses={404: {}})
-def get_uav(uav_id: str, rt: RuntimeDep, _: Viewer) -> UavOut:
+async def get_uav(uav_id: str, rt: RuntimeDep, _: Viewer) -> UavOut:
     """One UAV's link, telemetry, MAVLink state and mission standing."""
     for u in rt.uav_status():
         if u["id"] == uav_id:
@@ -37,7 +37,7 @@ def get_uav(uav_id: str, rt: RuntimeDep, _: Viewer) -> UavOut:
 
 
 @router.post("/uavs/{uav_id}/command", response_model=CommandOut, responses={404: {}, 409: {}})
-def command(uav_id: str, body: CommandIn, rt: RuntimeDep, _: Operator) -> CommandOut:
+async def command(uav_id: str, body: CommandIn, rt: RuntimeDep, _: Operator) -> CommandOut:
     """hold, resume, land, return_home or abort one UAV over its drone link and/or MAVLink."""
     try:
         return CommandOut(**rt.command_uav(uav_id, body.command, body.via, body.reason))
