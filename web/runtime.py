@@ -36,6 +36,7 @@ from coopsar import protocol as proto
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario, load_scenario, parse_scenario
 from gcs.mapping.ingest import MapBuilder
+from gcs.mapping.mission import MissionMap, build_mission_map, load_mission_map
 from gcs.mavlink_ground import GroundStation, Vehicle, signing_key
 from gcs.mission import EventBus, Mission, MissionState, create_mission, restore_mission
 from gcs.mission.base import Command
@@ -133,6 +134,9 @@ class Runtime:
         self.bus = EventBus(history=5000, clock=self.clock)
         self.bus.subscribe(self._persist_event)
         self.bus.subscribe(self._fan_out)
+        self.bus.subscribe(self._on_mission_end)
+        self.built_maps: dict[str, MissionMap] = {}
+        self.map_errors: dict[str, str] = {}
         self.missions: dict[str, Mission] = {}
         self.finished: dict[str, MissionRecord] = {}
         self.active: Mission | None = None
@@ -580,6 +584,61 @@ class Runtime:
         text = json.dumps({"type": "event", "event": event.to_dict()}, default=str)
         for c in list(self.dashboards):
             c.put(text)
+
+    # ------------------------------------------------------------------ maps
+    def _on_mission_end(self, event: Event) -> None:
+        if event.kind != "mission_state" or event.data.get("to") not in ("completed", "aborted"):
+            return
+        mid = event.mission_id
+        if mid is None or mid not in self.maps or self.loop is None or not self.loop.is_running():
+            return
+        task = self.loop.create_task(self.build_map(mid))
+        self._tasks.append(task)
+
+    async def build_map(self, mission_id: str) -> MissionMap:
+        """Merge a mission's clouds into its stored map (``<data_dir>/maps/<id>/``) off the event loop.
+
+        Raises:
+            NotFound: no scans for that mission.
+            ValueError: the mapping package refused (the message says why).
+        """
+        builder = self.maps.get(mission_id)
+        if builder is None:
+            raise NotFound(f"no scans for mission {mission_id!r}")
+        m = self.missions.get(mission_id)
+        scenario = m.scenario if m is not None else self.scenario
+        self.bus.publish("map_building", mission_id, None, uavs=builder.uav_ids())
+        try:
+            mm = await asyncio.to_thread(
+                build_mission_map, builder, scenario, mission_id, self.settings.data_dir, evaluate=False
+            )
+        except Exception as exc:
+            self.map_errors[mission_id] = f"{type(exc).__name__}: {exc}"
+            self.bus.publish("map_failed", mission_id, None, error=self.map_errors[mission_id])
+            raise
+        self.built_maps[mission_id] = mm
+        self.map_errors.pop(mission_id, None)
+        frames = mm.record.get("frames", {})
+        self.bus.publish(
+            "map_built",
+            mission_id,
+            None,
+            points=mm.record.get("points", {}),
+            directory=str(mm.directory),
+            registered={u: f.get("registered") for u, f in frames.items() if isinstance(f, dict)},
+        )
+        return mm
+
+    def stored_map(self, mission_id: str) -> MissionMap | None:
+        """The merged map of a mission, built in this run or found under the data directory."""
+        if mission_id in self.built_maps:
+            return self.built_maps[mission_id]
+        try:
+            mm = load_mission_map(mission_id, self.settings.data_dir)
+        except (FileNotFoundError, ValueError):
+            return None
+        self.built_maps[mission_id] = mm
+        return mm
 
     # ------------------------------------------------------------------ background work
     async def start(self) -> None:

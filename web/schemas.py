@@ -248,10 +248,14 @@ class LandAllOut(BaseModel):
 
 
 class MapInfo(BaseModel):
+    """A mission's map: live per-UAV ingest figures and, once merged, the merge record."""
+
     mission_id: str
     uavs: dict[str, dict[str, Any]]
     points: int
     download: str
+    merged: dict[str, Any] | None = None
+    error: str | None = None
 
 
 class MavlinkOut(BaseModel):

@@ -1,4 +1,4 @@
-"""Maps: what each mission's scans built, and a PLY download in the world frame."""
+"""Maps: what each mission's scans built, the merged map (PLY download), and rebuilding it."""
 
 from __future__ import annotations
 
@@ -7,43 +7,60 @@ import asyncio
 from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse
 
-from web.auth import Viewer
+from web.auth import Operator, Viewer
 from web.maps import world_cloud, write_ply
 from web.routes.deps import ERRORS, RuntimeDep
-from web.runtime import Runtime
+from web.runtime import NotFound, Runtime
 from web.schemas import MapInfo
 
 router = APIRouter(prefix="/api", tags=["maps"], responses=ERRORS)
 
 
 def _info(rt: Runtime, mission_id: str) -> MapInfo:
-    b = rt.maps[mission_id]
-    uavs = {
-        u: {
-            "points": b.point_count(u),
-            **{k: v for k, v in vars(b.stats(u)).items() if isinstance(v, int | float | str)},
-        }
-        for u in b.uav_ids()
-    }
+    b = rt.maps.get(mission_id)
+    uavs: dict[str, dict] = {}
+    if b is not None:
+        for u in b.uav_ids():
+            stats = {k: v for k, v in vars(b.stats(u)).items() if isinstance(v, int | float | str)}
+            uavs[u] = {"points": b.point_count(u), **stats}
+    mm = rt.stored_map(mission_id)
     return MapInfo(
         mission_id=mission_id,
         uavs=uavs,
-        points=sum(b.point_count(u) for u in b.uav_ids()),
+        points=sum(v["points"] for v in uavs.values()),
         download=f"/api/maps/{mission_id}/map.ply",
+        merged=mm.record if mm is not None else None,
+        error=rt.map_errors.get(mission_id),
     )
 
 
 @router.get("/maps", response_model=list[MapInfo])
 async def list_maps(rt: RuntimeDep, _: Viewer) -> list[MapInfo]:
-    """Missions with scans, and their point counts."""
-    return [_info(rt, k) for k in sorted(rt.maps)]
+    """Missions with scans (this run) or a stored merged map."""
+    ids = set(rt.maps)
+    maps_dir = rt.settings.data_dir / "maps"
+    if maps_dir.is_dir():
+        ids |= {p.name for p in maps_dir.iterdir() if (p / "merge.json").is_file()}
+    return [_info(rt, k) for k in sorted(ids)]
 
 
 @router.get("/maps/{mission_id}", response_model=MapInfo, responses={404: {}})
 async def get_map(mission_id: str, rt: RuntimeDep, _: Viewer) -> MapInfo:
-    """Point counts and ingest statistics of one mission's map."""
-    if mission_id not in rt.maps:
-        raise HTTPException(404, f"no scans for mission {mission_id!r}")
+    """Point counts, ingest statistics and, once merged, the merge record of one mission's map."""
+    if mission_id not in rt.maps and rt.stored_map(mission_id) is None:
+        raise HTTPException(404, f"no scans or stored map for mission {mission_id!r}")
+    return _info(rt, mission_id)
+
+
+@router.post("/maps/{mission_id}/build", response_model=MapInfo, responses={404: {}, 422: {}})
+async def build(mission_id: str, rt: RuntimeDep, _: Operator) -> MapInfo:
+    """Merge the mission's clouds now (done automatically when a mission ends)."""
+    try:
+        await rt.build_map(mission_id)
+    except NotFound as exc:
+        raise HTTPException(404, str(exc)) from None
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from None
     return _info(rt, mission_id)
 
 
@@ -53,9 +70,14 @@ async def get_map(mission_id: str, rt: RuntimeDep, _: Viewer) -> MapInfo:
     responses={200: {"content": {"application/octet-stream": {}}}, 404: {}},
 )
 async def download(mission_id: str, rt: RuntimeDep, _: Viewer) -> FileResponse:
-    """The mission's map: every UAV's cloud placed by its take-off pose, binary PLY."""
+    """The mission's map as binary PLY in the world frame: the merged map once built, else the
+    live clouds placed by each UAV's take-off pose."""
+    mm = rt.stored_map(mission_id)
+    if mm is not None and mm.merged_ply.is_file():
+        return FileResponse(mm.merged_ply, media_type="application/octet-stream", filename=f"{mission_id}.ply")
     if mission_id not in rt.maps:
         raise HTTPException(404, f"no scans for mission {mission_id!r}")
     pts, owners = await asyncio.to_thread(world_cloud, rt.maps[mission_id], rt.scenario)
-    path = await asyncio.to_thread(write_ply, rt.settings.data_dir / "maps" / f"{mission_id}.ply", pts, owners)
-    return FileResponse(path, media_type="application/octet-stream", filename=f"{mission_id}.ply")
+    path = rt.settings.data_dir / "maps" / f"{mission_id}.live.ply"
+    await asyncio.to_thread(write_ply, path, pts, owners)
+    return FileResponse(path, media_type="application/octet-stream", filename=f"{mission_id}.live.ply")
