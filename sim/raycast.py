@@ -99,6 +99,7 @@ _FASTMATH = {"nsz", "arcp", "contract", "afn"}
 """LLVM fast-math flags that keep ``inf`` semantics (no ``nnan``/``ninf``): misses are ``inf``."""
 
 _TINY = 1e-300
+_TINY32 = 1e-30
 _NO_PLANES = np.zeros((0, 3))
 
 
@@ -184,6 +185,139 @@ def _cast_pattern(
     for j in range(k):
         if best[j] > max_range:
             best[j] = _INF
+
+
+@nb.njit(cache=True, fastmath=_FASTMATH)
+def _cast_pattern32(
+    ox: float,
+    oy: float,
+    oz: float,
+    c: float,
+    s: float,
+    dirs: F64,
+    lo: F64,
+    hi: F64,
+    ground_z: float,
+    max_range: float,
+    planes: F64,
+    cull_range: float,
+    inv: NDArray[np.float32],
+    best32: NDArray[np.float32],
+    best: F64,
+) -> None:
+    """:func:`_cast_pattern` with the slab arithmetic in float32 (8 rays per AVX2 op).
+
+    Box corners are taken relative to the origin in float64 first, so the error is that of
+    float32 on sensor-scale distances (about 1e-6 m at 10 m); the ground plane and the range
+    limit are applied in float64.
+    """
+    k = dirs.shape[0]
+    for j in range(k):
+        dx = c * dirs[j, 0] - s * dirs[j, 1]
+        dy = s * dirs[j, 0] + c * dirs[j, 1]
+        dz = dirs[j, 2]
+        inv[0, j] = np.float32(1.0 / (dx if dx != 0.0 else _TINY32))
+        inv[1, j] = np.float32(1.0 / (dy if dy != 0.0 else _TINY32))
+        inv[2, j] = np.float32(1.0 / (dz if dz != 0.0 else _TINY32))
+        best32[j] = np.float32(_INF)
+    zero = np.float32(0.0)
+    for b in range(lo.shape[0]):
+        if _culled(b, ox, oy, oz, c, s, lo, hi, planes, cull_range):
+            continue
+        lx, ly, lz = np.float32(lo[b, 0] - ox), np.float32(lo[b, 1] - oy), np.float32(lo[b, 2] - oz)
+        hx, hy, hz = np.float32(hi[b, 0] - ox), np.float32(hi[b, 1] - oy), np.float32(hi[b, 2] - oz)
+        for j in range(k):
+            ix, iy, iz = inv[0, j], inv[1, j], inv[2, j]
+            ax, bx = lx * ix, hx * ix
+            ay, by = ly * iy, hy * iy
+            az, bz = lz * iz, hz * iz
+            tn = max(max(min(ax, bx), min(ay, by)), min(az, bz))
+            tf = min(min(max(ax, bx), max(ay, by)), max(az, bz))
+            t = max(tn, zero)
+            hit = (tn <= tf) & (tf >= zero) & (t < best32[j])
+            best32[j] = t if hit else best32[j]
+    for j in range(k):
+        dz = dirs[j, 2]
+        r = float(best32[j])
+        if dz < 0.0:
+            tg = (ground_z - oz) / dz
+            if 0.0 <= tg < r:
+                r = tg
+        best[j] = r if r <= max_range else _INF
+
+
+@nb.njit(cache=True)
+def _cast_body_rays_seq32(
+    pos: F64,
+    yaw: F64,
+    dirs: F64,
+    lo: F64,
+    hi: F64,
+    ground_z: float,
+    max_range: float,
+    planes: F64,
+    cull_range: float,
+    out: F64,
+) -> None:
+    k = dirs.shape[0]
+    inv = np.empty((3, k), np.float32)
+    b32 = np.empty(k, np.float32)
+    for v in range(pos.shape[0]):
+        c, s = math.cos(yaw[v]), math.sin(yaw[v])
+        _cast_pattern32(
+            pos[v, 0],
+            pos[v, 1],
+            pos[v, 2],
+            c,
+            s,
+            dirs,
+            lo,
+            hi,
+            ground_z,
+            max_range,
+            planes,
+            cull_range,
+            inv,
+            b32,
+            out[v],
+        )
+
+
+@nb.njit(cache=True, parallel=True)
+def _cast_body_rays_par32(
+    pos: F64,
+    yaw: F64,
+    dirs: F64,
+    lo: F64,
+    hi: F64,
+    ground_z: float,
+    max_range: float,
+    planes: F64,
+    cull_range: float,
+    out: F64,
+) -> None:
+    k = dirs.shape[0]
+    for v in nb.prange(pos.shape[0]):
+        inv = np.empty((3, k), np.float32)
+        b32 = np.empty(k, np.float32)
+        c, s = math.cos(yaw[v]), math.sin(yaw[v])
+        _cast_pattern32(
+            pos[v, 0],
+            pos[v, 1],
+            pos[v, 2],
+            c,
+            s,
+            dirs,
+            lo,
+            hi,
+            ground_z,
+            max_range,
+            planes,
+            cull_range,
+            inv,
+            b32,
+            out[v],
+        )
 
 
 @nb.njit(cache=True, parallel=True)
@@ -292,6 +426,7 @@ def cast_body_rays(
     out: F64 | None = None,
     planes: ArrayLike | None = None,
     cull_range: float = np.inf,
+    single: bool = False,
 ) -> F64:
     """Cast one body-frame ray pattern from each of ``V`` vehicles: ranges ``(V, K)``.
 
@@ -307,13 +442,18 @@ def cast_body_rays(
             (:func:`bounding_planes`) for exact box culling.
         cull_range: boxes farther than this from the origin are skipped (use it only when
             every hit beyond it would be discarded anyway).
+        single: do the slab arithmetic in float32 (~1.4x faster; ranges within ~1e-6
+            relative of the float64 result, which the sensors' noise dwarfs).
     """
     p = np.ascontiguousarray(np.asarray(pos, dtype=np.float64).reshape(-1, 3))
     y = np.ascontiguousarray(np.broadcast_to(np.asarray(yaw, dtype=np.float64), (p.shape[0],)))
     d = np.ascontiguousarray(np.asarray(dirs_body, dtype=np.float64).reshape(-1, 3))
     if out is None:
         out = np.empty((p.shape[0], d.shape[0]))
-    kernel = _cast_body_rays_par if parallel_enabled() else _cast_body_rays_seq
+    if single:
+        kernel = _cast_body_rays_par32 if parallel_enabled() else _cast_body_rays_seq32
+    else:
+        kernel = _cast_body_rays_par if parallel_enabled() else _cast_body_rays_seq
     pl = _NO_PLANES if planes is None else np.ascontiguousarray(np.asarray(planes, dtype=np.float64).reshape(-1, 3))
     cull = min(float(cull_range), float(max_range))
     kernel(p, y, d, _boxes(lo), _boxes(hi), float(ground_z), float(max_range), pl, cull, out)

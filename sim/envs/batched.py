@@ -49,7 +49,6 @@ from coopsar.guidance_io import (
     SCAN_SECTORS,
     STATE_DIM,
     heading_error,
-    normalise_depth,
     normalise_scan,
     scale_action,
     state_vector,
@@ -157,7 +156,7 @@ class BatchedGuidanceEnv(VectorEnv):
         self._ref = np.zeros((n, 3))
         self._dist = np.zeros(n)
         self._needs_reset = np.zeros(n, dtype=bool)
-        self._depth_m = np.empty((n, h, w), np.float32)
+        self._depth_n = np.empty((n, h, w), np.float32)
         self._scan_m = np.empty((n, SCAN_SECTORS))
         self._obs: dict[str, NDArray[np.float32]] = {}
 
@@ -285,10 +284,10 @@ class BatchedGuidanceEnv(VectorEnv):
         q = self.quad
         noise = self.config.sensor_noise
         keys = self._keys if noise else None
-        self.camera.render(q.pos, q.yaw, keys, self._counters, out=self._depth_m)
+        self.camera.render(q.pos, q.yaw, keys, self._counters, out=self._depth_n, normalised=True)
         self.scanner.scan(q.pos, q.yaw, keys, self._counters, out=self._scan_m)
         floor = q.floor_z()
-        depth = normalise_depth(self._depth_m)[:, None, :, :]
+        depth = self._depth_n.copy()[:, None, :, :]
         scan = normalise_scan(self._scan_m)
         state = state_vector(q.pos, q.yaw, self._goal, floor, self._prev_action)
         theta = heading_error(q.pos, q.yaw, self._goal)

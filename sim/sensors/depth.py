@@ -23,6 +23,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from coopsar.guidance_io import DEPTH_MAX
 from sim.noise import NORMAL_TABLE, hash3, hash_uniform_a, hash_uniform_b
 from sim.raycast import bounding_planes, cast_body_rays
 from sim.scene import SimScene
@@ -103,32 +104,36 @@ def _post_one(
     edge: float,
     noisy: bool,
     table: F64,
+    normalise: bool,
+    depth_max: float,
     out: F32,
 ) -> None:
+    """Ranges -> z-depth with noise and holes; metres, or (``normalise``) exactly
+    ``guidance_io.normalise_depth`` of the float32 metres."""
     for v in range(h):
         for u in range(w):
             k = v * w + u
             z = ranges[k] * fwd[k]
-            if not math.isfinite(z):
-                out[v, u] = np.inf
-                continue
-            if noisy:
-                hs = hash3(key, ctr, np.uint64(k))
-                z += c * z * z * table[hs & np.uint64(0xFFFF)]
-                if hash_uniform_a(hs) < dropout:
-                    out[v, u] = np.nan
-                    continue
-                if u + 1 < w:
-                    zr = ranges[k + 1] * fwd[k + 1]
-                    if zr < z * (1.0 - edge) and hash_uniform_b(hs) < shadow:
-                        out[v, u] = np.nan
-                        continue
-            if z < min_r:
-                out[v, u] = np.nan
-            elif z > max_r:
-                out[v, u] = np.inf
+            if math.isfinite(z):
+                if noisy:
+                    hs = hash3(key, ctr, np.uint64(k))
+                    z += c * z * z * table[hs & np.uint64(0xFFFF)]
+                    if hash_uniform_a(hs) < dropout:
+                        z = np.nan
+                    elif u + 1 < w:
+                        zr = ranges[k + 1] * fwd[k + 1]
+                        if zr < z * (1.0 - edge) and hash_uniform_b(hs) < shadow:
+                            z = np.nan
+                if z < min_r:
+                    z = np.nan
+                elif z > max_r:
+                    z = np.inf
             else:
-                out[v, u] = z
+                z = np.inf
+            zf = np.float32(z)
+            if normalise:
+                zf = np.float32(0.0) if math.isnan(z) else np.float32(min(max(float(zf) / depth_max, 0.0), 1.0))
+            out[v, u] = zf
 
 
 @nb.njit(cache=True)
@@ -147,11 +152,29 @@ def _post(
     edge: float,
     noisy: bool,
     table: F64,
+    normalise: bool,
+    depth_max: float,
     out: F32,
 ) -> None:
     for i in range(ranges.shape[0]):
         _post_one(
-            ranges[i], fwd, h, w, keys[i], counters[i], min_r, max_r, c, dropout, shadow, edge, noisy, table, out[i]
+            ranges[i],
+            fwd,
+            h,
+            w,
+            keys[i],
+            counters[i],
+            min_r,
+            max_r,
+            c,
+            dropout,
+            shadow,
+            edge,
+            noisy,
+            table,
+            normalise,
+            depth_max,
+            out[i],
         )
 
 
@@ -179,6 +202,7 @@ class DepthCamera:
         keys: ArrayLike | None = None,
         counters: ArrayLike | None = None,
         out: F32 | None = None,
+        normalised: bool = False,
     ) -> F32:
         """Depth images ``(V, H, W)`` float32 metres (``nan`` invalid, ``inf`` nothing in range).
 
@@ -187,6 +211,9 @@ class DepthCamera:
             keys: ``(V,)`` uint64 noise keys (one stream per vehicle); ``None``: noise-free.
             counters: ``(V,)`` uint64 frame counters (a new draw each frame).
             out: optional output buffer.
+            normalised: return the policy input instead, bit-identical to
+                ``coopsar.guidance_io.normalise_depth`` of the metric image (one pass, no
+                intermediate image).
         """
         p = self.params
         pos = np.asarray(pos, dtype=np.float64).reshape(-1, 3)
@@ -201,7 +228,7 @@ class DepthCamera:
             self._ranges = np.empty((n, self.dirs.shape[0]))
         s = self.scene
         cast_body_rays(
-            origin, yaw, self.dirs, s.lo, s.hi, np.inf, s.ground_z, self._ranges, self.planes, self.cull_range
+            origin, yaw, self.dirs, s.lo, s.hi, np.inf, s.ground_z, self._ranges, self.planes, self.cull_range, True
         )
         if out is None:
             out = np.empty((n, p.height, p.width), dtype=np.float32)
@@ -223,6 +250,8 @@ class DepthCamera:
             p.edge_ratio,
             noisy,
             NORMAL_TABLE,
+            normalised,
+            DEPTH_MAX,
             out,
         )
         return out

@@ -90,7 +90,7 @@ class Lidar3D:
         p = self.params
         pos = np.asarray(pos, dtype=np.float64).reshape(-1, 3) + np.array([0.0, 0.0, p.up_offset])
         s = self.scene
-        r = cast_body_rays(pos, yaw, self.dirs, s.lo, s.hi, np.inf, s.ground_z)
+        r = cast_body_rays(pos, yaw, self.dirs, s.lo, s.hi, np.inf, s.ground_z, single=True)
         n = pos.shape[0]
         k = np.zeros(n, np.uint64) if keys is None else np.ascontiguousarray(keys, dtype=np.uint64)
         c = np.zeros(n, np.uint64) if counters is None else np.ascontiguousarray(counters, dtype=np.uint64)

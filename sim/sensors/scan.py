@@ -124,7 +124,7 @@ class PlanarScanner:
             self.raw = np.empty((n, self.dirs.shape[0]))
         s = self.scene
         cast_body_rays(
-            pos, yaw, self.dirs, s.lo, s.hi, np.inf, s.ground_z, self._ranges, self.planes, p.max_range + 0.1
+            pos, yaw, self.dirs, s.lo, s.hi, np.inf, s.ground_z, self._ranges, self.planes, p.max_range + 0.1, True
         )
         if out is None:
             out = np.empty((n, SCAN_SECTORS))

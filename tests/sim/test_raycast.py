@@ -123,3 +123,20 @@ def test_culling_is_exact_for_sensor_patterns(sapience: Scenario) -> None:
     assert _same(
         cast_body_rays(pos, yaw, scan_dirs, b.lo, b.hi, planes=sp), cast_body_rays(pos, yaw, scan_dirs, b.lo, b.hi)
     )
+
+
+def test_single_precision_kernel_close_to_double(sapience: Scenario) -> None:
+    from sim.raycast import bounding_planes
+    from sim.sensors.depth import DepthCameraParams
+
+    b = Boxes.from_scenario(sapience)
+    rng = np.random.default_rng(5)
+    pos = rng.uniform([-1, -1.5, 0.3], [11.5, 5.5, 2.8], (40, 3))
+    yaw = rng.uniform(-np.pi, np.pi, 40)
+    d, _ = DepthCameraParams(width=48, height=36).ray_directions()
+    pl = bounding_planes(d)
+    f64 = cast_body_rays(pos, yaw, d, b.lo, b.hi, ground_z=0.0, planes=pl)
+    f32 = cast_body_rays(pos, yaw, d, b.lo, b.hi, ground_z=0.0, planes=pl, single=True)
+    both = np.isfinite(f64) & np.isfinite(f32)
+    assert np.mean(np.isfinite(f64) == np.isfinite(f32)) > 0.999
+    np.testing.assert_allclose(f32[both], f64[both], atol=1e-5)

@@ -83,3 +83,16 @@ def test_bad_params() -> None:
         DepthCameraParams(width=0)
     with pytest.raises(ValueError, match="range"):
         DepthCameraParams(min_range=7.0, max_range=6.0)
+
+
+def test_normalised_output_is_exactly_guidance_io(sapience) -> None:
+    scene = SimScene.from_scenario(sapience)
+    cam = DepthCamera(scene, DepthCameraParams(width=40, height=30))
+    rng = np.random.default_rng(4)
+    pos = rng.uniform([0.5, -0.5, 0.3], [10.5, 4.5, 2.2], (16, 3))
+    yaw = rng.uniform(-np.pi, np.pi, 16)
+    keys, ctr = np.arange(16, dtype=np.uint64), np.full(16, 5, np.uint64)
+    metres = cam.render(pos, yaw, keys, ctr).copy()
+    norm = cam.render(pos, yaw, keys, ctr, normalised=True)
+    np.testing.assert_array_equal(norm, normalise_depth(metres))
+    assert np.isnan(metres).any() and np.isinf(metres).any()

@@ -14,11 +14,11 @@ def test_wall_ahead_gives_its_range_in_sector_zero(wall_scene: SimScene) -> None
     sc = PlanarScanner(wall_scene, PlanarScanParams(rays_per_sector=4))
     s = sc.scan([[0.0, 0.0, 1.0]], [0.0])
     assert s.shape == (1, SCAN_SECTORS)
-    assert s[0, 0] == pytest.approx(3.0 / np.cos(np.radians(0.625)), abs=1e-9)
+    assert s[0, 0] == pytest.approx(3.0 / np.cos(np.radians(0.625)), abs=1e-5)
     # sector s at bearing 5 s deg: a plane at x = 3 is at 3 / cos(bearing) for the nearest beam
     # (the wall ends at y = +-5, so beyond ~59 degrees the beams miss it)
     b = np.radians(5.0 * np.arange(1, 12) - 2.5 * (1 - 1 / 4))
-    np.testing.assert_allclose(s[0, 1:12], 3.0 / np.cos(b), rtol=1e-9)
+    np.testing.assert_allclose(s[0, 1:12], 3.0 / np.cos(b), atol=1e-5)
     assert np.isinf(s[0, 19:54]).all()
 
 
