@@ -158,6 +158,53 @@ def test_full_flight_with_failsafe(vehicle: dict, gcs) -> None:
     assert _wait(m, lambda h: not h.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, ["HEARTBEAT"], timeout=15)
 
 
+def test_vision_pose_replaces_slam_then_crash_into_wall(vehicle: dict, gcs) -> None:
+    from pymavlink import mavutil
+
+    mav = mavutil.mavlink
+    m = gcs
+    here = m.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+    assert here is not None
+    # a companion pose 0.5 m higher than the estimate (NED z is down): the report follows it
+    target_z = here.z - 0.5
+
+    def vision() -> None:
+        m.mav.vision_position_estimate_send(int(time.monotonic() * 1e6), here.x, here.y, target_z, 0, 0, 0)
+
+    seen = _wait(m, lambda p: abs(p.z - target_z) < 0.05, ["LOCAL_POSITION_NED"], timeout=10, pump=vision)
+    assert seen is not None, "VISION_POSITION_ESTIMATE was not used"
+    time.sleep(1.0)
+    back = _wait(m, lambda p: abs(p.z - here.z) < 0.25, ["LOCAL_POSITION_NED"], timeout=10)
+    assert back is not None, "estimate did not fall back to SLAM after the vision stream stopped"
+
+    # fly north (LOCAL_NED +x) at 1 m/s into the building's north wall: crash state
+    _wait(m, lambda h: not h.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED, ["HEARTBEAT"], timeout=15)
+    m.arducopter_arm()
+    assert _ack(m, mav.MAV_CMD_COMPONENT_ARM_DISARM).result == mav.MAV_RESULT_ACCEPTED
+    m.mav.command_long_send(1, 1, mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, float("nan"), 0, 0, 1.0)
+    assert _wait(m, lambda p: p.z < -0.9, ["LOCAL_POSITION_NED"], timeout=30) is not None
+    last = [0.0]
+
+    def stream() -> None:
+        if time.monotonic() - last[0] > 0.05:
+            last[0] = time.monotonic()
+            ignore = 0b0000_1101_1100_0111  # velocity only, yaw and yaw rate ignored (hold yaw)
+            m.mav.set_position_target_local_ned_send(
+                0, 1, 1, mav.MAV_FRAME_LOCAL_NED, ignore, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0
+            )
+
+    for _ in range(10):
+        stream()
+        time.sleep(0.05)
+    m.set_mode("OFFBOARD")
+    assert _wait(m, lambda a: a.command == mav.MAV_CMD_DO_SET_MODE, ["COMMAND_ACK"], pump=stream).result == 0
+    crash = _wait(m, lambda h: h.system_status == mav.MAV_STATE_EMERGENCY, ["HEARTBEAT"], timeout=30, pump=stream)
+    assert crash is not None, "no crash state"
+    assert not crash.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+    m.arducopter_arm()
+    assert _ack(m, mav.MAV_CMD_COMPONENT_ARM_DISARM).result == mav.MAV_RESULT_DENIED
+
+
 def test_parameters_and_capabilities(vehicle: dict, gcs) -> None:
     from pymavlink import mavutil
 
