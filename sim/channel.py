@@ -25,7 +25,22 @@ Flags: bit 0 ``FLAG_TRUTH`` marks ground truth (for evaluation only; an onboard 
 must not read it). Topics the vehicle publishes each sensor tick, all with the tick's
 sequence number and stamp, in this order: ``slam``, ``imu``, ``depth``, ``scan``,
 ``down``, optionally ``cloud``, ``truth``, then ``tick`` (no arrays) which closes the set;
-:meth:`SensorSubscriber.read_bundle` returns one closed set.
+:meth:`SensorSubscriber.read_bundle` returns one closed set. ``imu`` is also sent at the
+IMU rate between ticks (carrying the next tick's sequence number); a bundle holds the last.
+
+Arrays per topic (world frame ENU, body frame FLU, SI units):
+
+=========  =================================================================================
+``slam``   ``pose`` (4,) f8: LiDAR-SLAM x, y, z, yaw (z drifts)
+``imu``    ``vz`` (1,) f8 vertical velocity (up); ``attitude`` (3,) f8 roll, pitch, yaw;
+           ``t`` (1,) f8 sample time
+``depth``  ``depth`` (H, W) f4 forward z-depth, m (``nan`` invalid, ``inf`` nothing in range)
+``scan``   ``ranges`` (72,) f8 minimum range per 5-degree sector, m (``inf``: no return)
+``down``   ``depth`` (h, w) f4 downward depth, m (``nan`` invalid)
+``cloud``  ``points`` (K, 3) f4 3-D LiDAR returns in the body frame at the sensor
+``truth``  ``pos``, ``vel``, ``attitude`` (3,) f8, ``yaw_rate`` (1,), ``est_pos`` (3,) (the
+           autopilot's estimate), ``flags`` (4,) u1: landed, collided, armed, failsafe
+=========  =================================================================================
 """
 
 from __future__ import annotations

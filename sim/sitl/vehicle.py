@@ -586,8 +586,9 @@ class SitlVehicle:
 
         yaw_rate = None if mask & _IGNORE_YAW_RATE else yaw_rate_ned_to_enu(float(msg.yaw_rate))
         yaw = None if mask & _IGNORE_YAW else yaw_ned_to_enu(float(msg.yaw))
-        if not mask & _IGNORE_VEL and (mask & _IGNORE_VEL) != _IGNORE_VEL:
-            v = np.nan_to_num(np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64))
+        if (mask & _IGNORE_VEL) != _IGNORE_VEL:
+            used = [not mask & (1 << (3 + i)) for i in range(3)]
+            v = np.nan_to_num(np.array([msg.vx, msg.vy, msg.vz], dtype=np.float64)) * np.array(used, dtype=np.float64)
             world = ned_to_enu(to_local(v))
             sp = Setpoint(SetpointKind.VELOCITY, tuple(map(float, world)), yaw_rate, yaw)
         elif (mask & _IGNORE_POS) != _IGNORE_POS:
