@@ -24,7 +24,11 @@ class AllocationState:
     Attributes:
         dist: ``(P, P)`` shortest collision-free path lengths between the points of
             interest: the first ``N`` rows are the UAVs' current positions (their current
-            nodes), the next ``M`` are the tasks. Build it with :meth:`from_graph`.
+            nodes), the next ``M`` are the tasks. Build it with :meth:`from_graph`. For a
+            UAV in flight, give the node it is flying to and count that leg in
+            ``travelled`` (where and when it will be free): the benchmark and training
+            simulator (:mod:`gcs.allocation.env`) do so, and the learned allocator was
+            trained on it.
         visited: ``(M,)`` True for completed tasks.
         held: ``(M,)`` index of the UAV that holds each task, or ``IDLE`` when free.
         needs: ``(N,)`` True for the UAVs that ask for a task now; the others keep theirs.

@@ -2,7 +2,7 @@
 
 Runs ``B`` missions of the same size at once in torch, with the same event semantics as
 the numpy simulator (epochs at arrivals, UAVs in flight shown at the node they fly to,
-ties asked together, idle only when no task is free), so that training optimises exactly
+ties asked together, idle unless it would stall the mission), so that training optimises exactly
 what the benchmark measures. Within an epoch the UAVs that ask are decoded in index
 order from one forward pass, each masking the tasks already chosen, so two UAVs never
 share a task.
@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from gcs.allocation.features import EpochBatch
-from gcs.allocation.model import NEG, GATAllocatorNet
+from gcs.allocation.model import NEG, GATAllocatorNet, idle_blocked
 
 _TIE = 1e-6
 
@@ -97,13 +97,17 @@ def run_batch(
         if teacher is not None:
             labels = np.stack([teacher(i, ep) if live[i] else np.full(n, -1) for i in range(b)])
         taken = torch.zeros(b, m + 1, dtype=torch.bool)
+        assigned = torch.zeros(b, dtype=torch.bool)
         for u in range(n):
             rows_u = ask[:, u]
             if not rows_u.any():
                 continue
             lg = logits[:, u].masked_fill(taken, NEG)
             none_left = (lg[:, 1:] <= NEG / 2).all(dim=1, keepdim=True)
-            lg = torch.cat([torch.where(none_left, torch.zeros_like(lg[:, :1]), lg[:, :1]), lg[:, 1:]], dim=1)
+            block = idle_blocked(ask, u, assigned)[:, None] & ~none_left
+            idle_col = torch.where(none_left, torch.zeros_like(lg[:, :1]), lg[:, :1])
+            idle_col = idle_col.masked_fill(block, NEG)
+            lg = torch.cat([idle_col, lg[:, 1:]], dim=1)
             logp = torch.log_softmax(lg, dim=-1)
             if sample:
                 choice = torch.multinomial(logp.exp().detach(), 1, generator=generator).squeeze(1)
@@ -124,6 +128,7 @@ def run_batch(
             ent = -(logp.exp() * logp.clamp(min=-30)).sum(dim=-1)
             entropy = entropy + torch.where(rows_u, ent, torch.zeros(()))
             pick = rows_u & (choice > 0)
+            assigned = assigned | pick
             k = (choice - 1).clamp(min=0)
             taken = taken | (torch.nn.functional.one_hot(choice, m + 1).bool() & pick[:, None])
             leg = dist[ar, pos[:, u], n + k]

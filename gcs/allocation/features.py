@@ -7,7 +7,7 @@ objective needs):
 distance flown, share of tasks left]``
 
 Edge features: the shortest-path distance ``d_ij`` divided by the instance scale, on the
-fully connected graph. Pair features of every (UAV, task), fed to the scoring MLP with the
+fully connected graph with self-loops (distance 0). Pair features of every (UAV, task), fed to the scoring MLP with the
 two embeddings: ``[d_nk, arrival_nk, arrival_nk - best peer arrival at k, distance from k
 to its nearest other free task]`` (all in scale units, arrival = distance flown + d_nk).
 The scale is the mean start-to-task distance of the instance, so one model serves halls of
@@ -132,12 +132,15 @@ _EDGE_CACHE: dict[tuple[int, int], torch.Tensor] = {}
 
 
 def full_edges(b: int, p: int) -> torch.Tensor:
-    """``(2, B*P*(P-1))`` edge index of ``B`` fully connected graphs of ``P`` nodes."""
+    """``(2, B*P*P)`` edge index of ``B`` fully connected graphs of ``P`` nodes.
+
+    Self-loops are included explicitly (their distance is 0), so ``GATConv`` need not add
+    them (and average edge features for them) at every call.
+    """
     key = (b, p)
     if key not in _EDGE_CACHE:
         src, dst = torch.meshgrid(torch.arange(p), torch.arange(p), indexing="ij")
-        keep = src != dst
-        one = torch.stack([src[keep], dst[keep]])
+        one = torch.stack([src.reshape(-1), dst.reshape(-1)])
         offs = (torch.arange(b) * p).repeat_interleave(one.shape[1])
         _EDGE_CACHE[key] = one.repeat(1, b) + offs
         if len(_EDGE_CACHE) > 64:
@@ -146,7 +149,5 @@ def full_edges(b: int, p: int) -> torch.Tensor:
 
 
 def edge_attr(ep: EpochBatch) -> torch.Tensor:
-    """``(B*P*(P-1), 1)`` scaled distances in :func:`full_edges` order."""
-    p = ep.dist.shape[1]
-    keep = ~torch.eye(p, dtype=torch.bool)
-    return ep.dist[:, keep].reshape(-1, 1)
+    """``(B*P*P, 1)`` scaled distances in :func:`full_edges` order."""
+    return ep.dist.reshape(-1, 1)

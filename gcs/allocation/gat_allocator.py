@@ -18,7 +18,7 @@ import torch
 
 from gcs.allocation.base import IDLE, AllocationState, Assignment
 from gcs.allocation.features import from_state, instance_scale
-from gcs.allocation.model import NEG, GATAllocatorNet
+from gcs.allocation.model import NEG, GATAllocatorNet, idle_blocked
 
 WEIGHTS = Path(__file__).parent / "weights" / "gat.pt"
 
@@ -80,15 +80,20 @@ class GATAllocator:
             self._scale = instance_scale(state.dist, state.n_uavs)
         logits = self.net.logits(from_state(state, self._scale))[0]
         taken = torch.zeros(state.n_tasks + 1, dtype=torch.bool)
+        needs = torch.as_tensor(state.needs)[None]
+        assigned = torch.zeros(1, dtype=torch.bool)
         for u in np.flatnonzero(state.needs):
             lg = logits[u].masked_fill(taken, NEG)
             if (lg[1:] <= NEG / 2).all():
                 continue
-            lg[0] = NEG
+            if bool(idle_blocked(needs, int(u), assigned)[0]):
+                lg[0] = NEG
             if self.sample:
                 choice = int(torch.multinomial(torch.softmax(lg, dim=-1), 1, generator=self._gen))
             else:
                 choice = int(torch.argmax(lg))
-            taken[choice] = True
+            if choice > 0:
+                taken[choice] = True
+                assigned[0] = True
             out[u] = choice - 1
         return out

@@ -5,10 +5,12 @@
 asking UAV takes a random one of its few nearest free tasks instead; the teacher then
 re-plans from the state that mistake produced, so the data covers recoveries (DART-style
 noise injection, far cheaper than running the network in the loop). Every epoch yields
-one sample: the state and the teacher's task for each asking UAV.
+one sample: the state and the teacher's task for each asking UAV (``-1``: idle, i.e. the
+teacher's plan has nothing left for that UAV and its peers will finish).
 
 :func:`imitation_loss` is the cross-entropy of the network's per-UAV softmax to those
-labels, with the tasks of lower-index askers masked as at decoding time.
+labels (idle included), with the tasks of lower-index askers masked and the stall rule
+applied as at decoding time.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from gcs.allocation.base import IDLE
 from gcs.allocation.env import AllocationEnv, EnvConfig
 from gcs.allocation.features import EpochBatch, from_state
 from gcs.allocation.instance import AllocationInstance
-from gcs.allocation.model import NEG, GATAllocatorNet
+from gcs.allocation.model import NEG, GATAllocatorNet, idle_blocked
 from gcs.allocation.teacher import PlanTeacher
 
 
@@ -45,7 +47,7 @@ def collect(
     done = False
     while not done:
         labels = teacher.label(0, state)
-        if (labels >= 0).any():
+        if state.needs.any():
             out.append(Sample(from_state(state, 1.0), labels.copy()))
         action = np.where(labels >= 0, labels, IDLE)
         free = state.available()
@@ -72,18 +74,26 @@ def imitation_loss(net: GATAllocatorNet, ep: EpochBatch, labels: torch.Tensor) -
     logits = net.logits(ep)
     b, n, k = logits.shape
     taken = torch.zeros(b, k, dtype=torch.bool)
+    assigned = torch.zeros(b, dtype=torch.bool)
     losses, hits = [], []
     for u in range(n):
         lab = labels[:, u]
-        ok = lab >= 0
+        ok = ep.needs[:, u]
         lg = logits[:, u].masked_fill(taken, NEG)
+        none_left = (lg[:, 1:] <= NEG / 2).all(dim=1, keepdim=True)
+        block = idle_blocked(ep.needs, u, assigned)[:, None] & ~none_left
+        idle_col = torch.where(none_left, torch.zeros_like(lg[:, :1]), lg[:, :1]).masked_fill(block, NEG)
+        lg = torch.cat([idle_col, lg[:, 1:]], dim=1)
+        ok = ok & (torch.gather(lg, 1, (lab + 1).clamp(min=0)[:, None]).squeeze(1) > NEG / 2)
         if ok.any():
             logp = torch.log_softmax(lg[ok], dim=-1)
             target = lab[ok] + 1
             losses.append(-logp.gather(1, target[:, None]).squeeze(1))
             hits.append((logp.argmax(dim=-1) == target).float())
-        onehot = torch.nn.functional.one_hot((lab + 1).clamp(min=0), k).bool() & ok[:, None]
+        task = ep.needs[:, u] & (lab >= 0)
+        onehot = torch.nn.functional.one_hot((lab + 1).clamp(min=0), k).bool() & task[:, None]
         taken = taken | onehot
+        assigned = assigned | task
     if not losses:
         return torch.zeros((), requires_grad=True), 0.0
     return torch.cat(losses).mean(), float(torch.cat(hits).mean())

@@ -5,9 +5,10 @@
   concatenated to 80), with the scaled shortest-path distances as ``edge_attr`` and
   GATConv's residual projection.
 - Actor: an MLP scores every (UAV, task) pair from the two embeddings, the graph mean and
-  the pair features, plus an idle score per UAV; a masked ``(M+1)``-way softmax per UAV
-  gives the joint action of all UAVs from one forward pass. Completed tasks and tasks a
-  peer holds are masked; idle is masked while any task is free.
+  the pair features, plus an idle score per UAV (the paper's task ``k = 0``: wait while
+  peers finish); a masked ``(M+1)``-way softmax per UAV gives the joint action of all
+  UAVs from one forward pass. Completed tasks and tasks a peer holds are masked; idle is
+  masked only where it would stall the mission (:func:`idle_blocked`).
 - Critics: two Q heads sharing the encoder; each takes the chosen action (an ``(M+1)``
   probability row per UAV) concatenated, as the action-weighted task embedding and the
   idle probability, before its final layers (used by TD3).
@@ -22,6 +23,20 @@ from torch_geometric.nn import GATConv
 from gcs.allocation.features import NODE_DIM, PAIR_DIM, EpochBatch, edge_attr, full_edges, node_features, pair_features
 
 NEG = -1e9
+
+
+def idle_blocked(needs: torch.Tensor, u: int, assigned: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` True where UAV ``u`` may not idle: it is the last asker of the epoch, no
+    UAV is in flight and no earlier asker took a task, so idling would stall the mission.
+
+    Args:
+        needs: ``(B, N)`` UAVs asking this epoch (the others are in flight).
+        u: the UAV being decoded (askers are decoded in index order).
+        assigned: ``(B,)`` an earlier asker of this epoch took a task.
+    """
+    in_flight = (~needs).any(dim=1)
+    later = needs[:, u + 1 :].any(dim=1)
+    return ~in_flight & ~assigned & ~later
 
 
 class GATAllocatorNet(nn.Module):
@@ -40,8 +55,8 @@ class GATAllocatorNet(nn.Module):
         self.bn = nn.BatchNorm1d(hidden)
         self.act = nn.LeakyReLU(0.1)
         width = head_dim * heads
-        self.gat1 = GATConv(hidden, head_dim, heads=heads, concat=True, edge_dim=1, residual=True)
-        self.gat2 = GATConv(width, head_dim, heads=heads, concat=True, edge_dim=1, residual=True)
+        self.gat1 = GATConv(hidden, head_dim, heads=heads, concat=True, edge_dim=1, residual=True, add_self_loops=False)
+        self.gat2 = GATConv(width, head_dim, heads=heads, concat=True, edge_dim=1, residual=True, add_self_loops=False)
         hidden = width
         # The scorer's first layer acts on [h_uav, h_task, h_graph, pair]; it is split
         # into one linear map per part so each embedding is projected once, not per pair.
@@ -55,7 +70,7 @@ class GATAllocatorNet(nn.Module):
             nn.LeakyReLU(0.1),
             nn.Linear(hidden, 1),
         )
-        self.idle = nn.Sequential(nn.Linear(2 * hidden, hidden), nn.LeakyReLU(0.1), nn.Linear(hidden, 1))
+        self.idle = nn.Sequential(nn.Linear(2 * hidden + 3, hidden), nn.LeakyReLU(0.1), nn.Linear(hidden, 1))
         self.q_heads = (
             nn.ModuleList(
                 nn.Sequential(nn.Linear(4 * hidden + 1, 2 * hidden), nn.LeakyReLU(0.1), nn.Linear(2 * hidden, 1))
@@ -76,10 +91,13 @@ class GATAllocatorNet(nn.Module):
         return x.reshape(b, p, -1)
 
     def mask(self, ep: EpochBatch) -> torch.Tensor:
-        """``(B, N, M+1)`` True where an action is allowed (column 0 is idle)."""
+        """``(B, N, M+1)`` True where an action is allowed (column 0 is idle).
+
+        Visited tasks and tasks a peer holds are masked. Idle is open here; decoding
+        (:func:`idle_blocked`) closes it where it would stall the mission.
+        """
         free = ep.available()
-        any_free = free.any(dim=1, keepdim=True)
-        idle_ok = (~any_free).expand(-1, ep.n_uavs)[..., None]
+        idle_ok = torch.ones(free.shape[0], ep.n_uavs, 1, dtype=torch.bool)
         return torch.cat([idle_ok, free[:, None, :].expand(-1, ep.n_uavs, -1)], dim=-1)
 
     def logits(self, ep: EpochBatch, h: torch.Tensor | None = None) -> torch.Tensor:
@@ -88,13 +106,18 @@ class GATAllocatorNet(nn.Module):
         n = ep.n_uavs
         hu, ht = h[:, :n], h[:, n:]
         g = h.mean(dim=1)
+        pf = pair_features(ep)
         first = (
             (self.score_u(hu) + self.score_g(g)[:, None, :])[:, :, None, :]
             + self.score_t(ht)[:, None, :, :]
-            + self.score_p(pair_features(ep))
+            + self.score_p(pf)
         )
         task_logit = self.score(first).squeeze(-1)
-        idle_logit = self.idle(torch.cat([hu, g[:, None, :].expand(-1, n, -1)], dim=-1))
+        free = ep.available()[:, None, :, None]
+        best = pf[..., 1:3].masked_fill(~free, 5.0).min(dim=2).values.clamp(max=5.0)
+        left = free.float().mean(dim=2).expand(-1, n, -1)
+        idle_in = torch.cat([hu, g[:, None, :].expand(-1, n, -1), best, left], dim=-1)
+        idle_logit = self.idle(idle_in)
         out = torch.cat([idle_logit, task_logit], dim=-1)
         return out.masked_fill(~self.mask(ep), NEG)
 

@@ -90,12 +90,15 @@ def _decode(logits, needs, rng: np.random.Generator, explore: bool):
     probs = torch.softmax(logits, dim=-1).numpy()
     for i in range(b):
         taken = np.zeros(k, dtype=bool)
+        assigned = False
         for u in range(n):
             if not needs[i, u]:
                 continue
             p = probs[i, u].copy()
             p[taken] = 0.0
-            p[0] = 0.0 if p[1:].sum() > 0 else 1.0
+            stall = needs[i].all() and not assigned and not needs[i, u + 1 :].any()
+            if stall and p[1:].sum() > 0:
+                p[0] = 0.0
             if logits[i, u, 1:].max() <= NEG / 2 or p.sum() <= 0:
                 p = np.zeros(k)
                 p[0] = 1.0
@@ -103,6 +106,7 @@ def _decode(logits, needs, rng: np.random.Generator, explore: bool):
             c = int(rng.choice(k, p=p)) if explore else int(np.argmax(p))
             if c > 0:
                 taken[c] = True
+                assigned = True
             out[i, u, c] = 1.0
     return out
 

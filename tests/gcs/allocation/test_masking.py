@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from gcs.allocation.base import IDLE, AllocationState
@@ -28,8 +29,10 @@ def test_completed_and_held_tasks_are_masked() -> None:
     probs = GATAllocator(_net()).probabilities(state)
     assert probs.shape == (3, 9)
     assert np.allclose(probs[:, 1 + 0], 0) and np.allclose(probs[:, 1 + 2], 0) and np.allclose(probs[:, 1 + 3], 0)
-    assert np.allclose(probs[:, 0], 0), "idle must be masked while tasks are free"
     np.testing.assert_allclose(probs.sum(axis=1), 1.0, rtol=1e-5)
+    for _ in range(5):
+        a = GATAllocator(_net(), sample=True, seed=_).allocate(state)
+        assert a[2] == IDLE and not {0, 2, 3} & set(a.tolist())
 
 
 def test_idle_only_when_nothing_is_free() -> None:
@@ -41,6 +44,30 @@ def test_idle_only_when_nothing_is_free() -> None:
     assert alloc.allocate(state).tolist() == [IDLE, IDLE]
 
 
+class _LovesIdle(GATAllocatorNet):
+    """A network that would always rather wait."""
+
+    def logits(self, ep, h=None):
+        out = super().logits(ep, h)
+        out[..., 0] = torch.where(out[..., 0] > -1e8, out[..., 0] + 50.0, out[..., 0])
+        return out
+
+
+def test_idle_never_stalls_the_mission() -> None:
+    inst = random_instance(4, 3, 7)
+    state = AllocationState(inst.dist, np.zeros(7, bool), np.full(7, IDLE), np.ones(3, bool))
+    torch.manual_seed(0)
+    net = _LovesIdle().eval()
+    a = GATAllocator(net).allocate(state)
+    assert a.tolist()[:2] == [IDLE, IDLE] and a[2] != IDLE  # the last asker must fly
+    res = rollout(GATAllocator(net), inst)
+    assert sorted(k for r in res.routes for k in r) == list(range(7))
+    d = torch.as_tensor(inst.dist / instance_scale(inst.dist, 3), dtype=torch.float32)[None]
+    with torch.no_grad():
+        out = run_batch(net, d, 3, sample=False)
+    assert float(out.makespan[0]) * instance_scale(inst.dist, 3) == pytest.approx(res.makespan, rel=1e-4)
+
+
 class _SameFavourite(GATAllocatorNet):
     """A network whose logits make every UAV want task 0 most."""
 
@@ -48,6 +75,7 @@ class _SameFavourite(GATAllocatorNet):
         out = super().logits(ep, h)
         bonus = torch.zeros_like(out)
         bonus[..., 1] = 50.0
+        bonus[..., 0] = -50.0
         return torch.where(out > -1e8, out + bonus, out)
 
 
