@@ -64,7 +64,7 @@ class ConflictConfig:
     goal_dwell_s: float = 2.0
     hold_step_s: float = 1.0
     max_hold_s: float = 180.0
-    reroutes: int = 4
+    reroutes: int = 3
     max_reroute_ratio: float = 1.8
     reroute_penalty_s: float = 10.0
 
@@ -205,66 +205,141 @@ def _overlap(a0: float, a1: float, b0: float, b1: float) -> tuple[float, float] 
     return (lo, hi) if lo <= hi else None
 
 
-def _min_distance(
-    t0: float, t1: float, a: tuple[float, float, NDArray, NDArray], b: tuple[float, float, NDArray, NDArray]
-) -> tuple[float, float]:
-    """Minimum distance between two linear motions over ``[t0, t1]`` and the time it happens."""
-
-    def at(piece: tuple[float, float, NDArray, NDArray], t: float) -> NDArray:
-        s0, s1, p0, p1 = piece
-        return p0 if s1 <= s0 else p0 + (p1 - p0) * (t - s0) / (s1 - s0)
-
-    r0 = at(a, t0) - at(b, t0)
-    if t1 <= t0:
-        return float(np.linalg.norm(r0)), t0
-    rv = (at(a, t1) - at(b, t1) - r0) / (t1 - t0)
-    vv = float(rv @ rv)
-    s = 0.0 if vv < 1e-12 else float(np.clip(-(r0 @ rv) / vv, 0.0, t1 - t0))
-    return float(np.linalg.norm(r0 + rv * s)), t0 + s
+@dataclass(frozen=True)
+class _Arrays:
+    pos: NDArray[np.float64]
+    arrive: NDArray[np.float64]
+    leave: NDArray[np.float64]
+    t0: NDArray[np.float64]
+    t1: NDArray[np.float64]
+    p0: NDArray[np.float64]
+    p1: NDArray[np.float64]
+    lo: NDArray[np.float64]
+    hi: NDArray[np.float64]
+    edges: dict[tuple[str, str], list[int]]
 
 
-def detect(a: Trajectory, b: Trajectory, cfg: ConflictConfig | None = None) -> list[Conflict]:
-    """All conflicts between two trajectories (at most one per kind and place)."""
+_ARRAYS: dict[int, tuple[Trajectory, _Arrays]] = {}
+
+
+def _arrays(t: Trajectory) -> _Arrays:
+    hit = _ARRAYS.get(id(t))
+    if hit is not None and hit[0] is t:
+        return hit[1]
+    pos = np.array([v.position for v in t.visits], dtype=np.float64)
+    pieces = t.pieces()
+    t0 = np.array([p[0] for p in pieces])
+    t1 = np.array([p[1] for p in pieces])
+    p0 = np.array([p[2] for p in pieces]).reshape(-1, 3)
+    p1 = np.array([p[3] for p in pieces]).reshape(-1, 3)
+    edges: dict[tuple[str, str], list[int]] = {}
+    for i in range(len(t.visits) - 1):
+        u, w = t.visits[i].node, t.visits[i + 1].node
+        if u != w:
+            edges.setdefault((u, w), []).append(i)
+    arr = _Arrays(
+        pos,
+        np.array([v.arrive for v in t.visits]),
+        np.array([v.leave for v in t.visits]),
+        t0,
+        t1,
+        p0,
+        p1,
+        pos.min(axis=0),
+        pos.max(axis=0),
+        edges,
+    )
+    if len(_ARRAYS) > 4096:
+        _ARRAYS.clear()
+    _ARRAYS[id(t)] = (t, arr)
+    return arr
+
+
+def _separation(a: _Arrays, b: _Arrays, reach: float | None = None) -> tuple[float, float] | None:
+    """Closest approach ``(distance, time)`` of two piecewise-linear motions, over common times.
+
+    With ``reach``, pieces whose bounding boxes are farther apart than it are skipped (and
+    None means nothing came within ``reach``).
+    """
+    lo = np.maximum(a.t0[:, None], b.t0[None, :])
+    hi = np.minimum(a.t1[:, None], b.t1[None, :])
+    ok = lo <= hi
+    if not ok.any():
+        return None
+    if reach is not None:
+        alo, ahi = np.minimum(a.p0, a.p1), np.maximum(a.p0, a.p1)
+        blo, bhi = np.minimum(b.p0, b.p1), np.maximum(b.p0, b.p1)
+        gap = np.maximum(np.maximum(alo[:, None, :] - bhi[None, :, :], blo[None, :, :] - ahi[:, None, :]), 0.0)
+        ok &= np.einsum("ijk,ijk->ij", gap, gap) < reach * reach
+        if not ok.any():
+            return None
+
+    def at(t0: NDArray, t1: NDArray, p0: NDArray, p1: NDArray, t: NDArray) -> NDArray:
+        span = t1 - t0
+        frac = np.where(span > 0, (t - t0) / np.where(span > 0, span, 1.0), 0.0)
+        return p0 + (p1 - p0) * frac[..., None]
+
+    ia, ib = np.nonzero(ok)
+    tl, th = lo[ia, ib], hi[ia, ib]
+    ra0 = at(a.t0[ia], a.t1[ia], a.p0[ia], a.p1[ia], tl) - at(b.t0[ib], b.t1[ib], b.p0[ib], b.p1[ib], tl)
+    ra1 = at(a.t0[ia], a.t1[ia], a.p0[ia], a.p1[ia], th) - at(b.t0[ib], b.t1[ib], b.p0[ib], b.p1[ib], th)
+    rv = ra1 - ra0
+    vv = np.einsum("ij,ij->i", rv, rv)
+    s = np.where(vv > 1e-12, np.clip(-np.einsum("ij,ij->i", ra0, rv) / np.where(vv > 1e-12, vv, 1.0), 0, 1), 0.0)
+    d = np.linalg.norm(ra0 + rv * s[:, None], axis=1)
+    k = int(np.argmin(d))
+    return float(d[k]), float(tl[k] + s[k] * (th[k] - tl[k]))
+
+
+def _apart(a: Trajectory, b: Trajectory, aa: _Arrays, bb: _Arrays, cfg: ConflictConfig) -> bool:
+    """Cheap proof of no conflict: disjoint time spans or bounding boxes far apart."""
+    m = cfg.time_margin_s + cfg.following_headway_s
+    if a.start - m > b.end or b.start - m > a.end:
+        return True
+    gap = np.maximum(np.maximum(aa.lo - bb.hi, bb.lo - aa.hi), 0.0)
+    return float(np.linalg.norm(gap)) > max(cfg.vertex_radius, cfg.min_separation)
+
+
+def detect(a: Trajectory, b: Trajectory, cfg: ConflictConfig | None = None, first_only: bool = False) -> list[Conflict]:
+    """All conflicts between two trajectories (vertex per node pair, edge per edge, one separation).
+
+    Args:
+        first_only: stop at the first conflict found (enough to reject a candidate).
+    """
     cfg = cfg or ConflictConfig()
+    aa, bb = _arrays(a), _arrays(b)
+    if _apart(a, b, aa, bb, cfg):
+        return []
     out: list[Conflict] = []
     m = cfg.time_margin_s
-    for va in a.visits:
-        pa = np.asarray(va.position)
-        for vb in b.visits:
-            d = float(np.linalg.norm(pa - np.asarray(vb.position)))
-            if d > cfg.vertex_radius:
-                continue
-            ov = _overlap(va.arrive - m, va.leave + m, vb.arrive - m, vb.leave + m)
-            if ov is not None:
-                where = va.node if va.node == vb.node else f"{va.node}~{vb.node}"
-                out.append(Conflict("vertex", a.uav_id, b.uav_id, ov[0], d, where))
-    for i in range(len(a.visits) - 1):
-        ua, wa = a.visits[i], a.visits[i + 1]
-        for j in range(len(b.visits) - 1):
-            ub, wb = b.visits[j], b.visits[j + 1]
-            if ua.node == wa.node or ub.node == wb.node:
-                continue
-            if (ua.node, wa.node) == (wb.node, ub.node):
+    dist = np.linalg.norm(aa.pos[:, None, :] - bb.pos[None, :, :], axis=2)
+    start = np.maximum(aa.arrive[:, None] - m, bb.arrive[None, :] - m)
+    together = start <= np.minimum(aa.leave[:, None] + m, bb.leave[None, :] + m)
+    for i, j in zip(*np.nonzero((dist <= cfg.vertex_radius) & together), strict=True):
+        va, vb = a.visits[i], b.visits[j]
+        where = va.node if va.node == vb.node else f"{va.node}~{vb.node}"
+        out.append(Conflict("vertex", a.uav_id, b.uav_id, float(start[i, j]), float(dist[i, j]), where))
+        if first_only:
+            return out
+    for (u, w), idx in aa.edges.items():
+        for i in idx:
+            ua, wa = a.visits[i], a.visits[i + 1]
+            for j in bb.edges.get((w, u), []):
+                ub, wb = b.visits[j], b.visits[j + 1]
                 ov = _overlap(ua.leave, wa.arrive, ub.leave, wb.arrive)
                 if ov is not None:
-                    out.append(Conflict("edge_head_on", a.uav_id, b.uav_id, ov[0], 0.0, f"{ua.node}-{wa.node}"))
-            elif (ua.node, wa.node) == (ub.node, wb.node):
+                    out.append(Conflict("edge_head_on", a.uav_id, b.uav_id, ov[0], 0.0, f"{u}-{w}"))
+            for j in bb.edges.get((u, w), []):
+                ub, wb = b.visits[j], b.visits[j + 1]
                 gap = abs(ua.leave - ub.leave)
-                together = _overlap(ua.leave, wa.arrive, ub.leave, wb.arrive) is not None
+                overlap = _overlap(ua.leave, wa.arrive, ub.leave, wb.arrive) is not None
                 overtakes = (ua.leave - ub.leave) * (wa.arrive - wb.arrive) <= 0
-                if gap < cfg.following_headway_s or (together and overtakes):
-                    where = f"{ua.node}-{wa.node}"
-                    out.append(Conflict("edge_following", a.uav_id, b.uav_id, max(ua.leave, ub.leave), gap, where))
-    best: tuple[float, float] | None = None
-    for pa in a.pieces():
-        for pb in b.pieces():
-            ov = _overlap(pa[0], pa[1], pb[0], pb[1])
-            if ov is None:
-                continue
-            d, t = _min_distance(ov[0], ov[1], pa, pb)
-            if d < cfg.min_separation and (best is None or d < best[0]):
-                best = (d, t)
-    if best is not None:
+                if gap < cfg.following_headway_s or (overlap and overtakes):
+                    out.append(Conflict("edge_following", a.uav_id, b.uav_id, max(ua.leave, ub.leave), gap, f"{u}-{w}"))
+            if first_only and out:
+                return out
+    best = _separation(aa, bb, cfg.min_separation)
+    if best is not None and best[0] < cfg.min_separation:
         where = "({:.1f}, {:.1f}, {:.1f})".format(*a.position_at(best[1]))
         out.append(Conflict("separation", a.uav_id, b.uav_id, best[1], best[0], where))
     return out
@@ -277,6 +352,137 @@ def detect_all(
     return [c for o in others if o.uav_id != candidate.uav_id for c in detect(candidate, o, cfg)]
 
 
+class _Pack:
+    """Every committed trajectory's arrays stacked, so one candidate is checked against all at once."""
+
+    def __init__(
+        self, others: Sequence[Trajectory], cfg: ConflictConfig, near_lo: NDArray, near_hi: NDArray, t0: float
+    ):
+        reach = max(cfg.vertex_radius, cfg.min_separation)
+        keep = []
+        for o in others:
+            a = _arrays(o)
+            if o.end + cfg.time_margin_s + cfg.following_headway_s < t0:
+                continue
+            gap = np.maximum(np.maximum(a.lo - near_hi, near_lo - a.hi), 0.0)
+            if float(np.linalg.norm(gap)) <= reach:
+                keep.append((o, a))
+        self.empty = not keep
+        self.trajectories = [o for o, _ in keep]
+        if self.empty:
+            return
+        self.pos = np.concatenate([a.pos for _, a in keep])
+        self.arrive = np.concatenate([a.arrive for _, a in keep])
+        self.leave = np.concatenate([a.leave for _, a in keep])
+        self.t0 = np.concatenate([a.t0 for _, a in keep])
+        self.t1 = np.concatenate([a.t1 for _, a in keep])
+        self.p0 = np.concatenate([a.p0 for _, a in keep])
+        self.p1 = np.concatenate([a.p1 for _, a in keep])
+        self.edges: dict[tuple[str, str], list[tuple[float, float]]] = {}
+        for o, a in keep:
+            for e, idx in a.edges.items():
+                self.edges.setdefault(e, []).extend((o.visits[i].leave, o.visits[i + 1].arrive) for i in idx)
+
+    def hit(self, cand: Trajectory, cfg: ConflictConfig) -> bool:
+        """Whether one candidate conflicts with any packed trajectory."""
+        return bool(self.hits([cand], cfg)[0])
+
+    def hits(self, cands: Sequence[Trajectory], cfg: ConflictConfig) -> NDArray[np.bool_]:
+        """For each candidate (e.g. one path at every hold tried), whether it conflicts: one numpy pass."""
+        out = np.zeros(len(cands), dtype=bool)
+        if self.empty or not cands:
+            return out
+        arrs = [_arrays(c) for c in cands]
+        m = cfg.time_margin_s
+        pos = np.concatenate([a.pos for a in arrs])
+        arrive = np.concatenate([a.arrive for a in arrs])
+        leave = np.concatenate([a.leave for a in arrs])
+        vgroup = np.repeat(np.arange(len(cands)), [len(a.pos) for a in arrs])
+        near = np.einsum("ijk,ijk->ij", d := pos[:, None, :] - self.pos[None, :, :], d) <= cfg.vertex_radius**2
+        if near.any():
+            together = (
+                np.maximum(arrive[:, None], self.arrive[None, :]) - m
+                <= np.minimum(leave[:, None], self.leave[None, :]) + m
+            )
+            out[vgroup[(near & together).any(axis=1)]] = True
+        for g, (cand, a) in enumerate(zip(cands, arrs, strict=True)):
+            if not out[g] and self._edge_hit(cand, a, cfg):
+                out[g] = True
+        todo = np.flatnonzero(~out)
+        if len(todo) == 0:
+            return out
+        t0 = np.concatenate([arrs[g].t0 for g in todo])
+        t1 = np.concatenate([arrs[g].t1 for g in todo])
+        p0 = np.concatenate([arrs[g].p0 for g in todo])
+        p1 = np.concatenate([arrs[g].p1 for g in todo])
+        pgroup = np.repeat(todo, [len(arrs[g].t0) for g in todo])
+        ia, d = _pair_distances(t0, t1, p0, p1, self.t0, self.t1, self.p0, self.p1, cfg.min_separation)
+        out[pgroup[ia[d < cfg.min_separation]]] = True
+        return out
+
+    def _edge_hit(self, cand: Trajectory, a: _Arrays, cfg: ConflictConfig) -> bool:
+        for (u, w), idx in a.edges.items():
+            for i in idx:
+                leave, arrive = cand.visits[i].leave, cand.visits[i + 1].arrive
+                for ol, oa in self.edges.get((w, u), ()):
+                    if _overlap(leave, arrive, ol, oa) is not None:
+                        return True
+                for ol, oa in self.edges.get((u, w), ()):
+                    overlap = _overlap(leave, arrive, ol, oa) is not None
+                    if abs(leave - ol) < cfg.following_headway_s or (overlap and (leave - ol) * (arrive - oa) <= 0):
+                        return True
+        return False
+
+
+def _pair_distances(
+    at0: NDArray,
+    at1: NDArray,
+    ap0: NDArray,
+    ap1: NDArray,
+    bt0: NDArray,
+    bt1: NDArray,
+    bp0: NDArray,
+    bp1: NDArray,
+    reach: float,
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """Closest approach of every pair of pieces flown at common times whose boxes are within ``reach``.
+
+    Returns:
+        ``(ia, d)``: the index of the first-set piece of each such pair and the distance.
+    """
+    lo = np.maximum(at0[:, None], bt0[None, :])
+    hi = np.minimum(at1[:, None], bt1[None, :])
+    ok = lo <= hi
+    alo, ahi = np.minimum(ap0, ap1), np.maximum(ap0, ap1)
+    blo, bhi = np.minimum(bp0, bp1), np.maximum(bp0, bp1)
+    gap = np.maximum(np.maximum(alo[:, None, :] - bhi[None, :, :], blo[None, :, :] - ahi[:, None, :]), 0.0)
+    ok &= np.einsum("ijk,ijk->ij", gap, gap) < reach * reach
+    ia, ib = np.nonzero(ok)
+    if len(ia) == 0:
+        return ia, np.zeros(0)
+    tl, th = lo[ia, ib], hi[ia, ib]
+
+    def at(t0: NDArray, t1: NDArray, p0: NDArray, p1: NDArray, t: NDArray) -> NDArray:
+        span = t1 - t0
+        frac = np.where(span > 0, (t - t0) / np.where(span > 0, span, 1.0), 0.0)
+        return p0 + (p1 - p0) * frac[:, None]
+
+    a_t0, a_t1, a_p0, a_p1 = at0[ia], at1[ia], ap0[ia], ap1[ia]
+    b_t0, b_t1, b_p0, b_p1 = bt0[ib], bt1[ib], bp0[ib], bp1[ib]
+    r0 = at(a_t0, a_t1, a_p0, a_p1, tl) - at(b_t0, b_t1, b_p0, b_p1, tl)
+    rv = at(a_t0, a_t1, a_p0, a_p1, th) - at(b_t0, b_t1, b_p0, b_p1, th) - r0
+    vv = np.einsum("ij,ij->i", rv, rv)
+    safe = np.where(vv > 1e-12, vv, 1.0)
+    s = np.where(vv > 1e-12, np.clip(-np.einsum("ij,ij->i", r0, rv) / safe, 0.0, 1.0), 0.0)
+    return ia, np.linalg.norm(r0 + rv * s[:, None], axis=1)
+
+
+def conflicts_any(candidate: Trajectory, others: Sequence[Trajectory], cfg: ConflictConfig) -> bool:
+    """Whether ``candidate`` conflicts with any other trajectory."""
+    a = _arrays(candidate)
+    return _Pack(others, cfg, a.lo, a.hi, candidate.start).hit(candidate, cfg)
+
+
 @dataclass
 class Resolution:
     """Outcome of :func:`resolve`.
@@ -286,7 +492,7 @@ class Resolution:
         nodes: its node path.
         hold_s: take-off delay added at the start node.
         rerouted: True when the node path differs from the shortest one.
-        found: conflicts the shortest, undelayed path would have had.
+        found: conflicts the shortest, undelayed path would have had (the first found with each UAV).
         remaining: conflicts left after resolution (empty when resolved).
     """
 
@@ -334,6 +540,17 @@ def alternative_paths(graph: WaypointGraph, a: str, b: str, count: int, max_rati
     return out
 
 
+def hold_schedule(cfg: ConflictConfig) -> list[float]:
+    """Take-off holds tried, finest first: every step up to 10 steps, then growing by a third."""
+    out, h = [], 0.0
+    while h <= cfg.max_hold_s + 1e-9:
+        out.append(round(h, 6))
+        h += cfg.hold_step_s if h < 10 * cfg.hold_step_s else max(cfg.hold_step_s, round(h / 3.0))
+    if out[-1] < cfg.max_hold_s:
+        out.append(cfg.max_hold_s)
+    return out
+
+
 def resolve(
     uav_id: str,
     start_node: str,
@@ -362,28 +579,27 @@ def resolve(
         timed_path(uav_id, p, graph, speed, now, start_dwell=start_dwell, goal_dwell=dwell, priority=priority)
         for p in paths
     ]
-    found = detect_all(base[0], others, cfg)
-    if not found:
+    lo = np.min([_arrays(t).lo for t in base], axis=0)
+    hi = np.max([_arrays(t).hi for t in base], axis=0)
+    pack = _Pack([o for o in others if o.uav_id != uav_id], cfg, lo, hi, now)
+    if not pack.hit(base[0], cfg):
         return Resolution(base[0], paths[0], 0.0, False, [], [])
+    others = pack.trajectories
+    found = [c for o in others for c in detect(base[0], o, cfg, first_only=True)]
     best: tuple[float, int, float] | None = None
-    steps = int(cfg.max_hold_s / cfg.hold_step_s) + 1
+    holds = hold_schedule(cfg)
     for k, traj in enumerate(base):
         penalty = cfg.reroute_penalty_s if k > 0 else 0.0
-        for s in range(steps):
-            hold = s * cfg.hold_step_s
-            if best is not None and traj.arrival + hold + penalty >= best[0]:
-                break
-            if not detect_all(traj.delayed(hold), others, cfg):
-                best = (traj.arrival + hold + penalty, k, hold)
-                break
+        tried = [h for h in holds if best is None or traj.arrival + h + penalty < best[0]]
+        if not tried:
+            continue
+        hit = pack.hits([traj.delayed(h) for h in tried], cfg)
+        free = np.flatnonzero(~hit)
+        if len(free):
+            hold = tried[int(free[0])]
+            best = (traj.arrival + hold + penalty, k, hold)
     if best is None:
-        fewest = min(
-            (
-                (detect_all(base[0].delayed(s * cfg.hold_step_s), others, cfg), s * cfg.hold_step_s)
-                for s in range(steps)
-            ),
-            key=lambda cs: len(cs[0]),
-        )
+        fewest = min(((detect_all(base[0].delayed(h), others, cfg), h) for h in holds), key=lambda ch: len(ch[0]))
         return Resolution(base[0].delayed(fewest[1]), paths[0], fewest[1], False, found, fewest[0])
     _, k, hold = best
     return Resolution(base[k].delayed(hold), paths[k], hold, k > 0, found, [])
