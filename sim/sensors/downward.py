@@ -59,8 +59,8 @@ class DownwardCameraParams:
         max_range: farther depths are invalid, m (D455 recommended range 0.6-6 m).
         noise_coeff: ``c`` in ``sigma_z = c z^2``, 1/m (<= 2 % RMS at 4 m -> 0.005).
         dropout: probability that a pixel is a random hole (speckle, low texture).
-        spike_prob: probability that a valid pixel is a flying-pixel outlier with a
-            depth uniform in ``[min_range, max_range]``.
+        spike_prob: probability that a pixel with a valid true depth is a flying-pixel
+            outlier with a depth uniform in ``[min_range, max_range]``.
         shadow_prob: probability that an occlusion-edge pixel is a hole.
         edge_ratio: a pixel is an occlusion edge when its next pixel along the baseline
             (the next column) is nearer by more than this fraction of its depth.
@@ -172,7 +172,8 @@ class DownwardCamera:
         else:
             gauss = roll = roll2 = np.zeros((1, 1, 1), dtype=np.float32)
         out = np.empty(shape, dtype=np.float32)
-        _render(
+        kernel = _render_parallel if n >= PARALLEL_MIN_VEHICLES else _render_serial
+        kernel(
             origin,
             rot,
             self.dirs_body,
@@ -234,8 +235,7 @@ class DownwardCamera:
             out[rng.random(n) < p.frame_drop_prob] = np.nan
 
 
-@nb.njit(cache=True, parallel=True)
-def _render(
+def _render_impl(
     origin: F64,
     rot: F64,
     dirs: F64,
@@ -285,9 +285,17 @@ def _render(
                     if r < dropout:
                         out[i, v, u] = np.nan
                         continue
-                    if r < dropout + spike:
+                    if r < dropout + spike and zmin <= exact[k] <= zmax:
                         z = zmin + (zmax - zmin) * roll2[i, v, u]
                     if u + 1 < w and exact[k + 1] < exact[k] * (1.0 - edge) and roll2[i, v, u] < shadow:
                         out[i, v, u] = np.nan
                         continue
                 out[i, v, u] = z if zmin <= z <= zmax else np.nan
+
+
+_render_serial = nb.njit(cache=True)(_render_impl)
+_render_parallel = nb.njit(cache=True, parallel=True)(_render_impl)
+
+#: Batches of at least this many vehicles render in parallel (a thread hand-off costs more
+#: than one small image takes).
+PARALLEL_MIN_VEHICLES = 4
