@@ -46,10 +46,11 @@ def normal(key: np.uint64, counter: np.uint64, index: np.uint64) -> float:
     return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
 
 
-NORMAL_TABLE_BITS = 16
+NORMAL_TABLE_BITS = 12
 NORMAL_TABLE = np.random.default_rng(20240612).standard_normal(1 << NORMAL_TABLE_BITS)
-"""A fixed table of standard normals; one 64-bit hash picks a deviate and two uniforms."""
-_MASK16 = np.uint64(0xFFFF)
+"""A fixed table of 4096 standard normals (32 KiB: stays in L1 cache); one 64-bit hash picks a
+deviate (low 12 bits) and two uniforms (bits 16..39 and 40..63)."""
+NORMAL_MASK = np.uint64((1 << NORMAL_TABLE_BITS) - 1)
 _MASK24 = np.uint64(0xFFFFFF)
 _S16 = np.uint64(16)
 _S40 = np.uint64(40)
@@ -64,8 +65,8 @@ def hash3(key: np.uint64, counter: np.uint64, index: np.uint64) -> np.uint64:
 
 @nb.njit(cache=True, inline="always")
 def table_normal(h: np.uint64, table: np.ndarray) -> float:
-    """Standard normal from the low 16 bits of a hash."""
-    return table[h & _MASK16]
+    """Standard normal from the low bits of a hash."""
+    return table[h & NORMAL_MASK]
 
 
 @nb.njit(cache=True, inline="always")

@@ -150,6 +150,7 @@ class BatchedGuidanceEnv(VectorEnv):
         self._counters = np.zeros(n, np.uint64)
         self._goals: list[F64] = [np.zeros((1, 3)) for _ in range(n)]
         self._goal_idx = np.zeros(n, np.int64)
+        self._goals_total = np.ones(n, np.int64)
         self._goal = np.zeros((n, 3))
         self._steps = np.zeros(n, np.int64)
         self._prev_action = np.zeros((n, 3))
@@ -219,7 +220,7 @@ class BatchedGuidanceEnv(VectorEnv):
         r = terminal_reward(r, reached, collided)
         r = np.where(active, r, 0.0)
 
-        last = np.array([self._goal_idx[i] + 1 >= len(self._goals[i]) for i in range(n)])
+        last = self._goal_idx + 1 >= self._goals_total
         advance = reached & ~last & ~collided
         for i in np.flatnonzero(advance):
             self._goal_idx[i] += 1
@@ -270,6 +271,7 @@ class BatchedGuidanceEnv(VectorEnv):
             starts[j] = ep.start
             yaws[j] = ep.yaw
             self._goals[i] = ep.goals
+            self._goals_total[i] = len(ep.goals)
             self._goal_idx[i] = 0
             self._goal[i] = ep.goals[0]
             self._keys[i] = np.uint64(rng.integers(0, 2**63 - 1))
@@ -304,7 +306,7 @@ class BatchedGuidanceEnv(VectorEnv):
             "collided": collided.copy(),
             "distance_to_goal": self._dist.copy(),
             "goal_index": self._goal_idx.copy(),
-            "goals_total": np.array([len(g) for g in self._goals], dtype=np.int64),
+            "goals_total": self._goals_total.copy(),
         }
         for k in list(info):
             info[f"_{k}"] = ones

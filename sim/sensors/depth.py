@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from coopsar.guidance_io import DEPTH_MAX
-from sim.noise import NORMAL_TABLE, hash3, hash_uniform_a, hash_uniform_b
+from sim.noise import NORMAL_MASK, NORMAL_TABLE, hash3, hash_uniform_a, hash_uniform_b
 from sim.raycast import bounding_planes, cast_body_rays
 from sim.scene import SimScene
 
@@ -117,7 +117,7 @@ def _post_one(
             if math.isfinite(z):
                 if noisy:
                     hs = hash3(key, ctr, np.uint64(k))
-                    z += c * z * z * table[hs & np.uint64(0xFFFF)]
+                    z += c * z * z * table[hs & NORMAL_MASK]
                     if hash_uniform_a(hs) < dropout:
                         z = np.nan
                     elif u + 1 < w:

@@ -14,7 +14,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sim.noise import NORMAL_TABLE, hash3
+from sim.noise import NORMAL_MASK, NORMAL_TABLE, hash3
 from sim.raycast import cast_body_rays
 from sim.scene import SimScene
 
@@ -71,7 +71,7 @@ def _noise(
         for j in range(ranges.shape[1]):
             r = ranges[i, j]
             if std > 0.0 and np.isfinite(r):
-                r += std * table[hash3(keys[i], counters[i], np.uint64(j)) & np.uint64(0xFFFF)]
+                r += std * table[hash3(keys[i], counters[i], np.uint64(j)) & NORMAL_MASK]
             ranges[i, j] = r if lo <= r <= hi else np.inf
 
 

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from coopsar.guidance_io import SCAN_SECTORS
-from sim.noise import NORMAL_TABLE, hash3
+from sim.noise import NORMAL_MASK, NORMAL_TABLE, hash3
 from sim.raycast import bounding_planes, cast_body_rays
 from sim.scene import SimScene
 
@@ -77,7 +77,7 @@ def _sectorise(
                 b = s * k + j
                 r = ranges[i, b]
                 if math.isfinite(r) and noise > 0.0:
-                    r += noise * table[hash3(keys[i], counters[i], np.uint64(b)) & np.uint64(0xFFFF)]
+                    r += noise * table[hash3(keys[i], counters[i], np.uint64(b)) & NORMAL_MASK]
                 if not (min_r <= r <= max_r):
                     r = np.inf
                 raw[i, b] = r
