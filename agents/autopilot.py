@@ -87,6 +87,9 @@ class AutopilotConfig:
             10 Hz or more is the documented requirement for offboard).
         time_scale: vehicle seconds per wall second (a SITL run faster than real time);
             the stream rate and the timeouts scale with it.
+        message_rates: telemetry rates (Hz) asked for on connect with
+            ``MAV_CMD_SET_MESSAGE_INTERVAL``: the land detector's EXTENDED_SYS_STATE at
+            10 Hz rather than PX4's default, so touchdown times are known to 0.1 s.
     """
 
     address: str
@@ -97,6 +100,7 @@ class AutopilotConfig:
     command_retries: int = 5
     setpoint_rate_hz: float = 20.0
     time_scale: float = 1.0
+    message_rates: dict[int, float] = field(default_factory=lambda: {mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 10.0})
 
 
 @dataclass(frozen=True)
@@ -236,6 +240,10 @@ class Autopilot:
         wait = self.config.heartbeat_timeout_s if timeout_s is None else timeout_s
         if not self._heartbeat_event.wait(wait):
             raise AutopilotError(f"no autopilot heartbeat on {self.config.address} within {wait:.0f} s")
+        for msg_id, hz in self.config.message_rates.items():
+            # An autopilot that keeps its own rates still works, only with coarser timing.
+            with contextlib.suppress(AutopilotError):
+                self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz, retries=2)
 
     @property
     def connected(self) -> bool:
@@ -350,7 +358,7 @@ class Autopilot:
         with self._send_lock:
             self.conn.mav.send(msg)
 
-    def command(self, command: int, *params: float, wait_ack: bool = True) -> int:
+    def command(self, command: int, *params: float, wait_ack: bool = True, retries: int | None = None) -> int:
         """Send ``COMMAND_LONG`` and wait for its ``COMMAND_ACK``, re-sending on timeout.
 
         Returns:
@@ -361,7 +369,8 @@ class Autopilot:
         """
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         name = mavlink.enums["MAV_CMD"][command].name if command in mavlink.enums["MAV_CMD"] else str(command)
-        for attempt in range(self.config.command_retries):
+        tries = self.config.command_retries if retries is None else retries
+        for attempt in range(tries):
             with self._lock:
                 self._acks.pop(command, None)
             self._send(
@@ -382,7 +391,7 @@ class Autopilot:
                 label = mavlink.enums["MAV_RESULT"][result].name if result in mavlink.enums["MAV_RESULT"] else result
                 raise AutopilotError(f"{name} refused by the autopilot: {label}")
             return result
-        raise AutopilotError(f"no COMMAND_ACK for {name} after {self.config.command_retries} tries")
+        raise AutopilotError(f"no COMMAND_ACK for {name} after {tries} tries")
 
     def arm(self, force: bool = False) -> None:
         """Arm the motors (``MAV_CMD_COMPONENT_ARM_DISARM``) and wait until the heartbeat says so."""

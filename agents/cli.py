@@ -34,7 +34,7 @@ def _run(args: argparse.Namespace) -> int:
     from agents.autopilot import Autopilot, AutopilotConfig, AutopilotError
     from agents.link import GcsLink, LinkConfig
     from agents.loop import EventLog, LoopConfig, OnboardLoop
-    from agents.safety import SafetyLayer
+    from agents.safety import SafetyConfig, SafetyLayer
     from agents.sensors import SimSensorSource
 
     logging.basicConfig(level=getattr(logging, args.log_level.upper()), format="%(asctime)s %(levelname)s %(message)s")
@@ -80,7 +80,8 @@ def _run(args: argparse.Namespace) -> int:
             max_run_s=args.max_time,
             trace_hz=args.trace_hz,
         )
-        loop = OnboardLoop(cfg, ap, link, sensors, policy, SafetyLayer(), altitude, events, depth_shape)
+        safety = SafetyLayer(SafetyConfig(min_floor_clearance=args.floor_clearance))
+        loop = OnboardLoop(cfg, ap, link, sensors, policy, safety, altitude, events, depth_shape)
         events("agent_start", first.t, policy=policy_name, mavlink=args.mavlink, gcs=args.gcs, firmware=ap.firmware)
 
         def _stop(_signum: int, _frame: object) -> None:
@@ -116,6 +117,12 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--link-loss-timeout", type=float, default=20.0, help="seconds of lost link before the failsafe")
     p.add_argument("--link-loss-action", choices=["rtl", "land"], default="rtl", help="failsafe action (default rtl)")
     p.add_argument("--home-floor-z", type=float, default=None, help="world z of the take-off floor (default: SLAM z)")
+    p.add_argument(
+        "--floor-clearance",
+        type=float,
+        default=0.6,
+        help="no descent with the floor closer than this, m (default 0.6: the 0.4 m airframe radius + margin)",
+    )
     p.add_argument("--connect-timeout", type=float, default=30.0, help="seconds to wait for autopilot and sensors")
     p.add_argument("--max-time", type=float, default=None, help="stop after this many vehicle seconds")
     p.add_argument("--trace-hz", type=float, default=0.0, help="rate of trace events while flying (0: off)")

@@ -108,7 +108,7 @@ class LoopConfig:
         stall_s: the policy getting no ``stall_progress_m`` closer to the node for this long
             hands over to straight tracking until the node is reached, seconds.
         stall_progress_m: progress that counts, metres.
-        climb_first_dz: a node more than this above or below is approached by tracking, climbing first, metres.
+        climb_first_dz: a node more than this above is approached by tracking, climbing first, metres.
         track_speed: cruise speed while tracking, m/s.
         track_gain: tracking speed per metre of remaining stop distance, 1/s.
         footprint_radius: radius of the floor patch under the airframe the ledge rule looks at, metres.
@@ -290,6 +290,7 @@ class OnboardLoop:
         self._crashed = False
         self._ever_connected = False
         self._next_trace = 0.0
+        self._resting_since: float | None = None
         self._progress_key: tuple[int, int] | None = None
         self._best_dist = math.inf
         self._best_t = 0.0
@@ -607,7 +608,7 @@ class OnboardLoop:
         if t - self._best_t > self.cfg.stall_s:
             self._stalled_key = key
         stalled = self._stalled_key == key
-        if dist < self.cfg.approach_radius or stalled or abs(target[2] - pos[2]) > self.cfg.climb_first_dz:
+        if dist < self.cfg.approach_radius or stalled or target[2] - pos[2] > self.cfg.climb_first_dz:
             self._track(target, job.follower.stop_distance(pos), "stalled" if stalled else "approach")
         else:
             self._steer(target, job.follower.stop_distance(pos))
@@ -615,9 +616,8 @@ class OnboardLoop:
     def _track(self, target: NDArray[np.float64], stop_distance: float, why: str) -> None:
         """Fly straight at ``target`` (a graph node: free space, edges clear by construction).
 
-        Used for the last metre to a node, for large altitude changes (the node graph's
-        edges climb and descend where the policy, limited to 0.3 m/s vertically and trained
-        for near-level goals, would circle), and when the policy has made no progress for
+        Used for the last metre to a node, for big climbs (climbing first: the policy,
+        limited to 0.3 m/s vertically, would fly into the step), and when the policy has made no progress for
         ``stall_s`` (the APF-style repulsion can balance the attraction to a goal near a
         wall). The safety layer's emergency back-off and ledge rule still apply.
         """
@@ -627,8 +627,8 @@ class OnboardLoop:
         speed = min(self.cfg.track_speed, self.cfg.track_gain * max(stop_distance, horiz))
         v_xy = d[:2] / horiz * speed if horiz > 1e-6 else np.zeros(2)
         vz = float(np.clip(self.cfg.hover_gain * d[2], -self.safety.config.vz_max, self.safety.config.vz_max))
-        if abs(d[2]) > self.cfg.climb_first_dz:
-            v_xy = v_xy * 0.25  # mostly climb or descend first, then go
+        if d[2] > self.cfg.climb_first_dz:
+            v_xy = v_xy * 0.25  # climb first, then go; descents go first (the ledge rule holds z)
         heading = math.atan2(d[1], d[0]) if horiz > 0.3 else e.yaw
         err = math.atan2(math.sin(heading - e.yaw), math.cos(heading - e.yaw))
         yaw_rate = float(np.clip(1.5 * err, -self.safety.config.yaw_rate_max, self.safety.config.yaw_rate_max))
@@ -681,27 +681,36 @@ class OnboardLoop:
         self._maybe_trace(target, action, (cmd.v_forward, cmd.v_left, cmd.v_z, cmd.yaw_rate), list(cmd.overrides))
 
     def _footprint(self) -> NDArray[np.float64] | None:
-        """Downward ranges under the airframe only (radius ``footprint_radius``), for the ledge rule.
+        """Floor ranges under the airframe only (radius ``footprint_radius``), for the ledge rule.
 
         The downward camera's 87 x 58 degree view covers metres of floor at cruise height;
         a platform edge that far to the side must not stop a descent over open floor. The
-        pixels kept are those whose ray meets the floor within the footprint radius.
+        window kept is where rays meet the floor within the footprint radius, reduced to
+        the medians of a 3 x 3 grid of cells.
         """
         d = self.frame.down_depth
         if d is None or d.ndim != 2:
             return None
         finite = d[np.isfinite(d)]
         if not finite.size:
-            return None
+            return np.zeros(0)  # nothing valid (closer than the camera's minimum range): no descent
         h = max(float(np.median(finite)), 0.05)
         tan_r = self.cfg.footprint_radius / h
         rows, cols = d.shape
         half_c = max(1, round(cols / 2 * tan_r / math.tan(math.radians(self.cfg.down_hfov_deg) / 2)))
         half_r = max(1, round(rows / 2 * tan_r / math.tan(math.radians(self.cfg.down_vfov_deg) / 2)))
         r0, c0 = rows // 2, cols // 2
-        patch = d[max(0, r0 - half_r) : r0 + half_r, max(0, c0 - half_c) : c0 + half_c]
-        vals = patch[np.isfinite(patch)]
-        return vals.astype(np.float64) if vals.size else None
+        window = d[max(0, r0 - half_r) : r0 + half_r, max(0, c0 - half_c) : c0 + half_c]
+        # Medians of a 3 x 3 grid of cells: a stereo camera's flying pixels and holes must not
+        # read as a ledge (raw pixel spread is always over the 0.25 m ledge step).
+        meds = []
+        for rows_i in np.array_split(np.arange(window.shape[0]), 3):
+            for cols_i in np.array_split(np.arange(window.shape[1]), 3):
+                cell = window[np.ix_(rows_i, cols_i)]
+                ok = cell[np.isfinite(cell)]
+                if ok.size >= max(3, 0.3 * cell.size):
+                    meds.append(float(np.median(ok)))
+        return np.array(meds)
 
     def _reached(self, job: _Job, wp: Waypoint) -> None:
         if wp.node is not None:
@@ -789,8 +798,9 @@ class OnboardLoop:
         if self.phase in (Phase.GROUND, Phase.LANDED):
             return
         p = self.est.position
-        surface = surface_z if surface_z is not None else self.est.floor_z
-        height = max(0.0, float(p[2] - surface))
+        # The descent profile uses the floor the downward camera sees (the server's
+        # landing_height is only a hint); touchdown is the autopilot's land detector.
+        height = max(0.0, float(p[2] - self.est.floor_z))
         lo, hi = self.cfg.land_speed_range
         speed = float(np.clip(height / self.cfg.land_time_s, lo, hi))
         self.landing = _Landing(
@@ -807,9 +817,14 @@ class OnboardLoop:
 
     def _landing_tick(self, tel: Telemetry, t: float) -> None:
         lg = self.landing
-        p = self.est.position
-        height = float(p[2] - (lg.surface_z if lg.surface_z is not None else self.est.floor_z))
-        if tel.landed or (height < 0.05 and abs(tel.velocity[2]) < 0.05 and t > 0):
+        height = float(self.est.position[2] - self.est.floor_z)
+        resting = height < 0.03 and abs(float(tel.velocity[2])) < 0.03
+        if resting and self._resting_since is None:
+            self._resting_since = t
+        elif not resting:
+            self._resting_since = None
+        if tel.landed or (self._resting_since is not None and t - self._resting_since > 1.0):
+            self._resting_since = None
             self._touchdown(t)
             return
         self._command_world(self._hold_xy(self.hover_at), -lg.speed, 0.0)

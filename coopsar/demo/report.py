@@ -14,7 +14,12 @@ from typing import Any
 
 @dataclass
 class UavFigures:
-    """One UAV's share of one mission."""
+    """One UAV's share of one mission.
+
+    ``time_s`` is vehicle time from its first assignment to its last arrival or landing;
+    ``policy_share`` the fraction of path-following ticks steered by the guidance policy
+    (the rest flew straight at a node: last metre, big climbs, stalls).
+    """
 
     uav: str
     tasks: list[str]
@@ -23,6 +28,7 @@ class UavFigures:
     time_s: float
     collisions: int
     dropped: str = ""
+    policy_share: float | None = None
 
 
 @dataclass
@@ -37,7 +43,12 @@ class Landing:
 
 @dataclass
 class MissionFigures:
-    """One mission's outcome."""
+    """One mission's outcome.
+
+    ``duration_s`` is the server's mission clock (wall time times the speed factor);
+    ``vehicle_time_s`` the longest UAV's vehicle time, which stays true when a loaded
+    machine makes the simulators run slower than the speed factor asks.
+    """
 
     mission_id: str
     kind: str
@@ -53,6 +64,7 @@ class MissionFigures:
     landings: list[Landing] = field(default_factory=list)
     final_landing_gap_s: float | None = None
     deliveries: int | None = None
+    vehicle_time_s: float | None = None
 
     @property
     def completed(self) -> bool:
@@ -91,16 +103,19 @@ def format_report(r: DemoReport) -> str:
     for m in r.missions:
         lines.append(
             f"mission {m.mission_id} ({m.kind}): {m.state}, {m.tasks_done}/{m.tasks_total} tasks, "
-            f"time {_fmt(m.duration_s)} s, conflicts {m.conflicts_detected} found / "
-            f"{m.conflicts_unresolved} unresolved, collisions {m.collisions}"
+            f"time {_fmt(m.duration_s)} s (vehicle {_fmt(m.vehicle_time_s)} s), "
+            f"conflicts {m.conflicts_detected} found / {m.conflicts_unresolved} unresolved, collisions {m.collisions}"
             + (f", map {m.map_points} points" if m.map_points is not None else "")
         )
-        lines.append(f"  {'uav':<8} {'tasks':>5} {'graph m':>8} {'flown m':>8} {'time s':>7} {'coll':>4}  task list")
+        lines.append(
+            f"  {'uav':<8} {'tasks':>5} {'graph m':>8} {'flown m':>8} {'time s':>7} {'coll':>4} {'policy':>6}"
+            "  task list"
+        )
         for u in m.uavs:
             note = f"  (dropped: {u.dropped})" if u.dropped else ""
             lines.append(
                 f"  {u.uav:<8} {len(u.tasks):>5} {u.graph_distance_m:>8.1f} {u.flown_distance_m:>8.1f} "
-                f"{u.time_s:>7.1f} {u.collisions:>4}  {', '.join(u.tasks)}{note}"
+                f"{u.time_s:>7.1f} {u.collisions:>4} {_fmt(u.policy_share, 2):>6}  {', '.join(u.tasks)}{note}"
             )
         if m.kind == "delivery":
             lines.append(f"  deliveries: {m.deliveries}; landings (mission time, s):")

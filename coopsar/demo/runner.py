@@ -380,8 +380,11 @@ class Demo:
             ev = [e for e in u.events if t0 <= e.get("wall", 0) <= max(t_end, time.time())]
             odo = [e["odo"] for e in ev if "odo" in e]
             flown = (odo[-1] - odo[0]) if len(odo) >= 2 else 0.0
-            last = max((e["wall"] for e in ev if e["event"] in ("landed", "arrived")), default=t0)
+            starts = [e["t"] for e in ev if e["event"] == "assignment"]
+            ends = [e["t"] for e in ev if e["event"] in ("landed", "arrived")]
+            vehicle_time = (max(ends) - min(starts)) if starts and ends else 0.0
             coll = sum(1 for e in ev if e["event"] == "collision")
+            shares = [e["policy_share"] for e in ev if "policy_share" in e]
             collisions += coll
             per = rep.get("per_uav", {}).get(u.id, {})
             uavs.append(
@@ -390,8 +393,9 @@ class Demo:
                     tasks=list(per.get("tasks_done", [])),
                     graph_distance_m=float(per.get("travelled_m", 0.0)),
                     flown_distance_m=round(flown, 2),
-                    time_s=round((last - t0) * speed, 2),
+                    time_s=round(max(vehicle_time, 0.0), 2),
                     collisions=coll,
+                    policy_share=shares[-1] if shares else None,
                     dropped=per.get("drop_reason", "") or "",
                 )
             )
@@ -410,6 +414,7 @@ class Demo:
             if len(at_points) >= 2:
                 gap = round(abs(at_points[-1].t_s - at_points[-2].t_s), 3)
         return MissionFigures(
+            vehicle_time_s=round(max((u.time_s for u in uavs), default=0.0), 2),
             mission_id=mid,
             kind=str(rep.get("kind", spec)),
             state=str(rep.get("state")),
