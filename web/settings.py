@@ -80,7 +80,7 @@ class Settings(BaseSettings):
             base = tomllib.loads(text) if p.suffix == ".toml" else json.loads(text)
             if not isinstance(base, dict):
                 raise ValueError(f"settings file {p} must hold an object")
-        env = cls(**base)
+        env = cls()
         merged = {**base, **env.model_dump(exclude_unset=True)}
         merged.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**merged)
