@@ -98,7 +98,7 @@ class UavLive:
     mavlink_sysid: int | None = None
 
 
-@dataclass
+@dataclass(eq=False)
 class DashboardClient:
     """A live events websocket: a bounded queue (oldest dropped when the client is slow)."""
 
