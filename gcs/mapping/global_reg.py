@@ -27,7 +27,12 @@ def fpfh(pcd: Any, voxel: float) -> Any:
 
 
 def global_register(
-    source: Any, target: Any, voxel: float, method: Literal["ransac", "fgr"] = "ransac", seed: int = 0
+    source: Any,
+    target: Any,
+    voxel: float,
+    method: Literal["ransac", "fgr"] = "ransac",
+    iterations: int = 50_000,
+    seed: int = 0,
 ) -> NDArray[np.float64] | None:
     """Prior-free alignment of two open3d clouds downsampled at ``voxel``.
 
@@ -59,7 +64,7 @@ def global_register(
             reg.TransformationEstimationPointToPoint(False),
             3,
             [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(dist)],
-            reg.RANSACConvergenceCriteria(100_000, 0.999),
+            reg.RANSACConvergenceCriteria(iterations, 0.999),
         )
     else:
         raise ValueError(f"unknown global registration method {method!r} (use 'ransac' or 'fgr')")

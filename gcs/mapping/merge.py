@@ -59,6 +59,9 @@ class MergeConfig:
         ambiguity_ratio: an alternative whose fitness reaches this share of the chosen one's
             makes the merge ambiguous.
         global_fallback: method tried when the local result fails ("ransac", "fgr" or "none").
+        confident_fitness: below this fitness an accepted local result is cross-checked
+            against global matching too (a wrong local optimum has a mediocre fitness).
+        ransac_iterations: RANSAC iterations of the global matching.
         normal_max_nn: neighbours for normal estimation.
         dof: 4 solves the finest levels for x, y, z and yaw only (both frames gravity-aligned,
             as UAV odometry frames are); 6 keeps open3d's full 6-DOF point-to-plane ICP.
@@ -70,7 +73,7 @@ class MergeConfig:
     voxel_sizes: tuple[float, ...] = (0.25, 0.1, 0.05)
     correspondence_factors: tuple[float, ...] = (4.0, 3.0, 2.0)
     iterations: tuple[int, ...] = (30, 20, 30)
-    loss_factors: tuple[float, ...] = (1.0, 1.0, 0.6)
+    loss_factors: tuple[float, ...] = (4.0, 1.0, 0.6)
     yaw_search_deg: float = 20.0
     yaw_step_deg: float = 10.0
     max_yaw_correction_deg: float = 20.0
@@ -81,10 +84,13 @@ class MergeConfig:
     symmetry_check: bool = True
     ambiguity_ratio: float = 0.85
     global_fallback: Literal["ransac", "fgr", "none"] = "ransac"
+    confident_fitness: float = 0.5
+    ransac_iterations: int = 50_000
     normal_max_nn: int = 15
     max_source_points: int | None = 8_000
     dof: Literal[4, 6] = 4
     four_dof_from_level: int = 2
+    fine_anneal: tuple[float, ...] = ()
     symmetry_fan_deg: tuple[float, ...] = (0.0,)
 
     def __post_init__(self) -> None:
@@ -241,6 +247,24 @@ def _icp(level: _Level, init: F64, cfg: MergeConfig, corr: float | None = None) 
     return Candidate(np.asarray(r.transformation).copy(), float(r.fitness), float(r.inlier_rmse), "icp")
 
 
+def structure_score(level: _Level, t: F64, distance: float, max_normal_z: float = 0.7) -> float:
+    """Share of source points lying within ``distance`` of a target point on a non-horizontal surface.
+
+    Fitness alone prefers whatever alignment puts the most source points over the target,
+    and large floors match under any horizontal shift: with partial overlap, sliding one
+    cloud over the other raises the fitness. Walls, pillars and edges are what pin x, y and
+    yaw, so candidates are ranked by how many points land on those.
+    """
+    src, _, nrm, tree = level.arrays()
+    p = src @ t[:3, :3].T + t[:3, 3]
+    d, idx = tree.query(p, distance_upper_bound=distance, workers=-1)
+    ok = np.isfinite(d)
+    if not ok.any():
+        return 0.0
+    walls = np.abs(nrm[idx[ok], 2]) < max_normal_z
+    return float(walls.sum()) / max(len(src), 1)
+
+
 def _evaluate(level: _Level, t: F64, distance: float) -> tuple[float, float]:
     r = _o3d().pipelines.registration.evaluate_registration(level.source, level.target, distance, t)
     return float(r.fitness), float(r.inlier_rmse)
@@ -284,11 +308,15 @@ def _seeded_search(level: _Level, prior: F64, cfg: MergeConfig) -> Candidate:
     offsets = np.arange(-half, half + 1e-9, step)
     base = prior
     best: Candidate | None = None
+    best_score = -1.0
     for off in offsets:
         c = _icp(level, _turn_at_origin(base, math.radians(off)), cfg)
         c.fitness, c.rmse = _evaluate(level, c.transformation, level.voxel)
-        if best is None or (c.fitness, -c.rmse) > (best.fitness, -best.rmse):
-            best = c
+        score = structure_score(level, c.transformation, level.voxel)
+        if best is None or (score, c.fitness) > (best_score, best.fitness):
+            best, best_score = c, score
+    if best is None:
+        raise AssertionError("empty yaw fan")
     assert best is not None
     return best
 
@@ -299,7 +327,11 @@ def _refine(levels: list[_Level], init: F64, cfg: MergeConfig) -> F64:
     for i, level in enumerate(levels[1:], start=1):
         if cfg.dof == 4 and i >= cfg.four_dof_from_level:
             src, tgt, nrm, tree = level.arrays()
-            t = icp_4dof(src, tgt, nrm, t, level.corr, level.loss_k, level.iters, tree).transformation
+            # Anneal the loss width: a tight Tukey loss ignores residuals beyond it, so it
+            # only helps once a wider one has brought the clouds within reach.
+            widths = sorted({level.loss_k, *cfg.fine_anneal}, reverse=True)
+            for k in widths:
+                t = icp_4dof(src, tgt, nrm, t, level.corr, k, level.iters, tree).transformation
         else:
             t = _icp(level, t, cfg).transformation
     return t
@@ -357,19 +389,19 @@ def register(source: F64, target: F64, prior: F64, config: MergeConfig | None = 
     ok = fit >= cfg.min_fitness and _within(prior, chosen, cfg)
     alternatives: list[Candidate] = []
 
-    if not ok and cfg.global_fallback != "none":
-        from gcs.mapping.global_reg import global_register
-
+    # Global matching: the fallback when the local result fails, and a cross-check when it
+    # passes with a mediocre fitness (a wrong local optimum inside the bounds looks like that).
+    g_cand: Candidate | None = None
+    if cfg.global_fallback != "none" and (not ok or fit < cfg.confident_fitness):
         t1 = time.perf_counter()
-        g = global_register(levels[1].source, levels[1].target, levels[1].voxel, cfg.global_fallback)
+        g_cand = _global_candidate(levels, cfg)
         timings["global"] = time.perf_counter() - t1
-        if g is not None:
-            g_t = _refine(levels, g, cfg)
-            g_fit, g_rmse = _evaluate(fine, g_t, cfg.fine_inlier_distance)
-            if _within(prior, g_t, cfg) and g_fit >= cfg.min_fitness and g_fit > fit:
-                chosen, fit, method, ok = g_t, g_fit, "global", True
+        if g_cand is not None:
+            g_ok = _within(prior, g_cand.transformation, cfg) and g_cand.fitness >= cfg.min_fitness
+            if not ok and g_ok and g_cand.fitness > fit:
+                chosen, fit, method, ok = g_cand.transformation, g_cand.fitness, "global", True
             else:
-                alternatives.append(Candidate(g_t, g_fit, g_rmse, f"global ({cfg.global_fallback})"))
+                alternatives.append(g_cand)
 
     if not ok:
         yaw, trans, tilt = correction(prior, chosen)
@@ -383,6 +415,10 @@ def register(source: F64, target: F64, prior: F64, config: MergeConfig | None = 
             )
         return result(chosen, False, reason, method, alternatives)
 
+    for cand in alternatives:
+        verdict = _competes(prior, chosen, fit, cand, cfg)
+        if verdict:
+            return result(chosen, False, verdict, method, alternatives)
     if cfg.symmetry_check:
         t1 = time.perf_counter()
         verdict = _symmetry(levels, prior, chosen, fit, cfg, alternatives)
@@ -390,6 +426,38 @@ def register(source: F64, target: F64, prior: F64, config: MergeConfig | None = 
         if verdict:
             return result(chosen, False, verdict, method, alternatives)
     return result(chosen, True, "", method, alternatives)
+
+
+def _global_candidate(levels: list[_Level], cfg: MergeConfig) -> Candidate | None:
+    """Prior-free FPFH matching at the coarse level, refined down the levels."""
+    from gcs.mapping.global_reg import global_register
+
+    coarse, fine = levels[0], levels[-1]
+    g = global_register(coarse.source, coarse.target, coarse.voxel, cfg.global_fallback, cfg.ransac_iterations)
+    if g is None:
+        return None
+    g = _icp(coarse, g, cfg).transformation
+    t = _refine(levels, g, cfg)
+    fit, rmse = _evaluate(fine, t, cfg.fine_inlier_distance)
+    return Candidate(t, fit, rmse, f"global ({cfg.global_fallback})")
+
+
+def _competes(prior: F64, chosen: F64, fit: float, cand: Candidate, cfg: MergeConfig) -> str:
+    """A refusal reason when a distinct alternative fits about as well as (or better than) the chosen one."""
+    d = np.linalg.inv(chosen) @ cand.transformation
+    distinct = (
+        rotation_angle_deg(d) > cfg.max_yaw_correction_deg
+        or np.linalg.norm(cand.transformation[:3, 3] - chosen[:3, 3]) > cfg.max_translation_correction
+    )
+    if not distinct or cand.fitness < cfg.ambiguity_ratio * fit:
+        return ""
+    _, _, _, yaw = matrix_to_pose(np.linalg.inv(prior) @ cand.transformation)
+    kind = "inconsistent with the prior" if cand.fitness > fit / cfg.ambiguity_ratio else "ambiguous"
+    return (
+        f"{kind}: another alignment ({cand.origin}, {abs(math.degrees(yaw)):.0f} deg from the prior) fits "
+        f"{'better' if cand.fitness > fit else 'as well'} (fitness {cand.fitness:.3f} vs {fit:.3f}); "
+        "the geometry (a symmetric space?) cannot confirm the prior"
+    )
 
 
 def _symmetry(levels: list[_Level], prior: F64, chosen: F64, fit: float, cfg: MergeConfig, out: list[Candidate]) -> str:
@@ -424,14 +492,9 @@ def _symmetry(levels: list[_Level], prior: F64, chosen: F64, fit: float, cfg: Me
         refined = _refine(levels, cand.transformation, cfg)
         r_fit, r_rmse = _evaluate(fine, refined, cfg.fine_inlier_distance)
         out[-1] = Candidate(refined, r_fit, r_rmse, cand.origin)
-        if r_fit >= cfg.ambiguity_ratio * fit:
-            _, _, _, yaw = matrix_to_pose(np.linalg.inv(prior) @ refined)
-            kind = "inconsistent with the prior" if r_fit > fit / cfg.ambiguity_ratio else "ambiguous"
-            return (
-                f"{kind}: an alignment {abs(math.degrees(yaw)):.0f} deg from the prior fits "
-                f"{'better' if r_fit > fit else 'as well'} (fitness {r_fit:.3f} vs {fit:.3f}); "
-                "the geometry (a symmetric space?) cannot confirm the prior"
-            )
+        verdict = _competes(prior, chosen, fit, out[-1], cfg)
+        if verdict:
+            return verdict
     return ""
 
 

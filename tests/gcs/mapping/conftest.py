@@ -1,0 +1,58 @@
+"""Fixtures: two overlapping clouds of a known building in known frames, without ray casting.
+
+The clouds are grid samples of the true surfaces (:func:`gcs.mapping.accuracy.surface_samples`)
+cut into two overlapping regions, thinned, given 1 cm of noise and expressed in two
+different frames. That makes registration tests exact about the truth and fast.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from coopsar.scenario import Scenario
+from gcs.mapping.accuracy import surface_samples
+from gcs.mapping.simulate import symmetric_hall
+from gcs.mapping.transforms import apply, pose_to_matrix
+
+
+@dataclass
+class CloudPair:
+    """Target cloud (frame A = world), source cloud in frame B, and the true A <- B transform."""
+
+    scenario: Scenario
+    target: np.ndarray
+    source: np.ndarray
+    truth: np.ndarray
+
+
+def make_pair(
+    scenario: Scenario,
+    split: tuple[float, float],
+    frame_b: tuple[float, float, float, float],
+    n: int = 20_000,
+    noise: float = 0.01,
+    seed: int = 0,
+    axis: int = 0,
+) -> CloudPair:
+    rng = np.random.default_rng(seed)
+    pts = surface_samples(scenario, 0.05).points
+    a = pts[pts[:, axis] < split[1]]
+    b = pts[pts[:, axis] > split[0]]
+    a = a[rng.choice(len(a), min(n, len(a)), replace=False)] + rng.normal(0, noise, (min(n, len(a)), 3))
+    b = b[rng.choice(len(b), min(n, len(b)), replace=False)] + rng.normal(0, noise, (min(n, len(b)), 3))
+    t_wb = pose_to_matrix(frame_b)
+    return CloudPair(scenario, a, apply(np.linalg.inv(t_wb), b), t_wb)
+
+
+@pytest.fixture(scope="session")
+def sapience_pair(sapience: Scenario) -> CloudPair:
+    return make_pair(sapience, (3.0, 7.5), (10.5, 3.2, 1.0, math.pi))
+
+
+@pytest.fixture(scope="session")
+def hall_pair() -> CloudPair:
+    return make_pair(symmetric_hall(), (-1.0, 11.0), (8.5, 8.5, 0.0, -3 * math.pi / 4), n=20_000)

@@ -1,0 +1,117 @@
+"""register(): accuracy from a perturbed prior, refusal, symmetric-hall safety, bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gcs.mapping.merge import MergeConfig, correction, register
+from gcs.mapping.transforms import pose_to_matrix, transform_error
+from tests.gcs.mapping.conftest import CloudPair
+
+
+def _off(truth: np.ndarray, dx: float, dy: float, dz: float, yaw_deg: float) -> np.ndarray:
+    """The truth with the source origin displaced and turned (the prior's error model)."""
+    return truth @ pose_to_matrix((dx, dy, dz, math.radians(yaw_deg)))
+
+
+@pytest.mark.parametrize(("yaw", "shift"), [(12.0, (0.8, 0.3, 0.1)), (-14.0, (-0.5, 0.6, -0.2))])
+def test_perturbed_prior_is_corrected(sapience_pair: CloudPair, yaw: float, shift: tuple[float, float, float]) -> None:
+    p = sapience_pair
+    prior = _off(p.truth, *shift, yaw)
+    assert transform_error(prior, p.truth)[0] > 10.0
+    r = register(p.source, p.target, prior)
+    rot, trans = transform_error(r.transformation, p.truth)
+    assert r.accepted, r.reason
+    assert rot <= 0.5 and trans <= 0.03
+    assert r.fitness > 0.3 and 0.0 < r.inlier_rmse < r.inlier_distance
+    assert r.method == "icp" and r.reason == ""
+    yaw_c, trans_c, tilt_c = correction(prior, r.transformation)
+    assert yaw_c == pytest.approx(abs(yaw), abs=0.5) and tilt_c < 1e-6
+    assert trans_c > 0.3
+
+
+def test_correction_beyond_bounds_is_refused_or_right(sapience_pair: CloudPair) -> None:
+    p = sapience_pair
+    r = register(p.source, p.target, _off(p.truth, 0.2, 0.0, 0.0, 40.0))
+    rot, trans = transform_error(r.transformation, p.truth)
+    if r.accepted:
+        assert rot <= 0.5 and trans <= 0.03
+    else:
+        assert "bounds" in r.reason or "fitness" in r.reason or "prior" in r.reason
+
+
+def test_no_overlap_is_refused_for_low_fitness(sapience_pair: CloudPair) -> None:
+    p = sapience_pair
+    far = p.source + np.array([200.0, 0.0, 0.0])
+    r = register(far, p.target, p.truth, MergeConfig(global_fallback="none"))
+    assert not r.accepted
+    assert "fitness" in r.reason
+
+
+@pytest.mark.parametrize("yaw", [90.0, -90.0, pytest.param(180.0, marks=pytest.mark.slow)])
+def test_symmetric_hall_prior_off_by_quarter_turns_is_never_accepted_wrong(hall_pair: CloudPair, yaw: float) -> None:
+    p = hall_pair
+    r = register(p.source, p.target, _off(p.truth, 0.3, -0.2, 0.0, yaw), MergeConfig(ransac_iterations=20_000))
+    rot, trans = transform_error(r.transformation, p.truth)
+    if r.accepted:
+        assert rot <= 0.5 and trans <= 0.03, f"accepted a wrong alignment: {rot:.1f} deg, {trans:.2f} m"
+    else:
+        assert r.reason
+
+
+def test_symmetric_hall_correct_prior_is_flagged_ambiguous(hall_pair: CloudPair) -> None:
+    """The geometry cannot confirm even a right prior in a perfectly symmetric hall: say so."""
+    p = hall_pair
+    r = register(p.source, p.target, _off(p.truth, 0.2, 0.1, 0.0, 5.0))
+    assert not r.accepted
+    assert "ambiguous" in r.reason or "inconsistent" in r.reason
+    assert r.alternatives
+    # The local answer itself was right; only its uniqueness is in doubt.
+    rot, trans = transform_error(r.transformation, p.truth)
+    assert rot < 0.5 and trans < 0.05
+    # Without the symmetry check the local answer is returned as accepted.
+    r2 = register(p.source, p.target, _off(p.truth, 0.2, 0.1, 0.0, 5.0), MergeConfig(symmetry_check=False))
+    assert r2.accepted
+
+
+def test_six_dof_mode_also_registers(sapience_pair: CloudPair) -> None:
+    p = sapience_pair
+    r = register(p.source, p.target, _off(p.truth, 0.4, 0.2, 0.0, 8.0), MergeConfig(dof=6))
+    rot, trans = transform_error(r.transformation, p.truth)
+    assert r.accepted, r.reason
+    assert rot <= 0.5 and trans <= 0.05
+
+
+def test_result_json_is_plain(sapience_pair: CloudPair) -> None:
+    import json
+
+    p = sapience_pair
+    r = register(p.source, p.target, _off(p.truth, 0.1, 0.1, 0.0, 3.0))
+    d = json.loads(json.dumps(r.to_json()))
+    assert set(d) >= {"transformation", "fitness", "inlier_rmse", "accepted", "reason", "pose", "timings"}
+    assert np.asarray(d["transformation"]).shape == (4, 4)
+
+
+@pytest.mark.parametrize(
+    ("src", "word"),
+    [
+        (np.zeros((100, 2)), "shape"),
+        (np.full((100, 3), np.nan), "NaN"),
+        (np.zeros((3, 3)), "at least 10"),
+    ],
+)
+def test_bad_clouds_are_refused_with_the_reason(src: np.ndarray, word: str) -> None:
+    tgt = np.random.default_rng(0).normal(size=(100, 3))
+    with pytest.raises(ValueError, match=word):
+        register(src, tgt, np.eye(4))
+
+
+def test_bad_prior_and_config() -> None:
+    pts = np.random.default_rng(0).normal(size=(100, 3))
+    with pytest.raises(ValueError, match="4x4"):
+        register(pts, pts, np.eye(3))
+    with pytest.raises(ValueError, match="one entry per level"):
+        MergeConfig(voxel_sizes=(0.1,), iterations=(10, 10))
