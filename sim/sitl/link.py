@@ -123,13 +123,23 @@ class MavlinkLink:
                 parsed = self.mav.parse_buffer(data) or []
             except MAV.MAVError:
                 self.bad_frames += 1
-                continue
+                parsed = []
+            finally:
+                self._reset_parser()
             for m in parsed:
                 if m.get_type() == "BAD_DATA":
                     self.bad_frames += 1
                 else:
                     msgs.append(m)
         return msgs
+
+    def _reset_parser(self) -> None:
+        """Drop any partial frame: a UDP datagram carries whole frames, so a truncated or
+        garbage tail must not swallow the start of the next datagram."""
+        self.mav.buf = bytearray()
+        self.mav.buf_index = 0
+        self.mav.expected_length = MAV.HEADER_LEN_V1 + 2
+        self.mav.have_prefix_error = False
 
     def close(self) -> None:
         with contextlib.suppress(OSError):

@@ -211,7 +211,7 @@ class SitlVehicle:
         self._imu = (0.0, np.zeros(3))
         self._used_mah = 0.0
         self._boot = time.time()
-        self.crash_reported = False
+        self.rejected = 0
         self.suite.step_slam(self.quad, 1.0 / cfg.sensor_hz)
         self._slam_to_estimate()
 
@@ -250,7 +250,12 @@ class SitlVehicle:
             while True:
                 remaining = due - time.monotonic()
                 for m in self.link.poll(min(max(remaining, 0.0), 0.05)):
-                    self.handle(m)
+                    try:
+                        self.handle(m)
+                    except (ValueError, TypeError, OverflowError, AttributeError, KeyError) as exc:
+                        self.rejected += 1
+                        text = f"Rejected {m.get_type()}: {exc}"
+                        self.link.mav.statustext_send(MAV.MAV_SEVERITY_WARNING, text.encode()[:50])
                 if remaining <= 0.0 or stop.is_set():
                     break
             if time.monotonic() - due > 0.25:
@@ -489,7 +494,11 @@ class SitlVehicle:
                 params += [msg.param5, msg.param6, msg.param7]
             else:
                 params += [float(msg.x), float(msg.y), msg.z]
-            result = self._command(int(msg.command), params)
+            try:
+                result = self._command(int(msg.command), params)
+            except (ValueError, OverflowError) as exc:
+                self.link.mav.statustext_send(MAV.MAV_SEVERITY_WARNING, f"Command {msg.command}: {exc}".encode()[:50])
+                result = MAV.MAV_RESULT_DENIED
             self.link.mav.command_ack_send(int(msg.command), result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
         elif kind == "SET_MODE":
             if not self._for_us(msg):

@@ -222,6 +222,25 @@ def test_parameters_and_capabilities(vehicle: dict, gcs) -> None:
     assert _ack(m, 31337).result == mav.MAV_RESULT_UNSUPPORTED
 
 
+def test_survives_garbage_and_bad_parameters(vehicle: dict, gcs) -> None:
+    import socket
+
+    from pymavlink import mavutil
+
+    mav = mavutil.mavlink
+    m = gcs
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for blob in (b"", b"\xfd\x09garbage", bytes(range(256)), b"\xfe" * 300):
+            s.sendto(blob, ("127.0.0.1", vehicle["mavlink"]["port"]))
+    nan = float("nan")
+    m.mav.command_long_send(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, nan, nan, 0, 0, 0, 0, 0)
+    assert _ack(m, mav.MAV_CMD_SET_MESSAGE_INTERVAL).result == mav.MAV_RESULT_DENIED
+    m.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, nan, nan, nan, 0, 0, 0, 0)
+    assert _ack(m, mav.MAV_CMD_DO_SET_MODE).result == mav.MAV_RESULT_DENIED
+    assert _wait(m, lambda _h: True, ["HEARTBEAT"], timeout=5) is not None
+    assert vehicle["proc"].poll() is None
+
+
 def test_sensor_channel_bundle(vehicle: dict) -> None:
     sub = SensorSubscriber(f"127.0.0.1:{vehicle['sensors']['port']}")
     try:
