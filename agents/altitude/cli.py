@@ -62,7 +62,8 @@ def _eval(args: argparse.Namespace) -> int:
 
     if not args.json:
         print(f"flying {args.flights} flights on {args.scenario} (seed {args.seed})...", file=sys.stderr)
-    result = run_eval(scenario, EvalConfig(flights=args.flights, seed=args.seed, camera=camera), args.scenario)
+    cfg = EvalConfig(flights=args.flights, seed=args.seed, camera=camera)
+    result = run_eval(scenario, cfg, args.scenario, progress=not args.json)
     if args.png:
         out = write_figure(result, args.png)
         if not args.json:

@@ -189,20 +189,29 @@ def _match(
     return len(latencies), used.count(False), latencies
 
 
-def run_eval(scenario: Scenario, config: EvalConfig | None = None, scenario_name: str = "") -> EvalResult:
-    """Fly ``config.flights`` seeded flights and score every z source (see the module doc)."""
+def run_eval(
+    scenario: Scenario, config: EvalConfig | None = None, scenario_name: str = "", progress: bool = False
+) -> EvalResult:
+    """Fly ``config.flights`` seeded flights and score every z source (see the module doc).
+
+    Args:
+        scenario: the building.
+        config: flights, models and scoring.
+        scenario_name: the name to report (default ``scenario.name``).
+        progress: show a progress bar of the sensor pass on stderr.
+    """
     cfg = config or EvalConfig()
     if cfg.flights < 1:
         raise ValueError(f"flights must be >= 1, got {cfg.flights}")
     threads = numba.get_num_threads()
     numba.set_num_threads(min(cfg.threads, numba.config.NUMBA_NUM_THREADS))
     try:
-        return _run(scenario, cfg, scenario_name)
+        return _run(scenario, cfg, scenario_name, progress)
     finally:
         numba.set_num_threads(threads)
 
 
-def _run(scenario: Scenario, cfg: EvalConfig, scenario_name: str) -> EvalResult:
+def _run(scenario: Scenario, cfg: EvalConfig, scenario_name: str, progress: bool) -> EvalResult:
     started = time.perf_counter()
     rng_plan, rng_fly, rng_slam, rng_imu, rng_cam = np.random.default_rng(cfg.seed).spawn(5)
     plans = plans_for(scenario, cfg.flights, rng_plan, cfg.generic_visits)
@@ -230,7 +239,12 @@ def _run(scenario: Scenario, cfg: EvalConfig, scenario_name: str) -> EvalResult:
     depth_only_last = np.array([p.home_floor_z for p in plans])
     wall = cpu = 0.0
     updates = 0
-    for k in range(steps):
+    frames: Any = range(steps)
+    if progress:
+        from tqdm import tqdm
+
+        frames = tqdm(frames, desc="camera frames", unit="frame", mininterval=2.0)
+    for k in frames:
         act = truth.active[:, k]
         idx = np.flatnonzero(act)
         if idx.size == 0:

@@ -3,7 +3,8 @@
 The paper's UAVs carried a second RealSense pointing down as a range finder. This model
 ray-casts every pixel against the scenario boxes (walls, obstacles, platforms) and the
 ground plane with the simulator's ray kernel (:func:`sim.raycast.ray_first_hit`, the
-semantics of :func:`coopsar.geometry.raycast`) inside one parallel numba kernel per frame,
+semantics of :func:`coopsar.geometry.raycast`) inside one numba kernel per frame (on the
+thread pool when :func:`sim.raycast.set_parallel` is on),
 then applies the stereo camera's errors:
 
 * z-depth along the optical axis (what the RealSense SDK reports), with Gaussian noise
@@ -35,7 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from coopsar.geometry import Boxes
-from sim.raycast import ray_first_hit
+from sim.raycast import parallel_enabled, ray_first_hit
 from sim.sensors.imu import body_to_world
 
 F64 = NDArray[np.float64]
@@ -172,7 +173,8 @@ class DownwardCamera:
         else:
             gauss = roll = roll2 = np.zeros((1, 1, 1), dtype=np.float32)
         out = np.empty(shape, dtype=np.float32)
-        kernel = _render_parallel if n >= PARALLEL_MIN_VEHICLES else _render_serial
+        parallel = parallel_enabled() and n >= PARALLEL_MIN_VEHICLES
+        kernel = _render_parallel if parallel else _render_serial
         kernel(
             origin,
             rot,
@@ -296,6 +298,6 @@ def _render_impl(
 _render_serial = nb.njit(cache=True)(_render_impl)
 _render_parallel = nb.njit(cache=True, parallel=True)(_render_impl)
 
-#: Batches of at least this many vehicles render in parallel (a thread hand-off costs more
-#: than one small image takes).
+#: With the simulator's parallel switch on (:func:`sim.raycast.set_parallel`), batches of at
+#: least this many vehicles render on numba's pool (a hand-off costs more than one image).
 PARALLEL_MIN_VEHICLES = 4

@@ -27,11 +27,12 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+import numba as nb
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from coopsar.geometry import Boxes
-from sim.raycast import cast_rays
+from sim.raycast import ray_first_hit
 
 F64 = NDArray[np.float64]
 
@@ -167,16 +168,27 @@ def feature_poorness(
     """Feature-poorness ``(N,)`` of the surroundings of each position (see the module doc).
 
     Casts a level ring of ``params.scan_rays`` rays at each position's height against the
-    boxes (and the ground plane, which a level ring never hits above it).
+    boxes and the ground plane with the simulator's ray kernel (one serial numba call).
     """
     p = params or SlamOdometryParams()
     pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     dirs = ring_directions(p.scan_rays)
     n, k = pos.shape[0], dirs.shape[0]
-    origins = np.repeat(pos, k, axis=0)
-    ranges = cast_rays(origins, np.tile(dirs, (n, 1)), boxes.lo, boxes.hi, p.scan_max_range, ground_z)
+    ranges = np.empty((n, k))
+    lo = np.ascontiguousarray(boxes.lo, dtype=np.float64).reshape(-1, 3)
+    hi = np.ascontiguousarray(boxes.hi, dtype=np.float64).reshape(-1, 3)
+    _ring(np.ascontiguousarray(pos), np.ascontiguousarray(dirs), lo, hi, float(ground_z), p.scan_max_range, ranges)
     bearings = np.arange(k) * (2.0 * math.pi / k)
-    return feature_poorness_from_scan(ranges.reshape(n, k), bearings)
+    return feature_poorness_from_scan(ranges, bearings)
+
+
+@nb.njit(cache=True)
+def _ring(pos: F64, dirs: F64, lo: F64, hi: F64, ground_z: float, max_range: float, out: F64) -> None:
+    for i in range(pos.shape[0]):
+        for j in range(dirs.shape[0]):
+            out[i, j] = ray_first_hit(
+                pos[i, 0], pos[i, 1], pos[i, 2], dirs[j, 0], dirs[j, 1], dirs[j, 2], lo, hi, ground_z, max_range
+            )
 
 
 class SlamOdometry:
