@@ -7,11 +7,12 @@ import hashlib
 import numpy as np
 from numpy.typing import NDArray
 
-from coopsar.geometry import clearance, segment_clear
+from coopsar.geometry import clearance
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario
 from sim.dynamics import floor_heights
 from sim.envs.config import GoalSequence, GraphWalk, RandomGoals
+from sim.raycast import cast_rays
 from sim.scene import SimScene
 
 F64 = NDArray[np.float64]
@@ -104,6 +105,20 @@ class GoalSampler:
         return np.array([p[0], p[1], f + self.spawn_height])
 
 
+def _segments_clear(a: F64, b: F64, scene: SimScene, need: float) -> NDArray[np.bool_]:
+    """Conservative swept-sphere test: the segment misses every box grown by ``need`` on each side.
+
+    The grown box contains the sphere-swept (rounded) box, so a miss guarantees the
+    clearance ``coopsar.geometry.segment_clear`` asks for; near box corners it rejects some
+    segments that would pass, which only thins the pool. One numba ray cast per segment.
+    """
+    d = b - a
+    length = np.linalg.norm(d, axis=1)
+    dirs = d / np.maximum(length, 1e-12)[:, None]
+    r = cast_rays(a, dirs, scene.lo - need, scene.hi + need)
+    return r > length
+
+
 def _pair_pool(scene: SimScene, src: RandomGoals, radius: float, spawn_height: float) -> tuple[F64, F64]:
     """Precompute ``pool_size`` (start, goal) pairs in free space with a clear straight segment."""
     rng = np.random.default_rng(src.pool_seed)
@@ -126,8 +141,7 @@ def _pair_pool(scene: SimScene, src: RandomGoals, radius: float, spawn_height: f
         ok &= clearance(g, scene.boxes) > need
         idx = np.flatnonzero(ok)
         if idx.size:
-            clear = segment_clear(s[idx], g[idx], scene.boxes, need)
-            idx = idx[clear]
+            idx = idx[_segments_clear(s[idx], g[idx], scene, need)]
         starts_out.append(s[idx])
         goals_out.append(g[idx])
         have += idx.size

@@ -147,7 +147,7 @@ def test_graph_walk_and_random_goals(sapience: Scenario) -> None:
     _, info = v.reset(seed=0)
     assert np.all(info["goals_total"] == 16)
     r = BatchedGuidanceEnv(
-        8, GuidanceEnvConfig(scenario=sapience, goals=RandomGoals(min_distance=2.0, max_distance=4.0))
+        8, GuidanceEnvConfig(scenario=sapience, goals=RandomGoals(min_distance=2.0, max_distance=4.0, pool_size=256))
     )
     _, info = r.reset(seed=0)
     d = info["distance_to_goal"]
@@ -176,3 +176,15 @@ def test_bad_config() -> None:
         v = BatchedGuidanceEnv(1)
         v.reset(seed=0)
         v.step(np.full((1, 3), np.nan))
+
+
+def test_random_goal_pool_is_clear_by_the_exact_geometry(sapience: Scenario) -> None:
+    from coopsar.geometry import clearance, segment_clear
+
+    v = BatchedGuidanceEnv(1, GuidanceEnvConfig(scenario=sapience, goals=RandomGoals(pool_size=512)))
+    starts, goals = v.sampler._pool
+    need = 0.4 + 0.15
+    assert segment_clear(starts, goals, v.scene.boxes, need).all()
+    assert (clearance(starts, v.scene.boxes) > need).all() and (clearance(goals, v.scene.boxes) > need).all()
+    d = np.linalg.norm(goals - starts, axis=1)
+    assert d.min() >= 1.0 and d.max() <= 6.0
