@@ -27,7 +27,10 @@ Autoreset (``autoreset_mode``, gymnasium 1.x :class:`AutoresetMode`):
   observation is the new episode's first, and ``info["final_obs"]`` (object array, the
   ended env's last observation dict at its index), ``info["final_info"]`` and their masks
   ``_final_obs``/``_final_info`` carry the end, as ``SyncVectorEnv`` does. Off-policy
-  learners store ``final_obs`` as the transition's next observation.
+  learners store ``final_obs`` as the transition's next observation. For a reset env,
+  ``reached``/``collided`` describe the step that ended the episode, while
+  ``ref_action``, ``distance_to_goal``, ``goal_index`` and ``goals_total`` describe the
+  returned (new) observation; ``final_info`` holds the ended step's values of all keys.
 * ``NEXT_STEP``: the step after an env ended resets it (its action is ignored; reward 0,
   not terminated).
 * ``DISABLED``: the caller resets ended envs with ``reset(options={"reset_mask": mask})``.
