@@ -308,7 +308,9 @@ class Mission:
         self.emit("uav_dropped", uav_id, reason=reason, node=u.node)
         for tid in released:
             self.emit("task_released", uav_id, task=tid, reason=reason)
-        if send_home and uav_id in self.online and u.node != self.final_node(uav_id):
+        if send_home and uav_id in self.online and u.node == self.final_node(uav_id):
+            out.append((uav_id, proto.Land(reason=f"dropped from mission: {reason}", node=u.node, issued_at=now)))
+        elif send_home and uav_id in self.online:
             nodes = self.graph.path(u.node, self.final_node(uav_id))
             msg = proto.ReturnHome(
                 assignment_id=self._take_id(),
