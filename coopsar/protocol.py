@@ -311,9 +311,13 @@ SERVER_TYPES: frozenset[str] = frozenset(
 
 
 def _parse(text: str | bytes, adapter: TypeAdapter, known: frozenset[str], side: str) -> BaseModel:
-    size = len(text.encode() if isinstance(text, str) else text)
+    size = len(text) if isinstance(text, bytes) or len(text) * 4 <= MAX_TEXT_BYTES else len(text.encode())
     if size > MAX_TEXT_BYTES:
         raise ProtocolError("oversized", f"message of {size} bytes exceeds the {MAX_TEXT_BYTES}-byte limit")
+    try:
+        return adapter.validate_json(text)  # fast path; anything wrong is diagnosed below
+    except ValidationError:
+        pass
     try:
         data = json.loads(text)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:

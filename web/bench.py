@@ -60,6 +60,8 @@ class RunResult:
     assign_p99_ms: float
     missions_completed: int
     link_errors: int
+    unanswered: int
+    error: str | None = None
     latencies_ms: list[float] = field(default_factory=list, repr=False)
 
 
@@ -162,6 +164,10 @@ class _Uav:
         if t0 is not None and self.measuring:
             self.latencies.append(((time.perf_counter() - t0) * 1000.0, kind))
 
+    def unanswered(self, older_than: float = 1.0) -> int:
+        now = time.perf_counter()
+        return sum(1 for t in self._pending.values() if now - t > older_than)
+
     async def _on(self, ws: websockets.ClientConnection, msg: Any) -> None:
         if isinstance(msg, proto.Assignment | proto.ReturnHome):
             if msg.request_id is not None:
@@ -249,11 +255,17 @@ def run_fleet(n: int, duration: float, rate: float, period: float, workdir: Path
     if log:
         log(f"starting the server for {n} UAVs")
     server = _Server(cfg_path)
+    uavs = [_Uav(u.id, tokens[u.id], rate, period, asyncio.Event()) for u in scenario.uavs]
+    error = None
     try:
-        uavs = [_Uav(u.id, tokens[u.id], rate, period, asyncio.Event()) for u in scenario.uavs]
         if log:
             log(f"driving {n} links for {duration:.0f} s")
         elapsed, received, missions = asyncio.run(_drive(server, uavs, duration, warmup=2.0))
+    except Exception as exc:
+        error = f"{type(exc).__name__}: {exc}"
+        elapsed, received, missions = duration, 0, 0
+        if log:
+            log(f"{n} UAVs: run failed ({error})")
     finally:
         server.stop()
     lat = [ms for u in uavs for ms, _ in u.latencies]
@@ -276,6 +288,8 @@ def run_fleet(n: int, duration: float, rate: float, period: float, workdir: Path
         assign_p99_ms=round(_percentile(assign, 99), 2),
         missions_completed=missions,
         link_errors=sum(u.errors for u in uavs),
+        unanswered=sum(u.unanswered() for u in uavs),
+        error=error,
         latencies_ms=lat,
     )
 
@@ -325,6 +339,8 @@ def main(args: argparse.Namespace) -> int:
     print(" ".join(f"{c:>15}" for c in cols))
     for r in rows:
         print(" ".join(f"{r[c]!s:>15}" for c in cols))
+        if r["error"]:
+            print(f"  {r['uavs']} UAVs: {r['error']}")
     if at20 is not None:
         verdict = "met" if out["target_met"] else "MISSED"
         print(f"target p99 <= {TARGET_P99_MS:.0f} ms at 20 UAVs: {verdict} ({at20.p99_ms} ms)")
