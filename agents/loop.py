@@ -111,6 +111,8 @@ class LoopConfig:
         climb_first_dz: a node more than this above is approached by tracking, climbing first, metres.
         track_speed: cruise speed while tracking, m/s.
         track_gain: tracking speed per metre of remaining stop distance, 1/s.
+        lookahead: the policy and the tracker aim this far along the current graph edge
+            past the UAV's projection on it (pure pursuit), metres.
         footprint_radius: radius of the floor patch under the airframe the ledge rule looks at, metres.
         down_hfov_deg, down_vfov_deg: the downward camera's field of view (D455: 87 x 58 degrees).
     """
@@ -139,6 +141,7 @@ class LoopConfig:
     climb_first_dz: float = 0.5
     track_speed: float = 0.6
     track_gain: float = 0.8
+    lookahead: float = 1.0
     footprint_radius: float = 0.5
     down_hfov_deg: float = 87.0
     down_vfov_deg: float = 58.0
@@ -190,6 +193,7 @@ class _Job:
     landing_height: float | None = None
     start_at: float = 0.0
     arrived: bool = False
+    start_position: NDArray[np.float64] | None = None
 
 
 @dataclass
@@ -489,6 +493,7 @@ class OnboardLoop:
             land_duration_s=a.land_duration_s,
             landing_height=a.landing_height,
             start_at=t + a.start_delay_s,
+            start_position=None if self.est is None else self.est.position.copy(),
         )
         self.events(
             "assignment",
@@ -608,10 +613,11 @@ class OnboardLoop:
         if t - self._best_t > self.cfg.stall_s:
             self._stalled_key = key
         stalled = self._stalled_key == key
+        aim = job.follower.carrot(pos, self.cfg.lookahead, start=job.start_position)
         if dist < self.cfg.approach_radius or stalled or target[2] - pos[2] > self.cfg.climb_first_dz:
-            self._track(target, job.follower.stop_distance(pos), "stalled" if stalled else "approach")
+            self._track(aim, job.follower.stop_distance(pos), "stalled" if stalled else "approach")
         else:
-            self._steer(target, job.follower.stop_distance(pos))
+            self._steer(aim, job.follower.stop_distance(pos))
 
     def _track(self, target: NDArray[np.float64], stop_distance: float, why: str) -> None:
         """Fly straight at ``target`` (a graph node: free space, edges clear by construction).

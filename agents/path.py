@@ -101,6 +101,30 @@ class PathFollower:
         """True once the final point was reached."""
         return self._done
 
+    def carrot(self, position: ArrayLike, lookahead: float, start: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Pure-pursuit aim point: ``lookahead`` metres along the current edge past the UAV's projection.
+
+        The edge runs from the previous path point (or ``start`` for the first one) to the
+        target node. Aiming along it, rather than straight at the node, pulls a UAV that
+        drifted off the edge (momentum, avoidance) back onto it, and the graph's edges are
+        the segments known to keep clear of every box.
+        """
+        p = np.asarray(position, dtype=np.float64)
+        b = self._pos[self.index]
+        if self.index > 0:
+            a = self._pos[self.index - 1]
+        elif start is not None:
+            a = np.asarray(start, dtype=np.float64)
+        else:
+            return b.copy()
+        ab = b - a
+        length = float(np.linalg.norm(ab[:2]))
+        if length < 1e-6:
+            return b.copy()
+        u = float(np.clip(np.dot(p[:2] - a[:2], ab[:2]) / (length * length), 0.0, 1.0))
+        s = min(1.0, u + lookahead / length)
+        return a + s * ab
+
     def stop_distance(self, position: ArrayLike) -> float:
         """Horizontal distance the UAV may still cover before it must be at rest, metres."""
         p = np.asarray(position, dtype=np.float64)

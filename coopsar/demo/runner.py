@@ -340,6 +340,14 @@ class Demo:
                     killed.add(f.uav)
                 if snap["state"] in ("completed", "aborted"):
                     break
+                crashed = [
+                    u.id for u in self.uavs if any(e["event"] == "collision" and e["wall"] >= t0 for e in u.events)
+                ]
+                if crashed:
+                    self.say(f"demo: {', '.join(crashed)} crashed; aborting mission {mid}")
+                    c.post(f"/api/missions/{mid}/abort")
+                    time.sleep(1.0)
+                    break
                 if (time.time() - t0) * cfg.speed > cfg.mission_timeout_s:
                     c.post(f"/api/missions/{mid}/abort")
                     raise DemoError(f"mission {mid} not over after {cfg.mission_timeout_s:.0f} s: {snap}")
@@ -467,6 +475,8 @@ class Demo:
                     report.missions.append(self._run_mission(spec))
                 except httpx.HTTPError as exc:
                     raise DemoError(f"ground station request failed during mission {spec!r}: {exc!r}") from None
+                if not report.missions[-1].completed:
+                    break  # the next mission would start from a broken state
             self._policy_from_events()
             report.policy = self.policy_used
             report.total_time_s = round(sum(m.duration_s or 0.0 for m in report.missions), 2)

@@ -1,0 +1,61 @@
+"""Path following geometry: node reach radii, the stop distance before sharp turns, the pursuit aim point."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from agents.path import FollowConfig, PathFollower, Waypoint
+
+
+def wp(node: str, x: float, y: float, z: float = 1.0) -> Waypoint:
+    return Waypoint(node, (x, y, z))
+
+
+L_PATH = [wp("A", 0, 0), wp("B", 3, 0), wp("C", 6, 0), wp("D", 6, 3)]
+
+
+def test_intermediate_nodes_are_passed_wider_than_the_goal() -> None:
+    f = PathFollower(L_PATH, FollowConfig(goal_radius=0.2, pass_radius=0.5))
+    assert f.target.node == "B"
+    assert [w.node for w in f.update((2.6, 0.1, 1.0))] == ["B"]
+    assert [w.node for w in f.update((5.6, 0.0, 1.0))] == ["C"]
+    assert f.update((6.0, 2.7, 1.0)) == [] and not f.done  # 0.3 m from the goal: not yet
+    assert [w.node for w in f.update((6.05, 2.9, 1.0))] == ["D"] and f.done
+
+
+def test_altitude_must_match_to_reach() -> None:
+    f = PathFollower([wp("A", 0, 0), wp("B", 1, 0, 2.0)])
+    assert f.update((1.0, 0.0, 1.0)) == []
+    assert [w.node for w in f.update((1.0, 0.0, 1.9))] == ["B"]
+
+
+def test_stop_distance_runs_through_straight_nodes_and_stops_before_turns() -> None:
+    f = PathFollower(L_PATH)
+    assert f.stop_distance((1.0, 0.0, 1.0)) == pytest.approx(5.0)  # B is straight on: to C, where it turns
+    f.update((3.0, 0.0, 1.0))
+    assert f.stop_distance((4.0, 0.0, 1.0)) == pytest.approx(2.0)
+
+
+def test_carrot_pulls_back_onto_the_edge() -> None:
+    f = PathFollower(L_PATH)
+    aim = f.carrot((1.0, -0.4, 1.0), lookahead=1.0)
+    assert aim == pytest.approx((2.0, 0.0, 1.0))  # on the edge, ahead of the projection
+    assert f.carrot((2.8, 0.2, 1.0), lookahead=1.0) == pytest.approx((3.0, 0.0, 1.0))  # never past the node
+
+
+@given(st.floats(-5, 5), st.floats(-5, 5), st.floats(0.1, 3.0), st.floats(0.5, 10), st.floats(-3, 3), st.floats(-3, 3))
+def test_carrot_lies_on_the_current_edge(px: float, py: float, look: float, bx: float, by: float, z: float) -> None:
+    f = PathFollower([wp("A", 0, 0, 1.0), wp("B", bx, by, 1.0 + z)])
+    aim = f.carrot((px, py, 1.0), lookahead=look)
+    a, b = np.array([0, 0, 1.0]), np.array([bx, by, 1.0 + z])
+    t = np.dot(aim - a, b - a) / np.dot(b - a, b - a)
+    assert -1e-9 <= t <= 1 + 1e-9
+    assert np.linalg.norm(a + t * (b - a) - aim) < 1e-6
+
+
+def test_empty_path_is_refused() -> None:
+    with pytest.raises(ValueError, match="at least one point"):
+        PathFollower([])
