@@ -687,10 +687,11 @@ class Runtime:
         self.loop.call_soon_threadsafe(self._apply_mavlink, vehicle.sysid, vehicle.to_dict())
 
     def _apply_mavlink(self, sysid: int, data: dict[str, Any]) -> None:
+        by_sysid = {v: k for k, v in self.settings.mavlink_sysids.items()}
         ids = [u.id for u in self.scenario.uavs]
-        # MAVLink system ids map to UAVs by scenario order (sysid 1 -> first UAV), the SITL convention.
-        if 1 <= sysid <= len(ids):
-            live = self.live.setdefault(ids[sysid - 1], UavLive(ids[sysid - 1]))
+        uav = by_sysid.get(sysid) or (ids[sysid - 1] if not by_sysid and 1 <= sysid <= len(ids) else None)
+        if uav is not None:
+            live = self.live.setdefault(uav, UavLive(uav))
             live.mavlink, live.mavlink_sysid = data, sysid
 
     def check_links(self) -> list[Command]:

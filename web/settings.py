@@ -53,6 +53,9 @@ class Settings(BaseSettings):
         None, description="MAVLink 2 signing secret: 64 hex digits, or a passphrase hashed with SHA-256."
     )
     mavlink_allow_unsigned: bool = Field(False, description="Accept unsigned MAVLink when a key is set.")
+    mavlink_sysids: dict[str, int] = Field(
+        default_factory=dict, description="UAV id -> MAVLink system id; default: the N-th UAV is system N."
+    )
 
     @field_validator("operator_tokens", "viewer_tokens")
     @classmethod
