@@ -23,7 +23,13 @@ One :meth:`AltitudeFilter.update` per depth frame does, in order:
    landing, a dropped frame, a hole-filled view) the filter integrates the bias-corrected
    IMU velocity and says so (``coasting``, ``coast_time``).
 
-The filter is scalar Python and numpy on ~330 pixels: tens of microseconds per sample.
+Guards: a change back to the level just left within ``reversal_window`` must persist for
+``reversal_confirm_frames`` (unconfirmed frames are not fused), and without ``initial_z``
+the first ``init_frames`` valid heights must agree before they set z.
+
+The patch kernel is one numba call over the five patches (~850 pixels at 212 x 120), the
+rest scalar Python: tens of microseconds per sample (the first call compiles the kernel,
+cached on disk afterwards).
 It is the onboard loop's z source; keep :meth:`AltitudeFilter.update` and
 :class:`AltitudeEstimate` stable.
 """

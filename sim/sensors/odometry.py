@@ -62,7 +62,8 @@ class SlamOdometryParams:
         jump_rate: rate of scan-match jumps at full feature-poorness, 1/s.
         jump_std: standard deviation of a jump, m.
         poor_threshold: feature-poorness below which the corridor terms are off; above
-            it they scale linearly to full at poorness 1.
+            it they scale linearly to full at poorness 1. The sapience rooms score
+            0.1-0.6, its corridor 0.7-0.9.
         scan_rays: rays of the level ring used by :func:`feature_poorness` (VLP-16
             horizontal ring subsampled to 5 deg).
         scan_max_range: LiDAR range, m (VLP-16: 100 m); farther surfaces give no return.
