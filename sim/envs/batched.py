@@ -207,7 +207,6 @@ class BatchedGuidanceEnv(VectorEnv):
         cmd[:, 0] = cmd_phys[:, 0]
         cmd[:, 2] = cmd_phys[:, 2]
         cmd[:, 3] = cmd_phys[:, 1]
-        was_collided = self.quad.collided.copy()
         self.quad.step(cmd, self.config.dt, active)
         self._counters += np.uint64(1)
         self._steps += active
@@ -215,7 +214,7 @@ class BatchedGuidanceEnv(VectorEnv):
         pos = self.quad.pos
         dist = np.linalg.norm(self._goal - pos, axis=1)
         reached = active & (dist <= self.config.goal_tolerance)
-        collided = active & self.quad.collided & ~was_collided
+        collided = active & self.quad.collided
         if self.config.reward == "apf":
             r = apf_reward(a, self._ref)
         else:

@@ -188,3 +188,12 @@ def test_random_goal_pool_is_clear_by_the_exact_geometry(sapience: Scenario) -> 
     assert (clearance(starts, v.scene.boxes) > need).all() and (clearance(goals, v.scene.boxes) > need).all()
     d = np.linalg.norm(goals - starts, axis=1)
     assert d.min() >= 1.0 and d.max() <= 6.0
+
+
+def test_spawn_touching_a_wall_terminates_at_once() -> None:
+    scen = wall_scenario(wall_x=3.0)
+    cfg = GuidanceEnvConfig(scenario=scen, goals=GoalSequence(start=(2.8, 0.0, 0.0), goals=((-3.0, 0.0, 1.0),)))
+    env = GuidanceEnv(cfg)
+    env.reset(seed=0)
+    _, r, te, _, info = env.step(np.zeros(3, np.float32))
+    assert te and info["collided"] and r == -2.0
