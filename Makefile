@@ -18,7 +18,7 @@ $(TEST_STAMP): $(STAMP)
 setup: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/coopsar scenario show sapience
+	$(BIN)/coopsar demo --headless
 
 test: $(TEST_STAMP)
 	$(BIN)/ruff check .

@@ -90,8 +90,8 @@ class LinkConfig:
     backoff_initial_s: float = 0.2
     backoff_max_s: float = 5.0
     open_timeout_s: float = 5.0
-    ping_interval_s: float = 2.0
-    ping_timeout_s: float = 4.0
+    ping_interval_s: float = 3.0
+    ping_timeout_s: float = 10.0
     scan_resend_s: float = 3.0
     scan_window: int = 16
     max_buffer_bytes: int = 256 * 1024 * 1024

@@ -185,6 +185,20 @@ class Demo:
             base_url=self.url, headers={"Authorization": f"Bearer {self.operator_token}"}, timeout=120.0
         )
 
+    @staticmethod
+    def _request(c: Any, method: str, path: str, **kw: Any) -> Any:
+        """One REST call, retried on a dropped keep-alive connection (idle sockets get closed)."""
+        import httpx
+
+        for attempt in range(3):
+            try:
+                return c.request(method, path, **kw)
+            except httpx.TransportError:
+                if attempt == 2:
+                    raise
+                time.sleep(0.5)
+        raise AssertionError("unreachable")
+
     def _wait_http(self) -> None:
         import httpx
 
@@ -274,7 +288,7 @@ class Demo:
         with self._http() as c:
             while time.monotonic() < deadline:
                 self._check_alive()
-                health = c.get("/api/health").json()
+                health = self._request(c, "GET", "/api/health").json()
                 if health["uavs_connected"] >= len(self.uavs):
                     return
                 time.sleep(0.3)
@@ -313,11 +327,11 @@ class Demo:
             body: dict[str, Any] = {"mission": spec}
             if cfg.allocator:
                 body["allocator"] = cfg.allocator
-            r = c.post("/api/missions", json=body)
+            r = self._request(c, "POST", "/api/missions", json=body)
             if r.status_code != 201:
                 raise DemoError(f"creating mission {spec!r} failed: {r.status_code} {r.text}")
             mid = r.json()["id"]
-            r = c.post(f"/api/missions/{mid}/start")
+            r = self._request(c, "POST", f"/api/missions/{mid}/start")
             if r.status_code != 200:
                 raise DemoError(f"starting mission {mid} failed: {r.status_code} {r.text}")
             t0 = time.time()
@@ -328,7 +342,7 @@ class Demo:
                 time.sleep(0.5)
                 self._read_events()
                 self._check_alive(allow={f"agent-{k}" for k in killed})
-                snap = c.get(f"/api/missions/{mid}").json()
+                snap = self._request(c, "GET", f"/api/missions/{mid}").json()
                 if snap["done"] != last_done and not cfg.quiet:
                     last_done = snap["done"]
                     self.say(f"demo: {mid} {snap['done']}/{snap['total']} tasks done")
@@ -353,9 +367,9 @@ class Demo:
                     raise DemoError(f"mission {mid} not over after {cfg.mission_timeout_s:.0f} s: {snap}")
             self._wait_landed(set(killed), t_timeout=60.0)
             self._read_events()
-            report = c.get(f"/api/missions/{mid}/report").json()
+            report = self._request(c, "GET", f"/api/missions/{mid}/report").json()
             map_points = None
-            rm = c.get(f"/api/maps/{mid}")
+            rm = self._request(c, "GET", f"/api/maps/{mid}")
             if rm.status_code == 200:
                 map_points = int(rm.json().get("points", 0))
         return self._figures(spec, mid, report, map_points, t0)
