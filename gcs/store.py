@@ -13,12 +13,14 @@ the server keeps a :class:`~gcs.mission.records.TelemetrySummary` per UAV and fl
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import sqlite3
 import threading
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Iterator
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -110,6 +112,11 @@ class Store(ABC):
     def close(self) -> None:  # noqa: B027 - optional for implementations without resources
         """Release resources."""
 
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[None]:
+        """Group the writes of one handled message into one commit (default: each write commits)."""
+        yield
+
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -159,7 +166,8 @@ class SqliteStore(Store):
         if self.path != ":memory:":
             Path(self.path).parent.mkdir(parents=True, exist_ok=True)
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
+        self._depth = 0
         mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
         self.journal_mode = str(mode).lower()
         if synchronous.upper() not in {"OFF", "NORMAL", "FULL", "EXTRA"}:
@@ -176,6 +184,26 @@ class SqliteStore(Store):
     def _exec(self, sql: str, args: tuple = ()) -> sqlite3.Cursor:
         with self._lock:
             return self._db.execute(sql, args)
+
+    @contextlib.contextmanager
+    def transaction(self) -> Iterator[None]:
+        """One commit for every write inside (nested calls join the outer one).
+
+        The writes are committed even when the block raises: the in-memory mission has made
+        those changes (a refusal can follow a legitimate update), and the file must match it.
+        """
+        with self._lock:
+            outer = self._depth == 0
+            self._depth += 1
+            if outer:
+                self._db.execute("BEGIN")
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._depth -= 1
+                if outer:
+                    self._db.execute("COMMIT")
 
     def _all(self, sql: str, args: tuple = ()) -> list[tuple]:
         with self._lock:

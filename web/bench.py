@@ -61,6 +61,7 @@ class RunResult:
     missions_completed: int
     link_errors: int
     unanswered: int
+    server_handling_ms: dict[str, Any] = field(default_factory=dict)
     error: str | None = None
     latencies_ms: list[float] = field(default_factory=list, repr=False)
 
@@ -71,6 +72,7 @@ class _Server:
         cmd = [sys.executable, "-m", "coopsar", "serve", "--config", str(config), "--port", "0"]
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
         self.port = 0
+        self.stats: dict[str, Any] = {}
         self.lines: list[str] = []
         ready = threading.Event()
 
@@ -224,6 +226,7 @@ async def _drive(server: _Server, uavs: list[_Uav], duration: float, warmup: flo
         u.measuring = False
     elapsed = time.perf_counter() - t0
     r1 = await asyncio.to_thread(_received, server)
+    server.stats = (await asyncio.to_thread(server.http.get, "/api/stats")).json()
     stop.set()
     for t in runs:
         t.cancel()
@@ -289,6 +292,7 @@ def run_fleet(n: int, duration: float, rate: float, period: float, workdir: Path
         missions_completed=missions,
         link_errors=sum(u.errors for u in uavs),
         unanswered=sum(u.unanswered() for u in uavs),
+        server_handling_ms=server.stats.get("handling_ms", {}),
         error=error,
         latencies_ms=lat,
     )

@@ -86,24 +86,34 @@ async def _writer(ws: WebSocket, link: Link) -> None:
 
 
 def _handle_text(runtime: Runtime, link: Link, text: str) -> None:
+    t0 = time.perf_counter()
+    kind = "invalid"
+    try:
+        kind = _dispatch_text(runtime, link, text)
+    finally:
+        runtime.record_timing(kind, time.perf_counter() - t0)
+
+
+def _dispatch_text(runtime: Runtime, link: Link, text: str) -> str:
     try:
         msg = proto.parse_uav_message(text)
     except proto.ProtocolError as exc:
         link.errors += 1
         runtime.send_text(link, _error(exc.code, exc.message, exc.ref))
-        return
+        return "invalid"
     try:
         out = runtime.handle_uav_message(link.uav_id, msg)
     except MissionInputError as exc:
         link.errors += 1
         runtime.send_text(link, _error(exc.code, str(exc), msg.type))
-        return
+        return msg.type
     except Exception as exc:  # the link and the mission must survive a server bug
         log.exception("handling %s from %s failed", msg.type, link.uav_id)
         link.errors += 1
         runtime.send_text(link, _error("internal", f"server error handling {msg.type!r}: {exc}", msg.type))
-        return
+        return msg.type
     runtime.send(out)
+    return msg.type
 
 
 async def _handle_scan(runtime: Runtime, link: Link, data: bytes) -> None:

@@ -148,6 +148,7 @@ class Runtime:
         self.loop: asyncio.AbstractEventLoop | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self.counters = {"uav_messages": 0, "uav_errors": 0, "scans": 0, "commands_sent": 0}
+        self.timings: dict[str, list[float]] = {}
         self._resume_missions()
 
     # ------------------------------------------------------------------ scenario
@@ -365,6 +366,26 @@ class Runtime:
         link.sent += 1
         self.counters["commands_sent"] += 1
 
+    def record_timing(self, kind: str, seconds: float) -> None:
+        """Handling time of one drone-link message (kept per type: count, total, max, last 1000)."""
+        t = self.timings.setdefault(kind, [0, 0.0, 0.0])
+        t[0] += 1
+        t[1] += seconds
+        t[2] = max(t[2], seconds)
+
+    def stats(self) -> dict[str, Any]:
+        """Counters and per-message-type handling times, for ``/api/stats`` and the benchmark."""
+        return {
+            **self.counters,
+            "links": len(self.links),
+            "dashboards": len(self.dashboards),
+            "handling_ms": {
+                k: {"count": int(n), "mean": round(tot / n * 1000, 3) if n else 0.0, "max": round(mx * 1000, 3)}
+                for k, (n, tot, mx) in sorted(self.timings.items())
+            },
+            "queued": {u: link.queue.qsize() for u, link in self.links.items()},
+        }
+
     def link_opened(self, link: Link) -> list[Command]:
         self.links[link.uav_id] = link
         live = self.live.setdefault(link.uav_id, UavLive(link.uav_id))
@@ -428,7 +449,8 @@ class Runtime:
             proto.Ready: m.handle_ready,
             proto.ActionDone: m.handle_action_done,
         }
-        out = handler[type(msg)](uav_id, msg)
+        with self.store.transaction():
+            out = handler[type(msg)](uav_id, msg)
         self.after_mission_message(m)
         return out
 

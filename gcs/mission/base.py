@@ -425,9 +425,8 @@ class Mission:
         self._close(a, now)
         u.phase = "idle"
         self._save_uav(u)
-        out = self._dispatch([w for w in self._waiting_online() if w != u.id])
         self._check_complete()
-        return out
+        return []
 
     def _close(self, a: AssignmentRecord, now: float) -> None:
         a.status, a.finished = "done", now

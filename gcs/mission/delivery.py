@@ -64,6 +64,15 @@ class DeliveryMission(_Mission):
     def on_arrival(self, task: TaskRecord) -> str:
         return "ready" if task.sync else "land"
 
+    def _assign(self, uav_id: str, t: TaskRecord, request_id: int | None) -> list[Command]:
+        was_locked = any(s.sync and s.status == "pending" and not self.eligible(s) for s in self.tasks.values())
+        out = super()._assign(uav_id, t, request_id)
+        if was_locked and not t.sync and all(self.eligible(s) for s in self.tasks.values() if s.sync):
+            self._refresh_views()
+            self.emit("sync_unlocked", tasks=[s.id for s in self.tasks.values() if s.sync])
+            out += self._dispatch([w for w in self._waiting_online() if w != uav_id])
+        return out
+
     def _open_delivery(self, uav_id: str, assignment_id: int, node: str, what: str) -> tuple[UavRecord, object]:
         u = self._check_uav(uav_id)
         a = self._assignment_for(uav_id, assignment_id, what)
@@ -173,5 +182,4 @@ class DeliveryMission(_Mission):
             on_arrival="none",
             start_delay_s=res.hold_s,
         )
-        cmds = self._issue(u, ret, out, res)
-        return cmds + self._dispatch([w for w in self._waiting_online() if w != uav_id])
+        return self._issue(u, ret, out, res)

@@ -125,3 +125,23 @@ def test_schema_mismatch_refused(tmp_path: Path) -> None:
 def test_bad_synchronous_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="synchronous"):
         SqliteStore(tmp_path / "x.db", synchronous="SOMETIMES")
+
+
+def test_transaction_groups_and_keeps_writes(tmp_path: Path) -> None:
+    path = tmp_path / "gcs.db"
+    s = SqliteStore(path)
+    _mission(s)
+    with s.transaction():
+        s.save_task("m1", TaskRecord("T1", "T1"))
+        with s.transaction():
+            s.add_event(Event(1.0, "a", "m1"))
+        other = sqlite3.connect(path)
+        assert other.execute("SELECT count(*) FROM tasks").fetchone()[0] == 0  # not committed yet
+        other.close()
+    with pytest.raises(RuntimeError), s.transaction():
+        s.save_task("m1", TaskRecord("T2", "T2"))
+        raise RuntimeError("refused after a legitimate update")
+    s.close()
+    again = SqliteStore(path)
+    assert [t.id for t in again.tasks("m1")] == ["T1", "T2"]
+    assert len(again.events("m1")) == 1

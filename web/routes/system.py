@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import APIRouter, HTTPException
 
 from coopsar import protocol as proto
@@ -28,6 +30,12 @@ async def health(rt: RuntimeDep, _: Viewer) -> Health:
 async def whoami(role: Viewer) -> WhoAmI:
     """The role of the caller's token."""
     return WhoAmI(role=role)
+
+
+@router.get("/stats", response_model=dict[str, Any], tags=["system"])
+async def stats(rt: RuntimeDep, _: Viewer) -> dict[str, Any]:
+    """Drone-link counters and per-message-type handling times (mean and max, ms)."""
+    return rt.stats()
 
 
 @router.get("/mavlink", response_model=MavlinkOut, tags=["mavlink"])
