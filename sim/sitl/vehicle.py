@@ -210,7 +210,6 @@ class SitlVehicle:
         self._next_imu = 0.0
         self._imu = (0.0, np.zeros(3))
         self._used_mah = 0.0
-        self._boot = time.time()
         self.rejected = 0
         self.suite.step_slam(self.quad, 1.0 / cfg.sensor_hz)
         self._slam_to_estimate()
@@ -380,11 +379,11 @@ class SitlVehicle:
             v = enu_to_ned(q.vel[0])
             mav.local_position_ned_send(ms, *map(float, p), *map(float, v))
         elif name == "ATTITUDE":
-            roll, pitch = q.attitude()
+            att = self._imu[1]  # the flight controller's estimate: truth plus the IMU model's error
             mav.attitude_send(
                 ms,
-                float(roll[0]),
-                float(pitch[0]),
+                float(att[0]),
+                float(att[1]),
                 yaw_enu_to_ned(self.est_yaw),
                 0.0,
                 0.0,
