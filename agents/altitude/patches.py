@@ -148,6 +148,14 @@ class FivePatchEstimator:
         return PatchMeasurement(float(out[5]), int(out[6]), out[:5])
 
 
+@nb.njit(cache=True, inline="always")
+def _within(sorted_vals: F64, centre: float, half_width: float) -> tuple[int, int]:
+    """First index and count of the sorted values within ``centre +- half_width``."""
+    lo = np.searchsorted(sorted_vals, centre - half_width, side="left")
+    hi = np.searchsorted(sorted_vals, centre + half_width, side="right")
+    return lo, hi - lo
+
+
 @nb.njit(cache=True)
 def _five_patch(depth: NDArray[np.floating], x_n: F64, y_n: F64, cfg: F64, out: F64) -> None:
     """Five patch heights into ``out[:5]``, their median into ``out[5]``, the valid count into ``out[6]``.
@@ -187,34 +195,20 @@ def _five_patch(depth: NDArray[np.floating], x_n: F64, y_n: F64, cfg: F64, out: 
         if n < min_valid:
             out[k] = np.nan
             continue
-        vals = np.sort(buf[:n])
+        vals = buf[:n]
+        vals.sort()
         value = vals[n // 2]
         if has_pred:
-            first = -1
-            support = 0
-            for q in range(n):
-                if abs(vals[q] - predicted) <= band:
-                    if first < 0:
-                        first = q
-                    support += 1
+            first, support = _within(vals, predicted, band)
             if support > 0 and support >= support_fraction * n:
                 value = vals[first + support // 2]
-        own = 0
-        for q in range(n):
-            if abs(vals[q] - value) <= band:
-                own += 1
+        _, own = _within(vals, value, band)
         if own < min_support * n:
             out[k] = np.nan
             continue
         # Refine to the median of the value's own tight cluster, so a patch straddling an
         # edge reports its level, not that level's noise tail or the side face's pixels.
-        first = -1
-        tight = 0
-        for q in range(n):
-            if abs(vals[q] - value) <= band / 3.0:
-                if first < 0:
-                    first = q
-                tight += 1
+        first, tight = _within(vals, value, band / 3.0)
         if tight > 0:
             value = vals[first + tight // 2]
         out[k] = value
