@@ -520,13 +520,14 @@ def alternative_paths(graph: WaypointGraph, a: str, b: str, count: int, max_rati
         return out
     limit = graph.path_length(best) * max_ratio + 1e-9
     ia, ib = graph.index[a], graph.index[b]
-    base = graph.adjacency.tolil()
+    csr = graph.adjacency.tocsr()
     for u, v in itertools.pairwise(best):
-        adj = base.copy()
-        iu, iv = graph.index[u], graph.index[v]
-        adj[iu, iv] = 0
-        adj[iv, iu] = 0
-        dist, pred = shortest_path(adj.tocsr(), method="D", directed=False, indices=ia, return_predecessors=True)
+        adj = csr.copy()
+        for r, c in ((graph.index[u], graph.index[v]), (graph.index[v], graph.index[u])):
+            lo, hi = adj.indptr[r], adj.indptr[r + 1]
+            adj.data[lo:hi][adj.indices[lo:hi] == c] = 0.0
+        adj.eliminate_zeros()
+        dist, pred = shortest_path(adj, method="D", directed=False, indices=ia, return_predecessors=True)
         if not np.isfinite(dist[ib]) or dist[ib] > limit:
             continue
         path = [ib]
@@ -574,16 +575,23 @@ def resolve(
     """
     cfg = cfg or ConflictConfig()
     dwell = cfg.goal_dwell_s if goal_dwell is None else goal_dwell
+
+    def plan(nodes: list[str]) -> Trajectory:
+        return timed_path(
+            uav_id, nodes, graph, speed, now, start_dwell=start_dwell, goal_dwell=dwell, priority=priority
+        )
+
+    shortest = graph.path(start_node, goal_node)
+    first = plan(shortest)
+    others = [o for o in others if o.uav_id != uav_id]
+    near = _Pack(others, cfg, _arrays(first).lo, _arrays(first).hi, now)
+    if not near.hit(first, cfg):
+        return Resolution(first, shortest, 0.0, False, [], [])
     paths = alternative_paths(graph, start_node, goal_node, cfg.reroutes, cfg.max_reroute_ratio)
-    base = [
-        timed_path(uav_id, p, graph, speed, now, start_dwell=start_dwell, goal_dwell=dwell, priority=priority)
-        for p in paths
-    ]
+    base = [first, *(plan(p) for p in paths[1:])]
     lo = np.min([_arrays(t).lo for t in base], axis=0)
     hi = np.max([_arrays(t).hi for t in base], axis=0)
-    pack = _Pack([o for o in others if o.uav_id != uav_id], cfg, lo, hi, now)
-    if not pack.hit(base[0], cfg):
-        return Resolution(base[0], paths[0], 0.0, False, [], [])
+    pack = _Pack(others, cfg, lo, hi, now)
     others = pack.trajectories
     found = [c for o in others for c in detect(base[0], o, cfg, first_only=True)]
     best: tuple[float, int, float] | None = None

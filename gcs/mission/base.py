@@ -165,6 +165,12 @@ class Mission:
             for t in self.tasks.values():
                 view.update(t, t.status != "pending" or self.eligible(t))
 
+    def _touch_views(self, t: TaskRecord) -> None:
+        """Update one task in every UAV's view (the common case: it was assigned or done)."""
+        eligible = t.status != "pending" or self.eligible(t)
+        for view in self.views.values():
+            view.update(t, eligible)
+
     def view(self, uav_id: str) -> GraphView:
         """The server's graph view for one UAV (see :mod:`gcs.mission.views`)."""
         return self.views[uav_id]
@@ -441,7 +447,7 @@ class Mission:
             return
         t.status, t.uav, t.done_at = "done", uav_id, now
         self._save_task(t)
-        self._refresh_views()
+        self._touch_views(t)
         done = sum(1 for x in self.tasks.values() if x.status == "done")
         self.emit("task_completed", uav_id, task=t.id, node=t.node, done=done, total=len(self.tasks))
 
@@ -690,7 +696,7 @@ class Mission:
         )
         t.status, t.uav, t.assignment_id = "assigned", uav_id, a.id
         self._save_task(t)
-        self._refresh_views()
+        self._touch_views(t)
         self.emit("task_assigned", uav_id, task=t.id, node=t.node, assignment_id=a.id)
         return self._issue(u, a, msg, res)
 
