@@ -104,7 +104,7 @@ def run_batch(
                 continue
             lg = logits[:, u].masked_fill(taken, NEG)
             none_left = (lg[:, 1:] <= NEG / 2).all(dim=1, keepdim=True)
-            block = idle_blocked(ask, u, assigned)[:, None] & ~none_left
+            block = idle_blocked(ask, held, u, assigned)[:, None] & ~none_left
             idle_col = torch.where(none_left, torch.zeros_like(lg[:, :1]), lg[:, :1])
             idle_col = idle_col.masked_fill(block, NEG)
             lg = torch.cat([idle_col, lg[:, 1:]], dim=1)

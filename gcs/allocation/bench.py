@@ -11,6 +11,7 @@ rollouts (its latency is that of one sampled mission, not a single decision).
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, field
 
@@ -61,9 +62,8 @@ def best_of_samples(weights: str | None, instance: AllocationInstance, samples: 
 
     from gcs.allocation.batch_env import run_batch
     from gcs.allocation.features import instance_scale
-    from gcs.allocation.gat_allocator import GATAllocator
 
-    net = GATAllocator.load(weights).net
+    net = _gat(weights).net
     s = instance_scale(instance.dist, instance.n_uavs)
     d = torch.as_tensor(instance.dist / s, dtype=torch.float32)[None].repeat(samples, 1, 1)
     gen = torch.Generator().manual_seed(seed)
@@ -77,10 +77,17 @@ def best_of_samples(weights: str | None, instance: AllocationInstance, samples: 
     return float(mk[i]), float(tot[i]), -1, dt
 
 
+@functools.lru_cache(maxsize=4)
+def _gat(weights: str | None):
+    from gcs.allocation.gat_allocator import GATAllocator
+
+    return GATAllocator.load(weights)
+
+
 def _make(name: str, weights: str | None):
     from gcs.allocation.registry import make_allocator
 
-    return make_allocator(name, weights=weights) if name == "gat" else make_allocator(name)
+    return _gat(weights) if name == "gat" else make_allocator(name)
 
 
 def run_scenarios(methods: tuple[str, ...], weights: str | None) -> dict[str, dict[str, dict[str, float]]]:

@@ -81,12 +81,13 @@ class GATAllocator:
         logits = self.net.logits(from_state(state, self._scale))[0]
         taken = torch.zeros(state.n_tasks + 1, dtype=torch.bool)
         needs = torch.as_tensor(state.needs)[None]
+        held = torch.as_tensor(np.where(state.held == IDLE, -1, state.held))[None]
         assigned = torch.zeros(1, dtype=torch.bool)
         for u in np.flatnonzero(state.needs):
             lg = logits[u].masked_fill(taken, NEG)
             if (lg[1:] <= NEG / 2).all():
                 continue
-            if bool(idle_blocked(needs, int(u), assigned)[0]):
+            if bool(idle_blocked(needs, held, int(u), assigned)[0]):
                 lg[0] = NEG
             if self.sample:
                 choice = int(torch.multinomial(torch.softmax(lg, dim=-1), 1, generator=self._gen))

@@ -81,7 +81,7 @@ def imitation_loss(net: GATAllocatorNet, ep: EpochBatch, labels: torch.Tensor) -
         ok = ep.needs[:, u]
         lg = logits[:, u].masked_fill(taken, NEG)
         none_left = (lg[:, 1:] <= NEG / 2).all(dim=1, keepdim=True)
-        block = idle_blocked(ep.needs, u, assigned)[:, None] & ~none_left
+        block = idle_blocked(ep.needs, ep.held, u, assigned)[:, None] & ~none_left
         idle_col = torch.where(none_left, torch.zeros_like(lg[:, :1]), lg[:, :1]).masked_fill(block, NEG)
         lg = torch.cat([idle_col, lg[:, 1:]], dim=1)
         ok = ok & (torch.gather(lg, 1, (lab + 1).clamp(min=0)[:, None]).squeeze(1) > NEG / 2)

@@ -25,16 +25,20 @@ from gcs.allocation.features import NODE_DIM, PAIR_DIM, EpochBatch, edge_attr, f
 NEG = -1e9
 
 
-def idle_blocked(needs: torch.Tensor, u: int, assigned: torch.Tensor) -> torch.Tensor:
+def idle_blocked(needs: torch.Tensor, held: torch.Tensor, u: int, assigned: torch.Tensor) -> torch.Tensor:
     """``(B,)`` True where UAV ``u`` may not idle: it is the last asker of the epoch, no
-    UAV is in flight and no earlier asker took a task, so idling would stall the mission.
+    UAV is in flight (holds a task) and no earlier asker took a task, so idling would
+    stall the mission.
 
     Args:
-        needs: ``(B, N)`` UAVs asking this epoch (the others are in flight).
+        needs: ``(B, N)`` UAVs asking this epoch.
+        held: ``(B, M)`` index of the UAV holding each task, ``-1`` when free.
         u: the UAV being decoded (askers are decoded in index order).
         assigned: ``(B,)`` an earlier asker of this epoch took a task.
     """
-    in_flight = (~needs).any(dim=1)
+    n = needs.shape[1]
+    holds = (held[:, None, :] == torch.arange(n)[None, :, None]).any(dim=2)
+    in_flight = (holds & ~needs).any(dim=1)
     later = needs[:, u + 1 :].any(dim=1)
     return ~in_flight & ~assigned & ~later
 

@@ -62,7 +62,7 @@ class TD3Config:
     lr: float = 3e-4
     updates_per_epoch: int = 1
     lambda_d: float = 0.5
-    eval_every_s: float = 120.0
+    eval_every_s: float = 480.0
     threads: int = 1
     seed: int = 0
 
@@ -133,7 +133,7 @@ def train_td3(cfg: TD3Config) -> Path:
     opt_critic = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     tcfg = TrainConfig()
     pool = build_pool(tcfg, run.parent / "pool.npz")
-    val = validation_set()
+    val = validation_set(run.parent / "val.npz")
     buffers: dict[tuple[int, int], list] = defaultdict(list)
     start = last_eval = time.time()
     best = float("inf")

@@ -86,7 +86,7 @@ class TrainConfig:
     lr_rl: float = 2e-4
     total_weight: float = 0.02
     entropy_weight: float = 0.002
-    eval_every_s: float = 180.0
+    eval_every_s: float = 480.0
     threads: int = 1
     seed: int = 0
     sizes_seen: list[str] = field(default_factory=list)
@@ -133,8 +133,11 @@ def sample_batch(pool, rng: np.random.Generator, cfg: TrainConfig) -> tuple[np.n
     return np.stack(out).astype(np.float32), n, m
 
 
-def validation_set() -> list[tuple[np.ndarray, int, float]]:
-    """Fixed (scaled dist, N, auction makespan) triples for model selection."""
+def validation_set(cache: Path | None = None) -> list[tuple[np.ndarray, int, float]]:
+    """Fixed (scaled dist, N, auction makespan) triples for model selection (cached)."""
+    if cache is not None and cache.exists():
+        z = np.load(cache)
+        return [(z[f"d{i}"], int(z[f"n{i}"]), float(z[f"a{i}"])) for i in range(int(z["count"]))]
     from gcs.allocation.auction import AuctionAllocator
     from gcs.allocation.features import instance_scale
     from gcs.allocation.instance import AllocationInstance, generated
@@ -142,11 +145,16 @@ def validation_set() -> list[tuple[np.ndarray, int, float]]:
 
     out = []
     base = TRAIN_SEED_BASE + 500_000
-    for j, (n, m) in enumerate([(2, 10)] * 8 + [(3, 20)] * 8 + [(5, 50)] * 6):
+    for j, (n, m) in enumerate([(2, 10)] * 6 + [(3, 20)] * 6 + [(5, 50)] * 3):
         inst = generated(base + j, n, m)
         s = instance_scale(inst.dist, n)
         scaled = AllocationInstance(inst.dist / s, n)
         out.append((scaled.dist.astype(np.float32), n, rollout(AuctionAllocator(), scaled).makespan))
+    if cache is not None:
+        arrays = {f"d{i}": d for i, (d, _, _) in enumerate(out)}
+        arrays |= {f"n{i}": np.array(n) for i, (_, n, _) in enumerate(out)}
+        arrays |= {f"a{i}": np.array(a) for i, (_, _, a) in enumerate(out)}
+        np.savez(cache, count=np.array(len(out)), **arrays)
     return out
 
 
@@ -190,7 +198,7 @@ def train(cfg: TrainConfig) -> Path:
         state = ck["state"]
         print(f"resumed at {state['elapsed'] / 60:.1f} min, iteration {state['it']}", flush=True)
     pool = build_pool(cfg, run.parent / "pool.npz")
-    val = validation_set()
+    val = validation_set(run.parent / "val.npz")
     rng = np.random.default_rng(cfg.seed + state["it"])
     teacher = PlanTeacher()
     data: dict[tuple[int, int], list] = {}

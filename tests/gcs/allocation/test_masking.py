@@ -60,6 +60,12 @@ def test_idle_never_stalls_the_mission() -> None:
     net = _LovesIdle().eval()
     a = GATAllocator(net).allocate(state)
     assert a.tolist()[:2] == [IDLE, IDLE] and a[2] != IDLE  # the last asker must fly
+    waiting_peer = AllocationState(inst.dist, np.zeros(7, bool), np.full(7, IDLE), np.array([False, True, False]))
+    assert GATAllocator(net).allocate(waiting_peer)[1] != IDLE  # peers that hold nothing are not in flight
+    held = np.full(7, IDLE, dtype=np.int64)
+    held[0] = 0
+    peer_flying = AllocationState(inst.dist, np.zeros(7, bool), held, np.array([False, True, False]))
+    assert GATAllocator(net).allocate(peer_flying)[1] == IDLE
     res = rollout(GATAllocator(net), inst)
     assert sorted(k for r in res.routes for k in r) == list(range(7))
     d = torch.as_tensor(inst.dist / instance_scale(inst.dist, 3), dtype=torch.float32)[None]
