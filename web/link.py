@@ -129,6 +129,11 @@ async def _handle_scan(runtime: Runtime, link: Link, data: bytes) -> None:
             link, _error("bad_frame", f"scan says uav {frame.uav_id!r} on {link.uav_id!r}'s link", "scan")
         )
         return
+    limit = runtime.settings.max_coordinate_m
+    if any(abs(v) > limit for v in frame.pose[:3]):
+        link.errors += 1
+        runtime.send_text(link, _error("bad_frame", f"scan pose {frame.pose[:3]} is more than {limit} m out", "scan"))
+        return
     builder = runtime.scan_builder()
     try:
         stored = await asyncio.to_thread(builder.add_scan, frame.uav_id, frame.seq, frame.pose, frame.points)

@@ -41,6 +41,7 @@ class Settings(BaseSettings):
     low_battery: float = Field(0.2, ge=0, le=1, description="Battery fraction under which a UAV is sent home.")
     max_text_bytes: int = Field(protocol.MAX_TEXT_BYTES, gt=0, description="Largest JSON message accepted.")
     max_scan_bytes: int = Field(8 * 1024 * 1024, gt=0, description="Largest binary scan frame accepted.")
+    max_coordinate_m: float = Field(10_000.0, gt=0, description="Scan poses farther out are refused as corrupt.")
     time_scale: float = Field(
         1.0, gt=0, description="Mission clock rate (>1 for faster-than-real-time simulation; 1 on real vehicles)."
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -15,6 +16,14 @@ from tests.web.server_proc import UAV_TOKENS, ServerProcess, write_config
 from web.fleet import ScriptedUav, UavScript, land_messages
 
 pytestmark = pytest.mark.integration
+
+
+def run_async(coro) -> None:
+    """Run a coroutine on a fresh loop in its own thread (another test may hold this thread's loop)."""
+    with ThreadPoolExecutor(1) as pool:
+        pool.submit(asyncio.run, coro).result()
+
+
 SCALE = 40.0
 
 
@@ -73,7 +82,7 @@ def events(srv: ServerProcess, mission_id: str, kind: str) -> list[dict]:
 def test_mapping_visits_every_task_once(server: ServerProcess, sapience: Scenario) -> None:
     m = server.post("/api/missions", {"mission": "mapping", "allocator": "greedy"}).json()
     uavs = fleet(server, sapience)
-    asyncio.run(fly(server, uavs, m["id"]))
+    run_async(fly(server, uavs, m["id"]))
     report = server.get(f"/api/missions/{m['id']}/report").json()
     assert report["state"] == "completed", explain(server, m["id"], uavs)
     done = Counter(e["data"]["task"] for e in events(server, m["id"], "task_completed"))
@@ -89,7 +98,7 @@ def test_mapping_visits_every_task_once(server: ServerProcess, sapience: Scenari
 def test_delivery_eight_with_synchronised_landing(server: ServerProcess, sapience: Scenario) -> None:
     m = server.post("/api/missions", {"mission": "delivery", "allocator": "greedy"}).json()
     uavs = fleet(server, sapience)
-    asyncio.run(fly(server, uavs, m["id"], timeout=60))
+    run_async(fly(server, uavs, m["id"], timeout=60))
     report = server.get(f"/api/missions/{m['id']}/report").json()
     assert report["state"] == "completed", explain(server, m["id"], uavs)
     assert len(events(server, m["id"], "delivery_completed")) == 8
@@ -121,7 +130,7 @@ def test_dropped_uav_tasks_finished_by_the_other(server: ServerProcess, sapience
         await uavs[0].stop()
         await asyncio.gather(*runs, return_exceptions=True)
 
-    asyncio.run(scenario())
+    run_async(scenario())
     report = server.get(f"/api/missions/{m['id']}/report").json()
     assert report["state"] == "completed", explain(server, m["id"], uavs)
     drops = events(server, m["id"], "uav_dropped")
@@ -156,7 +165,7 @@ def test_restart_mid_mission_resumes(tmp_path: Path, sapience: Scenario) -> None
         await asyncio.gather(*runs, return_exceptions=True)
 
     try:
-        asyncio.run(scenario())
+        run_async(scenario())
         report = srv2.get(f"/api/missions/{m['id']}/report").json()
         assert report["state"] == "completed", explain(srv2, m["id"], uavs)
         assert events(srv2, m["id"], "mission_restored")

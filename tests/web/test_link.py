@@ -107,6 +107,10 @@ def test_scans_acknowledged_by_seq(server) -> None:
     ws.send(big + b"\x00" * (server.settings.max_scan_bytes - len(big) + 1))
     err = recv(ws)
     assert isinstance(err, proto.Error) and err.code == "oversized"
+    far = proto.encode_scan(proto.ScanFrame("uav1", 11, 1.0, (1e9, 0.0, 1.0, 0.0), pts))
+    ws.send(far)
+    err = recv(ws)
+    assert isinstance(err, proto.Error) and err.code == "bad_frame" and "m out" in err.message
     ws.send(proto.encode(proto.Telemetry(t=1.0, position=(0, 0, 1))))
     ws.send(proto.encode(proto.TaskRequest(request_id=2)))
     assert isinstance(recv(ws), proto.Idle)

@@ -19,10 +19,15 @@ router = APIRouter(prefix="/api", tags=["maps"], responses=ERRORS)
 def _info(rt: Runtime, mission_id: str) -> MapInfo:
     b = rt.maps.get(mission_id)
     uavs: dict[str, dict] = {}
+    problem = rt.map_errors.get(mission_id)
     if b is not None:
         for u in b.uav_ids():
-            stats = {k: v for k, v in vars(b.stats(u)).items() if isinstance(v, int | float | str)}
-            uavs[u] = {"points": b.point_count(u), **stats}
+            try:
+                stats = {k: v for k, v in vars(b.stats(u)).items() if isinstance(v, int | float | str)}
+                uavs[u] = {"points": b.point_count(u), **stats}
+            except ValueError as exc:
+                uavs[u] = {"points": 0, "error": str(exc)}
+                problem = problem or f"{u}: {exc}"
     mm = rt.stored_map(mission_id)
     return MapInfo(
         mission_id=mission_id,
@@ -30,7 +35,7 @@ def _info(rt: Runtime, mission_id: str) -> MapInfo:
         points=sum(v["points"] for v in uavs.values()),
         download=f"/api/maps/{mission_id}/map.ply",
         merged=mm.record if mm is not None else None,
-        error=rt.map_errors.get(mission_id),
+        error=problem,
     )
 
 
@@ -67,7 +72,7 @@ async def build(mission_id: str, rt: RuntimeDep, _: Operator) -> MapInfo:
 @router.get(
     "/maps/{mission_id}/map.ply",
     response_class=FileResponse,
-    responses={200: {"content": {"application/octet-stream": {}}}, 404: {}},
+    responses={200: {"content": {"application/octet-stream": {}}}, 404: {}, 422: {}},
 )
 async def download(mission_id: str, rt: RuntimeDep, _: Viewer) -> FileResponse:
     """The mission's map as binary PLY in the world frame: the merged map once built, else the
@@ -77,7 +82,10 @@ async def download(mission_id: str, rt: RuntimeDep, _: Viewer) -> FileResponse:
         return FileResponse(mm.merged_ply, media_type="application/octet-stream", filename=f"{mission_id}.ply")
     if mission_id not in rt.maps:
         raise HTTPException(404, f"no scans for mission {mission_id!r}")
-    pts, owners = await asyncio.to_thread(world_cloud, rt.maps[mission_id], rt.scenario)
+    try:
+        pts, owners = await asyncio.to_thread(world_cloud, rt.maps[mission_id], rt.scenario)
+    except ValueError as exc:
+        raise HTTPException(422, f"the live map of {mission_id} cannot be exported: {exc}") from None
     path = rt.settings.data_dir / "maps" / f"{mission_id}.live.ply"
     await asyncio.to_thread(write_ply, path, pts, owners)
     return FileResponse(path, media_type="application/octet-stream", filename=f"{mission_id}.live.ply")
