@@ -570,8 +570,8 @@ def resolve(
 
     Tries the shortest path and its alternatives at increasing take-off holds and keeps
     the conflict-free candidate that reaches the goal first. When none is conflict-free
-    within ``cfg.max_hold_s``, returns the shortest path with the fewest conflicts and
-    lists them in ``remaining``.
+    within ``cfg.max_hold_s``, returns the shortest path without a hold and lists its
+    conflicts in ``remaining`` (the caller reports them as unresolved).
     """
     cfg = cfg or ConflictConfig()
     dwell = cfg.goal_dwell_s if goal_dwell is None else goal_dwell
@@ -607,7 +607,6 @@ def resolve(
             hold = tried[int(free[0])]
             best = (traj.arrival + hold + penalty, k, hold)
     if best is None:
-        fewest = min(((detect_all(base[0].delayed(h), others, cfg), h) for h in holds), key=lambda ch: len(ch[0]))
-        return Resolution(base[0].delayed(fewest[1]), paths[0], fewest[1], False, found, fewest[0])
+        return Resolution(base[0], paths[0], 0.0, False, found, list(found))
     _, k, hold = best
     return Resolution(base[k].delayed(hold), paths[k], hold, k > 0, found, [])

@@ -115,6 +115,7 @@ class _Uav:
         self.latencies: list[tuple[float, str]] = []
         self.errors = 0
         self._pending: dict[int, float] = {}
+        self._flown: set[int] = set()
         self._rid = 0
         self.measuring = False
 
@@ -174,6 +175,9 @@ class _Uav:
         if isinstance(msg, proto.Assignment | proto.ReturnHome):
             if msg.request_id is not None:
                 self._answer(msg.request_id, "assignment" if isinstance(msg, proto.Assignment) else "return")
+            if msg.assignment_id in self._flown:
+                return  # a resend of one already flown
+            self._flown.add(msg.assignment_id)
             for p in msg.path[1:] or msg.path:
                 await ws.send(proto.encode(proto.Reached(assignment_id=msg.assignment_id, node=p.node)))
                 if self.measuring:

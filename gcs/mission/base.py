@@ -67,12 +67,15 @@ class MissionConfig:
     Attributes:
         conflicts: thresholds of conflict detection and resolution.
         goal_dwell_s: assumed hover at a mapping task node before the next assignment.
+        landing_s: time a UAV is assumed to occupy its final node while landing there (it is
+            on the ground, out of everyone's way, once finished).
         retry_after_s: what an ``idle`` reply tells the UAV to wait before asking again.
         speed: planning speed for every UAV; None uses each UAV's ``cruise_speed``.
     """
 
     conflicts: ConflictConfig = field(default_factory=ConflictConfig)
     goal_dwell_s: float = 2.0
+    landing_s: float = 6.0
     retry_after_s: float = 1.0
     speed: float | None = None
 
@@ -471,7 +474,7 @@ class Mission:
 
     def _goal_dwell_for(self, a: AssignmentRecord) -> float:
         if a.kind == "final":
-            return PARKED_S
+            return self.config.landing_s
         if a.task is not None:
             return self._task_dwell(self.tasks[a.task])
         return self.config.goal_dwell_s
@@ -592,7 +595,7 @@ class Mission:
         target = self.final_node(u.id)
         if u.node == target:
             return self._finish(u, request_id)
-        res = self._resolve(u.id, target, PARKED_S)
+        res = self._resolve(u.id, target, self.config.landing_s)
         a = self._record(u.id, None, "final", res)
         msg = proto.ReturnHome(
             assignment_id=a.id,
