@@ -57,10 +57,10 @@ def run_one(
             seed=seed,
             eval_every=eval_every,
             eval_runs_val=eval_runs,
-            eval_runs_train=1,
+            eval_runs_train=0,
             envs_per_group=envs_per_group,
             warmup_steps=min(2_000, steps // 5),
-            td3=TD3Config(bc_weight=0.0),
+            td3=TD3Config(bc_weight=0.0, batch_size=64),
         )
         Trainer(cfg, run_dir, progress=False).run()
     curve = _read_curve(run_dir)

@@ -7,10 +7,22 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
 from coopsar.cli.main import CommandLine
+
+
+def _single_thread() -> None:
+    """One compute thread for torch, numba and OpenMP (set before they load).
+
+    numba's OpenMP threading layer resets the process-wide OpenMP thread count when its
+    kernels first run, which silently undoes ``torch.set_num_threads(1)``; two spinning
+    OpenMP threads on a shared 2-core machine made a batch-20 actor forward 20x slower.
+    """
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
 
 
 def register(cli: CommandLine) -> None:
@@ -22,7 +34,7 @@ def register(cli: CommandLine) -> None:
         default="blend",
         help="behaviour-cloning teacher for the warm start; none = TD3 from scratch (default: blend)",
     )
-    p.add_argument("--steps", type=int, default=60_000, help="TD3 env steps after the warm start (default: 60000)")
+    p.add_argument("--steps", type=int, default=16_000, help="TD3 env steps after the warm start (default: 16000)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--bc-weight",
@@ -30,9 +42,15 @@ def register(cli: CommandLine) -> None:
         default=1.0,
         help="TD3+BC pull towards the teacher during fine-tuning (0 = plain TD3; default 1.0)",
     )
-    p.add_argument("--envs-per-group", type=int, default=8, help="copies per env group (5 groups)")
-    p.add_argument("--eval-every", type=int, default=20_000, help="env steps between snapshot evaluations")
+    p.add_argument("--envs-per-group", type=int, default=4, help="copies per env group (5 groups; default 4)")
+    p.add_argument("--eval-every", type=int, default=8_000, help="env steps between snapshot evaluations")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--dagger-rounds", type=int, default=3, help="behaviour-cloning DAgger rounds (default 3)")
+    p.add_argument("--bc-round-steps", type=int, default=4_000, help="env steps collected per DAgger round")
+    p.add_argument("--bc-updates", type=int, default=250, help="BC minibatch updates per DAgger round")
+    p.add_argument("--bc-batch", type=int, default=128, help="BC minibatch size")
+    p.add_argument("--critic-updates", type=int, default=100, help="critic pre-training updates after BC")
+    p.add_argument("--eval-runs", type=int, default=3, help="validation runs per snapshot evaluation")
     p.add_argument("--out", help="run directory (default: runs/guidance/<reward>-<teacher>-s<seed>)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
     p.add_argument("--no-select", action="store_true", help="skip model selection at the end")
@@ -50,9 +68,9 @@ def register(cli: CommandLine) -> None:
         "bench", "reward", "APF vs distance reward under the same TD3 set-up, several seeds", _bench_reward
     )
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--steps", type=int, default=12_000, help="TD3 env steps per run (default 12000)")
-    p.add_argument("--eval-every", type=int, default=3_000)
-    p.add_argument("--eval-runs", type=int, default=2, help="validation runs per evaluation point")
+    p.add_argument("--steps", type=int, default=2_000, help="TD3 env steps per run (default 2000)")
+    p.add_argument("--eval-every", type=int, default=1_000)
+    p.add_argument("--eval-runs", type=int, default=1, help="validation runs per evaluation point (default 1)")
     p.add_argument(
         "--teacher",
         choices=("none", "apf"),
@@ -72,6 +90,7 @@ def register(cli: CommandLine) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
+    _single_thread()
     from agents.guidance.td3 import TD3Config
     from agents.guidance.train import TrainConfig, Trainer
 
@@ -93,6 +112,13 @@ def _train(args: argparse.Namespace) -> int:
             envs_per_group=args.envs_per_group,
             eval_every=args.eval_every,
             threads=args.threads,
+            dagger_rounds=args.dagger_rounds,
+            bc_round_steps=args.bc_round_steps,
+            bc_updates=args.bc_updates,
+            bc_batch=args.bc_batch,
+            critic_updates=args.critic_updates,
+            eval_runs_val=args.eval_runs,
+            eval_runs_train=1,
             td3=TD3Config(bc_weight=args.bc_weight if args.teacher != "none" else 0.0),
         )
         run_dir = Path(args.out or f"runs/guidance/{args.reward}-{args.teacher}-s{args.seed}")
@@ -105,12 +131,13 @@ def _train(args: argparse.Namespace) -> int:
     if not args.no_select:
         from agents.guidance.select import format_selection, select_model
 
-        sel = select_model(out)
+        sel = select_model(out, train_runs=3, top_k=2)
         print(format_selection(sel))
     return 0
 
 
 def _eval(args: argparse.Namespace) -> int:
+    _single_thread()
     import torch
 
     from agents.guidance.courses import load_course
@@ -149,6 +176,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _bench_reward(args: argparse.Namespace) -> int:
+    _single_thread()
     from agents.guidance.bench_reward import format_bench, run_bench
 
     res = run_bench(
@@ -166,6 +194,7 @@ def _bench_reward(args: argparse.Namespace) -> int:
 
 
 def _bench_policy(args: argparse.Namespace) -> int:
+    _single_thread()
     import torch
 
     from agents.guidance.bench_policy import format_table, run_bench

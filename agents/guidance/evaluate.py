@@ -76,6 +76,7 @@ def evaluate_course(
     """Fly ``runs`` runs of every path of ``course`` with ``act`` (batched observations -> actions)."""
     from sim.envs import BatchedGuidanceEnv, GoalSequence, GuidanceEnvConfig
 
+    threads = _torch_threads()
     dt = 0.1
     leg_steps = round(course.leg_time_s / dt)
     res = CourseResult()
@@ -106,6 +107,7 @@ def evaluate_course(
                     sensor_noise=sensor_noise,
                 )
                 env = BatchedGuidanceEnv(len(run_ids), cfg, autoreset_mode="Disabled")
+                _restore_threads(threads)
                 seeds = [seed + 1000 * round_no + 37 * r + 7919 * k for r in run_ids]
                 obs, info = env.reset(seed=seeds)
                 n = len(run_ids)
@@ -149,6 +151,22 @@ def evaluate_course(
     res.mean_time_s = float(np.mean(times)) if times else float("nan")
     res.mean_path_m = float(np.mean(paths)) if paths else float("nan")
     return res
+
+
+def _torch_threads() -> int | None:
+    import sys
+
+    torch = sys.modules.get("torch")
+    return torch.get_num_threads() if torch is not None else None
+
+
+def _restore_threads(n: int | None) -> None:
+    """Undo numba's OpenMP reset of the process-wide thread count (see ``agents.guidance.cli``)."""
+    import sys
+
+    torch = sys.modules.get("torch")
+    if torch is not None and n is not None and torch.get_num_threads() != n:
+        torch.set_num_threads(n)
 
 
 def apf_act(obs: dict[str, NDArray[np.float32]]) -> NDArray[np.float64]:

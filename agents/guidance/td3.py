@@ -153,9 +153,9 @@ class TD3:
                 self.actor_opt.zero_grad(set_to_none=True)
                 loss.backward()
                 self.actor_opt.step()
-                actor_loss = float(loss)
+                actor_loss = float(loss.detach())
             self._soft_update()
-        return UpdateStats(float(critic_loss), actor_loss, float(q1.mean()))
+        return UpdateStats(float(critic_loss.detach()), actor_loss, float(q1.detach().mean()))
 
     @torch.no_grad()
     def _soft_update(self) -> None:

@@ -253,15 +253,17 @@ class Trainer:
         )
         pol = GuidancePolicy.load(path)
         depth = tuple(self.cfg.net.depth_shape)
-        tr = evaluate_course(
-            policy_act(pol), load_course("training"), runs=self.cfg.eval_runs_train, seed=500, depth_shape=depth
-        )
+        tr = None
+        if self.cfg.eval_runs_train > 0:
+            tr = evaluate_course(
+                policy_act(pol), load_course("training"), runs=self.cfg.eval_runs_train, seed=500, depth_shape=depth
+            )
         va = evaluate_course(
             policy_act(pol), load_course("validation"), runs=self.cfg.eval_runs_val, seed=900, depth_shape=depth
         )
         return {
-            "train_success": tr.success,
-            "train_crash": tr.crash_rate,
+            "train_success": tr.success if tr else float("nan"),
+            "train_crash": tr.crash_rate if tr else float("nan"),
             "val_success": va.success,
             "val_crash": va.crash_rate,
             "snapshot": path.name,
@@ -320,6 +322,7 @@ class Trainer:
             tuple(cfg.net.depth_shape),
             generated_seeds=(100 + cfg.seed * 2, 101 + cfg.seed * 2),
         )
+        torch.set_num_threads(cfg.threads)  # numba's OpenMP layer may have reset it while building the envs
         obs, ref = env.reset(seed=cfg.seed * 7919 + self.state["env_steps"])
         n = env.num_envs
         self._bc_opt = torch.optim.Adam(self.agent.net.actor_parameters(), lr=1e-3)
