@@ -1,0 +1,71 @@
+"""End to end with real processes: ground station, SITL vehicles and agents over UDP, TCP and websockets.
+
+A shortened mapping mission on the demo building (a few tasks, sped up) must complete with
+no collision and no unresolved conflict; in the fault test one agent is killed outright
+mid-mission and the other UAV must finish its tasks. Both are ``integration`` tests (CI
+runs them); the full-length runs are ``coopsar demo`` itself.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from coopsar.demo.report import DemoReport
+from coopsar.demo.runner import Demo, DemoConfig, Fault
+from coopsar.scenario import shipped_scenario
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
+
+SPEED = 2.0
+
+
+def short_scenario(tmp_path: Path, tasks: list[str]) -> Path:
+    data = json.loads(Path(shipped_scenario("demo")).read_text())
+    for m in data["missions"]:
+        if m["type"] == "mapping":
+            m["tasks"] = tasks
+    path = tmp_path / "short.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+def run(tmp_path: Path, tasks: list[str], fault: Fault | None = None) -> DemoReport:
+    cfg = DemoConfig(
+        scenario=str(short_scenario(tmp_path, tasks)),
+        missions=("mapping",),
+        speed=SPEED,
+        policy="apf",
+        allocator="greedy",
+        run_dir=tmp_path / "run",
+        mission_timeout_s=400.0,
+        fault=fault,
+        quiet=True,
+    )
+    return Demo(cfg, out=lambda _s: None).run()
+
+
+def test_short_mapping_mission_with_real_processes(tmp_path: Path) -> None:
+    report = run(tmp_path, ["T1", "T7", "T8", "T5"])
+    (m,) = report.missions
+    assert m.state == "completed", report.problems
+    assert m.tasks_done == m.tasks_total == 4
+    assert m.collisions == 0 and m.conflicts_unresolved == 0
+    assert sorted(t for u in m.uavs for t in u.tasks) == ["T1", "T5", "T7", "T8"]
+    assert all(u.flown_distance_m > 1.0 for u in m.uavs)
+    assert m.map_points and m.map_points > 1000
+    assert report.ok
+    assert (tmp_path / "run" / "report.json").exists()
+
+
+def test_killed_agent_tasks_are_finished_by_the_other(tmp_path: Path) -> None:
+    report = run(tmp_path, ["T1", "T7", "T8", "T5"], fault=Fault(uav="uav2", after_tasks=1, mission="mapping"))
+    (m,) = report.missions
+    assert m.state == "completed", report.problems
+    assert m.tasks_done == 4
+    survivor = next(u for u in m.uavs if u.uav == "uav1")
+    victim = next(u for u in m.uavs if u.uav == "uav2")
+    assert victim.dropped  # the server dropped it after the link timeout
+    assert len(survivor.tasks) >= 3 and len(survivor.tasks) + len(victim.tasks) == 4
