@@ -123,3 +123,49 @@ def test_bad_setpoint_and_mode_are_refused(pair: tuple[Autopilot, MavlinkPeer]) 
         ap.set_velocity((math.nan, 0, 0), 0.0)
     with pytest.raises(ValueError, match="unknown mode role"):
         ap.set_mode("warp")
+
+
+@pytest.fixture
+def sitl() -> Iterator[Autopilot]:
+    """The real SITL vehicle (``coopsar sim vehicle``) as a separate process, sensors off."""
+    import json
+    import subprocess
+    import sys
+
+    argv = [sys.executable, "-m", "coopsar", "sim", "vehicle", "--scenario", "sapience", "--uav", "uav1"]
+    proc = subprocess.Popen(
+        [*argv, "--mavlink", "udpin:127.0.0.1:0", "--sensors", "none"],
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        ready = json.loads(proc.stdout.readline())
+        port = ready["mavlink"]["port"]
+        ap = Autopilot(AutopilotConfig(address=f"udpout:127.0.0.1:{port}", heartbeat_timeout_s=30))
+        try:
+            ap.connect()
+            yield ap
+        finally:
+            ap.close()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def test_against_the_sitl_vehicle(sitl: Autopilot) -> None:
+    """Arm, offboard, climb and fly east on the real SITL; then land and disarm."""
+    ap = sitl
+    start = ap.wait_for(lambda t: np.all(np.isfinite(t.position)), 10.0, "a position").position
+    assert ap.telemetry().landed
+    ap.arm()
+    ap.start_offboard()
+    ap.set_velocity((0.0, 0.0, 0.5), 0.0)
+    ap.wait_for(lambda t: t.position[2] > start[2] + 0.6, 10.0, "the climb")
+    ap.set_velocity((0.5, 0.0, 0.0), 0.0)
+    tel = ap.wait_for(lambda t: t.position[0] > start[0] + 0.5, 10.0, "moving east")
+    assert tel.in_air and tel.mode == "OFFBOARD"
+    ap.land()
+    ap.wait_for(lambda t: t.landed, 20.0, "touchdown")
+    ap.disarm()
+    assert not ap.telemetry().armed
