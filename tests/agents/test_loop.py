@@ -68,7 +68,7 @@ class PeerSensors:
 class RangeAltitude:
     """Stand-in altitude source for the empty room: height above the floor at z = 0."""
 
-    def update(self, depth_m: np.ndarray, imu_vz: float, t: float) -> float:
+    def update(self, depth_m: np.ndarray, imu_vz: float, t: float, attitude: object = None) -> float:
         return float(np.median(depth_m)) if float(np.median(depth_m)) > 0.06 else 0.0
 
 
