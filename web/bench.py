@@ -184,8 +184,10 @@ class _Uav:
                     self.sent += 1
         elif isinstance(msg, proto.Idle):
             self._answer(msg.request_id, "idle")
-        elif isinstance(msg, proto.MissionComplete) and msg.request_id is not None:
-            self._answer(msg.request_id, "complete")
+        elif isinstance(msg, proto.MissionComplete):
+            self._flown.clear()  # assignment ids start again in the next mission
+            if msg.request_id is not None:
+                self._answer(msg.request_id, "complete")
         elif isinstance(msg, proto.Error):
             self.errors += 1
 

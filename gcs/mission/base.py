@@ -373,7 +373,7 @@ class Mission:
             return [(uav_id, proto.Idle(request_id=rid, reason=f"dropped: {u.drop_reason}", retry_after_s=5.0))]
         again = self.current_message(uav_id)
         if again is not None:
-            return [(uav_id, again)]
+            return [(uav_id, again.model_copy(update={"request_id": rid}))]
         if msg.node is not None:
             if msg.node not in self.graph.index:
                 raise MissionInputError("invalid_message", f"unknown node {msg.node!r} in task_request")

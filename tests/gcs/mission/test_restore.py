@@ -59,6 +59,6 @@ def test_request_after_restart_resends_open_assignment(rig, tmp_path) -> None:
     store = SqliteStore(tmp_path / "gcs.db")
     m2 = restore_mission(store.mission("m1"), rig.scenario, rig.graph, EventBus(clock=rig.clock), store, rig.clock)
     again = m2.handle_request("uav1", proto.TaskRequest(request_id=2))[0][1]
-    assert again == a
+    assert again == a.model_copy(update={"request_id": 2})  # the same assignment, answering this request
     nxt = m2.handle_request("uav2", proto.TaskRequest(request_id=3))[0][1]
     assert isinstance(nxt, proto.Assignment) and nxt.assignment_id > a.assignment_id and nxt.task != a.task
