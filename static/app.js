@@ -205,7 +205,7 @@ function upsertUav(u) {
     });
     const age = u.telemetry_age_s;
     if (age !== undefined && age !== null) merged.lastSeen = Date.now() / 1000 - age;
-    else if (changed || !merged.lastSeen) merged.lastSeen = Date.now() / 1000;
+    else if (changed && merged.lastSeen) merged.lastSeen = Math.max(merged.lastSeen, Date.now() / 1000 - 0.2);
     S.plot?.add(id, uavColor(id), Date.now() / 1000, tel.position[2]);
   }
   S.uavs.set(id, merged);
@@ -424,7 +424,8 @@ async function downloadPly(missionId) {
 
 // ---------------------------------------------------------------- timers and start-up
 setInterval(() => { if (S.api) { renderProgress(); renderUavs(); } }, 500);
-setInterval(() => { if (S.api) { refreshMissions(); if (!S.wsOpen) refreshUavs(); } }, 3000);
+setInterval(() => { if (S.api) refreshUavs(); }, 1000); // authoritative link ages (telemetry_age_s)
+setInterval(() => { if (S.api) refreshMissions(); }, 3000);
 
 const saved = sessionStorage.getItem('coopsar_token') || new URLSearchParams(location.hash.slice(1)).get('token');
 if (saved) signIn(saved).catch(() => showLogin('Sign in again.'));

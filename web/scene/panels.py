@@ -69,6 +69,7 @@ class EditorPanel:
         self._gizmo: viser.TransformControlsHandle | None = None
         gui = client.gui
         with gui.add_folder("Graph editor", order=10):
+            self.status = gui.add_markdown("Click a node to select it.")
             self.add_mode = gui.add_checkbox("Add node on click", initial_value=False, hint="Click the floor")
             self.new_kind = gui.add_dropdown("New node kind", NODE_KINDS, initial_value="waypoint")
             self.selected_text = gui.add_text("Selected node", "", disabled=True)
@@ -85,7 +86,6 @@ class EditorPanel:
             self.save_btn = gui.add_button("Save scenario")
             self.save_name = gui.add_text("Save as", "", hint="new-name.json")
             self.save_as_btn = gui.add_button("Save as new file")
-            self.status = gui.add_markdown("Click a node to select it.")
         self.set_kind_btn.on_click(lambda _: self._with_selected(lambda n: SetKind(n, self.kind.value)))
         self.delete_btn.on_click(lambda _: self._with_selected(DeleteNode))
         self.connect_btn.on_click(lambda _: self._edge(Connect))
@@ -269,9 +269,9 @@ class InspectPanel:
                 box.on_update(lambda _, layer=layer, box=box: self.view.set_visible(layer, box.value))
                 self._layer_boxes.append(box)
         n = len(mission_map.merged)
-        self.info.content = (
-            f"Map of **{html.escape(mission_id)}** open: {n:,} points, {len(mission_map.per_uav)} UAV clouds."
-        )
+        text = f"{n:,} points, {len(mission_map.per_uav)} UAV clouds, {len(mission_map.trajectories)} trajectories"
+        self.info.content = f"Map of **{html.escape(mission_id)}** open: {text}."
+        self.client.add_notification(f"Map of {mission_id} open", text, color="blue", auto_close_seconds=20.0)
         return True
 
     def _download(self) -> None:

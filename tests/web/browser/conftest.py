@@ -8,6 +8,7 @@ never downloaded) serves every test; screenshots go to ``artifacts/screenshots/`
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -136,3 +137,16 @@ def shot(page: object, name: str) -> Path:
     path = SHOTS / f"{name}.png"
     page.screenshot(path=str(path), timeout=90_000)  # type: ignore[attr-defined]
     return path
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    """On a failed browser test, save a screenshot of every open page (``FAILED_<test>_<n>.png``)."""
+    outcome = yield
+    report = outcome.get_result()
+    if report.when != "call" or not report.failed or "browser" not in item.keywords:
+        return
+    for arg in item.funcargs.values():
+        if hasattr(arg, "screenshot") and hasattr(arg, "goto"):
+            with contextlib.suppress(Exception):
+                shot(arg, f"FAILED_{item.name}")

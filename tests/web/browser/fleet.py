@@ -229,6 +229,11 @@ class Fleet:
 
         self._loop.run_until_complete(asyncio.gather(*(fly(u) for u in self.uavs)))
 
+    def set_speed(self, speed: float) -> None:
+        """Change every UAV's flight speed (slow flights keep a mission running longer)."""
+        for uav in self.uavs:
+            uav.speed = speed
+
     def start(self) -> Fleet:
         self._thread.start()
         return self

@@ -3,8 +3,8 @@
 One operator page (dashboard + embedded 3-D scene) is shared by the tests of this module,
 in order: live UAVs and a mission started and aborted from the UI; a node added by clicking
 the floor and dragged with the gizmo ends up in the saved scenario; an edge through a wall
-is refused with a visible message; a completed mission's map opens. A viewer page checks
-that no command buttons exist. Screenshots: ``artifacts/screenshots/*.png``.
+is refused with a visible message; a completed mission's map opens (``test_viewer.py``
+checks a viewer's page). Screenshots: ``artifacts/screenshots/*.png``.
 """
 
 from __future__ import annotations
@@ -17,13 +17,13 @@ from typing import Any
 
 import pytest
 
-from tests.web.browser.conftest import OPERATOR, VIEWER, LiveServer, shot
+from tests.web.browser.conftest import OPERATOR, LiveServer, shot
 from tests.web.browser.fleet import Fleet
 from tests.web.browser.projection import Canvas, project
 
 pytestmark = [pytest.mark.browser, pytest.mark.integration]
 
-VIEWPORT = {"width": 1180, "height": 820}
+VIEWPORT = {"width": 1180, "height": 800}
 
 
 def wait_until(check: Callable[[], Any], timeout: float = 30.0, every: float = 0.25, what: str = "condition") -> Any:
@@ -57,6 +57,17 @@ def click(page: Any, selector: str) -> None:
     assert found, f"nothing matches {selector}"
 
 
+def select(page: Any, selector: str, value: str) -> None:
+    """Choose an option of a <select> and fire ``change`` (through the DOM, like ``click``)."""
+    ok = page.evaluate(
+        """([sel, value]) => { const e = document.querySelector(sel);
+            if (!e || ![...e.options].some((o) => o.value === value)) return false;
+            e.value = value; e.dispatchEvent(new Event('change')); return true; }""",
+        [selector, value],
+    )
+    assert ok, f"{selector} has no option {value!r}"
+
+
 def positions(page: Any) -> dict[str, str]:
     return js(
         page,
@@ -78,42 +89,26 @@ def operator_page(browser: Any, live_server: LiveServer, fleet: Fleet) -> Iterat
     page.close()
 
 
-def test_viewer_sees_no_command_buttons(browser: Any, live_server: LiveServer, fleet: Fleet) -> None:
-    page = sign_in(browser, live_server, VIEWER)
-    try:
-        assert js(page, "() => document.querySelector('#role').textContent") == "viewer"
-        visible_commands = js(
-            page,
-            """() => [...document.querySelectorAll(
-                'button[data-command], button[data-action=start], button[data-action=pause], button[data-action=abort],'
-                + ' #land-all, #create-form button')].filter((b) => b.offsetParent !== null).length""",
-        )
-        assert visible_commands == 0
-        assert js(page, "() => document.querySelectorAll('button[data-command]').length") == 0
-        page.frame_locator("#scene").get_by_text("Signed in as").wait_for(timeout=90_000)
-        text = scene_text(page)
-        assert "viewer" in text and "Graph editor" not in text and "Delete node" not in text
-        shot(page, "viewer_no_commands")
-    finally:
-        page.close()
-
-
-def test_two_uavs_move_and_a_mission_starts_and_aborts_from_the_ui(operator_page: Any, live_server: LiveServer) -> None:
+def test_two_uavs_move_and_a_mission_starts_and_aborts_from_the_ui(
+    operator_page: Any, live_server: LiveServer, fleet: Fleet
+) -> None:
     page = operator_page
+    fleet.set_speed(1.0)  # slow enough that the mission is still running when we abort it
     assert sorted(positions(page)) == ["uav1", "uav2"]
-    page.select_option("#c-mission", "mapping")
-    page.select_option("#c-allocator", "greedy")
+    select(page, "#c-mission", "mapping")
+    select(page, "#c-allocator", "greedy")
     before_ids = set(js(page, "() => [...window.coopsar.missions.keys()]"))
     click(page, "#create-btn")
     mission_id = wait_until(
         lambda: next(iter(set(js(page, "() => [...window.coopsar.missions.keys()]")) - before_ids), None),
+        timeout=90,
         what="the created mission in the list",
     )
     click(page, f'button[data-action=start][data-mission="{mission_id}"]')
     start = positions(page)
     moved = wait_until(
         lambda: (lambda now: now if all(now[u] != start[u] for u in start) else None)(positions(page)),
-        timeout=30,
+        timeout=60,
         what="both UAVs' positions to change",
     )
     assert moved["uav1"] != start["uav1"] and moved["uav2"] != start["uav2"]
@@ -209,10 +204,11 @@ def test_edge_through_a_wall_is_refused_with_a_visible_message(operator_page: An
     frame = page.frame_locator("#scene")
     assert _gui_input(page, "Selected node").input_value(), "the previous test leaves a node selected"
     _gui_input(page, "Edge to node").fill("T9")
-    frame.get_by_role("button", name="Connect").click(force=True)
+    frame.get_by_role("button", name="Connect", exact=True).click(force=True)
     message = frame.get_by_text(re.compile(r"passes within 0\.40 m of a wall")).first
     message.wait_for(timeout=30_000)
     assert message.is_visible()
+    page.wait_for_timeout(1500)  # let the refusal notification finish sliding in for the screenshot
     with live_server.api() as api:
         graph = api.get("/api/scenario/graph").json()
     selected = _gui_input(page, "Selected node").input_value()
@@ -220,8 +216,9 @@ def test_edge_through_a_wall_is_refused_with_a_visible_message(operator_page: An
     shot(page, "editor_edge_through_wall_refused")
 
 
-def test_completed_mission_map_opens(operator_page: Any, live_server: LiveServer) -> None:
+def test_completed_mission_map_opens(operator_page: Any, live_server: LiveServer, fleet: Fleet) -> None:
     page = operator_page
+    fleet.set_speed(3.0)
     with live_server.api() as api:
         mission_id = api.post("/api/missions", json={"mission": "mapping", "allocator": "greedy"}).json()["id"]
         assert api.post(f"/api/missions/{mission_id}/start").json()["state"] == "running"
@@ -238,6 +235,7 @@ def test_completed_mission_map_opens(operator_page: Any, live_server: LiveServer
     click(page, inspect)
     title = page.frame_locator("#scene").get_by_text(f"Map of {mission_id} open", exact=True)
     title.wait_for(timeout=60_000)
+    page.wait_for_timeout(1500)
     shot(page, "map_inspection")
     with page.expect_download(timeout=30_000) as download:
         click(page, f'button[data-action=ply][data-mission="{mission_id}"]')

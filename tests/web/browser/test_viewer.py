@@ -1,0 +1,40 @@
+"""A viewer token sees the dashboard and the 3-D scene but no command or editing controls.
+
+It runs after ``test_dashboard.py`` has closed the operator page, so only one software-
+rendered scene is open at a time.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from tests.web.browser.conftest import VIEWER, LiveServer, shot
+from tests.web.browser.fleet import Fleet
+from tests.web.browser.test_dashboard import js, scene_text, sign_in
+
+pytestmark = [pytest.mark.browser, pytest.mark.integration]
+
+
+def test_viewer_sees_no_command_buttons(browser: Any, live_server: LiveServer, fleet: Fleet) -> None:
+    page = sign_in(browser, live_server, VIEWER)
+    try:
+        assert js(page, "() => document.querySelector('#role').textContent") == "viewer"
+        visible_commands = js(
+            page,
+            """() => [...document.querySelectorAll(
+                'button[data-command], button[data-action=start], button[data-action=pause], button[data-action=abort],'
+                + ' #land-all, #create-form button')].filter((b) => b.offsetParent !== null).length""",
+        )
+        assert visible_commands == 0
+        assert js(page, "() => document.querySelectorAll('button[data-command]').length") == 0
+        page.frame_locator("#scene").get_by_text("Signed in as").wait_for(timeout=90_000)
+        text = scene_text(page)
+        assert "viewer" in text and "Graph editor" not in text and "Delete node" not in text
+        with live_server.api(VIEWER) as api:
+            ages = {u["id"]: u["telemetry_age_s"] for u in api.get("/api/uavs").json()}
+        assert all(age is not None and age < 2.0 for age in ages.values()), ages
+        shot(page, "viewer_no_commands")
+    finally:
+        page.close()
