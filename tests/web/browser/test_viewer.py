@@ -36,5 +36,10 @@ def test_viewer_sees_no_command_buttons(browser: Any, live_server: LiveServer, f
             ages = {u["id"]: u["telemetry_age_s"] for u in api.get("/api/uavs").json()}
         assert all(age is not None and age < 2.0 for age in ages.values()), ages
         shot(page, "viewer_no_commands")
+        page.set_viewport_size({"width": 820, "height": 1180})  # a tablet held upright: one column
+        page.wait_for_timeout(1000)
+        widths = js(page, "() => [...document.querySelectorAll('.layout > section')].map((e) => e.offsetWidth)")
+        assert all(w > 700 for w in widths), widths
+        shot(page, "viewer_tablet_width")
     finally:
         page.close()
