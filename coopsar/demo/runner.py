@@ -57,7 +57,8 @@ class DemoConfig:
         headless: do not open a browser, and exit once the missions end.
         run_dir: where logs, the database and maps go (default ``runs/demo/<time>``).
         mission_timeout_s: a mission not over after this many mission seconds fails.
-        startup_timeout_s: wall seconds for every process to come up and connect.
+        startup_timeout_s: wall seconds for every process to come up and connect (a fresh
+            clone compiles the simulator's numba kernels on first use: minutes on a busy machine).
         fault: optional fault injection (kill one agent mid-mission).
         quiet: print only the report.
     """
@@ -71,7 +72,7 @@ class DemoConfig:
     headless: bool = True
     run_dir: Path | None = None
     mission_timeout_s: float = 1200.0
-    startup_timeout_s: float = 120.0
+    startup_timeout_s: float = 300.0
     fault: Fault | None = None
     quiet: bool = False
     extra_agent_args: tuple[str, ...] = ()
@@ -273,6 +274,8 @@ class Demo:
                 f"{self.scenario.uav(u.id).home.position[2]:g}",
                 "--trace-hz",
                 "1",
+                "--connect-timeout",
+                f"{self.cfg.startup_timeout_s:g}",
                 *self.cfg.extra_agent_args,
             ),
             env={"COOPSAR_UAV_TOKEN": u.token},
