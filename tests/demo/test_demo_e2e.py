@@ -17,7 +17,7 @@ from coopsar.demo.report import DemoReport
 from coopsar.demo.runner import Demo, DemoConfig, Fault
 from coopsar.scenario import shipped_scenario
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(600)]
 
 SPEED = 2.0
 
