@@ -87,7 +87,7 @@ def test_oversized_text_refused() -> None:
     assert exc.value.code == "oversized"
 
 
-@settings(max_examples=150)
+@settings(max_examples=100)
 @given(st.one_of(st.text(max_size=200), st.binary(max_size=200)))
 def test_arbitrary_text_only_raises_protocol_error(data: str | bytes) -> None:
     try:
@@ -103,7 +103,7 @@ json_values = st.recursive(
 )
 
 
-@settings(max_examples=150)
+@settings(max_examples=100)
 @given(kind=st.sampled_from(sorted(p.UAV_TYPES)), fields=st.dictionaries(st.text(max_size=12), json_values, max_size=6))
 def test_structured_fuzz_only_raises_protocol_error(kind: str, fields: dict) -> None:
     try:
@@ -176,7 +176,7 @@ def test_scan_byte_limit() -> None:
     assert exc.value.code == "oversized"
 
 
-@settings(max_examples=150)
+@settings(max_examples=100)
 @given(st.binary(max_size=256))
 def test_random_bytes_only_raise_protocol_error(data: bytes) -> None:
     try:

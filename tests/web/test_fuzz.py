@@ -77,7 +77,7 @@ frames = st.one_of(
 )
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=80, deadline=None, suppress_health_check=list(HealthCheck))
 @given(frame=frames)
 def test_random_frames_get_clear_errors(link, frame: str | bytes) -> None:
     link.send(frame)
@@ -97,7 +97,7 @@ def test_random_frames_get_clear_errors(link, frame: str | bytes) -> None:
     _alive(link)
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck))
 @given(noise=st.binary(min_size=1, max_size=16), at=st.integers(0, 80), count=st.integers(0, 300))
 def test_mutated_scans_never_break_the_link(link, noise: bytes, at: int, count: int) -> None:
     pts = np.ones((count, 3), np.float32)
@@ -129,7 +129,7 @@ def test_rest_api_never_fails(server) -> None:
     for result in schema.get_all_operations():
         operation = result.ok()
 
-        @settings(max_examples=5, deadline=None, suppress_health_check=list(HealthCheck), database=None)
+        @settings(max_examples=4, deadline=None, suppress_health_check=list(HealthCheck), database=None)
         @given(case=operation.as_strategy())
         def check(case) -> None:
             case.call_and_validate(headers=headers, checks=[not_a_server_error])

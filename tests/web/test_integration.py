@@ -24,7 +24,7 @@ def run_async(coro) -> None:
         pool.submit(asyncio.run, coro).result()
 
 
-SCALE = 40.0
+SCALE = 80.0
 
 
 @pytest.fixture(scope="module")
