@@ -76,6 +76,9 @@ def _run(case: str, scenario: Scenario, seed: int, prior_fn, cfg: MergeConfig, p
 
 def run_bench(seeds: int = 10, points: int = 100_000, hall_seeds: int = 3, progress: bool = True) -> dict[str, Any]:
     """Run both parts and return rows plus a summary (what ``--json`` prints)."""
+    import os
+
+    load_start = os.getloadavg()[0]
     cfg = MergeConfig()
     sap = load_scenario(shipped_scenario("sapience"))
     rows: list[BenchRow] = []
@@ -104,6 +107,8 @@ def run_bench(seeds: int = 10, points: int = 100_000, hall_seeds: int = 3, progr
         "hall_accepted_wrong": sum(r.verdict == "ACCEPTED WRONG" for r in hall_rows),
         "hall_refused": sum(r.verdict == "refused" for r in hall_rows),
         "hall_corrected": sum(r.verdict == "accepted" for r in hall_rows),
+        "load_average_start_end": [load_start, os.getloadavg()[0]],
+        "cpu_count": os.cpu_count(),
         "targets": {"rot_err_deg": ROT_TARGET_DEG, "trans_err_m": TRANS_TARGET_M, "wall_s": TIME_TARGET_S},
     }
     summary["pass"] = bool(
@@ -153,6 +158,11 @@ def format_table(report: dict[str, Any]) -> str:
     lines.append(
         f"symmetric hall, prior 90 deg off: {s['hall_refused']} refused, {s['hall_corrected']} corrected, "
         f"{s['hall_accepted_wrong']} accepted wrong"
+    )
+    la = s["load_average_start_end"]
+    lines.append(
+        f"machine: {s['cpu_count']} cores, 1-min load average {la[0]:.1f} at start, {la[1]:.1f} at end "
+        "(wall times include waiting for the CPU; cpu s is this process's own CPU time, all threads)"
     )
     lines.append(f"overall: {'PASS' if s['pass'] else 'FAIL'}")
     reasons = [f"  {r['case']} seed {r['seed']}: {r['reason']}" for r in report["rows"] if r["reason"]]

@@ -48,7 +48,10 @@ class MergeConfig:
         loss_factors: Tukey loss width per level, as a multiple of its voxel (tight at the
             finest level, so the far face of a thin wall seen from the other side does not pull).
         yaw_search_deg: half-width of the yaw fan of coarse seeds around the prior.
-        yaw_step_deg: spacing of that fan.
+        yaw_step_deg: spacing of that fan (each yaw is one FFT correlation over all shifts).
+        correlation_cell: grid cell of the correlation search, metres.
+        correlation_peaks: best (yaw, shift) peaks polished by coarse ICP.
+        max_vertical_correction: the prior's height bound (z of the source origin), metres.
         max_yaw_correction_deg: the prior's yaw bound: larger corrections are refused.
         max_translation_correction: the prior's position bound (of the source frame's origin).
         max_tilt_deg: largest roll/pitch a correction may contain (both frames are gravity-aligned).
@@ -56,8 +59,8 @@ class MergeConfig:
         inlier_distance: distance for fitness and RMSE at the finest level (default 2x finest voxel).
         symmetry_check: test the 90/180/270-degree alternatives.
         symmetry_fan_deg: yaw offsets of the seeds tried around each alternative.
-        ambiguity_ratio: an alternative whose fitness reaches this share of the chosen one's
-            makes the merge ambiguous.
+        ambiguity_ratio: a distinct alternative whose :func:`hypothesis_score` reaches this
+            share of the chosen one's makes the merge ambiguous (symmetric spaces tie at ~1.0).
         global_fallback: method tried when the local result fails ("ransac", "fgr" or "none").
         confident_fitness: below this fitness an accepted local result is cross-checked
             against global matching too (a wrong local optimum has a mediocre fitness).
@@ -71,18 +74,21 @@ class MergeConfig:
     """
 
     voxel_sizes: tuple[float, ...] = (0.25, 0.1, 0.05)
-    correspondence_factors: tuple[float, ...] = (4.0, 3.0, 2.0)
+    correspondence_factors: tuple[float, ...] = (3.0, 3.0, 2.0)
     iterations: tuple[int, ...] = (30, 20, 30)
-    loss_factors: tuple[float, ...] = (4.0, 1.0, 0.6)
+    loss_factors: tuple[float, ...] = (2.0, 1.0, 0.6)
     yaw_search_deg: float = 20.0
-    yaw_step_deg: float = 10.0
+    yaw_step_deg: float = 5.0
+    correlation_cell: float = 0.25
+    correlation_peaks: int = 3
+    max_vertical_correction: float = 1.0
     max_yaw_correction_deg: float = 20.0
     max_translation_correction: float = 1.5
     max_tilt_deg: float = 3.0
     min_fitness: float = 0.2
     inlier_distance: float | None = None
     symmetry_check: bool = True
-    ambiguity_ratio: float = 0.85
+    ambiguity_ratio: float = 0.95
     global_fallback: Literal["ransac", "fgr", "none"] = "ransac"
     confident_fitness: float = 0.5
     ransac_iterations: int = 50_000
@@ -279,7 +285,13 @@ def correction(prior: F64, estimate: F64) -> tuple[float, float, float]:
 
 def _within(prior: F64, t: F64, cfg: MergeConfig) -> bool:
     yaw, trans, tilt = correction(prior, t)
-    return yaw <= cfg.max_yaw_correction_deg and trans <= cfg.max_translation_correction and tilt <= cfg.max_tilt_deg
+    dz = abs(float(t[2, 3] - prior[2, 3]))
+    return (
+        yaw <= cfg.max_yaw_correction_deg
+        and trans <= cfg.max_translation_correction
+        and dz <= cfg.max_vertical_correction
+        and tilt <= cfg.max_tilt_deg
+    )
 
 
 def _spin(t: F64, angle: float, pivot: F64) -> F64:
@@ -302,22 +314,39 @@ def _turn_at_origin(prior: F64, angle: float) -> F64:
 
 
 def _seeded_search(level: _Level, prior: F64, cfg: MergeConfig) -> Candidate:
-    """Best coarse ICP result over a fan of yaw seeds turned about the source origin."""
+    """Best coarse alignment inside the prior's bounds.
+
+    An FFT correlation over yaw (a fan about the source origin, the prior's own error
+    model) and translation (the prior's position bounds) proposes a few seeds
+    (:mod:`gcs.mapping.correlate`); coarse ICP polishes each, and the one that puts most
+    points on walls wins (:func:`structure_score`).
+    """
+    from gcs.mapping.correlate import peak_transform, search
+
+    o3d = _o3d()
+    src_pcd = o3d.geometry.PointCloud(level.source)
+    src_pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * level.voxel, max_nn=cfg.normal_max_nn))
+    src = np.asarray(src_pcd.points) @ prior[:3, :3].T + prior[:3, 3]
+    src_n = np.asarray(src_pcd.normals) @ prior[:3, :3].T
+    _, tgt, tgt_n, _ = level.arrays()
     half = cfg.yaw_search_deg
-    step = max(cfg.yaw_step_deg, 1e-3)
-    offsets = np.arange(-half, half + 1e-9, step)
-    base = prior
+    yaws = np.radians(np.arange(-half, half + 1e-9, max(cfg.yaw_step_deg, 1e-3)))
+    pivot = prior[:3, 3].copy()
+    peaks = search(
+        src, src_n, tgt, tgt_n, yaws, pivot, cfg.max_translation_correction,
+        min(cfg.max_translation_correction, cfg.max_vertical_correction), cfg.correlation_cell, cfg.correlation_peaks,
+    )  # fmt: skip
+    seeds = [peak_transform(prior, p, pivot) for p in peaks] or [prior]
     best: Candidate | None = None
-    best_score = -1.0
-    for off in offsets:
-        c = _icp(level, _turn_at_origin(base, math.radians(off)), cfg)
+    best_key = (-1.0, -1.0)
+    for seed in seeds:
+        c = _icp(level, seed, cfg)
         c.fitness, c.rmse = _evaluate(level, c.transformation, level.voxel)
-        score = structure_score(level, c.transformation, level.voxel)
-        if best is None or (score, c.fitness) > (best_score, best.fitness):
-            best, best_score = c, score
+        key = (structure_score(level, c.transformation, level.voxel), c.fitness)
+        if _within(prior, c.transformation, cfg) and (best is None or key > best_key):
+            best, best_key = c, key
     if best is None:
-        raise AssertionError("empty yaw fan")
-    assert best is not None
+        best = _icp(level, seeds[0], cfg)
     return best
 
 
@@ -416,7 +445,7 @@ def register(source: F64, target: F64, prior: F64, config: MergeConfig | None = 
         return result(chosen, False, reason, method, alternatives)
 
     for cand in alternatives:
-        verdict = _competes(prior, chosen, fit, cand, cfg)
+        verdict = _competes(levels, prior, chosen, cand, cfg)
         if verdict:
             return result(chosen, False, verdict, method, alternatives)
     if cfg.symmetry_check:
@@ -442,21 +471,35 @@ def _global_candidate(levels: list[_Level], cfg: MergeConfig) -> Candidate | Non
     return Candidate(t, fit, rmse, f"global ({cfg.global_fallback})")
 
 
-def _competes(prior: F64, chosen: F64, fit: float, cand: Candidate, cfg: MergeConfig) -> str:
-    """A refusal reason when a distinct alternative fits about as well as (or better than) the chosen one."""
+def hypothesis_score(levels: list[_Level], t: F64) -> float:
+    """How well an alignment explains the clouds, for comparing distinct hypotheses.
+
+    Measured on the coarse level (voxel-thinned, so the dense floor rings next to each UAV
+    do not outvote the rest of the building) as :func:`structure_score` within two coarse
+    voxels: the share of points that land on walls, pillars and edges of the other cloud.
+    """
+    coarse = levels[0]
+    return structure_score(coarse, t, 2.0 * coarse.voxel)
+
+
+def _competes(levels: list[_Level], prior: F64, chosen: F64, cand: Candidate, cfg: MergeConfig) -> str:
+    """A refusal reason when a distinct alternative explains the clouds about as well or better."""
     d = np.linalg.inv(chosen) @ cand.transformation
     distinct = (
         rotation_angle_deg(d) > cfg.max_yaw_correction_deg
         or np.linalg.norm(cand.transformation[:3, 3] - chosen[:3, 3]) > cfg.max_translation_correction
     )
-    if not distinct or cand.fitness < cfg.ambiguity_ratio * fit:
+    if not distinct:
+        return ""
+    mine, theirs = hypothesis_score(levels, chosen), hypothesis_score(levels, cand.transformation)
+    if theirs < cfg.ambiguity_ratio * mine:
         return ""
     _, _, _, yaw = matrix_to_pose(np.linalg.inv(prior) @ cand.transformation)
-    kind = "inconsistent with the prior" if cand.fitness > fit / cfg.ambiguity_ratio else "ambiguous"
+    kind = "inconsistent with the prior" if theirs > mine / cfg.ambiguity_ratio else "ambiguous"
     return (
-        f"{kind}: another alignment ({cand.origin}, {abs(math.degrees(yaw)):.0f} deg from the prior) fits "
-        f"{'better' if cand.fitness > fit else 'as well'} (fitness {cand.fitness:.3f} vs {fit:.3f}); "
-        "the geometry (a symmetric space?) cannot confirm the prior"
+        f"{kind}: another alignment ({cand.origin}, {abs(math.degrees(yaw)):.0f} deg from the prior) explains "
+        f"the clouds {'better' if theirs > mine else 'as well'} (structure score {theirs:.3f} vs {mine:.3f}, "
+        f"fitness {cand.fitness:.3f} vs the chosen one's); the geometry (a symmetric space?) cannot confirm the prior"
     )
 
 
@@ -470,7 +513,7 @@ def _symmetry(levels: list[_Level], prior: F64, chosen: F64, fit: float, cfg: Me
     coarse, fine = levels[0], levels[-1]
     lo, hi = np.asarray(coarse.target.get_min_bound()), np.asarray(coarse.target.get_max_bound())
     pivot = (lo + hi) / 2.0
-    c_fit, _ = _evaluate(coarse, chosen, coarse.voxel)
+    c_score = hypothesis_score(levels, chosen)
     contenders: list[Candidate] = []
     for angle in (90.0, 180.0, 270.0):
         best: Candidate | None = None
@@ -487,12 +530,12 @@ def _symmetry(levels: list[_Level], prior: F64, chosen: F64, fit: float, cfg: Me
     contenders.sort(key=lambda c: -c.fitness)
     for cand in contenders:
         out.append(cand)
-        if cand.fitness < cfg.ambiguity_ratio * c_fit:
+        if hypothesis_score(levels, cand.transformation) < 0.85 * cfg.ambiguity_ratio * c_score:
             continue
         refined = _refine(levels, cand.transformation, cfg)
         r_fit, r_rmse = _evaluate(fine, refined, cfg.fine_inlier_distance)
         out[-1] = Candidate(refined, r_fit, r_rmse, cand.origin)
-        verdict = _competes(prior, chosen, fit, out[-1], cfg)
+        verdict = _competes(levels, prior, chosen, out[-1], cfg)
         if verdict:
             return verdict
     return ""

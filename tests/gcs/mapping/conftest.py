@@ -56,3 +56,30 @@ def sapience_pair(sapience: Scenario) -> CloudPair:
 @pytest.fixture(scope="session")
 def hall_pair() -> CloudPair:
     return make_pair(symmetric_hall(), (-1.0, 11.0), (8.5, 8.5, 0.0, -3 * math.pi / 4), n=20_000)
+
+
+@dataclass
+class StoredMission:
+    """A demo mapping mission flown in simulation, ingested scan by scan, merged and stored."""
+
+    scenario: Scenario
+    data_dir: object
+    result: object
+    builder: object
+
+
+@pytest.fixture(scope="session")
+def demo_mission(demo_scenario: Scenario, tmp_path_factory: pytest.TempPathFactory) -> StoredMission:
+    from gcs.mapping.ingest import MapBuilder
+    from gcs.mapping.mission import build_mission_map
+    from gcs.mapping.simulate import fly
+    from sim.sensors.lidar3d import Lidar3DParams
+
+    builder = MapBuilder(voxel_size=0.05)
+    for scan in fly(demo_scenario, 3, scan_spacing=0.6, lidar_params=Lidar3DParams(h_resolution_deg=0.8)):
+        assert builder.add_scan(scan.uav_id, scan.seq, scan.pose, scan.points)
+        # The link retransmits unacknowledged scans: a second copy must change nothing.
+        assert not builder.add_scan(scan.uav_id, scan.seq, scan.pose, scan.points)
+    data_dir = tmp_path_factory.mktemp("gcsdata")
+    result = build_mission_map(builder, demo_scenario, "mapping", data_dir)
+    return StoredMission(demo_scenario, data_dir, result, builder)

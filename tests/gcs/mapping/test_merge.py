@@ -115,3 +115,22 @@ def test_bad_prior_and_config() -> None:
         register(pts, pts, np.eye(3))
     with pytest.raises(ValueError, match="one entry per level"):
         MergeConfig(voxel_sizes=(0.1,), iterations=(10, 10))
+
+
+@pytest.mark.parametrize("yaw", [90.0, -90.0])
+def test_symmetric_copy_inside_the_bounds_is_refused_as_ambiguous(hall_pair: CloudPair, yaw: float) -> None:
+    """Prior off by 90 degrees about the hall's centre: a perfect, wrong fit sits right at the prior.
+
+    Only the symmetry check can catch this one (the bounds and the fitness are both fine).
+    """
+    p = hall_pair
+    turn = pose_to_matrix((0.0, 0.0, 0.0, math.radians(yaw)))
+    centre = np.array([5.0, 5.0, 0.0])
+    turn[:3, 3] = centre - turn[:3, :3] @ centre
+    prior = turn @ p.truth
+    r = register(p.source, p.target, prior)
+    rot, _ = transform_error(r.transformation, p.truth)
+    assert not r.accepted, f"accepted an alignment {rot:.1f} deg from the truth"
+    assert "ambiguous" in r.reason or "inconsistent" in r.reason
+    r_off = register(p.source, p.target, prior, MergeConfig(symmetry_check=False, global_fallback="none"))
+    assert r_off.accepted and transform_error(r_off.transformation, p.truth)[0] > 80.0, "the trap is real"
