@@ -20,6 +20,7 @@ const S = {
   api: null, role: null, ws: null, wsOpen: false,
   missions: new Map(), uavs: new Map(), uavOrder: [], focus: null,
   scenarios: [], allocators: [], events: [], view: null,
+  lag: { events: [], telemetry: [] }, wsOpenedAt: 0,
   plot: null, startedAt: new Map(), endedAt: new Map(), lastEventSeq: 0, scenario: null,
 };
 window.coopsar = S; // for debugging from the console and for tests
@@ -361,12 +362,20 @@ function logLocal(text, cls = '') {
 }
 
 let missionRefresh = null;
+function noteLag(list, t) {
+  // Seconds from the server stamping a message to the dashboard handling it (same host clock).
+  if (!Number.isFinite(t)) return;
+  list.push(Date.now() / 1000 - t);
+  if (list.length > 500) list.shift();
+}
 function handleMessage(msg) {
   if (msg.type === 'telemetry') {
+    noteLag(S.lag.telemetry, msg.t);
     for (const u of msg.uavs || []) upsertUav(u);
     scheduleUavRender();
   } else if (msg.type === 'event') {
     const e = msg.event;
+    if (S.wsOpenedAt && Date.now() / 1000 - S.wsOpenedAt > 1) noteLag(S.lag.events, e.t); // skip the replay
     trackEvent(e);
     addEvent(e);
     if (e.mission_id && S.missions.has(e.mission_id) || e.kind === 'mission_created') {
@@ -388,7 +397,7 @@ function connectEvents() {
   const proto = location.protocol === 'https:' ? 'wss' : 'ws';
   const ws = new WebSocket(`${proto}://${location.host}${PATHS.events}?token=${encodeURIComponent(S.api.token)}`);
   S.ws = ws;
-  ws.onopen = () => { S.wsOpen = true; $('#link').textContent = 'live'; $('#link').className = 'badge on'; };
+  ws.onopen = () => { S.wsOpen = true; S.wsOpenedAt = Date.now() / 1000; $('#link').textContent = 'live'; $('#link').className = 'badge on'; };
   ws.onmessage = (ev) => {
     let msg; try { msg = JSON.parse(ev.data); } catch { return; }
     if (Array.isArray(msg)) msg.forEach(handleMessage); else handleMessage(msg);

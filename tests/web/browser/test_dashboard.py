@@ -127,6 +127,11 @@ def test_two_uavs_move_and_a_mission_starts_and_aborts_from_the_ui(
     )
     events = js(page, "() => [...document.querySelectorAll('#events li')].map((l) => l.textContent).join('\\n')")
     assert re.search(rf"mission {mission_id}: running → aborted", events)
+    lag = js(page, "() => window.coopsar.lag")
+    for name, values in lag.items():
+        if values:
+            v = sorted(values)
+            print(f"dashboard {name} lag: n={len(v)} p50={v[len(v) // 2] * 1000:.0f} ms max={v[-1] * 1000:.0f} ms")
     assert "assignment" in js(
         page, "() => [...document.querySelectorAll('#events li')].map((l) => l.dataset.kind).join(' ')"
     )
