@@ -344,13 +344,17 @@ def main(args: argparse.Namespace) -> int:
         "assign_requests",
         "assign_p99_ms",
         "missions_completed",
-        "link_errors",
+        "unanswered",
+        "srv_request_ms",
     ]
+    for r in rows:
+        r["srv_request_ms"] = r["server_handling_ms"].get("task_request", {}).get("mean")
     print(" ".join(f"{c:>15}" for c in cols))
     for r in rows:
         print(" ".join(f"{r[c]!s:>15}" for c in cols))
         if r["error"]:
             print(f"  {r['uavs']} UAVs: {r['error']}")
+    print("srv_request_ms: mean server-side handling time of a task request (the rest of the latency is queueing)")
     if at20 is not None:
         verdict = "met" if out["target_met"] else "MISSED"
         print(f"target p99 <= {TARGET_P99_MS:.0f} ms at 20 UAVs: {verdict} ({at20.p99_ms} ms)")
