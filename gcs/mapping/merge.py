@@ -115,11 +115,13 @@ class MergeConfig:
         """Config scaled to a finest voxel size (for clouds in other units or densities)."""
         s = finest / 0.05
         base = cls()
-        return cls(
-            voxel_sizes=tuple(v * s for v in base.voxel_sizes),
-            max_translation_correction=base.max_translation_correction * s,
-            **overrides,
-        )
+        scaled: dict[str, Any] = {
+            "voxel_sizes": tuple(v * s for v in base.voxel_sizes),
+            "max_translation_correction": base.max_translation_correction * s,
+            "max_vertical_correction": base.max_vertical_correction * s,
+            "correlation_cell": base.correlation_cell * s,
+        }
+        return cls(**{**scaled, **overrides})
 
     @property
     def fine_inlier_distance(self) -> float:
