@@ -4,19 +4,23 @@ The prior is the relative pose of the two odometry frames (from the scenario's h
 or typed by an operator). It is trusted only to within bounds (default: 20 degrees of yaw
 and 1.5 m), and the result is checked against those bounds, not merely polished:
 
-1. **Coarse search** inside the bounds: point-to-plane ICP on a 25 cm voxel cloud from a
-   fan of yaw seeds around the prior (a single start is not enough for a 15-degree error:
-   points 10 m from the pivot are 2.6 m off).
-2. **Refinement**, coarse to fine (10 cm, then 5 cm), point-to-plane ICP with a Tukey loss
-   so that non-overlapping parts of the two clouds do not pull the solution.
+1. **Bounded search**: an FFT cross-correlation of orientation-split occupancy grids over a
+   fan of yaws about the source origin and every shift inside the bounds
+   (:mod:`gcs.mapping.correlate`); coarse point-to-plane ICP polishes the best peaks and the
+   one putting most points on walls wins (a single ICP start is not enough for a 15-degree
+   error: points 10 m from the pivot are 2.6 m off, and big floors let ICP slide).
+2. **Refinement**, coarse to fine (10 cm with open3d, then 5 cm with the gravity-aligned
+   4-DOF solver of :mod:`gcs.mapping.icp4`), point-to-plane with a Tukey loss so that
+   non-overlapping parts of the two clouds and the far faces of thin walls do not pull.
 3. **Fitness and inlier RMSE** at the finest level.
 4. **Symmetry check.** Indoor halls are often symmetric, so a fit can be perfect and wrong.
-   The same search runs from the prior turned by 90, 180 and 270 degrees about the overlap
-   centre; if any of those (outside the bounds by construction) fits about as well as the
-   chosen solution, the merge is refused as ambiguous, or as inconsistent with the prior
-   when the alternative fits better. The geometry then cannot confirm the prior.
-5. **Global fallback** (FPFH + RANSAC, :mod:`gcs.mapping.global_reg`) only when the local
-   result fails; its answer is accepted only inside the prior's bounds.
+   The chosen alignment turned by 90, 180 and 270 degrees about the target's centre is
+   refined too; if one of those (distinct, outside the bounds) explains the clouds about as
+   well (:func:`hypothesis_score`), the merge is refused as ambiguous, or as inconsistent
+   with the prior when it does better. The geometry then cannot confirm the prior.
+5. **Global matching** (FPFH + RANSAC or FGR, :mod:`gcs.mapping.global_reg`) only as the
+   fallback when the local result fails (its answer is used only inside the prior's
+   bounds), and as a cross-check hypothesis when the local fitness is mediocre.
 
 Refusals carry a reason in words. Nothing here writes files; see :mod:`gcs.mapping.mission`.
 """
