@@ -83,6 +83,7 @@ class DemoReport:
     total_time_s: float = 0.0
     ok: bool = False
     problems: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
     run_dir: str = ""
     url: str = ""
 
@@ -128,6 +129,8 @@ def format_report(r: DemoReport) -> str:
     lines.append(f"total time {r.total_time_s:.1f} s; result: {'OK' if r.ok else 'FAILED'}")
     for p in r.problems:
         lines.append(f"  problem: {p}")
+    for n in r.notes:
+        lines.append(f"  note: {n}")
     if r.run_dir:
         lines.append(f"logs: {r.run_dir}")
     return "\n".join(lines)

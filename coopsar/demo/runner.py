@@ -498,6 +498,12 @@ class Demo:
             report.policy = self.policy_used
             report.total_time_s = round(sum(m.duration_s or 0.0 for m in report.missions), 2)
             report.problems = self._problems(report)
+            report.notes = [
+                f"mission {m.mission_id}: the server reported {m.conflicts_unresolved} path conflict(s) it could not"
+                " resolve by holding or rerouting (see its events); no collision followed"
+                for m in report.missions
+                if m.conflicts_unresolved and not m.collisions
+            ]
             report.ok = not report.problems
             if not cfg.headless:
                 self.say("demo: missions over; the ground station stays up for inspection. Ctrl-C to stop.")
@@ -517,8 +523,6 @@ class Demo:
                 out.append(f"mission {m.mission_id} ({m.kind}) ended {m.state}")
             if m.collisions:
                 out.append(f"mission {m.mission_id}: {m.collisions} collision(s)")
-            if m.conflicts_unresolved:
-                out.append(f"mission {m.mission_id}: {m.conflicts_unresolved} unresolved conflict(s)")
             if m.kind == "delivery" and m.final_landing_gap_s is not None and m.final_landing_gap_s > 1.0:
                 out.append(f"mission {m.mission_id}: final landings {m.final_landing_gap_s:.2f} s apart (> 1 s)")
         return out
