@@ -4,7 +4,9 @@ Per seed: fly both UAVs of the sapience building (VLP-16-like scans, SLAM pose n
 :mod:`gcs.mapping.simulate`), thin each cloud to 100k points, perturb the home-pose prior by
 up to 15 degrees of yaw and 1 m, and time :func:`gcs.mapping.merge.register`. The errors
 are against the true relative pose of the two odometry frames. A second part seeds the
-symmetric hall 90 degrees off, where the only right answers are a refusal or a correction.
+symmetric hall 90 degrees off (about uav2's origin, and about the hall's centre, which puts a
+perfect but wrong fit right at the prior), where the only right answers are a refusal or a
+correction.
 """
 
 from __future__ import annotations
@@ -91,6 +93,10 @@ def run_bench(seeds: int = 10, points: int = 100_000, hall_seeds: int = 3, progr
         rows.append(_run("hall-90deg", hall, seed, lambda t, r: t @ _yaw90(r), cfg, points))
         if progress:
             _progress(rows[-1])
+    for seed in range(hall_seeds):
+        rows.append(_run("hall-copy", hall, seed, lambda t, r: _turn_about_centre(t, r, hall), cfg, points))
+        if progress:
+            _progress(rows[-1])
     sap_rows = [r for r in rows if r.case == "sapience"]
     hall_rows = [r for r in rows if r.case != "sapience"]
     ok = [r for r in sap_rows if r.accepted]
@@ -119,6 +125,17 @@ def run_bench(seeds: int = 10, points: int = 100_000, hall_seeds: int = 3, progr
         and summary["hall_accepted_wrong"] == 0
     )
     return {"rows": [asdict(r) for r in rows], "summary": summary}
+
+
+def _turn_about_centre(truth: F64, rng: np.random.Generator, hall: Scenario) -> F64:
+    """The truth turned +-90 degrees about the hall's centre: a perfect, wrong fit at the prior."""
+    lo, hi = np.asarray(hall.arena.min, float), np.asarray(hall.arena.max, float)
+    centre = np.array([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, 0.0])
+    turn = pose_to_matrix((0.0, 0.0, 0.0, math.radians(float(rng.choice([90.0, -90.0])))))
+    turn[:3, 3] = centre - turn[:3, :3] @ centre
+    # The truth maps uav2's frame into uav1's; uav1's frame is the hall's world frame turned by its home.
+    home1 = pose_to_matrix((*hall.uavs[0].home.position, hall.uavs[0].home.yaw))
+    return np.linalg.inv(home1) @ turn @ home1 @ truth
 
 
 def _yaw90(rng: np.random.Generator) -> F64:
@@ -156,7 +173,8 @@ def format_table(report: dict[str, Any]) -> str:
         f"cpu max {s['cpu_s_max']:.2f} s"
     )
     lines.append(
-        f"symmetric hall, prior 90 deg off: {s['hall_refused']} refused, {s['hall_corrected']} corrected, "
+        f"symmetric hall, prior 90 deg off (about uav2's origin: hall-90deg; about the hall's centre, a perfect "
+        f"wrong fit at the prior: hall-copy): {s['hall_refused']} refused, {s['hall_corrected']} corrected, "
         f"{s['hall_accepted_wrong']} accepted wrong"
     )
     la = s["load_average_start_end"]
