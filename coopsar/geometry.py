@@ -141,13 +141,18 @@ def segment_clear(p0: ArrayLike, p1: ArrayLike, boxes: Boxes, radius: float) -> 
 
 def _slab(origins: FloatArray, dirs: FloatArray, boxes: Boxes) -> tuple[FloatArray, FloatArray]:
     """Entry and exit parameters of rays ``o + t d`` through each box: ``(R, B)`` each."""
+    o = origins[:, None, :]
+    d = dirs[:, None, :]
+    parallel = d == 0.0
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        inv = 1.0 / dirs[:, None, :]
-        t1 = (boxes.lo - origins[:, None, :]) * inv
-        t2 = (boxes.hi - origins[:, None, :]) * inv
-    # A zero direction component inside the slab gives nan (0 * inf); it must not bound t.
-    tmin = np.where(np.isnan(t1), -np.inf, np.minimum(t1, t2))
-    tmax = np.where(np.isnan(t1), np.inf, np.maximum(t1, t2))
+        inv = 1.0 / np.where(parallel, 1.0, d)
+        t1 = (boxes.lo - o) * inv
+        t2 = (boxes.hi - o) * inv
+    # An axis the ray does not move along bounds nothing if the origin lies within that
+    # slab (faces included), and excludes the box otherwise.
+    within = (o >= boxes.lo) & (o <= boxes.hi)
+    tmin = np.where(parallel, np.where(within, -np.inf, np.inf), np.minimum(t1, t2))
+    tmax = np.where(parallel, np.where(within, np.inf, -np.inf), np.maximum(t1, t2))
     return tmin.max(axis=-1), tmax.min(axis=-1)
 
 

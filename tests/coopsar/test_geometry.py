@@ -77,3 +77,10 @@ def test_floor_height_with_platform(sapience) -> None:
     boxes = Boxes.from_scenario(sapience)
     h = floor_height(np.array([[10.5, 3.2], [1.0, 0.0], [6.0, 3.0]]), boxes)
     assert h.tolist() == [1.0, 0.0, 0.0]
+
+
+def test_raycast_level_ray_on_a_face_hits() -> None:
+    # A level ray exactly at the platform-top height touches the platform (same as sim.raycast).
+    platform = one_box((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), floor=True)
+    assert raycast([[-2.0, 0.5, 1.0]], [[1.0, 0.0, 0.0]], platform)[0] == 2.0
+    assert np.isinf(raycast([[-2.0, 0.5, 1.01]], [[1.0, 0.0, 0.0]], platform)[0])
