@@ -4,7 +4,7 @@
 ``/app/`` (and ``/`` redirects there), adds ``/ui/whoami``, and embeds
 the viser scene through the token-checked proxy of :mod:`web.scene.proxy`. The scene starts
 on first use (so apps that never show it never start viser) and is fed from the runtime:
-UAV poses at 10 Hz, node states and planned paths from the live mission, and the live
+UAV poses at 5 Hz, node states and planned paths from the live mission, and the live
 LiDAR clouds incrementally (each new voxel of a UAV's cloud is sent once).
 """
 
@@ -31,8 +31,8 @@ from web.scene.server import SceneServer
 log = logging.getLogger(__name__)
 
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
-FEED_PERIOD_S = 0.1
-SLOW_EVERY = 5
+FEED_PERIOD_S = 0.2
+SLOW_EVERY = 3
 
 
 class OperatorUi:

@@ -43,3 +43,28 @@ def test_viewer_sees_no_command_buttons(browser: Any, live_server: LiveServer, f
         shot(page, "viewer_tablet_width")
     finally:
         page.close()
+
+
+def test_dashboard_latency_without_the_software_rendered_scene(
+    browser: Any, live_server: LiveServer, fleet: Fleet
+) -> None:
+    """Measure how late live telemetry frames are handled by the dashboard itself.
+
+    Software WebGL (SwiftShader) renders the embedded scene on the page's main thread, so
+    with the scene open the dashboard's handling is delayed by rendering; this page blocks
+    the scene to measure the dashboard alone. The figures are printed, not asserted.
+    """
+    page = browser.new_page(viewport={"width": 1180, "height": 800})
+    page.route("**/viser/**", lambda route: route.abort())
+    try:
+        page.goto(f"{live_server.url}/")
+        page.fill("#token", VIEWER)
+        page.click("#login-form button[type=submit]")
+        page.wait_for_selector('.uav[data-uav="uav2"]', timeout=30_000)
+        page.wait_for_timeout(5000)
+        lags = sorted(js(page, "() => window.coopsar.lag.telemetry"))
+        assert len(lags) >= 5, "telemetry frames arrive on the events websocket"
+        print(f"dashboard telemetry lag without the scene: n={len(lags)} p50={lags[len(lags) // 2] * 1000:.0f} ms "
+              f"p90={lags[int(len(lags) * 0.9)] * 1000:.0f} ms max={lags[-1] * 1000:.0f} ms")  # fmt: skip
+    finally:
+        page.close()
