@@ -52,7 +52,12 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--uavs", type=int, default=None, help="how many of the scenario's UAVs fly (default all)")
     p.add_argument("--mission", choices=sorted(MISSIONS), default="both", help="missions to run (default both)")
     p.add_argument("--speed", type=float, default=1.0, help="simulation speed factor (default 1 = real time)")
-    p.add_argument("--policy", choices=["learned", "apf", "auto"], default="auto", help="agents' guidance")
+    p.add_argument(
+        "--policy",
+        choices=["learned", "apf", "auto"],
+        default="apf",
+        help="agents' guidance (default apf: the shipped learned weights crashed in the demo's runs)",
+    )
     p.add_argument("--allocator", default=None, help="task allocator (default: the server's, GAT)")
     p.add_argument("--headless", action="store_true", help="no browser; exit when the missions end")
     p.add_argument("--run-dir", type=Path, default=None, help="logs, database and maps (default runs/demo/<time>)")

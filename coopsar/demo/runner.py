@@ -67,7 +67,7 @@ class DemoConfig:
     uavs: int | None = None
     missions: tuple[str, ...] = ("mapping", "delivery")
     speed: float = 1.0
-    policy: str = "auto"
+    policy: str = "apf"
     allocator: str | None = None
     headless: bool = True
     run_dir: Path | None = None
