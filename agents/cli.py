@@ -79,6 +79,7 @@ def _run(args: argparse.Namespace) -> int:
             link_loss_action=args.link_loss_action,
             max_run_s=args.max_time,
             trace_hz=args.trace_hz,
+            policy_goal="carrot" if policy_name.startswith("apf") else "node",
         )
         safety = SafetyLayer(SafetyConfig(min_floor_clearance=args.floor_clearance))
         loop = OnboardLoop(cfg, ap, link, sensors, policy, safety, altitude, events, depth_shape)

@@ -113,6 +113,10 @@ class LoopConfig:
         track_gain: tracking speed per metre of remaining stop distance, 1/s.
         lookahead: the policy and the tracker aim this far along the current graph edge
             past the UAV's projection on it (pure pursuit), metres.
+        policy_goal: the goal the policy sees: the pursuit point (``carrot``: right for the
+            APF controller, which only uses the bearing) or the target node itself
+            (``node``: the learned policy was trained on goals metres away, not one always
+            a metre ahead).
         footprint_radius: radius of the floor patch under the airframe the ledge rule looks at, metres.
         down_hfov_deg, down_vfov_deg: the downward camera's field of view (D455: 87 x 58 degrees).
     """
@@ -142,6 +146,7 @@ class LoopConfig:
     track_speed: float = 0.6
     track_gain: float = 0.8
     lookahead: float = 1.0
+    policy_goal: Literal["carrot", "node"] = "carrot"
     footprint_radius: float = 0.5
     down_hfov_deg: float = 87.0
     down_vfov_deg: float = 58.0
@@ -617,7 +622,7 @@ class OnboardLoop:
         if dist < self.cfg.approach_radius or stalled or target[2] - pos[2] > self.cfg.climb_first_dz:
             self._track(aim, job.follower.stop_distance(pos), "stalled" if stalled else "approach")
         else:
-            self._steer(aim, job.follower.stop_distance(pos))
+            self._steer(aim if self.cfg.policy_goal == "carrot" else target, job.follower.stop_distance(pos))
 
     def _track(self, target: NDArray[np.float64], stop_distance: float, why: str) -> None:
         """Fly straight at ``target`` (a graph node: free space, edges clear by construction).
