@@ -14,7 +14,7 @@ import asyncio
 import contextlib
 import logging
 import threading
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
@@ -192,43 +192,6 @@ class OperatorUi:
         return sent
 
 
-class _IdentitySet:
-    """A set of objects compared by identity (for members that define ``__eq__`` but no hash)."""
-
-    def __init__(self) -> None:
-        self._items: dict[int, Any] = {}
-
-    def add(self, item: Any) -> None:
-        self._items[id(item)] = item
-
-    def discard(self, item: Any) -> None:
-        self._items.pop(id(item), None)
-
-    def __iter__(self) -> Iterator[Any]:
-        return iter(list(self._items.values()))
-
-    def __len__(self) -> int:
-        return len(self._items)
-
-    def __contains__(self, item: object) -> bool:
-        return id(item) in self._items
-
-
-def _hashable_dashboards(runtime: Any) -> None:
-    """Keep the live-events websocket working if its client objects cannot be hashed.
-
-    ``web.runtime.DashboardClient`` is a plain (eq=True) dataclass, so ``set.add`` raises
-    TypeError and every ``/ws/events`` connection fails. Until it is declared with
-    ``eq=False``, the runtime's set is swapped for one keyed by identity.
-    """
-    try:
-        from web.runtime import DashboardClient
-    except ImportError:
-        return
-    if DashboardClient.__hash__ is None and isinstance(getattr(runtime, "dashboards", None), set):
-        runtime.dashboards = _IdentitySet()
-
-
 def _stop_with_app(app: FastAPI, ui: OperatorUi) -> None:
     """Wrap the app's lifespan so the scene (viser thread, feed task) stops with the app."""
     inner = app.router.lifespan_context
@@ -257,7 +220,6 @@ def attach(app: FastAPI, runtime: Any, config: SceneConfig | None = None) -> Ope
     """
     ui = OperatorUi(runtime, config)
     app.state.ui = ui
-    _hashable_dashboards(runtime)
     router = APIRouter()
 
     @router.get("/ui/whoami", tags=["ui"])
