@@ -11,6 +11,11 @@ Reported per run and per reward:
 * final validation success and crash rate;
 * area under the success curve: the mean validation success over the evaluation points
   (the step-wise integral of the curve divided by the budget), in [0, 1].
+
+``--teacher none`` (default) is the paper's comparison, TD3 from scratch. ``--teacher apf``
+warm-starts both rewards identically (a short DAgger BC on the paper's ``a*``, 2 rounds x
+2,000 steps, then critic pre-training with each reward) and measures what each reward does
+to that policy under TD3 (no BC pull: ``bc_weight = 0``).
 """
 
 from __future__ import annotations
@@ -60,6 +65,11 @@ def run_one(
             eval_runs_train=0,
             envs_per_group=envs_per_group,
             warmup_steps=min(2_000, steps // 5),
+            dagger_rounds=2,
+            bc_round_steps=2_000,
+            bc_updates=150,
+            bc_batch=64,
+            critic_updates=50,
             td3=TD3Config(bc_weight=0.0, batch_size=64),
         )
         Trainer(cfg, run_dir, progress=False).run()

@@ -75,7 +75,7 @@ def register(cli: CommandLine) -> None:
         "--teacher",
         choices=("none", "apf"),
         default="none",
-        help="warm start for both rewards (default none: TD3 from scratch)",
+        help="warm start for both rewards (default none: TD3 from scratch; apf: short BC on the paper's a*)",
     )
     p.add_argument("--rewards", nargs="+", choices=("apf", "distance"), default=["apf", "distance"])
     p.add_argument("--envs-per-group", type=int, default=2, help="copies per env group (5 groups; default 2)")
