@@ -110,6 +110,8 @@ def run_scenarios(methods: tuple[str, ...], weights: str | None) -> dict[str, di
                 r = rollout(_make(method, weights), inst)
                 runs.add(r.makespan, r.total_distance, r.steps, r.latencies_s)
             rows[method] = runs.summary()
+            if method == "gat16":
+                rows[method]["steps"] = float("nan")
         out[name] = rows
     return out
 
