@@ -96,6 +96,9 @@ class LoopConfig:
         telemetry_hz: telemetry rate (vehicle time).
         scan_hz: rate of LiDAR sweeps sent for the map (vehicle time).
         scan_max_points: sweeps are thinned to at most this many points.
+        lidar_offset: the 3-D LiDAR's position in the body frame (FLU), metres. Drivers give
+            sweeps in the sensor frame; they are sent in the body frame the map expects
+            (the SITL's VLP-16 sits 0.1 m above the vehicle centre).
         request_retry_s: re-ask for a task this often while none is assigned.
         link_loss_timeout_s: link down this long (vehicle time) triggers the failsafe.
         link_loss_action: ``rtl`` (back along the flown nodes, land at home) or ``land``.
@@ -132,6 +135,7 @@ class LoopConfig:
     telemetry_hz: float = 5.0
     scan_hz: float = 2.0
     scan_max_points: int = 4000
+    lidar_offset: tuple[float, float, float] = (0.0, 0.0, 0.1)
     request_retry_s: float = 1.0
     link_loss_timeout_s: float = 20.0
     link_loss_action: Literal["rtl", "land"] = "rtl"
@@ -955,6 +959,7 @@ class OnboardLoop:
             if len(pts) > self.cfg.scan_max_points:
                 step = math.ceil(len(pts) / self.cfg.scan_max_points)
                 pts = pts[::step]
+            pts = np.asarray(pts, dtype=np.float32) + np.asarray(self.cfg.lidar_offset, dtype=np.float32)
             self.link.send_scan(pts, self.odometry_pose(), f.t)
 
     def odometry_pose(self) -> tuple[float, float, float, float]:
