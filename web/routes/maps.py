@@ -10,7 +10,7 @@ from fastapi.responses import FileResponse
 from web.auth import Operator, Viewer
 from web.maps import world_cloud, write_ply
 from web.routes.deps import ERRORS, RuntimeDep
-from web.runtime import NotFound, Runtime
+from web.runtime import Runtime
 from web.schemas import MapInfo
 
 router = APIRouter(prefix="/api", tags=["maps"], responses=ERRORS)
@@ -62,8 +62,6 @@ async def build(mission_id: str, rt: RuntimeDep, _: Operator) -> MapInfo:
     """Merge the mission's clouds now (done automatically when a mission ends)."""
     try:
         await rt.build_map(mission_id)
-    except NotFound as exc:
-        raise HTTPException(404, str(exc)) from None
     except ValueError as exc:
         raise HTTPException(422, str(exc)) from None
     return _info(rt, mission_id)

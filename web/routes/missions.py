@@ -9,7 +9,6 @@ from fastapi import APIRouter, HTTPException
 from gcs.allocation.registry import DEFAULT, names
 from web.auth import Operator, Viewer
 from web.routes.deps import ERRORS, RuntimeDep
-from web.runtime import Conflict, NotFound
 from web.schemas import AllocatorsOut, EventOut, MissionIn, MissionOut, MissionRecordOut, MissionReport, ViewOut
 
 router = APIRouter(prefix="/api", tags=["missions"], responses=ERRORS)
@@ -50,8 +49,6 @@ async def create(body: MissionIn, rt: RuntimeDep, _: Operator) -> MissionOut:
     """Create a draft mission from the scenario's mission ``mission`` with an allocator."""
     try:
         m = rt.create_mission(body.mission, body.allocator)
-    except NotFound as exc:
-        raise HTTPException(404, str(exc)) from None
     except ValueError as exc:
         raise HTTPException(422, str(exc)) from None
     return MissionOut(**m.snapshot())
@@ -60,10 +57,7 @@ async def create(body: MissionIn, rt: RuntimeDep, _: Operator) -> MissionOut:
 @router.get("/missions/{mission_id}", response_model=MissionOut, responses=NOT_FOUND)
 async def get_mission(mission_id: str, rt: RuntimeDep, _: Viewer) -> MissionOut:
     """A mission's live state: tasks, UAV standings, progress."""
-    try:
-        return MissionOut(**rt.mission(mission_id).snapshot())
-    except NotFound as exc:
-        raise HTTPException(404, str(exc)) from None
+    return MissionOut(**rt.mission(mission_id).snapshot())
 
 
 @router.post(
@@ -75,22 +69,14 @@ async def act(
     mission_id: str, action: Literal["start", "pause", "resume", "abort"], rt: RuntimeDep, _: Operator
 ) -> MissionOut:
     """Move a mission through its lifecycle (every move is an event)."""
-    try:
-        m = rt.mission_action(mission_id, action)
-    except NotFound as exc:
-        raise HTTPException(404, str(exc)) from None
-    except Conflict as exc:
-        raise HTTPException(409, str(exc)) from None
+    m = rt.mission_action(mission_id, action)
     return MissionOut(**m.snapshot())
 
 
 @router.get("/missions/{mission_id}/report", response_model=MissionReport, responses=NOT_FOUND)
 async def report(mission_id: str, rt: RuntimeDep, _: Viewer) -> MissionReport:
     """Who did what, how far, how long, and every conflict found."""
-    try:
-        return MissionReport(**rt.mission(mission_id).report())
-    except NotFound as exc:
-        raise HTTPException(404, str(exc)) from None
+    return MissionReport(**rt.mission(mission_id).report())
 
 
 @router.get("/missions/{mission_id}/events", response_model=list[EventOut], responses=NOT_FOUND)
@@ -107,10 +93,7 @@ async def mission_events(
 @router.get("/missions/{mission_id}/views/{uav_id}", response_model=ViewOut, responses=NOT_FOUND)
 async def graph_view(mission_id: str, uav_id: str, rt: RuntimeDep, _: Viewer) -> ViewOut:
     """The server's graph view for one UAV, as in the paper."""
-    try:
-        m = rt.mission(mission_id)
-    except NotFound as exc:
-        raise HTTPException(404, str(exc)) from None
+    m = rt.mission(mission_id)
     if uav_id not in m.views:
         raise HTTPException(404, f"no UAV {uav_id!r} in mission {mission_id}")
     return ViewOut(**m.view(uav_id).to_dict())

@@ -8,7 +8,7 @@ from coopsar.scenario import ScenarioError
 from web.auth import Operator, Viewer
 from web.errors import Refused
 from web.routes.deps import ERRORS, RuntimeDep
-from web.runtime import Conflict, NotFound, Runtime
+from web.runtime import Runtime
 from web.scene.edits import EditRefused, edit_from_dict
 from web.schemas import (
     EdgeIn,
@@ -143,10 +143,6 @@ async def load(body: LoadIn, rt: RuntimeDep, _: Operator) -> ScenarioOut:
     """Switch to another scenario file (not while a mission is live)."""
     try:
         rt.load_scenario_file(body.name)
-    except Conflict as exc:
-        raise HTTPException(409, str(exc)) from None
-    except NotFound as exc:
-        raise HTTPException(404, str(exc)) from None
     except ScenarioError as exc:
         raise Refused(422, str(exc).splitlines()[0], exc.problems) from None
     return await get_scenario(rt, "operator")

@@ -6,7 +6,6 @@ from fastapi import APIRouter, HTTPException
 
 from web.auth import Operator, Viewer
 from web.routes.deps import ERRORS, RuntimeDep
-from web.runtime import Conflict, NotFound
 from web.schemas import CommandIn, CommandOut, LandAllIn, LandAllOut, UavOut
 
 router = APIRouter(prefix="/api", tags=["uavs"], responses=ERRORS)
@@ -39,9 +38,4 @@ async def get_uav(uav_id: str, rt: RuntimeDep, _: Viewer) -> UavOut:
 @router.post("/uavs/{uav_id}/command", response_model=CommandOut, responses={404: {}, 409: {}})
 async def command(uav_id: str, body: CommandIn, rt: RuntimeDep, _: Operator) -> CommandOut:
     """hold, resume, land, return_home or abort one UAV over its drone link and/or MAVLink."""
-    try:
-        return CommandOut(**rt.command_uav(uav_id, body.command, body.via, body.reason))
-    except NotFound as exc:
-        raise HTTPException(404, str(exc)) from None
-    except Conflict as exc:
-        raise HTTPException(409, str(exc)) from None
+    return CommandOut(**rt.command_uav(uav_id, body.command, body.via, body.reason))
