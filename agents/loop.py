@@ -312,6 +312,7 @@ class OnboardLoop:
         self.track_ticks = 0
         self._stop = threading.Event()
         self._t0: float | None = None
+        self.ticks = TickStats(budget_s=1.0 / config.rate_hz)
 
     # ------------------------------------------------------------------ running
     def stop(self) -> None:
@@ -329,6 +330,7 @@ class OnboardLoop:
         period = 1.0 / (self.cfg.rate_hz * self.cfg.time_scale)
         next_tick = time.monotonic()
         while not self._stop.is_set():
+            started = time.monotonic()
             try:
                 self.step(timeout_s=period)
             except Exception as exc:  # a bug in one tick must not drop the airframe out of the sky
@@ -337,6 +339,8 @@ class OnboardLoop:
                 if self.phase not in (Phase.GROUND, Phase.LANDED):
                     with contextlib.suppress(Exception):
                         self.ap.set_velocity((0.0, 0.0, 0.0), 0.0)
+            if self.ticks.record(time.monotonic() - started) and self.est is not None:
+                self.events("overrun", self.now, tick_ms=round(self.ticks.last_s * 1e3, 1), phase=self.phase.value)
             if self.cfg.max_run_s is not None and self._t0 is not None and self.now - self._t0 > self.cfg.max_run_s:
                 break
             next_tick += period
@@ -650,13 +654,15 @@ class OnboardLoop:
         guard = self.safety.apply(np.array([0.0, 0.0, vz]), f.scan, max(stop_distance, 1.0), self._footprint())
         c, s = math.cos(e.yaw), math.sin(e.yaw)
         fwd, left = c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1]
+        fwd, left, braked = self.safety.limit_closing_speed(fwd, left, f.scan)
+        overrides = [*guard.overrides, "brake"] if braked else list(guard.overrides)
         if "emergency" in guard.overrides:
             fwd, left, yaw_rate = guard.v_forward, guard.v_left, 0.0
         if "ledge" in guard.overrides:
             vz = 0.0
         self.track_ticks += 1
         self._command_body(fwd, left, vz, yaw_rate)
-        self._maybe_trace(target, None, (fwd, left, vz, yaw_rate), [f"track:{why}", *guard.overrides])
+        self._maybe_trace(target, None, (fwd, left, vz, yaw_rate), [f"track:{why}", *overrides])
 
     def _maybe_trace(
         self,
@@ -980,6 +986,50 @@ class OnboardLoop:
             "scans_sent": self.link.stats.scans_sent,
             "scans_acked": self.link.stats.scans_acked,
             "policy_share": round(self.policy_ticks / max(1, self.policy_ticks + self.track_ticks), 3),
+            "ticks": self.ticks.summary(),
+        }
+
+
+@dataclass
+class TickStats:
+    """Control-tick durations: a tick longer than its budget leaves the last setpoint flying blind.
+
+    ``record`` returns True for a tick over ``alarm`` budgets (reported as an ``overrun``
+    event, at most once a second), so a starved CPU shows up in the onboard log instead of
+    as an unexplained crash.
+    """
+
+    budget_s: float
+    alarm: float = 3.0
+    count: int = 0
+    over_budget: int = 0
+    max_s: float = 0.0
+    last_s: float = 0.0
+    _recent: list[float] = field(default_factory=list)
+    _last_alarm: float = -math.inf
+
+    def record(self, seconds: float) -> bool:
+        self.count += 1
+        self.last_s = seconds
+        self.max_s = max(self.max_s, seconds)
+        self.over_budget += seconds > self.budget_s
+        self._recent.append(seconds)
+        if len(self._recent) > 4096:
+            del self._recent[:2048]
+        now = time.monotonic()
+        if seconds > self.alarm * self.budget_s and now - self._last_alarm >= 1.0:
+            self._last_alarm = now
+            return True
+        return False
+
+    def summary(self) -> dict[str, float]:
+        recent = np.asarray(self._recent) if self._recent else np.zeros(1)
+        return {
+            "count": self.count,
+            "over_budget": self.over_budget,
+            "p50_ms": round(float(np.percentile(recent, 50)) * 1e3, 2),
+            "p99_ms": round(float(np.percentile(recent, 99)) * 1e3, 2),
+            "max_ms": round(self.max_s * 1e3, 2),
         }
 
 

@@ -11,11 +11,20 @@ flight controller, :class:`SafetyLayer` applies, in order:
    ``max_speed * (d - arrive_radius) / (slow_radius - arrive_radius)`` inside
    ``slow_radius`` and at zero inside ``arrive_radius`` (20 cm), so the UAV comes to rest
    within 20 cm of the goal instead of overshooting it on momentum.
-4. **Ledge rule**: no descent while the floor under the airframe is not one level, i.e.
+4. **Braking near obstacles** (ours, not the paper's): the velocity component toward any
+   planar-scan return closer than ``brake_range`` is capped at
+   ``max_speed * (r - emergency_range) / (brake_range - emergency_range)``; the part of the
+   command along the obstacle is removed and the rest kept, so the UAV slides along a
+   wall instead of flying into it. The emergency back-off alone (0.2 m/s, triggered 0.2 m
+   before the 0.4 m collision radius) cannot stop a vehicle arriving at policy speed: the
+   full-loop demo showed the learned policy turning a corner at 0.8 m/s with the obstacle
+   0.75 m away and stopping 0.39 m from it. Set ``brake_range`` to 0 to fly the paper's
+   rules alone.
+5. **Ledge rule**: no descent while the floor under the airframe is not one level, i.e.
    while part of the footprint still sees the raised ledge (downward depth samples differ
    by more than ``ledge_step``), or while the nearest surface below is closer than
    ``min_floor_clearance``. The UAV clears the ledge completely before it descends.
-5. **Emergency avoidance**: when the planar scan reads under ``emergency_range`` (0.6 m),
+6. **Emergency avoidance**: when the planar scan reads under ``emergency_range`` (0.6 m),
    the horizontal command is overridden with ``v_x = -0.2 cos(pi s/36)``,
    ``v_y = -0.2 sin(pi s/36)`` where ``s`` (0..71) is the sector of the closest return, and
    the yaw rate is zeroed: the UAV backs straight away from the obstacle.
@@ -47,6 +56,8 @@ class SafetyConfig:
         arrive_radius: goal distance inside which the UAV holds, metres (the 20 cm stop).
         emergency_range: planar-scan range that triggers emergency avoidance, metres.
         emergency_speed: speed of the emergency back-off, m/s (the paper's 0.2).
+        brake_range: planar-scan range inside which the closing speed toward a return is
+            capped, metres (0: off).
         ledge_step: floor-height spread under the footprint that counts as a ledge, metres.
         min_floor_clearance: descent is blocked when the surface below is closer, metres.
     """
@@ -58,6 +69,7 @@ class SafetyConfig:
     arrive_radius: float = 0.2
     emergency_range: float = 0.6
     emergency_speed: float = 0.2
+    brake_range: float = 1.2
     ledge_step: float = 0.25
     min_floor_clearance: float = 0.3
 
@@ -67,6 +79,10 @@ class SafetyConfig:
         for name in ("max_speed", "yaw_rate_max", "vz_max", "emergency_range", "emergency_speed"):
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.brake_range != 0.0 and not self.brake_range > self.emergency_range:
+            raise ValueError(
+                f"brake_range ({self.brake_range}) must be 0 (off) or above emergency_range ({self.emergency_range})"
+            )
 
 
 @dataclass(frozen=True)
@@ -76,7 +92,7 @@ class Command:
     Attributes:
         v_forward: m/s along the nose; v_left: m/s to the left; v_z: m/s up; yaw_rate: rad/s CCW.
         overrides: names of the rules that changed the policy's command
-            (``"slow_down"``, ``"arrived"``, ``"vz_limit"``, ``"ledge"``, ``"emergency"``).
+            (``"slow_down"``, ``"arrived"``, ``"vz_limit"``, ``"brake"``, ``"ledge"``, ``"emergency"``).
     """
 
     v_forward: float
@@ -141,6 +157,8 @@ class SafetyLayer:
                 vx = math.copysign(cap, vx)
                 overrides.append("slow_down")
 
+        vx, vy = self._brake(vx, vy, scan, overrides)
+
         if vz < 0.0 and floor_ranges_m is not None and self._over_ledge(floor_ranges_m):
             vz = 0.0
             overrides.append("ledge")
@@ -154,6 +172,52 @@ class SafetyLayer:
             overrides.append("emergency")
 
         return Command(float(vx), float(vy), float(vz), float(yaw_rate), tuple(overrides))
+
+    def _brake(self, vx: float, vy: float, scan: np.ndarray, overrides: list[str]) -> tuple[float, float]:
+        vx, vy, braked = self.limit_closing_speed(vx, vy, scan)
+        if braked:
+            overrides.append("brake")
+        return vx, vy
+
+    def limit_closing_speed(self, v_forward: float, v_left: float, scan_m: ArrayLike) -> tuple[float, float, bool]:
+        """Rule 4 on a body-frame horizontal velocity; also used by the loop's node tracker.
+
+        Each return inside ``brake_range`` is a half-plane constraint on the velocity
+        (closing speed at most the cap); alternating projections onto them, nearest first,
+        keep the part of the command that runs along the obstacles, and a final uniform
+        shrink covers the cases where a few passes do not converge.
+
+        Returns:
+            ``(v_forward, v_left, braked)``.
+        """
+        cfg = self.config
+        scan = np.asarray(scan_m, dtype=np.float64)
+        if cfg.brake_range <= 0.0 or (v_forward == 0.0 and v_left == 0.0):
+            return v_forward, v_left, False
+        near = np.flatnonzero(np.isfinite(scan) & (scan < cfg.brake_range))
+        if near.size == 0:
+            return v_forward, v_left, False
+        near = near[np.argsort(scan[near])]
+        bearings = math.pi * near / 36.0
+        units = np.stack([np.cos(bearings), np.sin(bearings)], axis=1)
+        caps = cfg.max_speed * np.maximum(0.0, scan[near] - cfg.emergency_range)
+        caps /= cfg.brake_range - cfg.emergency_range
+        v = np.array([v_forward, v_left], dtype=np.float64)
+        braked = False
+        for _ in range(4):
+            changed = False
+            for u, cap in zip(units, caps, strict=True):
+                excess = float(v @ u) - cap
+                if excess > 1e-9:
+                    v -= excess * u
+                    changed = braked = True
+            if not changed:
+                break
+        closing = units @ v
+        over = closing > caps + 1e-9
+        if np.any(over):  # projections not converged: shrinking toward zero satisfies every cap
+            v *= float(np.min(caps[over] / closing[over]))
+        return float(v[0]), float(v[1]), braked
 
     def _over_ledge(self, floor_ranges_m: ArrayLike) -> bool:
         """True while descending is unsafe: the footprint straddles a ledge or the floor is close."""

@@ -74,9 +74,71 @@ def test_emergency_avoidance_backs_away_from_closest_return(sector: int) -> None
 
 def test_no_emergency_at_or_above_06m() -> None:
     scan = np.full(72, 0.6)
-    cmd = SafetyLayer().apply([0.5, 0.0, 0.0], scan, goal_distance_m=5.0)
+    paper_only = SafetyLayer(SafetyConfig(brake_range=0.0))
+    cmd = paper_only.apply([0.5, 0.0, 0.0], scan, goal_distance_m=5.0)
     assert "emergency" not in cmd.overrides
     assert cmd.v_forward == pytest.approx(0.5)
+
+
+def test_brake_caps_closing_speed_toward_a_wall_ahead() -> None:
+    layer = SafetyLayer()
+    speeds = []
+    for r in (1.5, 1.1, 0.9, 0.7, 0.61):
+        scan = np.full(72, 5.0)
+        scan[0] = r
+        cmd = layer.apply([1.0, 0.0, 0.0], scan, goal_distance_m=5.0)
+        speeds.append(cmd.v_forward)
+        cap = max(0.0, (r - 0.6) / (1.2 - 0.6))
+        assert cmd.v_forward <= min(1.0, cap) + 1e-9
+        assert ("brake" in cmd.overrides) == (r < 1.2)
+    assert speeds[0] == pytest.approx(1.0)
+    assert all(a > b for a, b in itertools.pairwise(speeds))
+    # Moving away from the wall is never braked.
+    scan = np.full(72, 5.0)
+    scan[0] = 0.7
+    back = layer.apply([-0.5, 0.0, 0.0], scan, goal_distance_m=5.0)
+    assert back.v_forward == pytest.approx(-0.5)
+    assert "brake" not in back.overrides
+
+
+def test_brake_slides_along_a_wall_instead_of_stopping() -> None:
+    scan = np.full(72, 5.0)
+    scan[9] = 0.7  # 45 degrees to the left
+    cmd = SafetyLayer().apply([1.0, 0.0, 0.0], scan, goal_distance_m=5.0)
+    u = np.array([math.cos(math.pi / 4), math.sin(math.pi / 4)])
+    closing = cmd.v_forward * u[0] + cmd.v_left * u[1]
+    assert closing == pytest.approx((0.7 - 0.6) / 0.6)
+    assert cmd.v_forward > 0.5
+    assert cmd.v_left < 0.0  # pushed right, away from the wall
+
+
+@given(
+    st.lists(st.floats(0.61, 8.0), min_size=72, max_size=72),
+    st.floats(-1.0, 1.0),
+)
+def test_brake_never_closes_faster_than_the_cap(ranges: list[float], vx: float) -> None:
+    scan = np.array(ranges)
+    cmd = SafetyLayer().apply([vx, 0.0, 0.0], scan, goal_distance_m=5.0)
+    bearings = np.arange(72) * math.pi / 36.0
+    closing = cmd.v_forward * np.cos(bearings) + cmd.v_left * np.sin(bearings)
+    caps = np.where(scan < 1.2, np.maximum(0.0, scan - 0.6) / 0.6, np.inf)
+    assert np.all(closing <= caps + 1e-6)
+    assert math.hypot(cmd.v_forward, cmd.v_left) <= abs(vx) + 1e-9
+
+
+def test_brake_stops_a_lagged_vehicle_clear_of_the_collision_radius() -> None:
+    """Flying at a wall at full speed through a 0.3 s velocity lag stops outside the 0.4 m radius."""
+    layer = SafetyLayer()
+    x, v, dt, tau, wall = 0.0, 0.0, 0.05, 0.3, 4.0
+    closest = wall
+    for _ in range(400):
+        scan = np.full(72, np.inf)
+        scan[0] = wall - x
+        cmd = layer.apply([1.0, 0.0, 0.0], scan, goal_distance_m=10.0)
+        v += (cmd.v_forward - v) * dt / tau
+        x += v * dt
+        closest = min(closest, wall - x)
+    assert closest > 0.5
 
 
 def test_ledge_blocks_descent_until_cleared_completely() -> None:
