@@ -84,7 +84,9 @@ def _run(args: argparse.Namespace) -> int:
             link_loss_action=args.link_loss_action,
             max_run_s=args.max_time,
             trace_hz=args.trace_hz,
-            policy_goal="carrot" if policy_name.startswith("apf") else "node",
+            # The learned policy was trained on goals metres away: it pursues a point 3 m
+            # along the edge (still pulled back onto the edge, unlike aiming at the node).
+            lookahead=1.0 if policy_name.startswith("apf") else 3.0,
         )
         safety = SafetyLayer(SafetyConfig(min_floor_clearance=args.floor_clearance))
         loop = OnboardLoop(cfg, ap, link, sensors, policy, safety, altitude, events, depth_shape)

@@ -44,7 +44,7 @@ from pydantic import BaseModel
 from agents.autopilot import Autopilot, AutopilotError, Telemetry
 from agents.link import GcsLink
 from agents.path import FollowConfig, PathFollower, Waypoint
-from agents.safety import SafetyLayer
+from agents.safety import SafetyLayer, depth_obstacle_points
 from agents.sensors import SensorFrame, SensorSource, resize_depth
 from coopsar import protocol as P
 from coopsar.guidance_io import normalise_depth, normalise_scan, state_vector
@@ -116,12 +116,15 @@ class LoopConfig:
         track_gain: tracking speed per metre of remaining stop distance, 1/s.
         lookahead: the policy and the tracker aim this far along the current graph edge
             past the UAV's projection on it (pure pursuit), metres.
-        policy_goal: the goal the policy sees: the pursuit point (``carrot``: right for the
-            APF controller, which only uses the bearing) or the target node itself
-            (``node``: the learned policy was trained on goals metres away, not one always
-            a metre ahead).
+        policy_goal: the goal the policy sees: the pursuit point (``carrot``, which pulls a
+            UAV that drifted off the edge back onto it) or the target node itself (``node``:
+            a UAV off the edge flies a new straight line that the graph never checked; the
+            learned policy flew one into a low box this way). The agent gives the learned
+            policy a 3 m ``lookahead``, since it was trained on goals metres away.
         footprint_radius: radius of the floor patch under the airframe the ledge rule looks at, metres.
         down_hfov_deg, down_vfov_deg: the downward camera's field of view (D455: 87 x 58 degrees).
+        depth_hfov_deg, depth_vfov_deg: the forward depth camera's field of view, for the
+            braking rule's obstacle points (D455: 87 x 58 degrees).
     """
 
     uav_id: str
@@ -154,6 +157,8 @@ class LoopConfig:
     footprint_radius: float = 0.5
     down_hfov_deg: float = 87.0
     down_vfov_deg: float = 58.0
+    depth_hfov_deg: float = 87.0
+    depth_vfov_deg: float = 58.0
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 100.0:
@@ -653,8 +658,10 @@ class OnboardLoop:
         yaw_rate = float(np.clip(1.5 * err, -self.safety.config.yaw_rate_max, self.safety.config.yaw_rate_max))
         guard = self.safety.apply(np.array([0.0, 0.0, vz]), f.scan, max(stop_distance, 1.0), self._footprint())
         c, s = math.cos(e.yaw), math.sin(e.yaw)
-        fwd, left = c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1]
-        fwd, left, braked = self.safety.limit_closing_speed(fwd, left, f.scan)
+        body = np.array([c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1], vz])
+        body, braked = self.safety.limit_closing_velocity(body, f.scan, self._obstacle_points())
+        fwd, left = float(body[0]), float(body[1])
+        vz = float(np.clip(body[2], -self.safety.config.vz_max, self.safety.config.vz_max))
         overrides = [*guard.overrides, "brake"] if braked else list(guard.overrides)
         if "emergency" in guard.overrides:
             fwd, left, yaw_rate = guard.v_forward, guard.v_left, 0.0
@@ -696,10 +703,17 @@ class OnboardLoop:
         state = state_vector(e.position, e.yaw, target, e.floor_z, self.prev_action)
         action = np.asarray(self.policy.act(depth_n, scan_n, state), dtype=np.float64)
         self.prev_action = np.clip(action, -1.0, 1.0)
-        cmd = self.safety.apply(action, f.scan, stop_distance, self._footprint())
+        cmd = self.safety.apply(action, f.scan, stop_distance, self._footprint(), self._obstacle_points())
         self._command_body(cmd.v_forward, cmd.v_left, cmd.v_z, cmd.yaw_rate)
         self.policy_ticks += 1
         self._maybe_trace(target, action, (cmd.v_forward, cmd.v_left, cmd.v_z, cmd.yaw_rate), list(cmd.overrides))
+
+    def _obstacle_points(self) -> NDArray[np.float64] | None:
+        """Forward depth-camera surface points (body frame) for the safety layer's braking rule."""
+        d = self.frame.depth
+        if d is None or np.ndim(d) != 2:
+            return None
+        return depth_obstacle_points(d, self.cfg.depth_hfov_deg, self.cfg.depth_vfov_deg)
 
     def _footprint(self) -> NDArray[np.float64] | None:
         """Floor ranges under the airframe only (radius ``footprint_radius``), for the ledge rule.

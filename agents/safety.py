@@ -12,13 +12,15 @@ flight controller, :class:`SafetyLayer` applies, in order:
    ``slow_radius`` and at zero inside ``arrive_radius`` (20 cm), so the UAV comes to rest
    within 20 cm of the goal instead of overshooting it on momentum.
 4. **Braking near obstacles** (ours, not the paper's): the velocity component toward any
-   planar-scan return closer than ``brake_range`` is capped at
+   planar-scan return, or forward depth-camera point, closer than ``brake_range`` is capped at
    ``max_speed * (r - emergency_range) / (brake_range - emergency_range)``; the part of the
    command along the obstacle is removed and the rest kept, so the UAV slides along a
    wall instead of flying into it. The emergency back-off alone (0.2 m/s, triggered 0.2 m
    before the 0.4 m collision radius) cannot stop a vehicle arriving at policy speed: the
    full-loop demo showed the learned policy turning a corner at 0.8 m/s with the obstacle
-   0.75 m away and stopping 0.39 m from it. Set ``brake_range`` to 0 to fly the paper's
+   0.75 m away and stopping 0.39 m from it. The depth points (:func:`depth_obstacle_points`)
+   add what the scan plane misses: the same demo flew the learned policy into a 0.8 m debris
+   box whose top sat 0.2 m below the scan. Set ``brake_range`` to 0 to fly the paper's
    rules alone.
 5. **Ledge rule**: no descent while the floor under the airframe is not one level, i.e.
    while part of the footprint still sees the raised ledge (downward depth samples differ
@@ -114,6 +116,7 @@ class SafetyLayer:
         scan_m: ArrayLike,
         goal_distance_m: float,
         floor_ranges_m: ArrayLike | None = None,
+        obstacle_points: ArrayLike | None = None,
     ) -> Command:
         """Apply every rule to one action.
 
@@ -124,6 +127,10 @@ class SafetyLayer:
             goal_distance_m: horizontal distance to the current goal, metres.
             floor_ranges_m: downward depth samples across the footprint, metres (e.g. the
                 altitude filter's five image areas); ``None`` disables the ledge rule.
+            obstacle_points: ``(K, 3)`` body-frame (FLU) surface points from the forward
+                depth camera (:func:`depth_obstacle_points`), for the braking rule: they
+                cover what the planar scan cannot see, such as a low box under the scan
+                plane. ``None``: the scan alone.
 
         Raises:
             ValueError: on a wrongly shaped action or scan, or a negative goal distance.
@@ -157,7 +164,7 @@ class SafetyLayer:
                 vx = math.copysign(cap, vx)
                 overrides.append("slow_down")
 
-        vx, vy = self._brake(vx, vy, scan, overrides)
+        vx, vy, vz = self._brake(vx, vy, vz, scan, obstacle_points, overrides)
 
         if vz < 0.0 and floor_ranges_m is not None and self._over_ledge(floor_ranges_m):
             vz = 0.0
@@ -173,38 +180,58 @@ class SafetyLayer:
 
         return Command(float(vx), float(vy), float(vz), float(yaw_rate), tuple(overrides))
 
-    def _brake(self, vx: float, vy: float, scan: np.ndarray, overrides: list[str]) -> tuple[float, float]:
-        vx, vy, braked = self.limit_closing_speed(vx, vy, scan)
+    def _brake(
+        self,
+        vx: float,
+        vy: float,
+        vz: float,
+        scan: np.ndarray,
+        points: ArrayLike | None,
+        overrides: list[str],
+    ) -> tuple[float, float, float]:
+        v, braked = self.limit_closing_velocity(np.array([vx, vy, vz]), scan, points)
         if braked:
             overrides.append("brake")
-        return vx, vy
+        return float(v[0]), float(v[1]), float(v[2])
 
     def limit_closing_speed(self, v_forward: float, v_left: float, scan_m: ArrayLike) -> tuple[float, float, bool]:
-        """Rule 4 on a body-frame horizontal velocity; also used by the loop's node tracker.
-
-        Each return inside ``brake_range`` is a half-plane constraint on the velocity
-        (closing speed at most the cap); alternating projections onto them, nearest first,
-        keep the part of the command that runs along the obstacles, and a final uniform
-        shrink covers the cases where a few passes do not converge.
+        """Rule 4 on a horizontal body-frame velocity and the planar scan alone.
 
         Returns:
             ``(v_forward, v_left, braked)``.
         """
+        v, braked = self.limit_closing_velocity(np.array([v_forward, v_left, 0.0]), scan_m, None)
+        return float(v[0]), float(v[1]), braked
+
+    def limit_closing_velocity(
+        self, velocity: ArrayLike, scan_m: ArrayLike, points: ArrayLike | None = None
+    ) -> tuple[np.ndarray, bool]:
+        """Rule 4: cap the closing speed of a body-frame ``(3,)`` velocity toward every near obstacle.
+
+        Obstacles are the planar-scan returns (horizontal directions) and the optional
+        ``(K, 3)`` body-frame ``points``. Each one inside ``brake_range`` is a half-space
+        constraint on the velocity (closing speed at most the cap); alternating projections
+        onto them, nearest first, keep the part of the command that runs along the
+        obstacles (``|v_z| <= vz_max`` is one more pair of half-spaces), and a final
+        uniform shrink covers the cases where a few passes do not converge. Used by the
+        loop's node tracker too.
+
+        Returns:
+            ``(velocity, braked)``.
+        """
         cfg = self.config
-        scan = np.asarray(scan_m, dtype=np.float64)
-        if cfg.brake_range <= 0.0 or (v_forward == 0.0 and v_left == 0.0):
-            return v_forward, v_left, False
-        near = np.flatnonzero(np.isfinite(scan) & (scan < cfg.brake_range))
-        if near.size == 0:
-            return v_forward, v_left, False
-        near = near[np.argsort(scan[near])]
-        bearings = math.pi * near / 36.0
-        units = np.stack([np.cos(bearings), np.sin(bearings)], axis=1)
-        caps = cfg.max_speed * np.maximum(0.0, scan[near] - cfg.emergency_range)
-        caps /= cfg.brake_range - cfg.emergency_range
-        v = np.array([v_forward, v_left], dtype=np.float64)
+        v = np.asarray(velocity, dtype=np.float64).copy()
+        if cfg.brake_range <= 0.0 or not np.any(v):
+            return v, False
+        units, ranges = self._near_obstacles(np.asarray(scan_m, dtype=np.float64), points)
+        if ranges.size == 0:
+            return v, False
+        caps = cfg.max_speed * np.maximum(0.0, ranges - cfg.emergency_range) / (cfg.brake_range - cfg.emergency_range)
+        # Rule 2 joins as two more half-spaces, so sliding over a low box stays within vz_max.
+        units = np.vstack([units, [[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]]])
+        caps = np.concatenate([caps, [max(cfg.vz_max, v[2]), max(cfg.vz_max, -v[2])]])
         braked = False
-        for _ in range(4):
+        for _ in range(30):
             changed = False
             for u, cap in zip(units, caps, strict=True):
                 excess = float(v @ u) - cap
@@ -214,10 +241,27 @@ class SafetyLayer:
             if not changed:
                 break
         closing = units @ v
-        over = closing > caps + 1e-9
-        if np.any(over):  # projections not converged: shrinking toward zero satisfies every cap
+        over = closing > caps + 1e-6
+        if np.any(over):
             v *= float(np.min(caps[over] / closing[over]))
-        return float(v[0]), float(v[1]), braked
+        return v, braked
+
+    def _near_obstacles(self, scan: np.ndarray, points: ArrayLike | None) -> tuple[np.ndarray, np.ndarray]:
+        """Unit directions ``(K, 3)`` and ranges ``(K,)`` of the obstacles inside ``brake_range``, nearest first."""
+        rng = self.config.brake_range
+        sectors = np.flatnonzero(np.isfinite(scan) & (scan < rng))
+        bearings = math.pi * sectors / 36.0
+        units = [np.stack([np.cos(bearings), np.sin(bearings), np.zeros_like(bearings)], axis=1)]
+        ranges = [scan[sectors]]
+        if points is not None:
+            p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+            d = np.linalg.norm(p, axis=1)
+            keep = np.isfinite(d) & (d < rng) & (d > 1e-6)
+            units.append(p[keep] / d[keep, None])
+            ranges.append(d[keep])
+        u, r = np.concatenate(units), np.concatenate(ranges)
+        order = np.argsort(r)
+        return u[order], r[order]
 
     def _over_ledge(self, floor_ranges_m: ArrayLike) -> bool:
         """True while descending is unsafe: the footprint straddles a ledge or the floor is close."""
@@ -226,3 +270,40 @@ class SafetyLayer:
         if r.size == 0:
             return True
         return bool(r.max() - r.min() > self.config.ledge_step or r.min() < self.config.min_floor_clearance)
+
+
+def depth_obstacle_points(
+    depth_m: ArrayLike, hfov_deg: float = 87.0, vfov_deg: float = 58.0, cells: tuple[int, int] = (6, 8)
+) -> np.ndarray:
+    """Body-frame (FLU) points of a level forward depth image, the nearest per image cell.
+
+    Args:
+        depth_m: ``(H, W)`` z-depth along the optical axis, metres (``nan`` invalid,
+            ``inf`` nothing in range), as the RealSense SDK gives it.
+        hfov_deg, vfov_deg: the camera's field of view (D455 depth: 87 x 58 degrees).
+        cells: the image is split into this grid of cells (rows, columns) and each keeps its
+            nearest valid point, so a wall costs a few dozen constraints, not thousands.
+
+    Returns:
+        ``(K, 3)`` points, at most one per cell.
+    """
+    d = np.asarray(depth_m, dtype=np.float64)
+    if d.ndim != 2:
+        raise ValueError(f"depth_m must be an (H, W) image, got shape {d.shape}")
+    h, w = d.shape
+    fx = (w / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    fy = (h / 2.0) / math.tan(math.radians(vfov_deg) / 2.0)
+    cols = (np.arange(w) + 0.5 - w / 2.0) / fx
+    rows = (np.arange(h) + 0.5 - h / 2.0) / fy
+    valid = np.isfinite(d)
+    out = []
+    for r_idx in np.array_split(np.arange(h), min(cells[0], h)):
+        for c_idx in np.array_split(np.arange(w), min(cells[1], w)):
+            cell = np.where(valid[np.ix_(r_idx, c_idx)], d[np.ix_(r_idx, c_idx)], np.inf)
+            k = int(np.argmin(cell))
+            z = float(cell.flat[k])
+            if not math.isfinite(z):
+                continue
+            r, c = r_idx[k // len(c_idx)], c_idx[k % len(c_idx)]
+            out.append((z, -cols[c] * z, -rows[r] * z))
+    return np.array(out, dtype=np.float64).reshape(-1, 3)

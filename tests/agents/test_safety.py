@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from agents.safety import SafetyConfig, SafetyLayer
+from agents.safety import SafetyConfig, SafetyLayer, depth_obstacle_points
 
 OPEN = np.full(72, np.inf)
 
@@ -170,3 +170,28 @@ def test_bad_input_is_refused_with_a_clear_message() -> None:
         layer.apply([1.0, 0.0, 0.0], OPEN, -1.0)
     with pytest.raises(ValueError, match="arrive_radius"):
         SafetyConfig(arrive_radius=2.0, slow_radius=1.0)
+
+
+def test_depth_points_of_a_wall_ahead_lie_on_the_wall_inside_the_view() -> None:
+    depth = np.full((24, 32), 1.5)
+    depth[0, 0] = np.nan  # a stereo hole is skipped, not read as a return
+    pts = depth_obstacle_points(depth)
+    assert pts.shape == (48, 3)
+    assert np.allclose(pts[:, 0], 1.5)
+    assert np.all(np.abs(pts[:, 1]) <= 1.5 * math.tan(math.radians(43.5)) + 1e-9)
+    assert np.all(np.abs(pts[:, 2]) <= 1.5 * math.tan(math.radians(29.0)) + 1e-9)
+    far = depth_obstacle_points(np.full((24, 32), np.inf))
+    assert far.shape == (0, 3)
+
+
+def test_brake_sees_a_low_box_under_the_scan_plane_and_lifts_over_it() -> None:
+    """The planar scan is clear; a depth point 0.5 m ahead and 0.3 m below stops the dive into it."""
+    box = np.array([[0.5, 0.0, -0.3]])
+    cmd = SafetyLayer().apply([1.0, 0.0, 0.0], OPEN, goal_distance_m=5.0, obstacle_points=box)
+    u = box[0] / np.linalg.norm(box[0])
+    assert "brake" in cmd.overrides
+    assert cmd.v_forward * u[0] + cmd.v_z * u[2] <= 1e-6  # 0.58 m < 0.6 m: no closing at all
+    assert cmd.v_z > 0.0 and cmd.v_z <= 0.3 + 1e-12
+    assert cmd.v_forward > 0.0
+    scan_only = SafetyLayer().apply([1.0, 0.0, 0.0], OPEN, goal_distance_m=5.0)
+    assert scan_only.v_forward == pytest.approx(1.0)
