@@ -38,6 +38,7 @@ def _train(args: argparse.Namespace) -> int:
         torch.save(
             {
                 "net": blob["net"],
+                "arch": blob.get("arch", {}),
                 "config": blob.get("config"),
                 "val_ratio_to_auction": blob.get("val_ratio_to_auction"),
             },

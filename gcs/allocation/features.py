@@ -12,6 +12,19 @@ two embeddings: ``[d_nk, arrival_nk, arrival_nk - best peer arrival at k, distan
 to its nearest other free task]`` (all in scale units, arrival = distance flown + d_nk).
 The scale is the mean start-to-task distance of the instance, so one model serves halls of
 any size.
+
+Feature set 2 (``version=2``, :data:`NODE_DIMS` / :data:`PAIR_DIMS`) adds the facts a
+partition of the tasks between the UAVs hinges on, all cheap to compute per epoch:
+
+- task nodes: the earliest arrival of any UAV, the distance to the nearest other free
+  task, the mean distance to the free tasks (how central the task is);
+- UAV nodes: the share of free tasks it reaches first (its "territory"), the distance to
+  its nearest free task;
+- pairs: the task's distance rank among the UAV's free tasks (divided by their count),
+  the regret ``d_nk`` minus the UAV's nearest free distance, and whether this UAV is the
+  one that reaches the task first.
+
+Version 1 (the first shipped weights) is kept so old weight files still load.
 """
 
 from __future__ import annotations
@@ -25,6 +38,10 @@ from gcs.allocation.base import IDLE, AllocationState
 
 NODE_DIM = 6
 PAIR_DIM = 4
+NODE_DIMS = {1: NODE_DIM, 2: NODE_DIM + 3}
+"""Node feature width per feature-set version."""
+PAIR_DIMS = {1: PAIR_DIM, 2: PAIR_DIM + 3}
+"""Pair feature width per feature-set version."""
 _BIG = 1e3
 
 
@@ -77,8 +94,24 @@ def from_state(state: AllocationState, scale: float | None = None) -> EpochBatch
     )
 
 
-def node_features(ep: EpochBatch) -> torch.Tensor:
-    """``(B, P, NODE_DIM)`` node features."""
+def _arrival(ep: EpochBatch) -> torch.Tensor:
+    """``(B, N, M)`` distance flown (relative to the least-flown UAV) on reaching each task."""
+    n = ep.n_uavs
+    base = ep.travelled.min(dim=1, keepdim=True).values
+    return ep.travelled[:, :, None] + ep.dist[:, :n, n:] - base[:, :, None]
+
+
+def _nearest_other_free(ep: EpochBatch) -> torch.Tensor:
+    """``(B, M)`` distance from each task to its nearest other free task (capped at 5)."""
+    n = ep.n_uavs
+    free = ep.available()
+    tt = ep.dist[:, n:, n:].masked_fill(~free[:, None, :], _BIG)
+    tt = tt + torch.eye(ep.n_tasks)[None] * _BIG
+    return tt.min(dim=2).values.clamp(max=5.0)
+
+
+def node_features(ep: EpochBatch, version: int = 1) -> torch.Tensor:
+    """``(B, P, NODE_DIMS[version])`` node features."""
     b, n, m = ep.needs.shape[0], ep.n_uavs, ep.n_tasks
     rel = ep.travelled - ep.travelled.min(dim=1, keepdim=True).values
     left = (~ep.visited).float().mean(dim=1, keepdim=True)
@@ -104,15 +137,27 @@ def node_features(ep: EpochBatch) -> torch.Tensor:
         ],
         dim=-1,
     )
+    if version >= 2:
+        free = ep.available()
+        fm = free.float()
+        count = fm.sum(dim=1, keepdim=True).clamp(min=1.0)
+        arrival = _arrival(ep)
+        first = arrival.masked_fill(~free[:, None, :], _BIG).min(dim=1).values.clamp(max=5.0)
+        mean_free = (ep.dist[:, n:, n:] * fm[:, None, :]).sum(dim=2) / count
+        owner = torch.nn.functional.one_hot(arrival.argmin(dim=1), n).float() * fm[:, :, None]
+        share = owner.sum(dim=1) / count
+        near = ep.dist[:, :n, n:].masked_fill(~free[:, None, :], _BIG).min(dim=2).values.clamp(max=5.0)
+        uav = torch.cat([uav, torch.stack([share, near, torch.zeros(b, n)], dim=-1)], dim=-1)
+        extra = torch.stack([first, _nearest_other_free(ep), mean_free.clamp(max=5.0)], dim=-1)
+        task = torch.cat([task, extra], dim=-1)
     return torch.cat([uav, task], dim=1)
 
 
-def pair_features(ep: EpochBatch) -> torch.Tensor:
-    """``(B, N, M, PAIR_DIM)`` features of every (UAV, task) pair."""
+def pair_features(ep: EpochBatch, version: int = 1) -> torch.Tensor:
+    """``(B, N, M, PAIR_DIMS[version])`` features of every (UAV, task) pair."""
     n = ep.n_uavs
     d = ep.dist[:, :n, n:]
-    base = ep.travelled.min(dim=1, keepdim=True).values
-    arrival = ep.travelled[:, :, None] + d - base[:, :, None]
+    arrival = _arrival(ep)
     if n > 1:
         eye = torch.eye(n, dtype=torch.bool)[None, :, :, None]
         others = arrival[:, None, :, :].expand(-1, n, -1, -1).masked_fill(eye, _BIG)
@@ -120,12 +165,19 @@ def pair_features(ep: EpochBatch) -> torch.Tensor:
     else:
         peer_best = arrival
     comp = (arrival - peer_best).clamp(-5.0, 5.0)
-    free = ep.available()
-    tt = ep.dist[:, n:, n:].masked_fill(~free[:, None, :], _BIG)
-    tt = tt + torch.eye(ep.n_tasks)[None] * _BIG
-    iso = tt.min(dim=2).values.clamp(max=5.0)
-    iso = iso[:, None, :].expand(-1, n, -1)
-    return torch.stack([d, arrival, comp, iso], dim=-1)
+    iso = _nearest_other_free(ep)[:, None, :].expand(-1, n, -1)
+    parts = [d, arrival, comp, iso]
+    if version >= 2:
+        free = ep.available()[:, None, :].expand(-1, n, -1)
+        dm = d.masked_fill(~free, _BIG)
+        count = free.float().sum(dim=2, keepdim=True).clamp(min=1.0)
+        rank = dm.argsort(dim=2).argsort(dim=2).float() / count
+        near = dm.min(dim=2, keepdim=True).values
+        regret = (d - near).clamp(-5.0, 5.0)
+        am = arrival.masked_fill(~free, _BIG)
+        mine = (am <= am.min(dim=1, keepdim=True).values + 1e-6).float()
+        parts += [rank.clamp(max=1.0), regret, mine]
+    return torch.stack(parts, dim=-1)
 
 
 _EDGE_CACHE: dict[tuple[int, int], torch.Tensor] = {}

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from gcs.allocation.base import IDLE, AllocationState, Assignment
-from gcs.allocation.features import from_state, instance_scale
+from gcs.allocation.features import NODE_DIMS, from_state, instance_scale
 from gcs.allocation.model import NEG, GATAllocatorNet, idle_blocked
 
 WEIGHTS = Path(__file__).parent / "weights" / "gat.pt"
@@ -56,7 +56,12 @@ class GATAllocator:
             raise FileNotFoundError(f"GAT weights not found at {path}; train them with `coopsar train allocation`")
         torch.set_num_threads(threads)
         blob = torch.load(path, map_location="cpu", weights_only=False)
-        net = GATAllocatorNet(**blob.get("arch", {}))
+        arch = dict(blob.get("arch") or {})
+        if "features" not in arch:
+            # files without an "arch" record: the input width tells the feature set
+            width = blob["net"]["pre.weight"].shape[1]
+            arch["features"] = next((v for v, dim in NODE_DIMS.items() if dim == width), 1)
+        net = GATAllocatorNet(**arch)
         net.load_state_dict(blob["net"])
         return cls(net, sample=sample, seed=seed)
 

@@ -8,6 +8,11 @@ noise injection, far cheaper than running the network in the loop). Every epoch 
 one sample: the state and the teacher's task for each asking UAV (``-1``: idle, i.e. the
 teacher's plan has nothing left for that UAV and its peers will finish).
 
+With a ``student`` (DAgger proper), the student's own greedy decisions are flown instead
+(the teacher's with probability ``beta`` at each epoch) and every state it reaches is
+labelled by the teacher, which re-plans from there: the data then covers the states the
+student's own mistakes lead to, which is where a greedy-decoded policy loses its makespan.
+
 :func:`imitation_loss` is the cross-entropy of the network's per-UAV softmax to those
 labels (idle included), with the tasks of lower-index askers masked and the stall rule
 applied as at decoding time.
@@ -15,12 +20,13 @@ applied as at decoding time.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from gcs.allocation.base import IDLE
+from gcs.allocation.base import IDLE, AllocationState
 from gcs.allocation.env import AllocationEnv, EnvConfig
 from gcs.allocation.features import EpochBatch, from_state
 from gcs.allocation.instance import AllocationInstance
@@ -36,10 +42,47 @@ class Sample:
     labels: np.ndarray
 
 
+Student = Callable[[AllocationState], np.ndarray]
+"""The student's assignment for a state (scaled units), as :meth:`GATAllocator.allocate`."""
+
+
+def student_of(net: GATAllocatorNet) -> Student:
+    """Greedy decisions of ``net`` (evaluated in eval mode, training mode restored)."""
+    from gcs.allocation.gat_allocator import GATAllocator
+
+    def act(state: AllocationState) -> np.ndarray:
+        was = net.training
+        alloc = GATAllocator(net)
+        alloc._scale = 1.0
+        try:
+            return alloc.allocate(state)
+        finally:
+            net.train(was)
+
+    return act
+
+
 def collect(
-    dist: np.ndarray, n_uavs: int, teacher: PlanTeacher, rng: np.random.Generator, noise: float
+    dist: np.ndarray,
+    n_uavs: int,
+    teacher: PlanTeacher,
+    rng: np.random.Generator,
+    noise: float,
+    student: Student | None = None,
+    beta: float = 0.0,
 ) -> list[Sample]:
-    """Samples of one teacher-driven mission on scaled distances ``dist``."""
+    """Samples of one mission on scaled distances ``dist``.
+
+    Args:
+        dist: scaled distances, starts first.
+        n_uavs: ``N``.
+        teacher: the labeller (re-plans whenever the flown actions leave its plan).
+        rng: random source.
+        noise: probability that an asking UAV takes one of its three nearest free tasks
+            instead of the executed action.
+        student: when given, its decisions are flown (DAgger), else the teacher's.
+        beta: with a student, probability per epoch of flying the teacher's decision.
+    """
     env = AllocationEnv(AllocationInstance(dist.astype(np.float64), n_uavs), EnvConfig())
     state = env.reset()
     teacher.start(1)
@@ -49,7 +92,9 @@ def collect(
         labels = teacher.label(0, state)
         if state.needs.any():
             out.append(Sample(from_state(state, 1.0), labels.copy()))
-        action = np.where(labels >= 0, labels, IDLE)
+        action = np.where(state.needs & (labels >= 0), labels, IDLE)
+        if student is not None and state.needs.any() and rng.random() >= beta:
+            action = np.asarray(student(state), dtype=np.int64)
         free = state.available()
         for u in np.flatnonzero(state.needs):
             if action[u] == IDLE or rng.random() >= noise:

@@ -20,7 +20,15 @@ import torch
 from torch import nn
 from torch_geometric.nn import GATConv
 
-from gcs.allocation.features import NODE_DIM, PAIR_DIM, EpochBatch, edge_attr, full_edges, node_features, pair_features
+from gcs.allocation.features import (
+    NODE_DIMS,
+    PAIR_DIMS,
+    EpochBatch,
+    edge_attr,
+    full_edges,
+    node_features,
+    pair_features,
+)
 
 NEG = -1e9
 
@@ -51,11 +59,18 @@ class GATAllocatorNet(nn.Module):
         heads: attention heads per GATConv layer (the paper's 5).
         head_dim: width of each head; the heads are concatenated (``heads * head_dim``).
         critics: build the twin Q heads (TD3 training).
+        features: feature-set version (:mod:`gcs.allocation.features`; 1 for the first
+            shipped weights, 2 adds territory, rank and regret features).
     """
 
-    def __init__(self, hidden: int = 64, heads: int = 5, head_dim: int = 16, critics: bool = False) -> None:
+    def __init__(
+        self, hidden: int = 64, heads: int = 5, head_dim: int = 16, critics: bool = False, features: int = 1
+    ) -> None:
         super().__init__()
-        self.pre = nn.Linear(NODE_DIM, hidden)
+        if features not in NODE_DIMS:
+            raise ValueError(f"unknown feature set {features}; choose from {sorted(NODE_DIMS)}")
+        self.features = features
+        self.pre = nn.Linear(NODE_DIMS[features], hidden)
         self.bn = nn.BatchNorm1d(hidden)
         self.act = nn.LeakyReLU(0.1)
         width = head_dim * heads
@@ -67,7 +82,7 @@ class GATAllocatorNet(nn.Module):
         self.score_u = nn.Linear(hidden, 2 * hidden)
         self.score_t = nn.Linear(hidden, 2 * hidden, bias=False)
         self.score_g = nn.Linear(hidden, 2 * hidden, bias=False)
-        self.score_p = nn.Linear(PAIR_DIM, 2 * hidden, bias=False)
+        self.score_p = nn.Linear(PAIR_DIMS[features], 2 * hidden, bias=False)
         self.score = nn.Sequential(
             nn.LeakyReLU(0.1),
             nn.Linear(2 * hidden, hidden),
@@ -87,7 +102,7 @@ class GATAllocatorNet(nn.Module):
     def encode(self, ep: EpochBatch) -> torch.Tensor:
         """``(B, P, hidden)`` node embeddings."""
         b, p = ep.dist.shape[:2]
-        x = node_features(ep).reshape(b * p, -1)
+        x = node_features(ep, self.features).reshape(b * p, -1)
         x = self.act(self.bn(self.pre(x)))
         ei, ea = full_edges(b, p), edge_attr(ep)
         x = self.act(self.gat1(x, ei, ea))
@@ -110,7 +125,7 @@ class GATAllocatorNet(nn.Module):
         n = ep.n_uavs
         hu, ht = h[:, :n], h[:, n:]
         g = h.mean(dim=1)
-        pf = pair_features(ep)
+        pf = pair_features(ep, self.features)
         first = (
             (self.score_u(hu) + self.score_g(g)[:, None, :])[:, :, None, :]
             + self.score_t(ht)[:, None, :, :]

@@ -8,7 +8,13 @@ Default scheme (``scheme="reinforce"``):
    (:func:`gcs.allocation.imitation.collect`) give labelled decision epochs, and the
    loss is the cross-entropy of each asking UAV's softmax to the teacher's task. This is
    the cheapest way to a sound policy on a starved CPU (the teacher plans once per
-   mission plus once per injected mistake; the network runs in big batches).
+   mission plus once per injected mistake; the network runs in big batches). After
+   ``dagger_after_minutes``, a share ``dagger_share`` of the missions is flown by the
+   student itself (greedy decoding, the teacher's decision with probability
+   ``dagger_beta`` per epoch) and labelled by the re-planning teacher (DAgger), so the
+   data covers the states the student's own mistakes reach. The learning rate follows a
+   cosine from ``lr_imitation`` to ``lr_min`` over the phase (by wall clock, so a
+   resumed run continues the same schedule).
 2. REINFORCE with a shared per-instance baseline (POMO style): ``samples`` rollouts per
    instance, advantage = cost minus the mean cost of the same instance's rollouts, cost
    = makespan + ``total_weight`` x total distance. The objective is the benchmark's
@@ -25,6 +31,7 @@ Checkpoints are written every minute and training resumes from them.
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -42,6 +49,7 @@ class TrainConfig:
         run_dir: checkpoints, log and the best weights go here.
         minutes: wall-clock budget for the whole run (both phases).
         imitation_minutes: DAgger phase length.
+        features: feature-set version of the network (:mod:`gcs.allocation.features`).
         pool_sizes: (UAVs, tasks, count) of generated pool scenarios.
         min_uavs: smallest UAV count drawn.
         max_uavs: largest UAV count drawn.
@@ -53,14 +61,20 @@ class TrainConfig:
         collect_every: imitation steps between two rounds of data collection.
         collect_missions: teacher missions flown per collection round.
         noise: probability that an asking UAV deviates from the teacher while collecting.
+        dagger_after_minutes: student-flown missions start after this many minutes.
+        dagger_share: share of the missions flown by the student after that.
+        dagger_beta: per-epoch probability of flying the teacher's decision in those.
+        dagger_noise: injected-mistake probability in student-flown missions.
         bc_batch: imitation minibatch (decision epochs of one size).
         max_samples_per_size: imitation samples kept per (UAVs, tasks) size (newest).
         episode_budget: instances per batch x tasks ~ this (keeps batch cost even).
-        lr_imitation: Adam learning rate of the DAgger phase.
+        lr_imitation: Adam learning rate at the start of the DAgger phase.
+        lr_min: learning rate at the end of the DAgger phase (cosine schedule).
         lr_rl: Adam learning rate of the policy-gradient phase.
         total_weight: weight of the total distance in the cost.
         entropy_weight: entropy bonus.
         eval_every_s: validation period.
+        val_spec: (UAVs, tasks, count) of the validation instances.
         threads: torch intra-op threads.
         seed: random seed.
     """
@@ -68,25 +82,32 @@ class TrainConfig:
     run_dir: str = "runs/allocation/gat"
     minutes: float = 55.0
     imitation_minutes: float = 30.0
+    features: int = 2
     pool_sizes: tuple[tuple[int, int, int], ...] = ((2, 12, 40), (3, 22, 40), (4, 34, 30), (5, 50, 30))
     min_uavs: int = 2
     max_uavs: int = 5
     min_tasks: int = 10
     max_tasks: int = 50
     small_max_tasks: int = 30
-    large_share: float = 0.2
+    large_share: float = 0.3
     samples: int = 8
     collect_every: int = 4
     collect_missions: int = 2
     noise: float = 0.15
-    bc_batch: int = 32
-    max_samples_per_size: int = 400
+    dagger_after_minutes: float = 2.0
+    dagger_share: float = 0.5
+    dagger_beta: float = 0.3
+    dagger_noise: float = 0.05
+    bc_batch: int = 64
+    max_samples_per_size: int = 1500
     episode_budget: int = 160
     lr_imitation: float = 1e-3
+    lr_min: float = 5e-5
     lr_rl: float = 2e-4
     total_weight: float = 0.02
     entropy_weight: float = 0.002
-    eval_every_s: float = 480.0
+    eval_every_s: float = 240.0
+    val_spec: tuple[tuple[int, int, int], ...] = ((2, 10, 20), (3, 20, 20), (5, 50, 12))
     threads: int = 1
     seed: int = 0
     sizes_seen: list[str] = field(default_factory=list)
@@ -133,8 +154,18 @@ def sample_batch(pool, rng: np.random.Generator, cfg: TrainConfig) -> tuple[np.n
     return np.stack(out).astype(np.float32), n, m
 
 
-def validation_set(cache: Path | None = None) -> list[tuple[np.ndarray, int, float]]:
-    """Fixed (scaled dist, N, auction makespan) triples for model selection (cached)."""
+VAL_SPEC: tuple[tuple[int, int, int], ...] = ((2, 10, 6), (3, 20, 6), (5, 50, 3))
+"""(UAVs, tasks, count) of the first, 15-instance validation set (``val.npz``)."""
+
+
+def validation_set(
+    cache: Path | None = None, spec: tuple[tuple[int, int, int], ...] = VAL_SPEC
+) -> list[tuple[np.ndarray, int, float]]:
+    """Fixed (scaled dist, N, auction makespan) triples for model selection (cached).
+
+    Seeds start at ``TRAIN_SEED_BASE + 500_000`` (disjoint from the pool and the benchmark);
+    a larger ``spec`` extends the same sequence of seeds.
+    """
     if cache is not None and cache.exists():
         z = np.load(cache)
         return [(z[f"d{i}"], int(z[f"n{i}"]), float(z[f"a{i}"])) for i in range(int(z["count"]))]
@@ -145,7 +176,8 @@ def validation_set(cache: Path | None = None) -> list[tuple[np.ndarray, int, flo
 
     out = []
     base = TRAIN_SEED_BASE + 500_000
-    for j, (n, m) in enumerate([(2, 10)] * 6 + [(3, 20)] * 6 + [(5, 50)] * 3):
+    sizes = [(n, m) for n, m, count in spec for _ in range(count)]
+    for j, (n, m) in enumerate(sizes):
         inst = generated(base + j, n, m)
         s = instance_scale(inst.dist, n)
         scaled = AllocationInstance(inst.dist / s, n)
@@ -156,6 +188,14 @@ def validation_set(cache: Path | None = None) -> list[tuple[np.ndarray, int, flo
         arrays |= {f"a{i}": np.array(a) for i, (_, _, a) in enumerate(out)}
         np.savez(cache, count=np.array(len(out)), **arrays)
     return out
+
+
+def _val_name(spec: tuple[tuple[int, int, int], ...]) -> str:
+    """Cache file name of a validation set (``val.npz`` for the first one)."""
+    spec = tuple(tuple(int(v) for v in s) for s in spec)
+    if spec == VAL_SPEC:
+        return "val.npz"
+    return "val_" + "_".join(f"{n}x{m}x{c}" for n, m, c in spec) + ".npz"
 
 
 def evaluate(net, val) -> float:
@@ -179,7 +219,7 @@ def train(cfg: TrainConfig) -> Path:
     import torch
 
     from gcs.allocation.batch_env import run_batch
-    from gcs.allocation.imitation import collect, imitation_loss, stack
+    from gcs.allocation.imitation import collect, imitation_loss, stack, student_of
     from gcs.allocation.model import GATAllocatorNet
     from gcs.allocation.teacher import PlanTeacher
 
@@ -188,8 +228,10 @@ def train(cfg: TrainConfig) -> Path:
     run.mkdir(parents=True, exist_ok=True)
     log = (run / "log.jsonl").open("a")
     ckpt_path, best_path = run / "ckpt.pt", run / "best.pt"
-    net = GATAllocatorNet()
+    arch = {"features": cfg.features}
+    net = GATAllocatorNet(**arch)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr_imitation)
+    student = student_of(net)
     state = {"elapsed": 0.0, "it": 0, "best": float("inf"), "phase": "imitation"}
     if ckpt_path.exists():
         ck = torch.load(ckpt_path, weights_only=False)
@@ -198,12 +240,13 @@ def train(cfg: TrainConfig) -> Path:
         state = ck["state"]
         print(f"resumed at {state['elapsed'] / 60:.1f} min, iteration {state['it']}", flush=True)
     pool = build_pool(cfg, run.parent / "pool.npz")
-    val = validation_set(run.parent / "val.npz")
+    val = validation_set(run.parent / _val_name(cfg.val_spec), cfg.val_spec)
     rng = np.random.default_rng(cfg.seed + state["it"])
     teacher = PlanTeacher()
     data: dict[tuple[int, int], list] = {}
     data_count: list[int] = []
     start = time.time() - state["elapsed"]
+    cpu_base, cpu0 = state.get("cpu_s", 0.0), time.process_time()
     last_ckpt = last_eval = time.time()
     if state["it"] == 0:
         last_eval = 0.0
@@ -216,10 +259,18 @@ def train(cfg: TrainConfig) -> Path:
                 net.load_state_dict(torch.load(best_path, weights_only=False)["net"])
             opt = torch.optim.Adam(net.parameters(), lr=cfg.lr_rl)
         if state["phase"] == "imitation":
+            frac = min(elapsed / max(cfg.imitation_minutes * 60, 1.0), 1.0)
+            for group in opt.param_groups:
+                group["lr"] = cfg.lr_min + 0.5 * (cfg.lr_imitation - cfg.lr_min) * (1 + math.cos(math.pi * frac))
             if len(data_count) == 0 or state["it"] % cfg.collect_every == 0:
                 dist, n, m = sample_batch(pool, rng, cfg)
+                dagger = elapsed > cfg.dagger_after_minutes * 60
                 for d in dist[: cfg.collect_missions]:
-                    data.setdefault((n, m), []).extend(collect(d, n, teacher, rng, cfg.noise))
+                    if dagger and rng.random() < cfg.dagger_share:
+                        got = collect(d, n, teacher, rng, cfg.dagger_noise, student, cfg.dagger_beta)
+                    else:
+                        got = collect(d, n, teacher, rng, cfg.noise)
+                    data.setdefault((n, m), []).extend(got)
                     data[(n, m)] = data[(n, m)][-cfg.max_samples_per_size :]
                 data_count[:] = [sum(len(v) for v in data.values())]
             keys = list(data)
@@ -229,7 +280,12 @@ def train(cfg: TrainConfig) -> Path:
             ep, labels = stack([data[key][int(i)] for i in pick])
             loss, agree = imitation_loss(net, ep, labels)
             n, m = key
-            info = {"imitation": float(loss.detach()), "agree": agree, "samples": data_count[0]}
+            info = {
+                "imitation": float(loss.detach()),
+                "agree": agree,
+                "samples": data_count[0],
+                "lr": opt.param_groups[0]["lr"],
+            }
         else:
             dist, n, m = sample_batch(pool, rng, cfg)
             d = torch.as_tensor(dist).repeat_interleave(cfg.samples, dim=0)
@@ -239,7 +295,7 @@ def train(cfg: TrainConfig) -> Path:
             adv = (cost - cost.mean(dim=1, keepdim=True)) / mk.mean(dim=1, keepdim=True).clamp(min=1e-6)
             lp = res.log_prob.reshape(-1, cfg.samples)
             loss = (adv.detach() * lp).mean() - cfg.entropy_weight * res.entropy.mean() / m
-            info = {"makespan": float(mk.mean()), "entropy": float(res.entropy.mean() / m)}
+            info = {"makespan": float(mk.mean()), "entropy": float(res.entropy.detach().mean() / m)}
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
@@ -252,27 +308,38 @@ def train(cfg: TrainConfig) -> Path:
             improved = score < state["best"]
             if improved:
                 state["best"] = score
-                torch.save({"net": net.state_dict(), "config": asdict(cfg), "val_ratio_to_auction": score}, best_path)
+                torch.save(
+                    {"net": net.state_dict(), "arch": arch, "config": asdict(cfg), "val_ratio_to_auction": score},
+                    best_path,
+                )
             print(
-                f"[{(now - start) / 60:5.1f} min] it {state['it']} {state['phase']} val/auction {score:.4f}"
-                + (" *" if improved else ""),
+                f"[{(now - start) / 60:5.1f} min, cpu {(cpu_base + time.process_time() - cpu0) / 60:5.1f} min]"
+                f" it {state['it']} {state['phase']} val/auction {score:.4f}" + (" *" if improved else ""),
                 flush=True,
             )
             log.write(json.dumps({"t": now - start, "it": state["it"], "phase": state["phase"], "val": score}) + "\n")
         if now - last_ckpt > 60:
             state["elapsed"] = now - start
+            state["cpu_s"] = cpu_base + time.process_time() - cpu0
             torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "state": state}, ckpt_path)
             last_ckpt = now
         if state["it"] % 20 == 0:
             log.write(json.dumps({"t": now - start, "it": state["it"], "n": n, "m": m, **info}) + "\n")
             log.flush()
     state["elapsed"] = time.time() - start
+    state["cpu_s"] = cpu_base + time.process_time() - cpu0
     torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "state": state}, ckpt_path)
     score = evaluate(net, val)
     if score < state["best"]:
         state["best"] = score
-        torch.save({"net": net.state_dict(), "config": asdict(cfg), "val_ratio_to_auction": score}, best_path)
-    print(f"done: best val/auction {state['best']:.4f}", flush=True)
+        torch.save(
+            {"net": net.state_dict(), "arch": arch, "config": asdict(cfg), "val_ratio_to_auction": score}, best_path
+        )
+    print(
+        f"done: best val/auction {state['best']:.4f}; training loop {state['elapsed'] / 60:.1f} min wall,"
+        f" {state['cpu_s'] / 60:.1f} min CPU (user+sys of this process, all resumes)",
+        flush=True,
+    )
     return best_path
 
 

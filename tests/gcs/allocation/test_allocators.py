@@ -18,15 +18,15 @@ from tests.gcs.allocation.strategies import instances, random_instance
 CLASSICAL = ("greedy", "auction", "matching", "reference")
 
 
-def _gat(sample: bool = False) -> GATAllocator:
+def _gat(sample: bool = False, features: int = 1) -> GATAllocator:
     import torch
 
     torch.manual_seed(0)
-    return GATAllocator(GATAllocatorNet(), sample=sample, seed=1)
+    return GATAllocator(GATAllocatorNet(features=features), sample=sample, seed=1)
 
 
 def _all_methods() -> list:
-    return [make_allocator(n) for n in CLASSICAL] + [_gat(), _gat(sample=True)]
+    return [make_allocator(n) for n in CLASSICAL] + [_gat(), _gat(sample=True), _gat(features=2)]
 
 
 def test_registry_names_and_errors() -> None:

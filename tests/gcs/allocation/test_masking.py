@@ -20,18 +20,19 @@ def _net(seed: int = 0, **kw) -> GATAllocatorNet:
     return GATAllocatorNet(**kw).eval()
 
 
-def test_completed_and_held_tasks_are_masked() -> None:
+@pytest.mark.parametrize("features", [1, 2])
+def test_completed_and_held_tasks_are_masked(features: int) -> None:
     inst = random_instance(1, 3, 8)
     visited = np.array([True, False, True, False, False, False, False, False])
     held = np.full(8, IDLE, dtype=np.int64)
     held[3] = 2
     state = AllocationState(inst.dist, visited, held, np.array([True, True, False]))
-    probs = GATAllocator(_net()).probabilities(state)
+    probs = GATAllocator(_net(features=features)).probabilities(state)
     assert probs.shape == (3, 9)
     assert np.allclose(probs[:, 1 + 0], 0) and np.allclose(probs[:, 1 + 2], 0) and np.allclose(probs[:, 1 + 3], 0)
     np.testing.assert_allclose(probs.sum(axis=1), 1.0, rtol=1e-5)
     for _ in range(5):
-        a = GATAllocator(_net(), sample=True, seed=_).allocate(state)
+        a = GATAllocator(_net(features=features), sample=True, seed=_).allocate(state)
         assert a[2] == IDLE and not {0, 2, 3} & set(a.tolist())
 
 
@@ -100,8 +101,9 @@ def test_two_uavs_never_share_a_task_even_when_both_prefer_it() -> None:
     assert torch.isfinite(out.makespan).all()
 
 
-def test_batched_training_env_matches_the_benchmark_rollout() -> None:
-    net = _net(3)
+@pytest.mark.parametrize("features", [1, 2])
+def test_batched_training_env_matches_the_benchmark_rollout(features: int) -> None:
+    net = _net(3, features=features)
     for seed, (n, m) in enumerate([(2, 7), (3, 9), (5, 12)]):
         inst = random_instance(seed, n, m)
         s = instance_scale(inst.dist, n)

@@ -1,0 +1,63 @@
+"""Training pieces: feature set 2, DAgger collection with the student flying, the imitation loss."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from gcs.allocation.base import IDLE, AllocationState
+from gcs.allocation.features import NODE_DIMS, PAIR_DIMS, from_state, instance_scale, node_features, pair_features
+from gcs.allocation.imitation import collect, imitation_loss, stack, student_of
+from gcs.allocation.model import GATAllocatorNet
+from gcs.allocation.teacher import PlanTeacher
+from tests.gcs.allocation.strategies import random_instance
+
+
+def _state() -> AllocationState:
+    inst = random_instance(5, 3, 9)
+    visited = np.zeros(9, bool)
+    visited[[0, 4]] = True
+    held = np.full(9, IDLE, dtype=np.int64)
+    held[2] = 1
+    return AllocationState(
+        inst.dist, visited, held, np.array([True, False, True]), np.array([1.0, 3.0, 0.5]) * inst.dist.mean()
+    )
+
+
+def test_feature_set_2_shapes_and_values() -> None:
+    state = _state()
+    ep = from_state(state)
+    nodes, pairs = node_features(ep, 2), pair_features(ep, 2)
+    assert nodes.shape == (1, 12, NODE_DIMS[2]) and pairs.shape == (1, 3, 9, PAIR_DIMS[2])
+    assert torch.equal(nodes[..., : NODE_DIMS[1]], node_features(ep, 1))
+    assert torch.equal(pairs[..., : PAIR_DIMS[1]], pair_features(ep, 1))
+    free = torch.as_tensor(state.available())
+    share = nodes[0, :3, NODE_DIMS[1]]
+    assert abs(float(share.sum()) - 1.0) < 1e-5  # every free task has exactly one first arrival
+    rank = pairs[0, :, free, PAIR_DIMS[1]]
+    assert float(rank.min()) == 0.0 and float(rank.max()) < 1.0
+    regret = pairs[0, :, free, PAIR_DIMS[1] + 1]
+    assert torch.allclose(regret.min(dim=1).values, torch.zeros(3), atol=1e-6)
+    mine = pairs[0, :, free, PAIR_DIMS[1] + 2]
+    assert torch.all(mine.sum(dim=0) >= 1)
+
+
+def test_dagger_collection_labels_the_students_states() -> None:
+    inst = random_instance(3, 3, 8)
+    dist = inst.dist / instance_scale(inst.dist, 3)
+    torch.manual_seed(0)
+    net = GATAllocatorNet(features=2).train()
+    rng = np.random.default_rng(0)
+    samples = collect(dist, 3, PlanTeacher(), rng, 0.0, student_of(net), beta=0.0)
+    assert net.training  # the student ran in eval mode and gave training mode back
+    assert samples and all(s.epoch.needs.any() for s in samples)
+    for s in samples:
+        lab = s.labels
+        assert np.all(lab[~s.epoch.needs[0].numpy()] == -1)
+        free = s.epoch.available()[0].numpy()
+        assert all(free[k] for k in lab if k >= 0)
+    ep, labels = stack(samples[:4])
+    loss, agree = imitation_loss(net, ep, labels)
+    assert torch.isfinite(loss) and 0.0 <= agree <= 1.0
+    loss.backward()
+    assert net.pre.weight.grad is not None
