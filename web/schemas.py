@@ -173,6 +173,9 @@ class MissionReport(MissionOut):
     conflicts_detected: int
     conflicts_unresolved: int
     duration_s: float | None
+    tasks_done_s: float | None = Field(
+        None, description="Mission start to the last task done (mapping: the map is complete); null until then."
+    )
     total_travelled_m: float
     makespan_m: float
 

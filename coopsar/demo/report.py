@@ -48,6 +48,8 @@ class MissionFigures:
     ``duration_s`` is the server's mission clock (wall time times the speed factor);
     ``vehicle_time_s`` the longest UAV's vehicle time, which stays true when a loaded
     machine makes the simulators run slower than the speed factor asks.
+    ``tasks_done_s`` is the mission clock at the last task done; for mapping, the moment
+    the last node was scanned and the map complete, before the return home and landing.
     """
 
     mission_id: str
@@ -65,6 +67,7 @@ class MissionFigures:
     final_landing_gap_s: float | None = None
     deliveries: int | None = None
     vehicle_time_s: float | None = None
+    tasks_done_s: float | None = None
 
     @property
     def completed(self) -> bool:
@@ -104,7 +107,8 @@ def format_report(r: DemoReport) -> str:
     for m in r.missions:
         lines.append(
             f"mission {m.mission_id} ({m.kind}): {m.state}, {m.tasks_done}/{m.tasks_total} tasks, "
-            f"time {_fmt(m.duration_s)} s (vehicle {_fmt(m.vehicle_time_s)} s), "
+            f"time {_fmt(m.duration_s)} s (vehicle {_fmt(m.vehicle_time_s)} s, "
+            f"last task done at {_fmt(m.tasks_done_s)} s), "
             f"conflicts {m.conflicts_detected} found / {m.conflicts_unresolved} unresolved, collisions {m.collisions}"
             + (f", map {m.map_points} points" if m.map_points is not None else "")
         )

@@ -67,7 +67,7 @@ class DemoConfig:
     uavs: int | None = None
     missions: tuple[str, ...] = ("mapping", "delivery")
     speed: float = 1.0
-    policy: str = "apf"
+    policy: str = "learned"
     allocator: str | None = None
     headless: bool = True
     run_dir: Path | None = None
@@ -444,6 +444,7 @@ class Demo:
             kind=str(rep.get("kind", spec)),
             state=str(rep.get("state")),
             duration_s=rep.get("duration_s"),
+            tasks_done_s=rep.get("tasks_done_s"),
             tasks_done=int(rep.get("done", 0)),
             tasks_total=int(rep.get("total", 0)),
             conflicts_detected=int(rep.get("conflicts_detected", 0)),

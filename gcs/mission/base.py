@@ -753,6 +753,8 @@ class Mission:
             for u in self.uavs.values()
         }
         duration = (ended[-1] if ended else self.clock()) - started[0] if started else 0.0
+        done_at = [t.done_at for t in self.tasks.values() if t.status == "done" and t.done_at is not None]
+        all_done = len(done_at) == len(self.tasks) and bool(started)
         return {
             **self.snapshot(),
             "per_uav": per_uav,
@@ -760,6 +762,9 @@ class Mission:
             "conflicts_detected": counts.get("conflict_detected", 0),
             "conflicts_unresolved": counts.get("conflict_unresolved", 0),
             "duration_s": round(duration, 3) if math.isfinite(duration) else None,
+            # Start to the last task done: for mapping, when the last node was scanned (the
+            # map is complete; the return home and landing follow).
+            "tasks_done_s": round(max(done_at) - started[0], 3) if all_done else None,
             "total_travelled_m": round(sum(u.travelled for u in self.uavs.values()), 3),
             "makespan_m": round(max((u.travelled for u in self.uavs.values()), default=0.0), 3),
         }
