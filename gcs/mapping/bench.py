@@ -64,7 +64,8 @@ def _run(case: str, scenario: Scenario, seed: int, prior_fn, cfg: MergeConfig, p
     prior = prior_fn(truth, np.random.default_rng(10_000 + seed))
     src, tgt = sim.clouds["uav2"], sim.clouds["uav1"]
     w, c = time.perf_counter(), time.process_time()
-    res = register(src, tgt, prior, cfg)
+    # The view directions come with the clouds (MapBuilder.views), as in a real mission.
+    res = register(src, tgt, prior, cfg, sim.views.get("uav2"), sim.views.get("uav1"))
     wall, cpu = time.perf_counter() - w, time.process_time() - c
     rot, trans = transform_error(res.transformation, truth)
     p_rot, p_trans = transform_error(prior, truth)
@@ -79,6 +80,12 @@ def _run(case: str, scenario: Scenario, seed: int, prior_fn, cfg: MergeConfig, p
 def run_bench(seeds: int = 10, points: int = 100_000, hall_seeds: int = 3, progress: bool = True) -> dict[str, Any]:
     """Run both parts and return rows plus a summary (what ``--json`` prints)."""
     import os
+
+    # Load the libraries the merge uses before timing it (open3d alone takes ~1.3 s to
+    # import): a server imports them once, and the bench times the merge, not the import.
+    import open3d  # noqa: F401
+    import scipy.fft
+    import scipy.spatial  # noqa: F401
 
     load_start = os.getloadavg()[0]
     cfg = MergeConfig()

@@ -46,6 +46,10 @@ def icp_4dof(
     iterations: int = 20,
     tree: cKDTree | None = None,
     tol: float = 1e-6,
+    *,
+    source_normals: F64 | None = None,
+    min_normal_cos: float | None = None,
+    oriented: bool = False,
 ) -> Icp4Result:
     """Refine ``init`` (4x4, source -> target) over x, y, z and yaw only.
 
@@ -58,6 +62,13 @@ def icp_4dof(
         iterations: Gauss-Newton steps at most.
         tree: a k-d tree over ``target`` to reuse.
         tol: stop when the step is below this (metres and radians).
+        source_normals: ``(N, 3)`` unit normals of ``source``, for the compatibility check.
+        min_normal_cos: with ``source_normals``, a pair is used only when the cosine between
+            the moved source normal and the target normal is at least this (a floor point
+            next to a wall must not be pulled onto the wall's plane).
+        oriented: both normal sets are oriented (towards the sensor), so the sign counts:
+            the two faces of a thin wall, a few centimetres apart, face opposite ways and
+            never pair. Otherwise the check is up to sign.
     """
     tree = tree or cKDTree(target)
     x, y, z, yaw = matrix_to_pose(init)
@@ -67,6 +78,9 @@ def icp_4dof(
         p = source @ t[:3, :3].T + t[:3, 3]
         d, idx = tree.query(p, distance_upper_bound=max_correspondence, workers=-1)
         ok = np.isfinite(d)
+        if source_normals is not None and min_normal_cos is not None:
+            cos = np.einsum("ij,ij->i", source_normals[ok] @ t[:3, :3].T, target_normals[idx[ok]])
+            ok[ok] = (cos if oriented else np.abs(cos)) >= min_normal_cos
         inliers = int(ok.sum())
         if inliers < 6:
             break

@@ -8,7 +8,10 @@ into one map (:mod:`gcs.mapping.merge`).
 Why a voxel grid: a long flight sees the same walls thousands of times. Each occupied voxel
 keeps the running sum and count of the points that fell in it, and its centroid is the map
 point, so memory grows with the surface area seen, not with flight time. The grid is
-consolidated in batches (vectorised ``np.unique``), not point by point. Two further bounds
+consolidated in batches (vectorised ``np.unique``), not point by point. Each voxel also sums
+the unit vectors from its points back to the vehicle that saw them (:meth:`MapBuilder.views`):
+registration orients surface normals with them, which tells the two faces of a thin wall
+apart (:mod:`gcs.mapping.merge`). Two further bounds
 keep memory finite whatever arrives: the set of applied sequence numbers is a sliding window
 (scans older than the window are refused as stale), and when a UAV's grid exceeds
 ``max_voxels`` its voxel size doubles and the grid is re-binned (reported in ``stats``).
@@ -72,6 +75,7 @@ class _UavGrid:
     voxel_size: float
     keys: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     sums: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
+    view_sums: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)))
     counts: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     pending: list[NDArray[np.float64]] = field(default_factory=list)
     pending_points: int = 0
@@ -128,12 +132,18 @@ def body_to_odom(pose: Pose4, points: NDArray[np.floating]) -> NDArray[np.float6
     return out
 
 
-def _bin(points: NDArray[np.float64], weights: NDArray[np.int64], voxel: float, keys_in: NDArray[np.int64] | None):
-    """Aggregate points (or weighted centroids) into voxels: returns keys, sums, counts."""
-    keys = pack_keys(np.floor(points / voxel).astype(np.int64)) if keys_in is None else keys_in
+def _bin(values: NDArray[np.float64], weights: NDArray[np.int64], voxel: float, keys_in: NDArray[np.int64] | None):
+    """Aggregate ``(N, D)`` rows (xyz first, the key) into voxels: returns keys, weighted sums, counts.
+
+    Each row is weighted by its count (1 for raw points, the voxel count when re-binning
+    centroids), so sums divided by counts are the means of all points that fell in a voxel.
+    """
+    keys = pack_keys(np.floor(values[:, :3] / voxel).astype(np.int64)) if keys_in is None else keys_in
     uniq, inv = np.unique(keys, return_inverse=True)
     w = weights.astype(np.float64)
-    sums = np.stack([np.bincount(inv, weights=points[:, d] * w, minlength=uniq.size) for d in range(3)], axis=1)
+    sums = np.stack(
+        [np.bincount(inv, weights=values[:, d] * w, minlength=uniq.size) for d in range(values.shape[1])], axis=1
+    )
     counts = np.bincount(inv, weights=w, minlength=uniq.size).astype(np.int64)
     return uniq, sums, counts
 
@@ -202,7 +212,10 @@ class MapBuilder:
         pts = pts.astype(np.float64, copy=False)
         rng = np.sqrt(np.einsum("ij,ij->i", pts, pts))
         keep = np.isfinite(rng) & (rng >= self.config.min_range) & (rng <= self.config.max_range)
-        world = body_to_odom(pose4, pts[keep])
+        kept = pts[keep]
+        world = body_to_odom(pose4, kept)
+        # Unit vectors from each return back to the vehicle, in the odometry frame.
+        view = body_to_odom((0.0, 0.0, 0.0, pose4[3]), -kept / np.maximum(rng[keep], 1e-9)[:, None])
         with self._lock:
             g = self._grids.get(uav_id)
             if g is None:
@@ -223,7 +236,7 @@ class MapBuilder:
             g.points_in += int(world.shape[0])
             self._extend_trajectory(g, pose4)
             if world.shape[0]:
-                g.pending.append(world)
+                g.pending.append(np.concatenate([world, view], axis=1))
                 g.pending_points += world.shape[0]
                 if g.pending_points >= self.config.flush_points:
                     self._consolidate(g)
@@ -246,19 +259,21 @@ class MapBuilder:
             if g.keys.size:
                 keys = np.concatenate([g.keys, nk])
                 uniq, inv = np.unique(keys, return_inverse=True)
-                sums = np.concatenate([g.sums, ns])
-                g.sums = np.stack([np.bincount(inv, weights=sums[:, d], minlength=uniq.size) for d in range(3)], 1)
+                sums = np.concatenate([np.concatenate([g.sums, g.view_sums], axis=1), ns])
+                merged = np.stack([np.bincount(inv, weights=sums[:, d], minlength=uniq.size) for d in range(6)], 1)
+                g.sums, g.view_sums = merged[:, :3], merged[:, 3:]
                 g.counts = np.bincount(inv, weights=np.concatenate([g.counts, nc]), minlength=uniq.size).astype(
                     np.int64
                 )
                 g.keys = uniq
             else:
-                g.keys, g.sums, g.counts = nk, ns, nc
+                g.keys, g.sums, g.view_sums, g.counts = nk, ns[:, :3], ns[:, 3:], nc
         while g.keys.size > self.config.max_voxels:
             g.voxel_size *= 2.0
             g.coarsened += 1
-            centroids = g.sums / g.counts[:, None]
-            g.keys, g.sums, g.counts = _bin(centroids, g.counts, g.voxel_size, None)
+            means = np.concatenate([g.sums, g.view_sums], axis=1) / g.counts[:, None]
+            g.keys, sums, g.counts = _bin(means, g.counts, g.voxel_size, None)
+            g.sums, g.view_sums = sums[:, :3], sums[:, 3:]
 
     def uav_ids(self) -> list[str]:
         """UAVs that have sent at least one scan, in first-seen order."""
@@ -282,6 +297,28 @@ class MapBuilder:
                 return np.zeros((0, 3))
             self._consolidate(g)
             return g.sums / np.maximum(g.counts, 1)[:, None]
+
+    def views(self, uav_id: str) -> NDArray[np.float64]:
+        """``(P, 3)`` unit mean direction from each voxel of :meth:`cloud` back to the vehicle that saw it.
+
+        A surface is seen from one side, so this orients its normal; a voxel seen from
+        opposite sides (rare) has a short mean and gets a zero vector. Same order as
+        :meth:`cloud` while no scan arrives in between (use :meth:`cloud_and_views` for
+        both at once); empty for an unknown UAV.
+        """
+        return self.cloud_and_views(uav_id)[1]
+
+    def cloud_and_views(self, uav_id: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`cloud` and :meth:`views` taken under one lock, so they match row for row."""
+        with self._lock:
+            g = self._grids.get(uav_id)
+            if g is None:
+                return np.zeros((0, 3)), np.zeros((0, 3))
+            self._consolidate(g)
+            n = np.maximum(g.counts, 1)[:, None]
+            v = g.view_sums / n
+            norm = np.linalg.norm(v, axis=1, keepdims=True)
+            return g.sums / n, np.where(norm > 0.2, v / np.maximum(norm, 1e-12), 0.0)
 
     def weights(self, uav_id: str) -> NDArray[np.int64]:
         """Points that fell in each voxel of :meth:`cloud` (same order)."""

@@ -9,9 +9,14 @@ and 1.5 m), and the result is checked against those bounds, not merely polished:
    (:mod:`gcs.mapping.correlate`); coarse point-to-plane ICP polishes the best peaks and the
    one putting most points on walls wins (a single ICP start is not enough for a 15-degree
    error: points 10 m from the pivot are 2.6 m off, and big floors let ICP slide).
-2. **Refinement**, coarse to fine (10 cm with open3d, then 5 cm with the gravity-aligned
-   4-DOF solver of :mod:`gcs.mapping.icp4`), point-to-plane with a Tukey loss so that
-   non-overlapping parts of the two clouds and the far faces of thin walls do not pull.
+2. **Refinement**, coarse to fine (10 and 5 cm with the gravity-aligned 4-DOF solver of
+   :mod:`gcs.mapping.icp4`), point-to-plane with a Tukey loss so that non-overlapping parts
+   of the two clouds do not pull, and with **normal compatibility**: a pair counts only when
+   the two points' normals agree. With view directions (:meth:`MapBuilder.views`) the
+   normals are oriented, so a point on one face of a thin wall is never paired with the
+   other face, 10 cm behind it. Without that check, sapience's 10 cm walls, seen from one
+   side by one UAV and from the other by the other, pull the merge ~0.6 degrees and ~8 cm
+   into a wrong optimum as soon as the loss is wide enough to reach across a wall.
 3. **Fitness and inlier RMSE** at the finest level.
 4. **Symmetry check.** Indoor halls are often symmetric, so a fit can be perfect and wrong.
    The chosen alignment turned by 90, 180 and 270 degrees about the target's centre is
@@ -75,12 +80,18 @@ class MergeConfig:
         four_dof_from_level: first level (0 = coarsest) refined with the 4-DOF solver.
         max_source_points: the moving cloud is thinned evenly to at most this many points per
             level (the target keeps its density, for its normals); None keeps all.
+        normal_compat_deg: in the 4-DOF levels, a pair is used only when the source and target
+            normals are within this angle (oriented normals when both clouds come with view
+            directions, else up to sign); None disables the check.
+        fine_anneal: extra, tighter Tukey widths (m) run after each 4-DOF level's own.
+        icp_tolerance: a 4-DOF level stops when a step is below this (m and rad; 1e-5 is
+            0.01 mm and 0.0006 degrees, far below the noise).
     """
 
     voxel_sizes: tuple[float, ...] = (0.25, 0.1, 0.05)
     correspondence_factors: tuple[float, ...] = (3.0, 3.0, 2.0)
     iterations: tuple[int, ...] = (30, 20, 30)
-    loss_factors: tuple[float, ...] = (2.0, 1.0, 0.6)
+    loss_factors: tuple[float, ...] = (2.0, 1.0, 1.0)
     yaw_search_deg: float = 20.0
     yaw_step_deg: float = 5.0
     correlation_cell: float = 0.25
@@ -99,8 +110,10 @@ class MergeConfig:
     normal_max_nn: int = 15
     max_source_points: int | None = 8_000
     dof: Literal[4, 6] = 4
-    four_dof_from_level: int = 2
+    four_dof_from_level: int = 1
+    normal_compat_deg: float | None = 60.0
     fine_anneal: tuple[float, ...] = ()
+    icp_tolerance: float = 1e-5
     symmetry_fan_deg: tuple[float, ...] = (0.0,)
 
     def __post_init__(self) -> None:
@@ -217,6 +230,7 @@ class _Level:
     loss_k: float
     source: Any
     target: Any
+    oriented: bool = False
     _arrays: tuple[F64, F64, F64, Any] | None = None
 
     def arrays(self) -> tuple[F64, F64, F64, Any]:
@@ -228,19 +242,42 @@ class _Level:
             self._arrays = (np.asarray(self.source.points), tgt, np.asarray(self.target.normals), cKDTree(tgt))
         return self._arrays
 
+    @property
+    def source_normals(self) -> F64:
+        return np.asarray(self.source.normals)
 
-def _levels(source: F64, target: F64, cfg: MergeConfig) -> list[_Level]:
-    """Downsampled clouds per level, with target normals (point-to-plane needs only those)."""
+
+def _with_views(points: F64, views: F64 | None):
+    """A point cloud carrying the view directions in its normal slot (or none).
+
+    open3d averages normals inside each voxel when downsampling, and ``estimate_normals``
+    orients the new normals along the normals already present: parking the view directions
+    there gives oriented surface normals at every level for free.
+    """
+    pcd = to_pcd(points)
+    if views is not None:
+        pcd.normals = _o3d().utility.Vector3dVector(np.ascontiguousarray(views, dtype=np.float64))
+    return pcd
+
+
+def _levels(
+    source: F64, target: F64, cfg: MergeConfig, source_views: F64 | None = None, target_views: F64 | None = None
+) -> list[_Level]:
+    """Downsampled clouds per level, with normals (oriented towards the sensor when views are given)."""
     o3d = _o3d()
-    src, tgt = to_pcd(source), to_pcd(target)
+    oriented = source_views is not None and target_views is not None
+    src = _with_views(source, source_views if oriented else None)
+    tgt = _with_views(target, target_views if oriented else None)
     out = []
     for v, f, it, lf in zip(cfg.voxel_sizes, cfg.correspondence_factors, cfg.iterations, cfg.loss_factors, strict=True):
+        search = o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * v, max_nn=cfg.normal_max_nn)
         s = src.voxel_down_sample(v)
         if cfg.max_source_points and len(s.points) > cfg.max_source_points:
             s = s.uniform_down_sample(math.ceil(len(s.points) / cfg.max_source_points))
         t = tgt.voxel_down_sample(v)
-        t.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * v, max_nn=cfg.normal_max_nn))
-        out.append(_Level(v, f * v, it, lf * v, s, t))
+        t.estimate_normals(search)
+        s.estimate_normals(search)
+        out.append(_Level(v, f * v, it, lf * v, s, t, oriented))
     return out
 
 
@@ -329,11 +366,8 @@ def _seeded_search(level: _Level, prior: F64, cfg: MergeConfig) -> Candidate:
     """
     from gcs.mapping.correlate import peak_transform, search
 
-    o3d = _o3d()
-    src_pcd = o3d.geometry.PointCloud(level.source)
-    src_pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * level.voxel, max_nn=cfg.normal_max_nn))
-    src = np.asarray(src_pcd.points) @ prior[:3, :3].T + prior[:3, 3]
-    src_n = np.asarray(src_pcd.normals) @ prior[:3, :3].T
+    src = np.asarray(level.source.points) @ prior[:3, :3].T + prior[:3, 3]
+    src_n = level.source_normals @ prior[:3, :3].T
     _, tgt, tgt_n, _ = level.arrays()
     half = cfg.yaw_search_deg
     yaws = np.radians(np.arange(-half, half + 1e-9, max(cfg.yaw_step_deg, 1e-3)))
@@ -362,17 +396,28 @@ def _refine(levels: list[_Level], init: F64, cfg: MergeConfig) -> F64:
     for i, level in enumerate(levels[1:], start=1):
         if cfg.dof == 4 and i >= cfg.four_dof_from_level:
             src, tgt, nrm, tree = level.arrays()
+            compat = None if cfg.normal_compat_deg is None else math.cos(math.radians(cfg.normal_compat_deg))
             # Anneal the loss width: a tight Tukey loss ignores residuals beyond it, so it
             # only helps once a wider one has brought the clouds within reach.
-            widths = sorted({level.loss_k, *cfg.fine_anneal}, reverse=True)
+            widths = sorted({level.loss_k, *(k for k in cfg.fine_anneal if k < level.loss_k)}, reverse=True)
             for k in widths:
-                t = icp_4dof(src, tgt, nrm, t, level.corr, k, level.iters, tree).transformation
+                t = icp_4dof(
+                    src, tgt, nrm, t, level.corr, k, level.iters, tree, cfg.icp_tolerance,
+                    source_normals=level.source_normals, min_normal_cos=compat, oriented=level.oriented,
+                ).transformation  # fmt: skip
         else:
             t = _icp(level, t, cfg).transformation
     return t
 
 
-def register(source: F64, target: F64, prior: F64, config: MergeConfig | None = None) -> MergeResult:
+def register(
+    source: F64,
+    target: F64,
+    prior: F64,
+    config: MergeConfig | None = None,
+    source_views: F64 | None = None,
+    target_views: F64 | None = None,
+) -> MergeResult:
     """Register ``source`` onto ``target`` starting from ``prior`` (4x4, source -> target).
 
     Args:
@@ -380,6 +425,11 @@ def register(source: F64, target: F64, prior: F64, config: MergeConfig | None = 
         target: ``(M, 3)`` reference cloud.
         prior: approximate 4x4 transform source -> target.
         config: settings; see :class:`MergeConfig`.
+        source_views, target_views: optional ``(N, 3)`` / ``(M, 3)`` directions from each point
+            towards the sensor that saw it (:meth:`gcs.mapping.ingest.MapBuilder.views`; any
+            vector on the seen side of the surface will do). With both, normals are oriented
+            and the two faces of a thin wall are told apart; without, normals are compared up
+            to sign.
 
     Returns:
         A :class:`MergeResult`; check ``accepted`` and ``reason``.
@@ -393,9 +443,11 @@ def register(source: F64, target: F64, prior: F64, config: MergeConfig | None = 
     prior = np.asarray(prior, dtype=np.float64)
     if prior.shape != (4, 4) or not np.isfinite(prior).all():
         raise ValueError(f"prior must be a finite 4x4 matrix, got shape {prior.shape}")
+    source_views = _check_views(source_views, source, "source")
+    target_views = _check_views(target_views, target, "target")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    levels = _levels(source, target, cfg)
+    levels = _levels(source, target, cfg, source_views, target_views)
     timings["preprocess"] = time.perf_counter() - t0
     coarse, fine = levels[0], levels[-1]
     n_src, n_tgt = len(fine.source.points), len(fine.target.points)
@@ -545,6 +597,18 @@ def _symmetry(levels: list[_Level], prior: F64, chosen: F64, fit: float, cfg: Me
         if verdict:
             return verdict
     return ""
+
+
+def _check_views(views: F64 | None, cloud: F64, name: str) -> F64 | None:
+    """Validate optional view directions: one finite 3-vector per point (zero means unknown)."""
+    if views is None:
+        return None
+    v = np.asarray(views, dtype=np.float64)
+    if v.shape != cloud.shape:
+        raise ValueError(f"{name} views must have the cloud's shape {cloud.shape}, got {v.shape}")
+    if not np.isfinite(v).all():
+        raise ValueError(f"{name} views contain NaN or infinite values")
+    return v
 
 
 def _check_cloud(points: F64, name: str) -> F64:

@@ -136,10 +136,12 @@ def build_mission_map(
     strangers = [u for u in builder.uav_ids() if u not in known]
     if not scanned:
         raise ValueError(f"mission {mission_id!r}: no UAV of scenario {scenario.name!r} has sent a scan")
-    clouds = {u: builder.cloud(u) for u in scanned}
+    both = {u: builder.cloud_and_views(u) for u in scanned}
+    clouds = {u: c for u, (c, _) in both.items()}
+    views = {u: v for u, (_, v) in both.items()}
     priors = home_priors(scenario, pose_frame)
     ref = reference if reference is not None else (scanned[0] if known[0] not in scanned else known[0])
-    fleet = merge_fleet(clouds, {u: priors[u] for u in scanned}, ref, config)
+    fleet = merge_fleet(clouds, {u: priors[u] for u in scanned}, ref, config, views=views)
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
     merged_parts, merged_cols = [], []

@@ -79,6 +79,7 @@ def merge_fleet(
     reference: str | None = None,
     config: MergeConfig | None = None,
     overlap_margin: float = 1.0,
+    views: dict[str, F64] | None = None,
 ) -> FleetMerge:
     """Place every UAV's cloud in one frame.
 
@@ -90,6 +91,8 @@ def merge_fleet(
         config: registration settings.
         overlap_margin: pairs whose prior-placed bounding boxes are farther apart than this
             (metres) are not tried.
+        views: uav id -> ``(N, 3)`` directions from each point back to its sensor
+            (:meth:`gcs.mapping.ingest.MapBuilder.views`); a pair with both orients its normals.
 
     Raises:
         ValueError: a cloud without a prior, or an unknown reference.
@@ -111,7 +114,8 @@ def merge_fleet(
         if not _footprints_overlap(placed[a], placed[b], overlap_margin):
             continue
         prior = np.linalg.inv(priors[a]) @ priors[b]
-        pairs[(a, b)] = register(clouds[b], clouds[a], prior, cfg)
+        vw = views or {}
+        pairs[(a, b)] = register(clouds[b], clouds[a], prior, cfg, vw.get(b), vw.get(a))
     edges = {k: r for k, r in pairs.items() if r.accepted}
     frames, tree_edges = _spanning_tree(reference, ids, priors, edges)
     optimised = False

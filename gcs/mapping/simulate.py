@@ -69,12 +69,15 @@ class SimulatedMap:
         clouds: uav id -> ``(P, 3)`` cloud in that UAV's odometry frame.
         odom_in_world: uav id -> 4x4 pose of its odometry frame in the world (its home pose).
         scans: uav id -> number of scans flown.
+        views: uav id -> ``(P, 3)`` unit directions from each cloud point back to the vehicle
+            (:meth:`gcs.mapping.ingest.MapBuilder.views`, same order as ``clouds``).
     """
 
     scenario: Scenario
     clouds: dict[str, F64]
     odom_in_world: dict[str, F64]
     scans: dict[str, int] = field(default_factory=dict)
+    views: dict[str, F64] = field(default_factory=dict)
 
     def true_relative(self, target: str, source: str) -> F64:
         """The 4x4 transform taking ``source``'s odometry frame into ``target``'s."""
@@ -212,14 +215,15 @@ def simulate_map(
         builder.add_scan(s.uav_id, s.seq, s.pose, s.points)
         counts[s.uav_id] = counts.get(s.uav_id, 0) + 1
     rng = np.random.default_rng(seed + 1_000_003)
-    clouds = {}
+    clouds, views = {}, {}
     for u in scenario.uavs:
-        c = builder.cloud(u.id)
+        c, v = builder.cloud_and_views(u.id)
         if points_per_uav is not None and c.shape[0] > points_per_uav:
-            c = c[rng.choice(c.shape[0], points_per_uav, replace=False)]
-        clouds[u.id] = c
+            keep = rng.choice(c.shape[0], points_per_uav, replace=False)
+            c, v = c[keep], v[keep]
+        clouds[u.id], views[u.id] = c, v
     truth = {u.id: pose_to_matrix((*u.home.position, u.home.yaw)) for u in scenario.uavs}
-    return SimulatedMap(scenario, clouds, truth, counts)
+    return SimulatedMap(scenario, clouds, truth, counts, views)
 
 
 def symmetric_hall(side: float = 10.0, pillars: bool = True) -> Scenario:

@@ -160,3 +160,39 @@ def test_body_to_odom_is_rigid(x: float, y: float, z: float, yaw: float) -> None
     d_q = np.linalg.norm(q[:, None] - q[None], axis=-1)
     np.testing.assert_allclose(d_p, d_q, atol=1e-9)
     np.testing.assert_allclose(q[:, 2] - p[:, 2], z, atol=1e-9)
+
+
+def test_views_point_back_to_the_vehicle() -> None:
+    b = MapBuilder(voxel_size=0.05)
+    pose = (1.0, 2.0, 1.5, 0.7)
+    pts = _wall_scan(300)
+    b.add_scan("u", 0, pose, pts)
+    cloud, views = b.cloud_and_views("u")
+    assert views.shape == cloud.shape
+    np.testing.assert_allclose(np.linalg.norm(views, axis=1), 1.0, atol=1e-9)
+    to_vehicle = np.array(pose[:3]) - cloud
+    to_vehicle /= np.linalg.norm(to_vehicle, axis=1, keepdims=True)
+    # Each view is the mean of its points' directions, within a voxel of the centroid's.
+    assert np.einsum("ij,ij->i", views, to_vehicle).min() > 0.99
+    np.testing.assert_array_equal(b.views("u"), views)
+
+
+def test_views_of_a_surface_seen_from_both_sides_cancel() -> None:
+    b = MapBuilder(voxel_size=0.5)
+    wall = np.array([[1.0, 0.0, 0.0]], np.float32)
+    b.add_scan("u", 0, (0.0, 0.0, 0.0, 0.0), wall)  # from -x: the point is at x=1
+    b.add_scan("u", 1, (2.0, 0.0, 0.0, math.pi), wall)  # from +x, facing -x: the same point
+    cloud, views = b.cloud_and_views("u")
+    np.testing.assert_allclose(cloud, [[1.0, 0.0, 0.0]], atol=1e-9)
+    np.testing.assert_allclose(views, 0.0)
+
+
+def test_views_survive_coarsening() -> None:
+    b = MapBuilder(config=IngestConfig(voxel_size=0.01, max_voxels=1000, flush_points=100))
+    pts = _wall_scan(5000, x=2.0, seed=3)
+    b.add_scan("u", 0, (0, 0, 0, 0), pts)
+    assert b.stats("u").coarsened >= 1
+    cloud, views = b.cloud_and_views("u")
+    assert views.shape == cloud.shape
+    # The wall at x = 2 was seen from the origin: every view points towards -x.
+    assert views[:, 0].max() < -0.8

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from coopsar.scenario import Scenario
 from gcs.mapping.merge import MergeConfig, correction, register
 from gcs.mapping.transforms import pose_to_matrix, transform_error
 from tests.gcs.mapping.conftest import CloudPair
@@ -134,3 +135,27 @@ def test_symmetric_copy_inside_the_bounds_is_refused_as_ambiguous(hall_pair: Clo
     assert "ambiguous" in r.reason or "inconsistent" in r.reason
     r_off = register(p.source, p.target, prior, MergeConfig(symmetry_check=False, global_fallback="none"))
     assert r_off.accepted and transform_error(r_off.transformation, p.truth)[0] > 80.0, "the trap is real"
+
+
+def test_views_orient_normals_on_a_simulated_flight(sapience: Scenario) -> None:
+    """Two simulated sapience flights (VLP-16 scans, SLAM pose noise), seeded at the truth.
+
+    Without view directions this pair falls into the thin-wall optimum (about 0.7 degrees
+    and 11 cm off when measured); the oriented normals keep it within the bench's targets.
+    """
+    from gcs.mapping.simulate import simulate_map
+
+    sim = simulate_map(sapience, 1, points_per_uav=30_000)
+    truth = sim.true_relative("uav1", "uav2")
+    r = register(sim.clouds["uav2"], sim.clouds["uav1"], truth, None, sim.views["uav2"], sim.views["uav1"])
+    rot, trans = transform_error(r.transformation, truth)
+    assert r.accepted, r.reason
+    assert rot < 0.25 and trans < 0.03
+
+
+def test_views_must_match_their_cloud() -> None:
+    pts = np.random.default_rng(0).normal(size=(100, 3))
+    with pytest.raises(ValueError, match="views must have"):
+        register(pts, pts, np.eye(4), None, np.zeros((99, 3)), np.zeros((100, 3)))
+    with pytest.raises(ValueError, match="views contain NaN"):
+        register(pts, pts, np.eye(4), None, np.full((100, 3), np.nan), np.zeros((100, 3)))
