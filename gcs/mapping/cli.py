@@ -36,6 +36,12 @@ def register(cli: CommandLine) -> None:
     p.add_argument(
         "--max-shift", type=float, default=None, help="largest shift of B's origin accepted (default 30 x voxel)"
     )
+    p.add_argument(
+        "--oriented",
+        action="store_true",
+        help="the files' normals are view directions (towards the sensor that saw each point, as in stored "
+        "mission maps): orient the registration's normals with them",
+    )
     p.add_argument("--force", action="store_true", help="write the output even when the merge is refused")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
 
@@ -63,7 +69,7 @@ def register(cli: CommandLine) -> None:
 def _merge(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from gcs.mapping.export import read_cloud, uav_colour, write_cloud
+    from gcs.mapping.export import read_cloud, read_normals, uav_colour, write_cloud
     from gcs.mapping.merge import MergeConfig, register
     from gcs.mapping.transforms import apply, matrix_to_pose, parse_pose, pose_to_matrix
 
@@ -72,6 +78,12 @@ def _merge(args: argparse.Namespace) -> int:
         if not (args.voxel > 0 and math.isfinite(args.voxel)):
             raise ValueError(f"--voxel must be a positive number, got {args.voxel}")
         a, b = read_cloud(args.a), read_cloud(args.b)
+        views_a = views_b = None
+        if args.oriented:
+            views_a, views_b = read_normals(args.a), read_normals(args.b)
+            missing = [f for f, v in ((args.a, views_a), (args.b, views_b)) if v is None]
+            if missing:
+                raise ValueError(f"--oriented: {', '.join(missing)} store no normals")
         if args.output and Path(args.output).suffix.lower() not in (".ply", ".pcd"):
             raise ValueError(f"--output {args.output}: must end in .ply or .pcd")
     except (ValueError, FileNotFoundError) as exc:
@@ -82,7 +94,7 @@ def _merge(args: argparse.Namespace) -> int:
         args.voxel, dof=args.dof, max_yaw_correction_deg=args.max_yaw, max_translation_correction=shift
     )
     try:
-        res = register(b, a, prior, cfg)
+        res = register(b, a, prior, cfg, views_b, views_a)
     except ValueError as exc:
         print(f"coopsar map merge: {exc}", file=sys.stderr)
         return 2

@@ -36,10 +36,15 @@ def uav_colour(index: int) -> NDArray[np.uint8]:
     return PALETTE[index % len(PALETTE)]
 
 
-def write_cloud(path: str | Path, points: F64, colours: NDArray[np.uint8] | None = None) -> Path:
-    """Write ``(N, 3)`` points (and optional ``(N, 3)`` uint8 colours) as binary PLY or PCD.
+def write_cloud(
+    path: str | Path, points: F64, colours: NDArray[np.uint8] | None = None, normals: F64 | None = None
+) -> Path:
+    """Write ``(N, 3)`` points (optional ``(N, 3)`` uint8 colours and normals) as binary PLY or PCD.
 
     The file is written under a temporary name and renamed, so a reader never sees half a file.
+    Mission maps store each point's view direction (towards the sensor that saw it) as its
+    normal, so a stored map can be registered again with oriented normals
+    (``coopsar map merge --oriented``).
 
     Raises:
         ValueError: unknown suffix or mismatched shapes.
@@ -57,6 +62,11 @@ def write_cloud(path: str | Path, points: F64, colours: NDArray[np.uint8] | None
         if c.shape != pts.shape:
             raise ValueError(f"colours must have shape {pts.shape}, got {c.shape}")
         pcd.colors = o3d.utility.Vector3dVector(c.astype(np.float64) / 255.0)
+    if normals is not None:
+        n = np.asarray(normals, dtype=np.float64)
+        if n.shape != pts.shape:
+            raise ValueError(f"normals must have shape {pts.shape}, got {n.shape}")
+        pcd.normals = o3d.utility.Vector3dVector(n)
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(f".{p.stem}.{os.getpid()}.tmp{p.suffix}")
     if not o3d.io.write_point_cloud(str(tmp), pcd, write_ascii=False, compressed=False):
@@ -84,6 +94,22 @@ def read_cloud(path: str | Path) -> F64:
     if not np.isfinite(pts).all():
         pts = pts[np.isfinite(pts).all(axis=1)]
     return pts
+
+
+def read_normals(path: str | Path) -> F64 | None:
+    """The normals stored in a cloud file, ``(N, 3)`` in :func:`read_cloud`'s order, or None.
+
+    Rows :func:`read_cloud` drops (non-finite points) are dropped here too.
+    """
+    import open3d as o3d
+
+    pcd = o3d.io.read_point_cloud(str(path))
+    if not pcd.has_normals():
+        return None
+    pts = np.asarray(pcd.points, dtype=np.float64)
+    nrm = np.asarray(pcd.normals, dtype=np.float64)
+    keep = np.isfinite(pts).all(axis=1)
+    return np.nan_to_num(nrm[keep])
 
 
 @dataclass(frozen=True)

@@ -144,7 +144,7 @@ def build_mission_map(
     fleet = merge_fleet(clouds, {u: priors[u] for u in scanned}, ref, config, views=views)
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
-    merged_parts, merged_cols = [], []
+    merged_parts, merged_cols, merged_nrm = [], [], []
     world: dict[str, F64] = {}
     for i, u in enumerate(known):
         if u not in clouds:
@@ -152,15 +152,18 @@ def build_mission_map(
         pts = apply(fleet.frames[u].pose, clouds[u])
         world[u] = pts
         col = np.broadcast_to(uav_colour(i), pts.shape).copy()
+        # The view directions, turned into the world frame, are stored as the normals.
+        nrm = views[u] @ fleet.frames[u].pose[:3, :3].T
         for ext in ("ply", "pcd"):
-            files[f"{u}.{ext}"] = write_cloud(out / f"{u}.{ext}", pts, col)
+            files[f"{u}.{ext}"] = write_cloud(out / f"{u}.{ext}", pts, col, nrm)
         if fleet.frames[u].registered:
             merged_parts.append(pts)
             merged_cols.append(col)
+            merged_nrm.append(nrm)
     merged = np.concatenate(merged_parts)
     colours = np.concatenate(merged_cols)
     for ext in ("ply", "pcd"):
-        files[f"merged.{ext}"] = write_cloud(out / f"merged.{ext}", merged, colours)
+        files[f"merged.{ext}"] = write_cloud(out / f"merged.{ext}", merged, colours, np.concatenate(merged_nrm))
     dump_scenario(scenario, out / "scenario.json")
     record: dict[str, Any] = {
         "format": 1,
@@ -168,6 +171,7 @@ def build_mission_map(
         "scenario": scenario.name,
         "pose_frame": pose_frame,
         "frame": "world (ENU, metres)",
+        "normals": "view direction of each point (unit vector towards the sensor that saw it; 0: seen from both sides)",
         "created_unix": time.time(),
         "voxel_size": builder.voxel_size,
         "points": {"merged": int(merged.shape[0]), **{u: len(c) for u, c in clouds.items()}},
