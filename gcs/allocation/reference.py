@@ -280,8 +280,8 @@ class ReferenceAllocator:
         self._queues = [[int(free[k]) for k in r] for r in plan.routes]
 
     def _consistent(self, state: AllocationState) -> bool:
-        if self._queues is None:
-            return False
+        if self._queues is None or len(self._queues) != state.n_uavs:
+            return False  # first epoch, or a UAV joined or left the team: plan again
         free = state.available()
         for u in np.flatnonzero(state.needs):
             q = self._queues[u]

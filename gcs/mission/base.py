@@ -132,6 +132,7 @@ class Mission:
         self.priority = {u.id: len(scenario.uavs) - i for i, u in enumerate(scenario.uavs)}
         self.trajectories: dict[str, Trajectory] = {}
         self.online: set[str] = set()
+        self.seen: set[str] = set()
         self.views: dict[str, GraphView] = {uid: GraphView(uid) for uid in self.uavs}
         self.sync_ready: set[str] = set()
         self._refresh_views()
@@ -284,6 +285,8 @@ class Mission:
     def set_online(self, uav_id: str, online: bool) -> None:
         """Track which UAVs have a live link (only those receive pushed commands)."""
         (self.online.add if online else self.online.discard)(uav_id)
+        if online:
+            self.seen.add(uav_id)
 
     def drop(self, uav_id: str, reason: str, send_home: bool = False) -> list[Command]:
         """Take a UAV out of the mission and give its unfinished task back to the others.
@@ -503,10 +506,25 @@ class Mission:
             out.append(traj)
         return out
 
+    def _planning_rows(self, tasks: list[TaskRecord], asking: set[str]) -> list[str]:
+        """The UAVs the allocator plans with: active ones that asked now or have been online in this mission.
+
+        A UAV of the scenario that never connected (a one-UAV flight of a two-UAV building)
+        must not be planned for: the allocator would keep tasks for it until the link
+        timeout drops it. A UAV holding a task or an assignment stays, online or not
+        (after a server restart, before it reconnects), so its task is never handed out twice.
+        """
+        holding = {t.uav for t in tasks if t.status == "assigned" and t.uav}
+        return [
+            u
+            for u, r in self.uavs.items()
+            if r.active and (u in self.seen or u in asking or u in holding or self.current(u) is not None)
+        ]
+
     def _allocation_state(self, needs: Iterable[str]) -> tuple[AllocationState, list[str], list[TaskRecord]]:
-        rows = [u for u, r in self.uavs.items() if r.active]
         tasks = list(self.tasks.values())
         need = set(needs)
+        rows = self._planning_rows(tasks, need)
         uav_nodes = []
         for u in rows:
             a = self.current(u)

@@ -183,3 +183,20 @@ def test_unknown_reached_is_refused(rig) -> None:
         m.handle_reached("uav1", proto.Reached(assignment_id=a.assignment_id, node="H2"))
     with pytest.raises(MissionInputError, match="not one of uav2"):
         m.handle_reached("uav2", proto.Reached(assignment_id=a.assignment_id, node="T1"))
+
+
+@pytest.mark.parametrize("allocator", ["reference", "greedy"])
+def test_a_uav_that_never_connected_is_not_planned_for(rig, allocator: str) -> None:
+    """One UAV of the two-UAV building flies alone: it is given every task, never told to wait for the other."""
+    m = rig.mission("mapping", allocator)
+    fleet = rig.fleet(m)
+    m.set_online("uav1", True)
+    fleet.deliver(m.start())
+    fleet.request("uav1")
+    fleet.run(until=rig.clock.t + 600.0)
+    done = Counter(e.data["task"] for e in rig.kinds("task_completed"))
+    assert set(done) == set(m.tasks) and all(c == 1 for c in done.values())
+    assert {e.uav_id for e in rig.kinds("task_completed")} == {"uav1"}
+    assert [e for e in rig.kinds("uav_waiting") if e.uav_id == "uav1"] == []
+    state, rows, _ = m._allocation_state(["uav1"])
+    assert rows == ["uav1"] and state.n_uavs == 1
