@@ -86,7 +86,8 @@ class LoopConfig:
         uav_id: this UAV's id.
         rate_hz: control rate in vehicle time (the paper's loop ran at 14-20 Hz).
         time_scale: vehicle seconds per wall second (a SITL run faster than real time).
-        takeoff_speed: climb rate while taking off, m/s.
+        takeoff_speed: climb rate while taking off, m/s (PX4 MPC_TKO_SPEED defaults to 1.5; the
+            0.3 m/s vertical limit is the guidance policy's, not the take-off's).
         land_time_s: every landing descends from hover to the surface in this time (clipped
             to ``land_speed_range``), so two UAVs told to land at the same instant touch
             down together whatever their height.
@@ -130,7 +131,7 @@ class LoopConfig:
     uav_id: str
     rate_hz: float = 15.0
     time_scale: float = 1.0
-    takeoff_speed: float = 0.5
+    takeoff_speed: float = 0.8
     land_time_s: float = 4.0
     land_speed_range: tuple[float, float] = (0.1, 0.5)
     hover_gain: float = 1.0
@@ -499,7 +500,9 @@ class OnboardLoop:
         if resume and self.est is not None and len(points) > 1:
             d = [np.linalg.norm(np.array(p.position[:2]) - self.est.position[:2]) for p in points]
             start_index = max(1, int(np.argmin(d)))
-        follower = PathFollower(points, self.cfg.follow, start_index=start_index)
+        follower = PathFollower(
+            points, self.cfg.follow, start_index=start_index, fly_through=a.kind == "task" and a.on_arrival == "none"
+        )
         self.job_mission = a.mission_id
         self.mission_done = False
         self.job = _Job(

@@ -35,12 +35,17 @@ class FollowConfig:
         z_tolerance: altitude error allowed when reaching a node, metres.
         straight_angle: turns at a node below this angle (radians) are flown through at
             speed; sharper ones make the UAV slow down to the node first.
+        carry_through: on a fly-through path (a mapping task: nothing to do at the node but
+            pass it), the UAV may still be moving this far past the final node, metres, so
+            it arrives at walking pace instead of braking to rest for a stop it does not need
+            (the next assignment comes back within a tick of the ``reached`` report).
     """
 
     goal_radius: float = 0.25
     pass_radius: float = 0.4
     z_tolerance: float = 0.25
     straight_angle: float = math.radians(30.0)
+    carry_through: float = 0.5
 
 
 class PathFollower:
@@ -50,13 +55,22 @@ class PathFollower:
         points: the path, start first.
         config: reach tolerances.
         start_index: the first point still to be reached (1 skips the start node the UAV is at).
+        fly_through: the final node is passed like an intermediate one (``pass_radius``,
+            ``carry_through``) instead of being a place to stop.
     """
 
-    def __init__(self, points: list[Waypoint], config: FollowConfig | None = None, start_index: int = 1) -> None:
+    def __init__(
+        self,
+        points: list[Waypoint],
+        config: FollowConfig | None = None,
+        start_index: int = 1,
+        fly_through: bool = False,
+    ) -> None:
         if not points:
             raise ValueError("a path needs at least one point")
         self.points = points
         self.config = config or FollowConfig()
+        self.fly_through = fly_through
         self.index = min(max(start_index, 0), len(points) - 1) if len(points) > 1 else 0
         self._pos = np.array([p.position for p in points], dtype=np.float64)
         self._done = False
@@ -82,7 +96,7 @@ class PathFollower:
         reached: list[Waypoint] = []
         while not self._done:
             t = self._pos[self.index]
-            radius = self.config.goal_radius if self.on_final else self.config.pass_radius
+            radius = self.config.goal_radius if self.on_final and not self.fly_through else self.config.pass_radius
             horiz = float(np.linalg.norm(t[:2] - p[:2]))
             if horiz > radius or abs(t[2] - p[2]) > self.config.z_tolerance:
                 break
@@ -142,6 +156,8 @@ class PathFollower:
                 break
             d += nb
             i += 1
+        if self.fly_through and i == len(self.points) - 1:
+            d += self.config.carry_through
         return d
 
     def remaining_length(self, position: ArrayLike) -> float:

@@ -39,6 +39,20 @@ def test_stop_distance_runs_through_straight_nodes_and_stops_before_turns() -> N
     assert f.stop_distance((4.0, 0.0, 1.0)) == pytest.approx(2.0)
 
 
+def test_fly_through_passes_the_final_node_wide_and_keeps_moving() -> None:
+    stop = PathFollower(L_PATH, FollowConfig(goal_radius=0.2, pass_radius=0.5))
+    through = PathFollower(L_PATH, FollowConfig(goal_radius=0.2, pass_radius=0.5), fly_through=True)
+    for f in (stop, through):
+        f.update((3.0, 0.0, 1.0))
+        f.update((6.0, 0.0, 1.0))
+    assert through.stop_distance((6.0, 1.0, 1.0)) == pytest.approx(stop.stop_distance((6.0, 1.0, 1.0)) + 0.5)
+    assert stop.update((6.0, 2.6, 1.0)) == [] and not stop.done
+    assert [w.node for w in through.update((6.0, 2.6, 1.0))] == ["D"] and through.done
+    # Before a sharp turn on the way, a fly-through path still stops: the carry is for the end only.
+    first = PathFollower(L_PATH, fly_through=True)
+    assert first.stop_distance((1.0, 0.0, 1.0)) == pytest.approx(5.0)
+
+
 def test_carrot_pulls_back_onto_the_edge() -> None:
     f = PathFollower(L_PATH)
     aim = f.carrot((1.0, -0.4, 1.0), lookahead=1.0)
