@@ -540,8 +540,38 @@ def hypothesis_score(levels: list[_Level], t: F64) -> float:
     return structure_score(coarse, t, 2.0 * coarse.voxel)
 
 
+def detail_score(levels: list[_Level], t: F64) -> float:
+    """:func:`hypothesis_score`'s companion at the 10 cm level, within two of its voxels.
+
+    The coarse score's 50 cm tolerance cannot tell a building from its near-symmetric copy
+    when what breaks the symmetry is small (the demo building's T-shaped obstacle, 40 cm
+    thick, turned 180 degrees, lands half on itself). At 20 cm, and with oriented normals
+    (a wall point counts only when its normal faces the way the other cloud's does), the
+    copy loses: 0.62 against 0.70 on a real demo flight, while a truly symmetric hall still
+    ties (0.595 against 0.597).
+    """
+    lv = levels[min(1, len(levels) - 1)]
+    src, _, nrm, tree = lv.arrays()
+    p = src @ t[:3, :3].T + t[:3, 3]
+    d, idx = tree.query(p, distance_upper_bound=2.0 * lv.voxel, workers=-1)
+    ok = np.isfinite(d)
+    hit = np.zeros(len(src), dtype=bool)
+    hit[ok] = np.abs(nrm[idx[ok], 2]) < 0.7
+    if lv.oriented:
+        cos = np.einsum("ij,ij->i", lv.source_normals[ok] @ t[:3, :3].T, nrm[idx[ok]])
+        agree = np.zeros(len(src), dtype=bool)
+        agree[ok] = cos >= 0.5
+        hit &= agree
+    return float(hit.sum()) / max(len(src), 1)
+
+
 def _competes(levels: list[_Level], prior: F64, chosen: F64, cand: Candidate, cfg: MergeConfig) -> str:
-    """A refusal reason when a distinct alternative explains the clouds about as well or better."""
+    """A refusal reason when a distinct alternative explains the clouds about as well or better.
+
+    Scored twice, coarse (:func:`hypothesis_score`) and in detail (:func:`detail_score`).
+    The chosen alignment stands only if it wins clearly (by ``ambiguity_ratio``) on at least
+    one and loses clearly on neither; a symmetric space ties on both and is refused.
+    """
     d = np.linalg.inv(chosen) @ cand.transformation
     distinct = (
         rotation_angle_deg(d) > cfg.max_yaw_correction_deg
@@ -549,15 +579,19 @@ def _competes(levels: list[_Level], prior: F64, chosen: F64, cand: Candidate, cf
     )
     if not distinct:
         return ""
+    r = cfg.ambiguity_ratio
     mine, theirs = hypothesis_score(levels, chosen), hypothesis_score(levels, cand.transformation)
-    if theirs < cfg.ambiguity_ratio * mine:
+    mine_d, theirs_d = detail_score(levels, chosen), detail_score(levels, cand.transformation)
+    better = theirs > mine / r or theirs_d > mine_d / r
+    if not better and (theirs < r * mine or theirs_d < r * mine_d):
         return ""
     _, _, _, yaw = matrix_to_pose(np.linalg.inv(prior) @ cand.transformation)
-    kind = "inconsistent with the prior" if theirs > mine / cfg.ambiguity_ratio else "ambiguous"
+    kind = "inconsistent with the prior" if better else "ambiguous"
     return (
         f"{kind}: another alignment ({cand.origin}, {abs(math.degrees(yaw)):.0f} deg from the prior) explains "
-        f"the clouds {'better' if theirs > mine else 'as well'} (structure score {theirs:.3f} vs {mine:.3f}, "
-        f"fitness {cand.fitness:.3f} vs the chosen one's); the geometry (a symmetric space?) cannot confirm the prior"
+        f"the clouds {'better' if better else 'as well'} (structure score {theirs:.3f} vs {mine:.3f}, in detail "
+        f"{theirs_d:.3f} vs {mine_d:.3f}, fitness {cand.fitness:.3f} vs the chosen one's); the geometry (a symmetric "
+        "space?) cannot confirm the prior"
     )
 
 

@@ -159,3 +159,31 @@ def test_views_must_match_their_cloud() -> None:
         register(pts, pts, np.eye(4), None, np.zeros((99, 3)), np.zeros((100, 3)))
     with pytest.raises(ValueError, match="views contain NaN"):
         register(pts, pts, np.eye(4), None, np.full((100, 3), np.nan), np.zeros((100, 3)))
+
+
+def test_near_symmetric_building_is_accepted_right_and_its_copy_refused(demo_scenario: Scenario) -> None:
+    """The demo building is its own 180-degree copy but for a T-shaped obstacle.
+
+    On a real demo flight the coarse structure score tied the two and uav2 was refused as
+    ambiguous (these simulated flights do not reproduce that tie); the detail score must
+    tell them apart both ways: the right prior is accepted, a prior on the turned copy is
+    refused (or corrected), never accepted wrong.
+    """
+    from gcs.mapping.simulate import simulate_map
+
+    sim = simulate_map(demo_scenario, 0, points_per_uav=30_000)
+    truth = sim.true_relative("uav1", "uav2")
+    views = (sim.views["uav2"], sim.views["uav1"])
+    r = register(sim.clouds["uav2"], sim.clouds["uav1"], truth, None, *views)
+    rot, trans = transform_error(r.transformation, truth)
+    assert r.accepted, r.reason
+    assert rot < 0.25 and trans < 0.03
+    lo, hi = np.asarray(demo_scenario.arena.min, float), np.asarray(demo_scenario.arena.max, float)
+    centre = np.array([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, 0.0])
+    turn = pose_to_matrix((0.0, 0.0, 0.0, math.pi))
+    turn[:3, 3] = centre - turn[:3, :3] @ centre
+    home1 = sim.odom_in_world["uav1"]
+    copy = np.linalg.inv(home1) @ turn @ home1 @ truth
+    r = register(sim.clouds["uav2"], sim.clouds["uav1"], copy, None, *views)
+    rot, trans = transform_error(r.transformation, truth)
+    assert not r.accepted or (rot < 0.5 and trans < 0.05), "the turned copy was accepted"
