@@ -21,8 +21,9 @@ and 1.5 m), and the result is checked against those bounds, not merely polished:
 4. **Symmetry check.** Indoor halls are often symmetric, so a fit can be perfect and wrong.
    The chosen alignment turned by 90, 180 and 270 degrees about the target's centre is
    refined too; if one of those (distinct, outside the bounds) explains the clouds about as
-   well (:func:`hypothesis_score`), the merge is refused as ambiguous, or as inconsistent
-   with the prior when it does better. The geometry then cannot confirm the prior.
+   well (:func:`hypothesis_score` coarse and :func:`detail_score` at 10 cm), the merge is
+   refused as ambiguous, or as inconsistent with the prior when it does better. The
+   geometry then cannot confirm the prior.
 5. **Global matching** (FPFH + RANSAC or FGR, :mod:`gcs.mapping.global_reg`) only as the
    fallback when the local result fails (its answer is used only inside the prior's
    bounds), and as a cross-check hypothesis when the local fitness is mediocre.
