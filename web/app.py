@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import logging
+import threading
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -32,6 +33,13 @@ operator tokens also command. Websockets: `/ws/events?token=...` (live events) a
 """
 
 
+def _warm_mapping() -> None:
+    try:
+        importlib.import_module("open3d")
+    except Exception:  # the merge reports its own import error when it runs
+        log.warning("could not preload the map merge (open3d)", exc_info=True)
+
+
 def create_app(settings: Settings, runtime: Runtime | None = None, ui: bool = True) -> FastAPI:
     """Build the app.
 
@@ -45,6 +53,9 @@ def create_app(settings: Settings, runtime: Runtime | None = None, ui: bool = Tr
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await rt.start()
+        # open3d takes over a second to import; load it now, off the event loop, rather
+        # than inside the first mission-end map merge.
+        threading.Thread(target=_warm_mapping, name="warm-open3d", daemon=True).start()
         try:
             yield
         finally:

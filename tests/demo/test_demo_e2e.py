@@ -32,13 +32,15 @@ def short_scenario(tmp_path: Path, tasks: list[str]) -> Path:
     return path
 
 
-def run(tmp_path: Path, tasks: list[str], fault: Fault | None = None) -> DemoReport:
+def run(
+    tmp_path: Path, tasks: list[str], fault: Fault | None = None, policy: str = "apf", allocator: str | None = "greedy"
+) -> DemoReport:
     cfg = DemoConfig(
         scenario=str(short_scenario(tmp_path, tasks)),
         missions=("mapping",),
         speed=SPEED,
-        policy="apf",
-        allocator="greedy",
+        policy=policy,
+        allocator=allocator,
         run_dir=tmp_path / "run",
         mission_timeout_s=400.0,
         fault=fault,
@@ -48,8 +50,11 @@ def run(tmp_path: Path, tasks: list[str], fault: Fault | None = None) -> DemoRep
 
 
 def test_short_mapping_mission_with_real_processes(tmp_path: Path) -> None:
-    report = run(tmp_path, ["T1", "T7", "T8", "T5"])
+    """What ships: the learned guidance policy and the server's default (GAT) allocator."""
+    report = run(tmp_path, ["T1", "T7", "T8", "T5"], policy="learned", allocator=None)
     (m,) = report.missions
+    assert report.policy.startswith("learned"), report.policy
+    assert m.tasks_done_s is not None and 0.0 < m.tasks_done_s <= m.duration_s
     assert m.state == "completed", report.problems
     assert m.tasks_done == m.tasks_total == 4
     assert m.collisions == 0 and m.conflicts_unresolved == 0
