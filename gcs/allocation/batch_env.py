@@ -53,6 +53,7 @@ def run_batch(
     teacher: Teacher | None = None,
     follow_teacher: float = 0.0,
     generator: torch.Generator | None = None,
+    temperature: float = 1.0,
 ) -> BatchResult:
     """Fly ``B`` missions with the policy.
 
@@ -64,6 +65,8 @@ def run_batch(
         teacher: optional labeller for imitation (DAgger: states come from the policy).
         follow_teacher: probability of executing the teacher's action instead (mixing).
         generator: random source for sampling.
+        temperature: softmax temperature of sampling (``log_prob`` is of the tempered
+            distribution); 1 in training.
     """
     b, p, _ = dist.shape
     n, m = n_uavs, p - n_uavs
@@ -93,6 +96,8 @@ def run_batch(
         ask = needs & live[:, None]
         ep = EpochBatch(d_ep, visited.clone(), held.clone(), ask, travelled.clone())
         logits = net.logits(ep)
+        if temperature != 1.0:
+            logits = logits / temperature
         labels = None
         if teacher is not None:
             labels = np.stack([teacher(i, ep) if live[i] else np.full(n, -1) for i in range(b)])

@@ -6,7 +6,9 @@ paths), steps (moves of the busiest UAV) and decision latency (wall time of one
 ``allocate`` call). On the random groups: mean, median and p95 of the makespan gap to the
 cached reference (:mod:`gcs.allocation.groups`) and the share of instances where the GAT
 beats each baseline. ``gat`` is greedy decoding; ``gat16`` the best of 16 sampled
-rollouts (its latency is that of one sampled mission, not a single decision).
+rollouts (its latency is that of one sampled mission, not a single decision), sampled at
+the softmax temperature stored with the weights (``sample_temperature``, chosen on the
+training validation set; 1 when absent).
 """
 
 from __future__ import annotations
@@ -63,13 +65,14 @@ def best_of_samples(weights: str | None, instance: AllocationInstance, samples: 
     from gcs.allocation.batch_env import run_batch
     from gcs.allocation.features import instance_scale
 
-    net = _gat(weights).net
+    gat = _gat(weights)
+    net = gat.net
     s = instance_scale(instance.dist, instance.n_uavs)
     d = torch.as_tensor(instance.dist / s, dtype=torch.float32)[None].repeat(samples, 1, 1)
     gen = torch.Generator().manual_seed(seed)
     t0 = time.perf_counter()
     with torch.no_grad():
-        res = run_batch(net, d, instance.n_uavs, sample=True, generator=gen)
+        res = run_batch(net, d, instance.n_uavs, sample=True, generator=gen, temperature=gat.temperature)
     dt = time.perf_counter() - t0
     mk = res.makespan.numpy() * s
     tot = res.total.numpy() * s

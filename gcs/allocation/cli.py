@@ -32,13 +32,26 @@ def _train(args: argparse.Namespace) -> int:
     if args.export:
         import torch
 
+        from gcs.allocation.gat_allocator import GATAllocator
+        from gcs.allocation.train import TrainConfig, _val_name, choose_temperature, validation_set
+
         blob = torch.load(best, weights_only=False)
+        temperature = 1.0
+        if args.scheme != "td3" and args.temperatures:
+            vcfg = TrainConfig()
+            run_dir = Path(args.run_dir or "runs/allocation/gat")
+            val = validation_set(run_dir.parent / _val_name(vcfg.val_spec), vcfg.val_spec)
+            temps = tuple(float(t) for t in args.temperatures.split(","))
+            temperature, scores = choose_temperature(GATAllocator.load(best).net, val, temps)
+            txt = ", ".join(f"T={t:g}: {v:.4f}" for t, v in scores.items())
+            print(f"best-of-16 validation (ratio to auction): {txt}; sampling at T={temperature:g}")
         out = Path(args.export)
         out.parent.mkdir(parents=True, exist_ok=True)
         torch.save(
             {
                 "net": blob["net"],
                 "arch": blob.get("arch", {}),
+                "sample_temperature": temperature,
                 "config": blob.get("config"),
                 "val_ratio_to_auction": blob.get("val_ratio_to_auction"),
             },
@@ -84,6 +97,11 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--run-dir", default=None, help="checkpoints and logs (resumes when a checkpoint exists)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--export", default=None, help="copy the best weights here (e.g. gcs/allocation/weights/gat.pt)")
+    p.add_argument(
+        "--temperatures",
+        default="1,0.7,0.5,0.35",
+        help="sampling temperatures tried on the validation set at export (best-of-16); empty for 1",
+    )
     b = cli.subcommand("bench", "allocation", "compare the GAT allocator with the baselines and the reference", _bench)
     b.add_argument("--json", action="store_true", help="print one JSON object instead of tables")
     b.add_argument("--groups", default=None, help="comma-separated subset of 2x10,3x20,5x50")

@@ -30,13 +30,17 @@ class GATAllocator:
         net: the network (eval mode is set here).
         sample: sample from the policy instead of taking the most likely task.
         seed: random seed for sampling.
+        temperature: softmax temperature when sampling (best-of-k decoding).
     """
 
     name = "gat"
 
-    def __init__(self, net: GATAllocatorNet, sample: bool = False, seed: int | None = None) -> None:
+    def __init__(
+        self, net: GATAllocatorNet, sample: bool = False, seed: int | None = None, temperature: float = 1.0
+    ) -> None:
         self.net = net.eval()
         self.sample = sample
+        self.temperature = temperature
         self._gen = torch.Generator()
         if seed is not None:
             self._gen.manual_seed(seed)
@@ -63,7 +67,7 @@ class GATAllocator:
             arch["features"] = next((v for v, dim in NODE_DIMS.items() if dim == width), 1)
         net = GATAllocatorNet(**arch)
         net.load_state_dict(blob["net"])
-        return cls(net, sample=sample, seed=seed)
+        return cls(net, sample=sample, seed=seed, temperature=float(blob.get("sample_temperature", 1.0)))
 
     def reset(self) -> None:
         self._scale = None
@@ -95,7 +99,7 @@ class GATAllocator:
             if bool(idle_blocked(needs, held, int(u), assigned)[0]):
                 lg[0] = NEG
             if self.sample:
-                choice = int(torch.multinomial(torch.softmax(lg, dim=-1), 1, generator=self._gen))
+                choice = int(torch.multinomial(torch.softmax(lg / self.temperature, dim=-1), 1, generator=self._gen))
             else:
                 choice = int(torch.argmax(lg))
             if choice > 0:

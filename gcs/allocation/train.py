@@ -214,6 +214,35 @@ def evaluate(net, val) -> float:
     return float(np.mean(ratios))
 
 
+def sampled_score(net, val, temperature: float, samples: int = 16, seed: int = 0) -> float:
+    """Mean ratio of the best of ``samples`` sampled makespans to the auction's on ``val``."""
+    import torch
+
+    from gcs.allocation.batch_env import run_batch
+
+    net.eval()
+    ratios = []
+    with torch.no_grad():
+        for j, (d, n, ref) in enumerate(val):
+            gen = torch.Generator().manual_seed(seed + j)
+            dd = torch.as_tensor(d)[None].repeat(samples, 1, 1)
+            res = run_batch(net, dd, n, sample=True, generator=gen, temperature=temperature)
+            ratios.append(float(res.makespan.min()) / ref)
+    net.train()
+    return float(np.mean(ratios))
+
+
+def choose_temperature(
+    net, val, temperatures: tuple[float, ...] = (1.0, 0.7, 0.5, 0.35), samples: int = 16
+) -> tuple[float, dict[float, float]]:
+    """The sampling temperature with the best best-of-``samples`` validation score.
+
+    Returns the chosen temperature and the score of every candidate.
+    """
+    scores = {t: sampled_score(net, val, t, samples) for t in temperatures}
+    return min(scores, key=scores.get), scores
+
+
 def train(cfg: TrainConfig) -> Path:
     """Run (or resume) training; returns the path of the best weights."""
     import torch

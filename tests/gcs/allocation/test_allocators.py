@@ -26,7 +26,11 @@ def _gat(sample: bool = False, features: int = 1) -> GATAllocator:
 
 
 def _all_methods() -> list:
-    return [make_allocator(n) for n in CLASSICAL] + [_gat(), _gat(sample=True), _gat(features=2)]
+    import torch
+
+    torch.manual_seed(0)
+    cold = GATAllocator(GATAllocatorNet(features=2), sample=True, seed=2, temperature=0.5)
+    return [make_allocator(n) for n in CLASSICAL] + [_gat(), _gat(sample=True), _gat(features=2), cold]
 
 
 def test_registry_names_and_errors() -> None:

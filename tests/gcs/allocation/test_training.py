@@ -61,3 +61,17 @@ def test_dagger_collection_labels_the_students_states() -> None:
     assert torch.isfinite(loss) and 0.0 <= agree <= 1.0
     loss.backward()
     assert net.pre.weight.grad is not None
+
+
+def test_cold_sampling_approaches_greedy_decoding() -> None:
+    from gcs.allocation.batch_env import run_batch
+
+    inst = random_instance(7, 3, 10)
+    d = torch.as_tensor(inst.dist / instance_scale(inst.dist, 3), dtype=torch.float32)[None]
+    torch.manual_seed(1)
+    net = GATAllocatorNet(features=2).eval()
+    with torch.no_grad():
+        greedy = run_batch(net, d, 3, sample=False)
+        gen = torch.Generator().manual_seed(0)
+        cold = run_batch(net, d.repeat(4, 1, 1), 3, sample=True, generator=gen, temperature=1e-4)
+    assert torch.allclose(cold.makespan, greedy.makespan.expand(4))
