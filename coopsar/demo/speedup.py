@@ -172,6 +172,9 @@ def run(
             "ratio_mission": _ratio(team.mission_s, one.mission_s),
             "ratio_bound_open": _ratio(bounds[n_all]["open"], bounds[1]["open"]),
             "ratio_bound_closed": _ratio(bounds[n_all]["closed"], bounds[1]["closed"]),
+            # Graph metres the lone UAV flew over the best closed route: well above 1, its
+            # slow run flatters the team's ratio.
+            "one_uav_route_vs_bound": _ratio(one.makespan_graph_m, bounds[1]["closed"]),
             "target": 0.5,
         }
     return out
@@ -204,5 +207,13 @@ def render(result: dict[str, Any]) -> str:
         ]
         text = ", ".join(f"{k} {'-' if v is None else f'{100 * v:.1f}%'}" for k, v in pct)
         met = s["ratio_tasks_done"] is not None and s["ratio_tasks_done"] <= s["target"]
-        lines.append(f"{'':<10} team/1-UAV: {text} (target <= 50% on tasks done: {'met' if met else 'MISSED'})")
+        waste = s.get("one_uav_route_vs_bound")
+        fair = waste is None or waste <= 1.25
+        verdict = ("met" if met else "MISSED") if fair else "not judged"
+        lines.append(f"{'':<10} team/1-UAV: {text} (target <= 50% on tasks done: {verdict})")
+        if not fair:
+            lines.append(
+                f"{'':<10} warning: the lone UAV flew {waste:.2f}x the best route's graph metres; "
+                "its slow run flatters the ratio"
+            )
     return "\n".join(lines)

@@ -19,6 +19,7 @@ import torch
 from gcs.allocation.base import IDLE, AllocationState, Assignment
 from gcs.allocation.features import NODE_DIMS, from_state, instance_scale
 from gcs.allocation.model import NEG, GATAllocatorNet, idle_blocked
+from gcs.allocation.solo import SoloRoute
 
 WEIGHTS = Path(__file__).parent / "weights" / "gat.pt"
 
@@ -45,6 +46,7 @@ class GATAllocator:
         if seed is not None:
             self._gen.manual_seed(seed)
         self._scale: float | None = None
+        self._solo = SoloRoute()
 
     @classmethod
     def load(
@@ -71,6 +73,7 @@ class GATAllocator:
 
     def reset(self) -> None:
         self._scale = None
+        self._solo.reset()
 
     @torch.no_grad()
     def probabilities(self, state: AllocationState) -> np.ndarray:
@@ -85,6 +88,8 @@ class GATAllocator:
         out = np.full(state.n_uavs, IDLE, dtype=np.int64)
         if not state.needs.any():
             return out
+        if state.n_uavs == 1:
+            return self._solo.allocate(state)  # an order to choose, not an allocation (see solo.py)
         if self._scale is None:
             self._scale = instance_scale(state.dist, state.n_uavs)
         logits = self.net.logits(from_state(state, self._scale))[0]

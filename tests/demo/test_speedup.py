@@ -95,6 +95,8 @@ def test_render_names_the_target_and_the_misses() -> None:
         },
     }
     text = render(result)
-    assert "tasks done 60.0%" in text and "MISSED" in text
+    assert "tasks done 60.0%" in text and "MISSED" in text and "warning" not in text
+    result["scenarios"]["demo"]["one_uav_route_vs_bound"] = 1.9
+    assert "flew 1.90x the best route" in render(result) and "not judged" in render(result)
     result["scenarios"]["demo"]["ratio_tasks_done"] = 0.45
     assert "met" in render(result)

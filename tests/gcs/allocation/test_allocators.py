@@ -88,3 +88,16 @@ def test_greedy_takes_nearest() -> None:
     state = AllocationState(inst.dist, np.zeros(6, bool), np.full(6, IDLE), np.array([True, False]))
     a = make_allocator("greedy").allocate(state)
     assert a[0] == int(np.argmin(inst.dist[0, 2:])) and a[1] == IDLE
+
+
+@pytest.mark.parametrize("n_tasks", [9, 30])
+def test_gat_with_one_uav_flies_a_short_open_path(n_tasks: int) -> None:
+    """A lone UAV gets every task in a planned order: exact up to 13 free tasks, never worse than nearest-first."""
+    inst = random_instance(n_tasks, 1, n_tasks)
+    gat = rollout(make_allocator("gat"), inst)
+    greedy = rollout(make_allocator("greedy"), inst)
+    assert sorted(t for r in gat.routes for t in r) == list(range(n_tasks))
+    assert gat.makespan <= greedy.makespan + 1e-9
+    if n_tasks <= 13:
+        ref = rollout(make_allocator("reference"), inst)
+        assert gat.makespan == pytest.approx(ref.makespan)
