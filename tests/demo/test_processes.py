@@ -75,9 +75,12 @@ def test_context_manager_cleans_up_on_failure(tmp_path: Path) -> None:
 def test_ctrl_c_on_the_parent_cleans_up(tmp_path: Path) -> None:
     script = textwrap.dedent(
         f"""
-        import sys, time
+        import signal, sys, time
         from pathlib import Path
         from coopsar.demo.processes import ProcessSet
+        # A shell's background job starts with SIGINT ignored, and Python keeps it ignored:
+        # restore Ctrl-C so the test does not depend on how pytest was launched.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         with ProcessSet(Path({str(tmp_path)!r})) as procs:
             c = procs.start("a", {FAMILY!r})
             print(c.pid, flush=True)
