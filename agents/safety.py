@@ -194,15 +194,6 @@ class SafetyLayer:
             overrides.append("brake")
         return float(v[0]), float(v[1]), float(v[2])
 
-    def limit_closing_speed(self, v_forward: float, v_left: float, scan_m: ArrayLike) -> tuple[float, float, bool]:
-        """Rule 4 on a horizontal body-frame velocity and the planar scan alone.
-
-        Returns:
-            ``(v_forward, v_left, braked)``.
-        """
-        v, braked = self.limit_closing_velocity(np.array([v_forward, v_left, 0.0]), scan_m, None)
-        return float(v[0]), float(v[1]), braked
-
     def limit_closing_velocity(
         self, velocity: ArrayLike, scan_m: ArrayLike, points: ArrayLike | None = None
     ) -> tuple[np.ndarray, bool]:
