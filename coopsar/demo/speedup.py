@@ -21,7 +21,6 @@ halve a tour that must come back).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,6 +30,7 @@ from numpy.typing import NDArray
 
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import MappingMission, Scenario, load_scenario
+from gcs.allocation.reference import held_karp
 
 
 @dataclass
@@ -50,24 +50,10 @@ class SpeedupRun:
     policy: str
 
 
-def _held_karp(dist: NDArray[np.float64], start: int, tasks: list[int], end: int | None) -> NDArray[np.float64]:
-    """Shortest path from ``start`` through every subset of ``tasks`` (to ``end`` if given), by subset mask."""
-    m = len(tasks)
-    inf = math.inf
-    f = np.full((1 << m, m), inf)
-    for j, t in enumerate(tasks):
-        f[1 << j, j] = dist[start, t]
-    for mask in range(1, 1 << m):
-        for j in range(m):
-            here = f[mask, j]
-            if not (mask >> j) & 1 or here == inf:
-                continue
-            for k in range(m):
-                if not (mask >> k) & 1:
-                    v = here + dist[tasks[j], tasks[k]]
-                    if v < f[mask | 1 << k, k]:
-                        f[mask | 1 << k, k] = v
-    tail = np.zeros(m) if end is None else np.array([dist[t, end] for t in tasks])
+def _subset_lengths(dist: NDArray[np.float64], start: int, tasks: list[int], end: int | None) -> NDArray[np.float64]:
+    """Shortest path from ``start`` through every subset of ``tasks`` (then to ``end`` if given), by subset mask."""
+    f, _ = held_karp(dist[start, tasks], dist[np.ix_(tasks, tasks)])
+    tail = np.zeros(len(tasks)) if end is None else dist[tasks, end]
     best = (f + tail[None, :]).min(axis=1)
     best[0] = 0.0 if end is None else dist[start, end]
     return best
@@ -96,7 +82,7 @@ def minmax_split(scenario: Scenario, n_uavs: int, closed: bool) -> float | None:
             end = graph.index[final] if final else start
             if mission is not None and not mission.return_home and not final:
                 end = None
-        tables.append(_held_karp(graph.dist, start, tasks, end))
+        tables.append(_subset_lengths(graph.dist, start, tasks, end))
     full = (1 << len(tasks)) - 1
     if n_uavs == 1:
         return float(tables[0][full])

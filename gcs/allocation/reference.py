@@ -68,8 +68,13 @@ def _plan(start_to_task, task_to_task, offsets, routes, method: str) -> Plan:
     return Plan([list(map(int, r)) for r in routes], per, float(per.max()), method)
 
 
-def _held_karp(first: NDArray[np.float64], tt: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
-    """``f[S, j]``: shortest open path from the start through set ``S`` ending at ``j``."""
+def held_karp(first: NDArray[np.float64], tt: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+    """``f[S, j]``: shortest open path from the start through set ``S`` ending at ``j``, and its parents.
+
+    Args:
+        first: ``(M,)`` distance from the start to each task.
+        tt: ``(M, M)`` task-to-task distances.
+    """
     m = len(first)
     full = 1 << m
     f = np.full((full, m), np.inf)
@@ -129,7 +134,7 @@ def solve_exact(
     if m == 0:
         return Plan([[] for _ in range(n)], off.copy(), float(off.max()), "exact")
     full = 1 << m
-    tables = [_held_karp(start_to_task[u], task_to_task) for u in range(n)]
+    tables = [held_karp(start_to_task[u], task_to_task) for u in range(n)]
     g = np.stack([off[u] + np.concatenate([[0.0], tables[u][0][1:].min(axis=1)]) for u in range(n)])
     totals = np.stack([np.concatenate([[0.0], tables[u][0][1:].min(axis=1)]) for u in range(n)])
     masks = np.arange(full)
