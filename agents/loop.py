@@ -663,8 +663,7 @@ class OnboardLoop:
         c, s = math.cos(e.yaw), math.sin(e.yaw)
         body = np.array([c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1], vz])
         body, braked = self.safety.limit_closing_velocity(body, f.scan, self._obstacle_points())
-        fwd, left = float(body[0]), float(body[1])
-        vz = float(np.clip(body[2], -self.safety.config.vz_max, self.safety.config.vz_max))
+        fwd, left, vz = (float(v) for v in body)  # the limiter keeps |v_z| <= vz_max
         overrides = [*guard.overrides, "brake"] if braked else list(guard.overrides)
         if "emergency" in guard.overrides:
             fwd, left, yaw_rate = guard.v_forward, guard.v_left, 0.0
@@ -714,9 +713,10 @@ class OnboardLoop:
     def _obstacle_points(self) -> NDArray[np.float64] | None:
         """Forward depth-camera surface points (body frame) for the safety layer's braking rule."""
         d = self.frame.depth
-        if d is None or np.ndim(d) != 2:
+        brake_range = self.safety.config.brake_range
+        if d is None or np.ndim(d) != 2 or brake_range <= 0.0:
             return None
-        return depth_obstacle_points(d, self.cfg.depth_hfov_deg, self.cfg.depth_vfov_deg)
+        return depth_obstacle_points(d, self.cfg.depth_hfov_deg, self.cfg.depth_vfov_deg, max_range=brake_range)
 
     def _footprint(self) -> NDArray[np.float64] | None:
         """Floor ranges under the airframe only (radius ``footprint_radius``), for the ledge rule.

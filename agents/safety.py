@@ -58,8 +58,8 @@ class SafetyConfig:
         arrive_radius: goal distance inside which the UAV holds, metres (the 20 cm stop).
         emergency_range: planar-scan range that triggers emergency avoidance, metres.
         emergency_speed: speed of the emergency back-off, m/s (the paper's 0.2).
-        brake_range: planar-scan range inside which the closing speed toward a return is
-            capped, metres (0: off).
+        brake_range: range inside which the closing speed toward a planar-scan return or a
+            depth point is capped, metres (0: off).
         ledge_step: floor-height spread under the footprint that counts as a ledge, metres.
         min_floor_clearance: descent is blocked when the surface below is closer, metres.
     """
@@ -264,7 +264,11 @@ class SafetyLayer:
 
 
 def depth_obstacle_points(
-    depth_m: ArrayLike, hfov_deg: float = 87.0, vfov_deg: float = 58.0, cells: tuple[int, int] = (6, 8)
+    depth_m: ArrayLike,
+    hfov_deg: float = 87.0,
+    vfov_deg: float = 58.0,
+    cells: tuple[int, int] = (6, 8),
+    max_range: float = math.inf,
 ) -> np.ndarray:
     """Body-frame (FLU) points of a level forward depth image, the nearest per image cell.
 
@@ -274,6 +278,8 @@ def depth_obstacle_points(
         hfov_deg, vfov_deg: the camera's field of view (D455 depth: 87 x 58 degrees).
         cells: the image is split into this grid of cells (rows, columns) and each keeps its
             nearest valid point, so a wall costs a few dozen constraints, not thousands.
+        max_range: pixels deeper than this are dropped first (a point's range is at least
+            its depth); in open space nothing is left and the image costs one comparison.
 
     Returns:
         ``(K, 3)`` points, at most one per cell.
@@ -281,12 +287,14 @@ def depth_obstacle_points(
     d = np.asarray(depth_m, dtype=np.float64)
     if d.ndim != 2:
         raise ValueError(f"depth_m must be an (H, W) image, got shape {d.shape}")
+    valid = np.isfinite(d) & (d < max_range)
+    if not valid.any():
+        return np.zeros((0, 3))
     h, w = d.shape
     fx = (w / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
     fy = (h / 2.0) / math.tan(math.radians(vfov_deg) / 2.0)
     cols = (np.arange(w) + 0.5 - w / 2.0) / fx
     rows = (np.arange(h) + 0.5 - h / 2.0) / fy
-    valid = np.isfinite(d)
     out = []
     for r_idx in np.array_split(np.arange(h), min(cells[0], h)):
         for c_idx in np.array_split(np.arange(w), min(cells[1], w)):

@@ -182,6 +182,8 @@ def test_depth_points_of_a_wall_ahead_lie_on_the_wall_inside_the_view() -> None:
     assert np.all(np.abs(pts[:, 2]) <= 1.5 * math.tan(math.radians(29.0)) + 1e-9)
     far = depth_obstacle_points(np.full((24, 32), np.inf))
     assert far.shape == (0, 3)
+    assert depth_obstacle_points(depth, max_range=1.2).shape == (0, 3)  # all 1.5 m away
+    assert np.array_equal(depth_obstacle_points(depth, max_range=2.0), pts)
 
 
 def test_brake_sees_a_low_box_under_the_scan_plane_and_lifts_over_it() -> None:
