@@ -33,14 +33,14 @@ def _train(args: argparse.Namespace) -> int:
         import torch
 
         from gcs.allocation.gat_allocator import GATAllocator
-        from gcs.allocation.train import TrainConfig, _val_name, choose_temperature, validation_set
+        from gcs.allocation.train import TrainConfig, choose_temperature, validation_cache_name, validation_set
 
         blob = torch.load(best, weights_only=False)
         temperature = 1.0
         if args.scheme != "td3" and args.temperatures:
             vcfg = TrainConfig()
             run_dir = Path(args.run_dir or "runs/allocation/gat")
-            val = validation_set(run_dir.parent / _val_name(vcfg.val_spec), vcfg.val_spec)
+            val = validation_set(run_dir.parent / validation_cache_name(vcfg.val_spec), vcfg.val_spec)
             temps = tuple(float(t) for t in args.temperatures.split(","))
             temperature, scores = choose_temperature(GATAllocator.load(best).net, val, temps)
             txt = ", ".join(f"T={t:g}: {v:.4f}" for t, v in scores.items())

@@ -24,6 +24,16 @@ partition of the tasks between the UAVs hinges on, all cheap to compute per epoc
   the regret ``d_nk`` minus the UAV's nearest free distance, and whether this UAV is the
   one that reaches the task first.
 
+Feature set 3 (``version=3``) keeps set 2's node and pair features and changes the
+edges, so attention can be a non-monotonic function of distance and ignores finished work:
+
+- edge features: the scaled distance and four Gaussian radial basis functions of it
+  (centres 0, 0.5, 1 and 2, width 0.5); ``GATConv`` adds a *linear* edge term to its
+  attention logits, so a single distance channel can only make a head prefer near nodes or
+  far ones, while the basis lets a head attend to "the next ring" of tasks;
+- visited tasks send no messages (their out-edges are dropped, self-loops kept), so late in
+  a mission the attention softmax is spread over the free tasks and the UAVs only.
+
 Version 1 (the first shipped weights) is kept so old weight files still load.
 """
 
@@ -38,10 +48,14 @@ from gcs.allocation.base import IDLE, AllocationState
 
 NODE_DIM = 6
 PAIR_DIM = 4
-NODE_DIMS = {1: NODE_DIM, 2: NODE_DIM + 3}
+NODE_DIMS = {1: NODE_DIM, 2: NODE_DIM + 3, 3: NODE_DIM + 3}
 """Node feature width per feature-set version."""
-PAIR_DIMS = {1: PAIR_DIM, 2: PAIR_DIM + 3}
+PAIR_DIMS = {1: PAIR_DIM, 2: PAIR_DIM + 3, 3: PAIR_DIM + 3}
 """Pair feature width per feature-set version."""
+EDGE_DIMS = {1: 1, 2: 1, 3: 5}
+"""Edge feature width per feature-set version."""
+_RBF_CENTRES = (0.0, 0.5, 1.0, 2.0)
+_RBF_WIDTH = 0.5
 _BIG = 1e3
 
 
@@ -203,3 +217,22 @@ def full_edges(b: int, p: int) -> torch.Tensor:
 def edge_attr(ep: EpochBatch) -> torch.Tensor:
     """``(B*P*P, 1)`` scaled distances in :func:`full_edges` order."""
     return ep.dist.reshape(-1, 1)
+
+
+def graph_edges(ep: EpochBatch, version: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    """Edge index ``(2, E)`` and edge features ``(E, EDGE_DIMS[version])`` of a batch.
+
+    Sets 1 and 2: the fully connected graph with the scaled distance. Set 3: the distance
+    and its radial basis expansion, without the out-edges of visited tasks.
+    """
+    b, p = ep.dist.shape[:2]
+    ei = full_edges(b, p)
+    if version < 3:
+        return ei, edge_attr(ep)
+    d = ep.dist.reshape(-1, 1)
+    centres = torch.tensor(_RBF_CENTRES)[None, :]
+    ea = torch.cat([d, torch.exp(-(((d - centres) / _RBF_WIDTH) ** 2))], dim=1)
+    n = ep.n_uavs
+    silent = torch.cat([torch.zeros(b, n, dtype=torch.bool), ep.visited], dim=1).reshape(-1)
+    keep = ~silent[ei[0]] | (ei[0] == ei[1])
+    return ei[:, keep], ea[keep]

@@ -21,11 +21,11 @@ from torch import nn
 from torch_geometric.nn import GATConv
 
 from gcs.allocation.features import (
+    EDGE_DIMS,
     NODE_DIMS,
     PAIR_DIMS,
     EpochBatch,
-    edge_attr,
-    full_edges,
+    graph_edges,
     node_features,
     pair_features,
 )
@@ -60,7 +60,8 @@ class GATAllocatorNet(nn.Module):
         head_dim: width of each head; the heads are concatenated (``heads * head_dim``).
         critics: build the twin Q heads (TD3 training).
         features: feature-set version (:mod:`gcs.allocation.features`; 1 for the first
-            shipped weights, 2 adds territory, rank and regret features).
+            shipped weights, 2 adds territory, rank and regret features, 3 adds radial
+            basis edge features and silences visited tasks).
     """
 
     def __init__(
@@ -74,8 +75,13 @@ class GATAllocatorNet(nn.Module):
         self.bn = nn.BatchNorm1d(hidden)
         self.act = nn.LeakyReLU(0.1)
         width = head_dim * heads
-        self.gat1 = GATConv(hidden, head_dim, heads=heads, concat=True, edge_dim=1, residual=True, add_self_loops=False)
-        self.gat2 = GATConv(width, head_dim, heads=heads, concat=True, edge_dim=1, residual=True, add_self_loops=False)
+        edim = EDGE_DIMS[features]
+        self.gat1 = GATConv(
+            hidden, head_dim, heads=heads, concat=True, edge_dim=edim, residual=True, add_self_loops=False
+        )
+        self.gat2 = GATConv(
+            width, head_dim, heads=heads, concat=True, edge_dim=edim, residual=True, add_self_loops=False
+        )
         hidden = width
         # The scorer's first layer acts on [h_uav, h_task, h_graph, pair]; it is split
         # into one linear map per part so each embedding is projected once, not per pair.
@@ -104,7 +110,7 @@ class GATAllocatorNet(nn.Module):
         b, p = ep.dist.shape[:2]
         x = node_features(ep, self.features).reshape(b * p, -1)
         x = self.act(self.bn(self.pre(x)))
-        ei, ea = full_edges(b, p), edge_attr(ep)
+        ei, ea = graph_edges(ep, self.features)
         x = self.act(self.gat1(x, ei, ea))
         x = self.act(self.gat2(x, ei, ea))
         return x.reshape(b, p, -1)

@@ -47,6 +47,7 @@ class TD3Config:
         eval_every_s: validation period.
         threads: torch threads.
         seed: random seed.
+        features: feature-set version of the network (as the default scheme's).
     """
 
     run_dir: str = "runs/allocation/td3"
@@ -65,6 +66,7 @@ class TD3Config:
     eval_every_s: float = 480.0
     threads: int = 1
     seed: int = 0
+    features: int = 2
 
 
 def _stack(states, scale):
@@ -111,13 +113,26 @@ def _decode(logits, needs, rng: np.random.Generator, explore: bool):
     return out
 
 
+def _best_blob(net, cfg: TD3Config, score: float) -> dict:
+    """The actor's weights (critics dropped) in the allocator's weights format."""
+    actor = {k: v for k, v in net.state_dict().items() if not k.startswith("q_heads")}
+    return {"net": actor, "arch": {"features": cfg.features}, "config": asdict(cfg), "val_ratio_to_auction": score}
+
+
 def train_td3(cfg: TD3Config) -> Path:
     """Train with TD3; returns the path of the best weights (by validation)."""
     import torch
 
     from gcs.allocation.features import instance_scale
     from gcs.allocation.model import GATAllocatorNet
-    from gcs.allocation.train import TrainConfig, build_pool, evaluate, sample_batch, validation_set
+    from gcs.allocation.train import (
+        TrainConfig,
+        build_pool,
+        evaluate,
+        sample_batch,
+        validation_cache_name,
+        validation_set,
+    )
 
     torch.set_num_threads(cfg.threads)
     rng = np.random.default_rng(cfg.seed)
@@ -126,14 +141,14 @@ def train_td3(cfg: TD3Config) -> Path:
     run = Path(cfg.run_dir)
     run.mkdir(parents=True, exist_ok=True)
     log = (run / "log.jsonl").open("a")
-    net = GATAllocatorNet(critics=True)
+    net = GATAllocatorNet(critics=True, features=cfg.features)
     target = copy.deepcopy(net)
     actor_params = [p for n_, p in net.named_parameters() if not n_.startswith("q_heads")]
     opt_actor = torch.optim.Adam(actor_params, lr=cfg.lr)
     opt_critic = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     tcfg = TrainConfig()
     pool = build_pool(tcfg, run.parent / "pool.npz")
-    val = validation_set(run.parent / "val.npz")
+    val = validation_set(run.parent / validation_cache_name(tcfg.val_spec), tcfg.val_spec)
     buffers: dict[tuple[int, int], list] = defaultdict(list)
     start = last_eval = time.time()
     best = float("inf")
@@ -203,11 +218,7 @@ def train_td3(cfg: TD3Config) -> Path:
             if score < best:
                 best = score
                 torch.save(
-                    {
-                        "net": {k: v for k, v in net.state_dict().items() if not k.startswith("q_heads")},
-                        "config": asdict(cfg),
-                        "val_ratio_to_auction": score,
-                    },
+                    _best_blob(net, cfg, score),
                     run / "best.pt",
                 )
             print(f"[{(time.time() - start) / 60:5.1f} min] step {steps} val/auction {score:.4f}", flush=True)
@@ -216,11 +227,7 @@ def train_td3(cfg: TD3Config) -> Path:
     score = evaluate(net, val)
     if score < best:
         torch.save(
-            {
-                "net": {k: v for k, v in net.state_dict().items() if not k.startswith("q_heads")},
-                "config": asdict(cfg),
-                "val_ratio_to_auction": score,
-            },
+            _best_blob(net, cfg, score),
             run / "best.pt",
         )
         best = score

@@ -50,6 +50,7 @@ class TrainConfig:
         minutes: wall-clock budget for the whole run (both phases).
         imitation_minutes: DAgger phase length.
         features: feature-set version of the network (:mod:`gcs.allocation.features`).
+        head_dim: width of each of the 5 attention heads of both GAT layers.
         pool_sizes: (UAVs, tasks, count) of generated pool scenarios.
         min_uavs: smallest UAV count drawn.
         max_uavs: largest UAV count drawn.
@@ -65,6 +66,9 @@ class TrainConfig:
         dagger_share: share of the missions flown by the student after that.
         dagger_beta: per-epoch probability of flying the teacher's decision in those.
         dagger_noise: injected-mistake probability in student-flown missions.
+        regret_weight: weight of the expected exact regret in the imitation loss (small
+            two-UAV states, :mod:`gcs.allocation.regret`); 0 keeps one-hot labels only.
+        regret_temperature: temperature of the soft target ``softmax(-regret / T)``.
         bc_batch: imitation minibatch (decision epochs of one size).
         max_samples_per_size: imitation samples kept per (UAVs, tasks) size (newest).
         episode_budget: instances per batch x tasks ~ this (keeps batch cost even).
@@ -73,6 +77,9 @@ class TrainConfig:
         lr_rl: Adam learning rate of the policy-gradient phase.
         total_weight: weight of the total distance in the cost.
         entropy_weight: entropy bonus.
+        ema_decay: decay of the exponential moving average of the weights (and BatchNorm
+            statistics) kept beside the trained network; at every validation both are
+            scored and the better is kept as the best weights. 0 disables it.
         eval_every_s: validation period.
         val_spec: (UAVs, tasks, count) of the validation instances.
         threads: torch intra-op threads.
@@ -83,6 +90,7 @@ class TrainConfig:
     minutes: float = 55.0
     imitation_minutes: float = 30.0
     features: int = 2
+    head_dim: int = 16
     pool_sizes: tuple[tuple[int, int, int], ...] = ((2, 12, 40), (3, 22, 40), (4, 34, 30), (5, 50, 30))
     min_uavs: int = 2
     max_uavs: int = 5
@@ -98,6 +106,8 @@ class TrainConfig:
     dagger_share: float = 0.5
     dagger_beta: float = 0.3
     dagger_noise: float = 0.05
+    regret_weight: float = 0.0
+    regret_temperature: float = 0.02
     bc_batch: int = 64
     max_samples_per_size: int = 1500
     episode_budget: int = 160
@@ -106,6 +116,7 @@ class TrainConfig:
     lr_rl: float = 2e-4
     total_weight: float = 0.02
     entropy_weight: float = 0.002
+    ema_decay: float = 0.998
     eval_every_s: float = 240.0
     val_spec: tuple[tuple[int, int, int], ...] = ((2, 10, 20), (3, 20, 20), (5, 50, 12))
     threads: int = 1
@@ -190,7 +201,7 @@ def validation_set(
     return out
 
 
-def _val_name(spec: tuple[tuple[int, int, int], ...]) -> str:
+def validation_cache_name(spec: tuple[tuple[int, int, int], ...]) -> str:
     """Cache file name of a validation set (``val.npz`` for the first one)."""
     spec = tuple(tuple(int(v) for v in s) for s in spec)
     if spec == VAL_SPEC:
@@ -243,6 +254,43 @@ def choose_temperature(
     return min(scores, key=scores.get), scores
 
 
+def _averaged(net, decay: float):
+    """An exponential moving average of ``net`` (weights and buffers), or None."""
+    if decay <= 0:
+        return None
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+    return AveragedModel(net, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
+
+
+def _module(net, ema, kind: str):
+    return ema.module if kind == "ema" else net
+
+
+def _validate(net, ema, val) -> dict[str, float]:
+    """Greedy validation ratio of the network and, when kept, of its moving average."""
+    scores = {"net": evaluate(net, val)}
+    if ema is not None:
+        scores["ema"] = evaluate(ema.module, val)
+    return scores
+
+
+def _save_best(path: Path, module, arch: dict, cfg: TrainConfig, score: float) -> None:
+    import torch
+
+    blob = {"net": module.state_dict(), "arch": arch, "config": asdict(cfg), "val_ratio_to_auction": score}
+    torch.save(blob, path)
+
+
+def _save_ckpt(path: Path, net, opt, ema, state: dict) -> None:
+    import torch
+
+    blob = {"net": net.state_dict(), "opt": opt.state_dict(), "state": state}
+    if ema is not None:
+        blob["ema"] = ema.state_dict()
+    torch.save(blob, path)
+
+
 def train(cfg: TrainConfig) -> Path:
     """Run (or resume) training; returns the path of the best weights."""
     import torch
@@ -257,19 +305,22 @@ def train(cfg: TrainConfig) -> Path:
     run.mkdir(parents=True, exist_ok=True)
     log = (run / "log.jsonl").open("a")
     ckpt_path, best_path = run / "ckpt.pt", run / "best.pt"
-    arch = {"features": cfg.features}
+    arch = {"features": cfg.features, "head_dim": cfg.head_dim}
     net = GATAllocatorNet(**arch)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr_imitation)
+    ema = _averaged(net, cfg.ema_decay)
     student = student_of(net)
     state = {"elapsed": 0.0, "it": 0, "best": float("inf"), "phase": "imitation"}
     if ckpt_path.exists():
         ck = torch.load(ckpt_path, weights_only=False)
         net.load_state_dict(ck["net"])
         opt.load_state_dict(ck["opt"])
+        if ema is not None and "ema" in ck:
+            ema.load_state_dict(ck["ema"])
         state = ck["state"]
         print(f"resumed at {state['elapsed'] / 60:.1f} min, iteration {state['it']}", flush=True)
     pool = build_pool(cfg, run.parent / "pool.npz")
-    val = validation_set(run.parent / _val_name(cfg.val_spec), cfg.val_spec)
+    val = validation_set(run.parent / validation_cache_name(cfg.val_spec), cfg.val_spec)
     rng = np.random.default_rng(cfg.seed + state["it"])
     teacher = PlanTeacher()
     data: dict[tuple[int, int], list] = {}
@@ -287,6 +338,7 @@ def train(cfg: TrainConfig) -> Path:
             if best_path.exists():
                 net.load_state_dict(torch.load(best_path, weights_only=False)["net"])
             opt = torch.optim.Adam(net.parameters(), lr=cfg.lr_rl)
+            ema = _averaged(net, cfg.ema_decay)
         if state["phase"] == "imitation":
             frac = min(elapsed / max(cfg.imitation_minutes * 60, 1.0), 1.0)
             for group in opt.param_groups:
@@ -294,11 +346,12 @@ def train(cfg: TrainConfig) -> Path:
             if len(data_count) == 0 or state["it"] % cfg.collect_every == 0:
                 dist, n, m = sample_batch(pool, rng, cfg)
                 dagger = elapsed > cfg.dagger_after_minutes * 60
+                exact = cfg.regret_weight > 0
                 for d in dist[: cfg.collect_missions]:
                     if dagger and rng.random() < cfg.dagger_share:
-                        got = collect(d, n, teacher, rng, cfg.dagger_noise, student, cfg.dagger_beta)
+                        got = collect(d, n, teacher, rng, cfg.dagger_noise, student, cfg.dagger_beta, regrets=exact)
                     else:
-                        got = collect(d, n, teacher, rng, cfg.noise)
+                        got = collect(d, n, teacher, rng, cfg.noise, regrets=exact)
                     data.setdefault((n, m), []).extend(got)
                     data[(n, m)] = data[(n, m)][-cfg.max_samples_per_size :]
                 data_count[:] = [sum(len(v) for v in data.values())]
@@ -306,8 +359,8 @@ def train(cfg: TrainConfig) -> Path:
             weights = np.array([len(data[k]) for k in keys], dtype=float)
             key = keys[int(rng.choice(len(keys), p=weights / weights.sum()))]
             pick = rng.choice(len(data[key]), size=min(cfg.bc_batch, len(data[key])), replace=False)
-            ep, labels = stack([data[key][int(i)] for i in pick])
-            loss, agree = imitation_loss(net, ep, labels)
+            ep, labels, regrets = stack([data[key][int(i)] for i in pick])
+            loss, agree = imitation_loss(net, ep, labels, regrets, cfg.regret_temperature, cfg.regret_weight)
             n, m = key
             info = {
                 "imitation": float(loss.detach()),
@@ -329,41 +382,42 @@ def train(cfg: TrainConfig) -> Path:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
         opt.step()
+        if ema is not None:
+            ema.update_parameters(net)
         state["it"] += 1
         now = time.time()
         if now - last_eval > cfg.eval_every_s:
-            score = evaluate(net, val)
+            scores = _validate(net, ema, val)
             last_eval = now
+            kind, score = min(scores.items(), key=lambda kv: kv[1])
             improved = score < state["best"]
             if improved:
                 state["best"] = score
-                torch.save(
-                    {"net": net.state_dict(), "arch": arch, "config": asdict(cfg), "val_ratio_to_auction": score},
-                    best_path,
-                )
+                _save_best(best_path, _module(net, ema, kind), arch, cfg, score)
+            shown = " ".join(f"{k} {v:.4f}" for k, v in scores.items())
             print(
                 f"[{(now - start) / 60:5.1f} min, cpu {(cpu_base + time.process_time() - cpu0) / 60:5.1f} min]"
-                f" it {state['it']} {state['phase']} val/auction {score:.4f}" + (" *" if improved else ""),
+                f" it {state['it']} {state['phase']} val/auction {shown}" + (f" * ({kind})" if improved else ""),
                 flush=True,
             )
-            log.write(json.dumps({"t": now - start, "it": state["it"], "phase": state["phase"], "val": score}) + "\n")
+            row = {"t": now - start, "it": state["it"], "phase": state["phase"], "val": scores["net"]}
+            log.write(json.dumps(row | ({"val_ema": scores["ema"]} if "ema" in scores else {})) + "\n")
         if now - last_ckpt > 60:
             state["elapsed"] = now - start
             state["cpu_s"] = cpu_base + time.process_time() - cpu0
-            torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "state": state}, ckpt_path)
+            _save_ckpt(ckpt_path, net, opt, ema, state)
             last_ckpt = now
         if state["it"] % 20 == 0:
             log.write(json.dumps({"t": now - start, "it": state["it"], "n": n, "m": m, **info}) + "\n")
             log.flush()
     state["elapsed"] = time.time() - start
     state["cpu_s"] = cpu_base + time.process_time() - cpu0
-    torch.save({"net": net.state_dict(), "opt": opt.state_dict(), "state": state}, ckpt_path)
-    score = evaluate(net, val)
+    scores = _validate(net, ema, val)
+    kind, score = min(scores.items(), key=lambda kv: kv[1])
     if score < state["best"]:
         state["best"] = score
-        torch.save(
-            {"net": net.state_dict(), "arch": arch, "config": asdict(cfg), "val_ratio_to_auction": score}, best_path
-        )
+        _save_best(best_path, _module(net, ema, kind), arch, cfg, score)
+    _save_ckpt(ckpt_path, net, opt, ema, state)
     print(
         f"done: best val/auction {state['best']:.4f}; training loop {state['elapsed'] / 60:.1f} min wall,"
         f" {state['cpu_s'] / 60:.1f} min CPU (user+sys of this process, all resumes)",

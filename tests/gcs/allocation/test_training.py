@@ -56,7 +56,7 @@ def test_dagger_collection_labels_the_students_states() -> None:
         assert np.all(lab[~s.epoch.needs[0].numpy()] == -1)
         free = s.epoch.available()[0].numpy()
         assert all(free[k] for k in lab if k >= 0)
-    ep, labels = stack(samples[:4])
+    ep, labels, _ = stack(samples[:4])
     loss, agree = imitation_loss(net, ep, labels)
     assert torch.isfinite(loss) and 0.0 <= agree <= 1.0
     loss.backward()
@@ -75,3 +75,49 @@ def test_cold_sampling_approaches_greedy_decoding() -> None:
         gen = torch.Generator().manual_seed(0)
         cold = run_batch(net, d.repeat(4, 1, 1), 3, sample=True, generator=gen, temperature=1e-4)
     assert torch.allclose(cold.makespan, greedy.makespan.expand(4))
+
+
+def test_feature_set_3_silences_visited_tasks() -> None:
+    from gcs.allocation.features import EDGE_DIMS, graph_edges
+
+    ep = from_state(_state())
+    ei, ea = graph_edges(ep, 3)
+    p = ep.dist.shape[1]
+    assert ea.shape == (ei.shape[1], EDGE_DIMS[3])
+    silent = {3 + 0, 3 + 4}  # the visited tasks' node indices
+    sources = ei[0].tolist()
+    for node in silent:
+        out = [d for s, d in zip(sources, ei[1].tolist(), strict=True) if s == node]
+        assert out == [node]  # only the self-loop is left
+    assert ei.shape[1] == p * p - len(silent) * (p - 1)
+    assert torch.allclose(ea[:, 0], ep.dist[0][ei[0], ei[1]])
+    assert torch.all((ea[:, 1:] > 0) & (ea[:, 1:] <= 1))
+    full, dist = graph_edges(ep, 2)
+    assert full.shape[1] == p * p and dist.shape == (p * p, 1)
+
+
+def test_training_keeps_a_moving_average_and_resumes(tmp_path) -> None:
+    from gcs.allocation.train import TrainConfig, train
+
+    cfg = TrainConfig(
+        run_dir=str(tmp_path / "run"),
+        minutes=0.15,
+        imitation_minutes=0.1,
+        pool_sizes=((2, 10, 2),),
+        max_uavs=2,
+        max_tasks=10,
+        small_max_tasks=10,
+        val_spec=((2, 10, 2),),
+        eval_every_s=2.0,
+    )
+    best = train(cfg)
+    ck = torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)
+    assert "ema" in ck and ck["state"]["it"] > 0
+    blob = torch.load(best, weights_only=False)
+    assert blob["arch"] == {"features": 2, "head_dim": 16}
+    net = GATAllocatorNet(**blob["arch"])
+    net.load_state_dict(blob["net"])
+    it = ck["state"]["it"]
+    train(TrainConfig(**{**cfg.__dict__, "minutes": 0.25}))
+    again = torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)
+    assert again["state"]["it"] > it and again["state"]["phase"] == "rl"
