@@ -12,6 +12,8 @@ from pathlib import Path
 from coopsar.cli.main import CommandLine
 
 METHODS = ("gat", "gat16", "greedy", "auction", "matching")
+_MODEL_OPTIONS = ("features", "head_dim", "regret_weight", "ema_decay")
+"""Training options that default to :class:`gcs.allocation.train.TrainConfig`'s values."""
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -27,6 +29,7 @@ def _train(args: argparse.Namespace) -> int:
             minutes=args.minutes,
             imitation_minutes=min(args.imitation_minutes, args.minutes),
             seed=args.seed,
+            **{k: v for k in _MODEL_OPTIONS if (v := getattr(args, k)) is not None},
         )
         best = train(cfg)
     if args.export:
@@ -96,6 +99,17 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--imitation-minutes", type=float, default=30.0, help="DAgger phase length (reinforce scheme)")
     p.add_argument("--run-dir", default=None, help="checkpoints and logs (resumes when a checkpoint exists)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--features", type=int, default=None, help="feature set of the network (1, 2 or 3)")
+    p.add_argument("--head-dim", type=int, default=None, help="width of each attention head")
+    p.add_argument(
+        "--regret-weight",
+        type=float,
+        default=None,
+        help="weight of the exact-regret imitation term on small two-UAV states (0: one-hot labels only)",
+    )
+    p.add_argument(
+        "--ema-decay", type=float, default=None, help="decay of the weight moving average scored beside the network"
+    )
     p.add_argument("--export", default=None, help="copy the best weights here (e.g. gcs/allocation/weights/gat.pt)")
     p.add_argument(
         "--temperatures",
