@@ -79,7 +79,8 @@ class TrainConfig:
         entropy_weight: entropy bonus.
         ema_decay: decay of the exponential moving average of the weights (and BatchNorm
             statistics) kept beside the trained network; at every validation both are
-            scored and the better is kept as the best weights. 0 disables it.
+            scored and the better is kept as the best weights. 0 (the default, the recipe
+            of the shipped weights) disables it; 0.998 was measured (weights README).
         eval_every_s: validation period.
         val_spec: (UAVs, tasks, count) of the validation instances.
         threads: torch intra-op threads.
@@ -116,7 +117,7 @@ class TrainConfig:
     lr_rl: float = 2e-4
     total_weight: float = 0.02
     entropy_weight: float = 0.002
-    ema_decay: float = 0.998
+    ema_decay: float = 0.0
     eval_every_s: float = 240.0
     val_spec: tuple[tuple[int, int, int], ...] = ((2, 10, 20), (3, 20, 20), (5, 50, 12))
     threads: int = 1

@@ -109,6 +109,7 @@ def test_training_keeps_a_moving_average_and_resumes(tmp_path) -> None:
         small_max_tasks=10,
         val_spec=((2, 10, 2),),
         eval_every_s=2.0,
+        ema_decay=0.998,
     )
     best = train(cfg)
     ck = torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)
