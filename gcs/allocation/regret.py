@@ -31,8 +31,7 @@ MAX_FREE = 10
 def _path_table(first: NDArray[np.float64], tt: NDArray[np.float64]) -> NDArray[np.float64]:
     """``F[S]``: shortest open path from a start (``first`` = its distances) covering ``S``."""
     f = held_karp(first, tt)[0]
-    out = np.concatenate([[0.0], f[1:].min(axis=1)])
-    return out
+    return np.concatenate([[0.0], f[1:].min(axis=1)])
 
 
 def exact_regrets(state: AllocationState, labels: NDArray[np.int64]) -> NDArray[np.float64] | None:
