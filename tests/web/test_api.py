@@ -126,6 +126,15 @@ def test_mission_lifecycle_over_rest(api: Api) -> None:
     assert api.get("/api/missions/zzz").status_code == 404
 
 
+def test_event_queries_refuse_sequence_numbers_the_store_cannot_hold(api: Api) -> None:
+    for path in ("/api/events", "/api/missions/none/events"):
+        r = api.get(path, params={"since": str(2**70)})
+        assert r.status_code == 422 and "since" in r.text
+        assert api.get(path, params={"since": "-1"}).status_code == 422
+    assert api.get("/api/events", params={"since": str(2**63 - 1)}).json() == []
+    assert api.get("/api/events", params={"since": "0", "limit": "3"}).status_code == 200
+
+
 def test_land_all_needs_confirmation(api: Api) -> None:
     r = api.post("/api/uavs/land-all", {"confirm": "yes"})
     assert r.status_code == 422 and "LAND ALL" in r.json()["detail"]

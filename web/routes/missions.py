@@ -8,7 +8,7 @@ from fastapi import APIRouter, HTTPException
 
 from gcs.allocation.registry import DEFAULT, names
 from web.auth import Operator, Viewer
-from web.routes.deps import ERRORS, RuntimeDep
+from web.routes.deps import ERRORS, RuntimeDep, Since
 from web.schemas import AllocatorsOut, EventOut, MissionIn, MissionOut, MissionRecordOut, MissionReport, ViewOut
 
 router = APIRouter(prefix="/api", tags=["missions"], responses=ERRORS)
@@ -81,7 +81,7 @@ async def report(mission_id: str, rt: RuntimeDep, _: Viewer) -> MissionReport:
 
 @router.get("/missions/{mission_id}/events", response_model=list[EventOut], responses=NOT_FOUND)
 async def mission_events(
-    mission_id: str, rt: RuntimeDep, _: Viewer, since: int = 0, limit: int = 1000, kind: str | None = None
+    mission_id: str, rt: RuntimeDep, _: Viewer, since: Since = 0, limit: int = 1000, kind: str | None = None
 ) -> list[EventOut]:
     """The mission's stored events after sequence ``since``."""
     if mission_id not in rt.missions and mission_id not in {r.id for r in rt.store.missions()}:
@@ -101,7 +101,7 @@ async def graph_view(mission_id: str, uav_id: str, rt: RuntimeDep, _: Viewer) ->
 
 @router.get("/events", response_model=list[EventOut])
 async def events(
-    rt: RuntimeDep, _: Viewer, since: int = 0, limit: int = 1000, kind: str | None = None
+    rt: RuntimeDep, _: Viewer, since: Since = 0, limit: int = 1000, kind: str | None = None
 ) -> list[EventOut]:
     """All stored events after sequence ``since``."""
     limit = max(1, min(limit, 10000))
