@@ -264,23 +264,24 @@ def _averaged(net, decay: float):
     return AveragedModel(net, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
 
 
-def _module(net, ema, kind: str):
-    return ema.module if kind == "ema" else net
+def _validate_and_keep(net, ema, val, state: dict, path: Path, arch: dict, cfg: TrainConfig):
+    """Score the network (and its moving average, when kept) on ``val``; save the better
+    one to ``path`` when it beats ``state["best"]``.
 
-
-def _validate(net, ema, val) -> dict[str, float]:
-    """Greedy validation ratio of the network and, when kept, of its moving average."""
-    scores = {"net": evaluate(net, val)}
-    if ema is not None:
-        scores["ema"] = evaluate(ema.module, val)
-    return scores
-
-
-def _save_best(path: Path, module, arch: dict, cfg: TrainConfig, score: float) -> None:
+    Returns:
+        the scores by kind (``"net"``, ``"ema"``) and the kind saved, or None.
+    """
     import torch
 
-    blob = {"net": module.state_dict(), "arch": arch, "config": asdict(cfg), "val_ratio_to_auction": score}
+    modules = {"net": net} | ({"ema": ema.module} if ema is not None else {})
+    scores = {kind: evaluate(module, val) for kind, module in modules.items()}
+    kind, score = min(scores.items(), key=lambda kv: kv[1])
+    if score >= state["best"]:
+        return scores, None
+    state["best"] = score
+    blob = {"net": modules[kind].state_dict(), "arch": arch, "config": asdict(cfg), "val_ratio_to_auction": score}
     torch.save(blob, path)
+    return scores, kind
 
 
 def _save_ckpt(path: Path, net, opt, ema, state: dict) -> None:
@@ -388,17 +389,12 @@ def train(cfg: TrainConfig) -> Path:
         state["it"] += 1
         now = time.time()
         if now - last_eval > cfg.eval_every_s:
-            scores = _validate(net, ema, val)
+            scores, kept = _validate_and_keep(net, ema, val, state, best_path, arch, cfg)
             last_eval = now
-            kind, score = min(scores.items(), key=lambda kv: kv[1])
-            improved = score < state["best"]
-            if improved:
-                state["best"] = score
-                _save_best(best_path, _module(net, ema, kind), arch, cfg, score)
             shown = " ".join(f"{k} {v:.4f}" for k, v in scores.items())
             print(
                 f"[{(now - start) / 60:5.1f} min, cpu {(cpu_base + time.process_time() - cpu0) / 60:5.1f} min]"
-                f" it {state['it']} {state['phase']} val/auction {shown}" + (f" * ({kind})" if improved else ""),
+                f" it {state['it']} {state['phase']} val/auction {shown}" + (f" * ({kept})" if kept else ""),
                 flush=True,
             )
             row = {"t": now - start, "it": state["it"], "phase": state["phase"], "val": scores["net"]}
@@ -413,11 +409,7 @@ def train(cfg: TrainConfig) -> Path:
             log.flush()
     state["elapsed"] = time.time() - start
     state["cpu_s"] = cpu_base + time.process_time() - cpu0
-    scores = _validate(net, ema, val)
-    kind, score = min(scores.items(), key=lambda kv: kv[1])
-    if score < state["best"]:
-        state["best"] = score
-        _save_best(best_path, _module(net, ema, kind), arch, cfg, score)
+    _validate_and_keep(net, ema, val, state, best_path, arch, cfg)
     _save_ckpt(ckpt_path, net, opt, ema, state)
     print(
         f"done: best val/auction {state['best']:.4f}; training loop {state['elapsed'] / 60:.1f} min wall,"
