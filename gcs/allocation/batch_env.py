@@ -54,6 +54,8 @@ def run_batch(
     follow_teacher: float = 0.0,
     generator: torch.Generator | None = None,
     temperature: float = 1.0,
+    record: list[torch.Tensor] | None = None,
+    forced: list[torch.Tensor] | None = None,
 ) -> BatchResult:
     """Fly ``B`` missions with the policy.
 
@@ -67,6 +69,11 @@ def run_batch(
         generator: random source for sampling.
         temperature: softmax temperature of sampling (``log_prob`` is of the tempered
             distribution); 1 in training.
+        record: when given, one ``(B, N)`` tensor per epoch is appended: the column each
+            UAV chose (0 idle, ``k + 1`` task ``k``), ``-1`` for UAVs that did not ask.
+        forced: per-epoch choices in ``record``'s format to execute instead of the
+            policy's (replaying a recorded mission, which the event semantics reproduce
+            exactly); ``imitation`` is then their mean cross-entropy (self-imitation).
     """
     b, p, _ = dist.shape
     n, m = n_uavs, p - n_uavs
@@ -86,8 +93,8 @@ def run_batch(
     task_idx = torch.arange(n, p)
     if teacher is not None and hasattr(teacher, "start"):
         teacher.start(b)
-    for _ in range(4 * p):
-        if not live.any():
+    for epoch in range(4 * p):
+        if not live.any() or (forced is not None and epoch >= len(forced)):
             break
         rows = torch.where(target < 0, pos, n + target.clamp(min=0))
         idx = torch.cat([rows, task_idx.repeat(b, 1)], dim=1)
@@ -103,6 +110,7 @@ def run_batch(
             labels = np.stack([teacher(i, ep) if live[i] else np.full(n, -1) for i in range(b)])
         taken = torch.zeros(b, m + 1, dtype=torch.bool)
         assigned = torch.zeros(b, dtype=torch.bool)
+        chosen = torch.full((b, n), -1, dtype=torch.long)
         for u in range(n):
             rows_u = ask[:, u]
             if not rows_u.any():
@@ -128,6 +136,14 @@ def run_batch(
                     if follow_teacher > 0:
                         swap = ok & (torch.rand(b, generator=generator) < follow_teacher)
                         choice = torch.where(swap, lab, choice)
+            if forced is not None:
+                want = forced[epoch][:, u]
+                ok = rows_u & (want >= 0)
+                if ok.any():
+                    imit_sum = imit_sum - logp[ok, want[ok]].sum()
+                    imit_count += int(ok.sum())
+                choice = torch.where(ok, want, choice)
+            chosen[:, u] = torch.where(rows_u, choice, chosen[:, u])
             lp = logp[ar, choice]
             log_prob = log_prob + torch.where(rows_u, lp, torch.zeros(()))
             ent = -(logp.exp() * logp.clamp(min=-30)).sum(dim=-1)
@@ -141,6 +157,8 @@ def run_batch(
             clock[:, u] = torch.where(pick, now + leg, clock[:, u])
             target[:, u] = torch.where(pick, k, target[:, u])
             held[ar[pick], k[pick]] = u
+        if record is not None:
+            record.append(chosen)
         busy = target >= 0
         now = torch.where(busy, clock, torch.full_like(clock, float("inf"))).min(dim=1).values
         now = torch.where(torch.isfinite(now), now, torch.zeros_like(now))

@@ -12,7 +12,16 @@ from pathlib import Path
 from coopsar.cli.main import CommandLine
 
 METHODS = ("gat", "gat16", "greedy", "auction", "matching")
-_MODEL_OPTIONS = ("features", "head_dim", "regret_weight", "ema_decay")
+_MODEL_OPTIONS = (
+    "features",
+    "head_dim",
+    "regret_weight",
+    "ema_decay",
+    "finetune",
+    "si_samples",
+    "freeze_bn",
+    "first_extra",
+)
 """Training options that default to :class:`gcs.allocation.train.TrainConfig`'s values."""
 
 
@@ -109,6 +118,22 @@ def register(cli: CommandLine) -> None:
     )
     p.add_argument(
         "--ema-decay", type=float, default=None, help="decay of the weight moving average scored beside the network"
+    )
+    p.add_argument(
+        "--finetune",
+        choices=("reinforce", "self_imitation"),
+        default=None,
+        help="second phase: policy gradient, or cross-entropy to the best of the policy's own sampled missions",
+    )
+    p.add_argument("--si-samples", type=int, default=None, help="sampled missions per instance in self-imitation")
+    p.add_argument(
+        "--freeze-bn",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="fly the second phase's missions with BatchNorm in eval mode (default: on)",
+    )
+    p.add_argument(
+        "--first-extra", type=int, default=None, help="extra first decision epochs labelled per collection round"
     )
     p.add_argument("--export", default=None, help="copy the best weights here (e.g. gcs/allocation/weights/gat.pt)")
     p.add_argument(

@@ -117,6 +117,22 @@ def collect(
     return out
 
 
+def first_epoch(dist: np.ndarray, n_uavs: int, teacher: PlanTeacher, regrets: bool = False) -> Sample:
+    """The labelled first decision epoch of a mission on ``dist`` (every UAV asks).
+
+    The first epoch places every UAV at once and decides the split of the hall between
+    them; one mission yields one such sample among tens of later ones, while most of the
+    greedy policy's makespan loss is made there (weights README), so training adds extra
+    ones at the price of a single teacher plan each.
+    """
+    env = AllocationEnv(AllocationInstance(dist.astype(np.float64), n_uavs), EnvConfig())
+    state = env.reset()
+    teacher.start(1)
+    labels = teacher.label(0, state)
+    reg = exact_regrets(state, labels) if regrets else None
+    return Sample(from_state(state, 1.0), labels.copy(), reg)
+
+
 def stack(samples: list[Sample]) -> tuple[EpochBatch, torch.Tensor, torch.Tensor | None]:
     """One batch (all samples of the same size), its ``(B, N)`` labels and ``(B, N, M)``
     regrets (NaN where unknown; None when no sample has any)."""

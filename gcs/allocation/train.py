@@ -18,7 +18,11 @@ Default scheme (``scheme="reinforce"``):
 2. REINFORCE with a shared per-instance baseline (POMO style): ``samples`` rollouts per
    instance, advantage = cost minus the mean cost of the same instance's rollouts, cost
    = makespan + ``total_weight`` x total distance. The objective is the benchmark's
-   makespan itself, which is what the targets are written in.
+   makespan itself, which is what the targets are written in. Or, with
+   ``finetune="self_imitation"``, cross-entropy to the cheapest of the policy's own
+   greedy and ``si_samples`` sampled missions of each instance (replayed with
+   :func:`gcs.allocation.batch_env.run_batch`'s ``forced``). Either way the missions are
+   flown with BatchNorm in eval mode (``freeze_bn``).
 
 The paper's TD3 is in :mod:`gcs.allocation.td3` (``scheme="td3"``), measured against
 this one in the weights README. Instances: a pool of generated scenarios (seeds from
@@ -61,6 +65,9 @@ class TrainConfig:
         samples: rollouts per instance for the shared baseline.
         collect_every: imitation steps between two rounds of data collection.
         collect_missions: teacher missions flown per collection round.
+        first_extra: extra first decision epochs labelled per collection round (other
+            instances of the same batch; one teacher plan each): the first epoch, where
+            every UAV is placed at once, is where most of the makespan is lost.
         noise: probability that an asking UAV deviates from the teacher while collecting.
         dagger_after_minutes: student-flown missions start after this many minutes.
         dagger_share: share of the missions flown by the student after that.
@@ -75,6 +82,16 @@ class TrainConfig:
         lr_imitation: Adam learning rate at the start of the DAgger phase.
         lr_min: learning rate at the end of the DAgger phase (cosine schedule).
         lr_rl: Adam learning rate of the policy-gradient phase.
+        finetune: second phase: ``"reinforce"`` (policy gradient with the shared
+            baseline) or ``"self_imitation"`` (cross-entropy to the best of
+            ``si_samples`` sampled missions and the greedy one, per instance).
+        freeze_bn: run the second phase's missions with BatchNorm in eval mode (the
+            imitation phase's statistics, as at run time). In training mode every
+            decision epoch of a mission is its own BatchNorm batch and moves the running
+            statistics toward end-of-mission graphs, so the greedy policy that is scored
+            drifts away from the one the gradient saw; self-imitation collapsed that way.
+        si_samples: sampled missions per instance in self-imitation.
+        si_temperature: sampling temperature of those missions.
         total_weight: weight of the total distance in the cost.
         entropy_weight: entropy bonus.
         ema_decay: decay of the exponential moving average of the weights (and BatchNorm
@@ -102,6 +119,7 @@ class TrainConfig:
     samples: int = 8
     collect_every: int = 4
     collect_missions: int = 2
+    first_extra: int = 0
     noise: float = 0.15
     dagger_after_minutes: float = 2.0
     dagger_share: float = 0.5
@@ -115,6 +133,10 @@ class TrainConfig:
     lr_imitation: float = 1e-3
     lr_min: float = 5e-5
     lr_rl: float = 2e-4
+    finetune: str = "reinforce"
+    freeze_bn: bool = True
+    si_samples: int = 16
+    si_temperature: float = 1.0
     total_weight: float = 0.02
     entropy_weight: float = 0.002
     ema_decay: float = 0.0
@@ -293,15 +315,80 @@ def _save_ckpt(path: Path, net, opt, ema, state: dict) -> None:
     torch.save(blob, path)
 
 
+def reinforce_loss(net, dist: np.ndarray, n: int, cfg: TrainConfig):
+    """POMO-style policy gradient: ``cfg.samples`` rollouts per instance, advantage =
+    cost minus the mean cost of the same instance's rollouts (scaled by its makespan)."""
+    import torch
+
+    from gcs.allocation.batch_env import run_batch
+
+    m = dist.shape[1] - n
+    d = torch.as_tensor(dist).repeat_interleave(cfg.samples, dim=0)
+    net.train(not cfg.freeze_bn)
+    res = run_batch(net, d, n, sample=True)
+    net.train()
+    cost = (res.makespan + cfg.total_weight * res.total).reshape(-1, cfg.samples)
+    mk = res.makespan.reshape(-1, cfg.samples)
+    adv = (cost - cost.mean(dim=1, keepdim=True)) / mk.mean(dim=1, keepdim=True).clamp(min=1e-6)
+    lp = res.log_prob.reshape(-1, cfg.samples)
+    loss = (adv.detach() * lp).mean() - cfg.entropy_weight * res.entropy.mean() / m
+    return loss, {"makespan": float(mk.mean()), "entropy": float(res.entropy.detach().mean() / m)}
+
+
+def self_imitation_loss(net, dist: np.ndarray, n: int, cfg: TrainConfig):
+    """Cross-entropy to the best of the policy's own missions, per instance.
+
+    Each instance is flown greedily and ``cfg.si_samples`` times sampled (no gradient,
+    eval mode); the mission of lowest cost (makespan + ``total_weight`` x total) is
+    replayed with its decisions forced and the network is trained to make them. The
+    greedy decoding is what the benchmark scores, and the best of 16 samples is several
+    points better than it, so this pulls the greedy mode toward what sampling already
+    finds, with far less variance than a policy gradient.
+    """
+    import torch
+
+    from gcs.allocation.batch_env import run_batch
+
+    k = cfg.si_samples + 1
+    d = torch.as_tensor(dist)
+    record: list[torch.Tensor] = []
+    net.eval()
+    with torch.no_grad():
+        greedy = run_batch(net, d, n, sample=False, record=record)
+        sampled_rec: list[torch.Tensor] = []
+        sampled = run_batch(
+            net, d.repeat_interleave(k - 1, dim=0), n, sample=True, temperature=cfg.si_temperature, record=sampled_rec
+        )
+    i = d.shape[0]
+    cost = torch.cat([greedy.makespan[:, None], sampled.makespan.reshape(i, k - 1)], dim=1)
+    cost = cost + cfg.total_weight * torch.cat([greedy.total[:, None], sampled.total.reshape(i, k - 1)], dim=1)
+    best = cost.argmin(dim=1)
+    epochs = max(len(record), len(sampled_rec))
+    forced = []
+    for e in range(epochs):
+        g = record[e] if e < len(record) else torch.full_like(record[0], -1)
+        s = sampled_rec[e] if e < len(sampled_rec) else torch.full_like(sampled_rec[0], -1)
+        s = s.reshape(i, k - 1, -1)
+        both = torch.cat([g[:, None], s], dim=1)
+        forced.append(both[torch.arange(i), best])
+    net.train(not cfg.freeze_bn)
+    res = run_batch(net, d, n, sample=False, forced=forced)
+    net.train()
+    gain = 1.0 - cost.min(dim=1).values / cost[:, 0].clamp(min=1e-6)
+    info = {"makespan": float(greedy.makespan.mean()), "si_gain": float(gain.mean())}
+    return res.imitation, info
+
+
 def train(cfg: TrainConfig) -> Path:
     """Run (or resume) training; returns the path of the best weights."""
     import torch
 
-    from gcs.allocation.batch_env import run_batch
-    from gcs.allocation.imitation import collect, imitation_loss, stack, student_of
+    from gcs.allocation.imitation import collect, first_epoch, imitation_loss, stack, student_of
     from gcs.allocation.model import GATAllocatorNet
     from gcs.allocation.teacher import PlanTeacher
 
+    if cfg.finetune not in ("reinforce", "self_imitation"):
+        raise ValueError(f"unknown finetune {cfg.finetune!r}; choose 'reinforce' or 'self_imitation'")
     torch.set_num_threads(cfg.threads)
     run = Path(cfg.run_dir)
     run.mkdir(parents=True, exist_ok=True)
@@ -355,7 +442,9 @@ def train(cfg: TrainConfig) -> Path:
                     else:
                         got = collect(d, n, teacher, rng, cfg.noise, regrets=exact)
                     data.setdefault((n, m), []).extend(got)
-                    data[(n, m)] = data[(n, m)][-cfg.max_samples_per_size :]
+                extra = dist[cfg.collect_missions : cfg.collect_missions + cfg.first_extra]
+                data[(n, m)].extend(first_epoch(d, n, teacher, exact) for d in extra)
+                data[(n, m)] = data[(n, m)][-cfg.max_samples_per_size :]
                 data_count[:] = [sum(len(v) for v in data.values())]
             keys = list(data)
             weights = np.array([len(data[k]) for k in keys], dtype=float)
@@ -372,14 +461,8 @@ def train(cfg: TrainConfig) -> Path:
             }
         else:
             dist, n, m = sample_batch(pool, rng, cfg)
-            d = torch.as_tensor(dist).repeat_interleave(cfg.samples, dim=0)
-            res = run_batch(net, d, n, sample=True)
-            cost = (res.makespan + cfg.total_weight * res.total).reshape(-1, cfg.samples)
-            mk = res.makespan.reshape(-1, cfg.samples)
-            adv = (cost - cost.mean(dim=1, keepdim=True)) / mk.mean(dim=1, keepdim=True).clamp(min=1e-6)
-            lp = res.log_prob.reshape(-1, cfg.samples)
-            loss = (adv.detach() * lp).mean() - cfg.entropy_weight * res.entropy.mean() / m
-            info = {"makespan": float(mk.mean()), "entropy": float(res.entropy.detach().mean() / m)}
+            step = self_imitation_loss if cfg.finetune == "self_imitation" else reinforce_loss
+            loss, info = step(net, dist, n, cfg)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 
@@ -122,3 +124,75 @@ def test_training_keeps_a_moving_average_and_resumes(tmp_path) -> None:
     train(TrainConfig(**{**cfg.__dict__, "minutes": 0.25}))
     again = torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)
     assert again["state"]["it"] > it and again["state"]["phase"] == "rl"
+
+
+def test_recorded_missions_replay_exactly_and_give_their_cross_entropy() -> None:
+    from gcs.allocation.batch_env import run_batch
+
+    inst = random_instance(11, 3, 9)
+    d = torch.as_tensor(inst.dist / instance_scale(inst.dist, 3), dtype=torch.float32)[None].repeat(5, 1, 1)
+    torch.manual_seed(2)
+    net = GATAllocatorNet(features=2).eval()
+    record: list[torch.Tensor] = []
+    with torch.no_grad():
+        gen = torch.Generator().manual_seed(3)
+        flown = run_batch(net, d, 3, sample=True, generator=gen, record=record)
+        replay = run_batch(net, d, 3, sample=False, forced=record)
+        greedy = run_batch(net, d, 3, sample=False)
+    assert all(r.shape == (5, 3) for r in record)
+    assert int(sum((r > 0).sum() for r in record)) == 5 * 9  # every task chosen once per mission
+    assert torch.allclose(replay.makespan, flown.makespan) and torch.allclose(replay.total, flown.total)
+    assert float(replay.imitation) > 0.0
+    # a replay of the greedy mission's own decisions costs the cross-entropy of the argmax
+    own: list[torch.Tensor] = []
+    with torch.no_grad():
+        run_batch(net, d[:1], 3, sample=False, record=own)
+        again = run_batch(net, d[:1], 3, sample=False, forced=own)
+    assert torch.allclose(again.makespan, greedy.makespan[:1])
+    # the argmax of at most 10 open columns (9 tasks + idle) has probability >= 1/10
+    assert 0.0 <= float(again.imitation) <= math.log(10) + 1e-5
+
+
+def test_self_imitation_targets_the_best_mission_and_trains() -> None:
+    from gcs.allocation.train import TrainConfig, self_imitation_loss
+
+    insts = [random_instance(20 + i, 2, 8) for i in range(3)]
+    dist = np.stack([i.dist / instance_scale(i.dist, 2) for i in insts]).astype(np.float32)
+    torch.manual_seed(4)
+    net = GATAllocatorNet(features=2).train()
+    loss, info = self_imitation_loss(net, dist, 2, TrainConfig(si_samples=6))
+    assert net.training
+    assert torch.isfinite(loss) and float(loss.detach()) >= 0.0
+    assert 0.0 <= info["si_gain"] < 1.0  # the best of greedy + samples is never worse than greedy
+    loss.backward()
+    assert net.pre.weight.grad is not None and torch.isfinite(net.pre.weight.grad).all()
+
+
+def test_first_epoch_sample_places_every_uav_like_the_teachers_plan() -> None:
+    from gcs.allocation.imitation import first_epoch
+
+    inst = random_instance(31, 2, 8)
+    dist = inst.dist / instance_scale(inst.dist, 2)
+    teacher = PlanTeacher()
+    sample = first_epoch(dist, 2, teacher)
+    assert bool(sample.epoch.needs.all()) and not bool(sample.epoch.visited.any())
+    state = AllocationState(dist, np.zeros(8, bool), np.full(8, IDLE, dtype=np.int64), np.ones(2, bool))
+    plan = teacher.plan(state)
+    assert sample.labels.tolist() == [r[0] if r else -1 for r in plan]
+    assert len(set(sample.labels.tolist()) - {-1}) == sum(1 for r in plan if r)
+
+
+def test_second_phase_keeps_batchnorm_statistics_when_frozen() -> None:
+    from gcs.allocation.train import TrainConfig, reinforce_loss, self_imitation_loss
+
+    insts = [random_instance(40 + i, 3, 7) for i in range(2)]
+    dist = np.stack([i.dist / instance_scale(i.dist, 3) for i in insts]).astype(np.float32)
+    for step in (reinforce_loss, self_imitation_loss):
+        for frozen in (True, False):
+            torch.manual_seed(5)
+            net = GATAllocatorNet(features=2).train()
+            before = net.bn.running_mean.clone()
+            loss, _ = step(net, dist, 3, TrainConfig(samples=4, si_samples=3, freeze_bn=frozen))
+            loss.backward()
+            assert net.training
+            assert torch.equal(net.bn.running_mean, before) == frozen, (step.__name__, frozen)
