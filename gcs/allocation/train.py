@@ -335,6 +335,23 @@ def reinforce_loss(net, dist: np.ndarray, n: int, cfg: TrainConfig):
     return loss, {"makespan": float(mk.mean()), "entropy": float(res.entropy.detach().mean() / m)}
 
 
+def _decisions_of(greedy: list, sampled: list, best):
+    """Per-epoch ``(I, N)`` decisions of mission ``best[i]`` of each instance ``i``, where
+    mission 0 is the greedy one (``greedy``: ``(I, N)`` per epoch) and mission ``j > 0``
+    the ``j``-th sample (``sampled``: ``(I * (k - 1), N)`` per epoch, instance-major).
+    Missions shorter than the longest are padded with -1 (nothing forced)."""
+    import torch
+
+    i = best.shape[0]
+    out = []
+    for e in range(max(len(greedy), len(sampled))):
+        g = greedy[e] if e < len(greedy) else torch.full_like(greedy[0], -1)
+        s = sampled[e] if e < len(sampled) else torch.full_like(sampled[0], -1)
+        both = torch.cat([g[:, None], s.reshape(i, -1, g.shape[1])], dim=1)
+        out.append(both[torch.arange(i), best])
+    return out
+
+
 def self_imitation_loss(net, dist: np.ndarray, n: int, cfg: TrainConfig):
     """Cross-entropy to the best of the policy's own missions, per instance.
 
@@ -362,15 +379,7 @@ def self_imitation_loss(net, dist: np.ndarray, n: int, cfg: TrainConfig):
     i = d.shape[0]
     cost = torch.cat([greedy.makespan[:, None], sampled.makespan.reshape(i, k - 1)], dim=1)
     cost = cost + cfg.total_weight * torch.cat([greedy.total[:, None], sampled.total.reshape(i, k - 1)], dim=1)
-    best = cost.argmin(dim=1)
-    epochs = max(len(record), len(sampled_rec))
-    forced = []
-    for e in range(epochs):
-        g = record[e] if e < len(record) else torch.full_like(record[0], -1)
-        s = sampled_rec[e] if e < len(sampled_rec) else torch.full_like(sampled_rec[0], -1)
-        s = s.reshape(i, k - 1, -1)
-        both = torch.cat([g[:, None], s], dim=1)
-        forced.append(both[torch.arange(i), best])
+    forced = _decisions_of(record, sampled_rec, cost.argmin(dim=1))
     net.train(not cfg.freeze_bn)
     res = run_batch(net, d, n, sample=False, forced=forced)
     net.train()

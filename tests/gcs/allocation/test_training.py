@@ -196,3 +196,13 @@ def test_second_phase_keeps_batchnorm_statistics_when_frozen() -> None:
             loss.backward()
             assert net.training
             assert torch.equal(net.bn.running_mean, before) == frozen, (step.__name__, frozen)
+
+
+def test_decisions_of_the_best_mission_are_picked_per_instance() -> None:
+    from gcs.allocation.train import _decisions_of
+
+    greedy = [torch.tensor([[1, 2], [3, 4]]), torch.tensor([[5, -1], [6, 7]])]
+    # two instances x two samples each, instance-major; the samples run one epoch longer
+    sampled = [torch.tensor([[10, 11], [12, 13], [14, 15], [16, 17]]) + e * 100 for e in range(3)]
+    out = _decisions_of(greedy, sampled, torch.tensor([2, 0]))
+    assert [o.tolist() for o in out] == [[[12, 13], [3, 4]], [[112, 113], [6, 7]], [[212, 213], [-1, -1]]]
