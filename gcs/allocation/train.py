@@ -67,7 +67,8 @@ class TrainConfig:
         collect_missions: teacher missions flown per collection round.
         first_extra: extra first decision epochs labelled per collection round (other
             instances of the same batch; one teacher plan each): the first epoch, where
-            every UAV is placed at once, is where most of the makespan is lost.
+            every UAV is placed at once, is where most of the makespan is lost (the
+            shipped weights used 2).
         noise: probability that an asking UAV deviates from the teacher while collecting.
         dagger_after_minutes: student-flown missions start after this many minutes.
         dagger_share: share of the missions flown by the student after that.
