@@ -453,7 +453,7 @@ def train(cfg: TrainConfig) -> Path:
                         got = collect(d, n, teacher, rng, cfg.noise, regrets=exact)
                     data.setdefault((n, m), []).extend(got)
                 extra = dist[cfg.collect_missions : cfg.collect_missions + cfg.first_extra]
-                data[(n, m)].extend(first_epoch(d, n, teacher, exact) for d in extra)
+                data.setdefault((n, m), []).extend(first_epoch(d, n, teacher, exact) for d in extra)
                 data[(n, m)] = data[(n, m)][-cfg.max_samples_per_size :]
                 data_count[:] = [sum(len(v) for v in data.values())]
             keys = list(data)
