@@ -58,7 +58,8 @@ def point_box_distance(points: ArrayLike, boxes: Boxes) -> FloatArray:
     """
     p = np.asarray(points, dtype=np.float64)[..., None, :]
     gap = np.maximum(np.maximum(boxes.lo - p, p - boxes.hi), 0.0)
-    return np.sqrt(np.sum(gap * gap, axis=-1))
+    with np.errstate(over="ignore"):  # a point ~1e160 m out is infinitely far: inf is the answer
+        return np.sqrt(np.sum(gap * gap, axis=-1))
 
 
 def clearance(points: ArrayLike, boxes: Boxes) -> FloatArray:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -10,6 +12,7 @@ from coopsar.geometry import (
     Boxes,
     clearance,
     floor_height,
+    point_box_distance,
     points_in_boxes,
     raycast,
     segment_box_distance,
@@ -84,3 +87,10 @@ def test_raycast_level_ray_on_a_face_hits() -> None:
     platform = one_box((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), floor=True)
     assert raycast([[-2.0, 0.5, 1.0]], [[1.0, 0.0, 0.0]], platform)[0] == 2.0
     assert np.isinf(raycast([[-2.0, 0.5, 1.01]], [[1.0, 0.0, 0.0]], platform)[0])
+
+
+def test_points_absurdly_far_out_are_infinitely_far_without_a_warning() -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        d = point_box_distance(np.array([[1e200, 0.5, 0.5], [2.0, 0.5, 0.5]]), one_box())
+    assert np.isinf(d[0, 0]) and d[1, 0] == 1.0
