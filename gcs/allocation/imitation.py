@@ -92,16 +92,13 @@ def collect(
         regrets: attach exact regrets where :func:`~gcs.allocation.regret.exact_regrets`
             applies.
     """
-    env = AllocationEnv(AllocationInstance(dist.astype(np.float64), n_uavs), EnvConfig())
-    state = env.reset()
-    teacher.start(1)
+    env, state = _start(dist, n_uavs, teacher)
     out: list[Sample] = []
     done = False
     while not done:
         labels = teacher.label(0, state)
         if state.needs.any():
-            reg = exact_regrets(state, labels) if regrets else None
-            out.append(Sample(from_state(state, 1.0), labels.copy(), reg))
+            out.append(_sample(state, labels, regrets))
         action = np.where(state.needs & (labels >= 0), labels, IDLE)
         if student is not None and state.needs.any() and rng.random() >= beta:
             action = np.asarray(student(state), dtype=np.int64)
@@ -125,10 +122,19 @@ def first_epoch(dist: np.ndarray, n_uavs: int, teacher: PlanTeacher, regrets: bo
     greedy policy's makespan loss is made there (weights README), so training adds extra
     ones at the price of a single teacher plan each.
     """
+    _, state = _start(dist, n_uavs, teacher)
+    return _sample(state, teacher.label(0, state), regrets)
+
+
+def _start(dist: np.ndarray, n_uavs: int, teacher: PlanTeacher) -> tuple[AllocationEnv, AllocationState]:
+    """A fresh mission on ``dist`` and its first state, with the teacher's plan cleared."""
     env = AllocationEnv(AllocationInstance(dist.astype(np.float64), n_uavs), EnvConfig())
-    state = env.reset()
     teacher.start(1)
-    labels = teacher.label(0, state)
+    return env, env.reset()
+
+
+def _sample(state: AllocationState, labels: np.ndarray, regrets: bool) -> Sample:
+    """The labelled sample of ``state`` (exact regrets attached when asked and defined)."""
     reg = exact_regrets(state, labels) if regrets else None
     return Sample(from_state(state, 1.0), labels.copy(), reg)
 

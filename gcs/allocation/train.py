@@ -316,6 +316,11 @@ def _save_ckpt(path: Path, net, opt, ema, state: dict) -> None:
     torch.save(blob, path)
 
 
+def _cost(res, cfg: TrainConfig):
+    """``(B,)`` training cost of flown missions: makespan + ``total_weight`` x total distance."""
+    return res.makespan + cfg.total_weight * res.total
+
+
 def reinforce_loss(net, dist: np.ndarray, n: int, cfg: TrainConfig):
     """POMO-style policy gradient: ``cfg.samples`` rollouts per instance, advantage =
     cost minus the mean cost of the same instance's rollouts (scaled by its makespan)."""
@@ -328,7 +333,7 @@ def reinforce_loss(net, dist: np.ndarray, n: int, cfg: TrainConfig):
     net.train(not cfg.freeze_bn)
     res = run_batch(net, d, n, sample=True)
     net.train()
-    cost = (res.makespan + cfg.total_weight * res.total).reshape(-1, cfg.samples)
+    cost = _cost(res, cfg).reshape(-1, cfg.samples)
     mk = res.makespan.reshape(-1, cfg.samples)
     adv = (cost - cost.mean(dim=1, keepdim=True)) / mk.mean(dim=1, keepdim=True).clamp(min=1e-6)
     lp = res.log_prob.reshape(-1, cfg.samples)
@@ -378,8 +383,7 @@ def self_imitation_loss(net, dist: np.ndarray, n: int, cfg: TrainConfig):
             net, d.repeat_interleave(k - 1, dim=0), n, sample=True, temperature=cfg.si_temperature, record=sampled_rec
         )
     i = d.shape[0]
-    cost = torch.cat([greedy.makespan[:, None], sampled.makespan.reshape(i, k - 1)], dim=1)
-    cost = cost + cfg.total_weight * torch.cat([greedy.total[:, None], sampled.total.reshape(i, k - 1)], dim=1)
+    cost = torch.cat([_cost(greedy, cfg)[:, None], _cost(sampled, cfg).reshape(i, k - 1)], dim=1)
     forced = _decisions_of(record, sampled_rec, cost.argmin(dim=1))
     net.train(not cfg.freeze_bn)
     res = run_batch(net, d, n, sample=False, forced=forced)
@@ -446,15 +450,16 @@ def train(cfg: TrainConfig) -> Path:
                 dist, n, m = sample_batch(pool, rng, cfg)
                 dagger = elapsed > cfg.dagger_after_minutes * 60
                 exact = cfg.regret_weight > 0
+                fresh = []
                 for d in dist[: cfg.collect_missions]:
                     if dagger and rng.random() < cfg.dagger_share:
                         got = collect(d, n, teacher, rng, cfg.dagger_noise, student, cfg.dagger_beta, regrets=exact)
                     else:
                         got = collect(d, n, teacher, rng, cfg.noise, regrets=exact)
-                    data.setdefault((n, m), []).extend(got)
+                    fresh.extend(got)
                 extra = dist[cfg.collect_missions : cfg.collect_missions + cfg.first_extra]
-                data.setdefault((n, m), []).extend(first_epoch(d, n, teacher, exact) for d in extra)
-                data[(n, m)] = data[(n, m)][-cfg.max_samples_per_size :]
+                fresh.extend(first_epoch(d, n, teacher, exact) for d in extra)
+                data[(n, m)] = (data.get((n, m), []) + fresh)[-cfg.max_samples_per_size :]
                 data_count[:] = [sum(len(v) for v in data.values())]
             keys = list(data)
             weights = np.array([len(data[k]) for k in keys], dtype=float)
