@@ -21,6 +21,7 @@ _MODEL_OPTIONS = (
     "si_samples",
     "freeze_bn",
     "first_extra",
+    "min_tasks",
 )
 """Training options that default to :class:`gcs.allocation.train.TrainConfig`'s values."""
 
@@ -135,6 +136,7 @@ def register(cli: CommandLine) -> None:
     p.add_argument(
         "--first-extra", type=int, default=None, help="extra first decision epochs labelled per collection round"
     )
+    p.add_argument("--min-tasks", type=int, default=None, help="smallest task count drawn for training (default 10)")
     p.add_argument("--export", default=None, help="copy the best weights here (e.g. gcs/allocation/weights/gat.pt)")
     p.add_argument(
         "--temperatures",

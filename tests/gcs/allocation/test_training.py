@@ -206,3 +206,19 @@ def test_decisions_of_the_best_mission_are_picked_per_instance() -> None:
     sampled = [torch.tensor([[10, 11], [12, 13], [14, 15], [16, 17]]) + e * 100 for e in range(3)]
     out = _decisions_of(greedy, sampled, torch.tensor([2, 0]))
     assert [o.tolist() for o in out] == [[[12, 13], [3, 4]], [[112, 113], [6, 7]], [[212, 213], [-1, -1]]]
+
+
+def test_training_batches_draw_task_counts_from_the_configured_range() -> None:
+    from gcs.allocation.instance import generated
+    from gcs.allocation.train import TrainConfig, sample_batch
+
+    pool = [(generated(900 + k, 3, 14).dist.astype(np.float32), 3) for k in range(3)]
+    cfg = TrainConfig(min_uavs=2, max_uavs=3, min_tasks=6, max_tasks=8, small_max_tasks=8)
+    rng = np.random.default_rng(0)
+    seen = set()
+    for _ in range(40):
+        dist, n, m = sample_batch(pool, rng, cfg)
+        assert 6 <= m <= 8 and 2 <= n <= 3
+        assert dist.shape[1:] == (n + m, n + m)
+        seen.add(m)
+    assert seen == {6, 7, 8}
