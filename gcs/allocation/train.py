@@ -27,7 +27,7 @@ Default scheme (``scheme="reinforce"``):
 The paper's TD3 is in :mod:`gcs.allocation.td3` (``scheme="td3"``), measured against
 this one in the weights README. Instances: a pool of generated scenarios (seeds from
 :data:`gcs.allocation.groups.TRAIN_SEED_BASE`, disjoint from the benchmark), from which
-every batch draws random sub-instances of 2-5 UAVs and 10-50 tasks (a subset of the
+every batch draws random sub-instances of 2-5 UAVs and 10-50 tasks by default (a subset of the
 homes and tasks of a larger generated hall keeps the shortest-path costs valid).
 Checkpoints are written every minute and training resumes from them.
 """
@@ -58,7 +58,8 @@ class TrainConfig:
         pool_sizes: (UAVs, tasks, count) of generated pool scenarios.
         min_uavs: smallest UAV count drawn.
         max_uavs: largest UAV count drawn.
-        min_tasks: smallest task count drawn.
+        min_tasks: smallest task count drawn (the shipped weights used 6, below the
+            benchmark's 10-task floor, so that missions like the 8-task demo are in range).
         max_tasks: largest task count drawn.
         small_max_tasks: most batches draw at most this many tasks (cost grows ~M^3).
         large_share: share of batches drawn up to ``max_tasks``.
@@ -68,7 +69,7 @@ class TrainConfig:
         first_extra: extra first decision epochs labelled per collection round (other
             instances of the same batch; one teacher plan each): the first epoch, where
             every UAV is placed at once, is where most of the makespan is lost (the
-            shipped weights used 2).
+            shipped weights used 5).
         noise: probability that an asking UAV deviates from the teacher while collecting.
         dagger_after_minutes: student-flown missions start after this many minutes.
         dagger_share: share of the missions flown by the student after that.
