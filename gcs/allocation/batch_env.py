@@ -35,6 +35,8 @@ class BatchResult:
         log_prob: ``(B,)`` sum of log-probabilities of the decoded actions.
         entropy: ``(B,)`` summed entropy of the asking UAVs' distributions.
         imitation: mean cross-entropy to the teacher's choices (0 without a teacher).
+        steps: ``(B,)`` moves between nodes of the busiest UAV (the paper's "steps", as in
+            :class:`gcs.allocation.rollout.RolloutResult`).
     """
 
     makespan: torch.Tensor
@@ -42,6 +44,7 @@ class BatchResult:
     log_prob: torch.Tensor
     entropy: torch.Tensor
     imitation: torch.Tensor
+    steps: torch.Tensor
 
 
 def run_batch(
@@ -82,6 +85,7 @@ def run_batch(
     target = torch.full((b, n), -1, dtype=torch.long)
     clock = torch.zeros(b, n)
     travelled = torch.zeros(b, n)
+    moves = torch.zeros(b, n, dtype=torch.long)
     visited = torch.zeros(b, m, dtype=torch.bool)
     held = torch.full((b, m), -1, dtype=torch.long)
     needs = torch.ones(b, n, dtype=torch.bool)
@@ -154,6 +158,7 @@ def run_batch(
             taken = taken | (torch.nn.functional.one_hot(choice, m + 1).bool() & pick[:, None])
             leg = dist[ar, pos[:, u], n + k]
             travelled[:, u] = torch.where(pick, travelled[:, u] + leg, travelled[:, u])
+            moves[:, u] += pick.long()
             clock[:, u] = torch.where(pick, now + leg, clock[:, u])
             target[:, u] = torch.where(pick, k, target[:, u])
             held[ar[pick], k[pick]] = u
@@ -172,4 +177,6 @@ def run_batch(
         target[bi, ui] = -1
         live = ~visited.all(dim=1)
     imitation = imit_sum / max(imit_count, 1)
-    return BatchResult(travelled.max(dim=1).values, travelled.sum(dim=1), log_prob, entropy, imitation)
+    return BatchResult(
+        travelled.max(dim=1).values, travelled.sum(dim=1), log_prob, entropy, imitation, moves.max(dim=1).values
+    )

@@ -77,7 +77,7 @@ def best_of_samples(weights: str | None, instance: AllocationInstance, samples: 
     mk = res.makespan.numpy() * s
     tot = res.total.numpy() * s
     i = int(np.lexsort((tot, np.round(mk, 9)))[0])
-    return float(mk[i]), float(tot[i]), -1, dt
+    return float(mk[i]), float(tot[i]), int(res.steps[i]), dt
 
 
 @functools.lru_cache(maxsize=4)
@@ -104,8 +104,8 @@ def run_scenarios(methods: tuple[str, ...], weights: str | None) -> dict[str, di
         for method in methods:
             runs = MethodRuns()
             if method == "gat16":
-                mk, tot, _, dt = best_of_samples(weights, inst, 16, 0)
-                runs.add(mk, tot, -1, [dt])
+                mk, tot, st, dt = best_of_samples(weights, inst, 16, 0)
+                runs.add(mk, tot, st, [dt])
             elif method == "reference":
                 entry, dt = solve_reference(inst, 10.0)
                 runs.add(entry.makespan, entry.total_distance, max(len(r) for r in entry.routes), [dt])
@@ -113,8 +113,6 @@ def run_scenarios(methods: tuple[str, ...], weights: str | None) -> dict[str, di
                 r = rollout(_make(method, weights), inst)
                 runs.add(r.makespan, r.total_distance, r.steps, r.latencies_s)
             rows[method] = runs.summary()
-            if method == "gat16":
-                rows[method]["steps"] = float("nan")
         out[name] = rows
     return out
 
@@ -153,8 +151,6 @@ def run_group(
             gap_median_pct=float(np.median(gap)),
             gap_p95_pct=float(np.percentile(gap, 95)),
         )
-        if method == "gat16":
-            row["steps"] = float("nan")
         table[method] = row
     table["reference"] = ref_runs.summary() | {"gap_mean_pct": 0.0, "gap_median_pct": 0.0, "gap_p95_pct": 0.0}
     beats: dict[str, dict[str, float]] = {}

@@ -31,6 +31,7 @@ def test_group_figures_against_exact_reference(weights: Path) -> None:
     for name in ("gat", "gat16", "greedy", "auction", "matching"):
         assert methods[name]["gap_mean_pct"] >= -1e-6, name  # nothing beats the exact optimum
         assert methods[name]["makespan"] >= methods["reference"]["makespan"] - 1e-6
+        assert 3 <= methods[name]["steps"] <= 6, name  # the busiest of 2 UAVs visits 3 to 6 of the 6 tasks
     assert methods["gat"]["latency_p50_ms"] > 0
     assert set(res["gat_beats_share"]["gat"]) == {"greedy", "auction", "matching"}
     assert all(0 <= v <= 1 for v in res["gat_beats_share"]["gat"].values())

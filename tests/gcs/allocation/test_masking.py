@@ -114,3 +114,4 @@ def test_batched_training_env_matches_the_benchmark_rollout(features: int) -> No
         assert float(batch.makespan[0]) * s == np.float32(res.makespan) or abs(
             float(batch.makespan[0]) * s - res.makespan
         ) < 1e-3 * max(1.0, res.makespan)
+        assert int(batch.steps[0]) == res.steps
