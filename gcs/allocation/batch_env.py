@@ -59,6 +59,7 @@ def run_batch(
     temperature: float = 1.0,
     record: list[torch.Tensor] | None = None,
     forced: list[torch.Tensor] | None = None,
+    sample_epoch: int | None = None,
 ) -> BatchResult:
     """Fly ``B`` missions with the policy.
 
@@ -77,6 +78,9 @@ def run_batch(
         forced: per-epoch choices in ``record``'s format to execute instead of the
             policy's (replaying a recorded mission, which the event semantics reproduce
             exactly); ``imitation`` is then their mean cross-entropy (self-imitation).
+        sample_epoch: when given (with ``sample``), only that epoch is sampled and every
+            other one is decoded greedily: the missions follow the greedy one up to that
+            epoch, try another decision there and finish greedily (rollout improvement).
     """
     b, p, _ = dist.shape
     n, m = n_uavs, p - n_uavs
@@ -126,7 +130,7 @@ def run_batch(
             idle_col = idle_col.masked_fill(block, NEG)
             lg = torch.cat([idle_col, lg[:, 1:]], dim=1)
             logp = torch.log_softmax(lg, dim=-1)
-            if sample:
+            if sample and (sample_epoch is None or epoch == sample_epoch):
                 choice = torch.multinomial(logp.exp().detach(), 1, generator=generator).squeeze(1)
             else:
                 choice = logp.argmax(dim=-1)

@@ -22,6 +22,9 @@ _MODEL_OPTIONS = (
     "freeze_bn",
     "first_extra",
     "min_tasks",
+    "rollout_candidates",
+    "rollout_first_share",
+    "reinforce_share",
 )
 """Training options that default to :class:`gcs.allocation.train.TrainConfig`'s values."""
 
@@ -122,10 +125,21 @@ def register(cli: CommandLine) -> None:
     )
     p.add_argument(
         "--finetune",
-        choices=("reinforce", "self_imitation"),
+        choices=("reinforce", "self_imitation", "rollout"),
         default=None,
-        help="second phase: policy gradient, or cross-entropy to the best of the policy's own sampled missions",
+        help="second phase: policy gradient, cross-entropy to the best of the policy's own sampled missions,"
+        " or to the best greedily completed decision at one epoch (rollout improvement)",
     )
+    p.add_argument(
+        "--rollout-candidates", type=int, default=None, help="sampled decisions tried per instance (rollout mode)"
+    )
+    p.add_argument(
+        "--rollout-first-share",
+        type=float,
+        default=None,
+        help="probability that rollout mode improves the first epoch (else a later one)",
+    )
+    p.add_argument("--reinforce-share", type=float, default=None, help="share of REINFORCE iterations in rollout mode")
     p.add_argument("--si-samples", type=int, default=None, help="sampled missions per instance in self-imitation")
     p.add_argument(
         "--freeze-bn",

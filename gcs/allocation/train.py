@@ -21,8 +21,15 @@ Default scheme (``scheme="reinforce"``):
    makespan itself, which is what the targets are written in. Or, with
    ``finetune="self_imitation"``, cross-entropy to the cheapest of the policy's own
    greedy and ``si_samples`` sampled missions of each instance (replayed with
-   :func:`gcs.allocation.batch_env.run_batch`'s ``forced``). Either way the missions are
-   flown with BatchNorm in eval mode (``freeze_bn``).
+   :func:`gcs.allocation.batch_env.run_batch`'s ``forced``). Or, with
+   ``finetune="rollout"``, one-step rollout improvement of the greedy policy: at one
+   decision epoch of each instance's greedy mission (the first with probability
+   ``rollout_first_share``, where most of the makespan is lost), ``rollout_candidates``
+   sampled decisions are each completed greedily, and the network is trained by
+   cross-entropy to make the decision whose greedy completion is cheapest (the greedy
+   one included, so the label is never worse than what the policy does); a share
+   ``reinforce_share`` of the iterations stays REINFORCE. Every mode flies its missions
+   with BatchNorm in eval mode (``freeze_bn``).
 
 The paper's TD3 is in :mod:`gcs.allocation.td3` (``scheme="td3"``), measured against
 this one in the weights README. Instances: a pool of generated scenarios (seeds from
@@ -39,10 +46,14 @@ import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gcs.allocation.groups import TRAIN_SEED_BASE
+
+if TYPE_CHECKING:
+    import torch
 
 
 @dataclass
@@ -85,8 +96,10 @@ class TrainConfig:
         lr_min: learning rate at the end of the DAgger phase (cosine schedule).
         lr_rl: Adam learning rate of the policy-gradient phase.
         finetune: second phase: ``"reinforce"`` (policy gradient with the shared
-            baseline) or ``"self_imitation"`` (cross-entropy to the best of
-            ``si_samples`` sampled missions and the greedy one, per instance).
+            baseline), ``"self_imitation"`` (cross-entropy to the best of
+            ``si_samples`` sampled missions and the greedy one, per instance) or
+            ``"rollout"`` (cross-entropy to the best greedily completed decision at one
+            epoch, :func:`rollout_loss`).
         freeze_bn: run the second phase's missions with BatchNorm in eval mode (the
             imitation phase's statistics, as at run time). In training mode every
             decision epoch of a mission is its own BatchNorm batch and moves the running
@@ -94,6 +107,11 @@ class TrainConfig:
             drifts away from the one the gradient saw; self-imitation collapsed that way.
         si_samples: sampled missions per instance in self-imitation.
         si_temperature: sampling temperature of those missions.
+        rollout_candidates: sampled decisions tried at the improved epoch (rollout mode).
+        rollout_first_share: probability that the improved epoch is the first one (else
+            one drawn uniformly from the first half of the greedy mission's epochs).
+        reinforce_share: share of the second phase's iterations that are REINFORCE steps
+            in rollout mode.
         total_weight: weight of the total distance in the cost.
         entropy_weight: entropy bonus.
         ema_decay: decay of the exponential moving average of the weights (and BatchNorm
@@ -139,6 +157,9 @@ class TrainConfig:
     freeze_bn: bool = True
     si_samples: int = 16
     si_temperature: float = 1.0
+    rollout_candidates: int = 16
+    rollout_first_share: float = 0.7
+    reinforce_share: float = 0.0
     total_weight: float = 0.02
     entropy_weight: float = 0.002
     ema_decay: float = 0.0
@@ -394,6 +415,65 @@ def self_imitation_loss(net, dist: np.ndarray, n: int, cfg: TrainConfig):
     return res.imitation, info
 
 
+def rollout_label(net, dist: torch.Tensor, n: int, cfg: TrainConfig, rng: np.random.Generator):
+    """The improved epoch ``t``, its label and the candidates' costs (no gradient).
+
+    Each instance is flown greedily; at one epoch ``t`` (the first with probability
+    ``cfg.rollout_first_share``, else uniform over epochs 1 to half the longest mission's
+    count, where later decisions still matter) ``cfg.rollout_candidates`` copies sample
+    their decision and finish greedily.
+
+    Returns:
+        ``t``; the ``(I, N)`` decisions at ``t`` of the cheapest of each instance's
+        missions (in ``run_batch``'s ``record`` format), the greedy one included; and the
+        ``(I, 1 + K)`` costs (makespan + ``total_weight`` x total), greedy first.
+    """
+    import torch
+
+    from gcs.allocation.batch_env import run_batch
+
+    k = cfg.rollout_candidates
+    i = dist.shape[0]
+    record: list[torch.Tensor] = []
+    was = net.training
+    net.eval()
+    with torch.no_grad():
+        greedy = run_batch(net, dist, n, sample=False, record=record)
+        late = len(record) >= 4 and rng.random() >= cfg.rollout_first_share
+        t = int(rng.integers(1, len(record) // 2 + 1)) if late else 0
+        gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
+        tried: list[torch.Tensor] = []
+        copies = dist.repeat_interleave(k, dim=0)
+        alt = run_batch(net, copies, n, sample=True, sample_epoch=t, generator=gen, record=tried)
+    net.train(was)
+    cost = torch.cat([_cost(greedy, cfg)[:, None], _cost(alt, cfg).reshape(i, k)], dim=1)
+    label = _decisions_of(record[t : t + 1], tried[t : t + 1], cost.argmin(dim=1))[0]
+    return t, label, cost
+
+
+def rollout_loss(net, dist: np.ndarray, n: int, cfg: TrainConfig, rng: np.random.Generator):
+    """One-step rollout improvement of the greedy policy, distilled by cross-entropy.
+
+    The label of :func:`rollout_label` is the decision whose greedy completion is cheapest;
+    the loss is the cross-entropy of the network's decision at that epoch (the greedy
+    mission is replayed up to it) to that label. The benchmark scores greedy decoding, and
+    this credits one decision with the outcome of the greedy policy that follows it,
+    without the variance of a fully sampled mission.
+    """
+    import torch
+
+    from gcs.allocation.batch_env import run_batch
+
+    d = torch.as_tensor(dist)
+    t, label, cost = rollout_label(net, d, n, cfg, rng)
+    net.train(not cfg.freeze_bn)
+    res = run_batch(net, d, n, sample=False, forced=[torch.full_like(label, -1)] * t + [label])
+    net.train()
+    gain = 1.0 - cost.min(dim=1).values / cost[:, 0].clamp(min=1e-6)
+    info = {"makespan": float(cost[:, 0].mean()), "rollout_gain": float(gain.mean()), "epoch": t}
+    return res.imitation, info
+
+
 def train(cfg: TrainConfig) -> Path:
     """Run (or resume) training; returns the path of the best weights."""
     import torch
@@ -402,8 +482,8 @@ def train(cfg: TrainConfig) -> Path:
     from gcs.allocation.model import GATAllocatorNet
     from gcs.allocation.teacher import PlanTeacher
 
-    if cfg.finetune not in ("reinforce", "self_imitation"):
-        raise ValueError(f"unknown finetune {cfg.finetune!r}; choose 'reinforce' or 'self_imitation'")
+    if cfg.finetune not in ("reinforce", "self_imitation", "rollout"):
+        raise ValueError(f"unknown finetune {cfg.finetune!r}; choose 'reinforce', 'self_imitation' or 'rollout'")
     torch.set_num_threads(cfg.threads)
     run = Path(cfg.run_dir)
     run.mkdir(parents=True, exist_ok=True)
@@ -477,8 +557,11 @@ def train(cfg: TrainConfig) -> Path:
             }
         else:
             dist, n, m = sample_batch(pool, rng, cfg)
-            step = self_imitation_loss if cfg.finetune == "self_imitation" else reinforce_loss
-            loss, info = step(net, dist, n, cfg)
+            if cfg.finetune == "rollout" and rng.random() >= cfg.reinforce_share:
+                loss, info = rollout_loss(net, dist, n, cfg, rng)
+            else:
+                step = self_imitation_loss if cfg.finetune == "self_imitation" else reinforce_loss
+                loss, info = step(net, dist, n, cfg)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)

@@ -222,3 +222,55 @@ def test_training_batches_draw_task_counts_from_the_configured_range() -> None:
         assert dist.shape[1:] == (n + m, n + m)
         seen.add(m)
     assert seen == {6, 7, 8}
+
+
+def test_sampling_one_epoch_follows_the_greedy_mission_elsewhere() -> None:
+    from gcs.allocation.batch_env import run_batch
+
+    inst = random_instance(51, 2, 9)
+    d = torch.as_tensor(inst.dist / instance_scale(inst.dist, 2), dtype=torch.float32)[None]
+    torch.manual_seed(6)
+    net = GATAllocatorNet(features=2).eval()
+    greedy: list[torch.Tensor] = []
+    tried: list[torch.Tensor] = []
+    with torch.no_grad():
+        base = run_batch(net, d, 2, sample=False, record=greedy)
+        gen = torch.Generator().manual_seed(7)
+        alt = run_batch(
+            net, d.repeat(48, 1, 1), 2, sample=True, sample_epoch=1, generator=gen, record=tried, temperature=0.1
+        )
+    assert torch.equal(tried[0], greedy[0].repeat(48, 1))  # epoch 0 is decoded greedily
+    same = (tried[1] == greedy[1]).all(dim=1)
+    assert bool(same.any()) and not bool(same.all())  # epoch 1 is sampled
+    # a copy that happened to take the greedy decision at epoch 1 flies the greedy mission
+    assert torch.allclose(alt.makespan[same], base.makespan.expand(int(same.sum())))
+
+
+def test_rollout_label_is_the_cheapest_greedy_completion_and_trains() -> None:
+    from gcs.allocation.batch_env import run_batch
+    from gcs.allocation.train import TrainConfig, rollout_label, rollout_loss
+
+    insts = [random_instance(60 + i, 3, 8) for i in range(4)]
+    dist = np.stack([i.dist / instance_scale(i.dist, 3) for i in insts]).astype(np.float32)
+    torch.manual_seed(8)
+    net = GATAllocatorNet(features=2).train()
+    cfg = TrainConfig(rollout_candidates=8, rollout_first_share=1.0)
+    d = torch.as_tensor(dist)
+    t, label, cost = rollout_label(net, d, 3, cfg, np.random.default_rng(0))
+    assert t == 0 and label.shape == (4, 3) and cost.shape == (4, 9)
+    assert (label >= 0).all()  # every UAV asks at the first epoch (0: idle)
+    net.eval()
+    with torch.no_grad():
+        res = run_batch(net, d, 3, sample=False, forced=[label] + [torch.full_like(label, -1)] * 4 * 11)
+    net.train()
+    best = cost.min(dim=1).values
+    assert torch.allclose(res.makespan + cfg.total_weight * res.total, best, atol=1e-5)
+    assert bool((best <= cost[:, 0] + 1e-6).all()) and bool((best < cost[:, 0] - 1e-6).any())
+    loss, info = rollout_loss(net, dist, 3, cfg, np.random.default_rng(0))
+    assert net.training and torch.isfinite(loss) and float(loss.detach()) > 0.0
+    assert info["epoch"] == 0 and 0.0 < info["rollout_gain"] < 1.0
+    loss.backward()
+    assert net.pre.weight.grad is not None and torch.isfinite(net.pre.weight.grad).all()
+    late = TrainConfig(rollout_candidates=4, rollout_first_share=0.0)
+    t_late, _, _ = rollout_label(net, d, 3, late, np.random.default_rng(1))
+    assert t_late >= 1
