@@ -24,7 +24,7 @@ Default scheme (``scheme="reinforce"``):
    :func:`gcs.allocation.batch_env.run_batch`'s ``forced``). Or, with
    ``finetune="rollout"``, one-step rollout improvement of the greedy policy: at one
    decision epoch of each instance's greedy mission (the first with probability
-   ``rollout_first_share``, where most of the makespan is lost), ``rollout_candidates``
+   ``rollout_first_share``, where one decision changes the most), ``rollout_candidates``
    sampled decisions are each completed greedily, and the network is trained by
    cross-entropy to make the decision whose greedy completion is cheapest (the greedy
    one included, so the label is never worse than what the policy does); a share
@@ -79,8 +79,8 @@ class TrainConfig:
         collect_missions: teacher missions flown per collection round.
         first_extra: extra first decision epochs labelled per collection round (other
             instances of the same batch; one teacher plan each): the first epoch, where
-            every UAV is placed at once, is where most of the makespan is lost (the
-            shipped weights used 5).
+            every UAV is placed at once, is where most of the makespan is lost against the
+            teacher's continuation (the shipped weights used 5).
         noise: probability that an asking UAV deviates from the teacher while collecting.
         dagger_after_minutes: student-flown missions start after this many minutes.
         dagger_share: share of the missions flown by the student after that.
