@@ -470,7 +470,7 @@ def rollout_loss(net, dist: np.ndarray, n: int, cfg: TrainConfig, rng: np.random
     res = run_batch(net, d, n, sample=False, forced=[torch.full_like(label, -1)] * t + [label])
     net.train()
     gain = 1.0 - cost.min(dim=1).values / cost[:, 0].clamp(min=1e-6)
-    info = {"makespan": float(cost[:, 0].mean()), "rollout_gain": float(gain.mean()), "epoch": t}
+    info = {"greedy_cost": float(cost[:, 0].mean()), "rollout_gain": float(gain.mean()), "epoch": t}
     return res.imitation, info
 
 
