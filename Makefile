@@ -5,9 +5,10 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TEST_STAMP := $(VENV)/.installed-test
 
-.PHONY: demo test lint format setup
+.PHONY: demo test lint format setup setup-test check-lock lock
 
-$(STAMP): pyproject.toml scripts/setup.sh
+# A changed lock (constraints.txt) or pyproject reinstalls .venv from the lock.
+$(STAMP): pyproject.toml constraints.txt scripts/setup.sh
 	./scripts/setup.sh
 	touch $(STAMP)
 
@@ -17,6 +18,8 @@ $(TEST_STAMP): $(STAMP)
 
 setup: $(STAMP)
 
+setup-test: $(TEST_STAMP)
+
 demo: $(STAMP)
 	$(BIN)/coopsar demo --headless
 
@@ -24,6 +27,16 @@ test: $(TEST_STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/python -m pytest
+
+# The installed versions are exactly the locked ones (CI runs this on its fresh install).
+check-lock: $(TEST_STAMP)
+	$(BIN)/python -m pip check
+	$(BIN)/python scripts/check_lock.py constraints.txt
+
+# Re-resolve constraints.txt to the newest versions pyproject.toml allows. Commit the new
+# file only after `make test` passes on it (the stamp makes that run reinstall from it).
+lock:
+	./scripts/lock.sh
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -9,6 +9,8 @@ import signal
 import sys
 from typing import TYPE_CHECKING
 
+from coopsar.threads import use_threads
+
 if TYPE_CHECKING:
     from coopsar.cli.main import CommandLine
 
@@ -19,11 +21,10 @@ def _policy(args: argparse.Namespace) -> tuple[object, tuple[int, int] | None, s
 
     if args.policy == "apf":
         return ApfPolicy(), None, "apf"
-    import torch
 
     # One thread: a 2.4 ms forward pass gains nothing from more, and spinning intra-op
     # threads stall the 10 Hz loop when the vehicle, server and peers share the cores.
-    torch.set_num_threads(1)
+    use_threads(1)
     try:
         policy = GuidancePolicy.load(args.weights)
     except (FileNotFoundError, ValueError) as exc:

@@ -36,8 +36,20 @@ if [ ! -x .venv/bin/python ]; then
   echo "setup: creating .venv"
   "$PY" -m venv .venv
 fi
-.venv/bin/python -m pip install -q --upgrade pip
+# pip's own notes about this machine's unused package locations, and build-backend
+# deprecation pages, are not set-up steps: keep them off the console (errors still fail).
+export PYTHONWARNINGS=ignore
+pip_quiet() {  # pip_quiet ARGS...: pip install, less the per-package location notes
+  .venv/bin/python -m pip install -q "$@" 2>&1 | { grep -v "^WARNING: Location '.*' is ignored" || true; }
+}
+echo "setup: pip (latest)"
+pip_quiet --upgrade pip
 # The CPU build of torch 2.13.0 first, so nothing later pulls a multi-GB CUDA build.
-.venv/bin/python -m pip install -q "torch==2.13.0"
-.venv/bin/python -m pip install -q -e ".[dev]"
+echo "setup: torch (CPU build)"
+pip_quiet -c constraints.txt "torch==2.13.0"
+# Every other version comes from constraints.txt, the set the suite last passed with
+# (`make lock` refreshes it); pyproject.toml keeps the compatible ranges.
+echo "setup: coopsar and its locked dependencies (constraints.txt)"
+pip_quiet -c constraints.txt -e ".[dev]"
+.venv/bin/python -m pip check -q >/dev/null || { .venv/bin/python -m pip check; exit 1; }
 echo "setup: ready (.venv)"

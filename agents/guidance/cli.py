@@ -7,22 +7,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 from coopsar.cli.main import CommandLine
-
-
-def _single_thread() -> None:
-    """One compute thread for torch, numba and OpenMP (set before they load).
-
-    numba's OpenMP threading layer resets the process-wide OpenMP thread count when its
-    kernels first run, which silently undoes ``torch.set_num_threads(1)``; two spinning
-    OpenMP threads on a shared 2-core machine made a batch-20 actor forward 20x slower.
-    """
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
+from coopsar.threads import use_threads
 
 
 def register(cli: CommandLine) -> None:
@@ -90,7 +79,7 @@ def register(cli: CommandLine) -> None:
 
 
 def _train(args: argparse.Namespace) -> int:
-    _single_thread()
+    use_threads(1)
     from agents.guidance.td3 import TD3Config
     from agents.guidance.train import TrainConfig, Trainer
 
@@ -137,15 +126,12 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    _single_thread()
-    import torch
-
+    use_threads(1)
     from agents.guidance.courses import load_course
     from agents.guidance.evaluate import apf_act, evaluate_course, format_results, policy_act
     from agents.guidance.policy import GuidancePolicy
     from agents.guidance.teacher import blend_teacher
 
-    torch.set_num_threads(1)
     if args.runs < 1:
         print("error: --runs must be >= 1", file=sys.stderr)
         return 2
@@ -176,7 +162,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _bench_reward(args: argparse.Namespace) -> int:
-    _single_thread()
+    use_threads(1)
     from agents.guidance.bench_reward import format_bench, run_bench
 
     res = run_bench(
@@ -194,12 +180,9 @@ def _bench_reward(args: argparse.Namespace) -> int:
 
 
 def _bench_policy(args: argparse.Namespace) -> int:
-    _single_thread()
-    import torch
-
+    use_threads(args.threads)
     from agents.guidance.bench_policy import format_table, run_bench
 
-    torch.set_num_threads(args.threads)
     res = run_bench(args.weights, repeats=args.repeats)
     print(json.dumps(res) if args.json else format_table(res))
     return 0

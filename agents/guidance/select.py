@@ -16,6 +16,8 @@ import json
 import shutil
 from pathlib import Path
 
+from coopsar.threads import use_threads
+
 
 def select_model(
     run_dir: Path, threshold: float = 0.8, train_runs: int = 5, top_k: int = 3, val_runs: int = 20
@@ -25,13 +27,12 @@ def select_model(
     Raises:
         FileNotFoundError: if the run has no log or no snapshots.
     """
-    import torch
 
     from agents.guidance.courses import load_course
     from agents.guidance.evaluate import evaluate_course, policy_act
     from agents.guidance.policy import GuidancePolicy
 
-    torch.set_num_threads(1)
+    use_threads(1)
     log = run_dir / "log.csv"
     if not log.is_file():
         raise FileNotFoundError(f"no log.csv in {run_dir}")

@@ -35,6 +35,7 @@ import torch
 from agents.guidance.networks import NetworkConfig
 from agents.guidance.replay import ReplayBuffer, obs_to_tensors
 from agents.guidance.td3 import TD3, TD3Config, export_actor
+from coopsar.threads import use_threads
 
 CSV_FIELDS = (
     "env_steps",
@@ -121,7 +122,7 @@ class Trainer:
         self.progress = progress
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "snapshots").mkdir(exist_ok=True)
-        torch.set_num_threads(cfg.threads)
+        use_threads(cfg.threads, numba=False)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         self.agent = TD3(cfg.net, cfg.td3)
@@ -322,7 +323,7 @@ class Trainer:
             tuple(cfg.net.depth_shape),
             generated_seeds=(100 + cfg.seed * 2, 101 + cfg.seed * 2),
         )
-        torch.set_num_threads(cfg.threads)  # numba's OpenMP layer may have reset it while building the envs
+        use_threads(cfg.threads, numba=False)
         obs, ref = env.reset(seed=cfg.seed * 7919 + self.state["env_steps"])
         n = env.num_envs
         self._bc_opt = torch.optim.Adam(self.agent.net.actor_parameters(), lr=1e-3)

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from coopsar.threads import use_threads
 from gcs.allocation.groups import GROUPS, Group, fingerprint, load_cache, solve_reference
 from gcs.allocation.instance import AllocationInstance, from_scenario
 from gcs.allocation.rollout import rollout
@@ -214,9 +215,8 @@ def run(
     scenarios: bool = True,
 ) -> dict[str, object]:
     """The whole benchmark as one JSON-able object."""
-    import torch
 
-    torch.set_num_threads(1)
+    use_threads(1, numba=False)
     t0 = time.time()
     out: dict[str, object] = {
         "makespan_model": "open paths (no return home); makespan = largest distance flown by one UAV",

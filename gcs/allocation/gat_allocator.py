@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from coopsar.threads import use_threads
 from gcs.allocation.base import IDLE, AllocationState, Assignment
 from gcs.allocation.features import NODE_DIMS, from_state, instance_scale
 from gcs.allocation.model import NEG, GATAllocatorNet, idle_blocked
@@ -60,7 +61,7 @@ class GATAllocator:
         path = Path(weights) if weights else WEIGHTS
         if not path.exists():
             raise FileNotFoundError(f"GAT weights not found at {path}; train them with `coopsar train allocation`")
-        torch.set_num_threads(threads)
+        use_threads(threads, numba=False)
         blob = torch.load(path, map_location="cpu", weights_only=False)
         arch = dict(blob.get("arch") or {})
         if "features" not in arch:

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from coopsar.threads import use_threads
 from gcs.allocation.env import AllocationEnv, EnvConfig
 from gcs.allocation.instance import AllocationInstance
 
@@ -134,7 +135,7 @@ def train_td3(cfg: TD3Config) -> Path:
         validation_set,
     )
 
-    torch.set_num_threads(cfg.threads)
+    use_threads(cfg.threads, numba=False)
     rng = np.random.default_rng(cfg.seed)
     random.seed(cfg.seed)
     torch.manual_seed(cfg.seed)

@@ -50,6 +50,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from coopsar.threads import use_threads
 from gcs.allocation.groups import TRAIN_SEED_BASE
 
 if TYPE_CHECKING:
@@ -484,7 +485,7 @@ def train(cfg: TrainConfig) -> Path:
 
     if cfg.finetune not in ("reinforce", "self_imitation", "rollout"):
         raise ValueError(f"unknown finetune {cfg.finetune!r}; choose 'reinforce', 'self_imitation' or 'rollout'")
-    torch.set_num_threads(cfg.threads)
+    use_threads(cfg.threads, numba=False)
     run = Path(cfg.run_dir)
     run.mkdir(parents=True, exist_ok=True)
     log = (run / "log.jsonl").open("a")

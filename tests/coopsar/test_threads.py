@@ -1,0 +1,89 @@
+"""Thread counts are set through the libraries' APIs, in any import order (issue #28)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from coopsar.threads import use_threads
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_rejects_fewer_than_one_thread() -> None:
+    with pytest.raises(ValueError, match="threads must be >= 1, got 0"):
+        use_threads(0)
+
+
+def _run(script: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(script)], capture_output=True, text=True, timeout=300, cwd=ROOT
+    )
+
+
+def test_after_the_pool_has_started() -> None:
+    """numba's pool already running at its default size, then a thread count, then a new compile."""
+    proc = _run(
+        """
+        import os
+        import numba, numpy as np
+
+        @numba.njit(parallel=True)
+        def total(a):
+            s = 0.0
+            for i in numba.prange(a.shape[0]):
+                s += a[i]
+            return s
+
+        total(np.ones(64))                       # starts the pool
+        from coopsar.threads import use_threads
+        n = use_threads(1)
+
+        @numba.njit(parallel=True)               # a compile re-reads numba's environment
+        def double(a):
+            out = np.empty_like(a)
+            for i in numba.prange(a.shape[0]):
+                out[i] = 2 * a[i]
+            return out
+
+        assert double(np.ones(8)).sum() == 16
+        import torch
+        print(n, numba.get_num_threads(), torch.get_num_threads(),
+              sorted(k for k in os.environ if k.startswith("NUMBA_")))
+        """
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["1", "1", "1", "[]"]
+
+
+def test_more_threads_than_the_pool_are_capped() -> None:
+    proc = _run(
+        """
+        import numba
+        from coopsar.threads import use_threads
+        print(use_threads(10_000, torch=False), numba.config.NUMBA_NUM_THREADS, numba.get_num_threads())
+        """
+    )
+    assert proc.returncode == 0, proc.stderr
+    effective, pool, current = proc.stdout.split()
+    assert effective == pool == current
+
+
+def test_no_module_writes_numba_variables() -> None:
+    """Writing ``NUMBA_*`` after numba may be imported is the defect of issue #28."""
+    assignment = re.compile(r"environ(\.setdefault\(|\[|\.update\()[^\n]*NUMBA_")
+    loop = re.compile(r"for \w+ in \([^)]*NUMBA_[^)]*\):\s*\n\s*os\.environ")
+    offenders = []
+    for folder in ("coopsar", "sim", "agents", "gcs", "web", "tests"):
+        for path in (ROOT / folder).rglob("*.py"):
+            if path == Path(__file__).resolve():
+                continue
+            text = path.read_text()
+            offenders += [f"{path.relative_to(ROOT)}: {m.group(0)!r}" for m in assignment.finditer(text)]
+            offenders += [f"{path.relative_to(ROOT)}: {m.group(0)!r}" for m in loop.finditer(text)]
+    assert offenders == []
