@@ -85,6 +85,8 @@ class AutopilotConfig:
         command_retries: sends of one command before giving up.
         setpoint_rate_hz: setpoint stream rate in vehicle time (PX4 needs more than 2 Hz;
             10 Hz or more is the documented requirement for offboard).
+        offboard_lead_s: setpoint stream before the switch into offboard, vehicle seconds
+            (PX4 accepts OFFBOARD only after more than 1 s of stream; 0.2 s of margin).
         time_scale: vehicle seconds per wall second (a SITL run faster than real time);
             the stream rate and the timeouts scale with it.
         message_rates: telemetry rates (Hz) asked for on connect with
@@ -99,6 +101,7 @@ class AutopilotConfig:
     command_timeout_s: float = 1.0
     command_retries: int = 5
     setpoint_rate_hz: float = 20.0
+    offboard_lead_s: float = 1.2
     time_scale: float = 1.0
     message_rates: dict[int, float] = field(default_factory=lambda: {mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 10.0})
 
@@ -420,10 +423,15 @@ class Autopilot:
             self.command(mavlink.MAV_CMD_DO_SET_MODE, flag, main, sub)
 
     def start_offboard(self) -> None:
-        """Stream a zero setpoint, then switch to offboard (PX4 refuses offboard without a stream)."""
+        """Stream a zero setpoint for ``offboard_lead_s``, then switch to offboard.
+
+        PX4 "enables offboard control only after receiving the signal for more than a
+        second" (docs.px4.io, "Offboard Mode"), so the stream runs at least that long
+        (vehicle time) before the mode switch.
+        """
         self.set_velocity((0.0, 0.0, 0.0), 0.0)
         self._streaming = True
-        time.sleep(0.3 / self.config.time_scale)
+        time.sleep(self.config.offboard_lead_s / self.config.time_scale)
         self.set_mode("offboard")
         self.wait_for(lambda t: t.mode in ("OFFBOARD", "GUIDED"), 5.0, "offboard mode")
 

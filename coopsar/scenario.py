@@ -143,6 +143,19 @@ class DeliveryMission(_Model):
 Mission = Annotated[MappingMission | DeliveryMission, Field(discriminator="type")]
 
 
+class GeoOrigin(_Model):
+    """The geodetic point of the world frame's (0, 0, 0): WGS-84 degrees, metres AMSL.
+
+    The SITL reports GLOBAL_POSITION_INT and HOME_POSITION from it (a ground station's
+    map needs degrees even indoors). Default: PX4 SITL's default home (Zurich, 488 m),
+    so a scenario without one lands somewhere plausible rather than at 0 N 0 E.
+    """
+
+    lat: float = Field(47.397742, ge=-90.0, le=90.0)
+    lon: float = Field(8.545594, ge=-180.0, le=180.0)
+    alt: float = Field(488.0, ge=-500.0, le=9000.0)
+
+
 class Target(_Model):
     """Something to find or serve: a mannequin or a box."""
 
@@ -162,6 +175,7 @@ class Scenario(_Model):
     graph: Graph
     missions: list[Mission] = Field(default_factory=list)
     targets: list[Target] = Field(default_factory=list)
+    origin: GeoOrigin | None = Field(None, description="Geodetic point of the world origin; default GeoOrigin().")
 
     @field_validator("name")
     @classmethod
@@ -169,6 +183,11 @@ class Scenario(_Model):
         if not v.strip():
             raise ValueError("name must not be empty")
         return v
+
+    @property
+    def geo_origin(self) -> GeoOrigin:
+        """The scenario's ``origin``, or the default :class:`GeoOrigin` when it gives none."""
+        return self.origin or GeoOrigin()
 
     def node(self, node_id: str) -> Node:
         for n in self.graph.nodes:

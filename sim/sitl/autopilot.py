@@ -1,11 +1,22 @@
 """A PX4-like autopilot state machine over one simulated airframe (no I/O).
 
 It owns what PX4's commander and navigator decide: arming, flight mode, take-off, landing,
-position hold, the offboard setpoint stream and its loss failsafe, auto-disarm and the
-crash state. Each physics tick it turns the active mode into the body-frame velocity
+position hold, return to launch, the offboard setpoint stream (its entry rule and its loss
+failsafe), auto-disarm and the crash state. Each physics tick it turns the active mode into the body-frame velocity
 command the :class:`sim.dynamics.Quadrotor` flies. It works on the vehicle's *estimated*
 position (as PX4 does on its EKF), so an odometry z drift makes hold and take-off
 altitudes drift too, which is the problem the onboard altitude filter solves.
+
+Offboard entry follows PX4 (docs.px4.io, "Offboard Mode"): "PX4 enables offboard control
+only after receiving the signal for more than a second"; a setpoint stream counts as present
+while no gap exceeds COM_OF_LOSS_T, so the switch is refused (TEMPORARILY_REJECTED, as
+PX4's commander answers a mode switch whose requirements are not met yet) until the current
+unbroken stream is ``offboard_stream_s`` old.
+
+Return to launch follows PX4's Return mode for multicopters (docs.px4.io, "Return Mode"):
+fly home along a route (:mod:`sim.sitl.rtl` plans it: straight where clear, else the
+waypoint graph), then descend and land there; the mode stays AUTO.RTL through the landing
+and the vehicle auto-disarms after touchdown (COM_DISARM_LAND).
 
 Frames: world ENU throughout; the MAVLink layer converts NED setpoints before they get here.
 """
@@ -13,6 +24,7 @@ Frames: world ENU throughout; the MAVLink layer converts NED setpoints before th
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 
@@ -40,6 +52,11 @@ class AutopilotParams:
         yaw_gain: yaw-hold proportional gain, 1/s (MC_YAW_P).
         disarm_land_s: disarm this long after landing (COM_DISARM_LAND).
         disarm_preflight_s: disarm when armed this long without taking off (COM_DISARM_PRFLT).
+        offboard_stream_s: how long an unbroken setpoint stream must have been present before
+            OFFBOARD is accepted (PX4: "more than a second").
+        rtl_speed: cruise speed of return to launch, m/s (MPC_XY_CRUISE).
+        rtl_accept_radius: a route waypoint counts as reached within this distance, m
+            (NAV_ACC_RAD).
     """
 
     offboard_loss_s: float = 0.5
@@ -52,13 +69,18 @@ class AutopilotParams:
     yaw_gain: float = 1.5
     disarm_land_s: float = 2.0
     disarm_preflight_s: float = 10.0
+    offboard_stream_s: float = 1.0
+    rtl_speed: float = 0.8
+    rtl_accept_radius: float = 0.2
 
     def __post_init__(self) -> None:
-        for name in ("offboard_loss_s", "takeoff_alt", "takeoff_speed", "land_speed", "pos_gain", "hold_speed_max"):
+        positive = ("offboard_loss_s", "takeoff_alt", "takeoff_speed", "land_speed", "pos_gain", "hold_speed_max")
+        for name in (*positive, "rtl_speed", "rtl_accept_radius"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"AutopilotParams.{name} must be > 0, got {getattr(self, name)}")
-        if self.failsafe_land_s < 0.0:
-            raise ValueError("AutopilotParams.failsafe_land_s must be >= 0")
+        for name in ("failsafe_land_s", "offboard_stream_s"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"AutopilotParams.{name} must be >= 0, got {getattr(self, name)}")
 
 
 class SetpointKind(Enum):
@@ -93,15 +115,22 @@ class CommandResult(Enum):
     FAILED = 4
 
 
+#: Plans a return route from an estimated position: waypoints ending over the take-off
+#: point, or ``None`` when no clear route exists (see :class:`sim.sitl.rtl.ReturnPlanner`).
+RoutePlanner = Callable[[F64], "list[F64] | None"]
+
+
 class Autopilot:
     """The state machine. Call :meth:`update` every physics tick.
 
     Args:
         params: behaviour parameters.
+        planner: return-to-launch route planner; default: straight to where it armed.
     """
 
-    def __init__(self, params: AutopilotParams | None = None) -> None:
+    def __init__(self, params: AutopilotParams | None = None, planner: RoutePlanner | None = None) -> None:
         self.params = params or AutopilotParams()
+        self.planner = planner
         self.armed = False
         self.mode = Mode.HOLD
         self.crashed = False
@@ -109,6 +138,10 @@ class Autopilot:
         self.messages: list[str] = []
         self._setpoint: Setpoint | None = None
         self._last_sp_t = -math.inf
+        self._stream_start_t = math.inf
+        self._route: list[F64] = []
+        self._home: F64 | None = None
+        self._on_ground = True
         self._failsafe_t = 0.0
         self._hold_pos: F64 | None = None
         self._hold_yaw = 0.0
@@ -147,11 +180,13 @@ class Autopilot:
     def set_mode(self, mode: Mode, t: float, est_pos: F64, est_yaw: float) -> CommandResult:
         if self.crashed:
             return CommandResult.DENIED
-        if mode == Mode.OFFBOARD and t - self._last_sp_t > self.params.offboard_loss_s:
+        if mode == Mode.OFFBOARD and not self.offboard_ready(t):
             self._say("Switching to Offboard denied: no setpoint stream")
             return CommandResult.TEMPORARILY_REJECTED
         if mode == Mode.TAKEOFF:
             return self.takeoff(t, est_pos, est_yaw, None)
+        if mode == Mode.RTL:
+            return self.return_to_launch(est_pos, est_yaw)
         self.mode = mode
         self.failsafe = False
         if mode in (Mode.HOLD, Mode.POSCTL):
@@ -171,6 +206,38 @@ class Autopilot:
         self.failsafe = False
         return CommandResult.ACCEPTED
 
+    def offboard_ready(self, t: float) -> bool:
+        """Whether OFFBOARD may be entered: the setpoint stream is live and ``offboard_stream_s`` old."""
+        p = self.params
+        live = t - self._last_sp_t <= p.offboard_loss_s
+        return live and t - self._stream_start_t >= p.offboard_stream_s
+
+    def return_to_launch(self, est_pos: F64, est_yaw: float) -> CommandResult:
+        """Enter AUTO.RTL: fly the planned route home, then land there.
+
+        Refused (DENIED) when disarmed or on the ground, as there is nothing to return from.
+        With no clear route home it lands where it is and says so.
+        """
+        if self.crashed:
+            return CommandResult.DENIED
+        if not self.armed or self._on_ground:
+            self._say("RTL denied: not flying")
+            return CommandResult.DENIED
+        if self.planner is not None:
+            route = self.planner(np.asarray(est_pos, dtype=np.float64))
+        else:
+            home = self._home if self._home is not None else np.asarray(est_pos, dtype=np.float64)
+            route = [np.array([home[0], home[1], max(float(est_pos[2]), float(home[2]) + 0.5)])]
+        self.failsafe = False
+        if route is None:
+            self._say("RTL: no clear route home, landing")
+            return self.land(est_pos, est_yaw)
+        self._route = [np.asarray(w, dtype=np.float64).copy() for w in route]
+        self._hold(est_pos, est_yaw)
+        self.mode = Mode.RTL
+        self._say(f"RTL: returning home, {len(self._route)} waypoint(s)")
+        return CommandResult.ACCEPTED
+
     def land(self, est_pos: F64, est_yaw: float) -> CommandResult:
         if self.crashed:
             return CommandResult.DENIED
@@ -180,6 +247,8 @@ class Autopilot:
 
     def setpoint(self, sp: Setpoint, t: float) -> None:
         """Record an offboard setpoint (streamed; it counts for the loss timer in any mode)."""
+        if t - self._last_sp_t > self.params.offboard_loss_s:
+            self._stream_start_t = t  # a new stream: the previous one broke (or there was none)
         self._setpoint = sp
         self._last_sp_t = t
 
@@ -203,9 +272,12 @@ class Autopilot:
             landed: whether the airframe rests on a floor.
         """
         self._t = t
+        self._on_ground = landed
         p = self.params
         if self.crashed or not self.armed:
             return (0.0, 0.0, 0.0, 0.0)
+        if self._home is None or (landed and not self._flown):
+            self._home = np.array(est_pos, dtype=np.float64).copy()
         if landed:
             if self._landed_t is None:
                 self._landed_t = t
@@ -243,6 +315,9 @@ class Autopilot:
                 yaw_rate = sp.yaw_rate
             elif sp.yaw is not None:
                 yaw_rate = p.yaw_gain * _wrap(sp.yaw - est_yaw)
+        elif self.mode == Mode.RTL:
+            v_world = self._rtl_velocity(est_pos)
+            yaw_rate = p.yaw_gain * _wrap(self._hold_yaw - est_yaw)
         elif self.mode in (Mode.HOLD, Mode.POSCTL, Mode.TAKEOFF, Mode.LAND):
             if self._hold_pos is None:
                 self._hold(est_pos, est_yaw)
@@ -270,7 +345,14 @@ class Autopilot:
     @property
     def landed_state_hint(self) -> str:
         """``"takeoff"``, ``"landing"`` or ``""`` for EXTENDED_SYS_STATE."""
+        if self.mode == Mode.RTL and not self._route:
+            return "landing"
         return {Mode.TAKEOFF: "takeoff", Mode.LAND: "landing"}.get(self.mode, "")
+
+    @property
+    def route(self) -> list[F64]:
+        """The RTL waypoints not reached yet (world ENU)."""
+        return [w.copy() for w in self._route]
 
     def seconds_since_setpoint(self, t: float) -> float:
         return t - self._last_sp_t
@@ -283,12 +365,28 @@ class Autopilot:
         self._hold_pos = np.array(est_pos, dtype=np.float64).copy()
         self._hold_yaw = float(est_yaw)
 
-    def _toward(self, target: F64, est_pos: F64) -> F64:
+    def _toward(self, target: F64, est_pos: F64, max_speed: float | None = None) -> F64:
         p = self.params
+        limit = p.hold_speed_max if max_speed is None else max_speed
         v = p.pos_gain * (target - est_pos)
         n = float(np.linalg.norm(v))
-        if n > p.hold_speed_max:
-            v *= p.hold_speed_max / n
+        if n > limit:
+            v *= limit / n
+        return v
+
+    def _rtl_velocity(self, est_pos: F64) -> F64:
+        """Fly the route at ``rtl_speed``; past its last waypoint, descend there at the land speed."""
+        p = self.params
+        while self._route and float(np.linalg.norm(self._route[0] - est_pos)) < p.rtl_accept_radius:
+            reached = self._route.pop(0)
+            if not self._route:
+                self._hold_pos = reached.copy()
+                self._say("RTL: home reached, landing")
+        if self._route:
+            return self._toward(self._route[0], est_pos, p.rtl_speed)
+        assert self._hold_pos is not None
+        v = self._toward(self._hold_pos, est_pos)
+        v[2] = -p.land_speed
         return v
 
     def _say(self, text: str) -> None:

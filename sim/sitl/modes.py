@@ -33,6 +33,7 @@ class Mode(Enum):
     HOLD = (MAIN_AUTO, SUB_AUTO_LOITER)
     TAKEOFF = (MAIN_AUTO, SUB_AUTO_TAKEOFF)
     LAND = (MAIN_AUTO, SUB_AUTO_LAND)
+    RTL = (MAIN_AUTO, SUB_AUTO_RTL)
 
     @property
     def custom_mode(self) -> int:
@@ -62,7 +63,11 @@ def mode_from_px4(main: int, sub: int) -> Mode | None:
     if main == MAIN_POSCTL:
         return Mode.POSCTL
     if main == MAIN_AUTO:
-        return {SUB_AUTO_LOITER: Mode.HOLD, SUB_AUTO_TAKEOFF: Mode.TAKEOFF, SUB_AUTO_LAND: Mode.LAND, 0: Mode.HOLD}.get(
-            sub
-        )
+        return {
+            SUB_AUTO_LOITER: Mode.HOLD,
+            SUB_AUTO_TAKEOFF: Mode.TAKEOFF,
+            SUB_AUTO_LAND: Mode.LAND,
+            SUB_AUTO_RTL: Mode.RTL,
+            0: Mode.HOLD,
+        }.get(sub)
     return None

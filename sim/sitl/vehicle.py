@@ -13,17 +13,31 @@ ODOMETRY, the newest such pose replaces the SLAM pose for as long as it stays fr
 ``vision_timeout_s``. Ground truth never reaches MAVLink; it is published on the sensor
 channel with the truth flag, for evaluation only.
 
-Telemetry (rates in vehicle time, changeable with MAV_CMD_SET_MESSAGE_INTERVAL):
-HEARTBEAT 1 Hz, SYS_STATUS 1 Hz, BATTERY_STATUS 1 Hz, EXTENDED_SYS_STATE 2 Hz,
-LOCAL_POSITION_NED 30 Hz, ATTITUDE 30 Hz, DISTANCE_SENSOR 10 Hz (a downward rangefinder),
-HOME_POSITION 0.5 Hz, plus COMMAND_ACK, STATUSTEXT, PARAM_VALUE, AUTOPILOT_VERSION,
-TIMESYNC and MISSION_COUNT replies.
+Telemetry (rates in vehicle time, changeable with MAV_CMD_SET_MESSAGE_INTERVAL; the
+defaults are PX4's for an onboard/vision link, ``configure_streams_to_default`` in PX4's
+``src/modules/mavlink/mavlink_main.cpp``): HEARTBEAT 1 Hz, SYS_STATUS 1 Hz, BATTERY_STATUS
+1 Hz, EXTENDED_SYS_STATE 2 Hz, LOCAL_POSITION_NED 30 Hz, ATTITUDE 30 Hz, ALTITUDE 10 Hz,
+DISTANCE_SENSOR 10 Hz (a downward rangefinder), GLOBAL_POSITION_INT 5 Hz, VFR_HUD 4 Hz,
+HOME_POSITION 0.5 Hz, GPS_GLOBAL_ORIGIN 0.1 Hz, plus COMMAND_ACK, STATUSTEXT, PARAM_VALUE
+(:mod:`sim.sitl.params`), AUTOPILOT_VERSION, TIMESYNC and the mission protocol's replies
+(:mod:`sim.sitl.mission`, all three mission types). Each stream keeps its own phase (the
+next due time advances by exactly one period), so a 30 Hz stream averages 30 Hz on a 50 Hz
+physics tick; a rate above the tick rate is capped at one message per tick.
 
-Commands: MAV_CMD_COMPONENT_ARM_DISARM (param2 = 21196 forces), MAV_CMD_NAV_TAKEOFF
+Geodetic output: GLOBAL_POSITION_INT, HOME_POSITION and GPS_GLOBAL_ORIGIN map the local
+frame to WGS-84 about the scenario's ``origin`` (default :class:`coopsar.scenario.GeoOrigin`)
+with :mod:`coopsar.geo`; SET_GPS_GLOBAL_ORIGIN moves it, as it sets PX4's EKF origin.
+Altitudes are the estimate's, so they carry the SLAM z drift the onboard altitude filter
+corrects (a landed vehicle can read tens of centimetres, even metres, off the floor).
+
+Commands (every COMMAND_LONG / COMMAND_INT parameter may be NaN: MAVSDK sends NaN in the
+parameters a command does not use, per the MAVLink command protocol, so none is used
+unguarded): MAV_CMD_COMPONENT_ARM_DISARM (param2 = 21196 forces), MAV_CMD_NAV_TAKEOFF
 (param7: height above the take-off point in metres, since indoors there is no AMSL
-datum; NaN or <= 0: MIS_TAKEOFF_ALT), MAV_CMD_NAV_LAND, MAV_CMD_DO_SET_MODE and SET_MODE
-(PX4 custom modes: OFFBOARD, POSCTL, AUTO.LOITER = hold, AUTO.TAKEOFF, AUTO.LAND),
-MAV_CMD_NAV_LOITER_UNLIM (hold), MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE,
+datum; NaN or <= 0: MIS_TAKEOFF_ALT), MAV_CMD_NAV_LAND, MAV_CMD_NAV_RETURN_TO_LAUNCH,
+MAV_CMD_DO_SET_MODE and SET_MODE (PX4 custom modes: OFFBOARD, POSCTL, AUTO.LOITER = hold,
+AUTO.TAKEOFF, AUTO.LAND, AUTO.RTL), MAV_CMD_NAV_LOITER_UNLIM (hold),
+MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE, MAV_CMD_GET_HOME_POSITION,
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES; anything else is acknowledged UNSUPPORTED.
 SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED / LOCAL_OFFSET_NED / BODY_NED /
 BODY_OFFSET_NED with velocity (or position) and yaw rate (or yaw).
@@ -48,6 +62,8 @@ from coopsar.frames import (
     yaw_rate_enu_to_ned,
     yaw_rate_ned_to_enu,
 )
+from coopsar.geo import Geodetic, enu_to_geodetic, geodetic_to_enu
+from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario
 from sim.channel import SensorPublisher
 from sim.dynamics import Quadrotor, QuadrotorParams, floor_heights
@@ -55,7 +71,10 @@ from sim.envs.batched import resolve_scenario
 from sim.scene import SimScene
 from sim.sitl.autopilot import Autopilot, AutopilotParams, CommandResult, Setpoint, SetpointKind
 from sim.sitl.link import MAV, MavlinkLink
+from sim.sitl.mission import MissionServer
 from sim.sitl.modes import Mode, mode_from_px4
+from sim.sitl.params import ParamTable
+from sim.sitl.rtl import ReturnPlanner
 from sim.sitl.suite import SensorSuite, SuiteParams
 
 F64 = NDArray[np.float64]
@@ -74,8 +93,12 @@ DEFAULT_RATES: dict[str, float] = {
     "EXTENDED_SYS_STATE": 2.0,
     "LOCAL_POSITION_NED": 30.0,
     "ATTITUDE": 30.0,
+    "ALTITUDE": 10.0,
     "DISTANCE_SENSOR": 10.0,
+    "GLOBAL_POSITION_INT": 5.0,
+    "VFR_HUD": 4.0,
     "HOME_POSITION": 0.5,
+    "GPS_GLOBAL_ORIGIN": 0.1,
 }
 _MSG_IDS = {
     "HEARTBEAT": MAV.MAVLINK_MSG_ID_HEARTBEAT,
@@ -86,19 +109,14 @@ _MSG_IDS = {
     "ATTITUDE": MAV.MAVLINK_MSG_ID_ATTITUDE,
     "DISTANCE_SENSOR": MAV.MAVLINK_MSG_ID_DISTANCE_SENSOR,
     "HOME_POSITION": MAV.MAVLINK_MSG_ID_HOME_POSITION,
+    "ALTITUDE": MAV.MAVLINK_MSG_ID_ALTITUDE,
+    "GLOBAL_POSITION_INT": MAV.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    "VFR_HUD": MAV.MAVLINK_MSG_ID_VFR_HUD,
+    "GPS_GLOBAL_ORIGIN": MAV.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
 }
 _NAMES = {v: k for k, v in _MSG_IDS.items()}
-
-#: PX4 parameters this vehicle exposes over the parameter protocol -> AutopilotParams field.
-PARAMS: dict[str, str] = {
-    "COM_OF_LOSS_T": "offboard_loss_s",
-    "COM_OBL_LAND_T": "failsafe_land_s",
-    "MIS_TAKEOFF_ALT": "takeoff_alt",
-    "MPC_TKO_SPEED": "takeoff_speed",
-    "MPC_LAND_SPEED": "land_speed",
-    "COM_DISARM_LAND": "disarm_land_s",
-    "COM_DISARM_PRFLT": "disarm_preflight_s",
-}
+#: Sent on request only (MAV_CMD_REQUEST_MESSAGE), never streamed.
+_ON_REQUEST = {MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION"}
 
 
 @dataclass(frozen=True)
@@ -189,9 +207,14 @@ class SitlVehicle:
         home[2] = max(home[2], floor_heights(home[None, :2], self.scene)[0])
         self.quad.reset([0], home[None, :], [self.uav.home.yaw], landed=True)
         self.home = self.quad.pos[0].copy()
-        self.autopilot = Autopilot(cfg.autopilot)
+        self.planner = ReturnPlanner(WaypointGraph(self.scenario), self.uav.id, self.home, self.uav.radius)
+        self.autopilot = Autopilot(cfg.autopilot, planner=self.planner.plan)
         self.suite = SensorSuite(self.scene, cfg.suite, cfg.seed)
         self.link = MavlinkLink(cfg.mavlink, self.sysid)
+        o = self.scenario.geo_origin
+        self.origin = Geodetic(o.lat, o.lon, o.alt)
+        self.missions = MissionServer(self.link.mav)
+        self.params = ParamTable(self.autopilot, self.link.mav, self.sysid, cfg.battery.cells, cfg.battery.capacity_mah)
         self.publisher: SensorPublisher | None = None
         if cfg.sensors is not None:
             host, _, port = cfg.sensors.rpartition(":")
@@ -273,11 +296,13 @@ class SitlVehicle:
         self._estimate()
         self._sensors()
         self._telemetry()
-        for text in ap.drain_messages():
+        self.missions.tick()
+        for text in [*ap.drain_messages(), *self.params.warnings]:
             sev = MAV.MAV_SEVERITY_EMERGENCY if "Crash" in text else MAV.MAV_SEVERITY_INFO
             if "Failsafe" in text or "denied" in text:
                 sev = MAV.MAV_SEVERITY_WARNING
             self.link.mav.statustext_send(sev, text.encode()[:50])
+        self.params.warnings.clear()
 
     def close(self) -> None:
         self.link.close()
@@ -351,10 +376,17 @@ class SitlVehicle:
 
     # ---------------------------------------------------------------- telemetry
     def _telemetry(self) -> None:
+        """Send each stream that is due. The due time advances by one period (phase kept),
+        so the average rate is the set rate even when it does not divide the tick rate; a
+        stream more than a period behind (a rate above the tick rate, or a new rate)
+        restarts its phase from now."""
         for name, rate in self._rates.items():
             if rate <= 0.0 or self.t + 1e-9 < self._next[name]:
                 continue
-            self._next[name] = self.t + 1.0 / rate
+            period = 1.0 / rate
+            self._next[name] += period
+            if self._next[name] <= self.t:
+                self._next[name] = self.t + period
             self.send(name)
 
     def send(self, name: str) -> bool:
@@ -363,7 +395,7 @@ class SitlVehicle:
         ms = int(self.t * 1000) & 0xFFFFFFFF
         if name == "HEARTBEAT":
             base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
-            if ap.mode in (Mode.OFFBOARD, Mode.HOLD, Mode.TAKEOFF, Mode.LAND):
+            if ap.mode in (Mode.OFFBOARD, Mode.HOLD, Mode.TAKEOFF, Mode.LAND, Mode.RTL):
                 base |= MAV.MAV_MODE_FLAG_GUIDED_ENABLED | MAV.MAV_MODE_FLAG_AUTO_ENABLED
             if ap.armed:
                 base |= MAV.MAV_MODE_FLAG_SAFETY_ARMED
@@ -446,14 +478,46 @@ class SitlVehicle:
                 255,
             )
         elif name == "HOME_POSITION":
+            # MAVLink HOME_POSITION: latitude/longitude degE7, altitude mm AMSL, x/y/z local NED
             hp = enu_to_ned(self.home)
-            mav.home_position_send(0, 0, 0, *map(float, hp), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+            g = self._geodetic(self.home)
+            mav.home_position_send(
+                *_deg_e7(g), round(g.alt * 1000), *map(float, hp), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self._usec()
+            )
+        elif name == "GPS_GLOBAL_ORIGIN":
+            mav.gps_global_origin_send(*_deg_e7(self.origin), round(self.origin.alt * 1000), self._usec())
+        elif name == "GLOBAL_POSITION_INT":
+            # MAVLink GLOBAL_POSITION_INT: degE7, alt mm AMSL, relative_alt mm above home,
+            # NED velocity cm/s, hdg cdeg 0..35999
+            g = self._geodetic(self.est_pos)
+            v = enu_to_ned(q.vel[0]) * 100.0
+            rel = round((float(self.est_pos[2]) - float(self.home[2])) * 1000)
+            hdg = round(math.degrees(yaw_enu_to_ned(self.est_yaw)) * 100) % 36000
+            mav.global_position_int_send(ms, *_deg_e7(g), round(g.alt * 1000), rel, *(round(float(x)) for x in v), hdg)
+        elif name == "VFR_HUD":
+            # MAVLink VFR_HUD: m/s, heading deg 0..360, throttle %, alt m AMSL, climb m/s
+            vel = q.vel[0]
+            heading = round(math.degrees(yaw_enu_to_ned(self.est_yaw))) % 360
+            flying = ap.armed and not q.landed[0]
+            throttle = 50 if flying else (10 if ap.armed else 0)
+            alt = self.origin.alt + float(self.est_pos[2])
+            ground = float(math.hypot(vel[0], vel[1]))
+            mav.vfr_hud_send(ground, ground, heading, throttle, alt, float(vel[2]))
+        elif name == "ALTITUDE":
+            # MAVLink ALTITUDE: monotonic/amsl/local/relative/terrain altitudes and bottom clearance, m
+            z = float(self.est_pos[2])
+            bottom = float(q.pos[0, 2] - q.floor_z()[0])
+            amsl = self.origin.alt + z
+            mav.altitude_send(self._usec(), amsl, amsl, z, z - float(self.home[2]), amsl - bottom, bottom)
         elif name == "AUTOPILOT_VERSION":
             caps = (
                 MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+                | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
             )
             mav.autopilot_version_send(
                 caps, (1 << 24) | (15 << 16), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0xC005A000 + self.sysid
@@ -461,6 +525,12 @@ class SitlVehicle:
         else:
             return False
         return True
+
+    def _geodetic(self, enu: F64) -> Geodetic:
+        return enu_to_geodetic(self.origin, float(enu[0]), float(enu[1]), float(enu[2]))
+
+    def _usec(self) -> int:
+        return int(self.t * 1e6)
 
     def _battery(self, dt: float) -> None:
         b = self.config.battery
@@ -485,14 +555,18 @@ class SitlVehicle:
     def handle(self, msg: Any) -> None:
         """Act on one inbound MAVLink message."""
         kind = msg.get_type()
+        if kind.startswith(("MISSION_", "PARAM_")):
+            if self._for_us(msg) and not self.missions.handle(msg):
+                self.params.handle(msg)
+            return
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
             if not self._for_us(msg):
                 return
-            params = [msg.param1, msg.param2, msg.param3, msg.param4]
+            params = [float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4)]
             if kind == "COMMAND_LONG":
-                params += [msg.param5, msg.param6, msg.param7]
+                params += [float(msg.param5), float(msg.param6), float(msg.param7)]
             else:
-                params += [float(msg.x), float(msg.y), msg.z]
+                params += [float(msg.x), float(msg.y), float(msg.z)]
             try:
                 result = self._command(int(msg.command), params)
             except (ValueError, OverflowError) as exc:
@@ -515,52 +589,56 @@ class SitlVehicle:
             yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
             if all(math.isfinite(v) for v in (msg.x, msg.y, msg.z, yaw)):
                 self._vision_pose(np.array([msg.x, msg.y, msg.z]), yaw)
-        elif kind == "PARAM_REQUEST_LIST":
+        elif kind == "SET_GPS_GLOBAL_ORIGIN":
             if self._for_us(msg):
-                for i, name in enumerate(PARAMS):
-                    self._param_value(name, i)
-        elif kind == "PARAM_REQUEST_READ":
-            if self._for_us(msg):
-                name = msg.param_id if msg.param_index < 0 else _nth(PARAMS, msg.param_index)
-                if name in PARAMS:
-                    self._param_value(name, list(PARAMS).index(name))
-        elif kind == "PARAM_SET":
-            if self._for_us(msg) and msg.param_id in PARAMS:
-                self._param_set(msg.param_id, float(msg.param_value))
-        elif kind == "MISSION_REQUEST_LIST":
-            if self._for_us(msg):
-                self.link.mav.mission_count_send(msg.get_srcSystem(), msg.get_srcComponent(), 0)
+                self._set_origin(int(msg.latitude), int(msg.longitude), int(msg.altitude))
         elif kind == "TIMESYNC" and msg.tc1 == 0:
             self.link.mav.timesync_send(int(time.monotonic() * 1e9), msg.ts1)
 
     def _command(self, cmd: int, p: list[float]) -> int:
+        """Execute one command; its parameters may be NaN (see :func:`_whole`).
+
+        Raises:
+            ValueError: a parameter the command needs is missing (NaN) or out of range.
+        """
         ap, q = self.autopilot, self.quad
         landed = bool(q.landed[0])
         if cmd == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = round(p[1]) == FORCE_MAGIC
-            r = ap.arm(self.t, landed, force) if p[0] >= 0.5 else ap.disarm(landed, force)
+            arm = _whole(p[0], "param1 (arm)")
+            force = math.isfinite(p[1]) and round(p[1]) == FORCE_MAGIC
+            r = ap.arm(self.t, landed, force) if arm == 1 else ap.disarm(landed, force)
         elif cmd == MAV.MAV_CMD_NAV_TAKEOFF:
             r = ap.takeoff(self.t, self.est_pos, self.est_yaw, p[6])
         elif cmd == MAV.MAV_CMD_NAV_LAND:
             r = ap.land(self.est_pos, self.est_yaw)
+        elif cmd == MAV.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            r = ap.return_to_launch(self.est_pos, self.est_yaw)
         elif cmd == MAV.MAV_CMD_NAV_LOITER_UNLIM:
             r = ap.set_mode(Mode.HOLD, self.t, self.est_pos, self.est_yaw)
         elif cmd == MAV.MAV_CMD_DO_SET_MODE:
-            if not int(p[0]) & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            # param1 base mode, param2 PX4 main mode, param3 PX4 sub mode (NaN: none)
+            if not _whole(p[0], "param1 (base mode)") & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return MAV.MAV_RESULT_UNSUPPORTED
-            return self._set_mode(int(p[1]), int(p[2]))
+            sub = _whole(p[2], "param3 (sub mode)") if math.isfinite(p[2]) else 0
+            return self._set_mode(_whole(p[1], "param2 (main mode)"), sub)
         elif cmd == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
-            name = _NAMES.get(int(p[0]))
+            # param1 message id, param2 interval us (0: default, -1: off)
+            name = _NAMES.get(_whole(p[0], "param1 (message id)"))
             if name is None:
                 return MAV.MAV_RESULT_UNSUPPORTED
             us = p[1]
+            if not math.isfinite(us):
+                raise ValueError("param2 (interval) must be a number")
             self._rates[name] = DEFAULT_RATES[name] if us == 0 else (0.0 if us < 0 else 1e6 / us)
             self._next[name] = self.t
             return MAV.MAV_RESULT_ACCEPTED
         elif cmd == MAV.MAV_CMD_REQUEST_MESSAGE:
-            msg_id = int(p[0])
-            name = _NAMES.get(msg_id) or ("AUTOPILOT_VERSION" if msg_id == MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION else "")
+            msg_id = _whole(p[0], "param1 (message id)")
+            name = _NAMES.get(msg_id) or _ON_REQUEST.get(msg_id, "")
             return MAV.MAV_RESULT_ACCEPTED if name and self.send(name) else MAV.MAV_RESULT_UNSUPPORTED
+        elif cmd == MAV.MAV_CMD_GET_HOME_POSITION:
+            self.send("HOME_POSITION")
+            return MAV.MAV_RESULT_ACCEPTED
         elif cmd == MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self.send("AUTOPILOT_VERSION")
             return MAV.MAV_RESULT_ACCEPTED
@@ -619,18 +697,18 @@ class SitlVehicle:
         self._est_err = pos - self.quad.pos[0]
         self._yaw_err = _wrap(yaw - float(self.quad.yaw[0]))
 
-    def _param_value(self, name: str, index: int) -> None:
-        value = float(getattr(self.autopilot.params, PARAMS[name]))
-        self.link.mav.param_value_send(name.encode(), value, MAV.MAV_PARAM_TYPE_REAL32, len(PARAMS), index)
+    def _set_origin(self, lat_e7: int, lon_e7: int, alt_mm: int) -> None:
+        """SET_GPS_GLOBAL_ORIGIN: move the geodetic origin of the local frame (PX4's EKF origin)."""
+        lat, lon = lat_e7 / 1e7, lon_e7 / 1e7
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            raise ValueError(f"SET_GPS_GLOBAL_ORIGIN: latitude {lat} / longitude {lon} out of range")
+        self.origin = Geodetic(lat, lon, alt_mm / 1000.0)
+        self.send("GPS_GLOBAL_ORIGIN")
+        self.send("HOME_POSITION")
 
-    def _param_set(self, name: str, value: float) -> None:
-        from dataclasses import replace
-
-        try:
-            self.autopilot.params = replace(self.autopilot.params, **{PARAMS[name]: value})
-        except ValueError as exc:
-            self.link.mav.statustext_send(MAV.MAV_SEVERITY_WARNING, str(exc).encode()[:50])
-        self._param_value(name, list(PARAMS).index(name))
+    def local_of(self, lat: float, lon: float, alt: float) -> F64:
+        """World ENU of a geodetic point under the current origin (inverse of the reports)."""
+        return np.array(geodetic_to_enu(self.origin, Geodetic(lat, lon, alt)))
 
 
 _RESULT = {
@@ -642,9 +720,19 @@ _RESULT = {
 }
 
 
-def _nth(d: dict[str, str], i: int) -> str:
-    keys = list(d)
-    return keys[i] if 0 <= i < len(keys) else ""
+def _whole(x: float, what: str) -> int:
+    """A command parameter that must be a whole number.
+
+    Raises:
+        ValueError: naming ``what`` when it is NaN or infinite (MAVSDK's "unused").
+    """
+    if not math.isfinite(x):
+        raise ValueError(f"{what} must be a number, got {x}")
+    return round(x)
+
+
+def _deg_e7(g: Geodetic) -> tuple[int, int]:
+    return round(g.lat * 1e7), round(g.lon * 1e7)
 
 
 def _wrap(a: float) -> float:

@@ -38,6 +38,7 @@ class MavlinkPeer:
         self.mode = HOLD
         self.in_air = False
         self.last_setpoint = 0.0
+        self.stream_start = 0.0
         self.setpoints = 0
         self.vision: list[object] = []
         self.commands: list[int] = []
@@ -68,7 +69,11 @@ class MavlinkPeer:
                 self.armed = msg.param1 == 1
             elif msg.command == mavlink.MAV_CMD_DO_SET_MODE:
                 mode = (int(msg.param2), int(msg.param3))
-                if mode == OFFBOARD and time.monotonic() - self.last_setpoint > 0.5:
+                # PX4: offboard only after more than a second of unbroken setpoint stream
+                now = time.monotonic()
+                if mode == OFFBOARD and (
+                    now - self.last_setpoint > 0.5 / self.time_scale or now - self.stream_start < 1.0 / self.time_scale
+                ):
                     self._ack(msg.command, mavlink.MAV_RESULT_DENIED)
                     return
                 self.mode = mode
@@ -76,6 +81,8 @@ class MavlinkPeer:
                 self.vel = [0.0, 0.0, -1.0]
             self._ack(msg.command)
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            if time.monotonic() - self.last_setpoint > 0.5 / self.time_scale:
+                self.stream_start = time.monotonic()
             self.last_setpoint = time.monotonic()
             self.setpoints += 1
             if self.mode == OFFBOARD and self.armed:

@@ -18,6 +18,7 @@ def test_px4_mode_encoding() -> None:
     assert decode_custom_mode(custom_mode(4, 6)) == (4, 6)
     assert mode_from_px4(4, 6) == Mode.LAND
     assert mode_from_px4(1, 0) is None
+    assert mode_from_px4(4, 5) == Mode.RTL and Mode.RTL.custom_mode == (4 << 16) | (5 << 24)
 
 
 def test_arming_rules() -> None:
@@ -48,6 +49,8 @@ def test_offboard_needs_stream_and_failsafe_holds_then_lands() -> None:
     ap.arm(0.0, landed=True)
     air = np.array([1.0, 2.0, 1.0])
     assert ap.set_mode(Mode.OFFBOARD, 1.0, air, 0.0) == CommandResult.TEMPORARILY_REJECTED
+    ap.setpoint(Setpoint(SetpointKind.VELOCITY, (0.5, 0.0, 0.0), 0.2), 0.05)
+    ap.setpoint(Setpoint(SetpointKind.VELOCITY, (0.5, 0.0, 0.0), 0.2), 0.5)
     ap.setpoint(Setpoint(SetpointKind.VELOCITY, (0.5, 0.0, 0.0), 0.2), 1.0)
     assert ap.set_mode(Mode.OFFBOARD, 1.1, air, 0.0) == CommandResult.ACCEPTED
     fwd, left, up, yr = ap.update(1.2, air, 0.0, np.pi / 2, landed=False)
@@ -62,6 +65,57 @@ def test_offboard_needs_stream_and_failsafe_holds_then_lands() -> None:
     assert ap.mode == Mode.HOLD
     _, _, up, _ = ap.update(3.6, air, 0.0, 0.0, landed=False)
     assert ap.mode == Mode.LAND and up == pytest.approx(-p.land_speed)
+
+
+def test_offboard_needs_a_second_of_unbroken_stream() -> None:
+    """PX4 enables offboard only after the setpoint signal has been present for more than a second."""
+    ap = Autopilot(AutopilotParams(offboard_loss_s=0.5, offboard_stream_s=1.0))
+    ap.arm(0.0, landed=True)
+    sp = Setpoint(SetpointKind.VELOCITY, (0.0, 0.0, 0.0), 0.0)
+    for k in range(10):  # 0.0 .. 0.9 s at 10 Hz: fresh, but not a second old
+        ap.setpoint(sp, 0.1 * k)
+    assert ap.set_mode(Mode.OFFBOARD, 0.9, Z, 0.0) == CommandResult.TEMPORARILY_REJECTED
+    ap.setpoint(sp, 1.0)
+    assert ap.offboard_ready(1.0)
+    # a gap longer than COM_OF_LOSS_T breaks the stream: the second starts again
+    ap.setpoint(sp, 1.6)
+    assert not ap.offboard_ready(1.6)
+    for k in range(1, 11):
+        ap.setpoint(sp, 1.6 + 0.1 * k)
+    assert ap.set_mode(Mode.OFFBOARD, 2.6, Z, 0.0) == CommandResult.ACCEPTED
+
+
+def test_rtl_flies_the_route_then_lands_in_rtl() -> None:
+    route = [np.array([0.0, 0.0, 1.0]), np.array([2.0, 0.0, 1.0])]
+    ap = Autopilot(AutopilotParams(rtl_speed=0.8), planner=lambda _pos: [w.copy() for w in route])
+    assert ap.return_to_launch(Z, 0.0) == CommandResult.DENIED  # disarmed
+    ap.arm(0.0, landed=True)
+    ap.update(0.0, Z, 0.0, 0.0, landed=True)
+    assert ap.return_to_launch(Z, 0.0) == CommandResult.DENIED  # on the ground
+    pos = np.array([0.0, 0.0, 0.5])
+    ap.update(0.1, pos, 0.0, 0.0, landed=False)
+    assert ap.set_mode(Mode.RTL, 0.1, pos, 0.0) == CommandResult.ACCEPTED and ap.mode == Mode.RTL
+    t = 0.1
+    for _ in range(2000):
+        t += 0.02
+        fwd, left, up, _ = ap.update(t, pos, 0.0, 0.0, landed=False)
+        assert np.hypot(fwd, left) <= 0.8 + 1e-9
+        pos = pos + 0.02 * np.array([fwd, left, up])
+        if not ap.route:
+            break
+    assert not ap.route and np.linalg.norm(pos[:2] - [2.0, 0.0]) < 0.25
+    assert ap.landed_state_hint == "landing" and ap.mode == Mode.RTL
+    _, _, up, _ = ap.update(t + 0.02, pos, 0.0, 0.0, landed=False)
+    assert up == pytest.approx(-ap.params.land_speed)
+
+
+def test_rtl_without_a_route_lands_in_place() -> None:
+    ap = Autopilot(planner=lambda _pos: None)
+    ap.arm(0.0, landed=True)
+    ap.update(0.1, Z + 1, 0.0, 0.0, landed=False)
+    assert ap.return_to_launch(Z + 1, 0.0) == CommandResult.ACCEPTED
+    assert ap.mode == Mode.LAND
+    assert any("no clear route" in m for m in ap.drain_messages())
 
 
 def test_auto_disarm_after_landing_and_preflight() -> None:

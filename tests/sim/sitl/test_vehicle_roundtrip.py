@@ -135,7 +135,7 @@ def test_full_flight_with_failsafe(vehicle: dict, gcs) -> None:
                 0, 1, 1, mav.MAV_FRAME_BODY_NED, ignore, 0, 0, 0, 0.6, 0, 0, 0, 0, 0, 0, 0
             )
 
-    for _ in range(10):
+    for _ in range(16):  # 0.8 s of wall time = 1.6 s of vehicle time: PX4 wants > 1 s of stream
         stream()
         time.sleep(0.05)
     m.set_mode("OFFBOARD")
@@ -193,7 +193,7 @@ def test_vision_pose_replaces_slam_then_crash_into_wall(vehicle: dict, gcs) -> N
                 0, 1, 1, mav.MAV_FRAME_LOCAL_NED, ignore, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0
             )
 
-    for _ in range(10):
+    for _ in range(16):  # 0.8 s of wall time = 1.6 s of vehicle time: PX4 wants > 1 s of stream
         stream()
         time.sleep(0.05)
     m.set_mode("OFFBOARD")
