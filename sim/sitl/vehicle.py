@@ -445,8 +445,11 @@ class SitlVehicle:
                 | MAV.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
                 | MAV.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
                 | MAV.MAV_SYS_STATUS_SENSOR_BATTERY
+                | MAV.MAV_SYS_STATUS_PREARM_CHECK
             )
-            health = bits & ~MAV.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS if ap.crashed else bits
+            # PREARM_CHECK healthy = arming checks pass (MAVLink MAV_SYS_STATUS_SENSOR; MAVSDK's is_armable)
+            fault = MAV.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | MAV.MAV_SYS_STATUS_PREARM_CHECK
+            health = bits & ~fault if ap.crashed else bits
             mv, ca, pct = self._battery_figures()
             mav.sys_status_send(bits, bits, health, 250, mv, ca, pct, 0, 0, 0, 0, 0, 0)
         elif name == "BATTERY_STATUS":

@@ -1,0 +1,35 @@
+"""Start ``coopsar sim vehicle`` as a real process for the conformance tests, read its ready line."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+@contextlib.contextmanager
+def sitl_vehicle(*extra: str, speed: float = 2.0, mavlink: str = "udpin:127.0.0.1:0") -> Iterator[dict]:
+    """Run one SITL vehicle (sapience, uav1, sensors off); yield its ready info with ``proc``."""
+    cmd = [sys.executable, "-m", "coopsar", "sim", "vehicle", "--scenario", "sapience", "--uav", "uav1"]
+    cmd += ["--mavlink", mavlink, "--sensors", "none", "--speed", str(speed), *extra]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline() if proc.stdout else ""
+        if not line:
+            raise RuntimeError(f"vehicle did not start: {proc.stderr.read() if proc.stderr else ''}")
+        info = json.loads(line)
+        assert info["event"] == "ready"
+        info["proc"] = proc
+        yield info
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
