@@ -121,6 +121,14 @@ def test_full_flight_with_failsafe(vehicle: dict, gcs) -> None:
     ds = _wait(m, lambda d: d.current_distance > 90, ["DISTANCE_SENSOR"])
     assert ds is not None and ds.orientation == mav.MAV_SENSOR_ROTATION_PITCH_270
 
+    # AUTO.RTL by DO_SET_MODE is flown (already over home: it starts descending), then back to hold
+    m.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 5, 0, 0, 0, 0)
+    assert _ack(m, mav.MAV_CMD_DO_SET_MODE).result == mav.MAV_RESULT_ACCEPTED
+    assert _wait(m, lambda _h: m.flightmode == "RTL", ["HEARTBEAT"])
+    m.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3, 0, 0, 0, 0)
+    assert _ack(m, mav.MAV_CMD_DO_SET_MODE).result == mav.MAV_RESULT_ACCEPTED
+    assert _wait(m, lambda _h: m.flightmode == "LOITER", ["HEARTBEAT"])
+
     # offboard is refused without a setpoint stream, accepted with one
     m.set_mode("OFFBOARD")
     assert _ack(m, mav.MAV_CMD_DO_SET_MODE).result == mav.MAV_RESULT_TEMPORARILY_REJECTED
@@ -237,6 +245,15 @@ def test_survives_garbage_and_bad_parameters(vehicle: dict, gcs) -> None:
     assert _ack(m, mav.MAV_CMD_SET_MESSAGE_INTERVAL).result == mav.MAV_RESULT_DENIED
     m.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, nan, nan, nan, 0, 0, 0, 0)
     assert _ack(m, mav.MAV_CMD_DO_SET_MODE).result == mav.MAV_RESULT_DENIED
+    # MAVSDK-style NaN in every unused parameter: used ones still work, a NaN arm flag is refused
+    m.mav.command_long_send(1, 1, mav.MAV_CMD_REQUEST_MESSAGE, 0, mav.MAVLINK_MSG_ID_HOME_POSITION, *[nan] * 6)
+    assert _ack(m, mav.MAV_CMD_REQUEST_MESSAGE).result == mav.MAV_RESULT_ACCEPTED
+    m.mav.command_long_send(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, nan, nan, nan, nan, nan, nan, nan)
+    assert _ack(m, mav.MAV_CMD_COMPONENT_ARM_DISARM).result == mav.MAV_RESULT_DENIED
+    m.mav.command_int_send(
+        1, 1, 0, mav.MAV_CMD_REQUEST_MESSAGE, 0, 0, mav.MAVLINK_MSG_ID_VFR_HUD, nan, nan, nan, 0, 0, nan
+    )
+    assert _ack(m, mav.MAV_CMD_REQUEST_MESSAGE).result == mav.MAV_RESULT_ACCEPTED
     assert _wait(m, lambda _h: True, ["HEARTBEAT"], timeout=5) is not None
     assert vehicle["proc"].poll() is None
 
