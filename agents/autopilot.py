@@ -8,11 +8,41 @@ disarms, reads telemetry and feeds the SLAM pose back as ``VISION_POSITION_ESTIM
 
 Everything the rest of the agent sees is in the world ENU frame (z up, yaw CCW from +x).
 MAVLink's LOCAL_NED appears only inside this module, converted with :mod:`coopsar.frames`.
+
+Rules it follows, with their sources:
+
+* Offboard entry: the setpoint stream runs ``offboard_lead_s`` (> 1 s) before the switch;
+  PX4 "enables offboard control only after receiving the signal for more than a second"
+  (docs.px4.io, "Offboard Mode").
+* Command protocol (mavlink.io/en/services/command.html): a command is re-sent with an
+  incremented ``confirmation`` when no COMMAND_ACK arrives; MAV_RESULT_TEMPORARILY_REJECTED
+  is retried after a backoff (doubling from ``reject_backoff_s``) up to ``command_retries``
+  times, then :class:`AutopilotError` says it gave up; MAV_RESULT_IN_PROGRESS means the
+  command runs, so the client waits (up to ``in_progress_timeout_s``) for the final ack
+  instead of re-sending it.
+* Target pinning: the first autopilot heartbeat (or ``target_system`` /
+  ``target_component`` when configured) fixes the system and component this client
+  commands; heartbeats, telemetry and acks from any other system are ignored, so a second
+  vehicle on the network can neither take over the link nor feed it its telemetry.
+* Heartbeat loss (MAVLink heartbeat service, mavlink.io/en/services/heartbeat.html: a
+  component is lost when its 1 Hz heartbeat stops for a few intervals): after
+  ``heartbeat_loss_s`` without the pinned autopilot's heartbeat the client
+  stops commanding (the setpoint stream pauses, :meth:`Autopilot.command` raises, setpoints
+  are only recorded), sets :attr:`Autopilot.link_lost` and calls the
+  :meth:`Autopilot.on_link_change` callbacks. Recovery: when heartbeats return the
+  callbacks fire again with ``lost=False`` but streaming is *not* resumed on its own, since
+  the autopilot has meanwhile run its own offboard-loss failsafe (PX4: hold, then land);
+  the caller reads :meth:`Autopilot.telemetry` and, to fly on, calls
+  :meth:`Autopilot.start_offboard` again.
+* Streams: on connect it asks for what it reads with MAV_CMD_SET_MESSAGE_INTERVAL
+  (``message_rates``), as the MAVLink message-interval protocol describes
+  (mavlink.io/en/services/telemetry.html).
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import threading
 import time
@@ -26,6 +56,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from coopsar.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu, yaw_rate_enu_to_ned
 
+log = logging.getLogger(__name__)
+
 #: PX4 custom modes as (main, sub), from PX4's ``px4_custom_mode.h``.
 PX4_MODES: dict[str, tuple[int, int]] = {
     "MANUAL": (1, 0),
@@ -37,6 +69,16 @@ PX4_MODES: dict[str, tuple[int, int]] = {
     "RTL": (4, 5),
     "LAND": (4, 6),
     "OFFBOARD": (6, 0),
+}
+_ID = mavlink
+#: Telemetry this client reads, with the rate (Hz) it asks for on connect.
+DEFAULT_MESSAGE_RATES: dict[int, float] = {
+    _ID.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+    _ID.MAVLINK_MSG_ID_ATTITUDE: 30.0,
+    _ID.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 10.0,
+    _ID.MAVLINK_MSG_ID_DISTANCE_SENSOR: 10.0,
+    _ID.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    _ID.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
 }
 #: ArduCopter flight modes (``custom_mode`` numbers).
 ARDUPILOT_MODES: dict[str, int] = {"STABILIZE": 0, "GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17}
@@ -70,6 +112,10 @@ class AutopilotError(RuntimeError):
     """The autopilot did not answer, or refused a command (the message says which)."""
 
 
+class AutopilotLinkLost(AutopilotError):
+    """The pinned autopilot's heartbeat stopped: commanding is suspended until it returns."""
+
+
 @dataclass(frozen=True)
 class AutopilotConfig:
     """How to reach and drive one flight controller.
@@ -80,9 +126,17 @@ class AutopilotConfig:
         source_system: our MAVLink system id (the companion computer shares the vehicle's
             system id on a real airframe; 1 is PX4's default).
         source_component: our component id (``MAV_COMP_ID_ONBOARD_COMPUTER``).
+        target_system: the autopilot's system id to command; ``None``: the first autopilot
+            heartbeat's, pinned from then on.
+        target_component: the autopilot's component id; ``None``: the pinned heartbeat's.
         heartbeat_timeout_s: how long :meth:`Autopilot.connect` waits for a heartbeat.
+        heartbeat_loss_s: seconds without the pinned heartbeat before the link counts as
+            lost (1.5 heartbeat intervals); wall seconds, longer in proportion when
+            ``time_scale`` < 1, never shorter when the vehicle runs faster than real time.
         command_timeout_s: wait for one ``COMMAND_ACK`` before re-sending.
-        command_retries: sends of one command before giving up.
+        command_retries: sends of one command (no ack, or TEMPORARILY_REJECTED) before giving up.
+        reject_backoff_s: first wait after a TEMPORARILY_REJECTED, vehicle seconds; doubles per retry.
+        in_progress_timeout_s: after MAV_RESULT_IN_PROGRESS, how long to wait for the final ack.
         setpoint_rate_hz: setpoint stream rate in vehicle time (PX4 needs more than 2 Hz;
             10 Hz or more is the documented requirement for offboard).
         offboard_lead_s: setpoint stream before the switch into offboard, vehicle seconds
@@ -90,20 +144,34 @@ class AutopilotConfig:
         time_scale: vehicle seconds per wall second (a SITL run faster than real time);
             the stream rate and the timeouts scale with it.
         message_rates: telemetry rates (Hz) asked for on connect with
-            ``MAV_CMD_SET_MESSAGE_INTERVAL``: the land detector's EXTENDED_SYS_STATE at
-            10 Hz rather than PX4's default, so touchdown times are known to 0.1 s.
+            ``MAV_CMD_SET_MESSAGE_INTERVAL`` (:data:`DEFAULT_MESSAGE_RATES`): position and
+            attitude at 30 Hz, the land detector's EXTENDED_SYS_STATE at 10 Hz rather than
+            PX4's default (touchdown times known to 0.1 s), the rangefinder at 10 Hz,
+            battery at 1 Hz.
     """
 
     address: str
     source_system: int = 1
     source_component: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+    target_system: int | None = None
+    target_component: int | None = None
     heartbeat_timeout_s: float = 30.0
+    heartbeat_loss_s: float = 1.5
     command_timeout_s: float = 1.0
     command_retries: int = 5
+    reject_backoff_s: float = 0.2
+    in_progress_timeout_s: float = 10.0
     setpoint_rate_hz: float = 20.0
     offboard_lead_s: float = 1.2
     time_scale: float = 1.0
-    message_rates: dict[int, float] = field(default_factory=lambda: {mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 10.0})
+    message_rates: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_MESSAGE_RATES))
+
+    def __post_init__(self) -> None:
+        for name in ("heartbeat_loss_s", "command_timeout_s", "time_scale", "setpoint_rate_hz"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"AutopilotConfig.{name} must be > 0, got {getattr(self, name)}")
+        if self.command_retries < 1:
+            raise ValueError(f"AutopilotConfig.command_retries must be >= 1, got {self.command_retries}")
 
 
 @dataclass(frozen=True)
@@ -200,13 +268,16 @@ class Autopilot:
             dialect="common",
             autoreconnect=True,
         )
-        self.target_system = 0
-        self.target_component = 0
+        self.target_system = config.target_system or 0
+        self.target_component = config.target_component or 0
         self.firmware = "px4"
+        self.link_lost = False
         self._state = _State()
         self._lock = threading.Lock()
         self._send_lock = threading.Lock()
-        self._acks: dict[int, int] = {}
+        self._acks: dict[int, tuple[int, int]] = {}  # command -> (result, arrival count)
+        self._ack_count = 0
+        self._on_link: list[Callable[[bool, float], None]] = []
         self._ack_cond = threading.Condition(self._lock)
         self._heartbeat_event = threading.Event()
         self._setpoint = VelocitySetpoint()
@@ -250,7 +321,35 @@ class Autopilot:
 
     @property
     def connected(self) -> bool:
-        return self._heartbeat_event.is_set()
+        """A heartbeat has been seen and the link is not lost."""
+        return self._heartbeat_event.is_set() and not self.link_lost
+
+    def on_link_change(self, callback: Callable[[bool, float], None]) -> None:
+        """Call ``callback(lost, heartbeat_age_s)`` when the heartbeat is lost and when it returns.
+
+        Called from the streamer thread; keep it short (queue an alert, set a flag).
+        """
+        self._on_link.append(callback)
+
+    def _check_link(self) -> None:
+        """Declare the link lost / regained from the pinned heartbeat's age (streamer thread)."""
+        if not self._heartbeat_event.is_set():
+            return
+        with self._lock:
+            age = time.monotonic() - self._state.heartbeat_wall
+        # Wall seconds: heartbeat_loss_s, stretched for a vehicle slower than real time but never
+        # shortened for a faster one (a loaded machine's SITL pacing jitter is not a lost link).
+        lost = age > self.config.heartbeat_loss_s / min(self.config.time_scale, 1.0)
+        if lost == self.link_lost:
+            return
+        self.link_lost = lost
+        if lost:
+            self._streaming = False  # stop commanding: the autopilot runs its own failsafe
+        for cb in self._on_link:
+            try:
+                cb(lost, age)
+            except Exception:  # a faulty observer must not kill the streamer
+                log.exception("autopilot link callback failed")
 
     def on_message(self, callback: Callable[[object], None]) -> None:
         """Call ``callback(msg)`` from the receiver thread for every message received."""
@@ -270,15 +369,26 @@ class Autopilot:
             for cb in self._on_message:
                 cb(msg)
 
+    def _from_target(self, msg: object) -> bool:
+        """Whether ``msg`` comes from the pinned autopilot (pinning it on its first heartbeat)."""
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if msg.get_type() == "HEARTBEAT":
+            if msg.type == mavlink.MAV_TYPE_GCS or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+                return False
+            if self.target_system == 0:
+                self.target_system = src
+            if self.target_component == 0 and src == self.target_system:
+                self.target_component = comp
+            return src == self.target_system and comp == self.target_component
+        return self.target_system != 0 and src == self.target_system
+
     def _handle(self, msg: object) -> None:
         kind = msg.get_type()
         with self._lock:
+            if not self._from_target(msg):
+                return
             s = self._state
             if kind == "HEARTBEAT":
-                if msg.type == mavlink.MAV_TYPE_GCS or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
-                    return
-                self.target_system = msg.get_srcSystem()
-                self.target_component = msg.get_srcComponent()
                 self.firmware = "ardupilot" if msg.autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA else "px4"
                 s.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
                 s.mode = self._mode_name(msg.custom_mode, msg.base_mode)
@@ -305,7 +415,8 @@ class Autopilot:
                 if msg.orientation == mavlink.MAV_SENSOR_ROTATION_PITCH_270:
                     s.distance_bottom = msg.current_distance / 100.0
             elif kind == "COMMAND_ACK":
-                self._acks[msg.command] = msg.result
+                self._ack_count += 1
+                self._acks[msg.command] = (int(msg.result), self._ack_count)
                 self._ack_cond.notify_all()
 
     def _mode_name(self, custom_mode: int, base_mode: int) -> str:
@@ -362,39 +473,80 @@ class Autopilot:
             self.conn.mav.send(msg)
 
     def command(self, command: int, *params: float, wait_ack: bool = True, retries: int | None = None) -> int:
-        """Send ``COMMAND_LONG`` and wait for its ``COMMAND_ACK``, re-sending on timeout.
+        """Send ``COMMAND_LONG`` and wait for its final ``COMMAND_ACK`` (see the module docstring).
+
+        No ack: re-sent (``confirmation`` + 1). TEMPORARILY_REJECTED: re-sent after a
+        doubling backoff. IN_PROGRESS: waited on, not re-sent.
 
         Returns:
             The ``MAV_RESULT`` received.
         Raises:
-            AutopilotError: when no ack arrives after ``command_retries`` sends, or the
-                autopilot answers with anything but ``MAV_RESULT_ACCEPTED``.
+            AutopilotLinkLost: the autopilot's heartbeat is lost (nothing is sent).
+            AutopilotError: no ack after ``command_retries`` sends, still rejected after
+                that many tries, no final ack after IN_PROGRESS, or any other refusal;
+                the message names the command and the ``MAV_RESULT``.
         """
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        name = mavlink.enums["MAV_CMD"][command].name if command in mavlink.enums["MAV_CMD"] else str(command)
+        name = _cmd_name(command)
         tries = self.config.command_retries if retries is None else retries
+        scale = self.config.time_scale
+        backoff = self.config.reject_backoff_s
+        rejected = 0
         for attempt in range(tries):
+            if self.link_lost:
+                raise AutopilotLinkLost(f"{name} not sent: autopilot heartbeat lost")
             with self._lock:
-                self._acks.pop(command, None)
+                seen = self._ack_count
             self._send(
-                self.conn.mav.command_long_encode(self.target_system, self.target_component, command, attempt, *p)
+                self.conn.mav.command_long_encode(
+                    self.target_system, self.target_component, command, min(attempt, 255), *p
+                )
             )
             if not wait_ack:
                 return mavlink.MAV_RESULT_ACCEPTED
-            with self._ack_cond:
-                self._ack_cond.wait_for(
-                    lambda: command in self._acks, timeout=self.config.command_timeout_s / self.config.time_scale
-                )
-                result = self._acks.get(command)
+            result = self._await_ack(command, seen, self.config.command_timeout_s / scale)
+            if result == mavlink.MAV_RESULT_IN_PROGRESS:
+                result = self._await_final(command, name)
             if result is None:
                 continue
-            if result == mavlink.MAV_RESULT_IN_PROGRESS:
+            if result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
+                rejected += 1
+                if attempt + 1 < tries:
+                    self._stop.wait(backoff / scale)
+                    backoff *= 2.0
                 continue
             if result != mavlink.MAV_RESULT_ACCEPTED:
-                label = mavlink.enums["MAV_RESULT"][result].name if result in mavlink.enums["MAV_RESULT"] else result
-                raise AutopilotError(f"{name} refused by the autopilot: {label}")
+                raise AutopilotError(f"{name} refused by the autopilot: {_result_name(result)}")
             return result
+        if rejected:
+            raise AutopilotError(f"{name} gave up: MAV_RESULT_TEMPORARILY_REJECTED {rejected} of {tries} tries")
         raise AutopilotError(f"no COMMAND_ACK for {name} after {tries} tries")
+
+    def _await_ack(self, command: int, seen: int, timeout_wall: float) -> int | None:
+        """The first ack for ``command`` newer than arrival count ``seen`` (None on timeout)."""
+        with self._ack_cond:
+            ok = self._ack_cond.wait_for(
+                lambda: command in self._acks and self._acks[command][1] > seen, timeout=timeout_wall
+            )
+            return self._acks[command][0] if ok else None
+
+    def _await_final(self, command: int, name: str) -> int:
+        """After IN_PROGRESS: wait (without re-sending) for the ack that ends the command.
+
+        Raises:
+            AutopilotError: no final ack within ``in_progress_timeout_s``, or the link was lost.
+        """
+        deadline = time.monotonic() + self.config.in_progress_timeout_s / self.config.time_scale
+        result = mavlink.MAV_RESULT_IN_PROGRESS
+        while result == mavlink.MAV_RESULT_IN_PROGRESS:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0 or self.link_lost:
+                raise AutopilotError(f"{name} stayed MAV_RESULT_IN_PROGRESS without a final COMMAND_ACK")
+            with self._lock:
+                seen = self._acks[command][1]
+            got = self._await_ack(command, seen, min(remaining, 0.1))
+            result = mavlink.MAV_RESULT_IN_PROGRESS if got is None else got
+        return result
 
     def arm(self, force: bool = False) -> None:
         """Arm the motors (``MAV_CMD_COMPONENT_ARM_DISARM``) and wait until the heartbeat says so."""
@@ -463,7 +615,8 @@ class Autopilot:
         if not np.all(np.isfinite(v)) or not math.isfinite(yaw_rate):
             raise ValueError(f"non-finite setpoint: velocity={v.tolist()} yaw_rate={yaw_rate}")
         self._setpoint = VelocitySetpoint(velocity=tuple(float(x) for x in v), yaw_rate=float(yaw_rate))
-        self._send_setpoint(self._setpoint)
+        if not self.link_lost:  # lost: recorded only; nothing is commanded to a silent autopilot
+            self._send_setpoint(self._setpoint)
 
     def set_body_velocity(self, forward: float, left: float, up: float, yaw_rate: float) -> None:
         """Set a body-frame (forward, left, up) velocity, rotated to ENU with the current yaw."""
@@ -496,8 +649,11 @@ class Autopilot:
         )
 
     def stream(self, enabled: bool) -> None:
-        """Turn the background setpoint stream on or off (``start_offboard`` turns it on)."""
-        self._streaming = enabled
+        """Turn the background setpoint stream on or off (``start_offboard`` turns it on).
+
+        While the link is lost the stream stays off whatever is asked.
+        """
+        self._streaming = enabled and not self.link_lost
 
     @property
     def setpoint(self) -> VelocitySetpoint:
@@ -531,7 +687,16 @@ class Autopilot:
                         )
                     )
                 next_hb = now + 1.0 / self.config.time_scale
-            if self._streaming and self._heartbeat_event.is_set():
+            self._check_link()
+            if self._streaming and self._heartbeat_event.is_set() and not self.link_lost:
                 with contextlib.suppress(OSError):
                     self._send_setpoint(self._setpoint)
             self._stop.wait(1.0 / (self.config.setpoint_rate_hz * self.config.time_scale))
+
+
+def _cmd_name(command: int) -> str:
+    return mavlink.enums["MAV_CMD"][command].name if command in mavlink.enums["MAV_CMD"] else str(command)
+
+
+def _result_name(result: int) -> str:
+    return mavlink.enums["MAV_RESULT"][result].name if result in mavlink.enums["MAV_RESULT"] else str(result)

@@ -26,10 +26,18 @@ class MavlinkPeer:
         port: the client's listening UDP port.
         offboard_timeout_s: setpoint silence after which offboard falls back to hold (vehicle time).
         time_scale: vehicle seconds per wall second (runs faster than real time when > 1).
+        sysid: its MAVLink system id.
+
+    Attributes:
+        silent: while set, it sends nothing at all (an autopilot whose link went quiet).
+        temp_reject: answer this many next commands MAV_RESULT_TEMPORARILY_REJECTED.
+        in_progress_s: answer take-off IN_PROGRESS first, then ACCEPTED after this long.
+        received: every COMMAND_LONG as ``(wall time, command, target_system)``.
     """
 
-    def __init__(self, port: int, offboard_timeout_s: float = 0.5, time_scale: float = 1.0) -> None:
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    def __init__(self, port: int, offboard_timeout_s: float = 0.5, time_scale: float = 1.0, sysid: int = 1) -> None:
+        self.sysid = sysid
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=1)
         self.ned = [0.0, 0.0, 0.0]
         self.vel = [0.0, 0.0, 0.0]
         self.yaw = 0.0
@@ -43,6 +51,11 @@ class MavlinkPeer:
         self.vision: list[object] = []
         self.commands: list[int] = []
         self.refuse_arm = False
+        self.silent = False
+        self.temp_reject = 0
+        self.in_progress_s: float | None = None
+        self.received: list[tuple[float, int, int]] = []
+        self._pending: list[tuple[float, int]] = []
         self.offboard_timeout_s = offboard_timeout_s / time_scale
         self.time_scale = time_scale
         self.failsafe_events = 0
@@ -56,12 +69,24 @@ class MavlinkPeer:
         self.conn.close()
 
     def _ack(self, command: int, result: int = mavlink.MAV_RESULT_ACCEPTED) -> None:
-        self.conn.mav.command_ack_send(command, result)
+        if not self.silent:
+            self.conn.mav.command_ack_send(command, result)
 
     def _on(self, msg: object) -> None:
         kind = msg.get_type()
+        if getattr(msg, "target_system", self.sysid) not in (0, self.sysid):
+            return  # addressed to another vehicle
         if kind == "COMMAND_LONG":
+            self.received.append((time.monotonic(), msg.command, msg.target_system))
             self.commands.append(msg.command)
+            if self.temp_reject > 0:
+                self.temp_reject -= 1
+                self._ack(msg.command, mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
+                return
+            if msg.command == mavlink.MAV_CMD_NAV_TAKEOFF and self.in_progress_s is not None:
+                self._ack(msg.command, mavlink.MAV_RESULT_IN_PROGRESS)
+                self._pending.append((time.monotonic() + self.in_progress_s, msg.command))
+                return
             if msg.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
                 if self.refuse_arm and msg.param1 == 1:
                     self._ack(msg.command, mavlink.MAV_RESULT_DENIED)
@@ -98,6 +123,9 @@ class MavlinkPeer:
             while (msg := self.conn.recv_match(blocking=False)) is not None:
                 self._on(msg)
             now = time.monotonic()
+            for due, command in [p for p in self._pending if p[0] <= now]:
+                self._pending.remove((due, command))
+                self._ack(command)
             if self.mode == OFFBOARD and now - self.last_setpoint > self.offboard_timeout_s:
                 self.mode = HOLD
                 self.failsafe_events += 1
@@ -116,7 +144,7 @@ class MavlinkPeer:
                     self.armed = False
             else:
                 self.in_air = True
-            if now >= next_tel:
+            if now >= next_tel and not self.silent:
                 self._telemetry(now)
                 next_tel = now + 0.05 / self.time_scale
             time.sleep(dt)
