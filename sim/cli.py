@@ -32,6 +32,12 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--depth-shape", default="48x64", help="forward depth HxW (default %(default)s)")
     p.add_argument("--lidar-res", type=float, default=0.4, help="3-D LiDAR horizontal resolution, degrees")
     p.add_argument("--duration", type=float, default=None, help="stop after this much vehicle time, s")
+    p.add_argument(
+        "--firmware",
+        choices=("px4", "ardupilot"),
+        default="px4",
+        help="autopilot profile: PX4 (OFFBOARD) or ArduCopter-like (GUIDED, ArduPilot modes and params)",
+    )
 
     b = cli.subcommand("bench", "sim", "env-steps/s of the batched guidance env vs gymnasium AsyncVectorEnv", _bench)
     b.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
@@ -86,6 +92,7 @@ def _vehicle(args: argparse.Namespace) -> int:
                 offboard_loss_s=args.offboard_loss, failsafe_land_s=args.failsafe_land, takeoff_alt=args.takeoff_alt
             ),
             suite=suite,
+            firmware=args.firmware,
         )
         vehicle = SitlVehicle(cfg)
     except (ScenarioError, ValueError, KeyError, OSError) as exc:

@@ -18,6 +18,14 @@ fly home along a route (:mod:`sim.sitl.rtl` plans it: straight where clear, else
 waypoint graph), then descend and land there; the mode stays AUTO.RTL through the landing
 and the vehicle auto-disarms after touchdown (COM_DISARM_LAND).
 
+ArduPilot profile (``AutopilotParams.guided``), as ArduCopter's GUIDED mode behaves
+(ardupilot.org, "Guided Mode" and "Copter Commands in Guided Mode"): OFFBOARD stands for
+GUIDED and needs no setpoint stream to enter; take-off is only by MAV_CMD_NAV_TAKEOFF in
+GUIDED (refused in other modes), after which the vehicle holds in GUIDED; velocity
+setpoints are ignored on the ground; a velocity setpoint older than ``guided_timeout_s``
+(GUID_TIMEOUT) stops the vehicle, holding position, without leaving GUIDED (there is no
+offboard-loss mode change).
+
 Frames: world ENU throughout; the MAVLink layer converts NED setpoints before they get here.
 """
 
@@ -57,6 +65,8 @@ class AutopilotParams:
         rtl_speed: cruise speed of return to launch, m/s (MPC_XY_CRUISE).
         rtl_accept_radius: a route waypoint counts as reached within this distance, m
             (NAV_ACC_RAD).
+        guided: ArduCopter GUIDED semantics instead of PX4 OFFBOARD (see the module docstring).
+        guided_timeout_s: ArduCopter's GUID_TIMEOUT: a velocity setpoint this old stops the vehicle.
     """
 
     offboard_loss_s: float = 0.5
@@ -72,10 +82,12 @@ class AutopilotParams:
     offboard_stream_s: float = 1.0
     rtl_speed: float = 0.8
     rtl_accept_radius: float = 0.2
+    guided: bool = False
+    guided_timeout_s: float = 3.0
 
     def __post_init__(self) -> None:
         positive = ("offboard_loss_s", "takeoff_alt", "takeoff_speed", "land_speed", "pos_gain", "hold_speed_max")
-        for name in (*positive, "rtl_speed", "rtl_accept_radius"):
+        for name in (*positive, "rtl_speed", "rtl_accept_radius", "guided_timeout_s"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"AutopilotParams.{name} must be > 0, got {getattr(self, name)}")
         for name in ("failsafe_land_s", "offboard_stream_s"):
@@ -180,6 +192,12 @@ class Autopilot:
     def set_mode(self, mode: Mode, t: float, est_pos: F64, est_yaw: float) -> CommandResult:
         if self.crashed:
             return CommandResult.DENIED
+        if mode == Mode.OFFBOARD and self.params.guided:
+            self.mode = mode
+            self.failsafe = False
+            self._setpoint = None  # GUIDED starts by holding where it is
+            self._hold(est_pos, est_yaw)
+            return CommandResult.ACCEPTED
         if mode == Mode.OFFBOARD and not self.offboard_ready(t):
             self._say("Switching to Offboard denied: no setpoint stream")
             return CommandResult.TEMPORARILY_REJECTED
@@ -198,6 +216,9 @@ class Autopilot:
             return CommandResult.DENIED
         if not self.armed:
             self._say("Takeoff denied: disarmed")
+            return CommandResult.DENIED
+        if self.params.guided and self.mode != Mode.OFFBOARD:
+            self._say("Takeoff denied: not in GUIDED")
             return CommandResult.DENIED
         alt = self.params.takeoff_alt if altitude is None or not math.isfinite(altitude) or altitude <= 0 else altitude
         self._takeoff_z = float(est_pos[2]) + alt
@@ -293,6 +314,8 @@ class Autopilot:
             self._landed_t = None
             self._flown = True
 
+        if self.mode == Mode.OFFBOARD and p.guided:
+            return self._guided(t, est_pos, est_yaw, true_yaw, landed)
         if self.mode == Mode.OFFBOARD and t - self._last_sp_t > p.offboard_loss_s:
             self.failsafe = True
             self._failsafe_t = t
@@ -330,7 +353,9 @@ class Autopilot:
                 v_world[2] = min(p.takeoff_speed, max(-p.takeoff_speed, p.pos_gain * (self._takeoff_z - est_pos[2])))
                 v_world[2] = max(v_world[2], 0.1) if self._takeoff_z - est_pos[2] > 0.05 else v_world[2]
                 if abs(self._takeoff_z - est_pos[2]) < 0.05:
-                    self.mode = Mode.HOLD
+                    self.mode = Mode.OFFBOARD if p.guided else Mode.HOLD
+                    if p.guided:
+                        self._setpoint = None  # GUIDED holds after a take-off until told otherwise
                     self._hold_pos = np.array([target[0], target[1], self._takeoff_z])
                     self._say("Takeoff complete, holding")
             elif self.mode == Mode.LAND:
@@ -340,6 +365,39 @@ class Autopilot:
         fwd = c * v_world[0] + s * v_world[1]
         left = -s * v_world[0] + c * v_world[1]
         return (float(fwd), float(left), float(v_world[2]), float(yaw_rate))
+
+    def _guided(
+        self, t: float, est_pos: F64, est_yaw: float, true_yaw: float, landed: bool
+    ) -> tuple[float, float, float, float]:
+        """ArduCopter GUIDED: fly a fresh setpoint; hold when it is stale, absent, or on the ground."""
+        p = self.params
+        sp = self._setpoint
+        fresh = sp is not None and t - self._last_sp_t <= p.guided_timeout_s
+        if landed or not fresh:
+            if self._hold_pos is None or fresh:
+                self._hold(est_pos, est_yaw)
+            if landed:
+                return (0.0, 0.0, 0.0, 0.0)  # velocity setpoints are ignored on the ground
+            assert self._hold_pos is not None
+            v_world = self._toward(self._hold_pos, est_pos)
+            yaw_rate = p.yaw_gain * _wrap(self._hold_yaw - est_yaw)
+        else:
+            assert sp is not None
+            self._hold_pos = None
+            if sp.kind == SetpointKind.VELOCITY:
+                v_world = np.array(sp.vector, dtype=np.float64)
+            else:
+                v_world = self._toward(np.array(sp.vector, dtype=np.float64), est_pos)
+            yaw_rate = sp.yaw_rate if sp.yaw_rate is not None else 0.0
+            if sp.yaw_rate is None and sp.yaw is not None:
+                yaw_rate = p.yaw_gain * _wrap(sp.yaw - est_yaw)
+        c, s = math.cos(true_yaw), math.sin(true_yaw)
+        return (
+            float(c * v_world[0] + s * v_world[1]),
+            float(-s * v_world[0] + c * v_world[1]),
+            float(v_world[2]),
+            float(yaw_rate),
+        )
 
     # ---------------------------------------------------------------- helpers
     @property

@@ -71,3 +71,38 @@ def mode_from_px4(main: int, sub: int) -> Mode | None:
             0: Mode.HOLD,
         }.get(sub)
     return None
+
+
+#: ArduCopter flight modes (HEARTBEAT ``custom_mode`` numbers, ArduCopter's ``mode.h`` /
+#: the FLTMODE parameter documentation) that the ArduPilot profile flies.
+ARDU_STABILIZE = 0
+ARDU_GUIDED = 4
+ARDU_LOITER = 5
+ARDU_RTL = 6
+ARDU_LAND = 9
+ARDU_BRAKE = 17
+
+#: ArduCopter custom mode -> the :class:`Mode` flying it (GUIDED is the offboard mode).
+ARDU_TO_MODE: dict[int, Mode] = {
+    ARDU_GUIDED: Mode.OFFBOARD,
+    ARDU_LOITER: Mode.HOLD,
+    ARDU_BRAKE: Mode.HOLD,
+    ARDU_RTL: Mode.RTL,
+    ARDU_LAND: Mode.LAND,
+}
+
+
+def ardu_custom_mode(mode: Mode, hold: int = ARDU_LOITER) -> int:
+    """The ArduCopter ``custom_mode`` a :class:`Mode` reports (a guided take-off is GUIDED).
+
+    Args:
+        hold: which hold mode was asked for (LOITER or BRAKE), reported for :attr:`Mode.HOLD`.
+    """
+    return {
+        Mode.OFFBOARD: ARDU_GUIDED,
+        Mode.TAKEOFF: ARDU_GUIDED,
+        Mode.HOLD: hold,
+        Mode.POSCTL: ARDU_LOITER,
+        Mode.RTL: ARDU_RTL,
+        Mode.LAND: ARDU_LAND,
+    }[mode]

@@ -9,6 +9,10 @@ which is how the protocol signals a rejected write. Integer parameters travel
 bytewise-encoded in the float field (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), as PX4
 sends them.
 
+The ArduPilot profile serves ArduCopter names instead (SYSID_THISMAV, FRAME_CLASS,
+GUID_TIMEOUT, ...) with C-cast encoding (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST: the
+integer's value as a float), as ArduPilot does.
+
 Tuning parameters map onto :class:`sim.sitl.autopilot.AutopilotParams` fields (a write
 changes the flight behaviour); the rest are the identity and configuration values
 QGroundControl and MAVSDK read on connect (airframe, system id, RC-less operation, battery).
@@ -50,6 +54,28 @@ class Static:
     writable: bool = True
 
 
+#: ArduCopter parameter -> AutopilotParams field (REAL32, writable).
+TUNING_ARDUPILOT: dict[str, str] = {
+    "GUID_TIMEOUT": "guided_timeout_s",
+    "DISARM_DELAY": "disarm_preflight_s",
+}
+
+
+def _ardupilot_statics(sysid: int, cells: int, capacity_mah: float) -> dict[str, Static]:
+    return {
+        "SYSID_THISMAV": Static(INT32, sysid, writable=False),
+        "FRAME_CLASS": Static(INT32, 1, writable=False),  # quad
+        "FRAME_TYPE": Static(INT32, 1, writable=False),  # X
+        "ARMING_CHECK": Static(INT32, 1),
+        "EK3_SRC1_POSXY": Static(INT32, 6),  # ExternalNav: the companion's vision pose
+        "EK3_SRC1_POSZ": Static(INT32, 1),
+        "EK3_SRC1_YAW": Static(INT32, 6),
+        "BATT_CAPACITY": Static(INT32, int(capacity_mah)),
+        "BATT_LOW_VOLT": Static(REAL32, 3.5 * cells),
+        "RTL_ALT": Static(INT32, 0),  # cm; 0: return at the current altitude
+    }
+
+
 def _statics(sysid: int, cells: int, capacity_mah: float) -> dict[str, Static]:
     return {
         "SYS_AUTOSTART": Static(INT32, 4001, writable=False),  # generic quadcopter airframe
@@ -72,16 +98,16 @@ def _statics(sysid: int, cells: int, capacity_mah: float) -> dict[str, Static]:
     }
 
 
-def encode(value: float, ptype: int) -> float:
-    """The PARAM_VALUE float field for ``value`` of type ``ptype`` (integers bytewise)."""
-    if ptype == INT32:
+def encode(value: float, ptype: int, bytewise: bool = True) -> float:
+    """The PARAM_VALUE float field for ``value`` of type ``ptype`` (integers bytewise or C-cast)."""
+    if ptype == INT32 and bytewise:
         return struct.unpack("<f", struct.pack("<i", int(value)))[0]
     return float(value)
 
 
-def decode(field: float, ptype: int) -> float:
+def decode(field: float, ptype: int, bytewise: bool = True) -> float:
     """The value carried in a PARAM_SET / PARAM_VALUE float field of type ``ptype``."""
-    if ptype in (INT32, MAV.MAV_PARAM_TYPE_UINT32, MAV.MAV_PARAM_TYPE_INT16, MAV.MAV_PARAM_TYPE_INT8):
+    if bytewise and ptype in (INT32, MAV.MAV_PARAM_TYPE_UINT32, MAV.MAV_PARAM_TYPE_INT16, MAV.MAV_PARAM_TYPE_INT8):
         return float(struct.unpack("<i", struct.pack("<f", field))[0])
     return float(field)
 
@@ -94,13 +120,24 @@ class ParamTable:
         mav: the vehicle's pymavlink ``MAVLink``.
         sysid: the vehicle's system id (MAV_SYS_ID).
         cells, capacity_mah: the battery (BAT1_N_CELLS, BAT1_CAPACITY).
+        firmware: ``"px4"`` (PX4 names, bytewise) or ``"ardupilot"`` (ArduCopter names, C-cast).
     """
 
-    def __init__(self, autopilot: Autopilot, mav: Any, sysid: int, cells: int = 6, capacity_mah: float = 1e4) -> None:
+    def __init__(
+        self,
+        autopilot: Autopilot,
+        mav: Any,
+        sysid: int,
+        cells: int = 6,
+        capacity_mah: float = 1e4,
+        firmware: str = "px4",
+    ) -> None:
         self.autopilot = autopilot
         self.mav = mav
-        self.statics = _statics(sysid, cells, capacity_mah)
-        self.names: list[str] = [*TUNING, *self.statics]
+        self.bytewise = firmware != "ardupilot"
+        self.tuning = TUNING if self.bytewise else TUNING_ARDUPILOT
+        self.statics = (_statics if self.bytewise else _ardupilot_statics)(sysid, cells, capacity_mah)
+        self.names: list[str] = [*self.tuning, *self.statics]
         self.warnings: list[str] = []
 
     def value(self, name: str) -> tuple[float, int]:
@@ -109,14 +146,15 @@ class ParamTable:
         Raises:
             KeyError: an unknown name.
         """
-        if name in TUNING:
-            return float(getattr(self.autopilot.params, TUNING[name])), REAL32
+        if name in self.tuning:
+            return float(getattr(self.autopilot.params, self.tuning[name])), REAL32
         s = self.statics[name]
         return s.value, s.type
 
     def send(self, name: str) -> None:
         value, ptype = self.value(name)
-        self.mav.param_value_send(name.encode(), encode(value, ptype), ptype, len(self.names), self.names.index(name))
+        field = encode(value, ptype, self.bytewise)
+        self.mav.param_value_send(name.encode(), field, ptype, len(self.names), self.names.index(name))
 
     def handle(self, m: Any) -> bool:
         """Act on PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET; False for anything else."""
@@ -131,7 +169,7 @@ class ParamTable:
                 self.send(name)
         elif kind == "PARAM_SET":
             if m.param_id in self.names:
-                self.set(m.param_id, decode(float(m.param_value), int(m.param_type)))
+                self.set(m.param_id, decode(float(m.param_value), int(m.param_type), self.bytewise))
                 self.send(m.param_id)
         else:
             return False
@@ -141,9 +179,9 @@ class ParamTable:
         """Write a parameter; False (and a warning in :attr:`warnings`) when refused."""
         if not math.isfinite(value):
             return self._refuse(f"{name}: value must be finite")
-        if name in TUNING:
+        if name in self.tuning:
             try:
-                self.autopilot.params = replace(self.autopilot.params, **{TUNING[name]: value})
+                self.autopilot.params = replace(self.autopilot.params, **{self.tuning[name]: value})
             except ValueError as exc:
                 return self._refuse(str(exc))
             return True

@@ -41,6 +41,12 @@ MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE, MAV_CMD_GET_HOME_POSITION
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES; anything else is acknowledged UNSUPPORTED.
 SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED / LOCAL_OFFSET_NED / BODY_NED /
 BODY_OFFSET_NED with velocity (or position) and yaw rate (or yaw).
+
+``firmware="ardupilot"`` (``--firmware ardupilot``) is an ArduCopter-like profile: HEARTBEAT
+as MAV_AUTOPILOT_ARDUPILOTMEGA with ArduCopter custom modes (GUIDED 4, LOITER 5, RTL 6,
+LAND 9, BRAKE 17; DO_SET_MODE param2 / SET_MODE carry the number), GUIDED semantics in the
+autopilot (take-off only by NAV_TAKEOFF in GUIDED, no stream needed to enter, velocity
+ignored on the ground, GUID_TIMEOUT stop), ArduPilot parameter names with C-cast encoding.
 """
 
 from __future__ import annotations
@@ -48,7 +54,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -72,7 +78,7 @@ from sim.scene import SimScene
 from sim.sitl.autopilot import Autopilot, AutopilotParams, CommandResult, Setpoint, SetpointKind
 from sim.sitl.link import MAV, MavlinkLink
 from sim.sitl.mission import MissionServer
-from sim.sitl.modes import Mode, mode_from_px4
+from sim.sitl.modes import ARDU_LOITER, ARDU_TO_MODE, Mode, ardu_custom_mode, mode_from_px4
 from sim.sitl.params import ParamTable
 from sim.sitl.rtl import ReturnPlanner
 from sim.sitl.suite import SensorSuite, SuiteParams
@@ -153,9 +159,10 @@ class VehicleConfig:
         cloud_hz: 3-D LiDAR sweep rate (0: no cloud).
         imu_hz: IMU sample rate.
         vision_timeout_s: companion vision poses older than this are ignored.
-        autopilot: autopilot behaviour.
+        autopilot: autopilot behaviour (``guided`` is forced on for ``firmware="ardupilot"``).
         suite: sensor models.
         battery: battery model.
+        firmware: ``"px4"`` or ``"ardupilot"`` (the ArduCopter-like profile).
     """
 
     scenario: str | Scenario = "sapience"
@@ -173,8 +180,11 @@ class VehicleConfig:
     autopilot: AutopilotParams = field(default_factory=AutopilotParams)
     suite: SuiteParams = field(default_factory=SuiteParams)
     battery: BatteryParams = field(default_factory=BatteryParams)
+    firmware: str = "px4"
 
     def __post_init__(self) -> None:
+        if self.firmware not in ("px4", "ardupilot"):
+            raise ValueError(f"firmware must be 'px4' or 'ardupilot', got {self.firmware!r}")
         if not self.speed > 0.0:
             raise ValueError(f"speed must be > 0, got {self.speed}")
         for name in ("physics_hz", "sensor_hz", "imu_hz"):
@@ -208,13 +218,18 @@ class SitlVehicle:
         self.quad.reset([0], home[None, :], [self.uav.home.yaw], landed=True)
         self.home = self.quad.pos[0].copy()
         self.planner = ReturnPlanner(WaypointGraph(self.scenario), self.uav.id, self.home, self.uav.radius)
-        self.autopilot = Autopilot(cfg.autopilot, planner=self.planner.plan)
+        self.ardupilot = cfg.firmware == "ardupilot"
+        ap_params = replace(cfg.autopilot, guided=True) if self.ardupilot else cfg.autopilot
+        self.autopilot = Autopilot(ap_params, planner=self.planner.plan)
+        self._ardu_hold = ARDU_LOITER
         self.suite = SensorSuite(self.scene, cfg.suite, cfg.seed)
         self.link = MavlinkLink(cfg.mavlink, self.sysid)
         o = self.scenario.geo_origin
         self.origin = Geodetic(o.lat, o.lon, o.alt)
         self.missions = MissionServer(self.link.mav)
-        self.params = ParamTable(self.autopilot, self.link.mav, self.sysid, cfg.battery.cells, cfg.battery.capacity_mah)
+        self.params = ParamTable(
+            self.autopilot, self.link.mav, self.sysid, cfg.battery.cells, cfg.battery.capacity_mah, cfg.firmware
+        )
         self.publisher: SensorPublisher | None = None
         if cfg.sensors is not None:
             host, _, port = cfg.sensors.rpartition(":")
@@ -248,6 +263,7 @@ class SitlVehicle:
             "mavlink": {"mode": self.link.address.mode, "host": self.link.host, "port": self.link.port},
             "sensors": None if self.publisher is None else {"host": self.publisher.host, "port": self.publisher.port},
             "speed": self.config.speed,
+            "firmware": self.config.firmware,
         }
 
     @property
@@ -405,7 +421,11 @@ class SitlVehicle:
                 state = MAV.MAV_STATE_CRITICAL
             else:
                 state = MAV.MAV_STATE_ACTIVE if ap.armed else MAV.MAV_STATE_STANDBY
-            mav.heartbeat_send(MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_PX4, base, ap.mode.custom_mode, state)
+            if self.ardupilot:
+                custom, autopilot = ardu_custom_mode(ap.mode, self._ardu_hold), MAV.MAV_AUTOPILOT_ARDUPILOTMEGA
+            else:
+                custom, autopilot = ap.mode.custom_mode, MAV.MAV_AUTOPILOT_PX4
+            mav.heartbeat_send(MAV.MAV_TYPE_QUADROTOR, autopilot, base, custom, state)
         elif name == "LOCAL_POSITION_NED":
             p = enu_to_ned(self.est_pos)
             v = enu_to_ned(q.vel[0])
@@ -517,7 +537,11 @@ class SitlVehicle:
                 MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                 | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | (
+                    MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                    if self.ardupilot
+                    else MAV.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                )
                 | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_INT
                 | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
                 | MAV.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
@@ -579,8 +603,10 @@ class SitlVehicle:
         elif kind == "SET_MODE":
             if not self._for_us(msg):
                 return
-            main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
-            result = self._set_mode(main, sub)
+            if self.ardupilot:
+                result = self._set_mode(int(msg.custom_mode), 0)
+            else:
+                result = self._set_mode((msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF)
             self.link.mav.command_ack_send(MAV.MAV_CMD_DO_SET_MODE, result, 0, 0, msg.get_srcSystem(), 0)
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             if self._for_us(msg):
@@ -619,7 +645,7 @@ class SitlVehicle:
         elif cmd == MAV.MAV_CMD_NAV_LOITER_UNLIM:
             r = ap.set_mode(Mode.HOLD, self.t, self.est_pos, self.est_yaw)
         elif cmd == MAV.MAV_CMD_DO_SET_MODE:
-            # param1 base mode, param2 PX4 main mode, param3 PX4 sub mode (NaN: none)
+            # param1 base mode, param2 PX4 main mode (ArduPilot: custom mode), param3 PX4 sub mode
             if not _whole(p[0], "param1 (base mode)") & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
                 return MAV.MAV_RESULT_UNSUPPORTED
             sub = _whole(p[2], "param3 (sub mode)") if math.isfinite(p[2]) else 0
@@ -650,7 +676,13 @@ class SitlVehicle:
         return _RESULT[r]
 
     def _set_mode(self, main: int, sub: int) -> int:
-        mode = mode_from_px4(main, sub)
+        """Switch to PX4 ``(main, sub)``, or (ArduPilot profile) ArduCopter custom mode ``main``."""
+        if self.ardupilot:
+            mode = ARDU_TO_MODE.get(main)
+            if mode == Mode.HOLD:
+                self._ardu_hold = main
+        else:
+            mode = mode_from_px4(main, sub)
         if mode is None:
             return MAV.MAV_RESULT_UNSUPPORTED
         ap = self.autopilot

@@ -152,3 +152,25 @@ def test_link_address_parsing() -> None:
         LinkAddress.parse("udpout:127.0.0.1:0")
     with pytest.raises(ValueError, match="offboard_loss_s"):
         AutopilotParams(offboard_loss_s=0.0)
+
+
+def test_guided_profile_takeoff_only_in_guided_and_velocity_ignored_on_ground() -> None:
+    """ArduCopter GUIDED: no stream needed, NAV_TAKEOFF only in GUIDED, velocity ignored landed."""
+    ap = Autopilot(AutopilotParams(guided=True, guided_timeout_s=3.0, takeoff_alt=1.0))
+    ap.arm(0.0, landed=True)
+    assert ap.takeoff(0.0, Z, 0.0, 1.0) == CommandResult.DENIED  # in LOITER (HOLD)
+    assert ap.set_mode(Mode.OFFBOARD, 0.0, Z, 0.0) == CommandResult.ACCEPTED  # GUIDED, no stream
+    ap.setpoint(Setpoint(SetpointKind.VELOCITY, (0.0, 0.0, 1.0), 0.0), 0.1)
+    assert ap.update(0.2, Z, 0.0, 0.0, landed=True) == (0.0, 0.0, 0.0, 0.0)
+    assert ap.takeoff(0.2, Z, 0.0, 1.0) == CommandResult.ACCEPTED
+    ap.update(0.3, Z, 0.0, 0.0, landed=True)
+    ap.update(3.0, np.array([0.0, 0.0, 0.99]), 0.0, 0.0, landed=False)
+    assert ap.mode == Mode.OFFBOARD  # back in GUIDED, holding
+    air = np.array([0.0, 0.0, 1.0])
+    ap.setpoint(Setpoint(SetpointKind.VELOCITY, (0.5, 0.0, 0.0), 0.0), 3.1)
+    fwd, _, _, _ = ap.update(3.2, air, 0.0, 0.0, landed=False)
+    assert fwd == pytest.approx(0.5)
+    # GUID_TIMEOUT: a stale velocity stops the vehicle, still in GUIDED, no failsafe
+    fwd, left, up, _ = ap.update(6.2, air, 0.0, 0.0, landed=False)
+    assert (fwd, left, up) == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)
+    assert ap.mode == Mode.OFFBOARD and not ap.failsafe
