@@ -34,6 +34,12 @@ Rules it follows, with their sources:
   the autopilot has meanwhile run its own offboard-loss failsafe (PX4: hold, then land);
   the caller reads :meth:`Autopilot.telemetry` and, to fly on, calls
   :meth:`Autopilot.start_offboard` again.
+* ArduPilot (firmware from the heartbeat's ``autopilot``): GUIDED is the offboard mode;
+  ArduCopter ignores velocity setpoints on the ground, so :meth:`Autopilot.start_offboard`
+  follows GUIDED with MAV_CMD_NAV_TAKEOFF to ``guided_takeoff_alt`` and waits for it
+  (ardupilot.org, "Copter Commands in Guided Mode"); flying without GPS needs an EKF origin,
+  so :meth:`Autopilot.connect` sends SET_GPS_GLOBAL_ORIGIN (``gps_origin``) first
+  (ardupilot.org, "Non-GPS Navigation").
 * Streams: on connect it asks for what it reads with MAV_CMD_SET_MESSAGE_INTERVAL
   (``message_rates``), as the MAVLink message-interval protocol describes
   (mavlink.io/en/services/telemetry.html).
@@ -143,6 +149,10 @@ class AutopilotConfig:
             (PX4 accepts OFFBOARD only after more than 1 s of stream; 0.2 s of margin).
         time_scale: vehicle seconds per wall second (a SITL run faster than real time);
             the stream rate and the timeouts scale with it.
+        guided_takeoff_alt: ArduPilot: height of the NAV_TAKEOFF that follows the switch to
+            GUIDED on the ground, m (the caller's velocity climb continues from there).
+        gps_origin: ArduPilot: (lat deg, lon deg, alt m AMSL) sent as SET_GPS_GLOBAL_ORIGIN on
+            connect; ``None``: not sent.
         message_rates: telemetry rates (Hz) asked for on connect with
             ``MAV_CMD_SET_MESSAGE_INTERVAL`` (:data:`DEFAULT_MESSAGE_RATES`): position and
             attitude at 30 Hz, the land detector's EXTENDED_SYS_STATE at 10 Hz rather than
@@ -164,6 +174,8 @@ class AutopilotConfig:
     setpoint_rate_hz: float = 20.0
     offboard_lead_s: float = 1.2
     time_scale: float = 1.0
+    guided_takeoff_alt: float = 0.5
+    gps_origin: tuple[float, float, float] | None = (47.397742, 8.545594, 488.0)
     message_rates: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_MESSAGE_RATES))
 
     def __post_init__(self) -> None:
@@ -314,6 +326,13 @@ class Autopilot:
         wait = self.config.heartbeat_timeout_s if timeout_s is None else timeout_s
         if not self._heartbeat_event.wait(wait):
             raise AutopilotError(f"no autopilot heartbeat on {self.config.address} within {wait:.0f} s")
+        if self.firmware == "ardupilot" and self.config.gps_origin is not None:
+            lat, lon, alt = self.config.gps_origin
+            self._send(
+                self.conn.mav.set_gps_global_origin_encode(
+                    self.target_system, round(lat * 1e7), round(lon * 1e7), round(alt * 1000), 0
+                )
+            )
         for msg_id, hz in self.config.message_rates.items():
             # An autopilot that keeps its own rates still works, only with coarser timing.
             with contextlib.suppress(AutopilotError):
@@ -585,7 +604,18 @@ class Autopilot:
         self._streaming = True
         time.sleep(self.config.offboard_lead_s / self.config.time_scale)
         self.set_mode("offboard")
-        self.wait_for(lambda t: t.mode in ("OFFBOARD", "GUIDED"), 5.0, "offboard mode")
+        tel = self.wait_for(lambda t: t.mode in ("OFFBOARD", "GUIDED"), 5.0, "offboard mode")
+        if self.firmware == "ardupilot" and tel.landed:
+            self._guided_takeoff(tel)
+
+    def _guided_takeoff(self, tel: Telemetry) -> None:
+        """ArduCopter ignores velocity on the ground: take off with NAV_TAKEOFF and wait for it."""
+        alt = self.config.guided_takeoff_alt
+        z0 = float(tel.position[2])
+        self.takeoff(alt)
+        self.wait_for(
+            lambda t: t.in_air and float(t.position[2]) >= z0 + 0.9 * alt, 20.0, "the GUIDED take-off to complete"
+        )
 
     def takeoff(self, altitude: float) -> None:
         """Command ``MAV_CMD_NAV_TAKEOFF`` to ``altitude`` metres above the take-off point (world z)."""
