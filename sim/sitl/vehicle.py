@@ -28,7 +28,8 @@ Geodetic output: GLOBAL_POSITION_INT, HOME_POSITION and GPS_GLOBAL_ORIGIN map th
 frame to WGS-84 about the scenario's ``origin`` (default :class:`coopsar.scenario.GeoOrigin`)
 with :mod:`coopsar.geo`; SET_GPS_GLOBAL_ORIGIN moves it, as it sets PX4's EKF origin.
 Altitudes are the estimate's, so they carry the SLAM z drift the onboard altitude filter
-corrects (a landed vehicle can read tens of centimetres, even metres, off the floor).
+corrects (a landed vehicle can read decimetres to metres off the floor: 0.74 m after
+the MAVSDK conformance test's short flight).
 
 Commands (every COMMAND_LONG / COMMAND_INT parameter may be NaN: MAVSDK sends NaN in the
 parameters a command does not use, per the MAVLink command protocol, so none is used
