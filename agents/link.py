@@ -6,9 +6,19 @@ The link must survive what a Wi-Fi link in a building does: drop out, come back,
   server's ``welcome`` tells the agent where the mission stands.
 * Control messages (task requests, reached reports, ready, action done) are queued and sent
   in order once connected; telemetry is latest-only (a stale pose has no value).
-* Every LiDAR scan is kept until the server acknowledges its ``seq`` and re-sent after a
-  reconnect or when its ack is overdue, so no map data is lost to an outage. The server
-  de-duplicates by ``seq``, so a re-send is harmless.
+* Every LiDAR scan is kept until the server acknowledges its ``seq`` (the server acks only
+  once the scan is durably stored) and re-sent after a reconnect or when its ack is
+  overdue, so no map data is lost to an outage. The server de-duplicates by (mission, UAV,
+  ``seq``), also across its own restarts, so a re-send is harmless.
+* A scan the server refuses (an ``error`` with ``ref="scan"`` and its ``seq``) is not re-sent
+  forever: a refusal of the frame itself drops it, counted in ``stats.scans_refused`` and
+  logged; a server-side failure (:data:`~coopsar.protocol.SCAN_RETRY_CODES`) keeps it for a
+  later re-send; a ``seq_conflict`` (its number already used by a different scan) re-numbers
+  it, at most :data:`MAX_RENUMBER` times.
+* The buffers are bounded (``max_buffer_bytes`` of scans, ``max_outbox`` control messages).
+  An overflow drops the oldest, counts it, and the counts go to the server in a
+  :class:`~coopsar.protocol.LinkReport` after every (re)connect and whenever they grow, so
+  the operator gets a warning event: a loss is never silent.
 * Server messages are handed to the agent in arrival order (:meth:`GcsLink.poll`), so
   commands are obeyed in the order they were given.
 
@@ -33,14 +43,18 @@ from numpy.typing import ArrayLike
 from pydantic import BaseModel
 
 from coopsar.protocol import (
+    MAX_SCAN_SEQ,
     PROTOCOL_VERSION,
+    SCAN_RETRY_CODES,
     Error,
     Hello,
+    LinkReport,
     ProtocolError,
     ScanAck,
     ScanFrame,
     Telemetry,
     Welcome,
+    decode_scan,
     encode,
     encode_scan,
     parse_server_message,
@@ -51,15 +65,20 @@ log = logging.getLogger(__name__)
 #: Hello refusals that retrying cannot cure: the link stops and reports them.
 FATAL_CODES = frozenset({"bad_token", "bad_version", "unknown_uav", "not_hello"})
 
+MAX_RENUMBER = 3
+"""How often one scan is given a fresh seq after ``seq_conflict`` refusals before it is dropped."""
+
 
 def default_seq_start() -> int:
-    """A scan sequence start that keeps increasing across agent restarts.
+    """A scan sequence start that keeps increasing across agent restarts: microseconds since 1970.
 
-    The server forgets sequence numbers far below the highest it has seen, so a restarted
-    agent must not start again at 0. Twenty counts per second of wall clock since 2023 stay
-    below 2^32 until about 2029 and outrun any scan rate the agent uses (a few Hz).
+    The server keeps every (mission, UAV, seq) it stored, across its own restarts, so a
+    restarted agent must not reuse numbers: one count per microsecond of wall clock
+    outruns any scan rate (a few Hz) and stays below 2^63 for some 290,000 years. A clock
+    set back far enough to reuse a number is caught by the server (``seq_conflict``: same
+    seq, different scan) and the scan re-numbered, not lost.
     """
-    return int((time.time() - 1.67e9) * 20.0) % (2**32 - 2**24)
+    return time.time_ns() // 1000
 
 
 @dataclass(frozen=True)
@@ -79,7 +98,10 @@ class LinkConfig:
         scan_resend_s: re-send a scan whose ack is this overdue.
         scan_window: most scans sent but not yet acknowledged at a time.
         max_buffer_bytes: bound on buffered, unacknowledged scan bytes; past it the oldest
-            scans are dropped (and counted) rather than exhausting the companion's memory.
+            scans are dropped (counted and reported to the server) rather than exhausting
+            the companion's memory.
+        max_outbox: bound on queued control messages; past it the oldest are dropped
+            (counted and reported to the server).
         seq_start: first scan sequence number (default :func:`default_seq_start`).
     """
 
@@ -95,6 +117,7 @@ class LinkConfig:
     scan_resend_s: float = 3.0
     scan_window: int = 16
     max_buffer_bytes: int = 256 * 1024 * 1024
+    max_outbox: int = 10_000
     seq_start: int | None = None
 
 
@@ -108,6 +131,12 @@ class LinkStats:
     scans_sent: int = 0
     scans_acked: int = 0
     scans_dropped: int = 0
+    scans_refused: int = 0
+    scans_renumbered: int = 0
+    scans_retried: int = 0
+    dropped_seqs: tuple[int, int] | None = None
+    messages_dropped: int = 0
+    reports_sent: int = 0
     messages_sent: int = 0
     messages_received: int = 0
     errors: list[str] = field(default_factory=list)
@@ -117,6 +146,7 @@ class LinkStats:
 class _PendingScan:
     data: bytes
     sent_at: float | None = None
+    renumbered: int = 0
 
 
 class LinkRefused(RuntimeError):
@@ -146,6 +176,8 @@ class GcsLink:
         self._wake: asyncio.Event | None = None
         self._thread: threading.Thread | None = None
         self._last_rx = 0.0
+        self._started = time.time()
+        self._reported: tuple[int, int, int] | None = None
         self.refused: LinkRefused | None = None
         self.welcome: Welcome | None = None
 
@@ -189,6 +221,10 @@ class GcsLink:
             return
         with self._lock:
             self._outbox.append(message)
+            while len(self._outbox) > self.config.max_outbox:
+                lost = self._outbox.popleft()
+                self.stats.messages_dropped += 1
+                log.warning("link outbox full (%d): dropped a queued %s", self.config.max_outbox, lost.type)
         self._kick()
 
     def send_telemetry(self, message: Telemetry) -> None:
@@ -201,22 +237,35 @@ class GcsLink:
         """Buffer a body-frame point cloud for sending until acknowledged. Returns its ``seq``.
 
         Raises:
-            ProtocolError: when the points do not fit a scan frame (shape or count).
+            ProtocolError: when the points do not fit a scan frame (shape or count), or
+                ``seq_exhausted`` past :data:`~coopsar.protocol.MAX_SCAN_SEQ` (never wraps).
         """
         pts = np.asarray(points, dtype=np.float32)
         with self._lock:
-            seq = self._seq
+            seq = self._next_seq()
             data = encode_scan(ScanFrame(self.config.uav_id, seq, float(stamp), tuple(map(float, pose)), pts))
-            self._seq = (self._seq + 1) % 2**32
+            self._seq = seq + 1
             self._pending[seq] = _PendingScan(data)
             self._pending_bytes += len(data)
             self.stats.scans_queued += 1
-            while self._pending_bytes > self.config.max_buffer_bytes and len(self._pending) > 1:
-                _, old = self._pending.popitem(last=False)
-                self._pending_bytes -= len(old.data)
-                self.stats.scans_dropped += 1
+            self._trim_buffer()
         self._kick()
         return seq
+
+    def _next_seq(self) -> int:
+        if self._seq > MAX_SCAN_SEQ:
+            raise ProtocolError("seq_exhausted", f"scan seq would pass 2^63-1 ({MAX_SCAN_SEQ}); it never wraps")
+        return self._seq
+
+    def _trim_buffer(self) -> None:
+        """Drop the oldest scans past ``max_buffer_bytes`` (caller holds the lock); counted, reported."""
+        while self._pending_bytes > self.config.max_buffer_bytes and len(self._pending) > 1:
+            seq, old = self._pending.popitem(last=False)
+            self._pending_bytes -= len(old.data)
+            self.stats.scans_dropped += 1
+            lo, hi = self.stats.dropped_seqs or (seq, seq)
+            self.stats.dropped_seqs = (min(lo, seq), max(hi, seq))
+            log.warning("scan buffer over %d bytes: dropped scan %d unsent", self.config.max_buffer_bytes, seq)
 
     @property
     def pending_scans(self) -> int:
@@ -303,6 +352,7 @@ class GcsLink:
                 self._inbox.append(reply)
                 for p in self._pending.values():
                     p.sent_at = None
+                self._reported = None  # report the loss counters again on this connection
             self.stats.connects += 1
             self._connected.set()
             reader = asyncio.create_task(self._reader(ws))
@@ -337,11 +387,65 @@ class GcsLink:
                         self.stats.scans_acked += 1
                 self._kick()
                 continue
+            if isinstance(msg, Error) and msg.ref == "scan" and msg.seq is not None:
+                self._scan_refused(msg)
+                self._kick()
+                continue
             if isinstance(msg, Error):
                 self.stats.errors.append(f"{msg.code}: {msg.message}")
                 log.warning("server error: %s: %s", msg.code, msg.message)
             with self._lock:
                 self._inbox.append(msg)
+
+    def _scan_refused(self, err: Error) -> None:
+        """Handle a refusal naming a scan: retry later, re-number, or drop it (counted, logged)."""
+        assert err.seq is not None
+        self.stats.errors.append(f"scan {err.seq}: {err.code}: {err.message}")
+        with self._lock:
+            p = self._pending.get(err.seq)
+            if p is None:
+                return
+            if err.code in SCAN_RETRY_CODES:
+                p.sent_at = time.monotonic()  # re-sent once scan_resend_s has passed
+                self.stats.scans_retried += 1
+                log.warning("server could not store scan %d (%s); will re-send", err.seq, err.message)
+                return
+            del self._pending[err.seq]
+            self._pending_bytes -= len(p.data)
+            if err.code == "seq_conflict" and p.renumbered < MAX_RENUMBER:
+                try:
+                    self._renumber(p)
+                    return
+                except ProtocolError as exc:
+                    log.error("scan %d cannot be re-numbered: %s", err.seq, exc)
+            self.stats.scans_refused += 1
+        log.warning("server refused scan %d: %s: %s (dropped, not re-sent)", err.seq, err.code, err.message)
+
+    def _renumber(self, p: _PendingScan) -> None:
+        """Give a scan the next free seq (caller holds the lock)."""
+        f = decode_scan(p.data, max_bytes=len(p.data))
+        seq = self._next_seq()
+        self._seq = seq + 1
+        data = encode_scan(ScanFrame(f.uav_id, seq, f.stamp, f.pose, f.points))
+        self._pending[seq] = _PendingScan(data, renumbered=p.renumbered + 1)
+        self._pending_bytes += len(data)
+        self.stats.scans_renumbered += 1
+        log.warning("scan %d re-numbered %d after a seq conflict", f.seq, seq)
+
+    def _due_report(self) -> LinkReport | None:
+        """A :class:`LinkReport` when the loss counters changed since the last one on this link."""
+        with self._lock:
+            counts = (self.stats.scans_dropped, self.stats.scans_refused, self.stats.messages_dropped)
+            if counts == self._reported or not any(counts):
+                return None
+            self._reported = counts
+            return LinkReport(
+                agent_started=self._started,
+                scans_dropped=counts[0],
+                scans_refused=counts[1],
+                messages_dropped=counts[2],
+                dropped_seqs=self.stats.dropped_seqs,
+            )
 
     async def _writer(self, ws: websockets.ClientConnection) -> None:
         assert self._wake is not None
@@ -357,6 +461,10 @@ class GcsLink:
                     if self._outbox and self._outbox[0] is msg:
                         self._outbox.popleft()
                 self.stats.messages_sent += 1
+            report = self._due_report()
+            if report is not None:
+                await ws.send(encode(report))
+                self.stats.reports_sent += 1
             with self._lock:
                 tel, self._telemetry = self._telemetry, None
             if tel is not None:

@@ -6,8 +6,14 @@ One websocket per UAV carries two kinds of frame:
   opens with :class:`Hello` (its id, its link token and :data:`PROTOCOL_VERSION`); the
   server answers :class:`Welcome` or an :class:`Error` with ``fatal=True`` and closes.
 * **binary frames**: LiDAR scans in the format of :func:`encode_scan` / :func:`decode_scan`
-  (a 40-byte little-endian header, the UAV id, then ``count * 3`` float32 body-frame
-  points). The server acknowledges each with :class:`ScanAck` carrying its ``seq``.
+  (a 44-byte little-endian header, the UAV id, then ``count * 3`` float32 body-frame
+  points). The server acknowledges each with :class:`ScanAck` carrying its ``seq`` once the
+  scan is durably stored (``duplicate=True`` when an identical copy already was), or
+  refuses it with an :class:`Error` whose ``seq`` names the scan (never both).
+
+Scan sequence numbers are 64-bit and never wrap: :data:`MAX_SCAN_SEQ` (2^63-1, what an
+SQLite integer holds) is the last valid one; a frame past it is refused, and an agent that
+reaches it stops numbering (``seq_exhausted``) instead of starting again at 0.
 
 Conversation of one task (UAV -> server, server -> UAV)::
 
@@ -39,8 +45,11 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-PROTOCOL_VERSION = 1
-"""Version the UAV states in its hello; the server refuses any other."""
+PROTOCOL_VERSION = 2
+"""Version the UAV states in its hello; the server refuses any other.
+
+2: scan ``seq`` widened to u64 (scan format 2), ``scan_ack.duplicate``, ``error.seq`` and
+the ``link_report`` message. 1: the first version (u32 ``seq``)."""
 
 MAX_TEXT_BYTES = 64 * 1024
 """Largest JSON message accepted (bytes of UTF-8)."""
@@ -49,10 +58,13 @@ MAX_SCAN_POINTS = 200_000
 """Largest point count one scan frame may carry."""
 
 SCAN_MAGIC = b"CSCN"
-SCAN_VERSION = 1
-_SCAN_HEADER = struct.Struct("<4sBBHIdffffI")
+SCAN_VERSION = 2
+_SCAN_HEADER = struct.Struct("<4sBBHQdffffI")
 SCAN_HEADER_BYTES = _SCAN_HEADER.size
-"""Header: magic, version, id length, reserved, seq (u32), stamp (f64 s), x, y, z, yaw (f32), count (u32)."""
+"""Header: magic, version, id length, reserved, seq (u64), stamp (f64 s), x, y, z, yaw (f32), count (u32)."""
+
+MAX_SCAN_SEQ = 2**63 - 1
+"""Largest scan sequence number (fits a signed 64-bit integer, as SQLite stores it)."""
 
 MAX_SCAN_BYTES = SCAN_HEADER_BYTES + 255 + MAX_SCAN_POINTS * 12
 """Largest binary frame a decoder accepts."""
@@ -72,17 +84,28 @@ ErrorCode = Literal[
     "duplicate_connection",
     "no_mission",
     "unexpected",
+    "seq_conflict",
+    "storage",
     "internal",
 ]
 
+SCAN_RETRY_CODES = frozenset({"storage", "internal"})
+"""Scan refusals caused by the server, not the frame: the agent keeps the scan and re-sends it.
+Every other scan error is final for that frame (the agent drops it and counts it refused)."""
+
 
 class ProtocolError(ValueError):
-    """A frame that cannot be accepted. ``code`` is one of :data:`ErrorCode`."""
+    """A frame that cannot be accepted. ``code`` is one of :data:`ErrorCode`.
 
-    def __init__(self, code: str, message: str, ref: str | None = None) -> None:
+    ``seq`` is the scan's sequence number when a scan frame was refused after its header
+    could be read (so the reply can name the scan).
+    """
+
+    def __init__(self, code: str, message: str, ref: str | None = None, seq: int | None = None) -> None:
         self.code = code
         self.message = message
         self.ref = ref
+        self.seq = seq
         super().__init__(f"{code}: {message}")
 
 
@@ -151,7 +174,25 @@ class ActionDone(_Msg):
     node: str = Field(min_length=1, max_length=64)
 
 
-UavMessage = Annotated[Hello | Telemetry | TaskRequest | Reached | Ready | ActionDone, Field(discriminator="type")]
+class LinkReport(_Msg):
+    """What the agent's link lost or had refused, cumulative since ``agent_started``.
+
+    Sent after each (re)connect and whenever a count grows, so an outage that overflowed the
+    scan buffer is reported once the link is back. The server turns growth into warning
+    events (``scan_buffer_overflow``) the operator sees.
+    """
+
+    type: Literal["link_report"] = "link_report"
+    agent_started: float = Field(description="Wall clock when this agent process started (identifies the counts).")
+    scans_dropped: int = Field(0, ge=0, description="Scans dropped unsent because the bounded buffer overflowed.")
+    scans_refused: int = Field(0, ge=0, description="Scans the server refused with an error.")
+    messages_dropped: int = Field(0, ge=0, description="Control messages dropped because the outbox overflowed.")
+    dropped_seqs: tuple[int, int] | None = Field(None, description="Lowest and highest seq dropped so far.")
+
+
+UavMessage = Annotated[
+    Hello | Telemetry | TaskRequest | Reached | Ready | ActionDone | LinkReport, Field(discriminator="type")
+]
 
 
 # --------------------------------------------------------------------------- server -> UAV
@@ -257,11 +298,17 @@ class Abort(_Msg):
 
 
 class ScanAck(_Msg):
-    """A scan frame arrived. ``stored`` is False when it was a duplicate of one already held."""
+    """The scan ``seq`` is durably stored: the UAV may drop it from its buffer.
+
+    ``stored`` is True in every ack the server sends (a scan it cannot keep is refused with
+    an :class:`Error` instead). ``duplicate`` is True when this frame was a re-send of one
+    stored earlier (also across a server restart): acknowledged again, not stored twice.
+    """
 
     type: Literal["scan_ack"] = "scan_ack"
     seq: int
     stored: bool
+    duplicate: bool = False
 
 
 class MissionComplete(_Msg):
@@ -281,6 +328,7 @@ class Error(_Msg):
     message: str
     ref: str | None = Field(None, description="Type of the message that caused it, when known.")
     fatal: bool = False
+    seq: int | None = Field(None, description="The refused scan's seq (``ref='scan'``), when its header was readable.")
 
 
 Welcome.model_rebuild()
@@ -292,7 +340,9 @@ ServerMessage = Annotated[
 
 _UAV_ADAPTER: TypeAdapter[UavMessage] = TypeAdapter(UavMessage)
 _SERVER_ADAPTER: TypeAdapter[ServerMessage] = TypeAdapter(ServerMessage)
-UAV_TYPES: frozenset[str] = frozenset(["hello", "telemetry", "task_request", "reached", "ready", "action_done"])
+UAV_TYPES: frozenset[str] = frozenset(
+    ["hello", "telemetry", "task_request", "reached", "ready", "action_done", "link_report"]
+)
 SERVER_TYPES: frozenset[str] = frozenset(
     [
         "welcome",
@@ -339,7 +389,9 @@ def _parse(text: str | bytes, adapter: TypeAdapter, known: frozenset[str], side:
         raise ProtocolError("invalid_message", f"bad {kind!r} message: " + "; ".join(parts), ref=kind) from None
 
 
-def parse_uav_message(text: str | bytes) -> Hello | Telemetry | TaskRequest | Reached | Ready | ActionDone:
+def parse_uav_message(
+    text: str | bytes,
+) -> Hello | Telemetry | TaskRequest | Reached | Ready | ActionDone | LinkReport:
     """Parse one text frame a UAV sent.
 
     Raises:
@@ -377,7 +429,8 @@ class ScanFrame:
 
     Attributes:
         uav_id: the sending UAV.
-        seq: per-UAV sequence number (u32), the key for acknowledgement and de-duplication.
+        seq: per-UAV sequence number (0..:data:`MAX_SCAN_SEQ`), the key for acknowledgement
+            and de-duplication (with the mission and the UAV).
         stamp: UAV clock when the scan was taken, seconds.
         pose: ``(x, y, z, yaw)`` of the body in the world frame.
         points: ``(K, 3)`` float32 points in the body frame (x forward, y left, z up).
@@ -399,8 +452,8 @@ def encode_scan(frame: ScanFrame) -> bytes:
     uid = frame.uav_id.encode()
     if not 1 <= len(uid) <= 255:
         raise ProtocolError("bad_frame", f"uav id must be 1..255 UTF-8 bytes, got {len(uid)}")
-    if not 0 <= frame.seq < 2**32:
-        raise ProtocolError("bad_frame", f"seq {frame.seq} outside 0..2^32-1")
+    if not 0 <= frame.seq <= MAX_SCAN_SEQ:
+        raise ProtocolError("bad_frame", f"seq {frame.seq} outside 0..2^63-1")
     pts = np.ascontiguousarray(frame.points, dtype="<f4")
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise ProtocolError("bad_frame", f"points must be (K, 3), got {pts.shape}")
@@ -418,30 +471,39 @@ def decode_scan(data: bytes, max_bytes: int = MAX_SCAN_BYTES) -> ScanFrame:
         ProtocolError: ``oversized`` past ``max_bytes``; ``bad_frame`` for a wrong magic or
             version, a length that disagrees with the header, or non-finite values.
     """
-    if len(data) > max_bytes:
-        raise ProtocolError("oversized", f"scan frame of {len(data)} bytes exceeds the {max_bytes}-byte limit")
     if len(data) < SCAN_HEADER_BYTES:
+        if len(data) > max_bytes:
+            raise ProtocolError("oversized", f"scan frame of {len(data)} bytes exceeds the {max_bytes}-byte limit")
         raise ProtocolError("bad_frame", f"scan frame of {len(data)} bytes is shorter than its header")
     magic, version, id_len, _reserved, seq, stamp, x, y, z, yaw, count = _SCAN_HEADER.unpack_from(data)
+    known = seq if magic == SCAN_MAGIC and version == SCAN_VERSION else None
+
+    def refuse(code: str, message: str) -> ProtocolError:
+        return ProtocolError(code, message, "scan", known)
+
+    if len(data) > max_bytes:
+        raise refuse("oversized", f"scan frame of {len(data)} bytes exceeds the {max_bytes}-byte limit")
     if magic != SCAN_MAGIC:
-        raise ProtocolError("bad_frame", f"bad magic {magic!r}, expected {SCAN_MAGIC!r}")
+        raise refuse("bad_frame", f"bad magic {magic!r}, expected {SCAN_MAGIC!r}")
     if version != SCAN_VERSION:
-        raise ProtocolError("bad_frame", f"scan format version {version}, expected {SCAN_VERSION}")
+        raise refuse("bad_frame", f"scan format version {version}, expected {SCAN_VERSION}")
+    if seq > MAX_SCAN_SEQ:
+        raise refuse("bad_frame", f"seq {seq} exceeds the largest scan sequence number 2^63-1 (seq never wraps)")
     if id_len == 0:
-        raise ProtocolError("bad_frame", "empty uav id")
+        raise refuse("bad_frame", "empty uav id")
     if count > MAX_SCAN_POINTS:
-        raise ProtocolError("oversized", f"{count} points exceed the {MAX_SCAN_POINTS}-point limit")
+        raise refuse("oversized", f"{count} points exceed the {MAX_SCAN_POINTS}-point limit")
     expected = SCAN_HEADER_BYTES + id_len + count * 12
     if len(data) != expected:
-        raise ProtocolError("bad_frame", f"frame is {len(data)} bytes but its header implies {expected}")
+        raise refuse("bad_frame", f"frame is {len(data)} bytes but its header implies {expected}")
     try:
         uav_id = data[SCAN_HEADER_BYTES : SCAN_HEADER_BYTES + id_len].decode()
     except UnicodeDecodeError:
-        raise ProtocolError("bad_frame", "uav id is not UTF-8") from None
+        raise refuse("bad_frame", "uav id is not UTF-8") from None
     pose = (x, y, z, yaw)
     if not all(np.isfinite(v) for v in (*pose, stamp)):
-        raise ProtocolError("bad_frame", "pose or stamp is not finite")
+        raise refuse("bad_frame", "pose or stamp is not finite")
     points = np.frombuffer(data, dtype="<f4", count=count * 3, offset=SCAN_HEADER_BYTES + id_len).reshape(count, 3)
     if not np.isfinite(points).all():
-        raise ProtocolError("bad_frame", "points contain NaN or infinity")
+        raise refuse("bad_frame", "points contain NaN or infinity")
     return ScanFrame(uav_id=uav_id, seq=seq, stamp=stamp, pose=pose, points=points.astype(np.float32))

@@ -4,7 +4,10 @@ A :class:`ScriptedUav` speaks the real protocol over a real websocket. It flies 
 assignment node by node in (scaled) time at the assignment's speed, reports every reached
 node, lands where told, sends ``ready`` at synchronised goals and obeys hold, resume, land,
 return_home and abort. It reconnects after a lost link and carries on from the node it
-last reached, as an onboard agent would after a ground-station restart.
+last reached, as an onboard agent would after a ground-station restart. With
+``scan_hz > 0`` it also streams synthetic LiDAR scans (random points around it, a fresh
+cloud per ``seq``), keeps each until its ``scan_ack`` and re-sends the unacknowledged
+ones after a reconnect, as :class:`agents.link.GcsLink` does.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import websockets
 from pydantic import BaseModel
 from websockets.asyncio.client import ClientConnection
@@ -41,6 +45,8 @@ class UavScript:
         telemetry_hz: telemetry rate while connected (0: none).
         reconnect: reconnect after the link drops (until stopped).
         start_node: the node the UAV starts at (its home node, normally).
+        scan_hz: synthetic scans per second of wall time while connected and flying (0: none).
+        scan_points: points per synthetic scan.
     """
 
     time_scale: float = 1.0
@@ -48,6 +54,8 @@ class UavScript:
     reconnect: bool = True
     start_node: str | None = None
     battery: float = 1.0
+    scan_hz: float = 0.0
+    scan_points: int = 200
 
 
 @dataclass
@@ -66,6 +74,10 @@ class ScriptedUav:
     complete: asyncio.Event = field(default_factory=asyncio.Event)
     connected: asyncio.Event = field(default_factory=asyncio.Event)
     welcomes: int = 0
+    scans_sent: int = 0
+    scans_acked: set[int] = field(default_factory=set)
+    scan_duplicates: int = 0
+    scanning: bool = True
 
     def __post_init__(self) -> None:
         self.node = self.node or self.script.start_node
@@ -79,6 +91,9 @@ class ScriptedUav:
         self._landed = True
         self._speed = (0.0, 0.0, 0.0)
         self._tasks: set[asyncio.Task[None]] = set()
+        self._scan_pending: dict[int, bytes] = {}
+        self._scan_seq = time.time_ns() // 1000
+        self._origin = self.position
 
     # ------------------------------------------------------------------ plumbing
     async def send(self, msg: BaseModel) -> None:
@@ -125,7 +140,10 @@ class ScriptedUav:
         self.welcomes += 1
         self.connected.set()
         telemetry = asyncio.create_task(self._telemetry()) if self.script.telemetry_hz > 0 else None
+        scanner = asyncio.create_task(self._scanner(ws)) if self.script.scan_hz > 0 else None
         try:
+            for data in list(self._scan_pending.values()):  # re-send what the last link left unacknowledged
+                await ws.send(data)
             await self._on_welcome(first)
             async for raw in ws:
                 if isinstance(raw, bytes):
@@ -134,8 +152,33 @@ class ScriptedUav:
                 self.received.append(Received(time.time(), msg))
                 await self._on(msg)
         finally:
-            if telemetry is not None:
-                telemetry.cancel()
+            for t in (telemetry, scanner):
+                if t is not None:
+                    t.cancel()
+
+    @property
+    def scans_pending(self) -> int:
+        """Synthetic scans sent or queued and not yet acknowledged."""
+        return len(self._scan_pending)
+
+    def _scan(self) -> bytes:
+        seq = self._scan_seq
+        self._scan_seq += 1
+        rng = np.random.default_rng(seq)
+        pts = rng.uniform((-4.0, -4.0, -1.0), (4.0, 4.0, 1.0), (self.script.scan_points, 3)).astype(np.float32)
+        x, y, z = (a - b for a, b in zip(self.position, self._origin, strict=True))
+        data = proto.encode_scan(proto.ScanFrame(self.uav_id, seq, time.time(), (x, y, z, 0.0), pts))
+        self._scan_pending[seq] = data
+        return data
+
+    async def _scanner(self, ws: ClientConnection) -> None:
+        while True:
+            await asyncio.sleep(1.0 / self.script.scan_hz)
+            if self.scanning and not self._landed:
+                data = self._scan()
+                self.scans_sent += 1
+                with contextlib.suppress(websockets.ConnectionClosed):
+                    await ws.send(data)
 
     async def _telemetry(self) -> None:
         period = 1.0 / self.script.telemetry_hz
@@ -173,7 +216,11 @@ class ScriptedUav:
         self._flight = asyncio.create_task(self._fly(a, resume))
 
     async def _on(self, msg: Any) -> None:
-        if isinstance(msg, proto.Assignment | proto.ReturnHome):
+        if isinstance(msg, proto.ScanAck):
+            if self._scan_pending.pop(msg.seq, None) is not None:
+                self.scans_acked.add(msg.seq)
+                self.scan_duplicates += msg.duplicate
+        elif isinstance(msg, proto.Assignment | proto.ReturnHome):
             if msg.assignment_id != self._current or self._flight is None or self._flight.done():
                 self._start(msg)
         elif isinstance(msg, proto.Idle):

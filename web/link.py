@@ -14,6 +14,7 @@ import asyncio
 import contextlib
 import logging
 import secrets
+import sqlite3
 import time
 
 from fastapi import WebSocket, WebSocketDisconnect
@@ -21,6 +22,7 @@ from starlette.websockets import WebSocketState
 
 from coopsar import protocol as proto
 from gcs.mission import MissionInputError
+from gcs.scanlog import SeqConflict
 from web.runtime import Link, Runtime
 
 log = logging.getLogger(__name__)
@@ -116,34 +118,53 @@ def _dispatch_text(runtime: Runtime, link: Link, text: str) -> str:
     return msg.type
 
 
+def _refuse_scan(runtime: Runtime, link: Link, code: str, message: str, seq: int | None) -> None:
+    """Answer a scan that is not stored with an error naming it, and tell the operator."""
+    link.errors += 1
+    runtime.counters["scans_refused"] += 1
+    runtime.send_text(link, proto.encode(proto.Error(code=code, message=message, ref="scan", seq=seq)))
+    mission_id = runtime.active.id if runtime.active else None
+    severity = "critical" if code in proto.SCAN_RETRY_CODES else "warning"
+    runtime.bus.publish("scan_refused", mission_id, link.uav_id, seq=seq, code=code, reason=message, severity=severity)
+
+
 async def _handle_scan(runtime: Runtime, link: Link, data: bytes) -> None:
+    """Store one scan durably (off the event loop), then acknowledge it; or refuse it with its seq.
+
+    The ack is sent only after :meth:`Runtime.store_scan` returned, i.e. once the scan is in
+    the segment file and its index row is committed, so an acknowledged scan survives a crash.
+    """
     try:
         frame = proto.decode_scan(data, runtime.settings.max_scan_bytes)
     except proto.ProtocolError as exc:
-        link.errors += 1
-        runtime.send_text(link, _error(exc.code, exc.message, "scan"))
+        _refuse_scan(runtime, link, exc.code, exc.message, exc.seq)
         return
     if frame.uav_id != link.uav_id:
-        link.errors += 1
-        runtime.send_text(
-            link, _error("bad_frame", f"scan says uav {frame.uav_id!r} on {link.uav_id!r}'s link", "scan")
-        )
+        _refuse_scan(runtime, link, "bad_frame", f"scan says uav {frame.uav_id!r} on {link.uav_id!r}'s link", frame.seq)
         return
     limit = runtime.settings.max_coordinate_m
     if any(abs(v) > limit for v in frame.pose[:3]):
-        link.errors += 1
-        runtime.send_text(link, _error("bad_frame", f"scan pose {frame.pose[:3]} is more than {limit} m out", "scan"))
+        _refuse_scan(runtime, link, "bad_frame", f"scan pose {frame.pose[:3]} is more than {limit} m out", frame.seq)
         return
-    builder = runtime.scan_builder()
+    mission_id = runtime.scan_key()
     try:
-        stored = await asyncio.to_thread(builder.add_scan, frame.uav_id, frame.seq, frame.pose, frame.points)
-    except ValueError as exc:
-        link.errors += 1
-        runtime.send_text(link, _error("bad_frame", str(exc), "scan"))
+        done = await asyncio.to_thread(runtime.store_scan, mission_id, frame, data)
+    except SeqConflict as exc:
+        _refuse_scan(runtime, link, "seq_conflict", str(exc), frame.seq)
+        return
+    except (OSError, sqlite3.Error) as exc:
+        log.error("scan %s of %s not stored: %s", frame.seq, link.uav_id, exc)
+        _refuse_scan(runtime, link, "storage", f"scan not stored, send it again later: {exc}", frame.seq)
+        return
+    except ValueError as exc:  # stored, but the live cloud refused it (the replay will say so too)
+        log.error("scan %s of %s stored but not applied: %s", frame.seq, link.uav_id, exc)
+        _refuse_scan(runtime, link, "bad_frame", str(exc), frame.seq)
         return
     link.scans += 1
     runtime.counters["scans"] += 1
-    runtime.send_text(link, proto.encode(proto.ScanAck(seq=frame.seq, stored=stored)))
+    if done.duplicate:
+        runtime.counters["scans_duplicate"] += 1
+    runtime.send_text(link, proto.encode(proto.ScanAck(seq=frame.seq, stored=True, duplicate=done.duplicate)))
 
 
 async def uav_link(ws: WebSocket) -> None:

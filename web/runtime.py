@@ -13,7 +13,8 @@ What the UI (``web.ui``) may use, read-only unless noted:
 * ``runtime.active`` and ``runtime.missions``: the missions (``snapshot()``, ``report()``,
   ``view(uav)``);
 * ``runtime.uav_status()``: link, telemetry, MAVLink and mission phase per UAV;
-* ``runtime.maps``: per-mission :class:`gcs.mapping.ingest.MapBuilder` (``maps.get(mission_id)``);
+* ``runtime.maps``: per-mission :class:`gcs.mapping.ingest.MapBuilder` (``maps.get(mission_id)``),
+  a :class:`gcs.clouds.MissionClouds` backed by the durable ``runtime.scanlog``;
 * ``runtime.store``: the :class:`gcs.store.Store`;
 * ``runtime.settings``: the :class:`web.settings.Settings`.
 """
@@ -35,12 +36,14 @@ from pydantic import BaseModel
 from coopsar import protocol as proto
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario, load_scenario, parse_scenario
+from gcs.clouds import MissionClouds
 from gcs.mapping.ingest import MapBuilder
 from gcs.mapping.mission import MissionMap, build_mission_map, load_mission_map
 from gcs.mavlink_ground import GroundStation, Vehicle, signing_key
 from gcs.mission import EventBus, Mission, MissionState, create_mission, restore_mission
 from gcs.mission.base import Command
 from gcs.mission.records import Event, MissionRecord, TelemetrySummary
+from gcs.scanlog import Appended, ScanLog
 from gcs.store import SqliteStore, Store
 from web.scene.editor import GraphEditor
 from web.scene.edits import AddNode, DeleteNode, Disconnect, EditRefused, EditResult, GraphEdit, MoveNode
@@ -142,14 +145,24 @@ class Runtime:
         self.active: Mission | None = None
         self.links: dict[str, Link] = {}
         self.live: dict[str, UavLive] = {u.id: UavLive(u.id) for u in scenario.uavs}
-        self.maps: dict[str, MapBuilder] = {}
+        self.scanlog = ScanLog(settings.db, settings.data_dir)
+        self.maps = MissionClouds(self.scanlog)
         self.dashboards: set[DashboardClient] = set()
         self.mavlink: GroundStation | None = None
         self.loop: asyncio.AbstractEventLoop | None = None
         self._tasks: list[asyncio.Task[None]] = []
-        self.counters = {"uav_messages": 0, "uav_errors": 0, "scans": 0, "commands_sent": 0}
+        self.counters = {
+            "uav_messages": 0,
+            "uav_errors": 0,
+            "scans": 0,
+            "scans_duplicate": 0,
+            "scans_refused": 0,
+            "commands_sent": 0,
+        }
         self.timings: dict[str, list[float]] = {}
+        self.link_reports: dict[str, proto.LinkReport] = {}
         self._resume_missions()
+        self._restore_scans()
 
     # ------------------------------------------------------------------ scenario
     @property
@@ -432,6 +445,9 @@ class Runtime:
         if isinstance(msg, proto.Telemetry):
             self.on_telemetry(uav_id, msg)
             return []
+        if isinstance(msg, proto.LinkReport):
+            self.on_link_report(uav_id, msg)
+            return []
         if isinstance(msg, proto.Hello):
             from gcs.mission import MissionInputError
 
@@ -470,12 +486,73 @@ class Runtime:
         s.max_speed = max(s.max_speed, math.hypot(*msg.velocity))
         live.telemetry, live.received_at = msg, now
 
+    def scan_key(self) -> str:
+        """The mission a scan arriving now belongs to (``unassigned`` between missions)."""
+        return self.active.id if self.active else "unassigned"
+
     def scan_builder(self) -> MapBuilder:
-        key = self.active.id if self.active else "unassigned"
-        b = self.maps.get(key)
-        if b is None:
-            b = self.maps[key] = MapBuilder()
-        return b
+        return self.maps.builder(self.scan_key())
+
+    def store_scan(self, mission_id: str, frame: proto.ScanFrame, data: bytes) -> Appended:
+        """Store a scan durably, then add it to the mission's live clouds (runs in a worker thread).
+
+        Raises:
+            gcs.scanlog.SeqConflict: a different scan already has this seq.
+            OSError, sqlite3.Error: the disk refused (nothing stored, nothing to acknowledge).
+        """
+        done = self.scanlog.append(mission_id, frame, data)
+        if not done.duplicate:
+            self.maps.builder(mission_id).add_scan(frame.uav_id, frame.seq, frame.pose, frame.points, check_seq=False)
+        return done
+
+    def _restore_scans(self) -> None:
+        """Rebuild the live clouds of live missions (and of scans between missions) from disk."""
+        keys = [m.id for m in self.missions.values() if m.state in LIVE] + ["unassigned"]
+        for key in keys:
+            if key not in self.maps:
+                continue
+            r = self.maps.restore(key)
+            self.bus.publish(
+                "scans_restored",
+                None if key == "unassigned" else key,
+                None,
+                scans=r.scans,
+                unreadable=r.unreadable,
+                points=r.points,
+                seconds=round(r.seconds, 3),
+                severity="warning" if r.unreadable else "info",
+            )
+
+    def on_link_report(self, uav_id: str, msg: proto.LinkReport) -> None:
+        """Turn an agent's loss counters into warning events (only what grew since its last report)."""
+        last = self.link_reports.get(uav_id)
+        if last is None or last.agent_started != msg.agent_started:
+            last = proto.LinkReport(agent_started=msg.agent_started)
+        self.link_reports[uav_id] = msg
+        mission_id = self.active.id if self.active else None
+        lost = msg.scans_dropped - last.scans_dropped
+        if lost > 0:
+            self.bus.publish(
+                "scan_buffer_overflow",
+                mission_id,
+                uav_id,
+                severity="warning",
+                scans_lost=lost,
+                scans_lost_total=msg.scans_dropped,
+                dropped_seqs=msg.dropped_seqs,
+                message=f"{uav_id} dropped {lost} scans it could not send (its link buffer overflowed)",
+            )
+        lost_msgs = msg.messages_dropped - last.messages_dropped
+        if lost_msgs > 0:
+            self.bus.publish(
+                "link_outbox_overflow",
+                mission_id,
+                uav_id,
+                severity="warning",
+                messages_lost=lost_msgs,
+                messages_lost_total=msg.messages_dropped,
+                message=f"{uav_id} dropped {lost_msgs} control messages (its outbox overflowed)",
+            )
 
     # ------------------------------------------------------------------ operator commands
     def command_uav(self, uav_id: str, command: str, via: str, reason: str) -> dict[str, Any]:
@@ -624,7 +701,8 @@ class Runtime:
             NotFound: no scans for that mission.
             ValueError: the mapping package refused (the message says why).
         """
-        builder = self.maps.get(mission_id)
+        loaded = self.maps.loaded(mission_id)
+        builder = self.maps.get(mission_id) if loaded else await asyncio.to_thread(self.maps.get, mission_id)
         if builder is None:
             raise NotFound(f"no scans for mission {mission_id!r}")
         m = self.missions.get(mission_id)
@@ -689,6 +767,20 @@ class Runtime:
             asyncio.create_task(self._flush_telemetry(), name="telemetry-flush"),
             asyncio.create_task(self._dashboard_telemetry(), name="dashboard-telemetry"),
         ]
+        self._tasks += [asyncio.create_task(self._rebuild_lost_map(mid)) for mid in self._maps_lost_in_crash()]
+
+    def _maps_lost_in_crash(self) -> list[str]:
+        """Ended missions with stored scans but no complete merged map (the server died first)."""
+        out = []
+        for mid, rec in self.finished.items():
+            state = rec.state.value if hasattr(rec.state, "value") else str(rec.state)
+            if state in ("completed", "aborted") and mid in self.maps and self.stored_map(mid) is None:
+                out.append(mid)
+        return out
+
+    async def _rebuild_lost_map(self, mission_id: str) -> None:
+        with contextlib.suppress(Exception):  # build_map publishes map_failed with the reason
+            await self.build_map(mission_id)
 
     async def stop(self) -> None:
         for t in self._tasks:
@@ -701,6 +793,7 @@ class Runtime:
         if self.mavlink is not None:
             self.mavlink.stop()
             self.mavlink = None
+        self.scanlog.close()
         self.store.close()
 
     def _on_mavlink(self, vehicle: Vehicle) -> None:

@@ -176,7 +176,13 @@ class MapBuilder:
         return self.config.voxel_size
 
     def add_scan(
-        self, uav_id: str, seq: int, pose: tuple[float, float, float, float], points: NDArray[np.floating]
+        self,
+        uav_id: str,
+        seq: int,
+        pose: tuple[float, float, float, float],
+        points: NDArray[np.floating],
+        *,
+        check_seq: bool = True,
     ) -> bool:
         """Apply one scan to ``uav_id``'s cloud, unless its sequence number was seen already.
 
@@ -186,6 +192,9 @@ class MapBuilder:
             pose: SLAM pose at capture ``(x, y, z, yaw)`` in that UAV's odometry frame (ENU, rad).
             points: ``(K, 3)`` returns in the body frame (float32 on the wire). Non-finite
                 returns and returns outside ``[min_range, max_range]`` are dropped.
+            check_seq: de-duplicate by ``seq`` here (sliding window). The server passes False:
+                its durable scan log (:mod:`gcs.scanlog`) has already de-duplicated the scan
+                on (mission, UAV, seq) without a window, and every scan it stored must be applied.
 
         Returns:
             True when the scan was applied; False when this ``seq`` was already applied (a
@@ -220,14 +229,15 @@ class MapBuilder:
             g = self._grids.get(uav_id)
             if g is None:
                 g = self._grids[uav_id] = _UavGrid(voxel_size=self.config.voxel_size)
-            if seq in g.seqs:
+            if check_seq and seq in g.seqs:
                 g.duplicates += 1
                 return False
-            if seq <= g.max_seq - self.config.seq_window:
+            if check_seq and seq <= g.max_seq - self.config.seq_window:
                 g.stale += 1
                 return False
-            g.seqs.add(seq)
-            if seq > g.max_seq:
+            if check_seq:
+                g.seqs.add(seq)
+            if check_seq and seq > g.max_seq:
                 g.max_seq = seq
                 floor = seq - self.config.seq_window
                 if len(g.seqs) > 2 * self.config.seq_window:
