@@ -122,7 +122,7 @@ points_strategy = st.integers(0, 64).flatmap(
 
 @given(
     uav=ident,
-    seq=st.integers(0, 2**32 - 1),
+    seq=st.integers(0, p.MAX_SCAN_SEQ),
     stamp=finite,
     pose=st.tuples(finite, finite, finite, finite),
     pts=points_strategy,
@@ -145,10 +145,10 @@ def _frame(n: int = 4) -> bytes:
 
 def test_scan_header_layout() -> None:
     data = _frame()
-    magic, version, id_len, _r, seq, stamp, x, y, z, yaw, count = struct.unpack_from("<4sBBHIdffffI", data)
-    assert (magic, version, id_len, seq, stamp, count) == (b"CSCN", 1, 4, 7, 1.5, 4)
+    magic, version, id_len, _r, seq, stamp, x, y, z, yaw, count = struct.unpack_from("<4sBBHQdffffI", data)
+    assert (magic, version, id_len, seq, stamp, count) == (b"CSCN", 2, 4, 7, 1.5, 4)
     assert (x, y, z, yaw) == (1.0, 2.0, 3.0, 0.5)
-    assert p.SCAN_HEADER_BYTES == 40
+    assert p.SCAN_HEADER_BYTES == 44
 
 
 @pytest.mark.parametrize(
@@ -159,7 +159,7 @@ def test_scan_header_layout() -> None:
         (lambda d: d[:-1], "bad_frame"),
         (lambda d: d + b"\x00" * 12, "bad_frame"),
         (lambda d: d[:10], "bad_frame"),
-        (lambda d: d[:36] + struct.pack("<I", p.MAX_SCAN_POINTS + 1) + d[40:], "oversized"),
+        (lambda d: d[:40] + struct.pack("<I", p.MAX_SCAN_POINTS + 1) + d[44:], "oversized"),
         (lambda d: d[:-4] + struct.pack("<f", float("nan")), "bad_frame"),
         (lambda d: d[:5] + b"\x00" + d[6:], "bad_frame"),
     ],
@@ -168,6 +168,51 @@ def test_corrupt_scans_refused(mutate, code: str) -> None:
     with pytest.raises(p.ProtocolError) as exc:
         p.decode_scan(mutate(_frame()))
     assert exc.value.code == code
+
+
+def _with_seq(data: bytes, seq: int) -> bytes:
+    return data[:8] + struct.pack("<Q", seq) + data[16:]
+
+
+def test_seq_is_64_bit_and_never_wraps() -> None:
+    """Past 2^32 a seq round-trips; past 2^63-1 it is refused by name, on both sides."""
+    for seq in (2**32 - 1, 2**32, 2**40 + 3, p.MAX_SCAN_SEQ):
+        assert p.decode_scan(_with_seq(_frame(), seq)).seq == seq
+    with pytest.raises(p.ProtocolError) as exc:
+        p.decode_scan(_with_seq(_frame(), p.MAX_SCAN_SEQ + 1))
+    assert exc.value.code == "bad_frame" and "never wraps" in exc.value.message
+    assert exc.value.seq == p.MAX_SCAN_SEQ + 1
+    pts = np.zeros((1, 3), np.float32)
+    with pytest.raises(p.ProtocolError, match="2\\^63"):
+        p.encode_scan(p.ScanFrame("uav1", p.MAX_SCAN_SEQ + 1, 0.0, (0, 0, 0, 0), pts))
+
+
+def test_refused_scan_names_its_seq() -> None:
+    """Once the header is readable, every refusal carries the scan's seq (for the error reply)."""
+    data = _frame()
+    for bad in (data[:-4] + struct.pack("<f", float("nan")), data[:-1], data + b"\x00" * 12):
+        with pytest.raises(p.ProtocolError) as exc:
+            p.decode_scan(bad)
+        assert exc.value.seq == 7 and exc.value.ref == "scan"
+    with pytest.raises(p.ProtocolError) as exc:
+        p.decode_scan(data, max_bytes=len(data) - 1)
+    assert exc.value.code == "oversized" and exc.value.seq == 7
+    with pytest.raises(p.ProtocolError) as exc:
+        p.decode_scan(b"XXXX" + data[4:])
+    assert exc.value.seq is None  # not a scan frame: its seq means nothing
+
+
+def test_link_report_and_ack_fields() -> None:
+    r = p.parse_uav_message(
+        json.dumps({"type": "link_report", "agent_started": 1.0, "scans_dropped": 3, "dropped_seqs": [5, 9]})
+    )
+    assert isinstance(r, p.LinkReport) and r.scans_dropped == 3 and r.dropped_seqs == (5, 9)
+    with pytest.raises(p.ProtocolError):
+        p.parse_uav_message(json.dumps({"type": "link_report", "agent_started": 1.0, "scans_dropped": -1}))
+    ack = p.parse_server_message(p.encode(p.ScanAck(seq=2**40, stored=True, duplicate=True)))
+    assert isinstance(ack, p.ScanAck) and ack.duplicate and ack.seq == 2**40
+    err = p.parse_server_message(p.encode(p.Error(code="bad_frame", message="x", ref="scan", seq=4)))
+    assert isinstance(err, p.Error) and err.seq == 4
 
 
 def test_scan_byte_limit() -> None:

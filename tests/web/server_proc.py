@@ -21,6 +21,7 @@ UAV_TOKENS = {"uav1": "link-uav1-secret", "uav2": "link-uav2-secret"}
 
 
 def write_config(path: Path, **over: Any) -> Path:
+    """Write a server settings file; an override of ``None`` leaves that setting at its default."""
     cfg = {
         "db": str(path.parent / "gcs.db"),
         "data_dir": str(path.parent / "data"),
@@ -32,7 +33,7 @@ def write_config(path: Path, **over: Any) -> Path:
         "link_timeout_s": 1.5,
         **over,
     }
-    path.write_text(json.dumps(cfg))
+    path.write_text(json.dumps({k: v for k, v in cfg.items() if v is not None}))
     return path
 
 

@@ -98,7 +98,7 @@ def test_scans_acknowledged_by_seq(server) -> None:
     for seq in (3, 4, 3):
         ws.send(proto.encode_scan(proto.ScanFrame("uav1", seq, 1.0, (0.0, 0.0, 1.0, 0.0), pts)))
     acks = [recv(ws) for _ in range(3)]
-    assert [(a.seq, a.stored) for a in acks] == [(3, True), (4, True), (3, False)]
+    assert [(a.seq, a.stored, a.duplicate) for a in acks] == [(3, True, False), (4, True, False), (3, True, True)]
     other = proto.encode_scan(proto.ScanFrame("uav2", 9, 1.0, (0.0, 0.0, 1.0, 0.0), pts))
     ws.send(other)
     err = recv(ws)
