@@ -28,7 +28,9 @@ def test_live_events_and_telemetry(server, api: Api) -> None:
     assert json.loads(ws.recv(timeout=5)) == {"type": "hello", "role": "viewer"}
     mid = api.post("/api/missions", {"mission": "mapping"}).json()["id"]
     link = connect(f"{server.ws_url}/ws/uav", open_timeout=5)
-    link.send(json.dumps({"type": "hello", "uav_id": "uav1", "token": UAV_TOKENS["uav1"], "version": 1}))
+    link.send(
+        json.dumps({"type": "hello", "uav_id": "uav1", "token": UAV_TOKENS["uav1"], "version": proto.PROTOCOL_VERSION})
+    )
     link.recv(timeout=5)
     link.send(proto.encode(proto.Telemetry(t=1.0, position=(1.0, 2.0, 1.0), battery=0.8, landed=False)))
     seen_created = seen_link = False

@@ -22,13 +22,24 @@ from tests.web.server_proc import OPERATOR, UAV_TOKENS
 
 pytestmark = pytest.mark.integration
 
-CODES = {"malformed_json", "unknown_type", "invalid_message", "oversized", "bad_frame", "no_mission", "unexpected"}
+CODES = {
+    "malformed_json",
+    "unknown_type",
+    "invalid_message",
+    "oversized",
+    "bad_frame",
+    "no_mission",
+    "unexpected",
+    "seq_conflict",
+}
 
 
 @pytest.fixture(scope="module")
 def link(server):
     ws = connect(f"{server.ws_url}/ws/uav", max_size=None, open_timeout=5)
-    ws.send(json.dumps({"type": "hello", "uav_id": "uav1", "token": UAV_TOKENS["uav1"], "version": 1}))
+    ws.send(
+        json.dumps({"type": "hello", "uav_id": "uav1", "token": UAV_TOKENS["uav1"], "version": proto.PROTOCOL_VERSION})
+    )
     assert isinstance(proto.parse_server_message(ws.recv(timeout=5)), proto.Welcome)
     yield ws
     ws.close()
@@ -108,13 +119,14 @@ def test_mutated_scans_never_break_the_link(link, noise: bytes, at: int, count: 
     reply = proto.parse_server_message(link.recv(timeout=5))
     assert isinstance(reply, proto.ScanAck | proto.Error), reply
     if isinstance(reply, proto.Error):
-        assert reply.code in {"bad_frame", "oversized"} and reply.message
+        # seq_conflict: the mutation changed a scan whose seq an earlier example already stored
+        assert reply.code in {"bad_frame", "oversized", "seq_conflict"} and reply.message
     _alive(link)
 
 
 def test_header_claims_more_points_than_sent(link) -> None:
     data = bytearray(proto.encode_scan(proto.ScanFrame("uav1", 5, 0.0, (0, 0, 1, 0), np.zeros((2, 3), np.float32))))
-    data[36:40] = struct.pack("<I", 1000)
+    data[40:44] = struct.pack("<I", 1000)  # the point count, last field of the 44-byte header
     link.send(bytes(data))
     reply = proto.parse_server_message(link.recv(timeout=5))
     assert isinstance(reply, proto.Error) and "header implies" in reply.message

@@ -143,13 +143,34 @@ def test_dropped_uav_tasks_finished_by_the_other(server: ServerProcess, sapience
     assert all(e["uav_id"] == "uav1" for e in done if e["data"]["task"] in released)
 
 
+def map_points(srv: ServerProcess, mission_id: str) -> tuple[int, int]:
+    """The mission's live map: (point count, scans stored) over every UAV."""
+    r = srv.get(f"/api/maps/{mission_id}")
+    if r.status_code == 404:
+        return 0, 0
+    info = r.json()
+    return info["points"], sum(u["scans"] for u in info["uavs"].values())
+
+
+async def drained(uavs: list[ScriptedUav], timeout: float = 20.0) -> None:
+    """Stop new scans and wait until every scan sent so far is acknowledged."""
+    for u in uavs:
+        u.scanning = False
+    end = time.time() + timeout
+    while any(u.scans_pending for u in uavs) and time.time() < end:
+        await asyncio.sleep(0.05)
+    assert not any(u.scans_pending for u in uavs), [u.scans_pending for u in uavs]
+
+
 def test_restart_mid_mission_resumes(tmp_path: Path, sapience: Scenario) -> None:
-    cfg = write_config(tmp_path / "settings.json", time_scale=SCALE, link_timeout_s=10.0)
+    """SIGKILL mid-mission with the default link timeout: the mission and its map come back."""
+    cfg = write_config(tmp_path / "settings.json", time_scale=SCALE, link_timeout_s=None)
     srv = ServerProcess(cfg).start()
     port = srv.port
     m = srv.post("/api/missions", {"mission": "mapping", "allocator": "greedy"}).json()
-    uavs = fleet(srv, sapience)
+    uavs = fleet(srv, sapience, scan_hz=20.0)
     srv2 = ServerProcess(cfg, port=port)
+    seen: dict[str, tuple[int, int]] = {}
 
     async def scenario() -> None:
         runs = [asyncio.create_task(u.run()) for u in uavs]
@@ -157,9 +178,17 @@ def test_restart_mid_mission_resumes(tmp_path: Path, sapience: Scenario) -> None
         await asyncio.to_thread(srv.post, f"/api/missions/{m['id']}/start")
         while sum(1 for u in uavs for _, n in u.reached if n.startswith("T")) < 4:
             await asyncio.sleep(0.02)
+        await drained(uavs)
+        seen["before"] = await asyncio.to_thread(map_points, srv, m["id"])
         srv.kill()
         await asyncio.to_thread(srv2.start)
-        await until_done(srv2, m["id"], 40)
+        seen["after"] = await asyncio.to_thread(map_points, srv2, m["id"])
+        for u in uavs:
+            u.scanning = True
+        await until_done(srv2, m["id"], 60)
+        await drained(uavs)
+        seen["end"] = await asyncio.to_thread(map_points, srv2, m["id"])
+        seen["between"] = await asyncio.to_thread(map_points, srv2, "unassigned")  # sent after the mission ended
         for u in uavs:
             await u.stop()
         await asyncio.gather(*runs, return_exceptions=True)
@@ -173,6 +202,15 @@ def test_restart_mid_mission_resumes(tmp_path: Path, sapience: Scenario) -> None
         assert set(done) == set(sapience.mission("mapping").tasks)
         assert set(done.values()) == {1}, done
         assert all(u.welcomes >= 2 for u in uavs), "both UAVs reconnect to the restarted server"
+        assert not events(srv2, m["id"], "uav_dropped"), "nobody is dropped by the default 5 s link timeout"
+        (p_before, s_before), (p_after, s_after), (p_end, s_end) = seen["before"], seen["after"], seen["end"]
+        assert p_before > 0 and s_before > 0
+        assert (p_after, s_after) == (p_before, s_before), "the map is rebuilt from disk after the SIGKILL"
+        assert p_end > p_before
+        acked = sum(len(u.scans_acked) for u in uavs)
+        stored = s_end + seen["between"][1]
+        assert stored == acked, f"{stored} scans stored, {acked} acknowledged"
+        assert all(not u.errors for u in uavs), [u.errors for u in uavs]
     finally:
         srv.kill()
         srv2.stop()

@@ -43,7 +43,9 @@ def test_scans_to_merged_map(api: Api, server, sapience: Scenario) -> None:
     links = []
     for uid in ("uav1", "uav2"):
         ws = connect(f"{server.ws_url}/ws/uav", max_size=None, open_timeout=5)
-        ws.send(json.dumps({"type": "hello", "uav_id": uid, "token": UAV_TOKENS[uid], "version": 1}))
+        ws.send(
+            json.dumps({"type": "hello", "uav_id": uid, "token": UAV_TOKENS[uid], "version": proto.PROTOCOL_VERSION})
+        )
         assert proto.parse_server_message(ws.recv(timeout=5)).type == "welcome"
         links.append((uid, ws))
     assert api.post(f"/api/missions/{mid}/start").status_code == 200
