@@ -9,8 +9,19 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
-from agents.link import GcsLink, LinkConfig
-from coopsar.protocol import Hold, Land, Reached, Resume, TaskRequest, Telemetry, Welcome
+from agents.link import GcsLink, LinkConfig, default_seq_start
+from coopsar.protocol import (
+    MAX_SCAN_SEQ,
+    Hold,
+    Land,
+    LinkReport,
+    ProtocolError,
+    Reached,
+    Resume,
+    TaskRequest,
+    Telemetry,
+    Welcome,
+)
 from tests.agents.ws_server import ScriptedServer
 
 pytestmark = pytest.mark.integration
@@ -126,5 +137,37 @@ def test_silence_tracks_the_server(server: ScriptedServer) -> None:
         assert link.silence_s() < 1.0
         server.close()
         assert until(lambda: not link.connected, 5)
+    finally:
+        link.close()
+
+
+def test_seq_never_wraps() -> None:
+    """At the last sequence number the link refuses to number another scan instead of wrapping to 0."""
+    link = GcsLink(LinkConfig(url="ws://127.0.0.1:9/ws/uav", uav_id="uav1", seq_start=MAX_SCAN_SEQ))
+    pts = np.zeros((5, 3), np.float32)
+    assert link.send_scan(pts, (0.0, 0.0, 1.0, 0.0), 0.0) == MAX_SCAN_SEQ
+    with pytest.raises(ProtocolError) as exc:
+        link.send_scan(pts, (0.0, 0.0, 1.0, 0.0), 0.0)
+    assert exc.value.code == "seq_exhausted" and link.pending_scans == 1
+    assert default_seq_start() > 2**50  # microseconds since 1970: far past the old 32-bit range
+
+
+def test_outbox_overflow_is_counted_and_reported() -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    link = link_for(f"ws://127.0.0.1:{port}/ws/uav", max_outbox=5)
+    try:
+        for i in range(8):  # offline: only the newest 5 are kept
+            link.send(TaskRequest(request_id=i))
+        assert link.stats.messages_dropped == 3 and link.queued_messages == 5
+        late = ScriptedServer(port=port)
+        try:
+            assert until(lambda: any(isinstance(m, LinkReport) for m in late.messages))
+            (report,) = [m for m in late.messages if isinstance(m, LinkReport)]
+            assert report.messages_dropped == 3 and report.scans_dropped == 0
+            assert [m.request_id for m in late.messages if isinstance(m, TaskRequest)] == [3, 4, 5, 6, 7]
+        finally:
+            late.close()
     finally:
         link.close()

@@ -196,3 +196,14 @@ def test_views_survive_coarsening() -> None:
     assert views.shape == cloud.shape
     # The wall at x = 2 was seen from the origin: every view points towards -x.
     assert views[:, 0].max() < -0.8
+
+
+def test_check_seq_off_applies_every_scan() -> None:
+    """The server de-duplicates durably before the builder, so with check_seq=False nothing is refused."""
+    b = MapBuilder(config=IngestConfig(seq_window=2))
+    pts = np.array([[2.0, 0.0, 0.0]], np.float32)
+    assert b.add_scan("uav1", 100, (0.0, 0.0, 1.0, 0.0), pts)
+    assert not b.add_scan("uav1", 1, (0.0, 0.0, 1.0, 0.0), pts)  # stale for the window
+    assert b.add_scan("uav1", 1, (0.0, 0.0, 1.0, 0.0), pts, check_seq=False)
+    assert b.add_scan("uav1", 1, (0.0, 0.0, 1.0, 0.0), pts, check_seq=False)
+    assert b.stats("uav1").scans == 3
