@@ -1002,6 +1002,8 @@ class OnboardLoop:
             "collisions": self.collisions,
             "scans_sent": self.link.stats.scans_sent,
             "scans_acked": self.link.stats.scans_acked,
+            "scans_dropped": self.link.stats.scans_dropped,
+            "scans_refused": self.link.stats.scans_refused,
             "policy_share": round(self.policy_ticks / max(1, self.policy_ticks + self.track_ticks), 3),
             "ticks": self.ticks.summary(),
         }

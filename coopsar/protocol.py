@@ -24,6 +24,8 @@ Conversation of one task (UAV -> server, server -> UAV)::
     ready (on_arrival=ready)  <- hold ... then land (both synchronised UAVs, same instant)
     action_done (after land) ->
                               <- hold | resume | land | return_home | abort (any time)
+    scan (binary, any time) ->  <- scan_ack (once stored) | error with its seq (refused)
+    link_report (after a reconnect, when loss counts grow) ->
 
 Everything invalid (not JSON, unknown ``type``, wrong field types, oversized frames) gets an
 :class:`Error` reply naming the problem, and the connection stays open unless the error is

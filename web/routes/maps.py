@@ -16,6 +16,13 @@ from web.schemas import MapInfo
 router = APIRouter(prefix="/api", tags=["maps"], responses=ERRORS)
 
 
+async def _loaded(rt: Runtime, mission_ids: list[str]) -> None:
+    """Replay the stored scans of missions not yet in memory, off the event loop (can take seconds)."""
+    for mid in mission_ids:
+        if mid in rt.maps and not rt.maps.loaded(mid):
+            await asyncio.to_thread(rt.maps.get, mid)
+
+
 def _info(rt: Runtime, mission_id: str) -> MapInfo:
     b = rt.maps.get(mission_id)
     uavs: dict[str, dict] = {}
@@ -46,6 +53,7 @@ async def list_maps(rt: RuntimeDep, _: Viewer) -> list[MapInfo]:
     maps_dir = rt.settings.data_dir / "maps"
     if maps_dir.is_dir():
         ids |= {p.name for p in maps_dir.iterdir() if (p / "merge.json").is_file()}
+    await _loaded(rt, sorted(ids))
     return [_info(rt, k) for k in sorted(ids)]
 
 
@@ -54,6 +62,7 @@ async def get_map(mission_id: str, rt: RuntimeDep, _: Viewer) -> MapInfo:
     """Point counts, ingest statistics and, once merged, the merge record of one mission's map."""
     if mission_id not in rt.maps and rt.stored_map(mission_id) is None:
         raise HTTPException(404, f"no scans or stored map for mission {mission_id!r}")
+    await _loaded(rt, [mission_id])
     return _info(rt, mission_id)
 
 
@@ -80,6 +89,7 @@ async def download(mission_id: str, rt: RuntimeDep, _: Viewer) -> FileResponse:
         return FileResponse(mm.merged_ply, media_type="application/octet-stream", filename=f"{mission_id}.ply")
     if mission_id not in rt.maps:
         raise HTTPException(404, f"no scans for mission {mission_id!r}")
+    await _loaded(rt, [mission_id])
     try:
         pts, owners = await asyncio.to_thread(world_cloud, rt.maps[mission_id], rt.scenario)
     except ValueError as exc:
