@@ -1,6 +1,7 @@
 """Where inspection gets a mission's map: the server's per-mission scan clouds.
 
-The server keeps one :class:`gcs.mapping.ingest.MapBuilder` per mission (``runtime.maps``):
+The server keeps one :class:`gcs.mapping.ingest.MapBuilder` per mission (``runtime.maps``,
+rebuilt from the durable scan log after a restart):
 per-UAV voxel clouds, each in that UAV's odometry frame, whose pose in the world is the
 UAV's home pose (the prior a registered merge starts from). This module places each cloud
 and trajectory in the world with that prior and concatenates them into the merged map.
@@ -41,8 +42,13 @@ def mission_state(runtime: Any, mission_id: str) -> str | None:
 
 
 def completed_with_maps(runtime: Any) -> list[str]:
-    """Missions that have ended and have scan clouds, oldest first."""
-    return [mid for mid, b in runtime.maps.items() if mission_state(runtime, mid) in FINAL_STATES and b.uav_ids()]
+    """Missions that have ended and have scan clouds, oldest first.
+
+    ``runtime.maps`` holds every mission with stored scans (:class:`gcs.clouds.MissionClouds`);
+    a finished one's clouds are replayed from disk on first access, so the state is checked first.
+    """
+    ended = [mid for mid in runtime.maps if mission_state(runtime, mid) in FINAL_STATES]
+    return [mid for mid in ended if (b := runtime.maps.get(mid)) is not None and b.uav_ids()]
 
 
 def mission_map(runtime: Any, mission_id: str) -> MissionMap:
