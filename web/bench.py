@@ -121,7 +121,8 @@ class _Uav:
 
     async def run(self, url: str, connected: asyncio.Event, count: list[int], n: int) -> None:
         async with websockets.connect(url, max_size=None, open_timeout=30) as ws:
-            await ws.send(proto.encode(proto.Hello(uav_id=self.uav_id, token=self.token, version=proto.PROTOCOL_VERSION)))
+            hello = proto.Hello(uav_id=self.uav_id, token=self.token, version=proto.PROTOCOL_VERSION)
+            await ws.send(proto.encode(hello))
             first = proto.parse_server_message(await ws.recv())
             if not isinstance(first, proto.Welcome):
                 raise RuntimeError(f"{self.uav_id} refused: {first}")
