@@ -695,6 +695,9 @@ class OnboardLoop:
             cmd=[round(float(v), 3) for v in cmd],
             overrides=overrides,
             scan_min=round(float(np.min(f.scan)), 3),
+            # Cumulative link counters: the demo differences them per mission.
+            scans_sent=self.link.stats.scans_sent,
+            scans_acked=self.link.stats.scans_acked,
         )
 
     def _steer(self, target: NDArray[np.float64], stop_distance: float) -> None:

@@ -42,6 +42,73 @@ class Landing:
 
 
 @dataclass
+class ScanFigures:
+    """One mission's scans, counted by each witness; ``None`` where nobody exposes the figure.
+
+    ``sent``/``acked`` come from the agents' own link counters (their 1 Hz ``trace``
+    lines, differenced over the mission); ``stored`` from the ground station's durable
+    scan store when it reports one; ``in_map`` is the scans ingested into the mission's
+    live map (``GET /api/maps/{id}``, summed over UAVs), ``duplicates``/``stale`` what the
+    map refused as such.
+    """
+
+    sent: int | None = None
+    acked: int | None = None
+    stored: int | None = None
+    in_map: int | None = None
+    duplicates: int | None = None
+    stale: int | None = None
+
+
+@dataclass
+class FaultRecord:
+    """One injected fault: what, when (mission seconds into mission ``mission``), and what followed.
+
+    ``alerts`` are the server events (``GET /api/events``) from the injection until
+    ``alert_window_s`` mission seconds after its end that count as operator alerts: those
+    with a severity of warning or critical, or, from a server that gives no severity,
+    the kinds listed in :data:`coopsar.demo.alerts.FALLBACK_ALERT_KINDS`.
+    ``recovered`` says what came back (server restart: the missions it resumed, the map's
+    point count before and after; link outage: when the link was up again).
+    """
+
+    kind: str
+    target: str
+    mission: int
+    planned_at_s: float
+    injected: bool = False
+    start_wall: float | None = None
+    end_wall: float | None = None
+    at_s: float | None = None
+    duration_s: float | None = None
+    recovered: dict[str, Any] = field(default_factory=dict)
+    alerts: list[dict[str, Any]] = field(default_factory=list)
+
+
+@dataclass
+class Death:
+    """A child process that exited when nobody killed it (reported, not fatal unless it is the server)."""
+
+    name: str
+    code: int | None
+    mission: int | None
+    wall: float
+    log_tail: str = ""
+
+
+@dataclass
+class EditRecord:
+    """A waypoint-graph edit made between missions through the operator REST API."""
+
+    before_mission: int
+    request: str
+    status: int
+    summary: str
+    nodes_before: int
+    nodes_after: int
+
+
+@dataclass
 class MissionFigures:
     """One mission's outcome.
 
@@ -68,6 +135,10 @@ class MissionFigures:
     deliveries: int | None = None
     vehicle_time_s: float | None = None
     tasks_done_s: float | None = None
+    index: int = 0
+    tasks_done_twice: list[str] = field(default_factory=list)
+    scans: ScanFigures | None = None
+    alerts: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def completed(self) -> bool:
@@ -89,6 +160,10 @@ class DemoReport:
     notes: list[str] = field(default_factory=list)
     run_dir: str = ""
     url: str = ""
+    failure: str | None = None
+    faults: list[FaultRecord] = field(default_factory=list)
+    deaths: list[Death] = field(default_factory=list)
+    edits: list[EditRecord] = field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -112,6 +187,12 @@ def format_report(r: DemoReport) -> str:
             f"conflicts {m.conflicts_detected} found / {m.conflicts_unresolved} unresolved, collisions {m.collisions}"
             + (f", map {m.map_points} points" if m.map_points is not None else "")
         )
+        if m.scans is not None:
+            sc = m.scans
+            lines.append(
+                f"  scans: sent {_n(sc.sent)}, acknowledged {_n(sc.acked)}, stored {_n(sc.stored)}, "
+                f"in the map {_n(sc.in_map)}; tasks done twice: {', '.join(m.tasks_done_twice) or 'none'}"
+            )
         lines.append(
             f"  {'uav':<8} {'tasks':>5} {'graph m':>8} {'flown m':>8} {'time s':>7} {'coll':>4} {'policy':>6}"
             "  task list"
@@ -130,7 +211,10 @@ def format_report(r: DemoReport) -> str:
                 )
             lines.append(f"  final two landings {_fmt(m.final_landing_gap_s, 2)} s apart")
         lines.append("")
+    lines.extend(_fault_lines(r))
     lines.append(f"total time {r.total_time_s:.1f} s; result: {'OK' if r.ok else 'FAILED'}")
+    if r.failure:
+        lines.append(f"  failure: {r.failure}")
     for p in r.problems:
         lines.append(f"  problem: {p}")
     for n in r.notes:
@@ -138,3 +222,34 @@ def format_report(r: DemoReport) -> str:
     if r.run_dir:
         lines.append(f"logs: {r.run_dir}")
     return "\n".join(lines)
+
+
+def _n(v: int | None) -> str:
+    return "n/a" if v is None else str(v)
+
+
+def _fault_lines(r: DemoReport) -> list[str]:
+    """Faults, unexpected deaths and graph edits, one line each."""
+    out = []
+    for f in r.faults:
+        if not f.injected:
+            out.append(
+                f"fault {f.kind} {f.target}: NOT injected (planned at {f.planned_at_s:g} s of mission {f.mission})"
+            )
+            continue
+        rec = ", ".join(f"{k} {v}" for k, v in f.recovered.items())
+        kinds = sorted({a["kind"] for a in f.alerts})
+        out.append(
+            f"fault {f.kind} {f.target}: at {_fmt(f.at_s)} s of mission {f.mission}, lasted {_fmt(f.duration_s)} s"
+            f"{'; ' + rec if rec else ''}; {len(f.alerts)} alert(s){' (' + ', '.join(kinds) + ')' if kinds else ''}"
+        )
+    for d in r.deaths:
+        out.append(f"unexpected exit: {d.name} (code {d.code}) during mission {d.mission}")
+    for e in r.edits:
+        out.append(
+            f"graph edit before mission {e.before_mission}: {e.request} -> {e.status} {e.summary} "
+            f"({e.nodes_before} -> {e.nodes_after} nodes)"
+        )
+    if out:
+        out.append("")
+    return out

@@ -14,8 +14,10 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import re
 import secrets
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -23,8 +25,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from coopsar.demo import witness
+from coopsar.demo.faults import Fault, LinkOutage, ServerKill, parse_fault
 from coopsar.demo.processes import Child, ProcessSet
-from coopsar.demo.report import DemoReport, Landing, MissionFigures, UavFigures
+from coopsar.demo.report import (
+    Death,
+    DemoReport,
+    EditRecord,
+    FaultRecord,
+    Landing,
+    MissionFigures,
+    ScanFigures,
+    UavFigures,
+)
 from coopsar.scenario import Scenario, load_scenario, shipped_scenario
 
 URL_LINE = re.compile(r"listening on (http://[\w.\-]+:\d+)")
@@ -34,13 +47,20 @@ class DemoError(RuntimeError):
     """The demo could not run or a mission failed; the message says which part and why."""
 
 
-@dataclass(frozen=True)
-class Fault:
-    """Kill one UAV's agent (SIGKILL, no goodbye) once the mission has ``after_tasks`` tasks done."""
+__all__ = ["Demo", "DemoConfig", "DemoError", "Fault", "GraphEditStep", "LinkOutage", "ServerKill", "parse_fault"]
 
-    uav: str
-    after_tasks: int = 2
-    mission: str = "mapping"
+
+@dataclass(frozen=True)
+class GraphEditStep:
+    """Before mission ``before_mission`` (its index in the sequence, >= 1), edit the waypoint graph.
+
+    The edit adds a waypoint halfway along the graph's longest edge through
+    ``POST /api/scenario/nodes``, the REST call any editing client makes, validated by
+    the server exactly like a file load. It is not saved to the scenario file, so a
+    server restarted after it plans on the file's graph again.
+    """
+
+    before_mission: int
 
 
 @dataclass(frozen=True)
@@ -60,6 +80,11 @@ class DemoConfig:
         startup_timeout_s: wall seconds for every process to come up and connect (a fresh
             clone compiles the simulator's numba kernels on first use: minutes on a busy machine).
         fault: optional fault injection (kill one agent mid-mission).
+        server_kills: SIGKILL the ground station and restart it (see :class:`ServerKill`).
+        link_outages: silence one UAV's drone link for a while (see :class:`LinkOutage`).
+        edits: waypoint-graph edits between missions (see :class:`GraphEditStep`).
+        alert_window_s: mission seconds after a fault ends in which the server's alerts
+            are credited to it.
         quiet: print only the report.
     """
 
@@ -74,6 +99,10 @@ class DemoConfig:
     mission_timeout_s: float = 1200.0
     startup_timeout_s: float = 300.0
     fault: Fault | None = None
+    server_kills: tuple[ServerKill, ...] = ()
+    link_outages: tuple[LinkOutage, ...] = ()
+    edits: tuple[GraphEditStep, ...] = ()
+    alert_window_s: float = 30.0
     quiet: bool = False
     extra_agent_args: tuple[str, ...] = ()
     extra_vehicle_args: tuple[str, ...] = ()
@@ -83,6 +112,19 @@ class DemoConfig:
             raise ValueError(f"speed must be positive, got {self.speed}")
         if self.uavs is not None and self.uavs < 1:
             raise ValueError(f"uavs must be at least 1, got {self.uavs}")
+        if not self.missions:
+            raise ValueError("missions must name at least one scenario mission")
+        n = len(self.missions)
+        for what, anchor in [("server kill", k.mission) for k in self.server_kills] + [
+            ("link outage", o.mission) for o in self.link_outages
+        ]:
+            if not 0 <= anchor < n:
+                raise ValueError(f"{what} is anchored to mission {anchor}, but the run has missions 0..{n - 1}")
+        for e in self.edits:
+            if not 1 <= e.before_mission < n:
+                raise ValueError(f"graph edit before mission {e.before_mission}: must be between 1 and {n - 1}")
+        if self.fault is not None and self.fault.index is not None and not 0 <= self.fault.index < n:
+            raise ValueError(f"agent kill in mission {self.fault.index}, but the run has missions 0..{n - 1}")
 
 
 def resolve_scenario(name: str) -> Path:
@@ -108,8 +150,10 @@ class _Uav:
     token: str
     mavlink_port: int
     sensor_port: int
+    relay_port: int = 0
     vehicle: Child | None = None
     agent: Child | None = None
+    relay: Child | None = None
     log_offset: int = 0
     events: list[dict[str, Any]] = field(default_factory=list)
 
@@ -129,6 +173,10 @@ class Demo:
         if missing:
             have = ", ".join(x.id for x in self.scenario.missions) or "none"
             raise DemoError(f"scenario {self.scenario.name!r} has no mission {', '.join(missing)}; it has: {have}")
+        ids = {u.id for u in self.scenario.uavs[:n]}
+        for who in [o.uav for o in config.link_outages] + ([config.fault.uav] if config.fault else []):
+            if who not in ids:
+                raise DemoError(f"fault names UAV {who!r}, but the flying UAVs are {', '.join(sorted(ids))}")
         stamp = time.strftime("%Y%m%d-%H%M%S") + f"-{secrets.token_hex(2)}"
         self.run_dir = Path(config.run_dir) if config.run_dir else Path("runs/demo") / stamp
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -137,13 +185,48 @@ class Demo:
         self.viewer_token = secrets.token_urlsafe(18)
         self.procs = ProcessSet(self.run_dir / "logs")
         self.url = ""
+        self.port = 0
+        self.server: Child | None = None
         self.policy_used = config.policy
+        self.report = DemoReport(
+            scenario=self.scenario.name,
+            uavs=len(self.uavs),
+            speed=config.speed,
+            policy=config.policy,
+            run_dir=str(self.run_dir),
+        )
+        self._plan_faults()
+
+    def _plan_faults(self) -> None:
+        """One :class:`FaultRecord` per configured fault, filled in as they are injected."""
+        cfg = self.cfg
+        self.server_events: list[dict[str, Any]] = []
+        self.last_seq = 0
+        self.mission_starts: list[float] = []
+        self.expected_dead: set[str] = set()
+        self.deaths_seen: set[str] = set()
+        self.killed_agents: set[str] = set()
+        self.awaiting_reconnect: list[FaultRecord] = []
+        self.restarts = 0
+        self.server_kills = [
+            (k, FaultRecord("kill_server", "ground station", k.mission, k.at_s)) for k in cfg.server_kills
+        ]
+        self.outages = [(o, FaultRecord("link_outage", o.uav, o.mission, o.at_s)) for o in cfg.link_outages]
+        f = cfg.fault
+        rec = None
+        if f is not None:
+            index = (
+                f.index if f.index is not None else (cfg.missions.index(f.mission) if f.mission in cfg.missions else 0)
+            )
+            rec = FaultRecord("kill_agent", f.uav, index, float(f.after_tasks))
+        self.agent_kill: tuple[Fault | None, FaultRecord | None] = (f, rec)
+        self.report.faults = [r for _, r in self.server_kills] + [r for _, r in self.outages] + ([rec] if rec else [])
 
     # ------------------------------------------------------------------ processes
     def _python(self, *args: str) -> list[str]:
         return [sys.executable, "-m", "coopsar", *args]
 
-    def _start_server(self) -> None:
+    def _start_server(self, port: int = 0, name: str = "server") -> None:
         env = {
             "COOPSAR_UAV_TOKENS": json.dumps({u.id: u.token for u in self.uavs}),
             "COOPSAR_OPERATOR_TOKENS": json.dumps([self.operator_token]),
@@ -154,7 +237,7 @@ class Demo:
             "--scenario",
             str(self.scenario_path),
             "--port",
-            "0",
+            str(port),
             "--db",
             str(self.run_dir / "gcs.db"),
             "--data-dir",
@@ -165,12 +248,14 @@ class Demo:
         )
         if self.cfg.allocator:
             argv += ["--allocator", self.cfg.allocator]
-        server = self.procs.start("server", argv, env)
+        server = self.procs.start(name, argv, env)
+        self.server = server
         deadline = time.monotonic() + self.cfg.startup_timeout_s
         while time.monotonic() < deadline:
             m = URL_LINE.search(server.log_path.read_text(errors="replace"))
             if m:
                 self.url = m.group(1)
+                self.port = int(self.url.rsplit(":", 1)[1])
                 break
             if not server.alive():
                 raise DemoError(f"the ground station exited (code {server.popen.returncode}):\n{server.log_tail()}")
@@ -236,6 +321,11 @@ class Demo:
         ready = self._ready_line(u.vehicle)
         u.mavlink_port = int(ready["mavlink"]["port"])
         u.sensor_port = int(ready["sensors"]["port"])
+        if any(o.uav == u.id for o in self.cfg.link_outages):
+            u.relay = self.procs.start(
+                f"relay-{u.id}", [sys.executable, "-m", "coopsar.demo.relay", "--upstream", f"127.0.0.1:{self.port}"]
+            )
+            u.relay_port = int(self._ready_line(u.relay)["port"])
         u.agent = self._start_agent(u)
 
     def _ready_line(self, child: Child) -> dict[str, Any]:
@@ -261,7 +351,7 @@ class Demo:
                 "--uav",
                 u.id,
                 "--gcs",
-                self.url.replace("http://", "ws://") + "/ws/uav",
+                (f"ws://127.0.0.1:{u.relay_port}" if u.relay else self.url.replace("http://", "ws://")) + "/ws/uav",
                 "--mavlink",
                 f"udpout:127.0.0.1:{u.mavlink_port}",
                 "--sensors",
@@ -323,59 +413,260 @@ class Demo:
         if names:
             self.policy_used = ", ".join(sorted(names))
 
-    # ------------------------------------------------------------------ missions
-    def _run_mission(self, spec: str) -> MissionFigures:
-        cfg = self.cfg
-        with self._http() as c:
-            body: dict[str, Any] = {"mission": spec}
-            if cfg.allocator:
-                body["allocator"] = cfg.allocator
-            r = self._request(c, "POST", "/api/missions", json=body)
-            if r.status_code != 201:
-                raise DemoError(f"creating mission {spec!r} failed: {r.status_code} {r.text}")
-            mid = r.json()["id"]
-            r = self._request(c, "POST", f"/api/missions/{mid}/start")
+    # ------------------------------------------------------------------ server events
+    def _read_server_events(self, c: Any) -> None:
+        """Fetch the server's new events, each stamped with the wall time we first saw it.
+
+        The server's event times follow its mission clock, which is scaled and starts
+        again when the server restarts, so fault windows are matched on ``seen_wall``.
+        """
+        while True:
+            r = self._request(c, "GET", "/api/events", params={"since": self.last_seq, "limit": 5000})
             if r.status_code != 200:
-                raise DemoError(f"starting mission {mid} failed: {r.status_code} {r.text}")
+                return
+            batch = r.json()
+            now = time.time()
+            for e in batch:
+                e["seen_wall"] = now
+                self.server_events.append(e)
+                self.last_seq = max(self.last_seq, int(e["seq"]))
+            if len(batch) < 5000:
+                return
+
+    # ------------------------------------------------------------------ missions
+    def _create_and_start(self, c: Any, spec: str) -> str:
+        body: dict[str, Any] = {"mission": spec}
+        if self.cfg.allocator:
+            body["allocator"] = self.cfg.allocator
+        r = self._request(c, "POST", "/api/missions", json=body)
+        if r.status_code != 201:
+            raise DemoError(f"creating mission {spec!r} failed: {r.status_code} {r.text}")
+        mid = str(r.json()["id"])
+        r = self._request(c, "POST", f"/api/missions/{mid}/start")
+        if r.status_code != 200:
+            raise DemoError(f"starting mission {mid} failed: {r.status_code} {r.text}")
+        return mid
+
+    def _run_mission(self, index: int, spec: str) -> tuple[MissionFigures, str | None]:
+        """Fly one mission, injecting the faults that fall due; its figures and why it failed (if it did)."""
+        cfg = self.cfg
+        failure = None
+        with self._http() as c:
+            self._read_server_events(c)
+            mid = self._create_and_start(c, spec)
             t0 = time.time()
-            self.say(f"demo: mission {mid} ({spec}) started")
-            killed: set[str] = set()
+            self.mission_starts.append(t0)
+            self.say(f"demo: mission {mid} ({spec}, {index + 1} of {len(cfg.missions)}) started")
             last_done = -1
+            t_over = t0
             while True:
                 time.sleep(0.5)
                 self._read_events()
-                self._check_alive(allow={f"agent-{k}" for k in killed})
+                self._note_deaths(index)
+                self._inject_due(index, c, mid)
+                self._read_server_events(c)
                 snap = self._request(c, "GET", f"/api/missions/{mid}").json()
                 if snap["done"] != last_done and not cfg.quiet:
                     last_done = snap["done"]
                     self.say(f"demo: {mid} {snap['done']}/{snap['total']} tasks done")
-                f = cfg.fault
-                if f and f.mission == spec and f.uav not in killed and snap["done"] >= f.after_tasks:
-                    victim = next(u for u in self.uavs if u.id == f.uav)
-                    self.say(f"demo: fault injection: killing agent {f.uav} (pid {victim.agent.pid})")
-                    self.procs.kill(victim.agent)
-                    killed.add(f.uav)
+                self._maybe_kill_agent(index, spec, int(snap["done"]))
+                self._check_reconnected(c)
                 if snap["state"] in ("completed", "aborted"):
+                    t_over = time.time()
                     break
                 crashed = [
                     u.id for u in self.uavs if any(e["event"] == "collision" and e["wall"] >= t0 for e in u.events)
                 ]
                 if crashed:
                     self.say(f"demo: {', '.join(crashed)} crashed; aborting mission {mid}")
-                    c.post(f"/api/missions/{mid}/abort")
+                    self._request(c, "POST", f"/api/missions/{mid}/abort")
                     time.sleep(1.0)
+                    t_over = time.time()
                     break
                 if (time.time() - t0) * cfg.speed > cfg.mission_timeout_s:
-                    c.post(f"/api/missions/{mid}/abort")
-                    raise DemoError(f"mission {mid} not over after {cfg.mission_timeout_s:.0f} s: {snap}")
-            self._wait_landed(set(killed), t_timeout=60.0)
+                    self._request(c, "POST", f"/api/missions/{mid}/abort")
+                    failure = (
+                        f"mission {mid} ({spec}) not over after {cfg.mission_timeout_s:.0f} s: "
+                        f"{snap['done']}/{snap['total']} tasks done, state {snap['state']}"
+                    )
+                    self.say(f"demo: {failure}; aborted it")
+                    t_over = time.time()
+                    break
+            self._wait_landed(set(self.killed_agents), t_timeout=60.0)
             self._read_events()
-            report = self._request(c, "GET", f"/api/missions/{mid}/report").json()
-            map_points = None
-            rm = self._request(c, "GET", f"/api/maps/{mid}")
-            if rm.status_code == 200:
-                map_points = int(rm.json().get("points", 0))
-        return self._figures(spec, mid, report, map_points, t0)
+            self._read_server_events(c)
+            figures = self._collect(c, index, spec, mid, t0, t_over)
+        return figures, failure
+
+    def _collect(self, c: Any, index: int, spec: str, mid: str, t0: float, t_over: float) -> MissionFigures:
+        """The mission's figures from the server's report, its map, its events and the agents' logs.
+
+        Scans are counted from the start to the moment the mission was seen over: later
+        ones (the flight home) go to the server's "unassigned" map, not this mission's.
+        """
+        t1 = time.time()
+        report = self._request(c, "GET", f"/api/missions/{mid}/report").json()
+        rm = self._request(c, "GET", f"/api/maps/{mid}")
+        map_info = rm.json() if rm.status_code == 200 else None
+        map_points = int(map_info.get("points", 0)) if map_info else None
+        figures = self._figures(spec, mid, report, map_points, t0)
+        figures.index = index
+        figures.scans = self._scan_figures(map_info, t0, t_over)
+        server_events = [e for e in self.server_events if e.get("mission_id") == mid]
+        agent_events = [e for u in self.uavs for e in u.events if t0 <= e.get("wall", 0.0) <= t1]
+        figures.tasks_done_twice = witness.tasks_done_twice(server_events, agent_events)
+        figures.alerts = witness.alerts_between(({**e, "t": e["seen_wall"]} for e in self.server_events), t0, t1 + 1.0)
+        for rec in self.report.faults:
+            if rec.kind == "kill_server" and rec.recovered.get("mission_id") == mid:
+                rec.recovered["map_points_at_mission_end"] = map_points
+        return figures
+
+    def _scan_figures(self, map_info: dict[str, Any] | None, t0: float, t1: float) -> ScanFigures:
+        uavs = (map_info or {}).get("uavs", {}) or {}
+
+        def total(key: str) -> int | None:
+            return witness.summed(int(v[key]) if isinstance(v.get(key), int | float) else None for v in uavs.values())
+
+        return ScanFigures(
+            sent=witness.summed(witness.counter_delta(u.events, "scans_sent", t0, t1) for u in self.uavs),
+            acked=witness.summed(witness.counter_delta(u.events, "scans_acked", t0, t1) for u in self.uavs),
+            stored=total("stored"),
+            in_map=total("scans"),
+            duplicates=total("duplicates"),
+            stale=total("stale"),
+        )
+
+    # ------------------------------------------------------------------ faults
+    def _elapsed(self, anchor: int) -> float | None:
+        """Mission seconds since mission ``anchor`` started (None before it has)."""
+        if anchor >= len(self.mission_starts):
+            return None
+        return (time.time() - self.mission_starts[anchor]) * self.cfg.speed
+
+    def _inject_due(self, index: int, c: Any, mid: str) -> None:
+        for sk, rec in self.server_kills:
+            el = self._elapsed(sk.mission)
+            if not rec.injected and el is not None and el >= sk.at_s:
+                self._kill_and_restart(sk, rec, c, mid, index)
+        for lo, rec in self.outages:
+            el = self._elapsed(lo.mission)
+            if el is None:
+                continue
+            relay = next(u.relay for u in self.uavs if u.id == lo.uav)
+            if not rec.injected and el >= lo.at_s:
+                assert relay is not None
+                os.kill(relay.pid, signal.SIGUSR1)
+                rec.injected, rec.start_wall, rec.at_s = True, time.time(), round(el, 2)
+                self.say(f"demo: fault injection: {lo.uav}'s link cut for {lo.duration_s:g} s")
+            elif rec.injected and rec.end_wall is None and el >= lo.at_s + lo.duration_s:
+                assert relay is not None
+                os.kill(relay.pid, signal.SIGUSR2)
+                rec.end_wall = time.time()
+                rec.duration_s = round((rec.end_wall - (rec.start_wall or rec.end_wall)) * self.cfg.speed, 2)
+                rec.recovered["link_restored_at_s"] = round(el, 2)
+                self.say(f"demo: {lo.uav}'s link restored")
+
+    def _maybe_kill_agent(self, index: int, spec: str, done: int) -> None:
+        f, rec = self.agent_kill
+        if f is None or rec is None or rec.injected or done < f.after_tasks:
+            return
+        if (f.index is not None and f.index != index) or (f.index is None and f.mission != spec):
+            return
+        victim = next(u for u in self.uavs if u.id == f.uav)
+        assert victim.agent is not None
+        self.say(f"demo: fault injection: killing agent {f.uav} (pid {victim.agent.pid})")
+        self.expected_dead.add(victim.agent.name)
+        self.procs.kill(victim.agent)
+        self.killed_agents.add(f.uav)
+        rec.injected, rec.start_wall = True, time.time()
+        rec.end_wall, rec.at_s, rec.duration_s, rec.mission = rec.start_wall, self._elapsed(index), None, index
+        rec.recovered["after_tasks"] = done
+
+    def _kill_and_restart(self, sk: ServerKill, rec: FaultRecord, c: Any, mid: str, index: int) -> None:
+        """SIGKILL the ground station, wait ``pause_s``, start it again on the same database, data and port."""
+        assert self.server is not None
+        before = self._map_points(c, mid)
+        rec.recovered.update(mission_id=mid, state_before=self._mission_state(c, mid), map_points_before=before)
+        self.say(f"demo: fault injection: SIGKILL the ground station (pid {self.server.pid})")
+        rec.injected, rec.start_wall, rec.at_s = True, time.time(), round(self._elapsed(sk.mission) or 0.0, 2)
+        self.expected_dead.add(self.server.name)
+        self.procs.kill(self.server)
+        time.sleep(sk.pause_s)
+        self.restarts += 1
+        self._start_server(port=self.port, name=f"server-{self.restarts + 1}")
+        rec.end_wall = time.time()
+        rec.duration_s = round((rec.end_wall - rec.start_wall) * self.cfg.speed, 2)
+        missions = self._request(c, "GET", "/api/missions").json()
+        rec.recovered.update(
+            outage_wall_s=round(rec.end_wall - rec.start_wall, 2),
+            state_after=self._mission_state(c, mid),
+            missions_resumed=[m["id"] for m in missions if m["state"] in ("running", "paused")],
+            map_points_after_restart=self._map_points(c, mid),
+        )
+        self.awaiting_reconnect.append(rec)
+        self.say(
+            f"demo: ground station back after {rec.recovered['outage_wall_s']} s (state {rec.recovered['state_after']})"
+        )
+
+    def _mission_state(self, c: Any, mid: str) -> str:
+        r = self._request(c, "GET", f"/api/missions/{mid}")
+        return str(r.json()["state"]) if r.status_code == 200 else f"unknown to the server ({r.status_code})"
+
+    def _map_points(self, c: Any, mid: str) -> int | None:
+        r = self._request(c, "GET", f"/api/maps/{mid}")
+        return int(r.json().get("points", 0)) if r.status_code == 200 else None
+
+    def _check_reconnected(self, c: Any) -> None:
+        """Note when every living agent is connected again after a restart."""
+        if not self.awaiting_reconnect:
+            return
+        want = len(self.uavs) - len(self.killed_agents)
+        if self._request(c, "GET", "/api/health").json()["uavs_connected"] >= want:
+            for rec in self.awaiting_reconnect:
+                rec.recovered["uavs_reconnected_after_s"] = round(
+                    (time.time() - (rec.end_wall or 0.0)) * self.cfg.speed, 2
+                )
+            self.awaiting_reconnect.clear()
+
+    def _note_deaths(self, index: int) -> None:
+        """Record children that died when nobody killed them; a dead ground station ends the run.
+
+        Raises:
+            DemoError: the ground station exited unexpectedly.
+        """
+        for ch in self.procs.children:
+            if ch.alive() or ch.name in self.expected_dead or ch.name in self.deaths_seen:
+                continue
+            self.deaths_seen.add(ch.name)
+            death = Death(ch.name, ch.popen.returncode, index, time.time(), ch.log_tail())
+            self.report.deaths.append(death)
+            self.say(f"demo: {ch.name} exited unexpectedly (code {death.code})")
+            if ch is self.server:
+                raise DemoError(f"the ground station exited unexpectedly (code {death.code}):\n{death.log_tail}")
+
+    def _apply_edit(self, step: GraphEditStep) -> None:
+        """Add a waypoint halfway along the longest edge, through the REST API the editor's clients use."""
+        with self._http() as c:
+            graph = self._request(c, "GET", "/api/scenario/graph").json()
+            pos = {n["id"]: n["position"] for n in graph["nodes"]}
+            edges = sorted(graph["edges"], key=lambda e: -float(e["length"]))
+            last = None
+            for e in edges[:5]:
+                mid = [round((a + b) / 2.0, 3) for a, b in zip(pos[e["a"]], pos[e["b"]], strict=True)]
+                r = self._request(c, "POST", "/api/scenario/nodes", json={"position": mid, "kind": "waypoint"})
+                last = (f"POST /api/scenario/nodes waypoint at {mid} (middle of {e['a']}-{e['b']})", r)
+                if r.status_code == 201:
+                    break
+            if last is None:
+                raise DemoError("the graph has no edge to edit")
+            request, r = last
+            body = r.json()
+            after = len(body["graph"]["nodes"]) if r.status_code == 201 else len(graph["nodes"])
+            summary = body.get("summary") if r.status_code == 201 else str(body.get("detail") or body)
+            self.report.edits.append(
+                EditRecord(step.before_mission, request, r.status_code, str(summary), len(graph["nodes"]), after)
+            )
+            self.say(f"demo: graph edit: {request} -> {r.status_code} {summary}")
 
     def _wait_landed(self, skip: set[str], t_timeout: float) -> None:
         """Wait until every flying agent reports it is on the ground (after the mission ends)."""
@@ -459,63 +750,89 @@ class Demo:
 
     # ------------------------------------------------------------------ the run
     def run(self) -> DemoReport:
-        """Start everything, fly the missions, stop everything; returns the report.
+        """Start everything, fly the missions, stop everything; returns the report, partial on failure.
 
-        Raises:
-            DemoError: when a part fails to start or a mission cannot finish (processes are
-                stopped first).
+        Nothing is raised for a failure once the run has begun: a part that does not
+        start, a mission past its time limit, a dead ground station or a failed request
+        ends the run with ``report.ok`` false and ``report.failure`` saying why, and the
+        figures gathered until then (every process is stopped first).
         """
-        cfg = self.cfg
-        report = DemoReport(
-            scenario=self.scenario.name,
-            uavs=len(self.uavs),
-            speed=cfg.speed,
-            policy=cfg.policy,
-            run_dir=str(self.run_dir),
-        )
+        import httpx
+
+        report = self.report
         t_start = time.time()
+        missions_over = False
         try:
-            self._start_server()
-            report.url = f"{self.url}/?token={self.operator_token}"
-            self.say(f"demo: ground station at {report.url}")
-            if not cfg.headless:
-                import webbrowser
-
-                webbrowser.open(report.url)
-            for u in self.uavs:
-                self._start_uav(u)
-            self._wait_connected()
-            self.say(f"demo: {len(self.uavs)} UAV(s) connected (logs in {self.run_dir})")
-            import httpx
-
-            for spec in cfg.missions:
-                try:
-                    report.missions.append(self._run_mission(spec))
-                except httpx.HTTPError as exc:
-                    raise DemoError(f"ground station request failed during mission {spec!r}: {exc!r}") from None
-                if not report.missions[-1].completed:
-                    break  # the next mission would start from a broken state
-            self._policy_from_events()
-            report.policy = self.policy_used
-            report.total_time_s = round(sum(m.duration_s or 0.0 for m in report.missions), 2)
-            report.problems = self._problems(report)
-            report.notes = [
-                f"mission {m.mission_id}: the server reported {m.conflicts_unresolved} path conflict(s) it could not"
-                " resolve by holding or rerouting (see its events); no collision followed"
-                for m in report.missions
-                if m.conflicts_unresolved and not m.collisions
-            ]
-            report.ok = not report.problems
-            if not cfg.headless:
+            self._start_all()
+            self._fly()
+            missions_over = True
+            if not self.cfg.headless:
                 self.say("demo: missions over; the ground station stays up for inspection. Ctrl-C to stop.")
                 while True:
                     time.sleep(1.0)
-            return report
+        except DemoError as exc:
+            report.failure = str(exc)
+        except httpx.HTTPError as exc:
+            report.failure = f"a ground-station request failed: {exc!r}"
+        except KeyboardInterrupt:
+            if not missions_over:
+                report.failure = "interrupted (Ctrl-C) before the missions were over"
         finally:
             self.procs.stop_all()
+            self._finish_report()
             (self.run_dir / "report.json").write_text(json.dumps(report.to_json(), indent=2, default=str))
-            if not cfg.quiet:
+            if not self.cfg.quiet:
                 self.say(f"demo: stopped all processes after {time.time() - t_start:.0f} s wall")
+        return report
+
+    def _start_all(self) -> None:
+        self._start_server()
+        self.report.url = f"{self.url}/?token={self.operator_token}"
+        self.say(f"demo: ground station at {self.report.url}")
+        if not self.cfg.headless:
+            import webbrowser
+
+            webbrowser.open(self.report.url)
+        for u in self.uavs:
+            self._start_uav(u)
+        self._wait_connected()
+        self.say(f"demo: {len(self.uavs)} UAV(s) connected (logs in {self.run_dir})")
+
+    def _fly(self) -> None:
+        """The missions in order, each after the previous one ended (and any graph edit due)."""
+        report = self.report
+        for index, spec in enumerate(self.cfg.missions):
+            for step in self.cfg.edits:
+                if step.before_mission == index:
+                    self._apply_edit(step)
+            figures, failure = self._run_mission(index, spec)
+            report.missions.append(figures)
+            if failure:
+                raise DemoError(failure)
+            if not figures.completed:
+                raise DemoError(f"mission {figures.mission_id} ({spec}) ended {figures.state}; the sequence stops")
+
+    def _finish_report(self) -> None:
+        """Totals, alerts per fault, problems and the verdict, whatever state the run ended in."""
+        report = self.report
+        self._policy_from_events()
+        report.policy = self.policy_used
+        report.total_time_s = round(sum(m.duration_s or 0.0 for m in report.missions), 2)
+        window = self.cfg.alert_window_s / self.cfg.speed
+        seen = [{**e, "t": e["seen_wall"]} for e in self.server_events]
+        for rec in report.faults:
+            if rec.injected and rec.start_wall is not None:
+                rec.alerts = witness.alerts_between(seen, rec.start_wall, (rec.end_wall or time.time()) + window)
+        report.problems = self._problems(report)
+        report.notes = [
+            f"mission {m.mission_id}: the server reported {m.conflicts_unresolved} path conflict(s) it could not"
+            " resolve by holding or rerouting (see its events); no collision followed"
+            for m in report.missions
+            if m.conflicts_unresolved and not m.collisions
+        ]
+        if report.missions and all(m.scans is not None and m.scans.stored is None for m in report.missions):
+            report.notes.append("scans stored: the ground station does not report a durable-store count (n/a)")
+        report.ok = not report.problems and report.failure is None
 
     def _problems(self, report: DemoReport) -> list[str]:
         out = []
@@ -526,21 +843,17 @@ class Demo:
                 out.append(f"mission {m.mission_id}: {m.collisions} collision(s)")
             if m.kind == "delivery" and m.final_landing_gap_s is not None and m.final_landing_gap_s > 1.0:
                 out.append(f"mission {m.mission_id}: final landings {m.final_landing_gap_s:.2f} s apart (> 1 s)")
+        for d in report.deaths:
+            out.append(f"{d.name} exited unexpectedly (code {d.code}) during mission {d.mission}")
+        for f in report.faults:
+            if not f.injected:
+                out.append(
+                    f"fault {f.kind} {f.target} never injected (planned at {f.planned_at_s:g} s of mission {f.mission})"
+                )
+        for e in report.edits:
+            if e.status != 201:
+                out.append(f"graph edit before mission {e.before_mission} refused: {e.status} {e.summary}")
         return out
-
-
-def parse_fault(text: str) -> Fault:
-    """``UAV[@TASKS]`` -> :class:`Fault` (kill UAV's agent after TASKS tasks of the first mission).
-
-    Raises:
-        ValueError: for a malformed spec.
-    """
-    uav, _, n = text.partition("@")
-    if not uav:
-        raise ValueError(f"fault must be UAV[@TASKS], got {text!r}")
-    if n and not n.isdigit():
-        raise ValueError(f"fault task count must be a whole number, got {n!r}")
-    return Fault(uav=uav, after_tasks=int(n) if n else 2)
 
 
 def finite(x: float | None) -> bool:
