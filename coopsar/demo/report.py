@@ -164,6 +164,7 @@ class DemoReport:
     faults: list[FaultRecord] = field(default_factory=list)
     deaths: list[Death] = field(default_factory=list)
     edits: list[EditRecord] = field(default_factory=list)
+    scans_by_uav: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -212,6 +213,12 @@ def format_report(r: DemoReport) -> str:
             lines.append(f"  final two landings {_fmt(m.final_landing_gap_s, 2)} s apart")
         lines.append("")
     lines.extend(_fault_lines(r))
+    for uav, sc in r.scans_by_uav.items():
+        lines.append(
+            f"{uav} over the run: scans sent {_n(sc['sent'])}, acknowledged {_n(sc['acked'])}, in the maps "
+            f"{_n(sc['in_maps'])} (+{_n(sc['duplicates'])} duplicates), lost {_n(sc['lost'])}"
+            f"{'' if sc['exact'] else ' (agent killed: from its last trace)'}"
+        )
     lines.append(f"total time {r.total_time_s:.1f} s; result: {'OK' if r.ok else 'FAILED'}")
     if r.failure:
         lines.append(f"  failure: {r.failure}")

@@ -208,6 +208,7 @@ class Demo:
         self.killed_agents: set[str] = set()
         self.awaiting_reconnect: list[FaultRecord] = []
         self.restarts = 0
+        self.final_maps: dict[str, dict[str, Any]] = {}
         self.server_kills = [
             (k, FaultRecord("kill_server", "ground station", k.mission, k.at_s)) for k in cfg.server_kills
         ]
@@ -558,7 +559,11 @@ class Demo:
                 os.kill(relay.pid, signal.SIGUSR1)
                 rec.injected, rec.start_wall, rec.at_s = True, time.time(), round(el, 2)
                 self.say(f"demo: fault injection: {lo.uav}'s link cut for {lo.duration_s:g} s")
-            elif rec.injected and rec.end_wall is None and el >= lo.at_s + lo.duration_s:
+            elif (
+                rec.injected
+                and rec.end_wall is None
+                and (time.time() - (rec.start_wall or 0.0)) * self.cfg.speed >= lo.duration_s
+            ):
                 assert relay is not None
                 os.kill(relay.pid, signal.SIGUSR2)
                 rec.end_wall = time.time()
@@ -778,7 +783,9 @@ class Demo:
             if not missions_over:
                 report.failure = "interrupted (Ctrl-C) before the missions were over"
         finally:
+            self._fetch_all_maps()
             self.procs.stop_all()
+            self._read_events()  # the agents' exit summaries
             self._finish_report()
             (self.run_dir / "report.json").write_text(json.dumps(report.to_json(), indent=2, default=str))
             if not self.cfg.quiet:
@@ -812,6 +819,51 @@ class Demo:
             if not figures.completed:
                 raise DemoError(f"mission {figures.mission_id} ({spec}) ended {figures.state}; the sequence stops")
 
+    def _fetch_all_maps(self) -> None:
+        """Every map the server holds (each mission's, and scans that came between missions), per UAV.
+
+        Best effort: a run that failed because the server is gone has none to read.
+        """
+        import httpx
+
+        if self.server is None or not self.server.alive():
+            return
+        with contextlib.suppress(httpx.HTTPError, ValueError, KeyError), self._http() as c:
+            r = self._request(c, "GET", "/api/maps")
+            if r.status_code == 200:
+                self.final_maps = {m["mission_id"]: m.get("uavs", {}) for m in r.json()}
+
+    def _scan_totals(self) -> dict[str, dict[str, Any]]:
+        """Per UAV over the whole run: scans its agent sent and had acknowledged, against those in the maps.
+
+        The server acknowledges a scan it added to a map, a duplicate of one it holds, or
+        a stale one it refused; so ``lost`` = acknowledged - in the maps - duplicates
+        counts acknowledged scans that are in no map (stale ones, or those a crashed
+        server held only in memory). ``exact`` is true when the agent printed its exit
+        summary (final counters); a killed agent's are its last 1 Hz trace, up to a
+        second short, which makes ``lost`` read low (never high) for it.
+        """
+        out: dict[str, dict[str, Any]] = {}
+        for u in self.uavs:
+            summary = next((e for e in reversed(u.events) if e.get("event") == "summary"), None)
+            traced = [e for e in u.events if "scans_acked" in e]
+            last = summary or (traced[-1] if traced else None)
+            mine = [v for m in self.final_maps.values() for k, v in m.items() if k == u.id]
+            acked = None if last is None else last.get("scans_acked")
+            in_maps = sum(int(v.get("scans", 0)) for v in mine) if self.final_maps else None
+            dups = sum(int(v.get("duplicates", 0)) for v in mine) if self.final_maps else None
+            out[u.id] = {
+                "sent": None if last is None else last.get("scans_sent"),
+                "acked": acked,
+                "in_maps": in_maps,
+                "duplicates": dups,
+                "stale": sum(int(v.get("stale", 0)) for v in mine) if self.final_maps else None,
+                # Acknowledged but in no map (a duplicate's first copy is in one): > 0 is data lost.
+                "lost": None if acked is None or in_maps is None or dups is None else int(acked) - in_maps - dups,
+                "exact": summary is not None,
+            }
+        return out
+
     def _finish_report(self) -> None:
         """Totals, alerts per fault, problems and the verdict, whatever state the run ended in."""
         report = self.report
@@ -823,6 +875,7 @@ class Demo:
         for rec in report.faults:
             if rec.injected and rec.start_wall is not None:
                 rec.alerts = witness.alerts_between(seen, rec.start_wall, (rec.end_wall or time.time()) + window)
+        report.scans_by_uav = self._scan_totals()
         report.problems = self._problems(report)
         report.notes = [
             f"mission {m.mission_id}: the server reported {m.conflicts_unresolved} path conflict(s) it could not"

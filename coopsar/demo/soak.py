@@ -22,10 +22,11 @@ station must survive injected along the way:
 The result gives per mission the tasks done out of the total and those done twice, the
 scans sent and acknowledged (agents), stored (the server's durable store, when it reports
 one) and present in the map, the alerts seen during it, and collisions; per fault the
-alerts credited to it; and a verdict on the issue's criteria. The agents' scan counters
-are sampled once a second, so "acknowledged = in the map" is checked to within 2 % + 5
-scans; the mission with the killed agent is checked one way only (its last second of
-acknowledgements is never printed).
+alerts credited to it; and a verdict on the issue's criteria. The per-mission scan
+figures are windowed samples of the agents' 1 Hz counters (a few scans either way at the
+edges); "every acknowledged scan is in the map" is judged exactly, per UAV over the whole
+day, from the agents' exit summaries against every map the server holds (see
+:meth:`coopsar.demo.runner.Demo._scan_totals`).
 """
 
 from __future__ import annotations
@@ -90,20 +91,14 @@ def run(cfg: SoakConfig, out: Any = None) -> dict[str, Any]:
     return summarise(report, cfg)
 
 
-def _scans_match(m: MissionFigures, one_way: bool) -> bool | None:
-    """Acknowledged scans all in the map (to the sampling tolerance); None when a figure is missing."""
-    sc = m.scans
-    if sc is None or sc.acked is None or sc.in_map is None:
+def _scans_kept(totals: dict[str, dict[str, Any]]) -> bool | None:
+    """Every acknowledged scan in a map: ``lost`` is 0 for each UAV (at most 0 for a killed agent's)."""
+    if not totals or any(t["lost"] is None for t in totals.values()):
         return None
-    if m.kind != "mapping" and sc.acked == 0:
-        return True
-    tol = 5 + 0.02 * sc.acked
-    if one_way:
-        return sc.in_map >= sc.acked - tol
-    return abs(sc.in_map - sc.acked) <= tol
+    return all(t["lost"] == 0 if t["exact"] else t["lost"] <= 0 for t in totals.values())
 
 
-def mission_row(m: MissionFigures, faults: list[dict[str, Any]], killed_agent_in: int | None) -> dict[str, Any]:
+def mission_row(m: MissionFigures, faults: list[dict[str, Any]]) -> dict[str, Any]:
     """One mission's line of the soak report."""
     sc = m.scans
     return {
@@ -118,7 +113,6 @@ def mission_row(m: MissionFigures, faults: list[dict[str, Any]], killed_agent_in
         "scans_acked": sc.acked if sc else None,
         "scans_stored": sc.stored if sc else None,
         "scans_in_map": sc.in_map if sc else None,
-        "scans_match": _scans_match(m, one_way=m.index == killed_agent_in),
         "map_points": m.map_points,
         "alerts": len(m.alerts),
         "alert_kinds": sorted({a["kind"] for a in m.alerts}),
@@ -144,14 +138,12 @@ def summarise(report: DemoReport, cfg: SoakConfig) -> dict[str, Any]:
         }
         for f in report.faults
     ]
-    killed_in = next((f["mission"] for f in faults if f["kind"] == "kill_agent" and f["injected"]), None)
-    rows = [mission_row(m, faults, killed_in) for m in report.missions]
-    scans_ok = [r["scans_match"] for r in rows]
+    rows = [mission_row(m, faults) for m in report.missions]
     checks = {
         "missions_completed": len(rows) == len(cfg.missions) and all(r["state"] == "completed" for r in rows),
         "tasks_lost": sum(r["tasks_total"] - r["tasks_done"] for r in rows),
         "tasks_done_twice": sum(len(r["tasks_done_twice"]) for r in rows),
-        "scans_acked_in_map": None if any(v is None for v in scans_ok) or not rows else all(scans_ok),
+        "scans_acked_in_map": _scans_kept(report.scans_by_uav),
         "faults_with_alert": sum(1 for f in faults if f["injected"] and f["alerts"] > 0),
         "faults": len(faults),
         "collisions": sum(r["collisions"] for r in rows),
@@ -175,6 +167,7 @@ def summarise(report: DemoReport, cfg: SoakConfig) -> dict[str, Any]:
         "missions": rows,
         "faults": faults,
         "edits": [vars(e) for e in report.edits],
+        "scans_by_uav": report.scans_by_uav,
         "deaths": [{"name": d.name, "code": d.code, "mission": d.mission} for d in report.deaths],
         "failure": report.failure,
         "problems": report.problems,
@@ -195,14 +188,14 @@ def render(result: dict[str, Any]) -> str:
         f"policy {result['policy']}",
         "",
         f"{'#':>2} {'mission':<10} {'kind':<9} {'state':<10} {'tasks':>7} {'twice':>5} {'sent':>6} {'acked':>6} "
-        f"{'stored':>6} {'in map':>6} {'match':>5} {'alerts':>6} {'coll':>4}  faults",
+        f"{'stored':>6} {'in map':>6} {'alerts':>6} {'coll':>4}  faults",
     ]
     for r in result["missions"]:
         lines.append(
             f"{r['index']:>2} {r['mission_id']:<10} {r['kind']:<9} {r['state']:<10} "
             f"{str(r['tasks_done']) + '/' + str(r['tasks_total']):>7} {len(r['tasks_done_twice']):>5} "
             f"{_v(r['scans_sent']):>6} {_v(r['scans_acked']):>6} {_v(r['scans_stored']):>6} "
-            f"{_v(r['scans_in_map']):>6} {_v(r['scans_match']):>5} {r['alerts']:>6} {r['collisions']:>4}  "
+            f"{_v(r['scans_in_map']):>6} {r['alerts']:>6} {r['collisions']:>4}  "
             f"{', '.join(r['faults']) or '-'}"
         )
     lines.append("")
@@ -216,6 +209,12 @@ def render(result: dict[str, Any]) -> str:
                 if f["injected"]
                 else "NOT injected"
             )
+        )
+    for uav, t in result["scans_by_uav"].items():
+        lines.append(
+            f"{uav} over the day: scans sent {_v(t['sent'])}, acknowledged {_v(t['acked'])}, in the maps "
+            f"{_v(t['in_maps'])} (+{_v(t['duplicates'])} duplicates), acknowledged but in no map {_v(t['lost'])}"
+            + ("" if t["exact"] else " (agent killed: counters from its last trace)")
         )
     for e in result["edits"]:
         lines.append(f"graph edit before mission {e['before_mission']}: {e['request']} -> {e['status']} {e['summary']}")

@@ -8,7 +8,9 @@
   their 1 Hz ``trace`` lines; a mission's figure is the last value inside its window
   minus the last value before it, summed over UAVs (``None`` when no agent prints them).
 * A task is done twice when the server completed it more than once, or when more than
-  one assignment (any UAV) flew to it and arrived.
+  one assignment (any UAV) flew to it and arrived. One assignment's arrival reported
+  again (the server re-sends the open assignment after a reconnect, and the UAV, already
+  there, arrives at once) is the same work reported twice, not work done twice.
 """
 
 from __future__ import annotations

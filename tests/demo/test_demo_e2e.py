@@ -74,3 +74,24 @@ def test_killed_agent_tasks_are_finished_by_the_other(tmp_path: Path) -> None:
     victim = next(u for u in m.uavs if u.uav == "uav2")
     assert victim.dropped  # the server dropped it after the link timeout
     assert len(survivor.tasks) >= 3 and len(survivor.tasks) + len(victim.tasks) == 4
+
+
+def test_json_report_on_timeout_is_partial_with_the_reason(tmp_path: Path) -> None:
+    """``coopsar demo --json`` past its time limit prints what it measured and why it stopped."""
+    import subprocess
+    import sys
+
+    scenario = short_scenario(tmp_path, ["T1", "T7", "T8", "T5"])
+    argv = [sys.executable, "-m", "coopsar", "demo", "--scenario", str(scenario), "--mission", "mapping"]
+    argv += ["--speed", str(SPEED), "--policy", "apf", "--allocator", "greedy", "--headless", "--timeout", "6"]
+    argv += ["--json", "--run-dir", str(tmp_path / "run")]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=540)
+    assert r.returncode == 1, r.stderr[-2000:]
+    report = json.loads(r.stdout)  # stdout is the report and nothing else
+    assert report["ok"] is False
+    assert "not over after 6 s" in report["failure"], report["failure"]
+    (m,) = report["missions"]
+    assert m["state"] == "aborted" and m["tasks_total"] == 4 and m["tasks_done"] < 4
+    assert m["scans"] is not None and len(m["uavs"]) == 2
+    assert "demo failed: mission" in r.stderr
+    assert json.loads((tmp_path / "run" / "report.json").read_text())["failure"] == report["failure"]
