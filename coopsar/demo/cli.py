@@ -74,7 +74,14 @@ def _bench_soak(args: argparse.Namespace) -> int:
     from coopsar.demo.soak import SoakConfig, render, run
 
     try:
-        result = run(SoakConfig(scenario=args.scenario, speed=args.speed, policy=args.policy, run_dir=args.run_dir))
+        cfg = SoakConfig(
+            scenario=args.scenario,
+            speed=args.speed,
+            policy=args.policy,
+            run_dir=args.run_dir,
+            mission_timeout_s=args.timeout,
+        )
+        result = run(cfg)
     except (DemoError, ValueError) as exc:
         return _failed(args, str(exc))
     print(json.dumps(result, default=str) if args.json else render(result))
@@ -167,4 +174,5 @@ def register(cli: CommandLine) -> None:
     k.add_argument("--policy", choices=["learned", "apf", "auto"], default="learned", help="agents' guidance")
     k.add_argument("--speed", type=float, default=1.0, help="simulation speed factor (default 1)")
     k.add_argument("--run-dir", type=Path, default=None, help="logs of the run (default runs/bench/soak/<time>)")
+    k.add_argument("--timeout", type=float, default=900.0, help="each mission's time limit, mission seconds")
     k.add_argument("--json", action="store_true", help="print one JSON object")
