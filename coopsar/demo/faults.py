@@ -9,6 +9,7 @@ Three kinds, each a frozen dataclass the runner's fault schedule acts on:
   directory, on the same port, ``pause_s`` wall seconds later.
 * :class:`LinkOutage` (``--link-outage UAV@T:D``): the UAV's drone link goes silent for
   ``duration_s`` mission seconds from ``at_s`` (see :mod:`coopsar.demo.relay` for how).
+* :class:`GraphEditStep` (the soak only): a waypoint-graph edit between two missions.
 
 Times are mission seconds (wall seconds times the speed factor, like ``--timeout``)
 counted from the start of the mission at index ``mission`` of the run's sequence (0, the
@@ -122,3 +123,16 @@ def parse_missions(text: str) -> tuple[str, ...]:
     if not text.strip() or any(not s for s in items):
         raise ValueError(f"--missions: expected mission ids separated by commas (mapping,delivery), got {text!r}")
     return items
+
+
+@dataclass(frozen=True)
+class GraphEditStep:
+    """Before mission ``before_mission`` (its index in the sequence, >= 1), edit the waypoint graph.
+
+    The edit adds a waypoint halfway along the graph's longest edge through
+    ``POST /api/scenario/nodes``, the REST call any editing client makes, validated by
+    the server exactly like a file load. It is not saved to the scenario file, so a
+    server restarted after it plans on the file's graph again.
+    """
+
+    before_mission: int
