@@ -7,6 +7,13 @@ computer is on a real airframe. It prints the dashboard URL, creates and starts 
 mission through the operator REST API, waits for it to end, and prints the mission report.
 Every process it started is stopped on success, on failure and on Ctrl-C (they run in
 their own process groups; see :mod:`coopsar.demo.processes`).
+
+Missions run in the configured order, each created once the previous one ended. Faults
+(an agent killed, the ground station killed and restarted, a UAV's link silenced, a
+graph edit between missions) are injected from the poll loop by
+:class:`coopsar.demo.injection.FaultInjection`. A failure once the run has begun (a
+time limit, a dead ground station, a failed request) never loses what was measured:
+:meth:`Demo.run` returns the partial report with ``failure`` saying why.
 """
 
 from __future__ import annotations

@@ -2,8 +2,9 @@
 
 A shortened mapping mission on the demo building (a few tasks, sped up) must complete with
 no collision and no unresolved conflict; in the fault test one agent is killed outright
-mid-mission and the other UAV must finish its tasks. Both are ``integration`` tests (CI
-runs them); the full-length runs are ``coopsar demo`` itself.
+mid-mission and the other UAV must finish its tasks; with a time limit too short for the
+mission, ``coopsar demo --json`` must still print the partial report with the reason. All
+are ``integration`` tests (CI runs them); the full-length runs are ``coopsar demo`` itself.
 """
 
 from __future__ import annotations
