@@ -96,3 +96,42 @@ def test_json_report_on_timeout_is_partial_with_the_reason(tmp_path: Path) -> No
     assert m["scans"] is not None and len(m["uavs"]) == 2
     assert "demo failed: mission" in r.stderr
     assert json.loads((tmp_path / "run" / "report.json").read_text())["failure"] == report["failure"]
+
+
+def test_unexpected_agent_death_is_reported_and_the_run_goes_on(tmp_path: Path) -> None:
+    """An agent that dies when the demo did not kill it is in ``deaths``; the other UAV finishes."""
+    import os
+    import signal
+    import threading
+    import time
+
+    cfg = DemoConfig(
+        scenario=str(short_scenario(tmp_path, ["T1", "T7", "T8", "T5"])),
+        missions=("mapping",),
+        speed=SPEED,
+        policy="apf",
+        allocator="greedy",
+        run_dir=tmp_path / "run",
+        mission_timeout_s=400.0,
+        quiet=True,
+    )
+    demo = Demo(cfg, out=lambda _s: None)
+
+    def crash_uav2() -> None:  # from outside the runner, as a segfault would
+        deadline = time.monotonic() + 500
+        while not demo.mission_starts and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(3.0)
+        agent = demo.uavs[1].agent
+        assert agent is not None
+        os.killpg(agent.pid, signal.SIGKILL)
+
+    t = threading.Thread(target=crash_uav2, daemon=True)
+    t.start()
+    report = demo.run()
+    (m,) = report.missions
+    assert [d.name for d in report.deaths] == ["agent-uav2"], report.deaths
+    assert report.deaths[0].code == -signal.SIGKILL and report.deaths[0].mission == 0
+    assert m.state == "completed" and m.tasks_done == 4, report.failure
+    assert any("agent-uav2 exited unexpectedly" in p for p in report.problems)
+    assert not report.ok
