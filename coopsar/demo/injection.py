@@ -85,23 +85,30 @@ class FaultInjection:
             el = self._elapsed(sk.mission)
             if not rec.injected and el is not None and el >= sk.at_s:
                 self._kill_and_restart(sk, rec, c, mid, index)
+        self._link_outages_due()
+
+    def _link_outages_due(self, end_all: bool = False) -> None:
+        """Cut the links whose outage is due and restore those whose time is up (all, with ``end_all``).
+
+        Called from the mission poll loop and while waiting for the landings, so an outage
+        that outlasts its mission still ends on time; ``end_all`` at the end of the run.
+        """
         for lo, rec in self.outages:
             el = self._elapsed(lo.mission)
-            if el is None:
-                continue
             relay = next(u.relay for u in self.uavs if u.id == lo.uav)
-            if not rec.injected and el >= lo.at_s:
-                assert relay is not None
+            if el is None or relay is None:
+                continue
+            if not rec.injected and el >= lo.at_s and not end_all:
                 os.kill(relay.pid, signal.SIGUSR1)
                 rec.injected, rec.start_wall, rec.at_s = True, time.time(), round(el, 2)
                 self.say(f"demo: fault injection: {lo.uav}'s link cut for {lo.duration_s:g} s")
             elif (
                 rec.injected
                 and rec.end_wall is None
-                and (time.time() - (rec.start_wall or 0.0)) * self.cfg.speed >= lo.duration_s
+                and (end_all or (time.time() - (rec.start_wall or 0.0)) * self.cfg.speed >= lo.duration_s)
             ):
-                assert relay is not None
-                os.kill(relay.pid, signal.SIGUSR2)
+                if relay.alive():
+                    os.kill(relay.pid, signal.SIGUSR2)
                 rec.end_wall = time.time()
                 rec.duration_s = round((rec.end_wall - (rec.start_wall or rec.end_wall)) * self.cfg.speed, 2)
                 rec.recovered["link_restored_at_s"] = round(el, 2)

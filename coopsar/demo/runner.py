@@ -503,6 +503,7 @@ class Demo(FaultInjection):
         deadline = time.monotonic() + t_timeout / min(self.cfg.speed, 1.0)
         while time.monotonic() < deadline:
             self._read_events()
+            self._link_outages_due()
             pending = []
             for u in self.uavs:
                 if u.id in skip:
@@ -608,6 +609,8 @@ class Demo(FaultInjection):
             if not missions_over:
                 report.failure = "interrupted (Ctrl-C) before the missions were over"
         finally:
+            with contextlib.suppress(OSError):
+                self._link_outages_due(end_all=True)
             self._fetch_all_maps()
             self.procs.stop_all()
             self._read_events()  # the agents' exit summaries
