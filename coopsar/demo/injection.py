@@ -60,16 +60,20 @@ class FaultInjection:
         self.restarts = 0
         self.final_maps: dict[str, dict[str, Any]] = {}
         self.server_kills = [
-            (k, FaultRecord("kill_server", "ground station", k.mission, k.at_s)) for k in cfg.server_kills
+            (k, FaultRecord("kill_server", "ground station", k.mission, f"{k.at_s:g} s into mission {k.mission}"))
+            for k in cfg.server_kills
         ]
-        self.outages = [(o, FaultRecord("link_outage", o.uav, o.mission, o.at_s)) for o in cfg.link_outages]
+        self.outages = [
+            (o, FaultRecord("link_outage", o.uav, o.mission, f"{o.at_s:g} s into mission {o.mission}"))
+            for o in cfg.link_outages
+        ]
         f = cfg.fault
         rec = None
         if f is not None:
             index = (
                 f.index if f.index is not None else (cfg.missions.index(f.mission) if f.mission in cfg.missions else 0)
             )
-            rec = FaultRecord("kill_agent", f.uav, index, float(f.after_tasks))
+            rec = FaultRecord("kill_agent", f.uav, index, f"after {f.after_tasks} tasks of mission {index}")
         self.agent_kill: tuple[Fault | None, FaultRecord | None] = (f, rec)
         self.report.faults = [r for _, r in self.server_kills] + [r for _, r in self.outages] + ([rec] if rec else [])
 

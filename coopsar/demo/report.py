@@ -64,6 +64,9 @@ class ScanFigures:
 class FaultRecord:
     """One injected fault: what, when (mission seconds into mission ``mission``), and what followed.
 
+    ``planned`` says when it was due, in words (``45 s into mission 0``, ``after 3 tasks of
+    mission 5``); ``at_s`` is when it happened, mission seconds into mission ``mission``.
+
     ``alerts`` are the server events (``GET /api/events``) from the injection until
     ``alert_window_s`` mission seconds after its end that count as operator alerts: those
     with a severity of warning or critical, or, from a server that gives no severity,
@@ -75,7 +78,7 @@ class FaultRecord:
     kind: str
     target: str
     mission: int
-    planned_at_s: float
+    planned: str
     injected: bool = False
     start_wall: float | None = None
     end_wall: float | None = None
@@ -240,9 +243,7 @@ def _fault_lines(r: DemoReport) -> list[str]:
     out = []
     for f in r.faults:
         if not f.injected:
-            out.append(
-                f"fault {f.kind} {f.target}: NOT injected (planned at {f.planned_at_s:g} s of mission {f.mission})"
-            )
+            out.append(f"fault {f.kind} {f.target}: NOT injected (due {f.planned})")
             continue
         rec = ", ".join(f"{k} {v}" for k, v in f.recovered.items())
         kinds = sorted({a["kind"] for a in f.alerts})

@@ -728,9 +728,7 @@ class Demo(FaultInjection):
             out.append(f"{d.name} exited unexpectedly (code {d.code}) during mission {d.mission}")
         for f in report.faults:
             if not f.injected:
-                out.append(
-                    f"fault {f.kind} {f.target} never injected (planned at {f.planned_at_s:g} s of mission {f.mission})"
-                )
+                out.append(f"fault {f.kind} {f.target} never injected (due {f.planned})")
         for e in report.edits:
             if e.status != 201:
                 out.append(f"graph edit before mission {e.before_mission} refused: {e.status} {e.summary}")

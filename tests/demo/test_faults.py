@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -99,3 +100,37 @@ def test_demo_refuses_a_fault_on_an_unknown_uav(tmp_path) -> None:
     with pytest.raises(DemoError, match="fault names UAV 'uav9', but the flying UAVs are uav1, uav2"):
         Demo(cfg)
     assert not (tmp_path / "r").exists()
+
+
+def _cli_config(*argv: str) -> DemoConfig:
+    from coopsar.cli.main import build
+    from coopsar.demo.cli import _config
+
+    return _config(build().parser.parse_args(["demo", *argv]))
+
+
+def test_command_line_builds_the_run() -> None:
+    cfg = _cli_config(
+        "--missions", "mapping,mapping,delivery", "--kill-server", "45", "--restart-pause", "5",
+        "--link-outage", "uav1@30:10", "--link-outage", "uav2@90:5", "--kill-agent", "uav2@3",
+    )  # fmt: skip
+    assert cfg.missions == ("mapping", "mapping", "delivery")
+    assert cfg.server_kills == (ServerKill(45.0, 5.0, mission=0),)
+    assert cfg.link_outages == (LinkOutage("uav1", 30.0, 10.0), LinkOutage("uav2", 90.0, 5.0))
+    assert cfg.fault == Fault("uav2", 3, mission="mapping", index=0)
+    assert _cli_config().missions == ("mapping", "delivery")
+    assert _cli_config("--mission", "delivery").missions == ("delivery",)
+    with pytest.raises(ValueError, match="give --mission or --missions, not both"):
+        _cli_config("--mission", "mapping", "--missions", "mapping,delivery")
+
+
+def test_command_line_reports_a_bad_spec(capsys: pytest.CaptureFixture[str]) -> None:
+    from coopsar.cli.main import build
+
+    args = build().parser.parse_args(["demo", "--link-outage", "uav9@x:y", "--json"])
+    assert args.func(args) == 1
+    out, err = capsys.readouterr()
+    report = json.loads(out)
+    assert report["ok"] is False and report["missions"] == []
+    assert report["failure"].startswith("--link-outage: T must be a number of seconds, got 'x'")
+    assert "demo failed: --link-outage: T must be a number of seconds, got 'x'" in err

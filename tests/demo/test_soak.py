@@ -32,7 +32,7 @@ def _mission(index: int, kind: str, done: int = 4, twice: list[str] | None = Non
 
 
 def _report(lost: int = 0, alerts: int = 1, done: int = 4) -> DemoReport:
-    f = FaultRecord("kill_server", "ground station", 0, 20.0, injected=True, at_s=20.1, duration_s=9.0)
+    f = FaultRecord("kill_server", "ground station", 0, "20 s into mission 0", injected=True, at_s=20.1, duration_s=9.0)
     f.alerts = [{"kind": "server_restarted", "severity": "warning"}] * alerts
     return DemoReport(
         scenario="demo",
