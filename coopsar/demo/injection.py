@@ -84,11 +84,17 @@ class FaultInjection:
             return None
         return (time.time() - self.mission_starts[anchor]) * self.cfg.speed
 
-    def _inject_due(self, index: int, c: Any, mid: str) -> None:
+    def _now_in_mission(self) -> tuple[int, float]:
+        """The current (latest started) mission's index and its mission seconds so far."""
+        index = len(self.mission_starts) - 1
+        return index, round(self._elapsed(index) or 0.0, 2)
+
+    def _inject_due(self, c: Any, mid: str) -> None:
+        """Inject the server kills and link outages that are due (called from the mission poll loop)."""
         for sk, rec in self.server_kills:
             el = self._elapsed(sk.mission)
             if not rec.injected and el is not None and el >= sk.at_s:
-                self._kill_and_restart(sk, rec, c, mid, index)
+                self._kill_and_restart(sk, rec, c, mid)
         self._link_outages_due()
 
     def _link_outages_due(self, end_all: bool = False) -> None:
@@ -104,7 +110,8 @@ class FaultInjection:
                 continue
             if not rec.injected and el >= lo.at_s and not end_all:
                 os.kill(relay.pid, signal.SIGUSR1)
-                rec.injected, rec.start_wall, rec.at_s = True, time.time(), round(el, 2)
+                rec.injected, rec.start_wall = True, time.time()
+                rec.mission, rec.at_s = self._now_in_mission()
                 self.say(f"demo: fault injection: {lo.uav}'s link cut for {lo.duration_s:g} s")
             elif (
                 rec.injected
@@ -115,7 +122,7 @@ class FaultInjection:
                     os.kill(relay.pid, signal.SIGUSR2)
                 rec.end_wall = time.time()
                 rec.duration_s = round((rec.end_wall - (rec.start_wall or rec.end_wall)) * self.cfg.speed, 2)
-                rec.recovered["link_restored_at_s"] = round(el, 2)
+                rec.recovered["link_restored_at_s"] = self._now_in_mission()[1]
                 self.say(f"demo: {lo.uav}'s link restored")
 
     def _maybe_kill_agent(self, index: int, spec: str, done: int) -> None:
@@ -131,16 +138,18 @@ class FaultInjection:
         self.procs.kill(victim.agent)
         self.killed_agents.add(f.uav)
         rec.injected, rec.start_wall = True, time.time()
-        rec.end_wall, rec.at_s, rec.duration_s, rec.mission = rec.start_wall, self._elapsed(index), None, index
+        rec.end_wall, rec.duration_s = rec.start_wall, None
+        rec.mission, rec.at_s = self._now_in_mission()
         rec.recovered["after_tasks"] = done
 
-    def _kill_and_restart(self, sk: ServerKill, rec: FaultRecord, c: Any, mid: str, index: int) -> None:
+    def _kill_and_restart(self, sk: ServerKill, rec: FaultRecord, c: Any, mid: str) -> None:
         """SIGKILL the ground station, wait ``pause_s``, start it again on the same database, data and port."""
         assert self.server is not None
         before = self._map_points(c, mid)
         rec.recovered.update(mission_id=mid, state_before=self._mission_state(c, mid), map_points_before=before)
         self.say(f"demo: fault injection: SIGKILL the ground station (pid {self.server.pid})")
-        rec.injected, rec.start_wall, rec.at_s = True, time.time(), round(self._elapsed(sk.mission) or 0.0, 2)
+        rec.injected, rec.start_wall = True, time.time()
+        rec.mission, rec.at_s = self._now_in_mission()
         self.expected_dead.add(self.server.name)
         self.procs.kill(self.server)
         time.sleep(sk.pause_s)

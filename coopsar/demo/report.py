@@ -65,7 +65,8 @@ class FaultRecord:
     """One injected fault: what, when (mission seconds into mission ``mission``), and what followed.
 
     ``planned`` says when it was due, in words (``45 s into mission 0``, ``after 3 tasks of
-    mission 5``); ``at_s`` is when it happened, mission seconds into mission ``mission``.
+    mission 5``); once injected, ``mission`` is the index of the mission it happened in and
+    ``at_s`` the mission seconds into it.
 
     ``alerts`` are the server events (``GET /api/events``) from the injection until
     ``alert_window_s`` mission seconds after its end that count as operator alerts: those

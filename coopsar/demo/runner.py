@@ -425,7 +425,7 @@ class Demo(FaultInjection):
                 time.sleep(0.5)
                 self._read_events()
                 self._note_deaths(index)
-                self._inject_due(index, c, mid)
+                self._inject_due(c, mid)
                 self._read_server_events(c)
                 snap = self._request(c, "GET", f"/api/missions/{mid}").json()
                 if snap["done"] != last_done and not cfg.quiet:
