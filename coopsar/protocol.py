@@ -38,6 +38,7 @@ World frame: ENU, metres, seconds, radians (yaw CCW from +x), as everywhere else
 from __future__ import annotations
 
 import json
+import re
 import struct
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -56,6 +57,15 @@ the ``link_report`` message. 1: the first version (u32 ``seq``)."""
 MAX_TEXT_BYTES = 64 * 1024
 """Largest JSON message accepted (bytes of UTF-8)."""
 
+MAX_JSON_DEPTH = 16
+"""Deepest nesting of arrays and objects a JSON frame may have (the deepest message needs 4);
+a deeper frame is refused with ``too_deep`` before Python's recursive decoder sees it."""
+
+MAX_COORDINATE_M = 100_000.0
+"""Largest absolute world coordinate any message may carry, metres: a sanity bound that
+refuses absurd values (1e308) at parse time; the server also checks telemetry against the
+scenario's arena plus a margin."""
+
 MAX_SCAN_POINTS = 200_000
 """Largest point count one scan frame may carry."""
 
@@ -71,13 +81,15 @@ MAX_SCAN_SEQ = 2**63 - 1
 MAX_SCAN_BYTES = SCAN_HEADER_BYTES + 255 + MAX_SCAN_POINTS * 12
 """Largest binary frame a decoder accepts."""
 
-Vec3 = tuple[float, float, float]
+Coordinate = Annotated[float, Field(ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
+Vec3 = tuple[Coordinate, Coordinate, Coordinate]
 
 ErrorCode = Literal[
     "malformed_json",
     "unknown_type",
     "invalid_message",
     "oversized",
+    "too_deep",
     "bad_frame",
     "not_hello",
     "unknown_uav",
@@ -112,6 +124,10 @@ class ProtocolError(ValueError):
 
 
 class _Msg(BaseModel):
+    """Base of every message: unknown fields refused, no NaN/inf. Frames are parsed in strict
+    mode (:func:`_parse`): ``"armed": "yes"`` or a ``false`` inside a position is an error,
+    not a coerced value; code building messages in Python may still pass lists for tuples."""
+
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, frozen=True)
 
 
@@ -362,17 +378,38 @@ SERVER_TYPES: frozenset[str] = frozenset(
 )
 
 
+_STRING = re.compile(r'"(?:[^"\\]|\\.)*"')
+_BRACKET = re.compile(r"[\[\]{}]")
+
+
+def json_depth(text: str | bytes) -> int:
+    """Deepest nesting of arrays/objects in ``text`` (strings skipped), without recursion."""
+    if isinstance(text, bytes):
+        text = text.decode("utf-8", errors="replace")
+    depth = deepest = 0
+    for b in _BRACKET.findall(_STRING.sub('""', text)):
+        if b in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+        else:
+            depth -= 1
+    return deepest
+
+
 def _parse(text: str | bytes, adapter: TypeAdapter, known: frozenset[str], side: str) -> BaseModel:
     size = len(text) if isinstance(text, bytes) or len(text) * 4 <= MAX_TEXT_BYTES else len(text.encode())
     if size > MAX_TEXT_BYTES:
         raise ProtocolError("oversized", f"message of {size} bytes exceeds the {MAX_TEXT_BYTES}-byte limit")
     try:
-        return adapter.validate_json(text)  # fast path; anything wrong is diagnosed below
-    except ValidationError:
-        pass
+        return adapter.validate_json(text, strict=True)  # fast path (its parser is iterative); errors diagnosed below
+    except ValidationError as exc:
+        first = exc
+    depth = json_depth(text)
+    if depth > MAX_JSON_DEPTH:
+        raise ProtocolError("too_deep", f"JSON nested {depth} deep exceeds the limit of {MAX_JSON_DEPTH}")
     try:
         data = json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
         raise ProtocolError("malformed_json", f"not valid JSON: {exc}") from None
     if not isinstance(data, dict):
         raise ProtocolError("invalid_message", f"a message must be a JSON object, got {type(data).__name__}")
@@ -381,14 +418,11 @@ def _parse(text: str | bytes, adapter: TypeAdapter, known: frozenset[str], side:
         raise ProtocolError("invalid_message", "missing or non-string 'type' field")
     if kind not in known:
         raise ProtocolError("unknown_type", f"unknown {side} message type {kind!r}; expected one of {sorted(known)}")
-    try:
-        return adapter.validate_python(data)
-    except ValidationError as exc:
-        parts = []
-        for e in exc.errors(include_url=False, include_context=False):
-            loc = ".".join(str(p) for p in e["loc"][1:]) or "(message)"
-            parts.append(f"{loc}: {e['msg']}")
-        raise ProtocolError("invalid_message", f"bad {kind!r} message: " + "; ".join(parts), ref=kind) from None
+    parts = []
+    for e in first.errors(include_url=False, include_context=False):
+        loc = ".".join(str(p) for p in e["loc"][1:]) or "(message)"
+        parts.append(f"{loc}: {e['msg']}")
+    raise ProtocolError("invalid_message", f"bad {kind!r} message: " + "; ".join(parts), ref=kind) from None
 
 
 def parse_uav_message(

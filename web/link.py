@@ -5,7 +5,9 @@ one UAV and pushes caused by another (a synchronised landing, a reassignment) ne
 interleave mid-frame. Every bad frame gets an :class:`~coopsar.protocol.Error` naming the
 problem and the connection carries on; only a refused hello (wrong token, wrong version,
 unknown UAV, a second connection for a connected UAV) closes it, with the reason both in
-the error and in the close frame.
+the error and in the close frame. The outbound queue is bounded (``link_queue_max``): a UAV
+that stops reading has frames dropped and, once its queue stayed full for
+``link_queue_grace_s``, its link is closed with the reason and a ``link_overflow`` event.
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ async def _hello(ws: WebSocket, runtime: Runtime) -> proto.Hello | None:
         await _refuse(ws, "unknown_uav", f"UAV {msg.uav_id!r} is not in scenario {runtime.scenario.name!r}")
         return None
     expected = settings.uav_tokens.get(msg.uav_id)
-    if expected is None or not secrets.compare_digest(msg.token, expected):
+    if expected is None or not secrets.compare_digest(msg.token.encode(), expected.encode()):
         await _refuse(ws, "bad_token", f"wrong or missing link token for {msg.uav_id!r}")
         return None
     if msg.uav_id in runtime.links:
@@ -167,6 +169,51 @@ async def _handle_scan(runtime: Runtime, link: Link, data: bytes) -> None:
     runtime.send_text(link, proto.encode(proto.ScanAck(seq=frame.seq, stored=True, duplicate=done.duplicate)))
 
 
+async def _read_frames(ws: WebSocket, runtime: Runtime, link: Link) -> None:
+    """Handle the UAV's frames until it disconnects."""
+    max_text = runtime.settings.max_text_bytes
+    while True:
+        frame = await ws.receive()
+        if frame["type"] == "websocket.disconnect":
+            return
+        link.received += 1
+        if frame.get("text") is not None:
+            text: str = frame["text"]
+            if len(text) > max_text:
+                link.errors += 1
+                runtime.send_text(link, _error("oversized", f"message of {len(text)} bytes exceeds {max_text}"))
+                continue
+            _handle_text(runtime, link, text)
+        elif frame.get("bytes") is not None:
+            await _handle_scan(runtime, link, frame["bytes"])
+
+
+async def _run_link(ws: WebSocket, runtime: Runtime, link: Link, writer: asyncio.Task[None]) -> str:
+    """Read and write until one side ends; returns the reason the link closes.
+
+    Three things end a link: the UAV closes (or its socket fails), a send fails, or the
+    outbound queue stayed full (:meth:`Runtime.send_text`), i.e. the UAV does not read.
+    """
+    reader = asyncio.create_task(_read_frames(ws, runtime, link))
+    overflow = asyncio.create_task(link.overflowed.wait())
+    try:
+        done, _ = await asyncio.wait({reader, writer, overflow}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for t in (reader, overflow):
+            t.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+    if overflow in done:
+        return link.close_reason or "outbound queue full"
+    if reader in done:
+        exc = reader.exception()
+        if exc is not None and not isinstance(exc, WebSocketDisconnect):
+            log.error("drone link %s failed", link.uav_id, exc_info=exc)
+            return f"link error: {exc}"
+        return "closed by UAV"
+    return "send failed"
+
+
 async def uav_link(ws: WebSocket) -> None:
     """Serve one UAV's websocket until it closes."""
     runtime: Runtime = ws.app.state.runtime
@@ -180,39 +227,18 @@ async def uav_link(ws: WebSocket) -> None:
     await ws.send_text(proto.encode(runtime.welcome(hello.uav_id)))
     writer = asyncio.create_task(_writer(ws, link))
     reason = "closed by UAV"
-    max_text = runtime.settings.max_text_bytes
     try:
-        while True:
-            frame = await ws.receive()
-            if frame["type"] == "websocket.disconnect":
-                break
-            link.received += 1
-            if frame.get("text") is not None:
-                text: str = frame["text"]
-                if len(text) > max_text:
-                    link.errors += 1
-                    runtime.send_text(link, _error("oversized", f"message of {len(text)} bytes exceeds {max_text}"))
-                    continue
-                _handle_text(runtime, link, text)
-            elif frame.get("bytes") is not None:
-                await _handle_scan(runtime, link, frame["bytes"])
-            if writer.done():
-                reason = "send failed"
-                break
-    except WebSocketDisconnect:
-        pass
-    except Exception as exc:
-        reason = f"link error: {exc}"
-        log.exception("drone link %s failed", link.uav_id)
+        reason = await _run_link(ws, runtime, link, writer)
     finally:
         link.closing = True
         runtime.link_closed(link, reason)
-        # Flush what is queued (a final error or ack) before closing.
-        while not link.queue.empty() and not writer.done():
+        # Flush what is queued (a final error or ack) before closing, unless the UAV does not read.
+        while link.close_reason is None and not link.queue.empty() and not writer.done():
             await asyncio.sleep(0)
         writer.cancel()
         with contextlib.suppress(asyncio.CancelledError, Exception):
             await writer
         if ws.application_state != WebSocketState.DISCONNECTED:
             with contextlib.suppress(Exception):
-                await ws.close()
+                code = POLICY_VIOLATION if link.close_reason else 1000
+                await asyncio.wait_for(ws.close(code, (link.close_reason or "")[:120]), timeout=2.0)

@@ -86,6 +86,12 @@ class Link:
     errors: int = 0
     scans: int = 0
     closing: bool = False
+    dropped: int = 0
+    """Messages not queued because the outbound queue was full (the UAV does not read)."""
+    full_since: float | None = None
+    close_reason: str | None = None
+    overflowed: asyncio.Event = field(default_factory=asyncio.Event)
+    """Set when the link stayed over its outbound bound: the link handler closes it."""
 
 
 @dataclass
@@ -158,6 +164,8 @@ class Runtime:
             "scans_duplicate": 0,
             "scans_refused": 0,
             "commands_sent": 0,
+            "link_frames_dropped": 0,
+            "mavlink_rejected": 0,
         }
         self.timings: dict[str, list[float]] = {}
         self.link_reports: dict[str, proto.LinkReport] = {}
@@ -375,9 +383,57 @@ class Runtime:
             self.send_text(link, proto.encode(msg))
 
     def send_text(self, link: Link, text: str) -> None:
+        """Queue one frame to a UAV; a link whose queue stays full is closed (it does not read).
+
+        The queue holds at most ``settings.link_queue_max`` frames: a frame that does not fit
+        is dropped and counted, and once the queue has been full for ``link_queue_grace_s``
+        the link is marked for closing with a reason and a ``link_overflow`` event.
+        """
+        if link.queue.qsize() >= self.settings.link_queue_max:
+            self._overflow(link)
+            return
+        link.full_since = None
         link.queue.put_nowait(text)
         link.sent += 1
         self.counters["commands_sent"] += 1
+
+    def _overflow(self, link: Link) -> None:
+        link.dropped += 1
+        self.counters["link_frames_dropped"] += 1
+        now = time.monotonic()
+        if link.full_since is None:
+            link.full_since = now
+        if link.close_reason is None and now - link.full_since >= self.settings.link_queue_grace_s:
+            link.close_reason = (
+                f"outbound queue full ({self.settings.link_queue_max} frames unread for "
+                f"{now - link.full_since:.1f} s, {link.dropped} dropped): the UAV does not read"
+            )
+            m = self.active
+            self.bus.publish(
+                "link_overflow",
+                m.id if m else None,
+                link.uav_id,
+                reason=link.close_reason,
+                dropped=link.dropped,
+                severity="warning",
+            )
+            link.overflowed.set()
+
+    def check_position(self, uav_id: str, position: tuple[float, float, float]) -> None:
+        """Refuse a reported position outside the arena plus ``settings.arena_margin_m``.
+
+        Raises:
+            gcs.mission.MissionInputError: ``invalid_message`` naming the axis and the bound.
+        """
+        arena, margin = self.scenario.arena, self.settings.arena_margin_m
+        for axis, (v, lo, hi) in enumerate(zip(position, arena.min, arena.max, strict=True)):
+            if not lo - margin <= v <= hi + margin:
+                from gcs.mission import MissionInputError
+
+                raise MissionInputError(
+                    "invalid_message",
+                    f"position[{axis}]={v} is outside the arena [{lo}, {hi}] plus the {margin} m margin",
+                )
 
     def record_timing(self, kind: str, seconds: float) -> None:
         """Handling time of one drone-link message (kept per type: count, total, max, last 1000)."""
@@ -443,6 +499,7 @@ class Runtime:
         """
         self.counters["uav_messages"] += 1
         if isinstance(msg, proto.Telemetry):
+            self.check_position(uav_id, msg.position)
             self.on_telemetry(uav_id, msg)
             return []
         if isinstance(msg, proto.LinkReport):

@@ -41,6 +41,25 @@ class Settings(BaseSettings):
     low_battery: float = Field(0.2, ge=0, le=1, description="Battery fraction under which a UAV is sent home.")
     max_text_bytes: int = Field(protocol.MAX_TEXT_BYTES, gt=0, description="Largest JSON message accepted.")
     max_scan_bytes: int = Field(8 * 1024 * 1024, gt=0, description="Largest binary scan frame accepted.")
+    arena_margin_m: float = Field(
+        50.0, ge=0, description="Telemetry positions farther than this outside the arena are refused."
+    )
+    link_queue_max: int = Field(1000, gt=0, description="Frames queued to one drone link before it counts as full.")
+    link_queue_grace_s: float = Field(
+        2.0, ge=0, description="A drone link whose queue stays full this long is closed (the UAV does not read)."
+    )
+    max_body_bytes: int = Field(
+        16 * 1024 * 1024, gt=0, description="Largest HTTP request body, refused with 413 before authentication."
+    )
+    keep_alive_s: float = Field(5.0, gt=0, description="Idle keep-alive connections are closed after this long.")
+    max_header_bytes: int = Field(
+        64 * 1024, gt=0, description="Largest incomplete HTTP request head (uvicorn's h11_max_incomplete_event_size)."
+    )
+    max_connections: int = Field(
+        512, gt=0, description="Concurrent connections and tasks before uvicorn answers 503 (limit_concurrency)."
+    )
+    tls_cert: Path | None = Field(None, description="TLS certificate (PEM) to serve HTTPS/WSS; with tls_key.")
+    tls_key: Path | None = Field(None, description="TLS private key (PEM) matching tls_cert.")
     max_coordinate_m: float = Field(10_000.0, gt=0, description="Scan poses farther out are refused as corrupt.")
     time_scale: float = Field(
         1.0, gt=0, description="Mission clock rate (>1 for faster-than-real-time simulation; 1 on real vehicles)."
