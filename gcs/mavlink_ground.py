@@ -2,21 +2,33 @@
 
 This is a second, independent path to the airframes beside the companion-computer link:
 if an onboard agent hangs, the operator can still land the vehicle through its autopilot.
-The station binds one UDP socket (the usual GCS port 14550 by default) and keeps a parser
-per sender address, so several vehicles can share the port; each vehicle's system id is
-mapped to the address it last sent from, and commands go back there.
+The station binds one UDP socket (the usual GCS port 14550 by default); several vehicles
+share it. Each vehicle's system id is mapped to the address its autopilot last sent from,
+and commands go back there.
 
-MAVLink 2 signing: with a secret key, every outgoing message is signed, and incoming
-messages whose signature does not verify (or that are unsigned, unless explicitly allowed)
-are dropped and counted in :attr:`GroundStation.rejected`.
+MAVLink 2 signing (:mod:`coopsar.mavsign`): with a key, every outgoing message is signed,
+and one parser checks every incoming datagram whatever its address, so replay protection
+is per stream (link id, system, component), not per UDP port: a signed packet replayed
+from another port is refused. A frame with a bad signature is always dropped, also with
+``allow_unsigned`` (which admits only frames carrying no signature), and cannot move a
+stream's timestamp.
+
+Who may change a vehicle: the first heartbeat of a system from a component that names an
+autopilot (not ``MAV_AUTOPILOT_INVALID``, not a GCS) creates the vehicle and pins that
+component; afterwards only that component's messages change the vehicle's state, and only
+an *authenticated* one (signed with the key; any message when signing is off) moves its
+address. Unsigned frames admitted by ``allow_unsigned`` update state only from the
+vehicle's current address.
+
+Every refused frame is counted in :attr:`GroundStation.rejected` and reported through
+``on_reject`` (the server turns it into a ``mavlink_rejected`` event), at most one report
+per reason and source address per second, carrying how many frames it stands for.
 
 Positions are converted from LOCAL_NED to the world ENU frame by :mod:`coopsar.frames`.
 """
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
 import logging
 import socket
 import threading
@@ -27,6 +39,7 @@ from typing import Literal
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from coopsar import mavsign
 from coopsar.frames import ned_to_enu, yaw_ned_to_enu
 
 log = logging.getLogger(__name__)
@@ -45,15 +58,22 @@ _LANDED = {
 }
 
 
-def signing_key(secret: str) -> bytes:
-    """A 32-byte MAVLink signing key: 64 hex digits as given, anything else hashed with SHA-256."""
-    s = secret.strip()
-    if len(s) == 64:
-        with contextlib.suppress(ValueError):
-            return bytes.fromhex(s)
-    if not s:
-        raise ValueError("empty MAVLink signing secret")
-    return hashlib.sha256(s.encode()).digest()
+signing_key = mavsign.signing_key
+"""A 32-byte key from a secret (kept here for existing importers; see :mod:`coopsar.mavsign`)."""
+
+REPORT_INTERVAL_S = 1.0
+"""At most one rejection report per reason and source address in this interval."""
+
+
+@dataclass(frozen=True)
+class MavlinkRejection:
+    """A refused incoming frame (or several of one kind, ``count``), for the operator's events."""
+
+    reason: str
+    address: str
+    sysid: int | None
+    compid: int | None
+    count: int = 1
 
 
 @dataclass
@@ -109,6 +129,7 @@ class GroundStation:
         allow_unsigned: with a key, still accept unsigned incoming messages.
         source_system: our system id (255 is the GCS convention).
         on_update: called from the receive thread with each vehicle after a message.
+        on_reject: called from the receive thread with refused frames (rate-limited).
     """
 
     def __init__(
@@ -119,6 +140,7 @@ class GroundStation:
         allow_unsigned: bool = False,
         source_system: int = 255,
         on_update: Callable[[Vehicle], None] | None = None,
+        on_reject: Callable[[MavlinkRejection], None] | None = None,
     ) -> None:
         if key is not None and len(key) != 32:
             raise ValueError(f"MAVLink signing key must be 32 bytes, got {len(key)}")
@@ -127,12 +149,21 @@ class GroundStation:
         self.allow_unsigned = allow_unsigned
         self.source_system = source_system
         self.on_update = on_update
+        self.on_reject = on_reject
         self.vehicles: dict[int, Vehicle] = {}
         self.rejected = 0
         self.received = 0
-        self._parsers: dict[tuple[str, int], mavlink.MAVLink] = {}
+        self.ignored = 0
+        self._reports: dict[tuple[str, str], tuple[float, int]] = {}
+        self._rx = mavlink.MAVLink(None)
+        self._rx.robust_parsing = True
+        self._verifier = mavsign.install(self._rx, key, allow_unsigned) if key is not None else None
         self._wire = _Wire()
-        self._tx = self._make_mav(self._wire, sign=True)
+        self._tx = mavlink.MAVLink(
+            self._wire, srcSystem=self.source_system, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER
+        )
+        if key is not None:
+            mavsign.install(self._tx, key)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -140,17 +171,6 @@ class GroundStation:
         self._sock.settimeout(0.2)
         self.port: int = self._sock.getsockname()[1]
         self._thread: threading.Thread | None = None
-
-    def _make_mav(self, file: object, sign: bool) -> mavlink.MAVLink:
-        mav = mavlink.MAVLink(file, srcSystem=self.source_system, srcComponent=mavlink.MAV_COMP_ID_MISSIONPLANNER)
-        if self.key is not None:
-            mav.signing.secret_key = self.key
-            mav.signing.link_id = 0
-            mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
-            mav.signing.sign_outgoing = sign
-            if self.allow_unsigned:
-                mav.signing.allow_unsigned_callback = lambda _m, _id: True
-        return mav
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> GroundStation:
@@ -189,67 +209,129 @@ class GroundStation:
             self.feed(data, addr)
 
     def feed(self, data: bytes, addr: tuple[str, int]) -> list[object]:
-        """Parse one datagram from ``addr`` (the receive thread calls this)."""
-        parser = self._parsers.get(addr)
-        if parser is None:
-            parser = self._parsers[addr] = self._make_mav(None, sign=False)
-            parser.robust_parsing = True
+        """Parse one datagram from ``addr`` (the receive thread calls this); returns accepted messages.
+
+        A datagram carries whole frames, so the parser starts afresh for each: a truncated
+        tail never swallows the start of the next datagram (which may come from elsewhere).
+        """
+        rx = self._rx
+        rx.buf, rx.buf_index, rx.expected_length = bytearray(), 0, mavlink.HEADER_LEN_V1 + 2
+        rx.have_prefix_error = False
         out: list[object] = []
-        chunk: bytes = data
-        for _ in range(len(data) + 1):
-            try:
-                msg = parser.parse_char(chunk)
-            except mavlink.MAVError as exc:
-                self.rejected += 1
-                log.debug("dropped MAVLink from %s: %s", addr, exc)
-                chunk = b""
-                continue
-            chunk = b""
-            if msg is None:
-                break
+        if self._verifier is not None:
+            self._verifier.begin_frame()
+        try:
+            msgs = rx.parse_buffer(data) or []
+        except mavlink.MAVError as exc:
+            self._reject(f"unparsable: {exc}", addr, None, None)
+            return out
+        for msg in msgs:
             if msg.get_type() == "BAD_DATA":  # robust parsing reports bad CRCs and signatures this way
-                self.rejected += 1
+                self._bad_data(msg, addr)
                 continue
-            out.append(msg)
-            self._handle(msg, addr)
+            if self._handle(msg, addr):
+                out.append(msg)
         return out
 
-    def _handle(self, msg: object, addr: tuple[str, int]) -> None:
+    def _bad_data(self, msg: object, addr: tuple[str, int]) -> None:
+        raw = bytes(msg.data)  # type: ignore[attr-defined]
+        sysid = compid = None
+        if len(raw) >= 7 and raw[0] == mavlink.PROTOCOL_MARKER_V2:
+            sysid, compid = raw[5], raw[6]
+        elif len(raw) >= 5 and raw[0] == mavlink.PROTOCOL_MARKER_V1:
+            sysid, compid = raw[3], raw[4]
+        reason = str(msg.reason)  # type: ignore[attr-defined]
+        rejection = self._verifier.last_rejection if self._verifier is not None else None
+        if reason == "Invalid signature" and rejection is not None:
+            reason = rejection.reason
+        self._reject(reason, addr, sysid, compid)
+
+    def _reject(self, reason: str, addr: tuple[str, int], sysid: int | None, compid: int | None) -> None:
+        """Count a refused frame and report it, coalesced per reason and address per second."""
+        self.rejected += 1
+        where = f"{addr[0]}:{addr[1]}"
+        log.debug("dropped MAVLink from %s (system %s): %s", where, sysid, reason)
+        now = time.monotonic()
+        key = (reason[:24], where)  # the reason's kind, without its varying numbers
+        last, pending = self._reports.get(key, (-REPORT_INTERVAL_S, 0))
+        pending += 1
+        if now - last < REPORT_INTERVAL_S:
+            self._reports[key] = (last, pending)
+            return
+        if len(self._reports) > 1024:  # many spoofed addresses: forget old entries
+            self._reports.clear()
+        self._reports[key] = (now, 0)
+        if self.on_reject is not None:
+            try:
+                self.on_reject(MavlinkRejection(reason, where, sysid, compid, pending))
+            except Exception:
+                log.exception("MAVLink rejection callback failed")
+
+    def _accept_source(self, msg: object, addr: tuple[str, int]) -> Vehicle | str:
+        """The vehicle this message may change, or why it may not (see the module docstring)."""
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()  # type: ignore[attr-defined]
+        authenticated = self.key is None or msg.get_signed()  # type: ignore[attr-defined]
+        v = self.vehicles.get(sysid)
+        if v is None:
+            if msg.get_type() != "HEARTBEAT":  # type: ignore[attr-defined]
+                return "ignore"
+            if msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID or msg.type == mavlink.MAV_TYPE_GCS:  # type: ignore[attr-defined]
+                return "ignore"
+            v = self.vehicles[sysid] = Vehicle(sysid, compid, addr, time.time(), time.time())
+            return v
+        if compid != v.compid:
+            return "ignore"
+        if addr != v.address and not authenticated:
+            return f"unsigned frame for system {sysid} from {addr[0]}:{addr[1]}, not its address"
+        return v
+
+    def _handle(self, msg: object, addr: tuple[str, int]) -> bool:
+        """Apply one accepted frame; False if it was ignored or refused."""
         now = time.time()
         kind = msg.get_type()  # type: ignore[attr-defined]
         with self._lock:
-            v = self.vehicles.get(sysid)
-            if v is None:
-                if kind != "HEARTBEAT":
-                    return
-                v = self.vehicles[sysid] = Vehicle(sysid, compid, addr, now, now)
-            v.address, v.last_seen = addr, now
-            v.messages += 1
-            self.received += 1
-            if kind == "HEARTBEAT":
-                v.autopilot, v.vehicle_type = msg.autopilot, msg.type  # type: ignore[attr-defined]
-                v.base_mode, v.custom_mode = msg.base_mode, msg.custom_mode  # type: ignore[attr-defined]
-                v.system_status = msg.system_status  # type: ignore[attr-defined]
-                v.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)  # type: ignore[attr-defined]
-            elif kind == "LOCAL_POSITION_NED":
-                p = ned_to_enu([msg.x, msg.y, msg.z])  # type: ignore[attr-defined]
-                w = ned_to_enu([msg.vx, msg.vy, msg.vz])  # type: ignore[attr-defined]
-                v.position = (float(p[0]), float(p[1]), float(p[2]))
-                v.velocity = (float(w[0]), float(w[1]), float(w[2]))
-            elif kind == "ATTITUDE":
-                v.yaw = float(yaw_ned_to_enu(msg.yaw))  # type: ignore[attr-defined]
-            elif kind in ("SYS_STATUS", "BATTERY_STATUS") and msg.battery_remaining >= 0:  # type: ignore[attr-defined]
-                v.battery = msg.battery_remaining / 100.0  # type: ignore[attr-defined]
-            elif kind == "EXTENDED_SYS_STATE":
-                v.landed = _LANDED.get(msg.landed_state, "unknown")  # type: ignore[attr-defined]
-            elif kind == "COMMAND_ACK":
-                v.acks[msg.command] = msg.result  # type: ignore[attr-defined]
+            v = self._accept_source(msg, addr)
+            if isinstance(v, str):
+                refused = v
+            else:
+                refused = ""
+                v.address, v.last_seen = addr, now
+                v.messages += 1
+                self.received += 1
+                self._apply(v, kind, msg)
+        if refused == "ignore":
+            self.ignored += 1
+            return False
+        if refused:
+            self._reject(refused, addr, msg.get_srcSystem(), msg.get_srcComponent())  # type: ignore[attr-defined]
+            return False
         if self.on_update is not None:
             try:
-                self.on_update(v)
+                self.on_update(v)  # type: ignore[arg-type]
             except Exception:
                 log.exception("MAVLink update callback failed")
+        return True
+
+    @staticmethod
+    def _apply(v: Vehicle, kind: str, msg: object) -> None:
+        if kind == "HEARTBEAT":
+            v.autopilot, v.vehicle_type = msg.autopilot, msg.type  # type: ignore[attr-defined]
+            v.base_mode, v.custom_mode = msg.base_mode, msg.custom_mode  # type: ignore[attr-defined]
+            v.system_status = msg.system_status  # type: ignore[attr-defined]
+            v.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)  # type: ignore[attr-defined]
+        elif kind == "LOCAL_POSITION_NED":
+            p = ned_to_enu([msg.x, msg.y, msg.z])  # type: ignore[attr-defined]
+            w = ned_to_enu([msg.vx, msg.vy, msg.vz])  # type: ignore[attr-defined]
+            v.position = (float(p[0]), float(p[1]), float(p[2]))
+            v.velocity = (float(w[0]), float(w[1]), float(w[2]))
+        elif kind == "ATTITUDE":
+            v.yaw = float(yaw_ned_to_enu(msg.yaw))  # type: ignore[attr-defined]
+        elif kind in ("SYS_STATUS", "BATTERY_STATUS") and msg.battery_remaining >= 0:  # type: ignore[attr-defined]
+            v.battery = msg.battery_remaining / 100.0  # type: ignore[attr-defined]
+        elif kind == "EXTENDED_SYS_STATE":
+            v.landed = _LANDED.get(msg.landed_state, "unknown")  # type: ignore[attr-defined]
+        elif kind == "COMMAND_ACK":
+            v.acks[msg.command] = msg.result  # type: ignore[attr-defined]
 
     # ------------------------------------------------------------------ send
     def snapshot(self) -> list[dict[str, object]]:

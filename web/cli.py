@@ -25,9 +25,14 @@ def _serve(args: argparse.Namespace) -> int:
         "time_scale": args.time_scale,
         "mavlink_port": args.mavlink_port,
         "default_allocator": args.allocator,
+        "mavlink_key_file": args.mavlink_key_file,
+        "tls_cert": args.tls_cert,
+        "tls_key": args.tls_key,
     }
     if args.no_mavlink:
         overrides["mavlink_enabled"] = False
+    if args.mavlink_unsigned:
+        overrides["mavlink_unsigned"] = True
     try:
         settings = Settings.load(args.config, **overrides)
     except ValueError as exc:
@@ -59,6 +64,18 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--time-scale", type=float, default=None, help="mission clock rate (simulation only)")
     p.add_argument("--mavlink-port", type=int, default=None, help="MAVLink UDP port (default 14550)")
     p.add_argument("--no-mavlink", action="store_true", help="do not listen for MAVLink")
+    p.add_argument(
+        "--mavlink-key-file",
+        type=Path,
+        default=None,
+        help="MAVLink signing key file (default <data-dir>/mavlink.key, created if missing; "
+        "or set COOPSAR_MAVLINK_SIGNING_KEY)",
+    )
+    p.add_argument(
+        "--mavlink-unsigned", action="store_true", help="turn MAVLink signing off (insecure; for unsigned vehicles)"
+    )
+    p.add_argument("--tls-cert", type=Path, default=None, help="TLS certificate (PEM): serve HTTPS and WSS")
+    p.add_argument("--tls-key", type=Path, default=None, help="TLS private key (PEM) of --tls-cert")
 
     b = cli.subcommand("bench", "server", "drone-link load test: 20 then 50 UAVs at 20 Hz plus task requests", _bench)
     b.add_argument("--uavs", default="20,50", help="comma-separated fleet sizes (default 20,50)")

@@ -33,13 +33,14 @@ from typing import Any
 
 from pydantic import BaseModel
 
+from coopsar import mavsign
 from coopsar import protocol as proto
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario, load_scenario, parse_scenario
 from gcs.clouds import MissionClouds
 from gcs.mapping.ingest import MapBuilder
 from gcs.mapping.mission import MissionMap, build_mission_map, load_mission_map
-from gcs.mavlink_ground import GroundStation, Vehicle, signing_key
+from gcs.mavlink_ground import GroundStation, MavlinkRejection, Vehicle
 from gcs.mission import EventBus, Mission, MissionState, create_mission, restore_mission
 from gcs.mission.base import Command
 from gcs.mission.records import Event, MissionRecord, TelemetrySummary
@@ -802,16 +803,16 @@ class Runtime:
         """Start the watchdog, telemetry flushing, dashboard telemetry and MAVLink."""
         self.loop = asyncio.get_running_loop()
         if self.settings.mavlink_enabled:
-            key = signing_key(self.settings.mavlink_signing_key) if self.settings.mavlink_signing_key else None
             try:
                 self.mavlink = GroundStation(
                     self.settings.mavlink_host,
                     self.settings.mavlink_port,
-                    key,
+                    self.mavlink_key(),
                     self.settings.mavlink_allow_unsigned,
                     on_update=self._on_mavlink,
+                    on_reject=self._on_mavlink_reject,
                 ).start()
-            except OSError as exc:
+            except (OSError, ValueError) as exc:
                 log.error(
                     "MAVLink listener not started on udp %s:%d: %s",
                     self.settings.mavlink_host,
@@ -852,6 +853,42 @@ class Runtime:
             self.mavlink = None
         self.scanlog.close()
         self.store.close()
+
+    def mavlink_key(self) -> bytes | None:
+        """The MAVLink signing key: the configured secret, else the key file (created if
+        missing); None only when ``mavlink_unsigned`` turns signing off (an operator warning).
+
+        Raises:
+            ValueError: an empty secret or an unreadable key file.
+        """
+        s = self.settings
+        if s.mavlink_unsigned:
+            log.warning("MAVLink signing is OFF: anyone reaching udp port %d can command the vehicles", s.mavlink_port)
+            self.bus.publish("mavlink_unsigned", None, None, severity="warning", reason="MAVLink signing is off")
+            return None
+        if s.mavlink_signing_key:
+            return mavsign.signing_key(s.mavlink_signing_key)
+        return mavsign.load_or_create_key(s.mavlink_key_file or s.data_dir / "mavlink.key")
+
+    def _on_mavlink_reject(self, r: MavlinkRejection) -> None:
+        """A refused MAVLink frame (receive thread): one ``mavlink_rejected`` event on the loop."""
+        if self.loop is None:
+            return
+        self.loop.call_soon_threadsafe(self._publish_mavlink_reject, r)
+
+    def _publish_mavlink_reject(self, r: MavlinkRejection) -> None:
+        self.counters["mavlink_rejected"] += r.count
+        self.bus.publish(
+            "mavlink_rejected",
+            None,
+            None,
+            severity="warning",
+            reason=r.reason,
+            address=r.address,
+            sysid=r.sysid,
+            compid=r.compid,
+            count=r.count,
+        )
 
     def _on_mavlink(self, vehicle: Vehicle) -> None:
         if self.loop is None:

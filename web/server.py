@@ -11,6 +11,7 @@ import threading
 import uvicorn
 
 from web.app import create_app
+from web.limits import BodyLimit, head_timeout_protocol
 from web.settings import Settings
 
 log = logging.getLogger(__name__)
@@ -27,15 +28,35 @@ def bind(host: str, port: int) -> socket.socket:
     return sock
 
 
+LOOPBACK = ("127.0.0.1", "::1", "localhost")
+
+
 def uvicorn_config(settings: Settings, app: object, log_level: str = "info") -> uvicorn.Config:
+    """uvicorn's settings: resource bounds (see :mod:`web.limits`) and TLS when configured."""
     return uvicorn.Config(
-        app,  # type: ignore[arg-type]
+        BodyLimit(app, settings.max_body_bytes),
         log_level=log_level,
+        http=head_timeout_protocol(settings.head_timeout_s),
+        h11_max_incomplete_event_size=settings.max_header_bytes,
+        timeout_keep_alive=settings.keep_alive_s,  # type: ignore[arg-type]
+        limit_concurrency=settings.max_connections,
         ws_max_size=settings.max_scan_bytes + 4096,
         ws_ping_interval=10.0,
         ws_ping_timeout=10.0,
         lifespan="on",
         access_log=False,
+        ssl_certfile=settings.tls_cert,
+        ssl_keyfile=settings.tls_key,
+    )
+
+
+def transport_warning(settings: Settings) -> str | None:
+    """The warning for a server reachable off this machine without TLS, or None."""
+    if settings.tls_cert is not None or settings.host in LOOPBACK:
+        return None
+    return (
+        f"WARNING: serving plain HTTP on {settings.host}: tokens and commands cross the network in clear. "
+        "Use --tls-cert/--tls-key (see the README) or bind 127.0.0.1 behind a TLS reverse proxy."
     )
 
 
@@ -45,7 +66,12 @@ def serve(settings: Settings, log_level: str = "info") -> int:
     host, port = sock.getsockname()[:2]
     app = create_app(settings)
     server = uvicorn.Server(uvicorn_config(settings, app, log_level))
-    print(f"coopsar server listening on http://{host}:{port}", flush=True)
+    warning = transport_warning(settings)
+    if warning:
+        log.warning(warning)
+        print("\n" + "!" * 78 + f"\n{warning}\n" + "!" * 78 + "\n", file=sys.stderr, flush=True)
+    scheme = "https" if settings.tls_cert else "http"
+    print(f"coopsar server listening on {scheme}://{host}:{port}", flush=True)
     server.run(sockets=[sock])
     return 0
 
@@ -69,11 +95,11 @@ class BackgroundServer:
 
     @property
     def url(self) -> str:
-        return f"http://{self.settings.host}:{self.port}"
+        return f"{'https' if self.settings.tls_cert else 'http'}://{self.settings.host}:{self.port}"
 
     @property
     def ws_url(self) -> str:
-        return f"ws://{self.settings.host}:{self.port}"
+        return f"{'wss' if self.settings.tls_cert else 'ws'}://{self.settings.host}:{self.port}"
 
     def _run(self) -> None:
         asyncio.run(self.server.serve(sockets=[self.sock]))

@@ -15,7 +15,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from coopsar import protocol
@@ -52,6 +52,9 @@ class Settings(BaseSettings):
         16 * 1024 * 1024, gt=0, description="Largest HTTP request body, refused with 413 before authentication."
     )
     keep_alive_s: float = Field(5.0, gt=0, description="Idle keep-alive connections are closed after this long.")
+    head_timeout_s: float = Field(
+        10.0, gt=0, description="A connection that has not sent a complete request head this long is closed."
+    )
     max_header_bytes: int = Field(
         64 * 1024, gt=0, description="Largest incomplete HTTP request head (uvicorn's h11_max_incomplete_event_size)."
     )
@@ -72,10 +75,26 @@ class Settings(BaseSettings):
     mavlink_signing_key: str | None = Field(
         None, description="MAVLink 2 signing secret: 64 hex digits, or a passphrase hashed with SHA-256."
     )
-    mavlink_allow_unsigned: bool = Field(False, description="Accept unsigned MAVLink when a key is set.")
+    mavlink_key_file: Path | None = Field(
+        None,
+        description="File holding the MAVLink signing secret when mavlink_signing_key is unset "
+        "(default: <data_dir>/mavlink.key, created with a random key if missing).",
+    )
+    mavlink_unsigned: bool = Field(
+        False, description="Turn MAVLink signing off (anyone on the network can command the vehicles)."
+    )
+    mavlink_allow_unsigned: bool = Field(
+        False, description="With signing on, still accept unsigned MAVLink (never a bad signature)."
+    )
     mavlink_sysids: dict[str, int] = Field(
         default_factory=dict, description="UAV id -> MAVLink system id; default: the N-th UAV is system N."
     )
+
+    @model_validator(mode="after")
+    def _tls_pair(self) -> Settings:
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise ValueError("tls_cert and tls_key must be given together")
+        return self
 
     @field_validator("operator_tokens", "viewer_tokens")
     @classmethod

@@ -154,4 +154,4 @@ def test_uav_list_and_command_without_link(api: Api) -> None:
 
 def test_mavlink_status(api: Api) -> None:
     st = api.get("/api/mavlink").json()
-    assert st["port"] and st["vehicles"] == [] and st["signing"] is False
+    assert st["port"] and st["vehicles"] == [] and st["signing"] is True  # signed by default

@@ -7,6 +7,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from coopsar.mavsign import load_or_create_key
 from tests.gcs.test_mavlink_ground import Vehicle
 from tests.web.conftest import Api
 
@@ -15,7 +16,9 @@ pytestmark = pytest.mark.integration
 
 def test_vehicle_telemetry_and_commands(api: Api) -> None:
     port = api.get("/api/mavlink").json()["port"]
-    v = Vehicle(port, sysid=1, key=None)
+    # Signed by default: the server made its key file in the data directory on start.
+    key = load_or_create_key(api.srv.settings.data_dir / "mavlink.key", create=False)
+    v = Vehicle(port, sysid=1, key=key)
     try:
         v.hello()
         uav1 = None
