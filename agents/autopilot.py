@@ -60,6 +60,7 @@ from numpy.typing import ArrayLike, NDArray
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from coopsar import mavsign
 from coopsar.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu, yaw_rate_enu_to_ned
 
 log = logging.getLogger(__name__)
@@ -158,6 +159,9 @@ class AutopilotConfig:
             attitude at 30 Hz, the land detector's EXTENDED_SYS_STATE at 10 Hz rather than
             PX4's default (touchdown times known to 0.1 s), the rangefinder at 10 Hz,
             battery at 1 Hz.
+        signing_key: 32-byte MAVLink 2 signing key (:mod:`coopsar.mavsign`): every frame
+            sent is signed and only correctly signed frames are heard; None: unsigned.
+        allow_unsigned: with a key, still accept unsigned frames (never a bad signature).
     """
 
     address: str
@@ -177,6 +181,8 @@ class AutopilotConfig:
     guided_takeoff_alt: float = 0.5
     gps_origin: tuple[float, float, float] | None = (47.397742, 8.545594, 488.0)
     message_rates: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_MESSAGE_RATES))
+    signing_key: bytes | None = field(default=None, repr=False)
+    allow_unsigned: bool = False
 
     def __post_init__(self) -> None:
         for name in ("heartbeat_loss_s", "command_timeout_s", "time_scale", "setpoint_rate_hz"):
@@ -280,6 +286,8 @@ class Autopilot:
             dialect="common",
             autoreconnect=True,
         )
+        if config.signing_key is not None:
+            mavsign.install(self.conn.mav, config.signing_key, config.allow_unsigned)
         self.target_system = config.target_system or 0
         self.target_component = config.target_component or 0
         self.firmware = "px4"
@@ -325,7 +333,8 @@ class Autopilot:
         """
         wait = self.config.heartbeat_timeout_s if timeout_s is None else timeout_s
         if not self._heartbeat_event.wait(wait):
-            raise AutopilotError(f"no autopilot heartbeat on {self.config.address} within {wait:.0f} s")
+            hint = " (signing on: does the vehicle use the same MAVLink key?)" if self.config.signing_key else ""
+            raise AutopilotError(f"no autopilot heartbeat on {self.config.address} within {wait:.0f} s{hint}")
         if self.firmware == "ardupilot" and self.config.gps_origin is not None:
             lat, lon, alt = self.config.gps_origin
             self._send(

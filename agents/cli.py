@@ -62,7 +62,14 @@ def _run(args: argparse.Namespace) -> int:
     except (ConnectionError, ValueError) as exc:
         print(f"error: sensor channel: {exc}", file=sys.stderr)
         return 1
-    ap = Autopilot(AutopilotConfig(address=args.mavlink, time_scale=args.speed))
+    from coopsar.mavsign import resolve_key
+
+    try:
+        key = resolve_key(key_file=args.mavlink_key_file, unsigned=args.mavlink_unsigned)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    ap = Autopilot(AutopilotConfig(address=args.mavlink, time_scale=args.speed, signing_key=key))
     link = GcsLink(LinkConfig(url=args.gcs, uav_id=args.uav, token=token, agent=f"coopsar-agent/{policy_name}"))
     try:
         try:
@@ -112,6 +119,13 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--uav", required=True, help="UAV id in the server's scenario")
     p.add_argument("--gcs", required=True, help="ground-station drone link, e.g. ws://127.0.0.1:8000/ws/uav")
     p.add_argument("--mavlink", required=True, help="autopilot address (pymavlink form), e.g. udpin:127.0.0.1:14540")
+    p.add_argument(
+        "--mavlink-key-file",
+        default=None,
+        help="MAVLink signing key file shared with the vehicle (default $COOPSAR_MAVLINK_KEY_FILE or "
+        "runs/gcs/data/mavlink.key, created if missing; or set COOPSAR_MAVLINK_SIGNING_KEY)",
+    )
+    p.add_argument("--mavlink-unsigned", action="store_true", help="talk unsigned MAVLink to the autopilot")
     p.add_argument("--sensors", default=None, help="simulator sensor channel host:port")
     p.add_argument("--token", default=None, help="drone-link token (default: $COOPSAR_UAV_TOKEN)")
     p.add_argument(

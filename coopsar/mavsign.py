@@ -79,16 +79,21 @@ def load_or_create_key(path: Path, create: bool = True) -> bytes:
         raise ValueError(f"cannot read MAVLink key file {path}: {exc}") from None
     except ValueError as exc:
         raise ValueError(f"MAVLink key file {path}: {exc}") from None
-    try:
+    try:  # write a private temporary file, then link it into place: readers never see it half-written
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
-    except FileExistsError:  # another process made it first
-        return load_or_create_key(path, create=False)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}")
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(secrets.token_hex(32) + "\n")
+        try:
+            os.link(tmp, path)
+        except FileExistsError:  # another process made it first: use theirs
+            pass
+        finally:
+            tmp.unlink()
     except OSError as exc:
         raise ValueError(f"cannot create MAVLink key file {path}: {exc}") from None
-    with os.fdopen(fd, "w") as f:
-        f.write(secrets.token_hex(32) + "\n")
-    return signing_key(path.read_text())
+    return load_or_create_key(path, create=False)
 
 
 def resolve_key(key: str | None = None, key_file: Path | str | None = None, unsigned: bool = False) -> bytes | None:

@@ -20,6 +20,7 @@ def register(cli: CommandLine) -> None:
         default="udpin:127.0.0.1:0",
         help="MAVLink address: udpin:HOST:PORT (listen; port 0 = any) or udpout:HOST:PORT (default %(default)s)",
     )
+    _signing_args(p)
     p.add_argument("--sensors", default="127.0.0.1:0", help="sensor channel HOST:PORT to serve ('none': off)")
     p.add_argument("--speed", type=float, default=1.0, help="time acceleration (default 1 = real time)")
     p.add_argument("--sysid", type=int, default=None, help="MAVLink system id (default: UAV index + 1)")
@@ -49,6 +50,24 @@ def register(cli: CommandLine) -> None:
     b.add_argument("--threads", type=int, default=0, help="numba threads for the batched env (0: sequential)")
 
 
+def _signing_args(p: argparse.ArgumentParser) -> None:
+    """MAVLink signing options (see :mod:`coopsar.mavsign`): signed with the shared key by default."""
+    p.add_argument(
+        "--mavlink-key-file",
+        default=None,
+        help="MAVLink signing key file (default $COOPSAR_MAVLINK_KEY_FILE or runs/gcs/data/mavlink.key, "
+        "created if missing; or set COOPSAR_MAVLINK_SIGNING_KEY)",
+    )
+    p.add_argument(
+        "--mavlink-unsigned",
+        action="store_true",
+        help="no MAVLink signing, for standard clients (MAVSDK, QGC) without a key; insecure on a shared network",
+    )
+    p.add_argument(
+        "--mavlink-allow-unsigned", action="store_true", help="sign, but also accept unsigned frames (never bad ones)"
+    )
+
+
 def _depth_shape(text: str) -> tuple[int, int]:
     try:
         h, w = (int(x) for x in text.lower().split("x"))
@@ -64,6 +83,7 @@ def _vehicle(args: argparse.Namespace) -> int:
     import threading
     from dataclasses import replace
 
+    from coopsar.mavsign import resolve_key
     from coopsar.scenario import ScenarioError
     from sim.sensors.depth import DepthCameraParams
     from sim.sensors.lidar3d import Lidar3DParams
@@ -73,6 +93,7 @@ def _vehicle(args: argparse.Namespace) -> int:
 
     h, w = _depth_shape(args.depth_shape)
     try:
+        key = resolve_key(key_file=args.mavlink_key_file, unsigned=args.mavlink_unsigned)
         suite = replace(
             SuiteParams(),
             depth=DepthCameraParams(width=w, height=h),
@@ -93,6 +114,8 @@ def _vehicle(args: argparse.Namespace) -> int:
             ),
             suite=suite,
             firmware=args.firmware,
+            mavlink_key=key,
+            mavlink_allow_unsigned=args.mavlink_allow_unsigned,
         )
         vehicle = SitlVehicle(cfg)
     except (ScenarioError, ValueError, KeyError, OSError) as exc:

@@ -277,6 +277,8 @@ class Demo(FaultInjection):
                 "127.0.0.1:0",
                 "--speed",
                 f"{self.cfg.speed:g}",
+                "--mavlink-key-file",
+                str(self._mavlink_key_file()),
                 *self.cfg.extra_vehicle_args,
             ),
         )
@@ -289,6 +291,14 @@ class Demo(FaultInjection):
             )
             u.relay_port = int(self._ready_line(u.relay)["port"])
         u.agent = self._start_agent(u)
+
+    def _mavlink_key_file(self) -> Path:
+        """The run's MAVLink signing key (random, mode 0600), shared by its vehicles and agents."""
+        from coopsar.mavsign import load_or_create_key
+
+        path = self.run_dir / "mavlink.key"
+        load_or_create_key(path)
+        return path
 
     def _ready_line(self, child: Child) -> dict[str, Any]:
         """The vehicle's ``{"event": "ready", ...}`` line with the ports it bound."""
@@ -316,6 +326,8 @@ class Demo(FaultInjection):
                 (f"ws://127.0.0.1:{u.relay_port}" if u.relay else self.url.replace("http://", "ws://")) + "/ws/uav",
                 "--mavlink",
                 f"udpout:127.0.0.1:{u.mavlink_port}",
+                "--mavlink-key-file",
+                str(self._mavlink_key_file()),
                 "--sensors",
                 f"127.0.0.1:{u.sensor_port}",
                 "--speed",

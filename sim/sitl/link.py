@@ -10,11 +10,18 @@ Addresses (``--mavlink``):
   to a GCS on 14550), listening on an OS-chosen local port for its replies.
 
 Every frame sent is MAVLink 2. Frames from peers may be MAVLink 1 or 2.
+
+Signing (``key``, see :mod:`coopsar.mavsign`): every frame sent is signed, and a received
+frame counts only if its signature verifies (unsigned ones too with ``allow_unsigned``;
+a bad signature never). Without a key the link is unsigned, as standard clients (MAVSDK,
+QGroundControl, MAVProxy) expect. Only a datagram with an accepted frame makes its sender a
+peer, so a stranger's garbage or forgeries get no telemetry back.
 """
 
 from __future__ import annotations
 
 import contextlib
+import logging
 import select
 import socket
 import time
@@ -22,7 +29,10 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from coopsar import mavsign
+
 MAV = mavlink2
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -75,12 +85,24 @@ class MavlinkLink:
         address: where to listen / send (see the module docstring).
         sysid: our MAVLink system id; compid: our component id (1 = autopilot).
         peer_timeout_s: forget a peer silent this long.
+        key: 32-byte MAVLink 2 signing key, or None for an unsigned link.
+        allow_unsigned: with a key, still accept frames that carry no signature.
 
     Attributes:
         mav: the pymavlink codec; ``link.mav.heartbeat_send(...)`` sends to every peer.
+        bad_frames: frames dropped (bad CRC, garbage, refused signature).
+        rejections: dropped frames by reason.
     """
 
-    def __init__(self, address: str, sysid: int, compid: int = 1, peer_timeout_s: float = 30.0) -> None:
+    def __init__(
+        self,
+        address: str,
+        sysid: int,
+        compid: int = 1,
+        peer_timeout_s: float = 30.0,
+        key: bytes | None = None,
+        allow_unsigned: bool = False,
+    ) -> None:
         self.address = LinkAddress.parse(address)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         bind = (self.address.host, self.address.port) if self.address.mode == "udpin" else ("127.0.0.1", 0)
@@ -94,7 +116,10 @@ class MavlinkLink:
         self.peer_timeout_s = peer_timeout_s
         self.mav = MAV.MAVLink(_Fanout(self.sock, self), srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
+        self.verifier = mavsign.install(self.mav, key, allow_unsigned) if key is not None else None
+        self.signed = key is not None
         self.bad_frames = 0
+        self.rejections: dict[str, int] = {}
         self.sysid = sysid
 
     def peers(self) -> list[tuple[str, int]]:
@@ -118,20 +143,35 @@ class MavlinkLink:
                 break
             except OSError:
                 break
-            self._peers[peer] = time.monotonic()
+            if self.verifier is not None:
+                self.verifier.begin_frame()
             try:
                 parsed = self.mav.parse_buffer(data) or []
-            except MAV.MAVError:
-                self.bad_frames += 1
+            except MAV.MAVError as exc:
+                self._drop(str(exc))
                 parsed = []
             finally:
                 self._reset_parser()
+            accepted = False
             for m in parsed:
                 if m.get_type() == "BAD_DATA":
-                    self.bad_frames += 1
+                    reason = str(m.reason)
+                    if reason == "Invalid signature" and self.verifier and self.verifier.last_rejection:
+                        reason = self.verifier.last_rejection.reason
+                    self._drop(reason)
                 else:
                     msgs.append(m)
+                    accepted = True
+            if accepted:
+                self._peers[peer] = time.monotonic()
         return msgs
+
+    def _drop(self, reason: str) -> None:
+        self.bad_frames += 1
+        kind = reason[:24]
+        self.rejections[kind] = self.rejections.get(kind, 0) + 1
+        if self.rejections[kind] == 1:
+            log.warning("MAVLink frame dropped: %s (further ones of this kind are counted)", reason)
 
     def _reset_parser(self) -> None:
         """Drop any partial frame: a UDP datagram carries whole frames, so a truncated or

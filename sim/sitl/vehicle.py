@@ -164,6 +164,8 @@ class VehicleConfig:
         suite: sensor models.
         battery: battery model.
         firmware: ``"px4"`` or ``"ardupilot"`` (the ArduCopter-like profile).
+        mavlink_key: 32-byte MAVLink 2 signing key; None: unsigned (standard clients).
+        mavlink_allow_unsigned: with a key, still accept unsigned frames (never bad signatures).
     """
 
     scenario: str | Scenario = "sapience"
@@ -182,6 +184,8 @@ class VehicleConfig:
     suite: SuiteParams = field(default_factory=SuiteParams)
     battery: BatteryParams = field(default_factory=BatteryParams)
     firmware: str = "px4"
+    mavlink_key: bytes | None = field(default=None, repr=False)
+    mavlink_allow_unsigned: bool = False
 
     def __post_init__(self) -> None:
         if self.firmware not in ("px4", "ardupilot"):
@@ -224,7 +228,7 @@ class SitlVehicle:
         self.autopilot = Autopilot(ap_params, planner=self.planner.plan)
         self._ardu_hold = ARDU_LOITER
         self.suite = SensorSuite(self.scene, cfg.suite, cfg.seed)
-        self.link = MavlinkLink(cfg.mavlink, self.sysid)
+        self.link = MavlinkLink(cfg.mavlink, self.sysid, key=cfg.mavlink_key, allow_unsigned=cfg.mavlink_allow_unsigned)
         o = self.scenario.geo_origin
         self.origin = Geodetic(o.lat, o.lon, o.alt)
         self.missions = MissionServer(self.link.mav)
@@ -261,7 +265,12 @@ class SitlVehicle:
             "uav": self.uav.id,
             "sysid": self.sysid,
             "scenario": self.scenario.name,
-            "mavlink": {"mode": self.link.address.mode, "host": self.link.host, "port": self.link.port},
+            "mavlink": {
+                "mode": self.link.address.mode,
+                "host": self.link.host,
+                "port": self.link.port,
+                "signed": self.link.signed,
+            },
             "sensors": None if self.publisher is None else {"host": self.publisher.host, "port": self.publisher.port},
             "speed": self.config.speed,
             "firmware": self.config.firmware,

@@ -134,7 +134,7 @@ def sitl() -> Iterator[Autopilot]:
 
     argv = [sys.executable, "-m", "coopsar", "sim", "vehicle", "--scenario", "sapience", "--uav", "uav1"]
     proc = subprocess.Popen(
-        [*argv, "--mavlink", "udpin:127.0.0.1:0", "--sensors", "none"],
+        [*argv, "--mavlink", "udpin:127.0.0.1:0", "--sensors", "none", "--mavlink-unsigned"],
         stdout=subprocess.PIPE,
         text=True,
         start_new_session=True,

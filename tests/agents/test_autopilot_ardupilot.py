@@ -25,6 +25,7 @@ ORIGIN = (10.0, 20.0, 100.0)
 def ardupilot() -> Iterator[Autopilot]:
     argv = [sys.executable, "-m", "coopsar", "sim", "vehicle", "--scenario", "sapience", "--uav", "uav1"]
     argv += ["--mavlink", "udpin:127.0.0.1:0", "--sensors", "none", "--firmware", "ardupilot", "--speed", "2"]
+    argv += ["--mavlink-unsigned"]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True, start_new_session=True)
     try:
         port = json.loads(proc.stdout.readline())["mavlink"]["port"]

@@ -47,6 +47,7 @@ def vehicle() -> Iterator[dict]:
         "1.0",
         "--cloud-hz",
         "2",
+        "--mavlink-unsigned",
     ]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -16,7 +16,10 @@ ROOT = Path(__file__).resolve().parents[3]
 def sitl_vehicle(*extra: str, speed: float = 2.0, mavlink: str = "udpin:127.0.0.1:0") -> Iterator[dict]:
     """Run one SITL vehicle (sapience, uav1, sensors off); yield its ready info with ``proc``."""
     cmd = [sys.executable, "-m", "coopsar", "sim", "vehicle", "--scenario", "sapience", "--uav", "uav1"]
-    cmd += ["--mavlink", mavlink, "--sensors", "none", "--speed", str(speed), *extra]
+    cmd += ["--mavlink", mavlink, "--sensors", "none", "--speed", str(speed)]
+    # Standard clients (MAVSDK, QGC, an unsigned ground station) have no key: run unsigned
+    # unless the test passes its own signing options.
+    cmd += [*([] if any(a.startswith("--mavlink-key") for a in extra) else ["--mavlink-unsigned"]), *extra]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stdout.readline() if proc.stdout else ""
