@@ -409,6 +409,7 @@ class Runtime:
                 f"outbound queue full ({self.settings.link_queue_max} frames unread for "
                 f"{now - link.full_since:.1f} s, {link.dropped} dropped): the UAV does not read"
             )
+            log.warning("closing drone link %s: %s", link.uav_id, link.close_reason)
             m = self.active
             self.bus.publish(
                 "link_overflow",
