@@ -144,7 +144,7 @@ class RawWebSocket:
 
     def read_text(self) -> str:
         """Read one unfragmented server text frame (used only before the flood)."""
-        b0, b1 = self._exact(2)
+        _b0, b1 = self._exact(2)
         n = b1 & 0x7F
         if n == 126:
             n = struct.unpack(">H", self._exact(2))[0]
