@@ -27,10 +27,6 @@ Scope = dict[str, Any]
 Message = dict[str, Any]
 
 
-class BodyTooLarge(Exception):
-    """The request body passed the limit while it was being received."""
-
-
 class BodyLimit:
     """ASGI middleware: HTTP request bodies over ``max_bytes`` get 413 (websockets pass through)."""
 
@@ -47,28 +43,38 @@ class BodyLimit:
             await self._refuse(send, f"request body of {declared} bytes exceeds the {self.max_bytes}-byte limit")
             return
         seen = 0
-        started = False
+        started = refused = False
 
         async def counted_receive() -> Message:
-            nonlocal seen
+            nonlocal seen, refused
+            if refused:
+                return {"type": "http.disconnect"}
             message = await receive()
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > self.max_bytes:
-                    raise BodyTooLarge
+                    # Answer now and tell the app the client left: it stops reading, and
+                    # the close header makes uvicorn drop the connection with the rest unread.
+                    refused = True
+                    if not started:
+                        await self._refuse(send, f"request body exceeds the {self.max_bytes}-byte limit")
+                    return {"type": "http.disconnect"}
             return message
 
         async def tracked_send(message: Message) -> None:
             nonlocal started
+            if refused:
+                return  # the 413 was the response
             if message["type"] == "http.response.start":
                 started = True
             await send(message)
 
         try:
             await self.app(scope, counted_receive, tracked_send)
-        except BodyTooLarge:
-            if not started:
-                await self._refuse(send, f"request body exceeds the {self.max_bytes}-byte limit")
+        except Exception:
+            if not refused:
+                raise
+            log.debug("app error after a refused body (ignored)", exc_info=True)
 
     @staticmethod
     async def _refuse(send: Any, detail: str) -> None:
