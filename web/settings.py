@@ -49,7 +49,7 @@ class Settings(BaseSettings):
         2.0, ge=0, description="A drone link whose queue stays full this long is closed (the UAV does not read)."
     )
     max_body_bytes: int = Field(
-        16 * 1024 * 1024, gt=0, description="Largest HTTP request body, refused with 413 before authentication."
+        4 * 1024 * 1024, gt=0, description="Largest HTTP request body, refused with 413 before authentication."
     )
     keep_alive_s: float = Field(5.0, gt=0, description="Idle keep-alive connections are closed after this long.")
     head_timeout_s: float = Field(

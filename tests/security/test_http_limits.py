@@ -3,10 +3,10 @@ half-open requests, an oversized request head; and TLS."""
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import ssl
 import subprocess
-import time
 from pathlib import Path
 
 import httpx
@@ -35,9 +35,7 @@ def _post_body(port: int, total: int, chunked: bool) -> tuple[bytes, int]:
     """POST up to ``total`` bytes without a token; returns the response head and bytes sent."""
     s = socket.create_connection(("127.0.0.1", port), timeout=30)
     framing = "Transfer-Encoding: chunked" if chunked else f"Content-Length: {total}"
-    s.sendall(
-        f"POST /api/missions HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n{framing}\r\n\r\n".encode()
-    )
+    s.sendall(f"POST /api/missions HTTP/1.1\r\nHost: x\r\nContent-Type: application/json\r\n{framing}\r\n\r\n".encode())
     chunk = b"[" * MB
     sent = 0
     try:
@@ -61,8 +59,10 @@ def test_a_300_mb_body_without_a_token_is_refused_before_it_is_read(server: Serv
     before = rss_mb(server.proc.pid)
     head, sent = _post_body(server.port, 300 * MB, chunked)
     after = rss_mb(server.proc.pid)
-    print(f"300 MB body ({'chunked' if chunked else 'content-length'}): sent {sent / MB:.0f} MiB, "
-          f"RSS {before:.1f} -> {after:.1f} MiB, reply {head[:40]!r}")
+    print(
+        f"300 MB body ({'chunked' if chunked else 'content-length'}): sent {sent / MB:.0f} MiB, "
+        f"RSS {before:.1f} -> {after:.1f} MiB, reply {head[:40]!r}"
+    )
     assert head.startswith(b"HTTP/1.1 413")
     assert after - before < 50.0
     assert server.get("/api/health").status_code == 200
@@ -94,10 +94,8 @@ def test_half_open_requests_are_closed(server: ServerProcess) -> None:
 
 def test_an_oversized_request_head_is_refused(server: ServerProcess) -> None:
     s = socket.create_connection(("127.0.0.1", server.port), timeout=30)
-    try:
+    with contextlib.suppress(OSError):
         s.sendall(b"GET /api/health HTTP/1.1\r\nHost: x\r\nX-Big: " + b"a" * (200 * 1024) + b"\r\n\r\n")
-    except OSError:
-        pass
     head = s.recv(4096)
     s.close()
     assert head == b"" or head.startswith(b"HTTP/1.1 4")
@@ -148,4 +146,3 @@ def test_serve_cli_passes_tls_and_warns_off_loopback(tmp_path: Path) -> None:
         assert wait_for(lambda: any("plain HTTP on 0.0.0.0" in line for line in srv.lines), 10)
     finally:
         srv.stop()
-    time.sleep(0)
