@@ -111,14 +111,18 @@ def test_wrong_key_is_dropped_even_when_unsigned_is_allowed() -> None:
 
 
 def test_wrong_key_with_a_future_timestamp_cannot_block_the_vehicle(station) -> None:
-    """Old code: the forged timestamp was recorded before the signature check, then every valid packet was 'old'."""
+    """Old code: the forged timestamp was recorded before the signature check, then every valid packet was 'old'.
+
+    The forgery comes from the vehicle's own address (UDP sources are trivial to spoof on a LAN).
+    """
     gs, rejected = station
     now = mavsign.now_timestamp()
     forger = MavSender(("127.0.0.1", gs.port), key=WRONG, timestamp=now + 10 * YEAR)
     real = MavSender(("127.0.0.1", gs.port), key=KEY)
     try:
-        forger.heartbeat()
+        real.send_raw(forger.frame(forger.tx.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, 12, 129, 0, 4)))
         assert wait_for(lambda: rejected)
+        assert "bad signature" in rejected[0].reason
         _known(gs, real)
         before = gs.vehicles[1].messages
         real.heartbeat()
