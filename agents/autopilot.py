@@ -287,7 +287,7 @@ class Autopilot:
             autoreconnect=True,
         )
         if config.signing_key is not None:
-            mavsign.install(self.conn.mav, config.signing_key, config.allow_unsigned)
+            self._sign(config.signing_key, config.allow_unsigned)
         self.target_system = config.target_system or 0
         self.target_component = config.target_component or 0
         self.firmware = "px4"
@@ -308,6 +308,20 @@ class Autopilot:
         self._tx = threading.Thread(target=self._stream_loop, name="mavlink-tx", daemon=True)
         self._rx.start()
         self._tx.start()
+
+    def _sign(self, key: bytes, allow_unsigned: bool) -> None:
+        """Sign from the first frame: pymavlink starts a connection in MAVLink 1 (which cannot
+        sign) and swaps in a fresh, unsigned MAVLink 2 codec on the first v2 frame it hears,
+        so the v2 codec is put in place now, signing installed, and the swap switched off."""
+        old = self.conn.mav
+        mav2 = mavlink.MAVLink(
+            self.conn, srcSystem=self.config.source_system, srcComponent=self.config.source_component
+        )
+        mav2.robust_parsing = old.robust_parsing
+        self.conn.mav = mav2
+        self.conn.WIRE_PROTOCOL_VERSION = "2.0"
+        self.conn.first_byte = False
+        mavsign.install(mav2, key, allow_unsigned)
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> Autopilot:
