@@ -186,3 +186,20 @@ def test_the_sitl_vehicle_signs_and_ignores_unsigned_commands(tmp_path: Path) ->
         finally:
             gcs.close()
             stranger.close()
+
+
+def test_a_signed_agent_commands_a_signed_vehicle_and_a_keyless_one_cannot(tmp_path: Path) -> None:
+    """The agent's Autopilot signs from its first frame; without the key it hears nothing at all."""
+    from agents.autopilot import Autopilot, AutopilotConfig, AutopilotError
+
+    key_file = tmp_path / "mavlink.key"
+    key = mavsign.load_or_create_key(key_file)
+    with sitl_vehicle("--mavlink-key-file", str(key_file)) as info:
+        address = f"udpout:127.0.0.1:{info['mavlink']['port']}"
+        with Autopilot(AutopilotConfig(address=address, heartbeat_timeout_s=3.0)) as stranger:
+            with pytest.raises(AutopilotError, match="no autopilot heartbeat"):
+                stranger.connect()
+        with Autopilot(AutopilotConfig(address=address, signing_key=key, heartbeat_timeout_s=30.0)) as ap:
+            ap.connect()
+            ap.arm()
+            assert ap.wait_for(lambda t: t.armed, 10.0, "armed").armed
