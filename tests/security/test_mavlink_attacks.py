@@ -196,9 +196,9 @@ def test_a_signed_agent_commands_a_signed_vehicle_and_a_keyless_one_cannot(tmp_p
     key = mavsign.load_or_create_key(key_file)
     with sitl_vehicle("--mavlink-key-file", str(key_file)) as info:
         address = f"udpout:127.0.0.1:{info['mavlink']['port']}"
-        with Autopilot(AutopilotConfig(address=address, heartbeat_timeout_s=3.0)) as stranger:
-            with pytest.raises(AutopilotError, match="no autopilot heartbeat"):
-                stranger.connect()
+        stranger = Autopilot(AutopilotConfig(address=address, heartbeat_timeout_s=3.0))
+        with stranger, pytest.raises(AutopilotError, match="no autopilot heartbeat"):
+            stranger.connect()
         with Autopilot(AutopilotConfig(address=address, signing_key=key, heartbeat_timeout_s=30.0)) as ap:
             ap.connect()
             ap.arm()
