@@ -869,7 +869,10 @@ class Runtime:
             return None
         if s.mavlink_signing_key:
             return mavsign.signing_key(s.mavlink_signing_key)
-        return mavsign.load_or_create_key(s.mavlink_key_file or s.data_dir / "mavlink.key")
+        path = s.mavlink_key_file or s.data_dir / "mavlink.key"
+        key = mavsign.load_or_create_key(path)
+        log.info("MAVLink signing on with the key in %s (give the vehicles and agents the same file)", path)
+        return key
 
     def _on_mavlink_reject(self, r: MavlinkRejection) -> None:
         """A refused MAVLink frame (receive thread): one ``mavlink_rejected`` event on the loop."""
