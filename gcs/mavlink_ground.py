@@ -220,18 +220,24 @@ class GroundStation:
         out: list[object] = []
         if self._verifier is not None:
             self._verifier.begin_frame()
-        try:
-            msgs = rx.parse_buffer(data) or []
-        except mavlink.MAVError as exc:
-            self._reject(f"unparsable: {exc}", addr, None, None)
-            return out
-        for msg in msgs:
+        chunk: bytes = data
+        while True:  # frame by frame, so each refusal is reported with its own reason
+            try:
+                msg = rx.parse_char(chunk)
+            except mavlink.MAVError as exc:
+                self._reject(f"unparsable: {exc}", addr, None, None)
+                return out
+            chunk = b""
+            if msg is None:
+                if rx.buf_len() > 0:
+                    self._reject(f"truncated frame ({rx.buf_len()} bytes left over)", addr, None, None)
+                return out
             if msg.get_type() == "BAD_DATA":  # robust parsing reports bad CRCs and signatures this way
                 self._bad_data(msg, addr)
-                continue
-            if self._handle(msg, addr):
+            elif self._handle(msg, addr):
                 out.append(msg)
-        return out
+            if self._verifier is not None:
+                self._verifier.begin_frame()
 
     def _bad_data(self, msg: object, addr: tuple[str, int]) -> None:
         raw = bytes(msg.data)  # type: ignore[attr-defined]

@@ -203,3 +203,33 @@ def test_a_signed_agent_commands_a_signed_vehicle_and_a_keyless_one_cannot(tmp_p
             ap.connect()
             ap.arm()
             assert ap.wait_for(lambda t: t.armed, 10.0, "armed").armed
+
+
+def test_garbage_datagrams_are_each_refused_and_counted() -> None:
+    """Random bytes, truncated and bit-flipped frames: no exception, every datagram refused and counted."""
+    import random
+
+    rejected: list[MavlinkRejection] = []
+    gs = GroundStation(port=0, key=KEY, on_reject=rejected.append)
+    try:
+        good = MavSender(("127.0.0.1", gs.port), key=KEY)
+        frame = good.frame(good.tx.heartbeat_encode(mavlink.MAV_TYPE_QUADROTOR, 12, 129, 0, 4))
+        good.close()
+        r = random.Random(3)
+        datagrams = []
+        for i in range(3000):
+            kind = i % 3
+            if kind == 0:
+                datagrams.append(bytes(r.randrange(256) for _ in range(r.randrange(1, 300))))
+            elif kind == 1:
+                datagrams.append(frame[: r.randrange(1, len(frame))])
+            else:
+                flipped = bytearray(frame)
+                flipped[r.randrange(len(flipped))] ^= 1 << r.randrange(8)
+                datagrams.append(bytes(flipped))
+        for d in datagrams:
+            assert gs.feed(d, ("127.0.0.1", 9)) == []
+        assert gs.rejected >= len(datagrams) and gs.vehicles == {}
+        assert rejected and sum(x.count for x in rejected) <= gs.rejected
+    finally:
+        gs.stop()
