@@ -115,6 +115,20 @@ def rss_mb(pid: int) -> float:
     raise RuntimeError(f"no VmRSS for pid {pid}")
 
 
+def settled_rss_mb(pid: int, timeout: float = 60.0) -> float:
+    """RSS once start-up work is over (the server preloads open3d in a thread after it
+    starts): two readings a second apart within 1 MiB, so growth measured later is the test's."""
+    end = time.monotonic() + timeout
+    last = rss_mb(pid)
+    while time.monotonic() < end:
+        time.sleep(1.0)
+        now = rss_mb(pid)
+        if abs(now - last) < 1.0:
+            return now
+        last = now
+    return last
+
+
 class RawWebSocket:
     """A websocket client over a plain TCP socket that sends but never reads after the handshake.
 

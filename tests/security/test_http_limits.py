@@ -12,7 +12,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from tests.security.helpers import rss_mb, wait_for
+from tests.security.helpers import rss_mb, settled_rss_mb, wait_for
 from tests.web.conftest import make_settings
 from tests.web.server_proc import ServerProcess, write_config
 from web.server import BackgroundServer, transport_warning
@@ -56,7 +56,7 @@ def _post_body(port: int, total: int, chunked: bool) -> tuple[bytes, int]:
 def test_a_300_mb_body_without_a_token_is_refused_before_it_is_read(server: ServerProcess, chunked: bool) -> None:
     """Old code: the body was read in full before the 401; RSS rose to 1.2 GB."""
     assert server.proc is not None
-    before = rss_mb(server.proc.pid)
+    before = settled_rss_mb(server.proc.pid)
     head, sent = _post_body(server.port, 300 * MB, chunked)
     after = rss_mb(server.proc.pid)
     print(
@@ -71,7 +71,7 @@ def test_a_300_mb_body_without_a_token_is_refused_before_it_is_read(server: Serv
 def test_half_open_requests_are_closed(server: ServerProcess) -> None:
     """Old code: 300 half-open requests were all still held after 90 s (no head deadline)."""
     socks = []
-    for _ in range(100):
+    for _ in range(300):
         s = socket.create_connection(("127.0.0.1", server.port), timeout=30)
         s.sendall(b"GET /api/health HTTP/1.1\r\nHost: x\r\nX-Slow: ")
         s.setblocking(False)

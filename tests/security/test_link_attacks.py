@@ -12,7 +12,7 @@ import pytest
 from websockets.sync.client import ClientConnection, connect
 
 from coopsar import protocol as proto
-from tests.security.helpers import RawWebSocket, rss_mb, wait_for
+from tests.security.helpers import RawWebSocket, rss_mb, settled_rss_mb, wait_for
 from tests.web.server_proc import OPERATOR, UAV_TOKENS, ServerProcess, write_config
 from web.server import BackgroundServer
 
@@ -103,7 +103,7 @@ def test_a_uav_that_never_reads_is_closed_and_memory_stays_bounded(tmp_path: Pat
     srv = ServerProcess(write_config(tmp_path / "cfg.json", link_queue_max=1000, link_queue_grace_s=1.0)).start()
     try:
         assert srv.proc is not None
-        before = rss_mb(srv.proc.pid)
+        before = settled_rss_mb(srv.proc.pid)
         ws = RawWebSocket("127.0.0.1", srv.port, rcvbuf=4096)
         ws.send_text(_hello())
         assert json.loads(ws.read_text())["type"] == "welcome"

@@ -22,7 +22,7 @@ import pytest
 from websockets.sync.client import connect
 
 from coopsar import protocol as proto
-from tests.security.helpers import rss_mb
+from tests.security.helpers import rss_mb, settled_rss_mb
 from tests.web.server_proc import UAV_TOKENS, ServerProcess, write_config
 
 pytestmark = pytest.mark.integration
@@ -131,7 +131,7 @@ def _fuzz(tmp_path: Path, frames: int, seed: int) -> None:
     kinds: dict[str, int] = {}
     try:
         assert srv.proc is not None
-        before = rss_mb(srv.proc.pid)
+        before = settled_rss_mb(srv.proc.pid)
         with connect(srv.ws, max_size=None, open_timeout=10) as ws:
             ws.send(_second_hello(r))
             assert isinstance(proto.parse_server_message(ws.recv(timeout=10)), proto.Welcome)
