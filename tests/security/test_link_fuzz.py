@@ -7,7 +7,7 @@ must get exactly one non-fatal :class:`~coopsar.protocol.Error` reply (no frame 
 mix is dropped silently: the server documents no silent drop for a connected link), the
 link must stay open, and the server's RSS must grow by less than 50 MB.
 
-The default run sends 2,000 frames; the ``slow`` one 10,000 (``pytest -m slow``).
+It sends 10,000 frames (in ``make test``; pipelined in batches of 100).
 """
 
 from __future__ import annotations
@@ -156,10 +156,6 @@ def _fuzz(tmp_path: Path, frames: int, seed: int) -> None:
         srv.stop()
 
 
-def test_link_fuzz_short(tmp_path: Path) -> None:
-    _fuzz(tmp_path, 2_000, seed=1)
-
-
-@pytest.mark.slow
 def test_link_fuzz_10000_frames(tmp_path: Path) -> None:
+    """About 12 s on a loaded 2-core box, so it runs in ``make test``."""
     _fuzz(tmp_path, 10_000, seed=2)
