@@ -37,6 +37,7 @@ def _policy(args: argparse.Namespace) -> tuple[object, tuple[int, int] | None, s
 def _run(args: argparse.Namespace) -> int:
     from agents.altitude import AltitudeFilter
     from agents.autopilot import Autopilot, AutopilotConfig, AutopilotError
+    from agents.blocked import BlockedConfig
     from agents.link import GcsLink, LinkConfig
     from agents.loop import EventLog, LoopConfig, OnboardLoop
     from agents.safety import SafetyConfig, SafetyLayer
@@ -87,6 +88,7 @@ def _run(args: argparse.Namespace) -> int:
             # The learned policy was trained on goals metres away: it pursues a point 3 m
             # along the edge (still pulled back onto the edge, unlike aiming at the node).
             lookahead=1.0 if policy_name.startswith("apf") else 3.0,
+            blocked=BlockedConfig(after_s=args.blocked_after),
         )
         safety = SafetyLayer(SafetyConfig(min_floor_clearance=args.floor_clearance))
         loop = OnboardLoop(cfg, ap, link, sensors, policy, safety, altitude, events, depth_shape)
@@ -124,6 +126,12 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--rate", type=float, default=15.0, help="control rate, Hz of vehicle time (default 15)")
     p.add_argument("--link-loss-timeout", type=float, default=20.0, help="seconds of lost link before the failsafe")
     p.add_argument("--link-loss-action", choices=["rtl", "land"], default="rtl", help="failsafe action (default rtl)")
+    p.add_argument(
+        "--blocked-after",
+        type=float,
+        default=10.0,
+        help="seconds flying one edge without progress before reporting it blocked (default 10)",
+    )
     p.add_argument("--home-floor-z", type=float, default=None, help="world z of the take-off floor (default: SLAM z)")
     p.add_argument(
         "--floor-clearance",

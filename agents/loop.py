@@ -17,6 +17,18 @@ task, land for a delivery, hover and send ``ready`` for a synchronised landing, 
 finish). ``hold`` hovers until ``resume``; ``land`` lands now (and takes off again after its
 ``duration_s``); ``abort`` hovers and lands.
 
+Missions in sequence: the first assignment of a new mission (another ``mission_id``) starts
+a fresh mission onboard: the altitude filter forgets the levels of the last one (keeping
+the floor the UAV stands on), and the stall and blocked-edge bookkeeping (keyed on
+assignment ids, which every mission numbers from 1) is cleared. While the UAV stands on
+the ground the altitude filter is pinned to the floor (:meth:`AltitudeFilter.rest`):
+coasting on the IMU there for the minutes between two missions drifted it by metres.
+
+Blocked edges (:mod:`agents.blocked`): flying one edge without progress for
+``blocked.after_s`` reports it (:class:`coopsar.protocol.Blocked`) and hovers for the
+server's re-plan. Onboard health counters (tick overruns, scans dropped) go to the server
+in a ``health`` message whenever one grows.
+
 Link-loss failsafe (like PX4's data-link loss): when the ground link drops the UAV hovers
 where it is; if the link stays down ``link_loss_timeout_s`` it flies back along the nodes it
 came through and lands at home (``link_loss_action="rtl"``) or lands where it is
@@ -42,6 +54,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel
 
 from agents.autopilot import Autopilot, AutopilotError, Telemetry
+from agents.blocked import BlockedConfig, EdgeWatch
 from agents.link import GcsLink
 from agents.path import FollowConfig, PathFollower, Waypoint
 from agents.safety import SafetyLayer, depth_obstacle_points
@@ -126,6 +139,8 @@ class LoopConfig:
         down_hfov_deg, down_vfov_deg: the downward camera's field of view (D455: 87 x 58 degrees).
         depth_hfov_deg, depth_vfov_deg: the forward depth camera's field of view, for the
             braking rule's obstacle points (D455: 87 x 58 degrees).
+        blocked: when an edge without progress is reported blocked (:mod:`agents.blocked`).
+        health_min_s: at most one ``health`` message this often, seconds (vehicle time).
     """
 
     uav_id: str
@@ -160,6 +175,8 @@ class LoopConfig:
     down_vfov_deg: float = 58.0
     depth_hfov_deg: float = 87.0
     depth_vfov_deg: float = 58.0
+    blocked: BlockedConfig = field(default_factory=BlockedConfig)
+    health_min_s: float = 1.0
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 100.0:
@@ -319,6 +336,10 @@ class OnboardLoop:
         self._stop = threading.Event()
         self._t0: float | None = None
         self.ticks = TickStats(budget_s=1.0 / config.rate_hz)
+        self.edges = EdgeWatch(config.blocked)
+        self.blocked_reports = 0
+        self._health_sent = (0, 0)
+        self._next_health_t = 0.0
 
     # ------------------------------------------------------------------ running
     def stop(self) -> None:
@@ -382,7 +403,11 @@ class OnboardLoop:
     # ------------------------------------------------------------------ estimation
     def _estimate(self, f: SensorFrame) -> None:
         x, y, _slam_z, yaw = f.slam_pose
-        alt = self.altitude.update(f.down_depth, f.imu_vz, f.t, attitude=(f.roll, f.pitch))
+        rest = getattr(self.altitude, "rest", None)
+        if rest is not None and self.phase in (Phase.GROUND, Phase.LANDED) and self.ap.telemetry().landed:
+            alt = rest(f.t)  # standing on the floor: pinned there, not coasting on the IMU
+        else:
+            alt = self.altitude.update(f.down_depth, f.imu_vz, f.t, attitude=(f.roll, f.pitch))
         z = _as_float(alt)
         if hasattr(alt, "floor_z"):
             floor_z = float(alt.floor_z)
@@ -495,11 +520,20 @@ class OnboardLoop:
 
     def _accept_assignment(self, a: P.Assignment, resume: bool = False) -> None:
         t = self.now
+        if a.mission_id and a.mission_id != self.job_mission:
+            self._new_mission(a.mission_id)
         points = [Waypoint(p.node, p.position) for p in a.path]
         start_index = 1
         if resume and self.est is not None and len(points) > 1:
             d = [np.linalg.norm(np.array(p.position[:2]) - self.est.position[:2]) for p in points]
             start_index = max(1, int(np.argmin(d)))
+        elif self.est is not None and len(points) > 1 and self.phase not in (Phase.GROUND, Phase.LANDED):
+            # Away from path[0] (a re-plan after a blocked edge: the UAV is part-way along
+            # it): fly back to path[0] first, along the edge it came by, not a new straight
+            # line to path[1] that the graph never checked.
+            off = float(np.linalg.norm(np.array(points[0].position[:2]) - self.est.position[:2]))
+            if off > 2.0 * self.cfg.follow.pass_radius:
+                start_index = 0
         follower = PathFollower(
             points, self.cfg.follow, start_index=start_index, fly_through=a.kind == "task" and a.on_arrival == "none"
         )
@@ -534,6 +568,19 @@ class OnboardLoop:
             if self.phase == Phase.HOVER:
                 self.hold_reason = "start delay"
                 self._set_hover_point()
+
+    def _new_mission(self, mission_id: str) -> None:
+        """The first assignment of another mission: forget what belonged to the last one."""
+        previous = self.job_mission
+        self.job_mission = mission_id
+        self.edges.reset()
+        self._progress_key, self._stalled_key, self._best_dist = None, None, math.inf
+        self.mission_done = False
+        reset = getattr(self.altitude, "reset", None)
+        if previous is not None and reset is not None and self.est is not None:
+            # Keep the floor under the UAV (and its z); forget the last mission's levels.
+            reset(self.est.floor_z, float(self.est.position[2]))
+        self.events("new_mission", self.now, mission=mission_id, previous=previous, node=self.node)
 
     # ------------------------------------------------------------------ phases
     def _run_phase(self, tel: Telemetry) -> None:
@@ -633,12 +680,42 @@ class OnboardLoop:
             self._progress_key, self._best_dist, self._best_t = key, dist, t
         if t - self._best_t > self.cfg.stall_s:
             self._stalled_key = key
+        if self._watch_edge(job, pos, target, t):
+            return
         stalled = self._stalled_key == key
         aim = job.follower.carrot(pos, self.cfg.lookahead, start=job.start_position)
         if dist < self.cfg.approach_radius or stalled or target[2] - pos[2] > self.cfg.climb_first_dz:
             self._track(aim, job.follower.stop_distance(pos), "stalled" if stalled else "approach")
         else:
             self._steer(aim if self.cfg.policy_goal == "carrot" else target, job.follower.stop_distance(pos))
+
+    def _watch_edge(self, job: _Job, pos: NDArray[np.float64], target: NDArray[np.float64], t: float) -> bool:
+        """Report the current edge blocked after ``blocked.after_s`` without progress; True when it was."""
+        f = job.follower
+        i = f.index
+        if job.assignment_id < 0 or not 0 < i < len(f.points):
+            return False
+        key = (self.job_mission or "", job.assignment_id, i)
+        hit = self.edges.update(key, f.points[i - 1].node, f.points[i].node, pos, target, t)
+        if hit is None:
+            return False
+        self.blocked_reports += 1
+        position = (float(pos[0]), float(pos[1]), float(pos[2]))
+        self.link.send(
+            P.Blocked(
+                assignment_id=job.assignment_id,
+                from_node=hit.from_node,
+                to_node=hit.to_node,
+                position=position,
+                stalled_s=hit.stalled_s,
+            )
+        )
+        self.events("blocked", t, assignment=job.assignment_id, a=hit.from_node, b=hit.to_node, stalled_s=hit.stalled_s)
+        # Hover and wait for the re-plan the server pushes; ask for it if none comes.
+        self.job = None
+        self._hover("awaiting task")
+        self.next_request_t = t + 2.0
+        return True
 
     def _track(self, target: NDArray[np.float64], stop_distance: float, why: str) -> None:
         """Fly straight at ``target`` (a graph node: free space, edges clear by construction).
@@ -975,6 +1052,7 @@ class OnboardLoop:
                     node=self.node,
                 )
             )
+        self._maybe_health(t)
         f = self.frame
         if f.cloud is not None and len(f.cloud) and t >= self.next_scan_t and self.phase != Phase.GROUND:
             self.next_scan_t = t + 1.0 / self.cfg.scan_hz
@@ -984,6 +1062,21 @@ class OnboardLoop:
                 pts = pts[::step]
             pts = np.asarray(pts, dtype=np.float32) + np.asarray(self.cfg.lidar_offset, dtype=np.float32)
             self.link.send_scan(pts, self.odometry_pose(), f.t)
+
+    def _maybe_health(self, t: float) -> None:
+        """Send the health counters when one grew (at most every ``health_min_s``)."""
+        counts = (self.ticks.alarms, int(getattr(self.link.stats, "scans_dropped", 0)))
+        if counts == self._health_sent or t < self._next_health_t:
+            return
+        self._health_sent, self._next_health_t = counts, t + self.cfg.health_min_s
+        self.link.send(
+            P.Health(
+                t=float(t),
+                tick_overruns=counts[0],
+                tick_max_ms=round(self.ticks.max_s * 1e3, 1),
+                scans_dropped=counts[1],
+            )
+        )
 
     def odometry_pose(self) -> tuple[float, float, float, float]:
         """The pose in the odometry frame the map expects: origin and heading at the take-off pose."""
@@ -1004,6 +1097,7 @@ class OnboardLoop:
             "scans_acked": self.link.stats.scans_acked,
             "policy_share": round(self.policy_ticks / max(1, self.policy_ticks + self.track_ticks), 3),
             "ticks": self.ticks.summary(),
+            "blocked_reports": self.blocked_reports,
         }
 
 
@@ -1020,6 +1114,7 @@ class TickStats:
     alarm: float = 3.0
     count: int = 0
     over_budget: int = 0
+    alarms: int = 0
     max_s: float = 0.0
     last_s: float = 0.0
     _recent: list[float] = field(default_factory=list)
@@ -1036,6 +1131,7 @@ class TickStats:
         now = time.monotonic()
         if seconds > self.alarm * self.budget_s and now - self._last_alarm >= 1.0:
             self._last_alarm = now
+            self.alarms += 1
             return True
         return False
 

@@ -17,6 +17,8 @@ Conversation of one task (UAV -> server, server -> UAV)::
     reached (each node) ->
     ready (on_arrival=ready)  <- hold ... then land (both synchronised UAVs, same instant)
     action_done (after land) ->
+    blocked (no progress on an edge) ->   <- assignment (another route) | idle
+    health (onboard counters grew) ->
                               <- hold | resume | land | return_home | abort (any time)
 
 Everything invalid (not JSON, unknown ``type``, wrong field types, oversized frames) gets an
@@ -151,7 +153,39 @@ class ActionDone(_Msg):
     node: str = Field(min_length=1, max_length=64)
 
 
-UavMessage = Annotated[Hello | Telemetry | TaskRequest | Reached | Ready | ActionDone, Field(discriminator="type")]
+class Blocked(_Msg):
+    """The UAV made no progress on one edge of its path for a while: it is blocked.
+
+    The server marks the edge ``from_node``-``to_node`` blocked for this UAV's class,
+    cancels the assignment, and re-plans (another route, or the task goes to another UAV);
+    the UAV hovers where it is until the new assignment (or an ``idle``) arrives.
+    """
+
+    type: Literal["blocked"] = "blocked"
+    assignment_id: int = Field(ge=0)
+    from_node: str = Field(min_length=1, max_length=64, description="Last node passed (the edge's start).")
+    to_node: str = Field(min_length=1, max_length=64, description="The node it could not reach.")
+    position: Vec3 = Field(description="Where the UAV is, world frame.")
+    stalled_s: float = Field(ge=0.0, description="Flying time without progress, seconds.")
+
+
+class Health(_Msg):
+    """Onboard health counters, sent when one of them grows (at most about once a second).
+
+    The counters are cumulative since the agent started, so a lost or repeated message
+    loses nothing: the server raises an alert for each increase it sees.
+    """
+
+    type: Literal["health"] = "health"
+    t: float = Field(description="UAV clock, seconds.")
+    tick_overruns: int = Field(0, ge=0, description="Control ticks that ran over 3 budgets (cumulative).")
+    tick_max_ms: float = Field(0.0, ge=0.0, description="Longest control tick so far, milliseconds.")
+    scans_dropped: int = Field(0, ge=0, description="Scans lost when the bounded scan buffer overflowed (cumulative).")
+
+
+UavMessage = Annotated[
+    Hello | Telemetry | TaskRequest | Reached | Ready | ActionDone | Blocked | Health, Field(discriminator="type")
+]
 
 
 # --------------------------------------------------------------------------- server -> UAV
@@ -292,7 +326,9 @@ ServerMessage = Annotated[
 
 _UAV_ADAPTER: TypeAdapter[UavMessage] = TypeAdapter(UavMessage)
 _SERVER_ADAPTER: TypeAdapter[ServerMessage] = TypeAdapter(ServerMessage)
-UAV_TYPES: frozenset[str] = frozenset(["hello", "telemetry", "task_request", "reached", "ready", "action_done"])
+UAV_TYPES: frozenset[str] = frozenset(
+    ["hello", "telemetry", "task_request", "reached", "ready", "action_done", "blocked", "health"]
+)
 SERVER_TYPES: frozenset[str] = frozenset(
     [
         "welcome",
@@ -339,7 +375,9 @@ def _parse(text: str | bytes, adapter: TypeAdapter, known: frozenset[str], side:
         raise ProtocolError("invalid_message", f"bad {kind!r} message: " + "; ".join(parts), ref=kind) from None
 
 
-def parse_uav_message(text: str | bytes) -> Hello | Telemetry | TaskRequest | Reached | Ready | ActionDone:
+def parse_uav_message(
+    text: str | bytes,
+) -> Hello | Telemetry | TaskRequest | Reached | Ready | ActionDone | Blocked | Health:
     """Parse one text frame a UAV sent.
 
     Raises:

@@ -15,7 +15,9 @@ What the UI (``web.ui``) may use, read-only unless noted:
 * ``runtime.uav_status()``: link, telemetry, MAVLink and mission phase per UAV;
 * ``runtime.maps``: per-mission :class:`gcs.mapping.ingest.MapBuilder` (``maps.get(mission_id)``);
 * ``runtime.store``: the :class:`gcs.store.Store`;
-* ``runtime.settings``: the :class:`web.settings.Settings`.
+* ``runtime.settings``: the :class:`web.settings.Settings`;
+* ``runtime.watch``: the :class:`web.watchdogs.Watchdogs` (alerts; ``watch.scan_overflow(uav, total)``
+  reports scans lost from a bounded buffer).
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ from gcs.store import SqliteStore, Store
 from web.scene.editor import GraphEditor
 from web.scene.edits import AddNode, DeleteNode, Disconnect, EditRefused, EditResult, GraphEdit, MoveNode
 from web.settings import Settings
+from web.watchdogs import Watchdogs
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +60,26 @@ class Conflict(Exception):
 
 class NotFound(LookupError):
     """A named thing that does not exist (HTTP 404)."""
+
+
+def locate_node(graph: WaypointGraph, position: tuple[float, float, float], hint: str | None = None) -> str:
+    """The graph node a UAV at ``position`` is at: ``hint`` (its own report) within 1 m, else the nearest.
+
+    Nearest horizontally: a landed UAV is a metre or so below the node above its pad, as far
+    below it as below every other node of that floor; among nodes within 0.5 m of the
+    horizontally nearest, the vertically nearest wins (a node on a platform above the pad
+    against the one at the pad).
+    """
+    p = [float(v) for v in position]
+    if hint is not None and hint in graph.index:
+        q = graph.position(hint)
+        if math.hypot(q[0] - p[0], q[1] - p[1]) <= 1.0:
+            return hint
+    pos = graph.positions
+    dh = ((pos[:, 0] - p[0]) ** 2 + (pos[:, 1] - p[1]) ** 2) ** 0.5
+    near = [i for i in range(len(graph.ids)) if dh[i] <= float(dh.min()) + 0.5]
+    best = min(near, key=lambda i: (abs(float(pos[i, 2]) - p[2]), float(dh[i])))
+    return graph.ids[best]
 
 
 class MissionClock:
@@ -149,6 +172,7 @@ class Runtime:
         self._tasks: list[asyncio.Task[None]] = []
         self.counters = {"uav_messages": 0, "uav_errors": 0, "scans": 0, "commands_sent": 0}
         self.timings: dict[str, list[float]] = {}
+        self.watch = Watchdogs(self)
         self._resume_missions()
 
     # ------------------------------------------------------------------ scenario
@@ -312,15 +336,55 @@ class Runtime:
             self.store,
             allocator or self.settings.default_allocator,
             self.clock,
+            start_nodes=self.current_nodes(),
         )
         self.missions[m.id] = m
         return m
+
+    def current_nodes(self) -> dict[str, str]:
+        """Where each UAV is now, as a graph node: what a new mission plans from.
+
+        The reported position decides (the node nearest it, the UAV's own ``node`` report
+        when it is that close); without telemetry, the UAV's node at the end of the last
+        mission it flew. A UAV known to neither starts at its home node.
+        """
+        last: dict[str, str] = {}
+        for m in sorted(self.missions.values(), key=lambda m: m.record.created):
+            for uid, rec in m.uavs.items():
+                if m.state != MissionState.DRAFT:
+                    last[uid] = rec.node
+        out: dict[str, str] = {}
+        for u in self.scenario.uavs:
+            live = self.live.get(u.id)
+            tel = live.telemetry if live is not None else None
+            hint = tel.node if tel is not None and tel.node else last.get(u.id)
+            if tel is not None:
+                out[u.id] = locate_node(self.graph, tel.position, hint)
+            elif hint is not None and hint in self.graph.index:
+                out[u.id] = hint
+        return out
 
     def mission(self, mission_id: str) -> Mission:
         m = self.missions.get(mission_id)
         if m is None:
             raise NotFound(f"no mission {mission_id!r}")
         return m
+
+    def clear_blocked(self, mission_id: str, a: str | None, b: str | None, reason: str) -> list[dict[str, object]]:
+        """Clear one blocked-edge mark of a mission (or all) and send the re-planned tasks.
+
+        Raises:
+            NotFound: no such mission, or the edge is not marked.
+            ValueError: only one end of the edge given.
+        """
+        m = self.mission(mission_id)
+        before = [mk.to_dict() for mk in m.blocked.marks.values()]
+        try:
+            self.send(m.clear_blocked(a, b, reason))
+        except KeyError as exc:
+            raise NotFound(str(exc.args[0])) from None
+        left = {(mk.a, mk.b) for mk in m.blocked.marks.values()}
+        return [mk for mk in before if (mk["a"], mk["b"]) not in left]
 
     def mission_action(self, mission_id: str, action: str) -> Mission:
         """start, pause, resume or abort a mission and send what follows to the UAVs.
@@ -432,6 +496,9 @@ class Runtime:
         if isinstance(msg, proto.Telemetry):
             self.on_telemetry(uav_id, msg)
             return []
+        if isinstance(msg, proto.Health):
+            self.watch.on_health(uav_id, msg)
+            return []
         if isinstance(msg, proto.Hello):
             from gcs.mission import MissionInputError
 
@@ -448,6 +515,7 @@ class Runtime:
             proto.Reached: m.handle_reached,
             proto.Ready: m.handle_ready,
             proto.ActionDone: m.handle_action_done,
+            proto.Blocked: m.handle_blocked,
         }
         with self.store.transaction():
             out = handler[type(msg)](uav_id, msg)
@@ -469,6 +537,7 @@ class Runtime:
         s.min_battery = msg.battery if s.min_battery is None else min(s.min_battery, msg.battery)
         s.max_speed = max(s.max_speed, math.hypot(*msg.velocity))
         live.telemetry, live.received_at = msg, now
+        self.watch.on_telemetry(uav_id, msg)
 
     def scan_builder(self) -> MapBuilder:
         key = self.active.id if self.active else "unassigned"
@@ -744,6 +813,7 @@ class Runtime:
             await asyncio.sleep(min(0.5, self.settings.link_timeout_s / 4))
             try:
                 self.send(self.check_links())
+                self.watch.tick()
             except Exception:
                 log.exception("watchdog failed")
 
@@ -786,4 +856,4 @@ class Runtime:
                 c.put(text)
 
 
-__all__ = ["Conflict", "EditRefused", "Link", "NotFound", "Runtime"]
+__all__ = ["Conflict", "EditRefused", "Link", "NotFound", "Runtime", "locate_node"]

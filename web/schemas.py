@@ -208,6 +208,20 @@ class EventOut(BaseModel):
     mission_id: str | None
     uav_id: str | None
     data: dict[str, Any]
+    severity: Literal["info", "warning", "critical"] = Field(
+        "info", description="warning and critical events are alerts for the operator"
+    )
+
+
+class BlockedEdgeOut(BaseModel):
+    """An edge marked blocked in a mission: for UAVs of ``radius`` or larger."""
+
+    a: str
+    b: str
+    radius: float
+    uav_id: str
+    t: float
+    reason: str
 
 
 class UavOut(BaseModel):

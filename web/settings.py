@@ -39,6 +39,15 @@ class Settings(BaseSettings):
     link_timeout_s: float = Field(5.0, gt=0, description="A UAV offline this long is dropped from its mission.")
     hello_timeout_s: float = Field(5.0, gt=0, description="Time a new drone link has to send its hello.")
     low_battery: float = Field(0.2, ge=0, le=1, description="Battery fraction under which a UAV is sent home.")
+    progress_timeout_s: float = Field(
+        60.0, gt=0, description="A UAV holding an assignment that reaches no node this long (mission s) is an alert."
+    )
+    silent_link_s: float = Field(
+        3.0, gt=0, description="A connected link that carries no frame this long (s) is an alert."
+    )
+    arena_margin_m: float = Field(
+        0.5, ge=0, description="A reported position this far outside the arena's bounds (m) is an alert."
+    )
     max_text_bytes: int = Field(protocol.MAX_TEXT_BYTES, gt=0, description="Largest JSON message accepted.")
     max_scan_bytes: int = Field(8 * 1024 * 1024, gt=0, description="Largest binary scan frame accepted.")
     max_coordinate_m: float = Field(10_000.0, gt=0, description="Scan poses farther out are refused as corrupt.")

@@ -83,6 +83,8 @@ class AltitudeFilterParams:
         estimate_bias: estimate the IMU bias (second-order loop). ``False`` gives the
             first-order complementary filter (time constant ``1 / (2 zeta w)``), kept for
             the evaluation's ablation.
+        rest_height: height of the position reference above the floor while the vehicle
+            stands on it, m (:meth:`AltitudeFilter.rest`).
     """
 
     step_threshold: float = 0.15
@@ -102,6 +104,7 @@ class AltitudeFilterParams:
     max_levels: int = 32
     init_frames: int = 3
     estimate_bias: bool = True
+    rest_height: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.step_threshold > 0.0:
@@ -128,6 +131,8 @@ class AltitudeFilterParams:
             raise ValueError(f"init_frames must be >= 1, got {self.init_frames}")
         if self.max_levels < 1:
             raise ValueError(f"max_levels must be >= 1, got {self.max_levels}")
+        if not (math.isfinite(self.rest_height) and self.rest_height >= 0.0):
+            raise ValueError(f"rest_height must be finite and >= 0 m, got {self.rest_height}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -326,6 +331,32 @@ class AltitudeFilter:
                 b = self.bias - self._k2 * dt * e
                 self.bias = min(max(b, -p.max_bias), p.max_bias)
         return self._estimate(t, h, residual, level_change, m.valid_patches == 0, m.valid_patches)
+
+    def rest(self, t: float) -> AltitudeEstimate:
+        """The vehicle stands on the floor (the autopilot's land detector says so): z is that floor.
+
+        On the ground the downward camera is below its minimum depth, so :meth:`update` can
+        only coast on the IMU, and the IMU's bias error integrates without bound: minutes
+        parked between two missions left the estimate tens of metres off, and the next
+        take-off then "found" a floor at that height. Standing still on a known level is an
+        exact measurement instead: ``z = floor_z + rest_height``, the clock advances, the
+        bias estimate is kept (nothing was learnt about it) and the coast time is zero.
+
+        Raises:
+            ValueError: a non-finite ``t`` or one not after the previous sample.
+        """
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError(f"t must be finite, got {t}")
+        if self._t is not None and not t > self._t:
+            raise ValueError(f"sample times must increase: t={t} after t={self._t}")
+        self._t = t
+        self.z = self.floor_z + self.params.rest_height
+        self.initialised = True
+        self.coast_time = 0.0
+        self._pending = 0
+        self._init.clear()
+        return self._estimate(t, math.nan, math.nan, False, False, 0)
 
     def _unconfirmed_reversal(self, candidate: float, t: float) -> bool:
         """True while a change back to the level just left still awaits confirmation."""

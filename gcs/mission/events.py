@@ -3,6 +3,11 @@
 Publishing is synchronous (the server's event loop is single-threaded): each subscriber is
 called in turn. The store persists events; the web layer fans them out to dashboard
 websockets. A failing subscriber is reported on the log and does not stop the others.
+
+Every event has a severity, ``info``, ``warning`` or ``critical`` (the operator UI shows
+the last two as alerts). The severity is a property of the event's kind (:data:`SEVERITY`;
+kinds not listed are ``info``), so events written before severities existed, or by a store
+that does not keep the field, read back with the right one.
 """
 
 from __future__ import annotations
@@ -13,11 +18,13 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any
 
-from gcs.mission.records import Event
+from gcs.mission.records import SEVERITY, Event, Severity, severity_of
 
 log = logging.getLogger(__name__)
 
 Subscriber = Callable[[Event], None]
+
+__all__ = ["SEVERITY", "EventBus", "Severity", "Subscriber", "severity_of"]
 
 
 class EventBus:
@@ -63,3 +70,7 @@ class EventBus:
         """The most recent events, oldest first (optionally of one kind)."""
         items = [e for e in self._history if kind is None or e.kind == kind]
         return items[-limit:]
+
+    def alerts(self, limit: int = 200) -> list[Event]:
+        """The most recent warning and critical events, oldest first."""
+        return [e for e in self._history if e.severity != "info"][-limit:]

@@ -64,8 +64,12 @@ def create_mission(
     allocator: str = DEFAULT_ALLOCATOR,
     clock: Callable[[], float] = time.time,
     config: MissionConfig | None = None,
+    start_nodes: dict[str, str] | None = None,
 ) -> Mission:
     """A new draft mission for the scenario's mission ``spec_id``, persisted and announced.
+
+    ``start_nodes`` says where each UAV is now (a mission that follows another plans from
+    where that one left them); a UAV not in it starts at its home node.
 
     Raises:
         KeyError: no mission ``spec_id`` in the scenario.
@@ -78,16 +82,26 @@ def create_mission(
         mission_id, scenario_id, spec_id, spec.type, used, created=now, updated=now, requested_allocator=allocator
     )
     if isinstance(spec, MappingSpec):
+        tasks = mapping_tasks(spec, scenario.task_ids())
         mission: Mission = MappingMission(
-            record, scenario, graph, alloc, mapping_tasks(spec, scenario.task_ids()), bus, store, clock, config
+            record, scenario, graph, alloc, tasks, bus, store, clock, config, start_nodes=start_nodes
         )
     elif isinstance(spec, DeliverySpec):
-        mission = DeliveryMission(record, scenario, graph, alloc, delivery_tasks(spec), bus, store, clock, config)
+        mission = DeliveryMission(
+            record, scenario, graph, alloc, delivery_tasks(spec), bus, store, clock, config, start_nodes=start_nodes
+        )
     else:  # pragma: no cover - the schema has only these two
         raise ValueError(f"unsupported mission type {spec.type!r}")
     mission.persist_all()
     bus.publish(
-        "mission_created", mission_id, None, name=spec_id, kind=spec.type, allocator=used, tasks=len(mission.tasks)
+        "mission_created",
+        mission_id,
+        None,
+        name=spec_id,
+        kind=spec.type,
+        allocator=used,
+        tasks=len(mission.tasks),
+        start_nodes={u.id: u.node for u in mission.uavs.values()},
     )
     return mission
 

@@ -14,6 +14,38 @@ from typing import Any, Literal
 TaskStatus = Literal["pending", "assigned", "done"]
 AssignmentStatus = Literal["open", "done", "cancelled"]
 UavPhase = Literal["idle", "assigned", "ready", "landing", "waiting", "returning", "finished", "dropped"]
+Severity = Literal["info", "warning", "critical"]
+
+SEVERITY: dict[str, Severity] = {
+    # planning fallbacks: the mission goes on, but not as planned
+    "allocator_fallback": "warning",
+    "allocator_error": "warning",
+    "allocator_override": "info",
+    "conflict_unresolved": "warning",
+    "sync_degraded": "warning",
+    # UAVs and links
+    "uav_dropped": "warning",
+    "task_released": "info",
+    "link_down": "warning",
+    "link_silent": "warning",
+    "tick_overrun": "warning",
+    "scan_buffer_overflow": "warning",
+    "no_progress": "warning",
+    "pose_out_of_arena": "critical",
+    # blocked edges
+    "edge_blocked": "warning",
+    "task_unreachable": "critical",
+    # the ground station itself
+    "map_failed": "warning",
+    "mavlink_unavailable": "warning",
+    "land_all": "critical",
+}
+"""Severity of each event kind that is not ``info``: the watchdogs' alerts and the fallbacks."""
+
+
+def severity_of(kind: str) -> Severity:
+    """The severity of an event kind (:data:`SEVERITY`, ``info`` when not listed)."""
+    return SEVERITY.get(kind, "info")
 
 
 class MissionState(StrEnum):
@@ -161,6 +193,8 @@ class Event:
         uav_id: UAV it concerns, if any.
         data: kind-specific details (JSON-serialisable).
         seq: store sequence number (0 until stored).
+        severity: ``info``, ``warning`` or ``critical``; default (empty): the kind's
+            (:func:`severity_of`), which is also what an event read back from the store gets.
     """
 
     t: float
@@ -169,6 +203,13 @@ class Event:
     uav_id: str | None = None
     data: dict[str, Any] = field(default_factory=dict)
     seq: int = 0
+    severity: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.severity:
+            self.severity = severity_of(self.kind)
+        elif self.severity not in ("info", "warning", "critical"):
+            raise ValueError(f"event severity must be info, warning or critical, got {self.severity!r}")
 
     def to_json(self) -> str:
         return json.dumps(asdict(self), default=str)

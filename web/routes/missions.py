@@ -9,7 +9,16 @@ from fastapi import APIRouter, HTTPException
 from gcs.allocation.registry import DEFAULT, names
 from web.auth import Operator, Viewer
 from web.routes.deps import ERRORS, RuntimeDep, Since
-from web.schemas import AllocatorsOut, EventOut, MissionIn, MissionOut, MissionRecordOut, MissionReport, ViewOut
+from web.schemas import (
+    AllocatorsOut,
+    BlockedEdgeOut,
+    EventOut,
+    MissionIn,
+    MissionOut,
+    MissionRecordOut,
+    MissionReport,
+    ViewOut,
+)
 
 router = APIRouter(prefix="/api", tags=["missions"], responses=ERRORS)
 NOT_FOUND = {404: {"description": "No such mission"}}
@@ -71,6 +80,28 @@ async def act(
     """Move a mission through its lifecycle (every move is an event)."""
     m = rt.mission_action(mission_id, action)
     return MissionOut(**m.snapshot())
+
+
+@router.get("/missions/{mission_id}/blocked", response_model=list[BlockedEdgeOut], responses=NOT_FOUND)
+async def blocked_edges(mission_id: str, rt: RuntimeDep, _: Viewer) -> list[BlockedEdgeOut]:
+    """Edges the mission's UAVs reported blocked (planning avoids them for UAVs of that radius or larger)."""
+    return [BlockedEdgeOut(**mk.to_dict()) for mk in rt.mission(mission_id).blocked.marks.values()]
+
+
+@router.delete(
+    "/missions/{mission_id}/blocked",
+    response_model=list[BlockedEdgeOut],
+    responses={**NOT_FOUND, 422: {"description": "Only one end of the edge given"}},
+)
+async def clear_blocked(
+    mission_id: str, rt: RuntimeDep, _: Operator, a: str | None = None, b: str | None = None, reason: str = ""
+) -> list[BlockedEdgeOut]:
+    """Clear the blocked mark of edge ``a``-``b`` (both omitted: every mark); returns what was cleared."""
+    try:
+        cleared = rt.clear_blocked(mission_id, a, b, reason)
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from None
+    return [BlockedEdgeOut(**mk) for mk in cleared]
 
 
 @router.get("/missions/{mission_id}/report", response_model=MissionReport, responses=NOT_FOUND)

@@ -154,7 +154,8 @@ def test_invalid_allocator_output_is_replaced(rig) -> None:
     assert rig.kinds("allocator_error")
 
 
-def test_allocator_idle_with_tasks_left_means_wait(rig) -> None:
+def test_allocator_idle_with_free_tasks_is_overridden(rig) -> None:
+    """Issue 18: a UAV asking while free reachable tasks wait always gets one (the nearest)."""
     m = rig.mission("mapping")
 
     class Lazy:
@@ -169,8 +170,12 @@ def test_allocator_idle_with_tasks_left_means_wait(rig) -> None:
     m.set_online("uav1", True)
     m.start()
     out = m.handle_request("uav1", proto.TaskRequest(request_id=1))
-    assert isinstance(out[0][1], proto.Idle)
-    assert m.uavs["uav1"].phase == "waiting"
+    assert isinstance(out[0][1], proto.Assignment)
+    here = m.graph.home_node("uav1")
+    nearest = min(m.tasks.values(), key=lambda t: m.graph.distance(here, t.node))
+    assert out[0][1].task == nearest.id
+    (override,) = rig.kinds("allocator_override")
+    assert override.data["task"] == nearest.id and "idle with free tasks" in override.data["reason"]
 
 
 def test_unknown_reached_is_refused(rig) -> None:
