@@ -150,3 +150,69 @@ def test_reset_starts_a_new_flight(filt: AltitudeFilter) -> None:
     assert filt.level_changes == 2 and len(filt.events) == 2
     filt.reset(home_floor_z=1.0)
     assert filt.level_changes == 0 and not filt.events and filt.levels == [1.0] and filt.bias == 0.0
+
+
+def _park_then_take_off(filt: AltitudeFilter, parked_s: float, rest: bool) -> tuple[list[float], list[float]]:
+    """Hover at 1 m, land, stand ``parked_s`` on the floor, take off to 1 m again.
+
+    The IMU is unbiased in flight and 3 cm/s off on the ground, a bias the filter cannot
+    have learnt in flight (in the SITL, parked agents' estimates drifted by 0.6 and 2 cm/s).
+
+    Returns the estimated and true z of every frame after the second take-off began.
+    """
+    from sim.sensors.downward import DownwardCamera
+
+    from tests.agents.altitude.conftest import CAMERA, PLATFORM
+
+    cam, rng = DownwardCamera(CAMERA), np.random.default_rng(4)
+    bias = 0.03
+    up = path((0.8, 0.0, 0.0, 1.0), (0.8, 0.0, 1.0, 0.5))
+    flight = [("air", p) for p in np.concatenate([up, hover([0.8, 0.0, 1.0], 2.0), up[::-1]])]
+    flight += [("ground", np.array([0.8, 0.0, 0.0]))] * round(parked_s / DT)
+    second = len(flight)
+    flight += [("air", p) for p in np.concatenate([up, hover([0.8, 0.0, 1.0], 3.0)])]
+    pos = np.array([p for _, p in flight])
+    vel = np.gradient(pos, DT, axis=0)
+    blind = np.full((CAMERA.height, CAMERA.width), np.nan)
+    z_est, z_true = [], []
+    for k, (where, p) in enumerate(flight):
+        t = k * DT
+        if where == "ground" and rest:
+            e = filt.rest(t)
+        else:
+            depth = blind if where == "ground" else cam.render(p[None, :], np.zeros(1), PLATFORM, rng)[0]
+            e = filt.update(depth, float(vel[k, 2]) + (bias if where == "ground" else 0.0), t, (0.0, 0.0))
+        if k >= second:
+            z_est.append(e.z)
+            z_true.append(float(p[2]))
+    return z_est, z_true
+
+
+def test_parked_between_missions_coasting_drifts_but_resting_does_not() -> None:
+    """Issue 19: minutes on the ground between two missions sent the estimate to 30-55 m.
+
+    On the floor the camera is below its minimum depth, so ``update`` coasts on the biased
+    IMU; the next take-off then takes the drifted z for a new floor level. ``rest`` (what
+    the onboard loop calls while the autopilot says landed) pins z to the floor.
+    """
+    z_est, z_true = _park_then_take_off(AltitudeFilter(home_floor_z=0.0), 120.0, rest=False)
+    assert max(abs(a - b) for a, b in zip(z_est, z_true, strict=True)) > 3.0  # the bug: out of a 3 m building
+    z_est, z_true = _park_then_take_off(AltitudeFilter(home_floor_z=0.0), 120.0, rest=True)
+    err = [abs(a - b) for a, b in zip(z_est, z_true, strict=True)]
+    assert max(err) < 0.1
+    assert max(z_est) < 3.0  # inside the arena
+
+
+def test_rest_refuses_time_going_backwards(filt: AltitudeFilter) -> None:
+    filt.rest(1.0)
+    with pytest.raises(ValueError, match="sample times must increase"):
+        filt.rest(1.0)
+    with pytest.raises(ValueError, match="finite"):
+        filt.rest(math.nan)
+
+
+def test_rest_height_is_validated() -> None:
+    with pytest.raises(ValueError, match="rest_height"):
+        AltitudeFilterParams(rest_height=-0.1)
+    f = AltitudeFilter(AltitudeFilterParams(rest_height=0.05), home_floor_z=1.0)
+    assert f.rest(0.0).z == pytest.approx(1.05)
