@@ -121,9 +121,7 @@ def test_no_progress_while_holding_an_assignment(fast) -> None:
         while time.time() < end and not stalled:  # alive (telemetry) but not moving on
             _telemetry(ws, a.path[0].position)
             time.sleep(0.2)
-            stalled = [
-                e for e in api.get(f"/api/missions/{mid}/events", params={"kind": "no_progress"}).json()
-            ]
+            stalled = [e for e in api.get(f"/api/missions/{mid}/events", params={"kind": "no_progress"}).json()]
         assert stalled, "no no_progress alert within 8 s (limit 1 s)"
         e = stalled[0]
         assert e["severity"] == "warning" and e["uav_id"] == "uav2"

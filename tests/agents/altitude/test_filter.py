@@ -161,7 +161,6 @@ def _park_then_take_off(filt: AltitudeFilter, parked_s: float, rest: bool) -> tu
     Returns the estimated and true z of every frame after the second take-off began.
     """
     from sim.sensors.downward import DownwardCamera
-
     from tests.agents.altitude.conftest import CAMERA, PLATFORM
 
     cam, rng = DownwardCamera(CAMERA), np.random.default_rng(4)

@@ -46,7 +46,7 @@ def test_second_mapping_mission_plans_from_where_the_first_left_the_uavs(demo_ri
     where = {u: r.node for u, r in m1.uavs.items()}
     assert where == {"uav1": "HB", "uav2": "HA"}  # the demo's mapping swaps the take-off sites
 
-    m2, fleet, first = _fly(demo_rig, "mapping", "m2", where)
+    m2, _fleet, first = _fly(demo_rig, "mapping", "m2", where)
     starts = {uav: msg.path[0].node for uav, msg in first if isinstance(msg, proto.Assignment)}
     assert starts == where, "uav1 was planned from HA while parked at HB (issue 19)"
     for a in m2.assignments.values():  # every path is a graph path from where the UAV was
@@ -62,7 +62,7 @@ def test_second_mapping_mission_plans_from_where_the_first_left_the_uavs(demo_ri
 def test_delivery_after_mapping_starts_where_mapping_ended(demo_rig: Rig) -> None:
     m1, _, _ = _fly(demo_rig, "mapping", "m1", None)
     where = {u: r.node for u, r in m1.uavs.items()}
-    m2, fleet, first = _fly(demo_rig, "delivery", "m2", where)
+    m2, _fleet, first = _fly(demo_rig, "delivery", "m2", where)
     starts = {uav: msg.path[0].node for uav, msg in first if isinstance(msg, proto.Assignment)}
     assert starts == {u: where[u] for u in starts} and starts
     assert m2.state == MissionState.COMPLETED
