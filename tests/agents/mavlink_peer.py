@@ -45,6 +45,7 @@ class MavlinkPeer:
         self.offboard_timeout_s = offboard_timeout_s / time_scale
         self.time_scale = time_scale
         self.failsafe_events = 0
+        self.east_limit: float | None = None  # an invisible wall: east (ENU x) never passes it
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -101,6 +102,8 @@ class MavlinkPeer:
             if self.armed:
                 for i in range(3):
                     self.ned[i] += self.vel[i] * dt * self.time_scale
+                if self.east_limit is not None and self.ned[1] > self.east_limit:
+                    self.ned[1] = self.east_limit
                 self.yaw += self.yaw_rate * dt * self.time_scale
             if self.ned[2] >= 0.0:
                 self.ned[2] = 0.0

@@ -18,6 +18,7 @@ import pytest
 from pydantic import BaseModel
 
 from agents.autopilot import Autopilot, AutopilotConfig
+from agents.blocked import BlockedConfig
 from agents.guidance.policy import ApfPolicy
 from agents.link import GcsLink, LinkConfig
 from agents.loop import EventLog, LoopConfig, OnboardLoop, Phase
@@ -77,14 +78,20 @@ def pp(node: str, x: float, y: float, z: float) -> P.PathPoint:
 
 
 class Rig:
-    def __init__(self, link_loss_timeout_s: float = 20.0) -> None:
+    def __init__(self, link_loss_timeout_s: float = 20.0, blocked_after_s: float = 10.0) -> None:
         self.server = ScriptedServer()
         self.ap = Autopilot(AutopilotConfig(address="udpin:127.0.0.1:0", command_timeout_s=1.0, time_scale=SCALE))
         self.peer = MavlinkPeer(self.ap.conn.port.getsockname()[1], time_scale=SCALE)
         self.ap.connect(5)
         self.link = GcsLink(LinkConfig(url=self.server.url, uav_id="uav1", token="secret", backoff_max_s=0.3)).start()
         self.events = EventLog("uav1", stream=open("/dev/null", "w"))  # noqa: SIM115
-        cfg = LoopConfig(uav_id="uav1", rate_hz=15, time_scale=SCALE, link_loss_timeout_s=link_loss_timeout_s)
+        cfg = LoopConfig(
+            uav_id="uav1",
+            rate_hz=15,
+            time_scale=SCALE,
+            link_loss_timeout_s=link_loss_timeout_s,
+            blocked=BlockedConfig(after_s=blocked_after_s),
+        )
         self.loop = OnboardLoop(
             cfg, self.ap, self.link, PeerSensors(self.peer), ApfPolicy(), SafetyLayer(), RangeAltitude(), self.events
         )
@@ -246,3 +253,63 @@ def test_link_loss_hovers_then_returns_home() -> None:
         assert math.hypot(p[0], p[1]) < 0.35 and p[2] < 0.1  # back home, on the ground
     finally:
         rig.close()
+
+
+def test_a_blocked_edge_is_reported_and_the_replan_flown_from_the_edge_start() -> None:
+    """Issue 18: stuck on an edge (an invisible wall at x = 1) -> ``blocked`` -> the new route is flown."""
+    rig = Rig(blocked_after_s=4.0)
+    try:
+        rig.peer.east_limit = 1.0
+        first = P.Assignment(
+            assignment_id=1, mission_id="m", task="T", path=[pp("H1", 0, 0, 1), pp("T", 3, 0, 1)], speed=0.6
+        )
+        around = P.Assignment(
+            assignment_id=2,
+            mission_id="m",
+            task="T",
+            path=[pp("H1", 0, 0, 1), pp("B", 0, 1.5, 1)],
+            speed=0.6,
+        )
+
+        def reply(msg: BaseModel) -> list[BaseModel]:
+            if isinstance(msg, P.TaskRequest) and msg.request_id == 1:
+                return [first.model_copy(update={"request_id": 1})]
+            if isinstance(msg, P.Blocked):
+                rig.peer.east_limit = None
+                return [around]
+            return []
+
+        rig.server.reply = reply
+        assert wait(lambda: any(isinstance(m, P.Blocked) for m in rig.server.messages), 40)
+        (b,) = [m for m in rig.server.messages if isinstance(m, P.Blocked)]
+        assert (b.assignment_id, b.from_node, b.to_node) == (1, "H1", "T")
+        assert b.stalled_s >= 4.0 and b.position[0] == pytest.approx(1.0, abs=0.15)
+        assert wait(lambda: any(isinstance(m, P.Reached) and m.node == "B" for m in rig.server.messages), 40)
+        reached = [(m.assignment_id, m.node) for m in rig.server.messages if isinstance(m, P.Reached)]
+        assert reached[-2:] == [(2, "H1"), (2, "B")], "back to the edge's start first, then the new route"
+        assert rig.loop.blocked_reports == 1 and "blocked" in rig.kinds()
+    finally:
+        rig.close()
+
+
+def test_a_new_mission_resets_the_onboard_mission_state(rig: Rig) -> None:
+    """Missions in sequence: assignment ids restart at 1; nothing of the last mission's bookkeeping is kept."""
+    sent = {"n": 0}
+
+    def reply(msg: BaseModel) -> list[BaseModel]:
+        if isinstance(msg, P.TaskRequest) and sent["n"] < 2:
+            sent["n"] += 1
+            mid = f"m{sent['n']}"
+            out_and_back = [pp("H1", 0, 0, 1), pp("T", 1.0, 0, 1)]
+            path = out_and_back if sent["n"] == 1 else out_and_back[::-1]
+            return [
+                P.Assignment(assignment_id=1, mission_id=mid, request_id=msg.request_id, path=path, speed=0.6),
+            ]
+        return []
+
+    rig.server.reply = reply
+    assert wait(lambda: [e.get("mission") for e in rig.events.events if e["event"] == "new_mission"] == ["m1", "m2"])
+    assert wait(lambda: sum(isinstance(m, P.Reached) for m in rig.server.messages) >= 2, 30)
+    assert rig.loop.job_mission == "m2"
+    reached = [(m.assignment_id, m.node) for m in rig.server.messages if isinstance(m, P.Reached)]
+    assert reached[:2] == [(1, "T"), (1, "H1")]  # the second mission's assignment 1 was flown, not ignored
