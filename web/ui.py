@@ -51,6 +51,7 @@ class OperatorUi:
         self._start_lock = threading.Lock()
         self._feed: asyncio.Task[None] | None = None
         self._sent_voxels: dict[tuple[str, str], set[int]] = {}
+        self._cloud_key: str | None = None
         self._last_paths: dict[str, tuple[str, ...]] = {}
         self._last_pose: dict[str, tuple[float, ...]] = {}
 
@@ -171,6 +172,12 @@ class OperatorUi:
         """Send each UAV's new voxels (never re-sent) to its live cloud; returns points sent."""
         m = self.runtime.active
         key = m.id if m is not None else "unassigned"
+        if m is not None and key != self._cloud_key:
+            # Live clouds are per mission: the last mission's must not stay drawn into the next.
+            if self._cloud_key is not None:
+                scene.clear_scans()
+            self._sent_voxels = {k: v for k, v in self._sent_voxels.items() if k[0] == key}
+            self._cloud_key = key
         builder = self.runtime.maps.get(key)
         if builder is None:
             return 0

@@ -284,6 +284,10 @@ class SceneServer:
         """Add one LiDAR scan (world-frame points) to a UAV's live cloud."""
         return self.clouds.add_scan(uav_id, points)
 
+    def clear_scans(self) -> None:
+        """Remove every UAV's live cloud (a new mission's live clouds start empty)."""
+        self.clouds.clear()
+
     # -- maps ------------------------------------------------------------------------
     def completed_missions(self) -> list[str]:
         try:

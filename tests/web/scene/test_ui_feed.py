@@ -74,3 +74,21 @@ def test_node_states_and_paths_follow_the_mission(ui) -> None:
     ui.push_mission(scene)  # type: ignore[attr-defined]
     assert scene.graph_view.states[task.node] == "visited"
     assert scene.graph_view.states[other.node] == "assigned"
+
+
+@pytest.mark.integration
+def test_live_clouds_are_per_mission(ui) -> None:
+    """Issue 19: the last mission's live cloud must not stay drawn into the next one."""
+    runtime = ui.runtime  # type: ignore[attr-defined]
+    scene = ui.scene()  # type: ignore[attr-defined]
+    body = np.random.default_rng(1).uniform([1.0, -1.0, -0.5], [3.0, 1.0, 0.5], size=(300, 3)).astype(np.float32)
+    first = runtime.create_mission("mapping", "greedy")
+    runtime.active = first
+    assert runtime.scan_builder().add_scan("uav1", 0, (0.0, 0.0, 1.0, 0.0), body)
+    assert ui.push_clouds(scene) > 0  # type: ignore[attr-defined]
+    assert scene.clouds.stats("uav1")["held_points"] > 0
+    runtime.active = runtime.create_mission("mapping", "greedy")
+    assert ui.push_clouds(scene) == 0  # type: ignore[attr-defined]  # no scans in the new mission yet
+    assert scene.clouds.stats("uav1")["held_points"] == 0
+    assert runtime.scan_builder().add_scan("uav1", 0, (0.0, 0.0, 1.0, 0.0), body)
+    assert ui.push_clouds(scene) > 0  # type: ignore[attr-defined]  # the same voxels, sent again for this mission
