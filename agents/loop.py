@@ -532,7 +532,7 @@ class OnboardLoop:
             # it): fly back to path[0] first, along the edge it came by, not a new straight
             # line to path[1] that the graph never checked.
             off = float(np.linalg.norm(np.array(points[0].position[:2]) - self.est.position[:2]))
-            if off > 2.0 * self.cfg.follow.pass_radius:
+            if off > 2.5 * self.cfg.follow.pass_radius:
                 start_index = 0
         follower = PathFollower(
             points, self.cfg.follow, start_index=start_index, fly_through=a.kind == "task" and a.on_arrival == "none"

@@ -399,6 +399,9 @@ class Runtime:
             for uid, link in self.links.items():
                 if uid in m.uavs and not link.closing:
                     m.set_online(uid, True)
+            if m.state == MissionState.DRAFT:  # UAVs may have moved since it was created
+                for uid, node in self.current_nodes().items():
+                    m.place(uid, node)
         from gcs.mission import TransitionError
 
         try:

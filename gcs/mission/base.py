@@ -365,6 +365,14 @@ class Mission:
         """Hook for subclasses (delivery re-evaluates a pending synchronised landing)."""
         return []
 
+    def place(self, uav_id: str, node: str) -> None:
+        """Before the start: the UAV is now at ``node`` (it moved since the mission was created)."""
+        u = self.uavs.get(uav_id)
+        if self.state != MissionState.DRAFT or u is None or node not in self.graph.index or u.node == node:
+            return
+        u.node = node
+        self._save_uav(u)
+
     def rejoin(self, uav_id: str) -> None:
         """A dropped UAV is back (it reconnected with enough battery): it may take tasks again."""
         u = self.uavs[uav_id]
