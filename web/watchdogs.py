@@ -6,7 +6,7 @@ matters, once when it ends, so a persisting condition is one alert, not a flood:
 
 * ``pose_out_of_arena`` (critical): a UAV's reported position (its altitude estimate
   included) is outside the arena by more than ``Settings.arena_margin_m``;
-  ``pose_in_arena`` (info) when it is back.
+  ``pose_in_arena`` (info) when it is back within half that margin.
 * ``no_progress`` (warning): a UAV holding an assignment in a running mission has reached
   no node for ``Settings.progress_timeout_s`` mission seconds (start delays, synchronised
   waits and delivery landings excepted).
@@ -78,6 +78,12 @@ class Watchdogs:
             if not arena.min[i] - margin <= p[i] <= arena.max[i] + margin
         ]
         w = self._of(uav_id)
+        if not outside and w.out_of_arena:
+            # Hysteresis: back in only half the margin inside it, or a pose hovering at the
+            # margin (an estimate 0.5 m under the floor) flaps out and in at every report.
+            back = margin / 2
+            if not all(arena.min[i] - back <= p[i] <= arena.max[i] + back for i in range(3)):
+                return
         if outside and not w.out_of_arena:
             w.out_of_arena = True
             self.rt.bus.publish(

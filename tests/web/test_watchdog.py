@@ -101,7 +101,11 @@ def test_pose_outside_the_arena_is_a_critical_alert_raised_once(fast) -> None:
         (out,) = _alerts(api, "pose_out_of_arena", "uav1")
         assert out["severity"] == "critical"
         assert out["data"]["position"] == [1.0, 1.0, 55.0] and "z 55.00" in out["data"]["reason"]
-        _telemetry(ws, (1.0, 1.0, 1.2), t=6.0)
+        for k in range(4):  # an estimate sitting at the margin (z -0.5 +- 0.05) does not flap out and in
+            _telemetry(ws, (1.0, 1.0, -0.45 - 0.1 * (k % 2)), t=6.0 + k)
+        time.sleep(0.3)
+        assert _alerts(api, "pose_in_arena", "uav1", timeout=0) == []
+        _telemetry(ws, (1.0, 1.0, 1.2), t=10.0)
         (back,) = _alerts(api, "pose_in_arena", "uav1")
         assert back["severity"] == "info"
         assert len(_alerts(api, "pose_out_of_arena", "uav1", timeout=0.5)) == 1
