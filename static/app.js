@@ -351,7 +351,9 @@ function trackEvent(e) {
 function addEvent(e) {
   if (e.kind === 'node_reached' && !$('#ev-telemetry').checked) return;
   const t = new Date((e.t ?? Date.now() / 1000) * 1000).toLocaleTimeString();
-  const li = el('li', { class: EVENT_CLASS(e.kind), dataset: { kind: e.kind } }, `${t}  ${describeEvent(e)}`);
+  // warning and critical events are the server's alerts (watchdogs, fallbacks): shown as such
+  const cls = e.severity === 'critical' ? 'alert critical' : e.severity === 'warning' ? 'alert warning' : EVENT_CLASS(e.kind);
+  const li = el('li', { class: cls, dataset: { kind: e.kind, severity: e.severity ?? 'info' } }, `${t}  ${describeEvent(e)}`);
   const list = $('#events');
   list.prepend(li);
   while (list.children.length > 300) list.lastChild.remove();
