@@ -27,7 +27,6 @@ from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario
 from gcs.allocation.base import IDLE, AllocationState, Allocator
 from gcs.conflicts import ConflictConfig, Resolution, Trajectory, Visit, resolve, timed_path
-from gcs.mission.blocked import BlockedEdges, BlockedMark, without_edges
 from gcs.mission.events import EventBus
 from gcs.mission.records import (
     TRANSITIONS,
@@ -37,6 +36,7 @@ from gcs.mission.records import (
     TaskRecord,
     UavRecord,
 )
+from gcs.mission.replan import Replanning
 from gcs.mission.views import GraphView
 from gcs.store import Store
 
@@ -81,7 +81,7 @@ class MissionConfig:
     speed: float | None = None
 
 
-class Mission:
+class Mission(Replanning):
     """Base mission: subclasses say which tasks exist, which are eligible and what arrival means.
 
     Args:
@@ -141,9 +141,7 @@ class Mission:
         self.seen: set[str] = set()
         self.views: dict[str, GraphView] = {uid: GraphView(uid) for uid in self.uavs}
         self.sync_ready: set[str] = set()
-        self.blocked = BlockedEdges()
-        self._class_graphs: dict[tuple[int, frozenset[tuple[str, str]]], WaypointGraph] = {}
-        self._unreachable: set[str] = set()
+        self._init_replanning()
         self.progress_at: dict[str, float] = {}
         """Mission clock of each UAV's last progress (assignment issued, node reached, action done)."""
         self._refresh_views()
@@ -189,19 +187,6 @@ class Mission:
     def view(self, uav_id: str) -> GraphView:
         """The server's graph view for one UAV (see :mod:`gcs.mission.views`)."""
         return self.views[uav_id]
-
-    def graph_for(self, uav_id: str) -> WaypointGraph:
-        """The graph a UAV is planned on: the mission's, without the edges blocked for its class."""
-        removed = self.blocked.for_radius(self.scenario.uav(uav_id).radius) if len(self.blocked) else frozenset()
-        if not removed:
-            return self.graph
-        key = (id(self.graph), removed)
-        g = self._class_graphs.get(key)
-        if g is None:
-            if len(self._class_graphs) > 16:
-                self._class_graphs.clear()
-            g = self._class_graphs[key] = without_edges(self.graph, removed)
-        return g
 
     def open_assignments(self) -> list[AssignmentRecord]:
         return [a for a in self.assignments.values() if a.status == "open"]
@@ -459,103 +444,6 @@ class Mission:
         self._check_uav(uav_id)
         raise MissionInputError("unexpected", f"{self.kind} missions have no on-arrival actions")
 
-    def handle_blocked(self, uav_id: str, msg: proto.Blocked) -> list[Command]:
-        """A UAV could not fly an edge of its path: mark it blocked for the UAV's class and re-plan.
-
-        The assignment is cancelled and its task released; the UAV (at the edge's start node
-        as far as planning goes: the agent flies back to it first) and every waiting UAV are
-        dispatched again on graphs without the blocked edge, so the task goes by another route
-        or to another UAV. A task no active UAV can reach any more raises ``task_unreachable``.
-
-        Raises:
-            MissionInputError: the assignment is not the UAV's, or the edge is not on its path.
-        """
-        u = self._check_uav(uav_id)
-        a = self._assignment_for(uav_id, msg.assignment_id, "blocked")
-        pairs = set(zip(a.nodes[:-1], a.nodes[1:], strict=True))
-        if (msg.from_node, msg.to_node) not in pairs:
-            raise MissionInputError(
-                "unexpected",
-                f"blocked: {msg.from_node}-{msg.to_node} is not an edge of assignment {a.id} ({' -> '.join(a.nodes)})",
-            )
-        radius = self.scenario.uav(uav_id).radius
-        reason = f"{uav_id} made no progress for {msg.stalled_s:.1f} s"
-        mark = self.blocked.mark(msg.from_node, msg.to_node, radius, uav_id, self.clock(), reason)
-        self.emit(
-            "edge_blocked",
-            uav_id,
-            a=mark.a,
-            b=mark.b,
-            radius=mark.radius,
-            assignment_id=a.id,
-            position=list(msg.position),
-            stalled_s=msg.stalled_s,
-        )
-        if a.status != "open" or self.current(uav_id) is not a:
-            return []  # a repeat after a reconnect: the re-plan already happened
-        now = self.clock()
-        a.status, a.finished = "cancelled", now
-        self._save_assignment(a)
-        released = []
-        if a.task is not None and self.tasks[a.task].status == "assigned":
-            t = self.tasks[a.task]
-            t.status, t.uav, t.assignment_id = "pending", None, None
-            self._save_task(t)
-            released.append(t.id)
-        u.node = msg.from_node
-        u.assignment_id = None
-        u.phase = "idle"
-        self._save_uav(u)
-        self.trajectories.pop(uav_id, None)
-        self._refresh_views()
-        for tid in released:
-            self.emit("task_released", uav_id, task=tid, reason=f"edge {mark.a}-{mark.b} blocked")
-        if self.state != MissionState.RUNNING:
-            return []
-        others = [w for w in self._waiting_online(include_finished=bool(released)) if w != uav_id]
-        out = self._dispatch([uav_id, *others])
-        self._check_unreachable()
-        return out
-
-    def clear_blocked(self, a: str | None = None, b: str | None = None, reason: str = "") -> list[Command]:
-        """An operator clears one blocked edge (or all): plan on it again and give waiting UAVs tasks.
-
-        Raises:
-            KeyError: that edge is not marked. ValueError: only one end given.
-        """
-        removed: list[BlockedMark] = self.blocked.clear(a, b)
-        for m in removed:
-            self.emit("edge_cleared", m.uav_id, a=m.a, b=m.b, reason=reason or "cleared by operator")
-        self._unreachable.clear()
-        if self.state != MissionState.RUNNING or not removed:
-            return []
-        pending = any(t.status == "pending" for t in self.tasks.values())
-        return self._dispatch(self._waiting_online(include_finished=pending))
-
-    def _check_unreachable(self) -> None:
-        """Raise ``task_unreachable`` (critical) once for each pending task no active UAV can reach."""
-        active = [u for u, r in self.uavs.items() if r.active]
-        for t in self.tasks.values():
-            if t.status != "pending" or t.id in self._unreachable:
-                continue
-            reach = False
-            for uid in active:
-                g = self.graph_for(uid)
-                start = self.current(uid).nodes[-1] if self.current(uid) is not None else self.uavs[uid].node
-                if np.isfinite(g.dist[g.index[start], g.index[t.node]]):
-                    reach = True
-                    break
-            if not reach:
-                self._unreachable.add(t.id)
-                self.emit(
-                    "task_unreachable",
-                    None,
-                    task=t.id,
-                    node=t.node,
-                    blocked=[f"{m.a}-{m.b}" for m in self.blocked.marks.values()],
-                    reason="every route to it crosses an edge blocked for every active UAV; clear the mark or abort",
-                )
-
     def _arrived(self, u: UavRecord, a: AssignmentRecord) -> list[Command]:
         """The goal of ``a`` was reached. Base behaviour: complete tasks, finish finals."""
         now = self.clock()
@@ -727,41 +615,6 @@ class Mission:
             else:
                 out += self._assign(u, tasks[k], rid.get(u))
         return out
-
-    def _reachable_choice(
-        self, state: AllocationState, rows: list[str], tasks: list[TaskRecord], choice: np.ndarray
-    ) -> np.ndarray:
-        """Every asking UAV gets a task it can reach whenever a free one exists.
-
-        The allocator plans on the mission's graph, so a task behind an edge blocked for a
-        UAV's class is replaced by the nearest free task that UAV can reach. An allocator may
-        also keep an asking UAV idle while free tasks wait (planning them for a UAV that is
-        busy or stuck): the UAV then gets the nearest free task it can reach instead, with an
-        ``allocator_override`` event, so nobody hovers with work left.
-        """
-        avail = state.available()
-        used = {int(k) for k in choice if k != IDLE}
-        for i, u in enumerate(rows):
-            if not state.needs[i]:
-                continue
-            g = self.graph_for(u)
-            here = g.index[self.uavs[u].node]
-            dist = np.array([g.dist[here, g.index[t.node]] for t in tasks])
-            k = int(choice[i])
-            if k != IDLE and np.isfinite(dist[k]):
-                continue
-            free = [j for j in range(len(tasks)) if avail[j] and np.isfinite(dist[j]) and j not in used]
-            if k != IDLE:
-                used.discard(k)
-            if not free:
-                choice[i] = IDLE
-                continue
-            j = min(free, key=lambda j: dist[j])
-            why = f"task {tasks[k].id} is unreachable (blocked edges)" if k != IDLE else "idle with free tasks left"
-            self.emit("allocator_override", u, task=tasks[j].id, reason=why)
-            choice[i] = j
-            used.add(j)
-        return choice
 
     def _no_task(self, uav_id: str, request_id: int | None, available: bool) -> list[Command]:
         u = self.uavs[uav_id]

@@ -1,0 +1,186 @@
+"""Re-planning around blocked edges: the part of :class:`gcs.mission.base.Mission` issue 18 added.
+
+A mixin of :class:`~gcs.mission.base.Mission` (it uses the mission's tasks, UAV standings,
+dispatch and events): per-class planning graphs (:meth:`Replanning.graph_for`), the
+``blocked`` report (:meth:`Replanning.handle_blocked`), the operator's clear
+(:meth:`Replanning.clear_blocked`), the ``task_unreachable`` alert, and the rule that an
+asking UAV with a free task it can reach always gets one (:meth:`Replanning._reachable_choice`).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+from pydantic import BaseModel
+
+from coopsar import protocol as proto
+from coopsar.graph import WaypointGraph
+from gcs.allocation.base import IDLE, AllocationState
+from gcs.mission.blocked import BlockedEdges, BlockedMark, without_edges
+from gcs.mission.records import MissionState, TaskRecord
+
+if TYPE_CHECKING:
+    from gcs.mission.base import Mission
+
+Command = tuple[str, BaseModel]
+
+
+class Replanning:
+    """Blocked-edge bookkeeping and re-planning (mixed into :class:`~gcs.mission.base.Mission`)."""
+
+    blocked: BlockedEdges
+    _class_graphs: dict[tuple[int, frozenset[tuple[str, str]]], WaypointGraph]
+    _unreachable: set[str]
+
+    def _init_replanning(self) -> None:
+        self.blocked = BlockedEdges()
+        self._class_graphs = {}
+        self._unreachable = set()
+
+    def graph_for(self: Mission, uav_id: str) -> WaypointGraph:
+        """The graph a UAV is planned on: the mission's, without the edges blocked for its class."""
+        removed = self.blocked.for_radius(self.scenario.uav(uav_id).radius) if len(self.blocked) else frozenset()
+        if not removed:
+            return self.graph
+        key = (id(self.graph), removed)
+        g = self._class_graphs.get(key)
+        if g is None:
+            if len(self._class_graphs) > 16:
+                self._class_graphs.clear()
+            g = self._class_graphs[key] = without_edges(self.graph, removed)
+        return g
+
+    def handle_blocked(self: Mission, uav_id: str, msg: proto.Blocked) -> list[Command]:
+        """A UAV could not fly an edge of its path: mark it blocked for the UAV's class and re-plan.
+
+        The assignment is cancelled and its task released; the UAV (at the edge's start node
+        as far as planning goes: the agent flies back to it first) and every waiting UAV are
+        dispatched again on graphs without the blocked edge, so the task goes by another route
+        or to another UAV. A task no active UAV can reach any more raises ``task_unreachable``.
+
+        Raises:
+            MissionInputError: the assignment is not the UAV's, or the edge is not on its path.
+        """
+        from gcs.mission.base import MissionInputError
+
+        u = self._check_uav(uav_id)
+        a = self._assignment_for(uav_id, msg.assignment_id, "blocked")
+        pairs = set(zip(a.nodes[:-1], a.nodes[1:], strict=True))
+        if (msg.from_node, msg.to_node) not in pairs:
+            raise MissionInputError(
+                "unexpected",
+                f"blocked: {msg.from_node}-{msg.to_node} is not an edge of assignment {a.id} ({' -> '.join(a.nodes)})",
+            )
+        radius = self.scenario.uav(uav_id).radius
+        reason = f"{uav_id} made no progress for {msg.stalled_s:.1f} s"
+        mark = self.blocked.mark(msg.from_node, msg.to_node, radius, uav_id, self.clock(), reason)
+        self.emit(
+            "edge_blocked",
+            uav_id,
+            a=mark.a,
+            b=mark.b,
+            radius=mark.radius,
+            assignment_id=a.id,
+            position=list(msg.position),
+            stalled_s=msg.stalled_s,
+        )
+        if a.status != "open" or self.current(uav_id) is not a:
+            return []  # a repeat after a reconnect: the re-plan already happened
+        now = self.clock()
+        a.status, a.finished = "cancelled", now
+        self._save_assignment(a)
+        released = []
+        if a.task is not None and self.tasks[a.task].status == "assigned":
+            t = self.tasks[a.task]
+            t.status, t.uav, t.assignment_id = "pending", None, None
+            self._save_task(t)
+            released.append(t.id)
+        u.node = msg.from_node
+        u.assignment_id = None
+        u.phase = "idle"
+        self._save_uav(u)
+        self.trajectories.pop(uav_id, None)
+        self._refresh_views()
+        for tid in released:
+            self.emit("task_released", uav_id, task=tid, reason=f"edge {mark.a}-{mark.b} blocked")
+        if self.state != MissionState.RUNNING:
+            return []
+        others = [w for w in self._waiting_online(include_finished=bool(released)) if w != uav_id]
+        out = self._dispatch([uav_id, *others])
+        self._check_unreachable()
+        return out
+
+    def clear_blocked(self: Mission, a: str | None = None, b: str | None = None, reason: str = "") -> list[Command]:
+        """An operator clears one blocked edge (or all): plan on it again and give waiting UAVs tasks.
+
+        Raises:
+            KeyError: that edge is not marked. ValueError: only one end given.
+        """
+        removed: list[BlockedMark] = self.blocked.clear(a, b)
+        for m in removed:
+            self.emit("edge_cleared", m.uav_id, a=m.a, b=m.b, reason=reason or "cleared by operator")
+        self._unreachable.clear()
+        if self.state != MissionState.RUNNING or not removed:
+            return []
+        pending = any(t.status == "pending" for t in self.tasks.values())
+        return self._dispatch(self._waiting_online(include_finished=pending))
+
+    def _check_unreachable(self: Mission) -> None:
+        """Raise ``task_unreachable`` (critical) once for each pending task no active UAV can reach."""
+        active = [u for u, r in self.uavs.items() if r.active]
+        for t in self.tasks.values():
+            if t.status != "pending" or t.id in self._unreachable:
+                continue
+            reach = False
+            for uid in active:
+                g = self.graph_for(uid)
+                start = self.current(uid).nodes[-1] if self.current(uid) is not None else self.uavs[uid].node
+                if np.isfinite(g.dist[g.index[start], g.index[t.node]]):
+                    reach = True
+                    break
+            if not reach:
+                self._unreachable.add(t.id)
+                self.emit(
+                    "task_unreachable",
+                    None,
+                    task=t.id,
+                    node=t.node,
+                    blocked=[f"{m.a}-{m.b}" for m in self.blocked.marks.values()],
+                    reason="every route to it crosses an edge blocked for every active UAV; clear the mark or abort",
+                )
+
+    def _reachable_choice(
+        self: Mission, state: AllocationState, rows: list[str], tasks: list[TaskRecord], choice: np.ndarray
+    ) -> np.ndarray:
+        """Every asking UAV gets a task it can reach whenever a free one exists.
+
+        The allocator plans on the mission's graph, so a task behind an edge blocked for a
+        UAV's class is replaced by the nearest free task that UAV can reach. An allocator may
+        also keep an asking UAV idle while free tasks wait (planning them for a UAV that is
+        busy or stuck): the UAV then gets the nearest free task it can reach instead, with an
+        ``allocator_override`` event, so nobody hovers with work left.
+        """
+        avail = state.available()
+        used = {int(k) for k in choice if k != IDLE}
+        for i, u in enumerate(rows):
+            if not state.needs[i]:
+                continue
+            g = self.graph_for(u)
+            here = g.index[self.uavs[u].node]
+            dist = np.array([g.dist[here, g.index[t.node]] for t in tasks])
+            k = int(choice[i])
+            if k != IDLE and np.isfinite(dist[k]):
+                continue
+            free = [j for j in range(len(tasks)) if avail[j] and np.isfinite(dist[j]) and j not in used]
+            if k != IDLE:
+                used.discard(k)
+            if not free:
+                choice[i] = IDLE
+                continue
+            j = min(free, key=lambda j: dist[j])
+            why = f"task {tasks[k].id} is unreachable (blocked edges)" if k != IDLE else "idle with free tasks left"
+            self.emit("allocator_override", u, task=tasks[j].id, reason=why)
+            choice[i] = j
+            used.add(j)
+        return choice
