@@ -336,6 +336,7 @@ class OnboardLoop:
         self._stop = threading.Event()
         self._t0: float | None = None
         self.ticks = TickStats(budget_s=1.0 / config.rate_hz)
+        self._altitude_warm = False
         self.edges = EdgeWatch(config.blocked)
         self.blocked_reports = 0
         self._health_sent = (0, 0)
@@ -404,10 +405,20 @@ class OnboardLoop:
     def _estimate(self, f: SensorFrame) -> None:
         x, y, _slam_z, yaw = f.slam_pose
         rest = getattr(self.altitude, "rest", None)
-        if rest is not None and self.phase in (Phase.GROUND, Phase.LANDED) and self.ap.telemetry().landed:
-            alt = rest(f.t)  # standing on the floor: pinned there, not coasting on the IMU
+        # Standing on the floor: pinned there, not coasting on the IMU. Not before the first
+        # update: that call compiles the filter's numba kernel (seconds on a loaded machine,
+        # holding the GIL), which must happen at start-up, not in the first tick of a take-off,
+        # where it starved the setpoint stream into the autopilot's offboard-loss failsafe.
+        if (
+            rest is not None
+            and self._altitude_warm
+            and self.phase in (Phase.GROUND, Phase.LANDED)
+            and self.ap.telemetry().landed
+        ):
+            alt = rest(f.t)
         else:
             alt = self.altitude.update(f.down_depth, f.imu_vz, f.t, attitude=(f.roll, f.pitch))
+            self._altitude_warm = True
         z = _as_float(alt)
         if hasattr(alt, "floor_z"):
             floor_z = float(alt.floor_z)
