@@ -124,8 +124,9 @@ def _refuse_scan(runtime: Runtime, link: Link, code: str, message: str, seq: int
     runtime.counters["scans_refused"] += 1
     runtime.send_text(link, proto.encode(proto.Error(code=code, message=message, ref="scan", seq=seq)))
     mission_id = runtime.active.id if runtime.active else None
-    severity = "critical" if code in proto.SCAN_RETRY_CODES else "warning"
-    runtime.bus.publish("scan_refused", mission_id, link.uav_id, seq=seq, code=code, reason=message, severity=severity)
+    # the disk refusing a scan is critical (the map stops growing); a bad frame is a warning
+    kind = "scan_storage_failed" if code in proto.SCAN_RETRY_CODES else "scan_refused"
+    runtime.bus.publish(kind, mission_id, link.uav_id, seq=seq, code=code, reason=message)
 
 
 async def _handle_scan(runtime: Runtime, link: Link, data: bytes) -> None:

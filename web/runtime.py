@@ -16,7 +16,9 @@ What the UI (``web.ui``) may use, read-only unless noted:
 * ``runtime.maps``: per-mission :class:`gcs.mapping.ingest.MapBuilder` (``maps.get(mission_id)``),
   a :class:`gcs.clouds.MissionClouds` backed by the durable ``runtime.scanlog``;
 * ``runtime.store``: the :class:`gcs.store.Store`;
-* ``runtime.settings``: the :class:`web.settings.Settings`.
+* ``runtime.settings``: the :class:`web.settings.Settings`;
+* ``runtime.watch``: the :class:`web.watchdogs.Watchdogs` (alerts; ``watch.scan_overflow(uav, total)``
+  reports scans lost from a bounded buffer).
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ from gcs.store import SqliteStore, Store
 from web.scene.editor import GraphEditor
 from web.scene.edits import AddNode, DeleteNode, Disconnect, EditRefused, EditResult, GraphEdit, MoveNode
 from web.settings import Settings
+from web.watchdogs import Watchdogs
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +63,26 @@ class Conflict(Exception):
 
 class NotFound(LookupError):
     """A named thing that does not exist (HTTP 404)."""
+
+
+def locate_node(graph: WaypointGraph, position: tuple[float, float, float], hint: str | None = None) -> str:
+    """The graph node a UAV at ``position`` is at: ``hint`` (its own report) within 1 m, else the nearest.
+
+    Nearest horizontally: a landed UAV is a metre or so below the node above its pad, as far
+    below it as below every other node of that floor; among nodes within 0.5 m of the
+    horizontally nearest, the vertically nearest wins (a node on a platform above the pad
+    against the one at the pad).
+    """
+    p = [float(v) for v in position]
+    if hint is not None and hint in graph.index:
+        q = graph.position(hint)
+        if math.hypot(q[0] - p[0], q[1] - p[1]) <= 1.0:
+            return hint
+    pos = graph.positions
+    dh = ((pos[:, 0] - p[0]) ** 2 + (pos[:, 1] - p[1]) ** 2) ** 0.5
+    near = [i for i in range(len(graph.ids)) if dh[i] <= float(dh.min()) + 0.5]
+    best = min(near, key=lambda i: (abs(float(pos[i, 2]) - p[2]), float(dh[i])))
+    return graph.ids[best]
 
 
 class MissionClock:
@@ -161,6 +184,7 @@ class Runtime:
         }
         self.timings: dict[str, list[float]] = {}
         self.link_reports: dict[str, proto.LinkReport] = {}
+        self.watch = Watchdogs(self)
         self._resume_missions()
         self._restore_scans()
 
@@ -325,15 +349,55 @@ class Runtime:
             self.store,
             allocator or self.settings.default_allocator,
             self.clock,
+            start_nodes=self.current_nodes(),
         )
         self.missions[m.id] = m
         return m
+
+    def current_nodes(self) -> dict[str, str]:
+        """Where each UAV is now, as a graph node: what a new mission plans from.
+
+        The reported position decides (the node nearest it, the UAV's own ``node`` report
+        when it is that close); without telemetry, the UAV's node at the end of the last
+        mission it flew. A UAV known to neither starts at its home node.
+        """
+        last: dict[str, str] = {}
+        for m in sorted(self.missions.values(), key=lambda m: m.record.created):
+            for uid, rec in m.uavs.items():
+                if m.state != MissionState.DRAFT:
+                    last[uid] = rec.node
+        out: dict[str, str] = {}
+        for u in self.scenario.uavs:
+            live = self.live.get(u.id)
+            tel = live.telemetry if live is not None else None
+            hint = tel.node if tel is not None and tel.node else last.get(u.id)
+            if tel is not None:
+                out[u.id] = locate_node(self.graph, tel.position, hint)
+            elif hint is not None and hint in self.graph.index:
+                out[u.id] = hint
+        return out
 
     def mission(self, mission_id: str) -> Mission:
         m = self.missions.get(mission_id)
         if m is None:
             raise NotFound(f"no mission {mission_id!r}")
         return m
+
+    def clear_blocked(self, mission_id: str, a: str | None, b: str | None, reason: str) -> list[dict[str, object]]:
+        """Clear one blocked-edge mark of a mission (or all) and send the re-planned tasks.
+
+        Raises:
+            NotFound: no such mission, or the edge is not marked.
+            ValueError: only one end of the edge given.
+        """
+        m = self.mission(mission_id)
+        before = [mk.to_dict() for mk in m.blocked.marks.values()]
+        try:
+            self.send(m.clear_blocked(a, b, reason))
+        except KeyError as exc:
+            raise NotFound(str(exc.args[0])) from None
+        left = {(mk.a, mk.b) for mk in m.blocked.marks.values()}
+        return [mk for mk in before if (mk["a"], mk["b"]) not in left]
 
     def mission_action(self, mission_id: str, action: str) -> Mission:
         """start, pause, resume or abort a mission and send what follows to the UAVs.
@@ -348,6 +412,9 @@ class Runtime:
             for uid, link in self.links.items():
                 if uid in m.uavs and not link.closing:
                     m.set_online(uid, True)
+            if m.state == MissionState.DRAFT:  # UAVs may have moved since it was created
+                for uid, node in self.current_nodes().items():
+                    m.place(uid, node)
         from gcs.mission import TransitionError
 
         try:
@@ -448,6 +515,9 @@ class Runtime:
         if isinstance(msg, proto.LinkReport):
             self.on_link_report(uav_id, msg)
             return []
+        if isinstance(msg, proto.Health):
+            self.watch.on_health(uav_id, msg)
+            return []
         if isinstance(msg, proto.Hello):
             from gcs.mission import MissionInputError
 
@@ -464,6 +534,7 @@ class Runtime:
             proto.Reached: m.handle_reached,
             proto.Ready: m.handle_ready,
             proto.ActionDone: m.handle_action_done,
+            proto.Blocked: m.handle_blocked,
         }
         with self.store.transaction():
             out = handler[type(msg)](uav_id, msg)
@@ -485,6 +556,7 @@ class Runtime:
         s.min_battery = msg.battery if s.min_battery is None else min(s.min_battery, msg.battery)
         s.max_speed = max(s.max_speed, math.hypot(*msg.velocity))
         live.telemetry, live.received_at = msg, now
+        self.watch.on_telemetry(uav_id, msg)
 
     def scan_key(self) -> str:
         """The mission a scan arriving now belongs to (``unassigned`` between missions)."""
@@ -520,8 +592,15 @@ class Runtime:
                 unreadable=r.unreadable,
                 points=r.points,
                 seconds=round(r.seconds, 3),
-                severity="warning" if r.unreadable else "info",
             )
+            if r.unreadable:
+                self.bus.publish(
+                    "scans_unreadable",
+                    None if key == "unassigned" else key,
+                    None,
+                    scans=r.unreadable,
+                    message=f"{r.unreadable} stored scans could not be read back (corrupt segment rows skipped)",
+                )
 
     def on_link_report(self, uav_id: str, msg: proto.LinkReport) -> None:
         """Turn an agent's loss counters into warning events (only what grew since its last report)."""
@@ -530,25 +609,16 @@ class Runtime:
             last = proto.LinkReport(agent_started=msg.agent_started)
         self.link_reports[uav_id] = msg
         mission_id = self.active.id if self.active else None
-        lost = msg.scans_dropped - last.scans_dropped
-        if lost > 0:
-            self.bus.publish(
-                "scan_buffer_overflow",
-                mission_id,
-                uav_id,
-                severity="warning",
-                scans_lost=lost,
-                scans_lost_total=msg.scans_dropped,
-                dropped_seqs=msg.dropped_seqs,
-                message=f"{uav_id} dropped {lost} scans it could not send (its link buffer overflowed)",
-            )
+        if msg.scans_dropped > last.scans_dropped:
+            # the watchdog keeps one cumulative count per UAV, so the same loss reported
+            # again by the agent's ``health`` message raises no second alert
+            self.watch.scan_overflow(uav_id, msg.scans_dropped, "agent scan buffer full", dropped_seqs=msg.dropped_seqs)
         lost_msgs = msg.messages_dropped - last.messages_dropped
         if lost_msgs > 0:
             self.bus.publish(
                 "link_outbox_overflow",
                 mission_id,
                 uav_id,
-                severity="warning",
                 messages_lost=lost_msgs,
                 messages_lost_total=msg.messages_dropped,
                 message=f"{uav_id} dropped {lost_msgs} control messages (its outbox overflowed)",
@@ -837,6 +907,7 @@ class Runtime:
             await asyncio.sleep(min(0.5, self.settings.link_timeout_s / 4))
             try:
                 self.send(self.check_links())
+                self.watch.tick()
             except Exception:
                 log.exception("watchdog failed")
 
@@ -879,4 +950,4 @@ class Runtime:
                 c.put(text)
 
 
-__all__ = ["Conflict", "EditRefused", "Link", "NotFound", "Runtime"]
+__all__ = ["Conflict", "EditRefused", "Link", "NotFound", "Runtime", "locate_node"]

@@ -36,6 +36,7 @@ from gcs.mission.records import (
     TaskRecord,
     UavRecord,
 )
+from gcs.mission.replan import Replanning
 from gcs.mission.views import GraphView
 from gcs.store import Store
 
@@ -80,7 +81,7 @@ class MissionConfig:
     speed: float | None = None
 
 
-class Mission:
+class Mission(Replanning):
     """Base mission: subclasses say which tasks exist, which are eligible and what arrival means.
 
     Args:
@@ -93,8 +94,11 @@ class Mission:
         store: where state is persisted (None: in memory only).
         clock: server clock, seconds.
         config: see :class:`MissionConfig`.
-        uavs: UAV standings to resume from (default: every scenario UAV idle at home).
+        uavs: UAV standings to resume from (default: every scenario UAV idle at its start node).
         assignments: assignments to resume from.
+        start_nodes: where each UAV is when a new mission is created (a mission that
+            follows another starts from where that one left the UAVs: their landing node,
+            or the node nearest a UAV left hovering); a UAV not listed starts at its home node.
     """
 
     kind = "base"
@@ -112,6 +116,7 @@ class Mission:
         config: MissionConfig | None = None,
         uavs: list[UavRecord] | None = None,
         assignments: list[AssignmentRecord] | None = None,
+        start_nodes: dict[str, str] | None = None,
     ) -> None:
         self.record = record
         self.scenario = scenario
@@ -123,8 +128,9 @@ class Mission:
         self.config = config or MissionConfig()
         self.tasks: dict[str, TaskRecord] = {t.id: t for t in sorted(tasks, key=lambda t: t.order)}
         known = {u.id: u for u in uavs or []}
+        starts = {k: v for k, v in (start_nodes or {}).items() if v in graph.index}
         self.uavs: dict[str, UavRecord] = {
-            u.id: known.get(u.id) or UavRecord(u.id, graph.home_node(u.id)) for u in scenario.uavs
+            u.id: known.get(u.id) or UavRecord(u.id, starts.get(u.id) or graph.home_node(u.id)) for u in scenario.uavs
         }
         self.assignments: dict[int, AssignmentRecord] = {a.id: a for a in assignments or []}
         self._next_id = max(self.assignments, default=0) + 1
@@ -135,6 +141,9 @@ class Mission:
         self.seen: set[str] = set()
         self.views: dict[str, GraphView] = {uid: GraphView(uid) for uid in self.uavs}
         self.sync_ready: set[str] = set()
+        self._init_replanning()
+        self.progress_at: dict[str, float] = {}
+        """Mission clock of each UAV's last progress (assignment issued, node reached, action done)."""
         self._refresh_views()
         for a in self.open_assignments():
             u = self.uavs[a.uav]
@@ -323,7 +332,7 @@ class Mission:
         if send_home and uav_id in self.online and u.node == self.final_node(uav_id):
             out.append((uav_id, proto.Land(reason=f"dropped from mission: {reason}", node=u.node, issued_at=now)))
         elif send_home and uav_id in self.online:
-            nodes = self.graph.path(u.node, self.final_node(uav_id))
+            nodes = self.graph_for(uav_id).path(u.node, self.final_node(uav_id))
             msg = proto.ReturnHome(
                 assignment_id=self._take_id(),
                 reason=f"dropped from mission: {reason}",
@@ -340,6 +349,14 @@ class Mission:
     def _after_drop(self) -> list[Command]:
         """Hook for subclasses (delivery re-evaluates a pending synchronised landing)."""
         return []
+
+    def place(self, uav_id: str, node: str) -> None:
+        """Before the start: the UAV is now at ``node`` (it moved since the mission was created)."""
+        u = self.uavs.get(uav_id)
+        if self.state != MissionState.DRAFT or u is None or node not in self.graph.index or u.node == node:
+            return
+        u.node = node
+        self._save_uav(u)
 
     def rejoin(self, uav_id: str) -> None:
         """A dropped UAV is back (it reconnected with enough battery): it may take tasks again."""
@@ -409,6 +426,7 @@ class Mission:
         if msg.node not in a.reached:
             a.reached.append(msg.node)
         self._reanchor(uav_id, msg.node)
+        self.progress_at[uav_id] = self.clock()
         self.emit("node_reached", uav_id, node=msg.node, assignment_id=a.id, goal=msg.node == a.nodes[-1])
         if msg.node != a.nodes[-1]:
             self._save_assignment(a)
@@ -473,7 +491,7 @@ class Mission:
         return aid
 
     def _plan(self, uav_id: str, nodes: list[str], start: float, dwell: float) -> Trajectory:
-        return timed_path(uav_id, nodes, self.graph, self.speeds[uav_id], start, goal_dwell=dwell)
+        return timed_path(uav_id, nodes, self.graph_for(uav_id), self.speeds[uav_id], start, goal_dwell=dwell)
 
     def _goal_dwell_for(self, a: AssignmentRecord) -> float:
         if a.kind == "final":
@@ -586,6 +604,7 @@ class Mission:
             return []
         state, rows, tasks = self._allocation_state(want)
         choice = self._allocate(state) if state.available().any() else np.full(len(rows), IDLE, dtype=np.int64)
+        choice = self._reachable_choice(state, rows, tasks, choice)
         out: list[Command] = []
         for i, u in enumerate(rows):
             if u not in want:
@@ -613,6 +632,15 @@ class Mission:
         target = self.final_node(u.id)
         if u.node == target:
             return self._finish(u, request_id)
+        g = self.graph_for(u.id)
+        if not np.isfinite(g.dist[g.index[u.node], g.index[target]]):
+            if u.phase != "waiting":
+                u.phase = "waiting"
+                self._save_uav(u)
+                why = f"{u.id}'s final node is cut off by blocked edges"
+                self.emit("task_unreachable", u.id, node=target, reason=why)
+            reason = f"final node {target} unreachable (blocked edges)"
+            return [(u.id, proto.Idle(request_id=request_id, reason=reason, retry_after_s=self.config.retry_after_s))]
         res = self._resolve(u.id, target, self.config.landing_s)
         a = self._record(u.id, None, "final", res)
         msg = proto.ReturnHome(
@@ -630,7 +658,7 @@ class Mission:
             uav_id,
             self.uavs[uav_id].node,
             goal,
-            self.graph,
+            self.graph_for(uav_id),
             self.speeds[uav_id],
             now,
             self._obstacles(uav_id, now),
@@ -682,6 +710,7 @@ class Mission:
         u.assignment_id = a.id
         u.phase = "returning" if a.kind in {"final", "return"} else "assigned"
         self.trajectories[u.id] = res.trajectory
+        self.progress_at[u.id] = self.clock()
         self._save_assignment(a)
         self._save_uav(u)
         self.emit(

@@ -124,7 +124,7 @@ def test_refused_scans_get_an_error_naming_them_never_an_ack(srv: ServerProcess)
     assert isinstance(reply(ws), proto.Idle), "nothing else (no late ack) was queued for the refused scans"
     refused = events(srv, "scan_refused")
     assert [e["data"]["seq"] for e in refused] == [proto.MAX_SCAN_SEQ + 1, 10, 11, 12, 20]
-    assert all(e["data"]["severity"] == "warning" and e["uav_id"] == "uav1" for e in refused)
+    assert all(e["severity"] == "warning" and e["uav_id"] == "uav1" for e in refused)
     assert srv.get("/api/stats").json()["scans_refused"] == 5
     ws.close()
 
@@ -168,8 +168,8 @@ def test_agent_outage_overflow_is_reported_and_buffer_flushed(tmp_path: Path) ->
         assert a.stats.scans_acked == 10
         assert until(lambda: bool(events(srv, "scan_buffer_overflow")))
         (ev,) = events(srv, "scan_buffer_overflow")
-        assert ev["uav_id"] == "uav1" and ev["data"]["severity"] == "warning"
-        assert ev["data"]["scans_lost"] == 15 and ev["data"]["dropped_seqs"] == [seqs[0], seqs[14]]
+        assert ev["uav_id"] == "uav1" and ev["severity"] == "warning"
+        assert ev["data"]["new"] == ev["data"]["total"] == 15 and ev["data"]["dropped_seqs"] == [seqs[0], seqs[14]]
         a.send_scan(pts, POSE, 99.0)
         assert until(lambda: a.pending_scans == 0)
         assert len(events(srv, "scan_buffer_overflow")) == 1, "reported once, not on every message"
