@@ -339,8 +339,10 @@ class OnboardLoop:
         self._altitude_warm = False
         self.edges = EdgeWatch(config.blocked)
         self.blocked_reports = 0
-        self._health_sent = (0, 0)
+        self._health_sent: tuple[int, int, int, bool] = (0, 0, 0, False)
         self._next_health_t = 0.0
+        self.autopilot_lost = False
+        self.autopilot_losses = 0
 
     # ------------------------------------------------------------------ running
     def stop(self) -> None:
@@ -391,6 +393,7 @@ class OnboardLoop:
             return
         tel = self.ap.telemetry()
         self._watch_vehicle(tel)
+        self._watch_autopilot(tel)
         for msg in self.link.poll():
             self._handle(msg)
         self._watch_link()
@@ -1020,6 +1023,39 @@ class OnboardLoop:
         ):
             self._failsafe(self.cfg.link_loss_action)
 
+    # ------------------------------------------------------------------ autopilot loss
+    def _watch_autopilot(self, tel: Telemetry) -> None:
+        """The autopilot's heartbeat stopped (``Autopilot.link_lost``) or came back.
+
+        Recovery: while it is lost the client sends the autopilot nothing (its own
+        offboard-loss failsafe holds, then lands, as PX4 and ArduPilot do), the loop hovers on
+        recorded setpoints only, and the server is told at once (``health`` with
+        ``autopilot_lost``, an operator alert). When heartbeats return the loop re-enters
+        offboard if the vehicle is still airborne and resumes what it was doing; a vehicle
+        that landed meanwhile is left to :meth:`_watch_vehicle`'s landing logic.
+        """
+        lost = bool(getattr(self.ap, "link_lost", False))
+        if lost == self.autopilot_lost:
+            return
+        self.autopilot_lost = lost
+        t = self.now
+        if lost:
+            self.autopilot_losses += 1
+            self.events("autopilot_lost", t, phase=self.phase.value)
+            if self.phase in (Phase.FLY, Phase.TAKEOFF):
+                self._hover("autopilot lost")
+        else:
+            self.events("autopilot_restored", t, phase=self.phase.value, landed=bool(tel.landed))
+            if not tel.landed and self.phase in (Phase.FLY, Phase.TAKEOFF, Phase.HOVER):
+                try:
+                    self.ap.start_offboard()
+                except AutopilotError as exc:
+                    self.events("autopilot_error", t, error=str(exc))
+                    return
+                if self.hold_reason == "autopilot lost":
+                    self._resume_after_hold()
+        self._maybe_health(t, force=True)
+
     def _failsafe(self, action: str) -> None:
         self.failsafe = action
         self.events("failsafe", self.now, action=action)
@@ -1077,10 +1113,15 @@ class OnboardLoop:
             pts = np.asarray(pts, dtype=np.float32) + np.asarray(self.cfg.lidar_offset, dtype=np.float32)
             self.link.send_scan(pts, self.odometry_pose(), f.t)
 
-    def _maybe_health(self, t: float) -> None:
-        """Send the health counters when one grew (at most every ``health_min_s``)."""
-        counts = (self.ticks.alarms, int(getattr(self.link.stats, "scans_dropped", 0)))
-        if counts == self._health_sent or t < self._next_health_t:
+    def _maybe_health(self, t: float, force: bool = False) -> None:
+        """Send the health counters when one grew (at most every ``health_min_s``, unless ``force``)."""
+        counts = (
+            self.ticks.alarms,
+            int(getattr(self.link.stats, "scans_dropped", 0)),
+            self.autopilot_losses,
+            self.autopilot_lost,
+        )
+        if counts == self._health_sent or (t < self._next_health_t and not force):
             return
         self._health_sent, self._next_health_t = counts, t + self.cfg.health_min_s
         self.link.send(
@@ -1089,6 +1130,8 @@ class OnboardLoop:
                 tick_overruns=counts[0],
                 tick_max_ms=round(self.ticks.max_s * 1e3, 1),
                 scans_dropped=counts[1],
+                autopilot_losses=counts[2],
+                autopilot_lost=counts[3],
             )
         )
 

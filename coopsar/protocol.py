@@ -222,6 +222,10 @@ class Health(_Msg):
     tick_overruns: int = Field(0, ge=0, description="Control ticks that ran over 3 budgets (cumulative).")
     tick_max_ms: float = Field(0.0, ge=0.0, description="Longest control tick so far, milliseconds.")
     scans_dropped: int = Field(0, ge=0, description="Scans lost when the bounded scan buffer overflowed (cumulative).")
+    autopilot_lost: bool = Field(
+        False, description="The autopilot's heartbeat is missing now (the agent stopped commanding)."
+    )
+    autopilot_losses: int = Field(0, ge=0, description="Times the autopilot's heartbeat was lost (cumulative).")
 
 
 UavMessage = Annotated[

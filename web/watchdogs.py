@@ -50,6 +50,8 @@ class _UavWatch:
     link_received: int = -1
     link_changed_at: float = 0.0
     silent: bool = False
+    autopilot_losses: int = 0
+    autopilot_lost: bool = False
 
 
 class Watchdogs:
@@ -118,6 +120,23 @@ class Watchdogs:
             w.tick_overruns = msg.tick_overruns
         if msg.scans_dropped > w.scans_dropped:
             self.scan_overflow(uav_id, msg.scans_dropped, "agent scan buffer full")
+        self._autopilot(uav_id, w, msg)
+
+    def _autopilot(self, uav_id: str, w: _UavWatch, msg: proto.Health) -> None:
+        """``autopilot_lost`` (critical) for each new loss, ``autopilot_restored`` when it is back."""
+        if msg.autopilot_losses < w.autopilot_losses:
+            w.autopilot_losses = 0  # a restarted agent
+        if msg.autopilot_losses > w.autopilot_losses:
+            self.rt.bus.publish(
+                "autopilot_lost",
+                self._mission_id(),
+                uav_id,
+                total=msg.autopilot_losses,
+                message=f"{uav_id}: no heartbeat from its autopilot; the agent stopped commanding it",
+            )
+        elif w.autopilot_lost and not msg.autopilot_lost:
+            self.rt.bus.publish("autopilot_restored", self._mission_id(), uav_id, total=msg.autopilot_losses)
+        w.autopilot_losses, w.autopilot_lost = msg.autopilot_losses, msg.autopilot_lost
 
     def scan_overflow(self, uav_id: str, total: int, where: str = "", **details: Any) -> None:
         """Report scans lost from a bounded buffer: ``total`` is the cumulative count for that UAV.

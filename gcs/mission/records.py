@@ -29,6 +29,7 @@ SEVERITY: dict[str, Severity] = {
     "link_down": "warning",
     "link_silent": "warning",
     "tick_overrun": "warning",
+    "autopilot_lost": "critical",
     "scan_buffer_overflow": "warning",
     "link_outbox_overflow": "warning",
     "scan_refused": "warning",

@@ -255,6 +255,41 @@ def test_link_loss_hovers_then_returns_home() -> None:
         rig.close()
 
 
+def test_a_silent_autopilot_stops_commanding_is_reported_and_recovered(rig: Rig) -> None:
+    """Issue 21: the autopilot's heartbeat stops mid-flight -> hover on recorded setpoints only,
+    ``health`` with ``autopilot_lost`` at once; heartbeats back -> offboard again, the task goes on."""
+
+    def reply(msg: BaseModel) -> list[BaseModel]:
+        if isinstance(msg, P.TaskRequest) and msg.request_id == 1:
+            path = [pp("H1", 0, 0, 1), pp("A", 1.0, 0, 1), pp("T", 8.0, 0, 1)]
+            return [P.Assignment(assignment_id=1, mission_id="m", task="T", request_id=1, path=path, speed=0.6)]
+        return []
+
+    def health() -> list[P.Health]:
+        return [m for m in rig.server.messages if isinstance(m, P.Health)]
+
+    rig.server.reply = reply
+    assert wait(lambda: rig.loop.phase == Phase.FLY and rig.loop.est.position[0] > 0.3, 30)
+    silent_at = time.monotonic()
+    rig.peer.silent = True
+    assert wait(lambda: any(h.autopilot_lost for h in health()), 10)
+    reported_s = time.monotonic() - silent_at
+    print(f"autopilot silence reported to the server after {reported_s:.2f} s")
+    assert rig.loop.phase == Phase.HOVER and rig.loop.hold_reason == "autopilot lost"
+    lost = next(h for h in health() if h.autopilot_lost)
+    assert lost.autopilot_losses == 1
+    sent = rig.peer.setpoints
+    time.sleep(1.0)
+    assert rig.peer.setpoints == sent, "nothing is streamed to an autopilot that went silent"
+    rig.peer.silent = False
+    assert wait(lambda: "autopilot_restored" in rig.kinds(), 10)
+    assert wait(lambda: not health()[-1].autopilot_lost, 5)
+    assert wait(lambda: "T" in [e.get("node") for e in rig.events.events if e["event"] == "reached"], 40)
+    assert rig.peer.setpoints > sent
+    ev = rig.kinds()
+    assert ev.index("autopilot_lost") < ev.index("autopilot_restored")
+
+
 def test_a_blocked_edge_is_reported_and_the_replan_flown_from_the_edge_start() -> None:
     """Issue 18: stuck on an edge (an invisible wall at x = 1) -> ``blocked`` -> the new route is flown."""
     rig = Rig(blocked_after_s=4.0)

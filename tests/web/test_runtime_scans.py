@@ -4,6 +4,7 @@ merge, and a finished mission's clouds read back after a restart."""
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import dataclasses
 import time
 from pathlib import Path
@@ -48,7 +49,10 @@ def test_merged_map_rebuilt_when_the_crash_came_before_the_merge(tmp_path: Path,
             await asyncio.sleep(0.1)
         await rt.stop()
 
-    asyncio.run(serve())
+    # a thread of its own: the browser suite's session-wide Playwright keeps an event loop
+    # running on the main thread, where asyncio.run() refuses to start another
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        pool.submit(asyncio.run, serve()).result()
     mm = rt.stored_map(mid)
     assert mm is not None, rt.map_errors
     assert {u: mm.record["points"][u] for u in points} == points

@@ -161,6 +161,21 @@ def test_scan_buffer_overflow_is_an_alert(fast) -> None:
         ws.close()
 
 
+def test_a_silent_autopilot_is_a_critical_alert_then_restored(fast) -> None:
+    api = Api(fast)
+    ws = _link(fast, "uav1")
+    try:
+        ws.send(proto.encode(proto.Health(t=1.0, autopilot_lost=True, autopilot_losses=1)))
+        ws.send(proto.encode(proto.Health(t=1.5, autopilot_lost=True, autopilot_losses=1)))  # a repeat: nothing new
+        ws.send(proto.encode(proto.Health(t=2.0, autopilot_lost=False, autopilot_losses=1)))
+        (lost,) = _alerts(api, "autopilot_lost", "uav1")
+        assert lost["severity"] == "critical" and lost["data"]["total"] == 1
+        (back,) = _alerts(api, "autopilot_restored", "uav1")
+        assert back["severity"] == "info" and back["seq"] > lost["seq"]
+    finally:
+        ws.close()
+
+
 def test_link_up_but_silent_is_an_alert(fast) -> None:
     api = Api(fast)
     ws = _link(fast, "uav1")
