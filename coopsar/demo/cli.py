@@ -43,6 +43,7 @@ def _config(args: argparse.Namespace) -> DemoConfig:
         server_kills=(parse_server_kill(args.kill_server, args.restart_pause),) if args.kill_server else (),
         link_outages=tuple(parse_link_outage(x) for x in args.link_outage or ()),
         quiet=args.json,
+        extra_vehicle_args=("--firmware", args.autopilot),
     )
 
 
@@ -147,6 +148,12 @@ def register(cli: CommandLine) -> None:
         action="append",
         metavar="UAV@T:D",
         help="fault test: silence UAV's drone link for D mission seconds from T (repeatable; via a loopback relay)",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=["px4", "ardupilot"],
+        default="px4",
+        help="the SITL vehicles' firmware profile (the agents learn it from the heartbeat; default px4)",
     )
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
 

@@ -134,3 +134,10 @@ def test_command_line_reports_a_bad_spec(capsys: pytest.CaptureFixture[str]) -> 
     assert report["ok"] is False and report["missions"] == []
     assert report["failure"].startswith("--link-outage: T must be a number of seconds, got 'x'")
     assert "demo failed: --link-outage: T must be a number of seconds, got 'x'" in err
+
+
+def test_autopilot_profile_reaches_the_vehicles() -> None:
+    assert _cli_config().extra_vehicle_args == ("--firmware", "px4")
+    assert _cli_config("--autopilot", "ardupilot").extra_vehicle_args == ("--firmware", "ardupilot")
+    with pytest.raises(SystemExit):
+        _cli_config("--autopilot", "betaflight")
