@@ -55,7 +55,7 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--db", type=Path, default=None, help="SQLite database (default runs/gcs/gcs.db)")
     p.add_argument("--data-dir", type=Path, default=None, help="where maps are written")
     p.add_argument("--config", type=Path, default=None, help="settings file (JSON or TOML)")
-    p.add_argument("--allocator", default=None, help="default allocator of new missions (default gat)")
+    p.add_argument("--allocator", default=None, help="default allocator (default auto; auto@SECONDS: deadline)")
     p.add_argument("--time-scale", type=float, default=None, help="mission clock rate (simulation only)")
     p.add_argument("--mavlink-port", type=int, default=None, help="MAVLink UDP port (default 14550)")
     p.add_argument("--no-mavlink", action="store_true", help="do not listen for MAVLink")

@@ -35,7 +35,11 @@ class Settings(BaseSettings):
     operator_tokens: list[str] = Field(default_factory=list, description="Bearer tokens with the operator role.")
     viewer_tokens: list[str] = Field(default_factory=list, description="Bearer tokens with the viewer role.")
     uav_tokens: dict[str, str] = Field(default_factory=dict, description="UAV id -> drone-link token.")
-    default_allocator: str = Field("gat", description="Allocator of missions created without one.")
+    default_allocator: str = Field(
+        "auto",
+        description="Allocator of missions created without one ('auto': the anytime planner, 1 s deadline;"
+        " 'auto@SECONDS' for another deadline).",
+    )
     link_timeout_s: float = Field(5.0, gt=0, description="A UAV offline this long is dropped from its mission.")
     hello_timeout_s: float = Field(5.0, gt=0, description="Time a new drone link has to send its hello.")
     low_battery: float = Field(0.2, ge=0, le=1, description="Battery fraction under which a UAV is sent home.")

@@ -93,10 +93,11 @@ class AllocationEnv:
     instance: AllocationInstance
     config: EnvConfig = field(default_factory=EnvConfig)
 
-    def reset(self) -> AllocationState:
+    def reset(self, offsets: NDArray[np.float64] | None = None) -> AllocationState:
+        """Start the mission; ``offsets`` is the cost each UAV has already flown (default zeros)."""
         n, m = self.instance.n_uavs, self.instance.n_tasks
         self.pos = np.arange(n)
-        self.travelled = np.zeros(n)
+        self.travelled = np.zeros(n) if offsets is None else np.asarray(offsets, dtype=np.float64).copy()
         self.clock = np.zeros(n)
         self.now = 0.0
         self.visited = np.zeros(m, dtype=bool)

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from coopsar.costs import CostModel
 from coopsar.scenario import MappingMission, Scenario
 
 
@@ -21,7 +22,8 @@ class AllocationInstance:
     """A min-max open-path task-allocation instance.
 
     Attributes:
-        dist: ``(N+M, N+M)`` shortest path lengths in metres; rows ``0..N-1`` are the UAV
+        dist: ``(N+M, N+M)`` shortest path costs (metres, or seconds with dwell under the
+            time model of :mod:`coopsar.costs`); rows ``0..N-1`` are the UAV
             start nodes, rows ``N..N+M-1`` the tasks.
         n_uavs: ``N``.
         name: label used in benchmark tables.
@@ -51,19 +53,30 @@ class AllocationInstance:
         return self.dist.shape[0] - self.n_uavs
 
 
-def from_scenario(scenario: Scenario, mission_id: str | None = None) -> AllocationInstance:
+def cost_model(costs: CostModel | str, scenario: Scenario) -> CostModel:
+    """``costs`` as a model: a name (``distance``/``time``) gets the scenario team's speeds."""
+    return costs if isinstance(costs, CostModel) else CostModel.for_scenario(scenario, costs)
+
+
+def from_scenario(
+    scenario: Scenario, mission_id: str | None = None, costs: CostModel | str = "distance"
+) -> AllocationInstance:
     """The instance of a scenario's mapping mission: UAV home nodes as starts, its tasks.
 
     Args:
         scenario: a validated scenario.
         mission_id: a mapping mission id; default the first mapping mission, or all task
             nodes when the scenario has none.
+        costs: the cost model (:mod:`coopsar.costs`) or its name; with ``time`` the matrix
+            is in seconds, mapping pass-through dwell included.
 
     Raises:
         ValueError: when ``mission_id`` is not a mapping mission of the scenario.
     """
+    from coopsar.costs import CostTable
     from coopsar.graph import WaypointGraph
 
+    model = cost_model(costs, scenario)
     graph = WaypointGraph(scenario)
     mapping = [m for m in scenario.missions if isinstance(m, MappingMission)]
     if mission_id is not None:
@@ -74,16 +87,15 @@ def from_scenario(scenario: Scenario, mission_id: str | None = None) -> Allocati
     tasks = (mapping[0].tasks if mapping and mapping[0].tasks else None) or scenario.task_ids()
     uav_ids = tuple(u.id for u in scenario.uavs)
     starts = [graph.index[graph.home_node(u)] for u in uav_ids]
-    idx = starts + [graph.index[t] for t in tasks]
-    return AllocationInstance(
-        graph.dist[np.ix_(idx, idx)].copy(), len(starts), scenario.name, None, uav_ids, tuple(tasks)
-    )
+    dwell = [model.dwell("pass_through")] * len(tasks)
+    dist = CostTable(graph, model).matrix(starts, [graph.index[t] for t in tasks], dwell)
+    return AllocationInstance(dist, len(starts), scenario.name, None, uav_ids, tuple(tasks))
 
 
-def generated(seed: int, n_uavs: int, n_tasks: int) -> AllocationInstance:
+def generated(seed: int, n_uavs: int, n_tasks: int, costs: CostModel | str = "distance") -> AllocationInstance:
     """A seeded random instance from :func:`coopsar.generate.generate_scenario`."""
     from coopsar.generate import GeneratorConfig, generate_scenario
 
     scenario = generate_scenario(seed, GeneratorConfig(n_uavs=n_uavs, n_tasks=n_tasks))
-    inst = from_scenario(scenario)
+    inst = from_scenario(scenario, costs=costs)
     return AllocationInstance(inst.dist, n_uavs, f"{n_uavs}x{n_tasks}#{seed}", seed, inst.uav_ids, inst.task_ids)

@@ -1,11 +1,15 @@
 """Local search for min-max open-path routes: relocate, swap and 2-opt moves.
 
 Used to polish a plan (for example the bundle auction's) into a strong teacher for the
-GAT's imitation phase. The objective is lexicographic: makespan first, then total
-distance. Routes start at each UAV's row of ``dist`` with its ``offset`` already flown.
+GAT's imitation phase, and by the anytime planner (:mod:`gcs.allocation.planner`). The
+objective is lexicographic: makespan first, then total cost. Routes start at each UAV's
+row of ``dist`` with its ``offset`` already flown. ``dist`` may be asymmetric (the time
+cost model charges a task's dwell on arrival): every move is priced in its direction.
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,16 +30,27 @@ def _better(a: tuple[float, float], b: tuple[float, float]) -> bool:
 
 
 def improve(
-    dist: NDArray[np.float64], n: int, routes: list[list[int]], offsets: NDArray[np.float64], max_passes: int = 200
+    dist: NDArray[np.float64],
+    n: int,
+    routes: list[list[int]],
+    offsets: NDArray[np.float64],
+    max_passes: int = 200,
+    deadline: float | None = None,
 ) -> list[list[int]]:
     """Best-improvement local search; returns new routes (the input is not modified).
 
     Moves, evaluated in O(1) each: relocate a task to any position of any route, swap two
     tasks of different routes, reverse a segment of one route (open-path 2-opt).
+
+    Args:
+        deadline: a ``time.perf_counter()`` instant; the search stops after the pass that
+            crosses it (anytime use), returning the best routes so far.
     """
     routes = [list(r) for r in routes]
     costs = np.array([route_cost(dist, u, r, n, offsets[u]) for u, r in enumerate(routes)])
     for _ in range(max_passes):
+        if deadline is not None and time.perf_counter() > deadline:
+            break
         cur = (float(costs.max()), float(costs.sum()))
         best: tuple[tuple[float, float], tuple] | None = None
         nodes = [np.array([u] + [n + k for k in r]) for u, r in enumerate(routes)]
@@ -108,6 +123,10 @@ def improve(
             after = np.where(jj + 1 < length, na[np.minimum(jj + 1, length - 1)], -1)
             delta = dist[na[ii - 1], na[jj]] - dist[na[ii - 1], na[ii]]
             delta += np.where(after >= 0, dist[na[ii], np.maximum(after, 0)] - dist[na[jj], np.maximum(after, 0)], 0.0)
+            # the reversed segment itself, priced in both directions (asymmetric costs: dwell on arrival)
+            fwd = np.concatenate([[0.0], np.cumsum(dist[na[:-1], na[1:]])])
+            bwd = np.concatenate([[0.0], np.cumsum(dist[na[1:], na[:-1]])])
+            delta += (bwd[jj] - bwd[ii]) - (fwd[jj] - fwd[ii])
             new_a = costs[a] + delta
             others = np.delete(costs, a)
             rest = others.max() if others.size else 0.0

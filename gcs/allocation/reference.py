@@ -16,6 +16,7 @@ visit every task once and minimise the makespan: the largest distance one UAV fl
 from __future__ import annotations
 
 import itertools
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -68,12 +69,24 @@ def _plan(start_to_task, task_to_task, offsets, routes, method: str) -> Plan:
     return Plan([list(map(int, r)) for r in routes], per, float(per.max()), method)
 
 
-def held_karp(first: NDArray[np.float64], tt: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+class SolveTimeout(TimeoutError):
+    """An exact search passed its deadline (anytime use: the caller keeps its best plan)."""
+
+
+def _check(deadline: float | None, s: int) -> None:
+    if deadline is not None and s & 63 == 0 and time.perf_counter() > deadline:
+        raise SolveTimeout("exact search passed its deadline")
+
+
+def held_karp(
+    first: NDArray[np.float64], tt: NDArray[np.float64], deadline: float | None = None
+) -> tuple[NDArray, NDArray]:
     """``f[S, j]``: shortest open path from the start through set ``S`` ending at ``j``, and its parents.
 
     Args:
         first: ``(M,)`` distance from the start to each task.
         tt: ``(M, M)`` task-to-task distances.
+        deadline: a ``time.perf_counter()`` instant after which :class:`SolveTimeout` is raised.
     """
     m = len(first)
     full = 1 << m
@@ -83,6 +96,7 @@ def held_karp(first: NDArray[np.float64], tt: NDArray[np.float64]) -> tuple[NDAr
         f[1 << j, j] = first[j]
     bits = np.array([[(s >> j) & 1 for j in range(m)] for s in range(full)], dtype=bool)
     for s in range(1, full):
+        _check(deadline, s)
         row = f[s]
         if not np.isfinite(row).any():
             continue
@@ -115,7 +129,10 @@ def exact_limit(n_uavs: int) -> int:
 
 
 def solve_exact(
-    start_to_task: NDArray[np.float64], task_to_task: NDArray[np.float64], offsets: NDArray[np.float64] | None = None
+    start_to_task: NDArray[np.float64],
+    task_to_task: NDArray[np.float64],
+    offsets: NDArray[np.float64] | None = None,
+    deadline: float | None = None,
 ) -> Plan:
     """Optimal min-max open-path routes (makespan first, then total distance).
 
@@ -123,9 +140,11 @@ def solve_exact(
         start_to_task: ``(N, M)`` distance from each UAV's start to each task.
         task_to_task: ``(M, M)`` distances between tasks.
         offsets: ``(N,)`` distance each UAV has already flown (default zeros).
+        deadline: a ``time.perf_counter()`` instant; past it :class:`SolveTimeout` is raised.
 
     Raises:
         ValueError: when ``M`` exceeds :data:`EXACT_MAX_TASKS`.
+        SolveTimeout: when ``deadline`` passes before the search ends.
     """
     n, m = start_to_task.shape
     if m > exact_limit(n):
@@ -134,7 +153,7 @@ def solve_exact(
     if m == 0:
         return Plan([[] for _ in range(n)], off.copy(), float(off.max()), "exact")
     full = 1 << m
-    tables = [held_karp(start_to_task[u], task_to_task) for u in range(n)]
+    tables = [held_karp(start_to_task[u], task_to_task, deadline) for u in range(n)]
     g = np.stack([off[u] + np.concatenate([[0.0], tables[u][0][1:].min(axis=1)]) for u in range(n)])
     totals = np.stack([np.concatenate([[0.0], tables[u][0][1:].min(axis=1)]) for u in range(n)])
     masks = np.arange(full)
@@ -146,6 +165,7 @@ def solve_exact(
         new_tot = np.empty(full)
         choice = np.empty(full, dtype=np.int64)
         for s in range(full):
+            _check(deadline, s)
             sub = masks[(masks & ~s) == 0]
             mk = np.maximum(h_mk[s & ~sub], g[k][sub])
             tot = h_tot[s & ~sub] + totals[k][sub]

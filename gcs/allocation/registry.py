@@ -1,4 +1,9 @@
-"""Allocator factory: one name per method, so the server and the benchmark pick by name."""
+"""Allocator factory: one name per method, so the server and the benchmark pick by name.
+
+``auto`` (the default) is the anytime planner with a 1 s deadline; ``auto@SECONDS`` (e.g.
+``auto@0.05``) picks another deadline, so a settings string such as
+``COOPSAR_DEFAULT_ALLOCATOR=auto@0.5`` configures it without code.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +12,7 @@ from typing import Any
 
 from gcs.allocation.base import Allocator
 
-DEFAULT = "gat"
+DEFAULT = "auto"
 
 
 def _greedy(**kwargs: Any) -> Allocator:
@@ -40,7 +45,14 @@ def _gat(**kwargs: Any) -> Allocator:
     return GATAllocator.load(**kwargs)
 
 
+def _auto(**kwargs: Any) -> Allocator:
+    from gcs.allocation.auto import AutoAllocator
+
+    return AutoAllocator(**kwargs)
+
+
 FACTORIES: dict[str, Callable[..., Allocator]] = {
+    "auto": _auto,
     "gat": _gat,
     "greedy": _greedy,
     "auction": _auction,
@@ -59,14 +71,24 @@ def make_allocator(name: str = DEFAULT, **kwargs: Any) -> Allocator:
     """A fresh allocator of method ``name``.
 
     Args:
-        name: one of :func:`names` ("gat", "greedy", "auction", "matching", "reference").
+        name: one of :func:`names` ("auto", "gat", "greedy", "auction", "matching",
+            "reference"), or ``auto@SECONDS``.
         **kwargs: options of that method (for "gat": ``weights=PATH``, ``device``,
-            ``sample=False``).
+            ``sample=False``; for "auto": ``deadline_s``).
 
     Raises:
-        ValueError: for an unknown name.
+        ValueError: for an unknown name or a bad ``auto@`` deadline.
         FileNotFoundError: for "gat" when its weights file is missing.
     """
+    if name.startswith("auto@"):
+        text = name.removeprefix("auto@").removesuffix("s")
+        try:
+            deadline = float(text)
+        except ValueError:
+            deadline = float("nan")
+        if not deadline > 0:
+            raise ValueError(f"allocator {name!r}: the deadline after 'auto@' must be positive seconds, e.g. auto@0.5")
+        return _auto(**({"deadline_s": deadline} | kwargs))
     try:
         factory = FACTORIES[name]
     except KeyError:

@@ -52,7 +52,12 @@ class RolloutResult:
 
 
 def rollout(
-    allocator: Allocator, instance: AllocationInstance, *, max_epochs: int | None = None, check: bool = True
+    allocator: Allocator,
+    instance: AllocationInstance,
+    *,
+    max_epochs: int | None = None,
+    check: bool = True,
+    offsets: NDArray[np.float64] | None = None,
 ) -> RolloutResult:
     """Fly one mission with ``allocator`` (``reset()`` first) and measure it.
 
@@ -61,13 +66,14 @@ def rollout(
         instance: the problem.
         max_epochs: horizon; default ``4 * (N + M)``.
         check: strict mode: raise on an illegal assignment instead of holding UAVs idle.
+        offsets: cost each UAV has already flown (default zeros), counted in the makespan.
 
     Raises:
         InvalidAssignmentError: on an illegal assignment (with ``check``), when tasks remain
             but every UAV is idle, or when the horizon is reached.
     """
     env = AllocationEnv(instance, EnvConfig(horizon=max_epochs, strict=True))
-    state = env.reset()
+    state = env.reset(offsets)
     allocator.reset()
     latencies: list[float] = []
     done = False

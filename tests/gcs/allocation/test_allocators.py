@@ -34,7 +34,7 @@ def _all_methods() -> list:
 
 
 def test_registry_names_and_errors() -> None:
-    assert names()[0] == "gat"
+    assert names()[0] == "auto"
     assert set(CLASSICAL) <= set(names())
     with pytest.raises(ValueError, match="unknown allocator 'nope'"):
         make_allocator("nope")
