@@ -8,12 +8,15 @@ each skipped once the deadline has passed:
 1. ``gat``: the GAT's greedy decision for the UAVs that ask (one forward pass,
    milliseconds). It is a decision, not a plan (:attr:`PlanResult.complete` is False).
 2. ``auction-bundles``: the bundle auction's routes for the whole problem (milliseconds).
-3. Whole missions simulated with each classical baseline (``greedy``, ``auction``,
-   ``matching``) and with the GAT's greedy decoding (``gat``); each mission's routes are a
-   plan, so the result is never worse than the best baseline run from the same state.
-4. ``gat-sample``: sampled GAT missions at the weights' temperature (at most
-   :data:`SAMPLE_SHARE` of the budget).
-5. ``+ls``: local search (relocate, swap between UAVs, 2-opt) on the best plan so far.
+3. Whole missions simulated with each classical baseline (``greedy``, ``matching``,
+   ``auction``); each mission's routes are a plan, so the result is never worse than the
+   best baseline run from the same state. Then ``+ls``: local search (relocate, swap
+   between UAVs, 2-opt) on the best of them, for at most :data:`QUICK_LS_SHARE` of the
+   time left (a third of that for deadlines over :data:`SHORT_DEADLINE_S`).
+4. ``gat``: a whole mission with the GAT's greedy decoding; ``gat-sample``: sampled GAT
+   missions at the weights' temperature (at most :data:`SAMPLE_SHARE` of the budget).
+5. ``+ls`` on the best plan not polished yet (at most :data:`LOCAL_SEARCH_SHARE`): a GAT
+   plan worse than the polished baseline often polishes to a better one.
 6. ``exact`` (Held-Karp DP, up to :func:`reference.exact_limit` tasks, abandoned at the
    deadline) or ``ortools`` (the remaining time, warm-started from the best plan).
 
@@ -39,6 +42,12 @@ SAMPLE_SHARE = 0.15
 
 SAMPLES = 16
 """Most sampled GAT missions per request."""
+
+QUICK_LS_SHARE = 0.3
+"""Largest share of the remaining budget for polishing the best classical plan (before the GAT);
+a third of it for deadlines over :data:`SHORT_DEADLINE_S`, which leave the GAT time to run."""
+
+SHORT_DEADLINE_S = 0.2
 
 LOCAL_SEARCH_SHARE = 0.5
 """Largest share of the remaining budget spent on local search before the exact stage."""
@@ -152,8 +161,10 @@ class _Best:
         self.emit, self.t0 = emit, t0
         self.plan: PlanResult | None = None
         self.history: list[tuple[float, str, float]] = []
+        self.seen: list[PlanResult] = []  # every complete plan offered, for local search to pick from
 
     def offer(self, result: PlanResult) -> bool:
+        self.seen.append(result)
         cur = self.plan
         if cur is not None and not (
             result.makespan < cur.makespan - _EPS
@@ -231,19 +242,32 @@ def search(
     def left() -> float:
         return end - time.perf_counter()
 
+    def polish(share: float) -> None:
+        """Local search, for at most ``share`` of the time left, on the best plan not yet polished."""
+        fresh = [c for c in best.seen if not c.method.endswith("+ls")]
+        if left() <= 0 or not fresh:
+            return
+        start = min(fresh, key=PlanResult.key)
+        best.seen.remove(start)
+        stop = time.perf_counter() + share * left()
+        routes = improve(problem.dist, n, start.routes, problem.offsets, deadline=stop)
+        best.offer(make_result(problem, routes, f"{start.method}+ls", t0))
+
     decision = first_decision(problem, gat)
     if decision is not None:
         emit(PlanResult(decision, float("inf"), float("inf"), "gat", time.perf_counter() - t0, complete=False))
     best.offer(make_result(problem, AuctionAllocator().bundles(problem.state()), "auction-bundles", t0))
-    runs: list[tuple[str, Any]] = [(name, make_allocator(name)) for name in ("greedy", "matching", "auction")]
-    if gat is not None:
-        runs.append(("gat", gat))
-    for name, alloc in runs:
+    for name in ("greedy", "matching", "auction"):
         if left() <= 0:
             break
-        routes = fly(alloc, problem, end)
+        routes = fly(make_allocator(name), problem, end)
         if routes is not None:
             best.offer(make_result(problem, routes, name, t0))
+    polish(QUICK_LS_SHARE if deadline_s <= SHORT_DEADLINE_S else QUICK_LS_SHARE / 3)
+    if gat is not None and left() > 0:
+        routes = fly(gat, problem, end)
+        if routes is not None:
+            best.offer(make_result(problem, routes, "gat", t0))
     if gat is not None and n > 1:
         from gcs.allocation.gat_allocator import GATAllocator
 
@@ -255,12 +279,7 @@ def search(
             routes = fly(sampler, problem, stop)
             if routes is not None:
                 best.offer(make_result(problem, routes, "gat-sample", t0))
-    assert best.plan is not None
-    if left() > 0:
-        ls_end = time.perf_counter() + LOCAL_SEARCH_SHARE * left()
-        routes = improve(problem.dist, n, best.plan.routes, problem.offsets, deadline=ls_end)
-        base = best.plan.method.removesuffix("+ls")
-        best.offer(make_result(problem, routes, f"{base}+ls", t0))
+    polish(LOCAL_SEARCH_SHARE)
     if left() > 0:
         st, tt = problem.dist[:n, n:], problem.dist[n:, n:]
         try:

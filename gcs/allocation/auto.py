@@ -84,11 +84,13 @@ class AutoAllocator:
         self.last_outcome: PlanOutcome | None = None
         self.events: list[dict[str, object]] = []
         self.plans: list[tuple[str, str]] = []  # (method, status) of every plan asked for since reset
+        self.first_plans_s: list[float] = []  # worker's time to its first complete plan, per plan
 
     def reset(self) -> None:
         self._plan = None
         self.last = None
         self.plans = []
+        self.first_plans_s = []
 
     def drain_events(self) -> list[dict[str, object]]:
         """The fallback events since the last call (for the server to publish)."""
@@ -134,6 +136,8 @@ class AutoAllocator:
         self.last_outcome = outcome
         reason = None
         self.plans.append((outcome.plan.method if outcome.plan else "fallback", outcome.status))
+        if outcome.plan is not None and outcome.plan.history:
+            self.first_plans_s.append(outcome.plan.history[0][0])
         if outcome.plan is not None:
             queues = [[int(free[k]) for k in r] for r in outcome.plan.routes]
             self._plan = _Plan(queues, outcome.plan.method, state.uav_ids)

@@ -9,6 +9,14 @@ beats each baseline. ``gat`` is greedy decoding; ``gat16`` the best of 16 sample
 rollouts (its latency is that of one sampled mission, not a single decision), sampled at
 the softmax temperature stored with the weights (``sample_temperature``, chosen on the
 training validation set; 1 when absent).
+
+``auto@0.05`` and ``auto@1`` are the anytime planner (:mod:`gcs.allocation.auto`) at 50 ms
+and 1 s deadlines, served by one planner worker process; their latency is the caller's wait
+(about the deadline at each planning epoch, near zero while it follows its plan), their
+``first_plan`` the worker's time to its first complete plan, and ``plan_methods`` counts
+which stage produced each adopted plan. ``costs`` picks the cost model
+(:mod:`coopsar.costs`): ``distance`` (metres; the cached reference) or ``time`` (seconds
+with dwell; the reference is solved live).
 """
 
 from __future__ import annotations
@@ -25,6 +33,10 @@ from gcs.allocation.instance import AllocationInstance, from_scenario
 from gcs.allocation.rollout import rollout
 
 BASELINES = ("greedy", "auction", "matching")
+AUTO_TARGETS = {"2x10": 1.0, "3x20": 1.0, "5x50": 1.0}
+"""Mean makespan gap to the reference (percent) the anytime planner at 1 s should stay within."""
+AUTO = "auto@1"
+FIRST_PLAN_TARGET_MS = 50.0
 TARGETS = {"2x10": 5.0, "3x20": 8.0, "5x50": 10.0}
 """Greedy-decoding mean gap targets (percent) per group."""
 SAMPLED_TARGET = 5.0
@@ -38,6 +50,15 @@ class MethodRuns:
     total: list[float] = field(default_factory=list)
     steps: list[int] = field(default_factory=list)
     latencies_s: list[float] = field(default_factory=list)
+    first_plan_s: list[float] = field(default_factory=list)
+    plan_methods: dict[str, int] = field(default_factory=dict)
+
+    def add_auto(self, allocator) -> None:
+        """Record an ``auto`` mission's plans: time to the first complete plan, producing stage."""
+        for method, _status in allocator.plans:
+            self.plan_methods[method] = self.plan_methods.get(method, 0) + 1
+        for entry in allocator.first_plans_s:
+            self.first_plan_s.append(entry)
 
     def add(self, makespan: float, total: float, steps: int, latencies: list[float]) -> None:
         self.makespan.append(makespan)
@@ -53,6 +74,16 @@ class MethodRuns:
             "steps": float(np.mean(self.steps)),
             "latency_p50_ms": float(np.percentile(lat, 50)),
             "latency_p95_ms": float(np.percentile(lat, 95)),
+        } | self._auto_summary()
+
+    def _auto_summary(self) -> dict[str, object]:
+        if not self.plan_methods:
+            return {}
+        first = np.array(self.first_plan_s) * 1000 if self.first_plan_s else np.array([np.nan])
+        return {
+            "first_plan_p50_ms": float(np.percentile(first, 50)),
+            "first_plan_p95_ms": float(np.percentile(first, 95)),
+            "plan_methods": dict(sorted(self.plan_methods.items(), key=lambda kv: -kv[1])),
         }
 
 
@@ -88,19 +119,42 @@ def _gat(weights: str | None):
     return GATAllocator.load(weights)
 
 
+@functools.lru_cache(maxsize=2)
+def _planner(weights: str | None):
+    """One started planner worker for all ``auto`` runs (its start-up is not measured)."""
+    from gcs.allocation.planner import Planner
+
+    p = Planner(weights)
+    if not p.start(wait_s=600.0):
+        raise RuntimeError("planner worker did not start within 600 s")
+    return p
+
+
 def _make(name: str, weights: str | None):
     from gcs.allocation.registry import make_allocator
 
+    if name.startswith("auto"):
+        return make_allocator(name, planner=_planner(weights))
     return _gat(weights) if name == "gat" else make_allocator(name)
 
 
-def run_scenarios(methods: tuple[str, ...], weights: str | None) -> dict[str, dict[str, dict[str, float]]]:
+def _fly(runs: MethodRuns, method: str, weights: str | None, inst: AllocationInstance) -> None:
+    alloc = _make(method, weights)
+    r = rollout(alloc, inst)
+    runs.add(r.makespan, r.total_distance, r.steps, r.latencies_s)
+    if method.startswith("auto"):
+        runs.add_auto(alloc)
+
+
+def run_scenarios(
+    methods: tuple[str, ...], weights: str | None, costs: str = "distance"
+) -> dict[str, dict[str, dict[str, float]]]:
     """Paper's table for the shipped scenarios (reference solved live, exactly)."""
     from coopsar.scenario import load_scenario, shipped_scenario
 
     out: dict[str, dict[str, dict[str, float]]] = {}
     for name in ("sapience", "demo"):
-        inst = from_scenario(load_scenario(shipped_scenario(name)))
+        inst = from_scenario(load_scenario(shipped_scenario(name)), costs=costs)
         rows: dict[str, dict[str, float]] = {}
         for method in methods:
             runs = MethodRuns()
@@ -111,23 +165,30 @@ def run_scenarios(methods: tuple[str, ...], weights: str | None) -> dict[str, di
                 entry, dt = solve_reference(inst, 10.0)
                 runs.add(entry.makespan, entry.total_distance, max(len(r) for r in entry.routes), [dt])
             else:
-                r = rollout(_make(method, weights), inst)
-                runs.add(r.makespan, r.total_distance, r.steps, r.latencies_s)
+                _fly(runs, method, weights, inst)
             rows[method] = runs.summary()
         out[name] = rows
     return out
 
 
 def run_group(
-    group: Group, methods: tuple[str, ...], weights: str | None, limit: int | None, samples: int
+    group: Group,
+    methods: tuple[str, ...],
+    weights: str | None,
+    limit: int | None,
+    samples: int,
+    costs: str = "distance",
 ) -> dict[str, object]:
-    """All methods on one random group, with gaps to the cached reference."""
-    cache = load_cache()
+    """All methods on one random group, with gaps to the cached reference (live for ``time``)."""
+    from gcs.allocation.instance import generated
+
+    cache = load_cache() if costs == "distance" else {}
     runs = {m: MethodRuns() for m in methods}
     refs: list[float] = []
     ref_runs = MethodRuns()
     stale = 0
-    for inst in group.instances(limit):
+    for seed in group.seeds(limit):
+        inst = generated(seed, group.n_uavs, group.n_tasks, costs)
         key = f"{group.label}#{inst.seed}"
         entry = cache.get(key)
         if entry is None or entry.fingerprint != fingerprint(inst):
@@ -140,8 +201,7 @@ def run_group(
                 mk, tot, st, dt = best_of_samples(weights, inst, samples, int(inst.seed or 0))
                 runs[method].add(mk, tot, st, [dt])
             else:
-                r = rollout(_make(method, weights), inst)
-                runs[method].add(r.makespan, r.total_distance, r.steps, r.latencies_s)
+                _fly(runs[method], method, weights, inst)
     ref = np.array(refs)
     table: dict[str, dict[str, float]] = {}
     for method, mr in runs.items():
@@ -199,10 +259,33 @@ def check_targets(groups: dict[str, dict]) -> list[dict[str, object]]:
                 out.append(
                     {"target": f"{label}: gat beats greedy on >= 90%", "value": share * 100, "met": share >= 0.9}
                 )
+        if AUTO in t and label in AUTO_TARGETS:
+            gap = t[AUTO]["gap_mean_pct"]
+            out.append(
+                {
+                    "target": f"{label}: {AUTO} mean gap to the reference <= {AUTO_TARGETS[label]}%",
+                    "value": gap,
+                    "met": gap <= AUTO_TARGETS[label],
+                }
+            )
+        if label == "5x50" and AUTO in t and "first_plan_p95_ms" in t[AUTO]:
+            v = t[AUTO]["first_plan_p95_ms"]
+            out.append({"target": "5x50: auto first plan p95 <= 50 ms", "value": v, "met": v <= FIRST_PLAN_TARGET_MS})
         if label == "5x50" and "gat" in t:
             p50, p95 = t["gat"]["latency_p50_ms"], t["gat"]["latency_p95_ms"]
             out.append({"target": "5x50: gat decision p50 <= 10 ms", "value": p50, "met": p50 <= 10})
             out.append({"target": "5x50: gat decision p95 <= 25 ms", "value": p95, "met": p95 <= 25})
+    return out
+
+
+def check_scenarios(scenarios: dict[str, dict[str, dict[str, float]]]) -> list[dict[str, object]]:
+    """``auto`` no worse than every classical baseline on each shipped layout."""
+    out = []
+    for name, rows in scenarios.items():
+        for auto in (m for m in rows if m.startswith("auto")):
+            best = min(rows[b]["makespan"] for b in BASELINES if b in rows)
+            v = rows[auto]["makespan"] - best
+            out.append({"target": f"{name}: {auto} <= best of {', '.join(BASELINES)}", "value": v, "met": v <= 1e-9})
     return out
 
 
@@ -213,23 +296,26 @@ def run(
     limit: int | None = None,
     samples: int = 16,
     scenarios: bool = True,
+    costs: str = "distance",
 ) -> dict[str, object]:
-    """The whole benchmark as one JSON-able object."""
+    """The whole benchmark as one JSON-able object, under one cost model."""
 
     use_threads(1, numba=False)
     t0 = time.time()
+    unit = "m" if costs == "distance" else "s"
     out: dict[str, object] = {
-        "makespan_model": "open paths (no return home); makespan = largest distance flown by one UAV",
+        "costs": costs,
+        "makespan_model": f"open paths (no return home); makespan = largest cost of one UAV ({unit})",
         "reference": {
             g.label: ("exact DP" if g.time_limit_s == 0 else f"OR-Tools, {g.time_limit_s:g} s per setting")
             for g in groups
         },
     }
     if scenarios:
-        out["scenarios"] = run_scenarios((*methods, "reference"), weights)
-    res = {g.label: run_group(g, methods, weights, limit, samples) for g in groups}
+        out["scenarios"] = run_scenarios((*methods, "reference"), weights, costs)
+    res = {g.label: run_group(g, methods, weights, limit, samples, costs) for g in groups}
     out["groups"] = res
-    out["targets"] = check_targets(res)
+    out["targets"] = check_targets(res) + (check_scenarios(out["scenarios"]) if scenarios else [])
     out["wall_s"] = round(time.time() - t0, 1)
     return out
 
@@ -240,7 +326,7 @@ def _fmt(v: float, nd: int = 2) -> str:
 
 def render(result: dict[str, object]) -> str:
     """Plain-text tables of :func:`run`'s result."""
-    lines = [f"makespan model: {result['makespan_model']}"]
+    lines = [f"cost model: {result.get('costs', 'distance')}; makespan model: {result['makespan_model']}"]
     for name, rows in result.get("scenarios", {}).items():
         lines.append(f"\n{name}: total distance (m) | makespan (m) | steps | latency p50 (ms)")
         for m, r in rows.items():
@@ -259,6 +345,13 @@ def render(result: dict[str, object]) -> str:
                 f" {_fmt(r['gap_mean_pct']):>8}% {_fmt(r['gap_median_pct']):>6}% {_fmt(r['gap_p95_pct']):>6}%"
                 f" {_fmt(r['latency_p50_ms'], 3):>9} {_fmt(r['latency_p95_ms'], 3):>9}"
             )
+        for m, r in g["methods"].items():
+            if "plan_methods" in r:
+                txt = ", ".join(f"{k} {v}" for k, v in r["plan_methods"].items())
+                lines.append(
+                    f"  {m}: first plan p50 {_fmt(r['first_plan_p50_ms'], 1)} ms, p95"
+                    f" {_fmt(r['first_plan_p95_ms'], 1)} ms; plans by {txt}"
+                )
         for gat, shares in g["gat_beats_share"].items():
             txt = ", ".join(f"{b} {100 * s:.0f}%" for b, s in shares.items())
             lines.append(f"  {gat} beats: {txt}")
@@ -266,4 +359,32 @@ def render(result: dict[str, object]) -> str:
     for t in result["targets"]:
         lines.append(f"  [{'met' if t['met'] else 'MISSED'}] {t['target']}: {_fmt(float(t['value']))}")
     lines.append(f"\nwall time {result['wall_s']} s")
+    return "\n".join(lines)
+
+
+def side_by_side(results: dict[str, dict[str, object]]) -> dict[str, dict[str, dict[str, float]]]:
+    """Per place (scenario or group) and method, the makespan ratio to the reference under each model."""
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for costs, res in results.items():
+        places: dict[str, dict[str, dict[str, float]]] = dict(res.get("scenarios", {}))
+        places |= {label: g["methods"] for label, g in res["groups"].items()}
+        for place, rows in places.items():
+            ref = rows["reference"]["makespan"]
+            for method, r in rows.items():
+                if "gap_mean_pct" in r:
+                    ratio = 1.0 + r["gap_mean_pct"] / 100.0
+                else:
+                    ratio = r["makespan"] / ref if ref > 0 else float("nan")
+                out.setdefault(place, {}).setdefault(method, {})[costs] = ratio
+    return out
+
+
+def render_side_by_side(table: dict[str, dict[str, dict[str, float]]], models: tuple[str, ...]) -> str:
+    """Plain-text table of :func:`side_by_side` (groups: mean of per-instance ratios)."""
+    head = "".join(f" {m:>9}" for m in models)
+    lines = [f"\nmakespan / reference, by cost model:\n  {'place':<9} {'method':<10}{head}"]
+    for place, rows in table.items():
+        for method, by in rows.items():
+            vals = "".join(f" {_fmt(by.get(m, float('nan')), 3):>9}" for m in models)
+            lines.append(f"  {place:<9} {method:<10}{vals}")
     return "\n".join(lines)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from coopsar.cli.main import CommandLine
 
-METHODS = ("gat", "gat16", "greedy", "auction", "matching")
+METHODS = ("gat", "gat16", "greedy", "auction", "matching", "auto@0.05", "auto@1")
 _MODEL_OPTIONS = (
     "features",
     "head_dim",
@@ -93,10 +93,29 @@ def _bench(args: argparse.Namespace) -> int:
     if bad:
         print(f"unknown method(s) {', '.join(sorted(bad))}; choose from {', '.join(METHODS)}")
         return 2
+    from coopsar.costs import KINDS
+
+    models = tuple(args.costs.split(","))
+    if set(models) - set(KINDS):
+        print(f"unknown cost model(s) {', '.join(sorted(set(models) - set(KINDS)))}; choose from {', '.join(KINDS)}")
+        return 2
     if args.refresh_reference:
         fill_cache(groups)
-    result = run(methods, groups, args.weights, args.limit, args.samples, scenarios=not args.no_scenarios)
-    print(json.dumps(result, indent=1) if args.json else render(result))
+    results = {
+        c: run(methods, groups, args.weights, args.limit, args.samples, scenarios=not args.no_scenarios, costs=c)
+        for c in models
+    }
+    if len(models) == 1:
+        result = results[models[0]]
+        print(json.dumps(result, indent=1) if args.json else render(result))
+        return 0
+    from gcs.allocation.bench import render_side_by_side, side_by_side
+
+    table = side_by_side(results)
+    if args.json:
+        print(json.dumps({"by_costs": results, "ratio_to_reference": table}, indent=1))
+    else:
+        print("\n\n".join(render(results[c]) for c in models) + "\n" + render_side_by_side(table, models))
     return 0
 
 
@@ -165,4 +184,9 @@ def register(cli: CommandLine) -> None:
     b.add_argument("--samples", type=int, default=16, help="sampled rollouts of gat16")
     b.add_argument("--weights", default=None, help="GAT weights (default: the shipped file)")
     b.add_argument("--no-scenarios", action="store_true", help="skip the sapience and demo tables")
+    b.add_argument(
+        "--costs",
+        default="distance",
+        help="comma-separated cost models to run under: distance (metres, cached reference), time (seconds)",
+    )
     b.add_argument("--refresh-reference", action="store_true", help="solve missing or stale reference entries first")
