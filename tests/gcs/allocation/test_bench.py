@@ -80,3 +80,34 @@ def test_cli_json_and_errors(capsys: pytest.CaptureFixture[str]) -> None:
     assert "unknown group" in capsys.readouterr().out
     assert main(["bench", "allocation", "--methods", "magic"]) == 2
     assert "unknown method" in capsys.readouterr().out
+
+
+@pytest.mark.integration
+def test_auto_methods_under_both_cost_models(weights: Path) -> None:
+    """The anytime planner's rows (first plan, producing stages) and the side-by-side ratios."""
+    from gcs.allocation.bench import render_side_by_side, side_by_side
+
+    group = Group(2, 6, 2, 424_242, 0.0)
+    results = {
+        c: run(("greedy", "auto@0.05"), (group,), str(weights), samples=2, scenarios=False, costs=c)
+        for c in ("distance", "time")
+    }
+    for c, out in results.items():
+        assert out["costs"] == c
+        row = out["groups"]["2x6"]["methods"]["auto@0.05"]
+        assert row["gap_mean_pct"] >= -1e-6 and row["makespan"] <= out["groups"]["2x6"]["methods"]["greedy"]["makespan"]
+        assert sum(row["plan_methods"].values()) >= 2 and row["first_plan_p95_ms"] > 0
+    # seconds at 0.6 m/s plus dwell are larger numbers than metres on the same instances
+    assert (
+        results["time"]["groups"]["2x6"]["methods"]["greedy"]["makespan"]
+        > results["distance"]["groups"]["2x6"]["methods"]["greedy"]["makespan"]
+    )
+    table = side_by_side(results)
+    assert set(table["2x6"]["auto@0.05"]) == {"distance", "time"}
+    assert table["2x6"]["reference"]["time"] == pytest.approx(1.0)
+    assert "auto@0.05" in render_side_by_side(table, ("distance", "time"))
+
+
+def test_cli_refuses_an_unknown_cost_model(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", "allocation", "--costs", "fuel", "--groups", "2x10"]) == 2
+    assert "unknown cost model" in capsys.readouterr().out
