@@ -17,8 +17,10 @@ each skipped once the deadline has passed:
    missions at the weights' temperature (at most :data:`SAMPLE_SHARE` of the budget).
 5. ``+ls`` on the best plan not polished yet (at most :data:`LOCAL_SEARCH_SHARE`): a GAT
    plan worse than the polished baseline often polishes to a better one.
-6. ``exact`` (Held-Karp DP, up to :func:`reference.exact_limit` tasks, abandoned at the
-   deadline) or ``ortools`` (the remaining time, warm-started from the best plan).
+6. On small problems (up to :func:`reference.exact_limit` tasks) the ``exact`` Held-Karp
+   DP runs right after stage 3 with :data:`EXACT_SHARE` of the time left and ends the
+   search with the optimum when it finishes in time; on larger ones ``ortools`` gets the
+   time left at the end, warm-started from the best plan.
 
 Plans are compared by makespan, then total cost, in the units of the matrix (metres or
 seconds, :mod:`coopsar.costs`).
@@ -36,6 +38,11 @@ from numpy.typing import NDArray
 
 from gcs.allocation.base import IDLE, AllocationState
 from gcs.allocation.instance import AllocationInstance
+
+EXACT_SHARE = 0.6
+"""Share of the time left given to the exact DP on small problems, tried right after the
+classical plans: when it finishes the optimum is returned at once, else the learned stages
+get the rest."""
 
 SAMPLE_SHARE = 0.15
 """Largest share of the budget spent on sampled GAT missions."""
@@ -264,6 +271,16 @@ def search(
         if routes is not None:
             best.offer(make_result(problem, routes, name, t0))
     polish(QUICK_LS_SHARE if deadline_s <= SHORT_DEADLINE_S else QUICK_LS_SHARE / 3)
+    st, tt = problem.dist[:n, n:], problem.dist[n:, n:]
+    small = m <= exact_limit(n)
+    if small and left() > 0:
+        try:
+            plan = solve_exact(st, tt, problem.offsets, deadline=time.perf_counter() + EXACT_SHARE * left())
+            best.offer(make_result(problem, plan.routes, "exact", t0))
+            assert best.plan is not None
+            return best.plan  # the optimum: nothing left to improve
+        except SolveTimeout:
+            pass
     if gat is not None and left() > 0:
         routes = fly(gat, problem, end)
         if routes is not None:
@@ -280,18 +297,12 @@ def search(
             if routes is not None:
                 best.offer(make_result(problem, routes, "gat-sample", t0))
     polish(LOCAL_SEARCH_SHARE)
-    if left() > 0:
-        st, tt = problem.dist[:n, n:], problem.dist[n:, n:]
-        try:
-            if m <= exact_limit(n):
-                plan = solve_exact(st, tt, problem.offsets, deadline=end)
-                best.offer(make_result(problem, plan.routes, "exact", t0))
-            elif left() > 0.2:
-                settings = ((1, 1.0),) if left() < 1.0 else ((1, 1.0), (10, 1.0))
-                per = (left() - 0.1) / len(settings)
-                plan = solve_ortools(st, tt, problem.offsets, per, settings, initial=best.plan.routes)
-                if plan.method != "warm-start":
-                    best.offer(make_result(problem, plan.routes, plan.method.replace("ortools", "ortools"), t0))
-        except SolveTimeout:
-            pass
+    if not small and left() > 0.2:
+        assert best.plan is not None
+        settings = ((1, 1.0),) if left() < 1.0 else ((1, 1.0), (10, 1.0))
+        per = (left() - 0.1) / len(settings)
+        plan = solve_ortools(st, tt, problem.offsets, per, settings, initial=best.plan.routes)
+        if plan.method != "warm-start":
+            best.offer(make_result(problem, plan.routes, plan.method, t0))
+    assert best.plan is not None
     return best.plan
