@@ -36,9 +36,10 @@ class Settings(BaseSettings):
     viewer_tokens: list[str] = Field(default_factory=list, description="Bearer tokens with the viewer role.")
     uav_tokens: dict[str, str] = Field(default_factory=dict, description="UAV id -> drone-link token.")
     default_allocator: str = Field(
-        "auto",
-        description="Allocator of missions created without one ('auto': the anytime planner, 1 s deadline;"
-        " 'auto@SECONDS' for another deadline).",
+        "auto@0.05",
+        description="Allocator of missions created without one (default: the anytime planner with a 50 ms"
+        " deadline, 'auto@SECONDS' for another; the mission still asks it on the event loop, so a longer"
+        " deadline stalls every drone link that long when it re-plans).",
     )
     link_timeout_s: float = Field(5.0, gt=0, description="A UAV offline this long is dropped from its mission.")
     hello_timeout_s: float = Field(5.0, gt=0, description="Time a new drone link has to send its hello.")

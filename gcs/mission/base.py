@@ -572,6 +572,10 @@ class Mission(Replanning):
             log.exception("allocator %s failed", self.record.allocator)
             self.emit("allocator_error", error=f"{type(exc).__name__}: {exc}")
             out = np.full(state.n_uavs, IDLE, dtype=np.int64)
+        drain = getattr(self.allocator, "drain_events", None)
+        for ev in drain() if drain is not None else ():
+            details = {k: v for k, v in ev.items() if k != "kind"}
+            self.emit(str(ev.get("kind", "planner_fallback")), **details)
         if out.shape != (state.n_uavs,):
             self.emit("allocator_error", error=f"allocator returned shape {out.shape}, expected ({state.n_uavs},)")
             out = np.full(state.n_uavs, IDLE, dtype=np.int64)

@@ -27,7 +27,7 @@ from gcs.store import Store
 
 log = logging.getLogger(__name__)
 
-DEFAULT_ALLOCATOR = "gat"
+DEFAULT_ALLOCATOR = "auto@0.05"
 FALLBACK_ALLOCATOR = "greedy"
 
 
@@ -45,9 +45,9 @@ def build_allocator(name: str, bus: EventBus | None = None, mission_id: str | No
     except ValueError:
         raise
     except Exception as exc:
-        if name != DEFAULT_ALLOCATOR:
+        if not name.startswith(("gat", "auto")):
             raise
-        log.warning("GAT allocator unavailable (%s); falling back to %s", exc, FALLBACK_ALLOCATOR)
+        log.warning("%s allocator unavailable (%s); falling back to %s", name, exc, FALLBACK_ALLOCATOR)
         if bus is not None:
             bus.publish("allocator_fallback", mission_id, None, requested=name, used=FALLBACK_ALLOCATOR, error=str(exc))
         return make_allocator(FALLBACK_ALLOCATOR), FALLBACK_ALLOCATOR

@@ -20,6 +20,7 @@ SEVERITY: dict[str, Severity] = {
     # planning fallbacks: the mission goes on, but not as planned
     "allocator_fallback": "warning",
     "allocator_error": "warning",
+    "planner_fallback": "warning",
     "allocator_override": "info",
     "conflict_unresolved": "warning",
     "sync_degraded": "warning",

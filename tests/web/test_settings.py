@@ -12,7 +12,7 @@ from web.settings import Settings
 
 def test_defaults_bind_loopback() -> None:
     s = Settings()
-    assert s.host == "127.0.0.1" and s.mavlink_port == 14550 and s.default_allocator == "auto"
+    assert s.host == "127.0.0.1" and s.mavlink_port == 14550 and s.default_allocator == "auto@0.05"
     assert s.scenario.name == "sapience.json"
 
 
