@@ -187,13 +187,49 @@ def raycast(origins: ArrayLike, dirs: ArrayLike, boxes: Boxes, max_range: float 
     return r.reshape(shape)
 
 
-def floor_height(xy: ArrayLike, boxes: Boxes, ground: float = 0.0) -> FloatArray:
-    """Height of the floor under each ``(x, y)``: the ground or the highest platform top."""
-    p = np.asarray(xy, dtype=np.float64)[..., :2]
+#: A platform top this far above a point still counts as the floor under it (a UAV resting
+#: on a platform sits exactly on its top; ray-cast hits land within rounding of it).
+FLOOR_TOLERANCE = 1e-6
+
+
+def floor_height(points: ArrayLike, boxes: Boxes, ground: float = 0.0) -> FloatArray:
+    """Height of the floor under each point: the ground or the highest platform top below it.
+
+    Args:
+        points: ``(..., 3)`` positions, or ``(..., 2)`` ``(x, y)`` columns. With a z, a
+            platform is the floor only for points at or above its top (within
+            :data:`FLOOR_TOLERANCE`): a raised slab (a mezzanine) is a ceiling, not the floor,
+            for a UAV flying under it. Without a z the answer is the floor seen from above,
+            the highest platform top over ``(x, y)``.
+        boxes: the scenario's boxes (platforms are ``is_floor``).
+        ground: the ground height.
+
+    Returns:
+        ``(...)`` floor heights.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.shape[-1] not in (2, 3):
+        raise ValueError(f"floor_height needs (..., 2) or (..., 3) points, got shape {p.shape}")
     if not boxes.is_floor.any():
         return np.full(p.shape[:-1], ground)
     lo, hi = boxes.lo[boxes.is_floor], boxes.hi[boxes.is_floor]
     q = p[..., None, :]
-    over = np.all((q >= lo[:, :2]) & (q <= hi[:, :2]), axis=-1)
+    over = np.all((q[..., :2] >= lo[:, :2]) & (q[..., :2] <= hi[:, :2]), axis=-1)
+    if p.shape[-1] == 3:
+        over &= hi[:, 2] <= q[..., 2] + FLOOR_TOLERANCE
     tops = np.where(over, hi[:, 2], ground)
     return np.maximum(tops.max(axis=-1), ground)
+
+
+def platform_containing(points: ArrayLike, boxes: Boxes) -> NDArray[np.int64]:
+    """Index into ``boxes`` of a platform each ``(..., 3)`` point is inside (below its top), or -1."""
+    p = np.asarray(points, dtype=np.float64)
+    if not boxes.is_floor.any():
+        return np.full(p.shape[:-1], -1, dtype=np.int64)
+    idx = np.flatnonzero(boxes.is_floor)
+    q = p[..., None, :]
+    lo, hi = boxes.lo[idx], boxes.hi[idx]
+    inside = np.all(q >= lo, axis=-1) & np.all(q[..., :2] <= hi[:, :2], axis=-1)
+    inside &= q[..., 2] < hi[:, 2] - FLOOR_TOLERANCE
+    first = np.where(inside.any(axis=-1), np.argmax(inside, axis=-1), -1)
+    return np.where(first >= 0, idx[np.maximum(first, 0)], -1)

@@ -3,18 +3,95 @@
 Pydantic checks types and ranges; these check meaning against geometry: ids are unique,
 nodes sit in free space above a floor and inside the arena, explicit edges are flyable,
 the graph is connected, and missions name nodes that exist and have the right kind.
+
+Problems refuse a scenario. Warnings (:func:`semantic_warnings`) do not: they flag what is
+valid but known to fly badly, such as an edge through a gap narrower than the narrowest one
+the deployed flight stack has been measured to pass (:data:`PASSABLE_GAP_MARGIN`).
 """
 
 from __future__ import annotations
 
 from collections import Counter
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from coopsar.geometry import Boxes, clearance, floor_height, points_in_boxes, segment_clear
+from coopsar.geometry import (
+    Boxes,
+    clearance,
+    floor_height,
+    platform_containing,
+    points_in_boxes,
+    segment_box_distance,
+    segment_clear,
+)
 from coopsar.scenario import DeliveryMission, MappingMission, Scenario
 
 Problem = tuple[str, str]
+
+#: The narrowest door or aisle the deployed flight stack (policy + safety layer + path
+#: follower) is known to pass is ``2 * radius + PASSABLE_GAP_MARGIN`` wide, metres: measured
+#: with ``coopsar bench gaps`` (10 of 10 runs, no contact; see docs/ARCHITECTURE.md). An
+#: edge is flyable by the graph's rule at a clearance of one radius, but one that keeps
+#: less than ``radius + PASSABLE_GAP_MARGIN / 2`` from every box runs through a narrower
+#: gap than that and gets a warning.
+PASSABLE_GAP_MARGIN = 0.25
+
+
+@dataclass
+class ValidationReport:
+    """The outcome of checking a scenario: problems refuse it, warnings do not."""
+
+    problems: list[Problem] = field(default_factory=list)
+    warnings: list[Problem] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def validate(s: Scenario) -> ValidationReport:
+    """All problems of ``s`` and, when it has none, its warnings."""
+    problems = semantic_problems(s)
+    return ValidationReport(problems, [] if problems else semantic_warnings(s))
+
+
+def passable_clearance(radius: float) -> float:
+    """The edge clearance the deployed stack is known to fly: half the narrowest gap it passes."""
+    return radius + PASSABLE_GAP_MARGIN / 2.0
+
+
+def semantic_warnings(s: Scenario) -> list[Problem]:
+    """Edges of a sound scenario that run closer to a box than :func:`passable_clearance`.
+
+    The test uses the largest UAV radius (every UAV may fly every edge). Explicit edges are
+    reported at ``$.graph.edges[i]``, line-of-sight edges at ``$.graph``.
+    """
+    from coopsar.graph import WaypointGraph
+
+    boxes = Boxes.from_scenario(s)
+    graph = WaypointGraph(s)
+    if not graph.edges or len(boxes) == 0:
+        return []
+    need = passable_clearance(max(u.radius for u in s.uavs))
+    p0 = np.array([graph.position(e.a) for e in graph.edges])
+    p1 = np.array([graph.position(e.b) for e in graph.edges])
+    gap = segment_box_distance(p0, p1, boxes).min(axis=-1)
+    explicit = {frozenset(pair): i for i, pair in enumerate(s.graph.edges or [])}
+    out: list[Problem] = []
+    for e, g in zip(graph.edges, gap, strict=True):
+        if g >= need:
+            continue
+        i = explicit.get(frozenset((e.a, e.b)))
+        path = "$.graph" if i is None else f"$.graph.edges[{i}]"
+        out.append(
+            (
+                path,
+                f"edge {e.a!r}-{e.b!r} passes {g:.2f} m from the nearest box, closer than the {need:.3f} m "
+                f"clearance (a {2 * need:.3f} m gap) the deployed flight stack is measured to pass",
+            )
+        )
+    return out
 
 
 def semantic_problems(s: Scenario) -> list[Problem]:
@@ -56,7 +133,8 @@ def _node_placement(s: Scenario, boxes: Boxes) -> list[Problem]:
         return [("$.graph.nodes", "the graph has no nodes")]
     pos = np.array([n.position for n in s.graph.nodes], dtype=np.float64)
     inside = points_in_boxes(pos, boxes)
-    floor = floor_height(pos, boxes)
+    floor = floor_height(pos, boxes, ground=s.arena.min[2])
+    in_platform = platform_containing(pos, boxes)
     gap = clearance(pos, boxes)
     lo, hi = np.array(s.arena.min), np.array(s.arena.max)
     radius = s.clearance
@@ -66,6 +144,9 @@ def _node_placement(s: Scenario, boxes: Boxes) -> list[Problem]:
             out.append((path, f"node {n.id!r} lies outside the arena bounds"))
         elif pos[i, 2] < floor[i]:
             out.append((path, f"node {n.id!r} is below the floor (z={pos[i, 2]:.2f} < {floor[i]:.2f})"))
+        elif in_platform[i] >= 0:
+            top = boxes.hi[in_platform[i], 2]
+            out.append((path, f"node {n.id!r} is below the floor (z={pos[i, 2]:.2f} < {top:.2f}, inside a platform)"))
         elif inside[i]:
             out.append((path, f"node {n.id!r} is inside an obstacle"))
         elif gap[i] <= radius:

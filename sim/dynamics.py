@@ -9,8 +9,9 @@ acceleration clipped (horizontal norm and vertical separately), so a step oversh
 approach carries the vehicle past where it was told to stop, as the paper's UAVs did. Yaw
 rate follows a first-order lag with an angular-acceleration limit.
 
-Contact: the ground is the plane ``z = arena.min[2]``; platform tops are floors too
-(:func:`coopsar.geometry.floor_height` semantics). Reaching the floor while descending
+Contact: the ground is the plane ``z = arena.min[2]``; platform tops are floors too, for a
+vehicle at or above the top (:func:`coopsar.geometry.floor_height` semantics: a vehicle
+flying under a mezzanine slab has the ground below it, and the slab is a ceiling). Reaching the floor while descending
 lands the vehicle (``landed``: velocities zero, commands other than a climb above
 ``takeoff_climb`` ignored); a touchdown faster than ``max_touchdown_speed`` is a crash.
 
@@ -120,12 +121,22 @@ class QuadrotorParams:
         )
 
 
+#: A platform top this far above the vehicle still counts as its floor (it rests exactly on it).
+FLOOR_TOLERANCE = 1e-6
+
+
 @nb.njit(cache=True, inline="always")
-def floor_at(x: float, y: float, lo: F64, hi: F64, is_floor: NDArray[np.bool_], ground_z: float) -> float:
-    """Floor height under ``(x, y)``: the ground or the highest platform top (inclusive edges)."""
+def floor_at(x: float, y: float, z: float, lo: F64, hi: F64, is_floor: NDArray[np.bool_], ground_z: float) -> float:
+    """Floor height under ``(x, y, z)``: the ground or the highest platform top at or below ``z``
+    (inclusive edges; ``z = inf`` gives the floor seen from above)."""
     f = ground_z
     for b in range(lo.shape[0]):
-        if is_floor[b] and lo[b, 0] <= x <= hi[b, 0] and lo[b, 1] <= y <= hi[b, 1] and hi[b, 2] > f:
+        if (
+            is_floor[b]
+            and lo[b, 0] <= x <= hi[b, 0]
+            and lo[b, 1] <= y <= hi[b, 1]
+            and f < hi[b, 2] <= z + FLOOR_TOLERANCE
+        ):
             f = hi[b, 2]
     return f
 
@@ -193,8 +204,9 @@ def _step_kernel(
                         vel[i, a] = 0.0
                         acc[i, a] = 0.0
                     yaw_rate[i] = 0.0
-                    pos[i, 2] = floor_at(pos[i, 0], pos[i, 1], lo, hi, is_floor, ground_z)
+                    pos[i, 2] = floor_at(pos[i, 0], pos[i, 1], pos[i, 2], lo, hi, is_floor, ground_z)
                     continue
+            z_before = pos[i, 2]  # the floor is the surface under the vehicle before this substep
             c = math.cos(yaw[i])
             s = math.sin(yaw[i])
             target0 = c * cf - s * cl
@@ -213,7 +225,7 @@ def _step_kernel(
             ydd = min(max((cr - yaw_rate[i]) / tau, -yacc_max), yacc_max)
             yaw_rate[i] += h * ydd
             yaw[i] = (yaw[i] + h * yaw_rate[i] + math.pi) % (2.0 * math.pi) - math.pi
-            f = floor_at(pos[i, 0], pos[i, 1], lo, hi, is_floor, ground_z)
+            f = floor_at(pos[i, 0], pos[i, 1], z_before, lo, hi, is_floor, ground_z)
             if pos[i, 2] <= f:
                 if -vel[i, 2] > touchdown_max:
                     collided[i] = True
@@ -240,9 +252,9 @@ def _touching(pos: F64, radius: float, lo: F64, hi: F64, is_floor: NDArray[np.bo
 
 
 @nb.njit(cache=True)
-def _floors(xy: F64, lo: F64, hi: F64, is_floor: NDArray[np.bool_], ground_z: float, out: F64) -> None:
-    for i in range(xy.shape[0]):
-        out[i] = floor_at(xy[i, 0], xy[i, 1], lo, hi, is_floor, ground_z)
+def _floors(p: F64, lo: F64, hi: F64, is_floor: NDArray[np.bool_], ground_z: float, out: F64) -> None:
+    for i in range(p.shape[0]):
+        out[i] = floor_at(p[i, 0], p[i, 1], p[i, 2], lo, hi, is_floor, ground_z)
 
 
 class Quadrotor:
@@ -333,8 +345,8 @@ class Quadrotor:
         return out
 
     def floor_z(self) -> F64:
-        """``(N,)`` floor height under each vehicle."""
-        return floor_heights(self.pos[:, :2], self.scene)
+        """``(N,)`` floor height under each vehicle (a platform above it is a ceiling, not its floor)."""
+        return floor_heights(self.pos, self.scene)
 
     def body_velocity(self) -> F64:
         """``(N, 3)`` velocity in the body frame (FLU: forward, left, up)."""
@@ -356,9 +368,18 @@ class Quadrotor:
         return np.arctan2(-a_left, g), np.arctan2(-a_fwd, g)
 
 
-def floor_heights(xy: ArrayLike, scene: SimScene) -> F64:
-    """Floor height (ground or platform top) under each ``(x, y)`` row of ``xy``."""
-    p = np.ascontiguousarray(np.asarray(xy, dtype=np.float64).reshape(-1, 2))
+def floor_heights(points: ArrayLike, scene: SimScene) -> F64:
+    """Floor height (ground or platform top) under each row of ``points``.
+
+    Rows of ``(x, y, z)`` count a platform only at or above its top; rows of ``(x, y)`` give
+    the floor seen from above (the highest platform top), where spawn points are placed.
+    """
+    a = np.asarray(points, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] not in (2, 3):
+        raise ValueError(f"floor_heights needs (N, 2) or (N, 3) rows, got shape {a.shape}")
+    if a.shape[1] == 2:
+        a = np.column_stack([a, np.full(a.shape[0], np.inf)])
+    p = np.ascontiguousarray(a)
     out = np.empty(p.shape[0])
     _floors(p, scene.lo, scene.hi, scene.is_floor, scene.ground_z, out)
     return out

@@ -11,7 +11,10 @@ from coopsar.cli.main import CommandLine
 
 def register(cli: CommandLine) -> None:
     p = cli.subcommand(
-        "scenario", "validate", "validate a scenario file; exit 1 with the JSON path of each problem", _validate
+        "scenario",
+        "validate",
+        "validate a scenario file; exit 1 with the JSON path of each problem (warnings are printed, exit 0)",
+        _validate,
     )
     p.add_argument("file")
     p = cli.subcommand("scenario", "show", "print a human summary of a scenario", _show)
@@ -41,7 +44,13 @@ def _validate(args: argparse.Namespace) -> int:
     s = _load(args.file)
     if s is None:
         return 1
-    print(f"{args.file}: valid ({len(s.graph.nodes)} nodes, {len(s.uavs)} UAVs, {len(s.missions)} missions)")
+    from coopsar.validation import semantic_warnings
+
+    warnings = semantic_warnings(s)
+    note = f", {len(warnings)} warning(s)" if warnings else ""
+    print(f"{args.file}: valid ({len(s.graph.nodes)} nodes, {len(s.uavs)} UAVs, {len(s.missions)} missions{note})")
+    for path, msg in warnings:
+        print(f"  warning: {path}: {msg}")
     return 0
 
 

@@ -98,10 +98,14 @@ class GoalSampler:
             path.append(nxt)
             prev, cur = cur, nxt
         start = self._graph.positions[start_node]
-        return Episode(self._spawn(start), float(rng.uniform(-np.pi, np.pi)), self._graph.positions[path].copy())
+        return Episode(
+            self._spawn(start, below=True), float(rng.uniform(-np.pi, np.pi)), self._graph.positions[path].copy()
+        )
 
-    def _spawn(self, p: F64) -> F64:
-        f = floor_heights(p[None, :2], self.scene)[0]
+    def _spawn(self, p: F64, below: bool = False) -> F64:
+        """``spawn_height`` above the floor under ``p``: the floor below a node (``below``: a
+        node under a mezzanine spawns over the ground) or the floor seen from above."""
+        f = floor_heights(p[None] if below else p[None, :2], self.scene)[0]
         return np.array([p[0], p[1], f + self.spawn_height])
 
 

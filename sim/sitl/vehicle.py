@@ -186,7 +186,7 @@ class SitlVehicle:
         self.scene = SimScene.from_scenario(self.scenario)
         self.quad = Quadrotor(1, self.scene, QuadrotorParams(radius=self.uav.radius))
         home = np.array(self.uav.home.position, dtype=np.float64)
-        home[2] = max(home[2], floor_heights(home[None, :2], self.scene)[0])
+        home[2] = max(home[2], floor_heights(home[None], self.scene)[0])  # under a mezzanine: the ground
         self.quad.reset([0], home[None, :], [self.uav.home.yaw], landed=True)
         self.home = self.quad.pos[0].copy()
         self.autopilot = Autopilot(cfg.autopilot)

@@ -94,3 +94,29 @@ def test_points_absurdly_far_out_are_infinitely_far_without_a_warning() -> None:
         warnings.simplefilter("error")
         d = point_box_distance(np.array([[1e200, 0.5, 0.5], [2.0, 0.5, 0.5]]), one_box())
     assert np.isinf(d[0, 0]) and d[1, 0] == 1.0
+
+
+slab_z = st.floats(0.3, 3.0, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(point, slab_z, st.floats(0.05, 0.5))
+def test_a_platform_is_the_floor_only_for_points_above_it(p, bottom, thickness) -> None:
+    """A raised slab (mezzanine) over the point is a ceiling: the floor is the ground under it."""
+    slab = one_box((-1.0, -1.0, bottom), (1.0, 1.0, bottom + thickness), floor=True)
+    top = bottom + thickness
+    over = abs(p[0]) <= 1.0 and abs(p[1]) <= 1.0
+    h = float(floor_height(np.array([p]), slab, ground=-5.0)[0])
+    expected = top if over and p[2] >= top else -5.0
+    assert h == expected
+    assert h <= p[2] or h == -5.0  # the floor is never above the point (the ground aside)
+    seen_from_above = float(floor_height(np.array([p[:2]]), slab, ground=-5.0)[0])
+    assert seen_from_above == (top if over else -5.0)
+
+
+def test_floor_under_stacked_platforms_is_the_highest_one_below() -> None:
+    stage = (np.array([0.0, 0.0, 0.0]), np.array([4.0, 4.0, 0.5]))
+    mezzanine = (np.array([0.0, 0.0, 2.0]), np.array([4.0, 4.0, 2.2]))
+    boxes = Boxes(np.array([stage[0], mezzanine[0]]), np.array([stage[1], mezzanine[1]]), np.array([True, True]))
+    h = floor_height(np.array([[2.0, 2.0, 1.5], [2.0, 2.0, 3.0], [2.0, 2.0, 0.5], [5.0, 2.0, 3.0]]), boxes)
+    assert h.tolist() == [0.5, 2.2, 0.5, 0.0]

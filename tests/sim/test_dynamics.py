@@ -130,3 +130,24 @@ def test_bad_inputs(wall_scene: SimScene) -> None:
         q.step([[np.nan, 0, 0, 0]], 0.1)
     with pytest.raises(ValueError, match="dt"):
         q.step([[0, 0, 0, 0]], 0.0)
+
+
+def test_a_vehicle_flies_under_a_mezzanine_and_lands_on_top_of_it() -> None:
+    """Under the slab the floor is the ground (no teleport onto the slab); from above the top is the floor."""
+    from tests.coopsar.mezzanine import SLAB_BOTTOM, SLAB_TOP, mezzanine_scenario
+
+    scene = SimScene.from_scenario(mezzanine_scenario())
+    q = Quadrotor(2, scene)
+    q.reset([0, 1], [[2.0, 3.0, 1.0], [2.0, 3.0, 3.2]], [0.0, 0.0])
+    assert q.floor_z().tolist() == [0.0, 0.0]
+    _fly(q, [0.8, 0.0, 0.0, 0.0], 6.0)  # both cross x = 4 into the slab's footprint
+    assert np.all(q.pos[:, 0] > 5.0)
+    assert not q.collided.any() and not q.landed.any()
+    assert q.pos[0, 2] == pytest.approx(1.0, abs=0.05)  # still under the slab
+    assert q.floor_z().tolist() == [0.0, SLAB_TOP]
+    _fly(q, [0.0, 0.0, -0.5, 0.0], 4.0)
+    assert q.landed.all() and not q.collided.any()
+    assert q.pos[:, 2].tolist() == [0.0, SLAB_TOP]
+    q.reset([0], [[6.0, 3.0, 1.0]], [0.0])
+    _fly(q, [0.0, 0.0, 0.8, 0.0], 3.0)  # climbing into the slab from below is a crash
+    assert q.collided[0] and q.pos[0, 2] < SLAB_BOTTOM
