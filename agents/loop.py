@@ -646,7 +646,7 @@ class OnboardLoop:
         Used for the last metre to a node, for big climbs (climbing first: the policy,
         limited to 0.3 m/s vertically, would fly into the step), and when the policy has made no progress for
         ``stall_s`` (the APF-style repulsion can balance the attraction to a goal near a
-        wall). The safety layer's emergency back-off and ledge rule still apply.
+        wall). The safety layer's brake, emergency back-off and ledge rule still apply.
         """
         e, f = self.est, self.frame
         d = target - e.position
@@ -659,16 +659,18 @@ class OnboardLoop:
         heading = math.atan2(d[1], d[0]) if horiz > 0.3 else e.yaw
         err = math.atan2(math.sin(heading - e.yaw), math.cos(heading - e.yaw))
         yaw_rate = float(np.clip(1.5 * err, -self.safety.config.yaw_rate_max, self.safety.config.yaw_rate_max))
-        guard = self.safety.apply(np.array([0.0, 0.0, vz]), f.scan, max(stop_distance, 1.0), self._footprint())
         c, s = math.cos(e.yaw), math.sin(e.yaw)
         body = np.array([c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1], vz])
-        body, braked = self.safety.limit_closing_velocity(body, f.scan, self._obstacle_points())
+        # The same brake and emergency back-off as the policy's commands: the closing parts
+        # go, the line along the edge stays (a doorway is flown through, not backed out of).
+        body, avoided = self.safety.avoid(body, f.scan, self._obstacle_points())
         fwd, left, vz = (float(v) for v in body)  # the limiter keeps |v_z| <= vz_max
-        overrides = [*guard.overrides, "brake"] if braked else list(guard.overrides)
-        if "emergency" in guard.overrides:
-            fwd, left, yaw_rate = guard.v_forward, guard.v_left, 0.0
-        if "ledge" in guard.overrides:
+        if "emergency" in avoided:
+            yaw_rate = 0.0
+        overrides = list(avoided)
+        if vz < 0.0 and (floor := self._footprint()) is not None and self.safety.descent_blocked(floor):
             vz = 0.0
+            overrides.append("ledge")
         self.track_ticks += 1
         self._command_body(fwd, left, vz, yaw_rate)
         self._maybe_trace(target, None, (fwd, left, vz, yaw_rate), [f"track:{why}", *overrides])

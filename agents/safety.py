@@ -11,25 +11,32 @@ flight controller, :class:`SafetyLayer` applies, in order:
    ``max_speed * (d - arrive_radius) / (slow_radius - arrive_radius)`` inside
    ``slow_radius`` and at zero inside ``arrive_radius`` (20 cm), so the UAV comes to rest
    within 20 cm of the goal instead of overshooting it on momentum.
-4. **Braking near obstacles** (ours, not the paper's): the velocity component toward any
-   planar-scan return, or forward depth-camera point, closer than ``brake_range`` is capped at
-   ``max_speed * (r - emergency_range) / (brake_range - emergency_range)``; the part of the
-   command along the obstacle is removed and the rest kept, so the UAV slides along a
-   wall instead of flying into it. The emergency back-off alone (0.2 m/s, triggered 0.2 m
-   before the 0.4 m collision radius) cannot stop a vehicle arriving at policy speed: the
-   full-loop demo showed the learned policy turning a corner at 0.8 m/s with the obstacle
-   0.75 m away and stopping 0.39 m from it. The depth points (:func:`depth_obstacle_points`)
-   add what the scan plane misses: the same demo flew the learned policy into a 0.8 m debris
-   box whose top sat 0.2 m below the scan. Set ``brake_range`` to 0 to fly the paper's
+4. **Braking near obstacles** (ours, not the paper's): every obstacle is a half-space
+   constraint on the velocity along its *normal*, the direction to its nearest point. The
+   planar-scan returns and the forward depth-camera points (:func:`depth_obstacle_points`,
+   which add what the scan plane misses: the full-loop demo flew the learned policy into a
+   0.8 m debris box whose top sat 0.2 m below the scan) are reduced to the nearest point of
+   each surface (:meth:`SafetyLayer.obstacles`: a return is dropped when a nearer one lies
+   within ``cluster_radius``, so a wall is one constraint along its normal, not dozens of
+   oblique ones that would stop a UAV sliding along it). The closing speed toward each is
+   capped at the speed from which the UAV still stops before ``stop_range`` (the airframe
+   radius plus ``stop_margin``): ``braking_distance(v) = v * response_s + v^2 / (2 decel)``
+   (see :class:`SafetyConfig` for the measured figures). Only the closing component is
+   removed: the rest of the command is kept, so the UAV slides along a wall and keeps its
+   line through a doorway instead of stopping at it. Set ``braking`` off to fly the paper's
    rules alone.
 5. **Ledge rule**: no descent while the floor under the airframe is not one level, i.e.
    while part of the footprint still sees the raised ledge (downward depth samples differ
    by more than ``ledge_step``), or while the nearest surface below is closer than
    ``min_floor_clearance``. The UAV clears the ledge completely before it descends.
-6. **Emergency avoidance**: when the planar scan reads under ``emergency_range`` (0.6 m),
-   the horizontal command is overridden with ``v_x = -0.2 cos(pi s/36)``,
-   ``v_y = -0.2 sin(pi s/36)`` where ``s`` (0..71) is the sector of the closest return, and
-   the yaw rate is zeroed: the UAV backs straight away from the obstacle.
+6. **Emergency back-off** (the paper's rule, along the obstacle normal): an obstacle nearer
+   than ``emergency_range`` (the radius plus ``emergency_margin``) gets no closing speed at
+   all and adds a back-off of up to ``emergency_speed`` (0.2 m/s) along the horizontal
+   repulsive sum of the too-close obstacles, each weighted by how far inside the range it
+   is; the yaw rate is zeroed. The rest of the command is kept: in a gap the two sides'
+   push-outs cancel and the UAV goes on through it, where the paper's rule (replace the
+   whole command with a 0.2 m/s back-off from the nearest return, at 0.6 m) turned it
+   sideways in every gap under 1.2 m, which the graph (0.4 m clearance) accepts.
 
 Every command reports which rules changed it (:attr:`Command.overrides`), for the
 onboard log.
@@ -50,16 +57,40 @@ from coopsar.guidance_io import SCAN_SECTORS, ActionScale, scale_action
 class SafetyConfig:
     """Deployment limits.
 
+    The obstacle ranges are not free numbers: they follow from the airframe's ``radius`` and
+    its braking distance ``v * response_s + v^2 / (2 decel)``. Open loop, the vehicle stops
+    0.372 s x its speed after a zero command (measured on :class:`sim.dynamics.Quadrotor`,
+    whose second-order velocity loop stops in a distance proportional to the speed; ``coopsar
+    bench gaps`` prints it), plus one 15 Hz control tick (0.067 s) and the age of a 10 Hz
+    sensor frame (up to 0.1 s): about 0.5 s. The brake is a feedback loop, though: the
+    velocity lags a cap that falls as the obstacle nears, and a cap drawn for that 0.5 s
+    let the simulated vehicle, flown at a wall at 1 m/s with a two-tick-old scan, hit it
+    (0.8 s: 4 cm past the stop range; 1.0 s: it stops at the stop range from 1 and 0.6 m/s,
+    as ``bench gaps`` checks). So ``response_s`` is twice the open-loop figure, 1.0 s.
+    ``decel`` is PX4's horizontal acceleration limit (MPC_ACC_HOR, 3 m/s^2), the quadratic
+    term a real airframe adds when its deceleration saturates. ``stop_margin`` and
+    ``emergency_margin`` are a few scan-noise widths (1 cm) beyond the radius, small enough
+    that a door of ``2 * radius + 0.25`` m leaves 6 cm either side of a centred UAV before
+    any closing speed is refused.
+
     Attributes:
         max_speed: horizontal speed limit, m/s (the paper's 1 m/s).
         yaw_rate_max: yaw rate at a normalised ``omega = 1``, rad/s.
         vz_max: vertical speed limit, m/s (the paper's 0.3 m/s).
         slow_radius: goal distance below which forward speed is reduced, metres.
         arrive_radius: goal distance inside which the UAV holds, metres (the 20 cm stop).
-        emergency_range: planar-scan range that triggers emergency avoidance, metres.
+        radius: the airframe's collision radius, metres (the scenario's UAV radius).
+        stop_margin: the closing speed toward an obstacle falls to zero at
+            ``radius + stop_margin`` (:attr:`stop_range`), metres.
+        emergency_margin: an obstacle nearer than ``radius + emergency_margin``
+            (:attr:`emergency_range`) triggers the emergency back-off, metres.
         emergency_speed: speed of the emergency back-off, m/s (the paper's 0.2).
-        brake_range: range inside which the closing speed toward a planar-scan return or a
-            depth point is capped, metres (0: off).
+        response_s: seconds of travel at the current speed before the vehicle stops (see above).
+        decel: deceleration limit, m/s^2.
+        braking: cap closing speeds toward obstacles (rule 4); off: the paper's rules alone.
+        cluster_radius, cluster_fraction, plane_tolerance: when one return belongs to the
+            same surface as a nearer one and is no constraint of its own (see
+            :meth:`SafetyLayer.obstacles`): metres, a fraction of the range, metres.
         ledge_step: floor-height spread under the footprint that counts as a ledge, metres.
         min_floor_clearance: descent is blocked when the surface below is closer, metres.
     """
@@ -69,22 +100,60 @@ class SafetyConfig:
     vz_max: float = 0.3
     slow_radius: float = 1.0
     arrive_radius: float = 0.2
-    emergency_range: float = 0.6
+    radius: float = 0.4
+    stop_margin: float = 0.06
+    emergency_margin: float = 0.03
     emergency_speed: float = 0.2
-    brake_range: float = 1.2
+    response_s: float = 1.0
+    decel: float = 3.0
+    braking: bool = True
+    cluster_radius: float = 0.2
+    cluster_fraction: float = 0.5
+    plane_tolerance: float = 0.03
     ledge_step: float = 0.25
     min_floor_clearance: float = 0.3
 
     def __post_init__(self) -> None:
         if not 0.0 < self.arrive_radius < self.slow_radius:
             raise ValueError(f"need 0 < arrive_radius ({self.arrive_radius}) < slow_radius ({self.slow_radius})")
-        for name in ("max_speed", "yaw_rate_max", "vz_max", "emergency_range", "emergency_speed"):
-            if getattr(self, name) <= 0.0:
+        for name in ("max_speed", "yaw_rate_max", "vz_max", "radius", "emergency_speed", "decel"):
+            if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        if self.brake_range != 0.0 and not self.brake_range > self.emergency_range:
+        for name in ("emergency_margin", "response_s", "cluster_radius", "cluster_fraction", "plane_tolerance"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not self.stop_margin >= self.emergency_margin:
             raise ValueError(
-                f"brake_range ({self.brake_range}) must be 0 (off) or above emergency_range ({self.emergency_range})"
+                f"stop_margin ({self.stop_margin}) must be >= emergency_margin ({self.emergency_margin}): "
+                "the brake must stop the UAV before the emergency back-off fires"
             )
+
+    @property
+    def stop_range(self) -> float:
+        """Obstacle range at which the closing speed reaches zero, metres."""
+        return self.radius + self.stop_margin
+
+    @property
+    def emergency_range(self) -> float:
+        """Obstacle range under which the emergency back-off fires, metres."""
+        return self.radius + self.emergency_margin
+
+    @property
+    def brake_range(self) -> float:
+        """Obstacle range inside which closing speed is capped (0 with braking off), metres."""
+        return self.stop_range + self.braking_distance(self.max_speed) if self.braking else 0.0
+
+    def braking_distance(self, speed: float) -> float:
+        """Distance the UAV travels after deciding to stop from ``speed`` m/s, metres."""
+        v = abs(speed)
+        return v * self.response_s + v * v / (2.0 * self.decel)
+
+    def stopping_speed(self, distance: ArrayLike) -> np.ndarray:
+        """The speed from which the UAV stops within ``distance`` metres (0 for none): the
+        inverse of :meth:`braking_distance`."""
+        d = np.maximum(np.asarray(distance, dtype=np.float64), 0.0)
+        t, a = self.response_s, self.decel
+        return a * (np.sqrt(t * t + 2.0 * d / a) - t)
 
 
 @dataclass(frozen=True)
@@ -164,61 +233,69 @@ class SafetyLayer:
                 vx = math.copysign(cap, vx)
                 overrides.append("slow_down")
 
-        vx, vy, vz = self._brake(vx, vy, vz, scan, obstacle_points, overrides)
+        v, avoided = self.avoid(np.array([vx, vy, vz]), scan, obstacle_points)
+        vx, vy, vz = (float(c) for c in v)
+        overrides += avoided
+        if "emergency" in avoided:
+            yaw_rate = 0.0
 
-        if vz < 0.0 and floor_ranges_m is not None and self._over_ledge(floor_ranges_m):
+        if vz < 0.0 and floor_ranges_m is not None and self.descent_blocked(floor_ranges_m):
             vz = 0.0
             overrides.append("ledge")
 
-        finite = np.where(np.isfinite(scan), scan, np.inf)
-        s = int(np.argmin(finite))
-        if finite[s] < cfg.emergency_range:
-            vx = -cfg.emergency_speed * math.cos(math.pi * s / 36.0)
-            vy = -cfg.emergency_speed * math.sin(math.pi * s / 36.0)
-            yaw_rate = 0.0
-            overrides.append("emergency")
-
         return Command(float(vx), float(vy), float(vz), float(yaw_rate), tuple(overrides))
 
-    def _brake(
-        self,
-        vx: float,
-        vy: float,
-        vz: float,
-        scan: np.ndarray,
-        points: ArrayLike | None,
-        overrides: list[str],
-    ) -> tuple[float, float, float]:
-        v, braked = self.limit_closing_velocity(np.array([vx, vy, vz]), scan, points)
+    def avoid(
+        self, velocity: ArrayLike, scan_m: ArrayLike, points: ArrayLike | None = None
+    ) -> tuple[np.ndarray, list[str]]:
+        """Rules 4 and 6 on a body-frame (FLU) ``(3,)`` velocity: brake, then the emergency back-off.
+
+        Used by :meth:`apply` and by the loop's node tracker, so both fly the same rules.
+
+        Returns:
+            ``(velocity, overrides)``, ``overrides`` naming the rules that changed it
+            (``"brake"``, ``"emergency"``). The caller zeroes the yaw rate on ``"emergency"``.
+        """
+        cfg = self.config
+        v = np.asarray(velocity, dtype=np.float64).copy()
+        units, ranges = self.obstacles(np.asarray(scan_m, dtype=np.float64), points)
+        out: list[str] = []
+        v, braked = self._limit(v, units, ranges)
         if braked:
-            overrides.append("brake")
-        return float(v[0]), float(v[1]), float(v[2])
+            out.append("brake")
+        close = ranges < cfg.emergency_range
+        if np.any(close):
+            depth = cfg.emergency_range - ranges[close]
+            away = -(depth[:, None] * units[close, :2]).sum(axis=0) / depth.sum()
+            v[:2] += cfg.emergency_speed * away
+            speed = float(np.hypot(v[0], v[1]))
+            if speed > cfg.max_speed:
+                v[:2] *= cfg.max_speed / speed
+            out.append("emergency")
+        return v, out
 
     def limit_closing_velocity(
         self, velocity: ArrayLike, scan_m: ArrayLike, points: ArrayLike | None = None
     ) -> tuple[np.ndarray, bool]:
-        """Rule 4: cap the closing speed of a body-frame ``(3,)`` velocity toward every near obstacle.
+        """Rule 4 alone on a body-frame ``(3,)`` velocity: ``(velocity, braked)`` (see :meth:`avoid`)."""
+        units, ranges = self.obstacles(np.asarray(scan_m, dtype=np.float64), points)
+        return self._limit(np.asarray(velocity, dtype=np.float64).copy(), units, ranges)
 
-        Obstacles are the planar-scan returns (horizontal directions) and the optional
-        ``(K, 3)`` body-frame ``points``. Each one inside ``brake_range`` is a half-space
-        constraint on the velocity (closing speed at most the cap); alternating projections
-        onto them, nearest first, keep the part of the command that runs along the
-        obstacles (``|v_z| <= vz_max`` is one more pair of half-spaces), and a final
-        uniform shrink covers the cases where a few passes do not converge. Used by the
-        loop's node tracker too.
+    def _limit(self, v: np.ndarray, units: np.ndarray, ranges: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Cap the closing speed toward every obstacle at :meth:`SafetyConfig.stopping_speed`.
 
-        Returns:
-            ``(velocity, braked)``.
+        Each obstacle inside ``brake_range`` is a half-space constraint on the velocity;
+        alternating projections onto them, nearest first, remove only the closing components
+        (``|v_z| <= vz_max`` is one more pair of half-spaces, so sliding over a low box
+        stays within it), and a final uniform shrink covers the cases where a few passes do
+        not converge. An obstacle inside ``emergency_range`` allows no closing at all.
         """
         cfg = self.config
-        v = np.asarray(velocity, dtype=np.float64).copy()
-        if cfg.brake_range <= 0.0 or not np.any(v):
+        if not cfg.braking:
+            units, ranges = units[ranges < cfg.emergency_range], ranges[ranges < cfg.emergency_range]
+        if ranges.size == 0 or not np.any(v):
             return v, False
-        units, ranges = self._near_obstacles(np.asarray(scan_m, dtype=np.float64), points)
-        if ranges.size == 0:
-            return v, False
-        caps = cfg.max_speed * np.maximum(0.0, ranges - cfg.emergency_range) / (cfg.brake_range - cfg.emergency_range)
-        # Rule 2 joins as two more half-spaces, so sliding over a low box stays within vz_max.
+        caps = np.where(ranges < cfg.emergency_range, 0.0, cfg.stopping_speed(ranges - cfg.stop_range))
         units = np.vstack([units, [[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]]])
         caps = np.concatenate([caps, [max(cfg.vz_max, v[2]), max(cfg.vz_max, -v[2])]])
         braked = False
@@ -234,28 +311,53 @@ class SafetyLayer:
         closing = units @ v
         over = closing > caps + 1e-6
         if np.any(over):
-            v *= float(np.min(caps[over] / closing[over]))
+            v *= float(np.min(np.where(caps[over] > 0.0, caps[over] / closing[over], 0.0)))
+        v[2] = min(max(v[2], -caps[-1]), caps[-2])  # projection round-off must not break |v_z| <= vz_max
         return v, braked
 
-    def _near_obstacles(self, scan: np.ndarray, points: ArrayLike | None) -> tuple[np.ndarray, np.ndarray]:
-        """Unit directions ``(K, 3)`` and ranges ``(K,)`` of the obstacles inside ``brake_range``, nearest first."""
-        rng = self.config.brake_range
-        sectors = np.flatnonzero(np.isfinite(scan) & (scan < rng))
+    def obstacles(self, scan: np.ndarray, points: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Normals ``(K, 3)`` (unit body-frame directions to each surface's nearest point) and
+        ranges ``(K,)`` of the obstacles inside the brake (or, braking off, emergency) range, nearest first.
+
+        Scan returns (horizontal) and depth points (3-D) are pooled. A return ``p_i`` is dropped
+        when a nearer one ``p_j`` lies on the same surface: within ``max(cluster_radius,
+        cluster_fraction * |p_i|)`` of it (neighbouring returns on a wall seen at a grazing
+        angle are far apart) and not in front of ``p_j``'s tangent plane (``(p_i - p_j) . u_j
+        > -plane_tolerance``; whatever lies beyond that plane is at least as far as the plane,
+        which ``p_j``'s constraint already guards). Along a wall each return has such a nearer
+        neighbour toward the foot of the perpendicular, so only the foot survives and the wall
+        constrains the velocity along its normal alone; the two jambs of a doorway, the two
+        walls of an aisle or an inner corner stay separate constraints.
+        """
+        cfg = self.config
+        reach = cfg.brake_range if cfg.braking else cfg.emergency_range
+        if scan.shape != (SCAN_SECTORS,):
+            raise ValueError(f"scan_m must have shape ({SCAN_SECTORS},), got {scan.shape}")
+        sectors = np.flatnonzero(np.isfinite(scan) & (scan < reach) & (scan > 1e-6))
         bearings = math.pi * sectors / 36.0
         units = [np.stack([np.cos(bearings), np.sin(bearings), np.zeros_like(bearings)], axis=1)]
         ranges = [scan[sectors]]
         if points is not None:
             p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
             d = np.linalg.norm(p, axis=1)
-            keep = np.isfinite(d) & (d < rng) & (d > 1e-6)
+            keep = np.isfinite(d) & (d < reach) & (d > 1e-6)
             units.append(p[keep] / d[keep, None])
             ranges.append(d[keep])
         u, r = np.concatenate(units), np.concatenate(ranges)
-        order = np.argsort(r)
-        return u[order], r[order]
+        order = np.argsort(r, kind="stable")
+        u, r = u[order], r[order]
+        if len(r) > 1 and cfg.cluster_radius > 0.0:
+            p = u * r[:, None]
+            gap = p[:, None, :] - p[None, :, :]  # [i, j] = p_i - p_j
+            near = np.linalg.norm(gap, axis=-1) < np.maximum(cfg.cluster_radius, cfg.cluster_fraction * r)[:, None]
+            beyond = np.einsum("ijk,jk->ij", gap, u) > -cfg.plane_tolerance
+            nearer = np.tri(len(r), k=-1, dtype=bool)  # j before i: nearer, or as near and listed first
+            keep = ~np.any(near & beyond & nearer, axis=1)
+            u, r = u[keep], r[keep]
+        return u, r
 
-    def _over_ledge(self, floor_ranges_m: ArrayLike) -> bool:
-        """True while descending is unsafe: the footprint straddles a ledge or the floor is close."""
+    def descent_blocked(self, floor_ranges_m: ArrayLike) -> bool:
+        """Rule 5: True while descending is unsafe: the footprint straddles a ledge or the floor is close."""
         r = np.asarray(floor_ranges_m, dtype=np.float64).ravel()
         r = r[np.isfinite(r)]
         if r.size == 0:

@@ -57,40 +57,120 @@ def test_slow_down_stops_a_lagged_vehicle_within_20cm() -> None:
     assert abs(v) < 0.01
 
 
-@pytest.mark.parametrize("sector", [0, 9, 18, 36, 50, 71])
-def test_emergency_avoidance_backs_away_from_closest_return(sector: int) -> None:
+CFG = SafetyConfig()
+
+
+def door_scan(x: float, y: float, width: float, yaw: float = 0.0, thickness: float = 0.2) -> np.ndarray:
+    """The 72-sector planar scan (4 rays a sector) at ``(x, y)`` before a door in the wall ``x = 0``.
+
+    The door is ``width`` wide, centred on ``y = 0``; the wall is ``thickness`` thick and runs
+    10 m to each side (ray-cast with the project's geometry, as the simulator's scanner does).
+    """
+    from coopsar.geometry import Boxes, raycast
+
+    half, t = width / 2.0, thickness / 2.0
+    boxes = Boxes(
+        np.array([[-t, -10.0, -5.0], [-t, half, -5.0]]),
+        np.array([[t, -half, 5.0], [t, 10.0, 5.0]]),
+        np.array([False, False]),
+    )
+    bearings = (np.arange(72 * 4) + 0.5) / 4 * math.radians(5.0) - math.radians(2.5)
+    dirs = np.stack([np.cos(bearings + yaw), np.sin(bearings + yaw), np.zeros_like(bearings)], axis=1)
+    r = raycast(np.tile([x, y, 0.0], (len(dirs), 1)), dirs, boxes)
+    return r.reshape(72, 4).min(axis=1)
+
+
+def test_ranges_derive_from_the_radius_and_the_braking_distance() -> None:
+    assert CFG.stop_range == pytest.approx(CFG.radius + CFG.stop_margin)
+    assert CFG.emergency_range == pytest.approx(CFG.radius + CFG.emergency_margin)
+    assert CFG.brake_range == pytest.approx(CFG.stop_range + CFG.braking_distance(CFG.max_speed))
+    big = SafetyConfig(radius=0.6)
+    assert big.stop_range == pytest.approx(CFG.stop_range + 0.2)
+    assert big.brake_range == pytest.approx(CFG.brake_range + 0.2)
+    # stopping_speed inverts braking_distance
+    for v in (0.0, 0.1, 0.5, 1.0):
+        assert float(CFG.stopping_speed(CFG.braking_distance(v))) == pytest.approx(v)
+    assert SafetyConfig(braking=False).brake_range == 0.0
+    with pytest.raises(ValueError, match="stop_margin"):
+        SafetyConfig(stop_margin=0.01, emergency_margin=0.05)
+
+
+@pytest.mark.parametrize("sector", [0, 9, 18, 30, 50, 71])
+def test_emergency_backs_off_along_the_normal_and_keeps_the_rest(sector: int) -> None:
     scan = np.full(72, 3.0)
-    scan[sector] = 0.5
-    scan[(sector + 10) % 72] = 0.55
-    cmd = SafetyLayer().apply([1.0, 0.5, 0.2], scan, goal_distance_m=5.0)
-    assert cmd.v_forward == pytest.approx(-0.2 * math.cos(math.pi * sector / 36))
-    assert cmd.v_left == pytest.approx(-0.2 * math.sin(math.pi * sector / 36))
-    assert cmd.yaw_rate == 0.0
+    scan[sector] = CFG.emergency_range - 0.03
+    cmd = SafetyLayer().apply([0.6, 0.5, 0.2], scan, goal_distance_m=5.0)
     assert "emergency" in cmd.overrides
-    # The motion is away from the obstacle: its direction is opposite the sector bearing.
+    assert cmd.yaw_rate == 0.0  # the paper's rule: no turning while backing off
     bearing = math.radians(5 * sector)
-    assert cmd.v_forward * math.cos(bearing) + cmd.v_left * math.sin(bearing) == pytest.approx(-0.2)
+    u = np.array([math.cos(bearing), math.sin(bearing)])
+    v = np.array([cmd.v_forward, cmd.v_left])
+    wanted = np.array([0.6, 0.0])
+    # No closing at all, plus the 0.2 m/s push-out along the normal ...
+    assert v @ u == pytest.approx(min(wanted @ u, 0.0) - 0.2)
+    # ... and the tangential part of the command is kept, not replaced.
+    tangent = np.array([-u[1], u[0]])
+    assert v @ tangent == pytest.approx(wanted @ tangent)
 
 
-def test_no_emergency_at_or_above_06m() -> None:
-    scan = np.full(72, 0.6)
-    paper_only = SafetyLayer(SafetyConfig(brake_range=0.0))
-    cmd = paper_only.apply([0.5, 0.0, 0.0], scan, goal_distance_m=5.0)
-    assert "emergency" not in cmd.overrides
-    assert cmd.v_forward == pytest.approx(0.5)
+def test_in_a_gap_the_command_is_kept_and_centring_is_not_overridden() -> None:
+    """Centred in a 1.05 m door (2 x radius + 0.25): forward and a small centring correction pass untouched."""
+    layer = SafetyLayer()
+    for x in (-0.6, -0.3, -0.1, 0.0, 0.1, 0.3):
+        scan = door_scan(x, 0.0, 1.05)
+        v, overrides = layer.avoid([0.6, 0.0, 0.0], scan)
+        assert "emergency" not in overrides
+        assert abs(v[1]) < 1e-6  # symmetric: no sideways push
+        assert v[0] >= 0.2, f"stalled at x={x}: {v}"
+    scan = door_scan(0.0, 0.03, 1.05)  # 3 cm left of centre, correcting right
+    v, overrides = layer.avoid([0.6, -0.05, 0.0], scan)
+    assert v.tolist() == pytest.approx([0.6, -0.05, 0.0])
+    assert overrides == []
+
+
+def test_too_close_in_a_gap_removes_the_closing_part_and_pushes_toward_the_centre() -> None:
+    """The paper's rule made this a sideways 0.2 m/s back-off with no forward motion."""
+    layer = SafetyLayer()
+    scan = door_scan(0.0, 0.1, 1.05)  # the left jamb 0.425 m away: under the emergency range
+    assert np.nanmin(scan) < CFG.emergency_range
+    v, overrides = layer.avoid([0.6, 0.1, 0.0], scan)  # forward, drifting further left
+    assert "emergency" in overrides
+    assert v[0] == pytest.approx(0.6)  # the line through the door is kept
+    assert v[1] == pytest.approx(-CFG.emergency_speed)  # the closing 0.1 m/s is gone, pushed right
+    cmd = layer.apply([0.6, 0.0, 0.0], scan, goal_distance_m=5.0)
+    assert cmd.v_forward == pytest.approx(0.6) and cmd.v_left < 0.0
+
+
+def test_a_wall_is_one_constraint_along_its_normal() -> None:
+    scan = door_scan(-0.7, 3.0, 1.05, yaw=0.4)  # facing 23 degrees into a plain wall 0.6 m ahead
+    normals, ranges = SafetyLayer().obstacles(scan)
+    assert len(ranges) == 1
+    assert ranges[0] == pytest.approx(0.6, abs=0.01)
+    assert math.degrees(math.atan2(normals[0, 1], normals[0, 0])) == pytest.approx(-math.degrees(0.4), abs=2.5)
+    jambs, r = SafetyLayer().obstacles(door_scan(-0.2, 0.0, 1.05))
+    # The two sides of a doorway stay separate; the nearest constraint of each is its jamb.
+    for side in (1.0, -1.0):
+        nearest = np.flatnonzero(np.sign(jambs[:, 1]) == side)[0]
+        assert r[nearest] == pytest.approx(math.hypot(0.1, 0.525), abs=0.01)
+
+
+def test_sliding_along_a_wall_is_not_braked() -> None:
+    scan = door_scan(-0.55, 3.0, 1.05, yaw=math.pi / 2)  # the wall 0.55 m to the right, flying along it
+    v, overrides = SafetyLayer().avoid([1.0, 0.0, 0.0], scan)
+    assert overrides == []
+    assert v[0] == pytest.approx(1.0)
 
 
 def test_brake_caps_closing_speed_toward_a_wall_ahead() -> None:
     layer = SafetyLayer()
     speeds = []
-    for r in (1.5, 1.1, 0.9, 0.7, 0.61):
+    for r in (CFG.brake_range + 0.1, 1.1, 0.9, 0.7, CFG.stop_range + 0.01):
         scan = np.full(72, 5.0)
         scan[0] = r
         cmd = layer.apply([1.0, 0.0, 0.0], scan, goal_distance_m=5.0)
         speeds.append(cmd.v_forward)
-        cap = max(0.0, (r - 0.6) / (1.2 - 0.6))
-        assert cmd.v_forward <= min(1.0, cap) + 1e-9
-        assert ("brake" in cmd.overrides) == (r < 1.2)
+        assert cmd.v_forward <= min(1.0, float(CFG.stopping_speed(r - CFG.stop_range))) + 1e-9
+        assert ("brake" in cmd.overrides) == (r < CFG.brake_range)
     assert speeds[0] == pytest.approx(1.0)
     assert all(a > b for a, b in itertools.pairwise(speeds))
     # Moving away from the wall is never braked.
@@ -101,33 +181,25 @@ def test_brake_caps_closing_speed_toward_a_wall_ahead() -> None:
     assert "brake" not in back.overrides
 
 
-def test_brake_slides_along_a_wall_instead_of_stopping() -> None:
-    scan = np.full(72, 5.0)
-    scan[9] = 0.7  # 45 degrees to the left
-    cmd = SafetyLayer().apply([1.0, 0.0, 0.0], scan, goal_distance_m=5.0)
-    u = np.array([math.cos(math.pi / 4), math.sin(math.pi / 4)])
-    closing = cmd.v_forward * u[0] + cmd.v_left * u[1]
-    assert closing == pytest.approx((0.7 - 0.6) / 0.6)
-    assert cmd.v_forward > 0.5
-    assert cmd.v_left < 0.0  # pushed right, away from the wall
-
-
 @given(
-    st.lists(st.floats(0.61, 8.0), min_size=72, max_size=72),
+    st.lists(st.floats(CFG.emergency_range, 8.0), min_size=72, max_size=72),
+    st.floats(-1.0, 1.0),
     st.floats(-1.0, 1.0),
 )
-def test_brake_never_closes_faster_than_the_cap(ranges: list[float], vx: float) -> None:
+def test_brake_never_closes_faster_than_the_cap(ranges: list[float], vx: float, vy: float) -> None:
+    layer = SafetyLayer()
     scan = np.array(ranges)
-    cmd = SafetyLayer().apply([vx, 0.0, 0.0], scan, goal_distance_m=5.0)
-    bearings = np.arange(72) * math.pi / 36.0
-    closing = cmd.v_forward * np.cos(bearings) + cmd.v_left * np.sin(bearings)
-    caps = np.where(scan < 1.2, np.maximum(0.0, scan - 0.6) / 0.6, np.inf)
-    assert np.all(closing <= caps + 1e-6)
-    assert math.hypot(cmd.v_forward, cmd.v_left) <= abs(vx) + 1e-9
+    v, _ = layer.avoid([vx, vy, 0.0], scan)
+    normals, r = layer.obstacles(scan)
+    caps = CFG.stopping_speed(r - CFG.stop_range)
+    assert np.all(normals @ v <= caps + 1e-6)
+    assert math.hypot(v[0], v[1]) <= math.hypot(vx, vy) + 1e-9
+    # the nearest return of all is always a constraint
+    assert r[0] == pytest.approx(scan.min()) if scan.min() < CFG.brake_range else r.size == 0
 
 
-def test_brake_stops_a_lagged_vehicle_clear_of_the_collision_radius() -> None:
-    """Flying at a wall at full speed through a 0.3 s velocity lag stops outside the 0.4 m radius."""
+def test_brake_stops_a_lagged_vehicle_before_the_emergency_range() -> None:
+    """Flying at a wall at full speed through a 0.3 s velocity lag stops before the back-off fires."""
     layer = SafetyLayer()
     x, v, dt, tau, wall = 0.0, 0.0, 0.05, 0.3, 4.0
     closest = wall
@@ -135,10 +207,11 @@ def test_brake_stops_a_lagged_vehicle_clear_of_the_collision_radius() -> None:
         scan = np.full(72, np.inf)
         scan[0] = wall - x
         cmd = layer.apply([1.0, 0.0, 0.0], scan, goal_distance_m=10.0)
+        assert "emergency" not in cmd.overrides
         v += (cmd.v_forward - v) * dt / tau
         x += v * dt
         closest = min(closest, wall - x)
-    assert closest > 0.5
+    assert CFG.emergency_range < closest < CFG.stop_range + 0.05
 
 
 def test_ledge_blocks_descent_until_cleared_completely() -> None:
@@ -187,13 +260,20 @@ def test_depth_points_of_a_wall_ahead_lie_on_the_wall_inside_the_view() -> None:
 
 
 def test_brake_sees_a_low_box_under_the_scan_plane_and_lifts_over_it() -> None:
-    """The planar scan is clear; a depth point 0.5 m ahead and 0.3 m below stops the dive into it."""
+    """The planar scan is clear; a depth point 0.5 m ahead and 0.3 m below slows the dive into it."""
     box = np.array([[0.5, 0.0, -0.3]])
     cmd = SafetyLayer().apply([1.0, 0.0, 0.0], OPEN, goal_distance_m=5.0, obstacle_points=box)
-    u = box[0] / np.linalg.norm(box[0])
+    r = float(np.linalg.norm(box[0]))
+    u = box[0] / r
     assert "brake" in cmd.overrides
-    assert cmd.v_forward * u[0] + cmd.v_z * u[2] <= 1e-6  # 0.58 m < 0.6 m: no closing at all
+    assert cmd.v_forward * u[0] + cmd.v_z * u[2] <= float(CFG.stopping_speed(r - CFG.stop_range)) + 1e-6
     assert cmd.v_z > 0.0 and cmd.v_z <= 0.3 + 1e-12
     assert cmd.v_forward > 0.0
     scan_only = SafetyLayer().apply([1.0, 0.0, 0.0], OPEN, goal_distance_m=5.0)
     assert scan_only.v_forward == pytest.approx(1.0)
+    # A wall the scan already sees adds no oblique constraints from the depth image.
+    scan = np.full(72, np.inf)
+    scan[0] = 0.9
+    wall = np.array([[0.9, y, z] for y in (-0.3, -0.15, 0.0, 0.15, 0.3) for z in (-0.15, 0.0, 0.15)])
+    normals, _ = SafetyLayer().obstacles(scan, wall)
+    assert normals.tolist() == [[1.0, 0.0, 0.0]]
