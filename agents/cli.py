@@ -106,7 +106,52 @@ def _run(args: argparse.Namespace) -> int:
         sensors.close()
 
 
+def _bench_gaps(args: argparse.Namespace) -> int:
+    import json
+
+    from agents.bench_gaps import GapConfig, format_table, run_sweep
+
+    try:
+        widths = tuple(float(w) for w in args.widths.split(","))
+        cfg = GapConfig(
+            kinds=tuple(args.kinds.split(",")),
+            widths=widths,
+            runs=args.runs,
+            time_limit_s=args.time_limit,
+            policy=args.policy,
+            weights=args.weights,
+            radius=args.radius,
+            seed=args.seed,
+        )
+    except ValueError as exc:
+        print(f"coopsar bench gaps: {exc}", file=sys.stderr)
+        return 2
+    result = run_sweep(cfg, progress=not args.json)
+    print(json.dumps(result) if args.json else format_table(result))
+    return 0
+
+
 def register(cli: CommandLine) -> None:
+    b = cli.subcommand(
+        "bench",
+        "gaps",
+        "narrowest door and aisle the deployed stack (policy + safety layer + path follower) passes, in the simulator",
+        _bench_gaps,
+    )
+    b.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    b.add_argument("--kinds", default="door,aisle", help="gap kinds, comma-separated (default %(default)s)")
+    b.add_argument(
+        "--widths",
+        default=",".join(f"{0.95 + 0.05 * i:.2f}" for i in range(10)),
+        help="gap widths in metres, comma-separated (default 0.95..1.40 in 0.05 steps)",
+    )
+    b.add_argument("--runs", type=int, default=10, help="runs per kind and width (default %(default)s)")
+    b.add_argument("--time-limit", type=float, default=40.0, help="vehicle seconds per run (default %(default)s)")
+    b.add_argument("--policy", choices=["learned", "apf"], default="learned", help="guidance (default learned)")
+    b.add_argument("--weights", default=None, help="learned-policy weights (default: the shipped ones)")
+    b.add_argument("--radius", type=float, default=0.4, help="UAV collision radius, m (default %(default)s)")
+    b.add_argument("--seed", type=int, default=0, help="base seed (default %(default)s)")
+
     p = cli.command("agent", "run the onboard agent of one UAV (autopilot + GCS link + guidance)", _run)
     p.add_argument("--uav", required=True, help="UAV id in the server's scenario")
     p.add_argument("--gcs", required=True, help="ground-station drone link, e.g. ws://127.0.0.1:8000/ws/uav")
