@@ -88,7 +88,7 @@ def _run(args: argparse.Namespace) -> int:
             # along the edge (still pulled back onto the edge, unlike aiming at the node).
             lookahead=1.0 if policy_name.startswith("apf") else 3.0,
         )
-        safety = SafetyLayer(SafetyConfig(min_floor_clearance=args.floor_clearance))
+        safety = SafetyLayer(SafetyConfig(min_floor_clearance=args.floor_clearance, radius=args.radius))
         loop = OnboardLoop(cfg, ap, link, sensors, policy, safety, altitude, events, depth_shape)
         events("agent_start", first.t, policy=policy_name, mavlink=args.mavlink, gcs=args.gcs, firmware=ap.firmware)
 
@@ -175,6 +175,12 @@ def register(cli: CommandLine) -> None:
         type=float,
         default=0.6,
         help="no descent with the floor closer than this, m (default 0.6: the 0.4 m airframe radius + margin)",
+    )
+    p.add_argument(
+        "--radius",
+        type=float,
+        default=0.4,
+        help="airframe collision radius, m: the safety layer's stop and back-off ranges derive from it (default 0.4)",
     )
     p.add_argument("--connect-timeout", type=float, default=30.0, help="seconds to wait for autopilot and sensors")
     p.add_argument("--max-time", type=float, default=None, help="stop after this many vehicle seconds")

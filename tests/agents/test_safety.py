@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agents.safety import SafetyConfig, SafetyLayer, depth_obstacle_points
@@ -126,6 +126,19 @@ def test_in_a_gap_the_command_is_kept_and_centring_is_not_overridden() -> None:
     v, overrides = layer.avoid([0.6, -0.05, 0.0], scan)
     assert v.tolist() == pytest.approx([0.6, -0.05, 0.0])
     assert overrides == []
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.floats(0.95, 1.4), st.floats(-0.9, 0.3), st.floats(-1.0, 1.0), st.floats(-0.3, 0.3))
+def test_any_gap_the_graph_accepts_is_flown_forward(width: float, x: float, frac: float, yaw: float) -> None:
+    """Anywhere in or before a door, clear of the stop range: forward progress, no back-off, no sideways override."""
+    y = frac * (width / 2.0 - CFG.stop_range - 0.01)
+    scan = door_scan(x, y, width, yaw=yaw)
+    forward = np.array([math.cos(yaw), -math.sin(yaw), 0.0])  # the gap's axis (+x) in the body frame
+    v, overrides = SafetyLayer().avoid(0.6 * forward, scan)
+    assert "emergency" not in overrides
+    assert v @ forward > 0.05  # still moving through the gap
+    assert np.linalg.norm(v - (v @ forward) * forward) <= v @ forward  # what is added is a correction, not a turn
 
 
 def test_too_close_in_a_gap_removes_the_closing_part_and_pushes_toward_the_centre() -> None:
