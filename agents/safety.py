@@ -17,8 +17,9 @@ flight controller, :class:`SafetyLayer` applies, in order:
    which add what the scan plane misses: the full-loop demo flew the learned policy into a
    0.8 m debris box whose top sat 0.2 m below the scan) are reduced to the nearest point of
    each surface (:meth:`SafetyLayer.obstacles`: a return is dropped when a nearer one lies
-   within ``cluster_radius``, so a wall is one constraint along its normal, not dozens of
-   oblique ones that would stop a UAV sliding along it). The closing speed toward each is
+   close by and it lies beyond that one's tangent plane, so a wall is one constraint along
+   its normal, not dozens of oblique ones that would stop a UAV sliding along it, and a
+   doorway's two jambs are two). The closing speed toward each is
    capped at the speed from which the UAV still stops before ``stop_range`` (the airframe
    radius plus ``stop_margin``): ``braking_distance(v) = v * response_s + v^2 / (2 decel)``
    (see :class:`SafetyConfig` for the measured figures). Only the closing component is
