@@ -30,12 +30,13 @@ from coopsar.scenario import DeliveryMission, MappingMission, Scenario
 Problem = tuple[str, str]
 
 #: The narrowest door or aisle the deployed flight stack (policy + safety layer + path
-#: follower) is known to pass is ``2 * radius + PASSABLE_GAP_MARGIN`` wide, metres: measured
-#: with ``coopsar bench gaps`` (10 of 10 runs, no contact; see docs/ARCHITECTURE.md). An
-#: edge is flyable by the graph's rule at a clearance of one radius, but one that keeps
-#: less than ``radius + PASSABLE_GAP_MARGIN / 2`` from every box runs through a narrower
-#: gap than that and gets a warning.
-PASSABLE_GAP_MARGIN = 0.25
+#: follower) is known to pass is ``2 * radius + PASSABLE_GAP_MARGIN`` wide, metres. Measured
+#: with ``coopsar bench gaps`` (learned policy, 0.4 m UAV): every width from 0.95 m to 1.4 m
+#: passed 10 of 10 runs with no contact, doors and aisles alike, and 0.95 m is the narrowest
+#: width swept, so 0.95 - 2 x 0.4 = 0.15 m. An edge is flyable by the graph's rule at a
+#: clearance of one radius, but one that keeps less than ``radius + PASSABLE_GAP_MARGIN / 2``
+#: from every box runs through a narrower gap than any measured and gets a warning.
+PASSABLE_GAP_MARGIN = 0.15
 
 
 @dataclass
@@ -87,7 +88,7 @@ def semantic_warnings(s: Scenario) -> list[Problem]:
         out.append(
             (
                 path,
-                f"edge {e.a!r}-{e.b!r} passes {g:.2f} m from the nearest box, closer than the {need:.3f} m "
+                f"edge {e.a!r}-{e.b!r} passes {g:.3f} m from the nearest box, closer than the {need:.3f} m "
                 f"clearance (a {2 * need:.3f} m gap) the deployed flight stack is measured to pass",
             )
         )

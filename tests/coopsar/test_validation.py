@@ -68,4 +68,4 @@ def test_the_cli_prints_the_warning_and_still_accepts_the_file(tmp_path, capsys)
     assert main(["scenario", "validate", str(f)]) == 0
     out = capsys.readouterr().out
     assert "valid" in out and "1 warning(s)" in out
-    assert "warning: $.graph: edge 'A'-'B' passes 0.45 m" in out
+    assert "warning: $.graph: edge 'A'-'B' passes 0.450 m" in out
