@@ -67,7 +67,8 @@ class SafetyConfig:
     velocity lags a cap that falls as the obstacle nears, and a cap drawn for that 0.5 s
     let the simulated vehicle, flown at a wall at 1 m/s with a two-tick-old scan, hit it
     (0.8 s: 4 cm past the stop range; 1.0 s: it stops at the stop range from 1 and 0.6 m/s,
-    as ``bench gaps`` checks). So ``response_s`` is twice the open-loop figure, 1.0 s.
+    as tests/agents/test_bench_gaps.py checks). So ``response_s`` is twice the open-loop
+    figure, 1.0 s.
     ``decel`` is PX4's horizontal acceleration limit (MPC_ACC_HOR, 3 m/s^2), the quadratic
     term a real airframe adds when its deceleration saturates. ``stop_margin`` and
     ``emergency_margin`` are a few scan-noise widths (1 cm) beyond the radius, small enough

@@ -34,9 +34,10 @@ Problem = tuple[str, str]
 #: with ``coopsar bench gaps`` (learned policy, 0.4 m UAV): every width from 0.95 m to 1.4 m
 #: passed 10 of 10 runs with no contact, doors and aisles alike, so 0.95 - 2 x 0.4 = 0.15 m;
 #: at 0.90 and 0.85 m it stopped at the gap's mouth in 5 of 5 runs, without contact (the
-#: safety layer's stop range, radius + 0.06 m, leaves no closing speed under 0.92 m). An edge is flyable by the graph's rule at a
-#: clearance of one radius, but one that keeps less than ``radius + PASSABLE_GAP_MARGIN / 2``
-#: from every box runs through a narrower gap than any measured and gets a warning.
+#: safety layer's stop range, radius + 0.06 m, leaves no closing speed under 0.92 m). An
+#: edge is flyable by the graph's rule at a clearance of one radius, but one that keeps less
+#: than ``radius + PASSABLE_GAP_MARGIN / 2`` from every box runs through a narrower gap than
+#: any measured and gets a warning.
 PASSABLE_GAP_MARGIN = 0.15
 
 
