@@ -58,6 +58,6 @@ def test_guided_take_off_fly_and_land(ardupilot: Autopilot) -> None:
     ap.land()
     ap.wait_for(lambda t: t.landed, 30.0, "touchdown")
     origins = [m for m in seen if m.get_type() == "GPS_GLOBAL_ORIGIN"]
-    assert origins and origins[0].latitude == round(ORIGIN[0] * 1e7)
+    assert origins and origins[-1].latitude == round(ORIGIN[0] * 1e7)  # the default may come first
     gp = [m for m in seen if m.get_type() == "GLOBAL_POSITION_INT"][-1]
     assert abs(gp.lat - 100_000_000) < 1000 and abs(gp.lon - 200_000_000) < 1000

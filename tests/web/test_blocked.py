@@ -18,7 +18,7 @@ pytestmark = pytest.mark.integration
 
 def _link(server, uav: str):
     ws = connect(f"{server.ws_url}/ws/uav", open_timeout=5)
-    ws.send(json.dumps({"type": "hello", "uav_id": uav, "token": UAV_TOKENS[uav], "version": 1}))
+    ws.send(json.dumps({"type": "hello", "uav_id": uav, "token": UAV_TOKENS[uav], "version": proto.PROTOCOL_VERSION}))
     assert proto.parse_server_message(ws.recv(timeout=5)).type == "welcome"
     return ws
 
