@@ -38,6 +38,7 @@ def _policy(args: argparse.Namespace) -> tuple[object, tuple[int, int] | None, s
 def _run(args: argparse.Namespace) -> int:
     from agents.altitude import AltitudeFilter
     from agents.autopilot import Autopilot, AutopilotConfig, AutopilotError
+    from agents.blocked import BlockedConfig
     from agents.link import GcsLink, LinkConfig
     from agents.loop import EventLog, LoopConfig, OnboardLoop
     from agents.safety import SafetyConfig, SafetyLayer
@@ -95,8 +96,9 @@ def _run(args: argparse.Namespace) -> int:
             # The learned policy was trained on goals metres away: it pursues a point 3 m
             # along the edge (still pulled back onto the edge, unlike aiming at the node).
             lookahead=1.0 if policy_name.startswith("apf") else 3.0,
+            blocked=BlockedConfig(after_s=args.blocked_after),
         )
-        safety = SafetyLayer(SafetyConfig(min_floor_clearance=args.floor_clearance))
+        safety = SafetyLayer(SafetyConfig(min_floor_clearance=args.floor_clearance, radius=args.radius))
         loop = OnboardLoop(cfg, ap, link, sensors, policy, safety, altitude, events, depth_shape)
         events("agent_start", first.t, policy=policy_name, mavlink=args.mavlink, gcs=args.gcs, firmware=ap.firmware)
 
@@ -114,7 +116,52 @@ def _run(args: argparse.Namespace) -> int:
         sensors.close()
 
 
+def _bench_gaps(args: argparse.Namespace) -> int:
+    import json
+
+    from agents.bench_gaps import GapConfig, format_table, run_sweep
+
+    try:
+        widths = tuple(float(w) for w in args.widths.split(","))
+        cfg = GapConfig(
+            kinds=tuple(args.kinds.split(",")),
+            widths=widths,
+            runs=args.runs,
+            time_limit_s=args.time_limit,
+            policy=args.policy,
+            weights=args.weights,
+            radius=args.radius,
+            seed=args.seed,
+        )
+    except ValueError as exc:
+        print(f"coopsar bench gaps: {exc}", file=sys.stderr)
+        return 2
+    result = run_sweep(cfg, progress=not args.json)
+    print(json.dumps(result) if args.json else format_table(result))
+    return 0
+
+
 def register(cli: CommandLine) -> None:
+    b = cli.subcommand(
+        "bench",
+        "gaps",
+        "narrowest door and aisle the deployed stack (policy + safety layer + path follower) passes, in the simulator",
+        _bench_gaps,
+    )
+    b.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    b.add_argument("--kinds", default="door,aisle", help="gap kinds, comma-separated (default %(default)s)")
+    b.add_argument(
+        "--widths",
+        default=",".join(f"{0.95 + 0.05 * i:.2f}" for i in range(10)),
+        help="gap widths in metres, comma-separated (default 0.95..1.40 in 0.05 steps)",
+    )
+    b.add_argument("--runs", type=int, default=10, help="runs per kind and width (default %(default)s)")
+    b.add_argument("--time-limit", type=float, default=40.0, help="vehicle seconds per run (default %(default)s)")
+    b.add_argument("--policy", choices=["learned", "apf"], default="learned", help="guidance (default learned)")
+    b.add_argument("--weights", default=None, help="learned-policy weights (default: the shipped ones)")
+    b.add_argument("--radius", type=float, default=0.4, help="UAV collision radius, m (default %(default)s)")
+    b.add_argument("--seed", type=int, default=0, help="base seed (default %(default)s)")
+
     p = cli.command("agent", "run the onboard agent of one UAV (autopilot + GCS link + guidance)", _run)
     p.add_argument("--uav", required=True, help="UAV id in the server's scenario")
     p.add_argument("--gcs", required=True, help="ground-station drone link, e.g. ws://127.0.0.1:8000/ws/uav")
@@ -139,12 +186,24 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--rate", type=float, default=15.0, help="control rate, Hz of vehicle time (default 15)")
     p.add_argument("--link-loss-timeout", type=float, default=20.0, help="seconds of lost link before the failsafe")
     p.add_argument("--link-loss-action", choices=["rtl", "land"], default="rtl", help="failsafe action (default rtl)")
+    p.add_argument(
+        "--blocked-after",
+        type=float,
+        default=10.0,
+        help="seconds flying one edge without progress before reporting it blocked (default 10)",
+    )
     p.add_argument("--home-floor-z", type=float, default=None, help="world z of the take-off floor (default: SLAM z)")
     p.add_argument(
         "--floor-clearance",
         type=float,
         default=0.6,
         help="no descent with the floor closer than this, m (default 0.6: the 0.4 m airframe radius + margin)",
+    )
+    p.add_argument(
+        "--radius",
+        type=float,
+        default=0.4,
+        help="airframe collision radius, m: the safety layer's stop and back-off ranges derive from it (default 0.4)",
     )
     p.add_argument("--connect-timeout", type=float, default=30.0, help="seconds to wait for autopilot and sensors")
     p.add_argument("--max-time", type=float, default=None, help="stop after this many vehicle seconds")

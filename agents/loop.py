@@ -17,6 +17,18 @@ task, land for a delivery, hover and send ``ready`` for a synchronised landing, 
 finish). ``hold`` hovers until ``resume``; ``land`` lands now (and takes off again after its
 ``duration_s``); ``abort`` hovers and lands.
 
+Missions in sequence: the first assignment of a new mission (another ``mission_id``) starts
+a fresh mission onboard: the altitude filter forgets the levels of the last one (keeping
+the floor the UAV stands on), and the stall and blocked-edge bookkeeping (keyed on
+assignment ids, which every mission numbers from 1) is cleared. While the UAV stands on
+the ground the altitude filter is pinned to the floor (:meth:`AltitudeFilter.rest`):
+coasting on the IMU there for the minutes between two missions drifted it by metres.
+
+Blocked edges (:mod:`agents.blocked`): flying one edge without progress for
+``blocked.after_s`` reports it (:class:`coopsar.protocol.Blocked`) and hovers for the
+server's re-plan. Onboard health counters (tick overruns, scans dropped) go to the server
+in a ``health`` message whenever one grows.
+
 Link-loss failsafe (like PX4's data-link loss): when the ground link drops the UAV hovers
 where it is; if the link stays down ``link_loss_timeout_s`` it flies back along the nodes it
 came through and lands at home (``link_loss_action="rtl"``) or lands where it is
@@ -42,6 +54,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel
 
 from agents.autopilot import Autopilot, AutopilotError, Telemetry
+from agents.blocked import BlockedConfig, EdgeWatch
 from agents.link import GcsLink
 from agents.path import FollowConfig, PathFollower, Waypoint
 from agents.safety import SafetyLayer, depth_obstacle_points
@@ -126,6 +139,8 @@ class LoopConfig:
         down_hfov_deg, down_vfov_deg: the downward camera's field of view (D455: 87 x 58 degrees).
         depth_hfov_deg, depth_vfov_deg: the forward depth camera's field of view, for the
             braking rule's obstacle points (D455: 87 x 58 degrees).
+        blocked: when an edge without progress is reported blocked (:mod:`agents.blocked`).
+        health_min_s: at most one ``health`` message this often, seconds (vehicle time).
     """
 
     uav_id: str
@@ -160,6 +175,8 @@ class LoopConfig:
     down_vfov_deg: float = 58.0
     depth_hfov_deg: float = 87.0
     depth_vfov_deg: float = 58.0
+    blocked: BlockedConfig = field(default_factory=BlockedConfig)
+    health_min_s: float = 1.0
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 100.0:
@@ -319,6 +336,13 @@ class OnboardLoop:
         self._stop = threading.Event()
         self._t0: float | None = None
         self.ticks = TickStats(budget_s=1.0 / config.rate_hz)
+        self._altitude_warm = False
+        self.edges = EdgeWatch(config.blocked)
+        self.blocked_reports = 0
+        self._health_sent: tuple[int, int, int, bool] = (0, 0, 0, False)
+        self._next_health_t = 0.0
+        self.autopilot_lost = False
+        self.autopilot_losses = 0
 
     # ------------------------------------------------------------------ running
     def stop(self) -> None:
@@ -369,6 +393,7 @@ class OnboardLoop:
             return
         tel = self.ap.telemetry()
         self._watch_vehicle(tel)
+        self._watch_autopilot(tel)
         for msg in self.link.poll():
             self._handle(msg)
         self._watch_link()
@@ -382,7 +407,21 @@ class OnboardLoop:
     # ------------------------------------------------------------------ estimation
     def _estimate(self, f: SensorFrame) -> None:
         x, y, _slam_z, yaw = f.slam_pose
-        alt = self.altitude.update(f.down_depth, f.imu_vz, f.t, attitude=(f.roll, f.pitch))
+        rest = getattr(self.altitude, "rest", None)
+        # Standing on the floor: pinned there, not coasting on the IMU. Not before the first
+        # update: that call compiles the filter's numba kernel (seconds on a loaded machine,
+        # holding the GIL), which must happen at start-up, not in the first tick of a take-off,
+        # where it starved the setpoint stream into the autopilot's offboard-loss failsafe.
+        if (
+            rest is not None
+            and self._altitude_warm
+            and self.phase in (Phase.GROUND, Phase.LANDED)
+            and self.ap.telemetry().landed
+        ):
+            alt = rest(f.t)
+        else:
+            alt = self.altitude.update(f.down_depth, f.imu_vz, f.t, attitude=(f.roll, f.pitch))
+            self._altitude_warm = True
         z = _as_float(alt)
         if hasattr(alt, "floor_z"):
             floor_z = float(alt.floor_z)
@@ -495,11 +534,20 @@ class OnboardLoop:
 
     def _accept_assignment(self, a: P.Assignment, resume: bool = False) -> None:
         t = self.now
+        if a.mission_id and a.mission_id != self.job_mission:
+            self._new_mission(a.mission_id)
         points = [Waypoint(p.node, p.position) for p in a.path]
         start_index = 1
         if resume and self.est is not None and len(points) > 1:
             d = [np.linalg.norm(np.array(p.position[:2]) - self.est.position[:2]) for p in points]
             start_index = max(1, int(np.argmin(d)))
+        elif self.est is not None and len(points) > 1 and self.phase not in (Phase.GROUND, Phase.LANDED):
+            # Away from path[0] (a re-plan after a blocked edge: the UAV is part-way along
+            # it): fly back to path[0] first, along the edge it came by, not a new straight
+            # line to path[1] that the graph never checked.
+            off = float(np.linalg.norm(np.array(points[0].position[:2]) - self.est.position[:2]))
+            if off > 2.5 * self.cfg.follow.pass_radius:
+                start_index = 0
         follower = PathFollower(
             points, self.cfg.follow, start_index=start_index, fly_through=a.kind == "task" and a.on_arrival == "none"
         )
@@ -534,6 +582,19 @@ class OnboardLoop:
             if self.phase == Phase.HOVER:
                 self.hold_reason = "start delay"
                 self._set_hover_point()
+
+    def _new_mission(self, mission_id: str) -> None:
+        """The first assignment of another mission: forget what belonged to the last one."""
+        previous = self.job_mission
+        self.job_mission = mission_id
+        self.edges.reset()
+        self._progress_key, self._stalled_key, self._best_dist = None, None, math.inf
+        self.mission_done = False
+        reset = getattr(self.altitude, "reset", None)
+        if previous is not None and reset is not None and self.est is not None:
+            # Keep the floor under the UAV (and its z); forget the last mission's levels.
+            reset(self.est.floor_z, float(self.est.position[2]))
+        self.events("new_mission", self.now, mission=mission_id, previous=previous, node=self.node)
 
     # ------------------------------------------------------------------ phases
     def _run_phase(self, tel: Telemetry) -> None:
@@ -633,6 +694,8 @@ class OnboardLoop:
             self._progress_key, self._best_dist, self._best_t = key, dist, t
         if t - self._best_t > self.cfg.stall_s:
             self._stalled_key = key
+        if self._watch_edge(job, pos, target, t):
+            return
         stalled = self._stalled_key == key
         aim = job.follower.carrot(pos, self.cfg.lookahead, start=job.start_position)
         if dist < self.cfg.approach_radius or stalled or target[2] - pos[2] > self.cfg.climb_first_dz:
@@ -640,13 +703,41 @@ class OnboardLoop:
         else:
             self._steer(aim if self.cfg.policy_goal == "carrot" else target, job.follower.stop_distance(pos))
 
+    def _watch_edge(self, job: _Job, pos: NDArray[np.float64], target: NDArray[np.float64], t: float) -> bool:
+        """Report the current edge blocked after ``blocked.after_s`` without progress; True when it was."""
+        f = job.follower
+        i = f.index
+        if job.assignment_id < 0 or not 0 < i < len(f.points):
+            return False
+        key = (self.job_mission or "", job.assignment_id, i)
+        hit = self.edges.update(key, f.points[i - 1].node, f.points[i].node, pos, target, t)
+        if hit is None:
+            return False
+        self.blocked_reports += 1
+        position = (float(pos[0]), float(pos[1]), float(pos[2]))
+        self.link.send(
+            P.Blocked(
+                assignment_id=job.assignment_id,
+                from_node=hit.from_node,
+                to_node=hit.to_node,
+                position=position,
+                stalled_s=hit.stalled_s,
+            )
+        )
+        self.events("blocked", t, assignment=job.assignment_id, a=hit.from_node, b=hit.to_node, stalled_s=hit.stalled_s)
+        # Hover and wait for the re-plan the server pushes; ask for it if none comes.
+        self.job = None
+        self._hover("awaiting task")
+        self.next_request_t = t + 2.0
+        return True
+
     def _track(self, target: NDArray[np.float64], stop_distance: float, why: str) -> None:
         """Fly straight at ``target`` (a graph node: free space, edges clear by construction).
 
         Used for the last metre to a node, for big climbs (climbing first: the policy,
         limited to 0.3 m/s vertically, would fly into the step), and when the policy has made no progress for
         ``stall_s`` (the APF-style repulsion can balance the attraction to a goal near a
-        wall). The safety layer's emergency back-off and ledge rule still apply.
+        wall). The safety layer's brake, emergency back-off and ledge rule still apply.
         """
         e, f = self.est, self.frame
         d = target - e.position
@@ -659,16 +750,18 @@ class OnboardLoop:
         heading = math.atan2(d[1], d[0]) if horiz > 0.3 else e.yaw
         err = math.atan2(math.sin(heading - e.yaw), math.cos(heading - e.yaw))
         yaw_rate = float(np.clip(1.5 * err, -self.safety.config.yaw_rate_max, self.safety.config.yaw_rate_max))
-        guard = self.safety.apply(np.array([0.0, 0.0, vz]), f.scan, max(stop_distance, 1.0), self._footprint())
         c, s = math.cos(e.yaw), math.sin(e.yaw)
         body = np.array([c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1], vz])
-        body, braked = self.safety.limit_closing_velocity(body, f.scan, self._obstacle_points())
+        # The same brake and emergency back-off as the policy's commands: the closing parts
+        # go, the line along the edge stays (a doorway is flown through, not backed out of).
+        body, avoided = self.safety.avoid(body, f.scan, self._obstacle_points())
         fwd, left, vz = (float(v) for v in body)  # the limiter keeps |v_z| <= vz_max
-        overrides = [*guard.overrides, "brake"] if braked else list(guard.overrides)
-        if "emergency" in guard.overrides:
-            fwd, left, yaw_rate = guard.v_forward, guard.v_left, 0.0
-        if "ledge" in guard.overrides:
+        if "emergency" in avoided:
+            yaw_rate = 0.0
+        overrides = list(avoided)
+        if vz < 0.0 and (floor := self._footprint()) is not None and self.safety.descent_blocked(floor):
             vz = 0.0
+            overrides.append("ledge")
         self.track_ticks += 1
         self._command_body(fwd, left, vz, yaw_rate)
         self._maybe_trace(target, None, (fwd, left, vz, yaw_rate), [f"track:{why}", *overrides])
@@ -932,6 +1025,39 @@ class OnboardLoop:
         ):
             self._failsafe(self.cfg.link_loss_action)
 
+    # ------------------------------------------------------------------ autopilot loss
+    def _watch_autopilot(self, tel: Telemetry) -> None:
+        """The autopilot's heartbeat stopped (``Autopilot.link_lost``) or came back.
+
+        Recovery: while it is lost the client sends the autopilot nothing (its own
+        offboard-loss failsafe holds, then lands, as PX4 and ArduPilot do), the loop hovers on
+        recorded setpoints only, and the server is told at once (``health`` with
+        ``autopilot_lost``, an operator alert). When heartbeats return the loop re-enters
+        offboard if the vehicle is still airborne and resumes what it was doing; a vehicle
+        that landed meanwhile is left to :meth:`_watch_vehicle`'s landing logic.
+        """
+        lost = bool(getattr(self.ap, "link_lost", False))
+        if lost == self.autopilot_lost:
+            return
+        self.autopilot_lost = lost
+        t = self.now
+        if lost:
+            self.autopilot_losses += 1
+            self.events("autopilot_lost", t, phase=self.phase.value)
+            if self.phase in (Phase.FLY, Phase.TAKEOFF):
+                self._hover("autopilot lost")
+        else:
+            self.events("autopilot_restored", t, phase=self.phase.value, landed=bool(tel.landed))
+            if not tel.landed and self.phase in (Phase.FLY, Phase.TAKEOFF, Phase.HOVER):
+                try:
+                    self.ap.start_offboard()
+                except AutopilotError as exc:
+                    self.events("autopilot_error", t, error=str(exc))
+                    return
+                if self.hold_reason == "autopilot lost":
+                    self._resume_after_hold()
+        self._maybe_health(t, force=True)
+
     def _failsafe(self, action: str) -> None:
         self.failsafe = action
         self.events("failsafe", self.now, action=action)
@@ -978,6 +1104,7 @@ class OnboardLoop:
                     node=self.node,
                 )
             )
+        self._maybe_health(t)
         f = self.frame
         if f.cloud is not None and len(f.cloud) and t >= self.next_scan_t and self.phase != Phase.GROUND:
             self.next_scan_t = t + 1.0 / self.cfg.scan_hz
@@ -987,6 +1114,28 @@ class OnboardLoop:
                 pts = pts[::step]
             pts = np.asarray(pts, dtype=np.float32) + np.asarray(self.cfg.lidar_offset, dtype=np.float32)
             self.link.send_scan(pts, self.odometry_pose(), f.t)
+
+    def _maybe_health(self, t: float, force: bool = False) -> None:
+        """Send the health counters when one grew (at most every ``health_min_s``, unless ``force``)."""
+        counts = (
+            self.ticks.alarms,
+            int(getattr(self.link.stats, "scans_dropped", 0)),
+            self.autopilot_losses,
+            self.autopilot_lost,
+        )
+        if counts == self._health_sent or (t < self._next_health_t and not force):
+            return
+        self._health_sent, self._next_health_t = counts, t + self.cfg.health_min_s
+        self.link.send(
+            P.Health(
+                t=float(t),
+                tick_overruns=counts[0],
+                tick_max_ms=round(self.ticks.max_s * 1e3, 1),
+                scans_dropped=counts[1],
+                autopilot_losses=counts[2],
+                autopilot_lost=counts[3],
+            )
+        )
 
     def odometry_pose(self) -> tuple[float, float, float, float]:
         """The pose in the odometry frame the map expects: origin and heading at the take-off pose."""
@@ -1009,6 +1158,7 @@ class OnboardLoop:
             "scans_refused": self.link.stats.scans_refused,
             "policy_share": round(self.policy_ticks / max(1, self.policy_ticks + self.track_ticks), 3),
             "ticks": self.ticks.summary(),
+            "blocked_reports": self.blocked_reports,
         }
 
 
@@ -1025,6 +1175,7 @@ class TickStats:
     alarm: float = 3.0
     count: int = 0
     over_budget: int = 0
+    alarms: int = 0
     max_s: float = 0.0
     last_s: float = 0.0
     _recent: list[float] = field(default_factory=list)
@@ -1041,6 +1192,7 @@ class TickStats:
         now = time.monotonic()
         if seconds > self.alarm * self.budget_s and now - self._last_alarm >= 1.0:
             self._last_alarm = now
+            self.alarms += 1
             return True
         return False
 

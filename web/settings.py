@@ -35,14 +35,31 @@ class Settings(BaseSettings):
     operator_tokens: list[str] = Field(default_factory=list, description="Bearer tokens with the operator role.")
     viewer_tokens: list[str] = Field(default_factory=list, description="Bearer tokens with the viewer role.")
     uav_tokens: dict[str, str] = Field(default_factory=dict, description="UAV id -> drone-link token.")
-    default_allocator: str = Field("gat", description="Allocator of missions created without one.")
+    default_allocator: str = Field(
+        "auto@0.05",
+        description="Allocator of missions created without one (default: the anytime planner with a 50 ms"
+        " deadline, 'auto@SECONDS' for another; the mission still asks it on the event loop, so a longer"
+        " deadline stalls every drone link that long when it re-plans).",
+    )
     link_timeout_s: float = Field(5.0, gt=0, description="A UAV offline this long is dropped from its mission.")
     hello_timeout_s: float = Field(5.0, gt=0, description="Time a new drone link has to send its hello.")
     low_battery: float = Field(0.2, ge=0, le=1, description="Battery fraction under which a UAV is sent home.")
+    progress_timeout_s: float = Field(
+        60.0, gt=0, description="A UAV holding an assignment that reaches no node this long (mission s) is an alert."
+    )
+    silent_link_s: float = Field(
+        3.0, gt=0, description="A connected link that carries no frame this long (s) is an alert."
+    )
+    arena_margin_m: float = Field(
+        0.5, ge=0, description="A reported position this far outside the arena's bounds (m) is an alert."
+    )
     max_text_bytes: int = Field(protocol.MAX_TEXT_BYTES, gt=0, description="Largest JSON message accepted.")
     max_scan_bytes: int = Field(8 * 1024 * 1024, gt=0, description="Largest binary scan frame accepted.")
-    arena_margin_m: float = Field(
-        50.0, ge=0, description="Telemetry positions farther than this outside the arena are refused."
+    arena_refuse_margin_m: float = Field(
+        50.0,
+        ge=0,
+        description="Telemetry positions farther than this outside the arena (m) are refused as corrupt "
+        "(arena_margin_m, much smaller, only raises an alert).",
     )
     link_queue_max: int = Field(1000, gt=0, description="Frames queued to one drone link before it counts as full.")
     link_queue_grace_s: float = Field(

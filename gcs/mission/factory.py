@@ -27,7 +27,7 @@ from gcs.store import Store
 
 log = logging.getLogger(__name__)
 
-DEFAULT_ALLOCATOR = "gat"
+DEFAULT_ALLOCATOR = "auto@0.05"
 FALLBACK_ALLOCATOR = "greedy"
 
 
@@ -45,9 +45,9 @@ def build_allocator(name: str, bus: EventBus | None = None, mission_id: str | No
     except ValueError:
         raise
     except Exception as exc:
-        if name != DEFAULT_ALLOCATOR:
+        if not name.startswith(("gat", "auto")):
             raise
-        log.warning("GAT allocator unavailable (%s); falling back to %s", exc, FALLBACK_ALLOCATOR)
+        log.warning("%s allocator unavailable (%s); falling back to %s", name, exc, FALLBACK_ALLOCATOR)
         if bus is not None:
             bus.publish("allocator_fallback", mission_id, None, requested=name, used=FALLBACK_ALLOCATOR, error=str(exc))
         return make_allocator(FALLBACK_ALLOCATOR), FALLBACK_ALLOCATOR
@@ -64,8 +64,12 @@ def create_mission(
     allocator: str = DEFAULT_ALLOCATOR,
     clock: Callable[[], float] = time.time,
     config: MissionConfig | None = None,
+    start_nodes: dict[str, str] | None = None,
 ) -> Mission:
     """A new draft mission for the scenario's mission ``spec_id``, persisted and announced.
+
+    ``start_nodes`` says where each UAV is now (a mission that follows another plans from
+    where that one left them); a UAV not in it starts at its home node.
 
     Raises:
         KeyError: no mission ``spec_id`` in the scenario.
@@ -78,16 +82,26 @@ def create_mission(
         mission_id, scenario_id, spec_id, spec.type, used, created=now, updated=now, requested_allocator=allocator
     )
     if isinstance(spec, MappingSpec):
+        tasks = mapping_tasks(spec, scenario.task_ids())
         mission: Mission = MappingMission(
-            record, scenario, graph, alloc, mapping_tasks(spec, scenario.task_ids()), bus, store, clock, config
+            record, scenario, graph, alloc, tasks, bus, store, clock, config, start_nodes=start_nodes
         )
     elif isinstance(spec, DeliverySpec):
-        mission = DeliveryMission(record, scenario, graph, alloc, delivery_tasks(spec), bus, store, clock, config)
+        mission = DeliveryMission(
+            record, scenario, graph, alloc, delivery_tasks(spec), bus, store, clock, config, start_nodes=start_nodes
+        )
     else:  # pragma: no cover - the schema has only these two
         raise ValueError(f"unsupported mission type {spec.type!r}")
     mission.persist_all()
     bus.publish(
-        "mission_created", mission_id, None, name=spec_id, kind=spec.type, allocator=used, tasks=len(mission.tasks)
+        "mission_created",
+        mission_id,
+        None,
+        name=spec_id,
+        kind=spec.type,
+        allocator=used,
+        tasks=len(mission.tasks),
+        start_nodes={u.id: u.node for u in mission.uavs.values()},
     )
     return mission
 
