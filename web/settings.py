@@ -56,10 +56,10 @@ class Settings(BaseSettings):
     max_text_bytes: int = Field(protocol.MAX_TEXT_BYTES, gt=0, description="Largest JSON message accepted.")
     max_scan_bytes: int = Field(8 * 1024 * 1024, gt=0, description="Largest binary scan frame accepted.")
     arena_refuse_margin_m: float = Field(
-        50.0,
+        1000.0,
         ge=0,
-        description="Telemetry positions farther than this outside the arena (m) are refused as corrupt "
-        "(arena_margin_m, much smaller, only raises an alert).",
+        description="Telemetry positions farther than this outside the arena (m) are refused as corrupt; "
+        "closer ones are kept (past arena_margin_m they raise the pose_out_of_arena alert).",
     )
     link_queue_max: int = Field(1000, gt=0, description="Frames queued to one drone link before it counts as full.")
     link_queue_grace_s: float = Field(

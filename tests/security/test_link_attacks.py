@@ -66,7 +66,7 @@ def test_coerced_values_are_refused(link: ClientConnection, field: str, value: o
     _alive(link)
 
 
-@pytest.mark.parametrize("position", [[1e308, 0, 1], [0, -1e308, 1], [0, 0, 5000.0], [900.0, 1.0, 1.0]])
+@pytest.mark.parametrize("position", [[1e308, 0, 1], [0, -1e308, 1], [0, 0, 5000.0], [-3000.0, 1.0, 1.0]])
 def test_absurd_coordinates_are_refused(link: ClientConnection, position: list[float]) -> None:
     """Old code: any finite float was a position (1e308 included)."""
     err = _reply(link, json.dumps({"type": "telemetry", "t": 1.0, "position": position}))
@@ -76,7 +76,7 @@ def test_absurd_coordinates_are_refused(link: ClientConnection, position: list[f
 
 def test_positions_inside_the_arena_margin_are_accepted(link: ClientConnection, server: BackgroundServer) -> None:
     arena = server.app.state.runtime.scenario.arena
-    edge = [arena.max[0] + 10.0, arena.min[1], arena.min[2]]
+    edge = [arena.max[0] + 900.0, arena.min[1], arena.min[2]]  # drifted, not corrupt: kept (the watchdog alerts)
     link.send(json.dumps({"type": "telemetry", "t": 2.0, "position": edge}))
     _alive(link)  # no error came before the idle reply
     assert server.app.state.runtime.live["uav1"].telemetry.position == pytest.approx(tuple(edge))

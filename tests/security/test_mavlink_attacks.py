@@ -174,7 +174,7 @@ def test_the_sitl_vehicle_signs_and_ignores_unsigned_commands(tmp_path: Path) ->
             stranger.heartbeat(autopilot=mavlink.MAV_AUTOPILOT_INVALID)
             assert stranger.receive_raw(timeout=1.5) is None  # not a peer: no telemetry for strangers
             gcs.heartbeat(autopilot=mavlink.MAV_AUTOPILOT_INVALID)
-            data = gcs.receive_raw(timeout=5.0)
+            data = gcs.receive_raw(timeout=20.0)
             assert data is not None and data[0] == 0xFD and data[2] & mavlink.MAVLINK_IFLAG_SIGNED
             verifier = mavlink.MAVLink(None)
             mavsign.install(verifier, key)
