@@ -397,15 +397,20 @@ function scheduleUavRender() {
 }
 function connectEvents() {
   const proto = location.protocol === 'https:' ? 'wss' : 'ws';
-  const ws = new WebSocket(`${proto}://${location.host}${PATHS.events}?token=${encodeURIComponent(S.api.token)}`);
+  // The token goes in the first message, never in the URL (URLs end up in access logs).
+  const ws = new WebSocket(`${proto}://${location.host}${PATHS.events}`);
   S.ws = ws;
-  ws.onopen = () => { S.wsOpen = true; S.wsOpenedAt = Date.now() / 1000; $('#link').textContent = 'live'; $('#link').className = 'badge on'; };
+  ws.onopen = () => {
+    ws.send(JSON.stringify({ type: 'auth', token: S.api.token }));
+    S.wsOpen = true; S.wsOpenedAt = Date.now() / 1000; $('#link').textContent = 'live'; $('#link').className = 'badge on';
+    if (S.wsDropped) { S.wsDropped = false; openScene(); } // a view serves one connection: the server may have restarted
+  };
   ws.onmessage = (ev) => {
     let msg; try { msg = JSON.parse(ev.data); } catch { return; }
     if (Array.isArray(msg)) msg.forEach(handleMessage); else handleMessage(msg);
   };
   ws.onclose = () => {
-    S.wsOpen = false; $('#link').textContent = 'offline'; $('#link').className = 'badge off';
+    S.wsOpen = false; S.wsDropped = true; $('#link').textContent = 'offline'; $('#link').className = 'badge off';
     if (S.api) setTimeout(connectEvents, 1500);
   };
 }
@@ -413,11 +418,13 @@ function connectEvents() {
 // ---------------------------------------------------------------- 3-D scene and maps
 async function openScene() {
   try {
+    // The view's secret arrives as an HttpOnly cookie scoped to its page; the URL holds only
+    // its public handle. A view serves one websocket connection.
     const v = await S.api.post(PATHS.sceneViews);
     S.view = v.view_id;
     const proto = location.protocol === 'https:' ? 'wss' : 'ws';
     const wsUrl = `${proto}://${location.host}${v.websocket_path}`;
-    $('#scene').src = `${v.page}&websocket=${encodeURIComponent(wsUrl)}`;
+    $('#scene').src = `${v.page}?websocket=${encodeURIComponent(wsUrl)}`;
   } catch (e) { logLocal(`3-D scene unavailable: ${e.message}`, 'fault'); }
 }
 async function inspectMap(missionId) {
@@ -438,6 +445,10 @@ setInterval(() => { if (S.api) { renderProgress(); renderUavs(); } }, 500);
 setInterval(() => { if (S.api) refreshUavs(); }, 1000); // authoritative link ages (telemetry_age_s)
 setInterval(() => { if (S.api) refreshMissions(); }, 3000);
 
-const saved = sessionStorage.getItem('coopsar_token') || new URLSearchParams(location.hash.slice(1)).get('token');
+// A printed sign-in link carries the token in the fragment (#token=...), which browsers never
+// send to the server; it is read once and wiped from the address bar and history.
+const fromLink = new URLSearchParams(location.hash.slice(1)).get('token');
+if (fromLink) history.replaceState(null, '', location.pathname + location.search);
+const saved = fromLink || sessionStorage.getItem('coopsar_token');
 if (saved) signIn(saved).catch(() => showLogin('Sign in again.'));
 else showLogin();

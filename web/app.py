@@ -17,7 +17,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from coopsar import protocol as proto
-from web import errors
+from web import errors, openapi
 from web.routes import live, maps, missions, scenarios, system, uavs
 from web.runtime import Runtime
 from web.settings import Settings
@@ -28,7 +28,8 @@ DESCRIPTION = f"""
 Ground station of coopsar: missions, waypoint graph edits, UAV commands, maps.
 
 Authenticate every call with `Authorization: Bearer <token>`: viewer tokens read,
-operator tokens also command. Websockets: `/ws/events?token=...` (live events) and
+operator tokens also command. Websockets: `/ws/events` (live events; send
+`{{"type": "auth", "token": ...}}` first, never a token in the URL) and
 `/ws/uav` (drone link, protocol version {proto.PROTOCOL_VERSION}, see `coopsar.protocol`).
 """
 
@@ -64,6 +65,7 @@ def create_app(settings: Settings, runtime: Runtime | None = None, ui: bool = Tr
     app = FastAPI(title="coopsar ground station", version="1", description=DESCRIPTION, lifespan=lifespan)
     app.state.runtime = rt
     errors.install(app)
+    openapi.install(app)
     for r in (system, scenarios, missions, uavs, maps, live):
         app.include_router(r.router)
     if ui and importlib.util.find_spec("web.ui") is not None:

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, Strict
 
-Vec3 = tuple[float, float, float]
+Coord = Annotated[float, Strict()]
+"""A coordinate: a JSON number, never a coerced ``false`` or ``"1"`` (the schema says number)."""
+Vec3 = tuple[Coord, Coord, Coord]
 NodeKind = Literal["task", "waypoint", "home", "delivery"]
 
 

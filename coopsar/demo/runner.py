@@ -25,6 +25,7 @@ import re
 import secrets
 import sys
 import time
+import urllib.parse
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +49,15 @@ URL_LINE = re.compile(r"listening on (http://[\w.\-]+:\d+)")
 
 
 __all__ = ["Demo", "DemoConfig", "DemoError", "Fault", "GraphEditStep", "LinkOutage", "ServerKill", "parse_fault"]
+
+
+def sign_in_link(base_url: str, token: str) -> str:
+    """The dashboard link that signs in with ``token``: ``<base>/app/#token=<token>``.
+
+    The token rides in the URL fragment, which browsers keep to themselves (never sent in
+    a request, so never in an access log); the dashboard reads it and wipes it.
+    """
+    return f"{base_url.rstrip('/')}/app/#token={urllib.parse.quote(token, safe='')}"
 
 
 @dataclass(frozen=True)
@@ -622,16 +632,24 @@ class Demo(FaultInjection):
 
     def _start_all(self) -> None:
         self._start_server()
-        self.report.url = f"{self.url}/?token={self.operator_token}"
-        self.say(f"demo: ground station at {self.report.url}")
-        if not self.cfg.headless:
-            import webbrowser
-
-            webbrowser.open(self.report.url)
+        self._announce()
         for u in self.uavs:
             self._start_uav(u)
         self._wait_connected()
         self.say(f"demo: {len(self.uavs)} UAV(s) connected (logs in {self.run_dir})")
+
+    def _announce(self) -> str:
+        """Print the operator's sign-in link (and open it unless headless); returns it."""
+        # The report keeps the bare address; the printed sign-in link carries the token in
+        # its fragment, which browsers never send to the server (so no log can hold it).
+        self.report.url = f"{self.url}/app/"
+        link = sign_in_link(self.url, self.operator_token)
+        self.say(f"demo: ground station at {link}")
+        if not self.cfg.headless:
+            import webbrowser
+
+            webbrowser.open(link)
+        return link
 
     def _fly(self) -> None:
         """The missions in order, each after the previous one ended (and any graph edit due)."""

@@ -15,16 +15,35 @@ from tests.web.server_proc import UAV_TOKENS, VIEWER
 pytestmark = pytest.mark.integration
 
 
-def test_events_need_a_token(server) -> None:
+@pytest.mark.parametrize(
+    "first",
+    [json.dumps({"type": "auth", "token": "wrong"}), json.dumps({"type": "subscribe"}), "not json", b"\x00\x01"],
+)
+def test_events_need_a_token(server, first: str | bytes) -> None:
     ws = connect(f"{server.ws_url}/ws/events", open_timeout=5)
-    first = json.loads(ws.recv(timeout=5))
-    assert first["type"] == "error" and first["code"] == "unauthorised"
+    ws.send(first)
+    reply = json.loads(ws.recv(timeout=5))
+    assert reply["type"] == "error" and reply["code"] == "unauthorised"
     with pytest.raises(ConnectionClosed):
         ws.recv(timeout=5)
 
 
-def test_live_events_and_telemetry(server, api: Api) -> None:
+def test_a_token_in_the_url_is_refused(server) -> None:
+    """URLs are logged; the server refuses a token there even when it is valid."""
     ws = connect(f"{server.ws_url}/ws/events?token={VIEWER}", open_timeout=5)
+    reply = json.loads(ws.recv(timeout=5))
+    assert reply["type"] == "error" and "URL" in reply["message"]
+
+
+def test_a_bearer_header_still_authenticates(server) -> None:
+    ws = connect(f"{server.ws_url}/ws/events", additional_headers={"Authorization": f"Bearer {VIEWER}"}, open_timeout=5)
+    assert json.loads(ws.recv(timeout=5)) == {"type": "hello", "role": "viewer"}
+    ws.close()
+
+
+def test_live_events_and_telemetry(server, api: Api) -> None:
+    ws = connect(f"{server.ws_url}/ws/events", open_timeout=5)
+    ws.send(json.dumps({"type": "auth", "token": VIEWER}))
     assert json.loads(ws.recv(timeout=5)) == {"type": "hello", "role": "viewer"}
     mid = api.post("/api/missions", {"mission": "mapping"}).json()["id"]
     link = connect(f"{server.ws_url}/ws/uav", open_timeout=5)

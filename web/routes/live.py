@@ -8,7 +8,7 @@ import json
 
 from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 
-from web.auth import websocket_role
+from web.auth import WebsocketAuthError, websocket_role
 from web.link import POLICY_VIOLATION, uav_link
 from web.runtime import DashboardClient, Runtime
 
@@ -23,18 +23,22 @@ async def ws_uav(ws: WebSocket) -> None:
 
 @router.websocket("/ws/events")
 async def ws_events(ws: WebSocket) -> None:
-    """Live events for the dashboard (``?token=`` or a bearer header).
+    """Live events for the dashboard (a bearer header, or a first ``auth`` message).
 
-    Sends ``{"type": "hello", "role": ...}``, then the recent events, then every new
-    ``{"type": "event", "event": {...}}`` and ``{"type": "telemetry", ...}`` frames at
-    ``settings.dashboard_hz``. Messages from the client are ignored.
+    Browsers send ``{"type": "auth", "token": ...}`` first (a token in the URL is refused:
+    it would be logged). The server then sends ``{"type": "hello", "role": ...}``, the
+    recent events, then every new ``{"type": "event", "event": {...}}`` and
+    ``{"type": "telemetry", ...}`` frames at ``settings.dashboard_hz``. Later messages from
+    the client are ignored.
     """
     runtime: Runtime = ws.app.state.runtime
-    role = websocket_role(ws)
     await ws.accept()
-    if role is None:
-        await ws.send_text(json.dumps({"type": "error", "code": "unauthorised", "message": "missing or invalid token"}))
-        await ws.close(POLICY_VIOLATION, "missing or invalid token")
+    try:
+        role = await websocket_role(ws)
+    except WebsocketAuthError as exc:
+        with contextlib.suppress(WebSocketDisconnect, RuntimeError):
+            await ws.send_text(json.dumps({"type": "error", "code": "unauthorised", "message": str(exc)}))
+            await ws.close(POLICY_VIOLATION, str(exc)[:120])
         return
     client = DashboardClient(role)
     await ws.send_text(json.dumps({"type": "hello", "role": role}))

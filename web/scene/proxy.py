@@ -1,14 +1,17 @@
 """Token-checked reverse proxy of the loopback viser server through the FastAPI app.
 
-viser has no authentication of its own, so it binds to 127.0.0.1 only and browsers reach
-it through these routes:
+viser has no authentication of its own, so it binds to 127.0.0.1 and admits only
+connections that present a ticket from :meth:`web.scene.server.SceneServer.admit`, which
+only this proxy asks for. Browsers reach it through these routes:
 
-* ``POST /ui/scene/views`` (``Authorization: Bearer <token>``) checks the token with the
-  server's auth and returns a short-lived, unguessable view id bound to the token's role;
-* ``GET /viser/?view=<id>`` serves viser's client page (only for a live view id);
-* ``WS /viser/ws/<id>`` relays the viser websocket, after telling the scene server the
-  role of the connection it is about to open (viewers get no editing controls);
-* ``POST /ui/scene/views/<id>/inspect`` opens a completed mission's map in that tab.
+* ``POST /ui/scene/views`` (``Authorization: Bearer <token>``) checks the token and grants
+  a view: a public ``view_id`` (a handle, harmless in URLs and logs) plus a secret set as
+  an HttpOnly cookie scoped to ``/viser/<view_id>`` (never in a URL, so never logged);
+* ``GET /viser/<view_id>/`` serves viser's client page (only with the view's cookie);
+* ``WS /viser/<view_id>/ws`` spends the view (single use, within :data:`CONNECT_TTL_S` of
+  its grant), obtains a ticket for the view's role and relays viser's websocket. The role is
+  bound to that one upstream connection; a reconnect needs a new view from the dashboard;
+* ``POST /ui/scene/views/<view_id>/inspect`` opens a completed mission's map in that tab.
 """
 
 from __future__ import annotations
@@ -29,50 +32,73 @@ from fastapi.responses import Response
 from pydantic import BaseModel
 from websockets.asyncio.client import ClientConnection
 
-from web.scene.server import SceneServer
+from web.scene.server import TICKET_HEADER, SceneServer
+from web.schemas import ErrorOut
 
 log = logging.getLogger(__name__)
 
 Authorise = Callable[[str], str | None]
 """Maps a bearer token to its role (``operator`` or ``viewer``), or None when invalid."""
 
-VIEW_TTL_S = 12 * 3600.0
+CONNECT_TTL_S = 60.0
+"""A view must be connected within this many seconds of its grant."""
+PAGE_TTL_S = 12 * 3600.0
+"""How long a view's cookie may load viser's (public, static) client page."""
+VIEW_COOKIE = "coopsar_view"
 _MAX_FRAME = 256 * 1024 * 1024
 
 
 @dataclass
 class View:
-    """A capability for one embedded scene tab."""
+    """One embedded scene tab: a public handle, its secret (the cookie) and its role."""
 
     view_id: str
+    secret: str
     role: str
     created: float
+    spent: bool = False
 
 
 class ViewRegistry:
-    """Issued view ids, each bound to a role, expiring after ``ttl`` seconds."""
+    """Granted views. A view's websocket may be opened once, within ``connect_ttl`` seconds."""
 
-    def __init__(self, ttl: float = VIEW_TTL_S) -> None:
+    def __init__(self, connect_ttl: float = CONNECT_TTL_S, page_ttl: float = PAGE_TTL_S) -> None:
         self._views: dict[str, View] = {}
-        self._ttl = ttl
+        self._connect_ttl = connect_ttl
+        self._page_ttl = page_ttl
         self._lock = threading.Lock()
 
     def issue(self, role: str) -> View:
-        view = View(secrets.token_urlsafe(24), role, time.time())
+        view = View(secrets.token_urlsafe(9), secrets.token_urlsafe(32), role, time.monotonic())
         with self._lock:
-            now = time.time()
-            self._views = {k: v for k, v in self._views.items() if now - v.created < self._ttl}
+            now = time.monotonic()
+            self._views = {k: v for k, v in self._views.items() if now - v.created < self._page_ttl}
             self._views[view.view_id] = view
         return view
 
-    def get(self, view_id: str | None) -> View | None:
-        if not view_id:
+    def _match(self, view_id: str, secret: str | None, ttl: float) -> View | None:
+        view = self._views.get(view_id)
+        if view is None or not secret or time.monotonic() - view.created >= ttl:
             return None
+        return view if secrets.compare_digest(view.secret.encode(), secret.encode()) else None
+
+    def page(self, view_id: str, secret: str | None) -> View | None:
+        """The view, when ``secret`` is its cookie and the page may still be loaded."""
         with self._lock:
-            view = self._views.get(view_id)
-        if view is None or time.time() - view.created >= self._ttl:
-            return None
-        return view
+            return self._match(view_id, secret, self._page_ttl)
+
+    def spend(self, view_id: str, secret: str | None) -> View | None:
+        """Use the view for its one websocket: None when unknown, wrong, expired or spent."""
+        with self._lock:
+            view = self._match(view_id, secret, self._connect_ttl)
+            if view is None or view.spent:
+                return None
+            view.spent = True
+            return view
+
+    def known(self, view_id: str) -> bool:
+        with self._lock:
+            return view_id in self._views
 
 
 class ViewOut(BaseModel):
@@ -94,7 +120,7 @@ def _bearer(request: Request) -> str:
     header = request.headers.get("authorization", "")
     scheme, _, token = header.partition(" ")
     if scheme.lower() != "bearer" or not token:
-        raise HTTPException(401, "missing bearer token")
+        raise HTTPException(401, "missing bearer token", headers={"WWW-Authenticate": "Bearer"})
     return token.strip()
 
 
@@ -107,7 +133,7 @@ def scene_router(
         get_scene: returns the (started) scene server; called on first use, so an app that
             never shows the scene never starts viser.
         authorise: token -> role, from the server's auth.
-        registry: issued views (a fresh one by default).
+        registry: granted views (a fresh one by default).
     """
     views = registry or ViewRegistry()
     router = APIRouter()
@@ -116,28 +142,44 @@ def scene_router(
     async def scene_async() -> SceneServer:
         return await asyncio.to_thread(get_scene)
 
-    @router.post("/ui/scene/views", response_model=ViewOut, tags=["ui"])
-    async def create_view(request: Request) -> ViewOut:
-        """Grant a scene view for the caller's token (its role decides the controls shown)."""
+    @router.post("/ui/scene/views", response_model=ViewOut, tags=["ui"], responses={401: {"model": ErrorOut}})
+    async def create_view(request: Request, response: Response) -> ViewOut:
+        """Grant a scene view for the caller's token (its role decides the controls shown).
+
+        The view's secret comes back only as an HttpOnly cookie for ``/viser/<view_id>``.
+        """
         role = authorise(_bearer(request))
         if role is None:
-            raise HTTPException(401, "invalid token")
+            raise HTTPException(401, "invalid token", headers={"WWW-Authenticate": "Bearer"})
         await scene_async()
         view = views.issue(role)
+        response.set_cookie(
+            VIEW_COOKIE,
+            view.secret,
+            max_age=int(PAGE_TTL_S),
+            path=f"/viser/{view.view_id}",
+            httponly=True,
+            samesite="strict",
+            secure=request.url.scheme == "https",
+        )
         return ViewOut(
             view_id=view.view_id,
             role=role,
-            page=f"/viser/?view={view.view_id}",
-            websocket_path=f"/viser/ws/{view.view_id}",
+            page=f"/viser/{view.view_id}/",
+            websocket_path=f"/viser/{view.view_id}/ws",
         )
 
-    @router.post("/ui/scene/views/{view_id}/inspect", tags=["ui"])
+    @router.post(
+        "/ui/scene/views/{view_id}/inspect",
+        tags=["ui"],
+        responses={401: {"model": ErrorOut}, 404: {"model": ErrorOut}, 409: {"model": ErrorOut}},
+    )
     def inspect(view_id: str, body: InspectIn, request: Request) -> dict[str, object]:
         """Open a completed mission's map in the scene tab owning ``view_id``."""
-        scene = get_scene()
         if authorise(_bearer(request)) is None:
-            raise HTTPException(401, "invalid token")
-        if views.get(view_id) is None:
+            raise HTTPException(401, "invalid token", headers={"WWW-Authenticate": "Bearer"})
+        scene = get_scene()
+        if not views.known(view_id):
             raise HTTPException(404, "unknown or expired view")
         if body.mission_id not in scene.completed_missions():
             raise HTTPException(404, f"no completed mission {body.mission_id!r} with a map")
@@ -145,22 +187,18 @@ def scene_router(
             raise HTTPException(409, "the scene tab is not connected yet")
         return {"opened": body.mission_id}
 
-    @router.get("/viser/", include_in_schema=False)
-    @router.get("/viser/{path:path}", include_in_schema=False)
-    async def viser_page(request: Request, path: str = "") -> Response:
-        if (
-            views.get(request.query_params.get("view")) is None
-            and views.get(request.cookies.get("coopsar_view")) is None
-        ):
+    @router.get("/viser/{view_id}/", include_in_schema=False)
+    async def viser_page(request: Request, view_id: str) -> Response:
+        if views.page(view_id, request.cookies.get(VIEW_COOKIE)) is None:
             raise HTTPException(401, "open the scene from the dashboard (missing or expired view)")
         gzip_ok = "gzip" in request.headers.get("accept-encoding", "")
-        key = (path, gzip_ok)
+        key = ("", gzip_ok)
         if key not in page_cache:
             scene = await scene_async()
             async with httpx.AsyncClient(timeout=30.0) as client:
                 req = client.build_request(
                     "GET",
-                    f"http://127.0.0.1:{scene.port}/{path}",
+                    f"http://127.0.0.1:{scene.port}/",
                     headers={"accept-encoding": "gzip" if gzip_ok else "identity"},
                 )
                 r = await client.send(req, stream=True)
@@ -171,17 +209,13 @@ def scene_router(
         status, headers, body = page_cache[key]
         if status != 200:
             page_cache.pop(key, None)
-        resp = Response(content=body, status_code=status, headers=headers)
-        view_id = request.query_params.get("view")
-        if view_id:
-            resp.set_cookie("coopsar_view", view_id, httponly=True, samesite="strict", path="/viser")
-        return resp
+        return Response(content=body, status_code=status, headers={**headers, "cache-control": "no-store"})
 
-    @router.websocket("/viser/ws/{view_id}")
+    @router.websocket("/viser/{view_id}/ws")
     async def viser_socket(ws: WebSocket, view_id: str) -> None:
-        view = views.get(view_id)
+        view = views.spend(view_id, ws.cookies.get(VIEW_COOKIE))
         if view is None:
-            await ws.close(code=4401, reason="unknown or expired view")
+            await ws.close(code=4401, reason="unknown, expired or already used view: reopen the scene")
             return
         offered = [p.strip() for p in ws.headers.get("sec-websocket-protocol", "").split(",") if p.strip()]
         subprotocol = next((p for p in offered if p.startswith("viser-v")), None)
@@ -199,40 +233,16 @@ def scene_router(
 
 
 async def _open_upstream(scene: SceneServer, role: str, view_id: str, subprotocol: str | None) -> ClientConnection:
-    """Connect to viser while holding the scene's hand-off, so this connection gets ``role``.
-
-    viser registers a client only after its first camera message, which the browser sends
-    through the relay; the hand-off is released by a background task once the scene has
-    claimed the connection (or after its timeout).
-    """
-    pending = scene.expect_connection(role, view_id)
-    await asyncio.to_thread(pending.__enter__)
-    try:
-        upstream = await websockets.connect(
-            f"ws://127.0.0.1:{scene.port}",
-            subprotocols=[subprotocol] if subprotocol else None,  # type: ignore[list-item]
-            max_size=_MAX_FRAME,
-            compression=None,
-            open_timeout=10,
-        )
-    except BaseException:
-        pending.__exit__(None, None, None)
-        raise
-
-    async def release() -> None:
-        try:
-            if await asyncio.to_thread(pending.wait_claimed) is None:
-                log.warning("scene connection for view %s was not claimed in time", view_id[:6])
-        finally:
-            pending.__exit__(None, None, None)
-
-    task = asyncio.get_running_loop().create_task(release())
-    _background.add(task)
-    task.add_done_callback(_background.discard)
-    return upstream
-
-
-_background: set[asyncio.Task[None]] = set()
+    """Connect to viser with a fresh single-use ticket, so this connection (only) gets ``role``."""
+    ticket = scene.admit(role, view_id)
+    return await websockets.connect(
+        f"ws://127.0.0.1:{scene.port}",
+        subprotocols=[subprotocol] if subprotocol else None,  # type: ignore[list-item]
+        additional_headers={TICKET_HEADER: ticket},
+        max_size=_MAX_FRAME,
+        compression=None,
+        open_timeout=10,
+    )
 
 
 async def _relay(ws: WebSocket, upstream: ClientConnection) -> None:

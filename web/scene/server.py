@@ -4,13 +4,21 @@
 callers read back from :attr:`SceneServer.port`), the shared views and the graph editor.
 The mission server feeds it (``update_uav``, ``set_path``, ``set_node_states``,
 ``add_scan``); browsers reach it only through the token-checked proxy in
-:mod:`web.scene.proxy`, which tells it each connection's role before the connection opens,
-so viewers get no editing controls and their edit attempts are ignored.
+:mod:`web.scene.proxy`.
+
+Loopback is not a boundary (any local process can reach viser's port), so every viser
+connection must present a ticket: a single-use secret the proxy obtains from
+:meth:`SceneServer.admit` and sends in the ``X-Coopsar-Ticket`` handshake header. The ticket
+carries the connection's role; a connection without a valid one is closed (code 4401)
+before viser sends it anything, so it gets neither a role nor the scene. Roles are bound to
+the connection that presented the ticket, never handed to "whoever connects next".
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
+import secrets
 import threading
 import time
 from collections.abc import Callable
@@ -56,14 +64,53 @@ class ClientInfo:
     connected_at: float = field(default_factory=time.time)
 
 
-class _Handoff:
-    """Passes the role of the next viser connection from the proxy to the connect callback."""
+TICKET_HEADER = "x-coopsar-ticket"
+"""Handshake header in which the proxy passes a connection's ticket to viser."""
+TICKET_TTL_S = 15.0
+REFUSED_CODE = 4401
+
+
+@dataclass(frozen=True)
+class _Ticket:
+    role: Role
+    view_id: str
+    expires: float
+
+
+class _Admissions:
+    """Tickets issued to the proxy and the viser connections they admitted (thread-safe)."""
 
     def __init__(self) -> None:
-        self.lock = threading.Lock()
-        self.pending: tuple[Role, str | None] | None = None
-        self.claimed = threading.Event()
-        self.client_id: int | None = None
+        self._lock = threading.Lock()
+        self._tickets: dict[str, _Ticket] = {}
+        self._admitted: dict[int, tuple[Role, str]] = {}
+        self.refused = 0
+
+    def issue(self, role: Role, view_id: str, ttl: float) -> str:
+        ticket = secrets.token_urlsafe(32)
+        now = time.monotonic()
+        with self._lock:
+            self._tickets = {k: t for k, t in self._tickets.items() if t.expires > now}
+            self._tickets[ticket] = _Ticket(role, view_id, now + ttl)
+        return ticket
+
+    def redeem(self, client_id: int, ticket: str | None) -> tuple[Role, str] | None:
+        """Bind a connection to its ticket's role (single use); None when invalid or spent."""
+        with self._lock:
+            found = self._tickets.pop(ticket, None) if ticket else None
+            if found is None or found.expires <= time.monotonic():
+                self.refused += 1
+                return None
+            self._admitted[client_id] = (found.role, found.view_id)
+            return found.role, found.view_id
+
+    def of(self, client_id: int) -> tuple[Role, str] | None:
+        with self._lock:
+            return self._admitted.get(client_id)
+
+    def forget(self, client_id: int) -> None:
+        with self._lock:
+            self._admitted.pop(client_id, None)
 
 
 INITIAL_FOV_DEG = 75.0
@@ -107,7 +154,7 @@ class SceneServer:
         self.save_fn: Callable[[str | None], Path] = self.editor.save
         self.load_map_fn: MapLoader | None = None
         self._edit_notices: list[EditNotice] = []
-        self._handoff = _Handoff()
+        self._admissions = _Admissions()
         self._lock = threading.RLock()
         self._viser: viser.ViserServer | None = None
         self.editor.on_edit(self._after_edit)
@@ -128,6 +175,12 @@ class SceneServer:
         self.uav_view = UavView(server.scene, self.config)
         self.clouds = LiveClouds(server.scene, self.config)
         self._draw_all()
+        # Checked on the raw connection, before viser starts sending it the scene. The hook
+        # reads viser's private connection table: refuse to serve if it is not there.
+        if not hasattr(server._websock_server, "_live_connections"):
+            server.stop()
+            raise RuntimeError(f"viser {viser.__version__} hides its connections: scene tickets cannot be checked")
+        server._websock_server.on_client_connect(self._check_ticket)
         server.on_client_connect(self._client_connected)
         server.on_client_disconnect(self._client_disconnected)
         return self
@@ -161,19 +214,46 @@ class SceneServer:
             self.clouds.add_uav(uav.id, uav_color(i))
 
     # -- roles and clients -----------------------------------------------------------
-    def expect_connection(self, role: Role, view_id: str | None, timeout: float = 10.0) -> _PendingConnection:
-        """Context manager for the proxy: the next viser connection gets ``role``."""
-        return _PendingConnection(self._handoff, role, view_id, timeout)
+    def admit(self, role: Role, view_id: str, ttl: float = TICKET_TTL_S) -> str:
+        """A single-use ticket for one viser connection with ``role`` (the proxy's call).
+
+        Send it as the :data:`TICKET_HEADER` of the websocket handshake; it expires after
+        ``ttl`` seconds.
+        """
+        return self._admissions.issue(role, view_id, ttl)
+
+    @property
+    def refused_connections(self) -> int:
+        """How many viser connections were closed for lacking a valid ticket."""
+        return self._admissions.refused
+
+    def _raw_connection(self, client_id: int) -> Any:
+        return getattr(self.viser._websock_server, "_live_connections", {}).get(client_id)
+
+    async def _check_ticket(self, conn: Any) -> None:
+        """viser's low-level connect hook: admit the connection or close it unseen."""
+        raw = self._raw_connection(conn.client_id)
+        request = getattr(raw, "request", None)
+        ticket = request.headers.get(TICKET_HEADER) if request is not None else None
+        if self._admissions.redeem(conn.client_id, ticket) is not None:
+            return
+        log.warning("refused a scene connection without a valid ticket (client %s)", conn.client_id)
+        if raw is not None:
+            await raw.close(REFUSED_CODE, "not admitted: open the scene from the dashboard")
+
+    def _close_unadmitted(self, client_id: int) -> None:
+        raw = self._raw_connection(client_id)
+        loop = getattr(self.viser._websock_server, "_background_event_loop", None)
+        if raw is not None and loop is not None:
+            asyncio.run_coroutine_threadsafe(raw.close(REFUSED_CODE, "not admitted"), loop)
 
     def _client_connected(self, client: viser.ClientHandle) -> None:
-        h = self._handoff
-        pending = h.pending
-        if pending is not None and not h.claimed.is_set():
-            role, view_id = pending
-            h.client_id = client.client_id
-            h.claimed.set()
-        else:
-            role, view_id = "viewer", None
+        admitted = self._admissions.of(client.client_id)
+        if admitted is None:  # e.g. connected before the ticket hook was installed
+            log.warning("scene client %s has no ticket; closing it", client.client_id)
+            self._close_unadmitted(client.client_id)
+            return
+        role, view_id = admitted
         info = ClientInfo(role=role, view_id=view_id)
         with self._lock:
             self.clients[client.client_id] = info
@@ -186,13 +266,15 @@ class SceneServer:
             log.exception("building panels for client %s failed", client.client_id)
 
     def _client_disconnected(self, client: viser.ClientHandle) -> None:
+        self._admissions.forget(client.client_id)
         with self._lock:
             self.clients.pop(client.client_id, None)
 
-    def role_of(self, client_id: int) -> Role:
+    def role_of(self, client_id: int) -> Role | None:
+        """The role of a connected client; None for a connection that was never admitted."""
         with self._lock:
             info = self.clients.get(client_id)
-            return info.role if info is not None else "viewer"
+            return info.role if info is not None else None
 
     def client_for_view(self, view_id: str) -> tuple[viser.ClientHandle, ClientInfo] | None:
         """The connected client opened with ``view_id`` (from the dashboard's iframe)."""
@@ -311,30 +393,6 @@ class SceneServer:
         if mission_id in panel.mission.options:
             panel.mission.value = mission_id
         return panel.open(mission_id)
-
-
-class _PendingConnection:
-    def __init__(self, handoff: _Handoff, role: Role, view_id: str | None, timeout: float) -> None:
-        self._h = handoff
-        self._role = role
-        self._view_id = view_id
-        self._timeout = timeout
-
-    def __enter__(self) -> _PendingConnection:
-        if not self._h.lock.acquire(timeout=self._timeout):
-            raise TimeoutError("another scene connection is being set up")
-        self._h.claimed.clear()
-        self._h.client_id = None
-        self._h.pending = (self._role, self._view_id)
-        return self
-
-    def wait_claimed(self) -> int | None:
-        """Block until viser has seen the connection; returns its client id (None on timeout)."""
-        return self._h.client_id if self._h.claimed.wait(self._timeout) else None
-
-    def __exit__(self, *exc: object) -> None:
-        self._h.pending = None
-        self._h.lock.release()
 
 
 __all__ = ["ClientInfo", "EditRefused", "SceneServer"]
