@@ -593,19 +593,27 @@ class Autopilot:
             main, sub = PX4_MODES[name]
             self.command(mavlink.MAV_CMD_DO_SET_MODE, flag, main, sub)
 
-    def start_offboard(self) -> None:
+    def start_offboard(self, takeoff: bool = True) -> None:
         """Stream a zero setpoint for ``offboard_lead_s``, then switch to offboard.
 
         PX4 "enables offboard control only after receiving the signal for more than a
         second" (docs.px4.io, "Offboard Mode"), so the stream runs at least that long
         (vehicle time) before the mode switch.
+
+        Args:
+            takeoff: ArduPilot on the ground: also take off with NAV_TAKEOFF to
+                ``guided_takeoff_alt`` and block until it is done. The onboard loop passes
+                ``False`` and flies the take-off across its own ticks (:meth:`takeoff`),
+                because a blocked loop feeds the vehicle no vision pose and the altitude
+                filter no frame for seconds (the vehicle then climbed on its drifting SLAM
+                estimate, and the filter's first update after the gap invented a floor level).
         """
         self.set_velocity((0.0, 0.0, 0.0), 0.0)
         self._streaming = True
         time.sleep(self.config.offboard_lead_s / self.config.time_scale)
         self.set_mode("offboard")
         tel = self.wait_for(lambda t: t.mode in ("OFFBOARD", "GUIDED"), 5.0, "offboard mode")
-        if self.firmware == "ardupilot" and tel.landed:
+        if takeoff and self.firmware == "ardupilot" and tel.landed:
             self._guided_takeoff(tel)
 
     def _guided_takeoff(self, tel: Telemetry) -> None:

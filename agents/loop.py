@@ -141,6 +141,12 @@ class LoopConfig:
             braking rule's obstacle points (D455: 87 x 58 degrees).
         blocked: when an edge without progress is reported blocked (:mod:`agents.blocked`).
         health_min_s: at most one ``health`` message this often, seconds (vehicle time).
+        guided_takeoff_timeout_s: ArduPilot: vehicle seconds the NAV_TAKEOFF may take
+            before a ``takeoff_slow`` event reports it (the loop keeps waiting).
+        ledge_z_tolerance: while the ledge rule forbids descending, a node this far below
+            the UAV (and within its horizontal radius) counts as reached, metres: a UAV that
+            may not descend to the planned height must not stall over the node until the
+            edge is reported blocked. Each such node raises a ``descent_blocked`` event.
     """
 
     uav_id: str
@@ -177,6 +183,8 @@ class LoopConfig:
     depth_vfov_deg: float = 58.0
     blocked: BlockedConfig = field(default_factory=BlockedConfig)
     health_min_s: float = 1.0
+    guided_takeoff_timeout_s: float = 30.0
+    ledge_z_tolerance: float = 0.5
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 100.0:
@@ -316,6 +324,9 @@ class OnboardLoop:
         self.mission_done = False
         self.after_takeoff: Callable[[], None] | None = None
         self.takeoff_z = 0.0
+        self._guided_takeoff: float | None = None  # vehicle time of the NAV_TAKEOFF, while it climbs
+        self._guided_takeoff_due = False  # ArduPilot on the ground: NAV_TAKEOFF still to send
+        self._ledge_hold = False  # the last command had its descent removed by the ledge rule
         self.next_telemetry_t = 0.0
         self.next_scan_t = 0.0
         self.distance_m = 0.0
@@ -408,14 +419,15 @@ class OnboardLoop:
     def _estimate(self, f: SensorFrame) -> None:
         x, y, _slam_z, yaw = f.slam_pose
         rest = getattr(self.altitude, "rest", None)
-        # Standing on the floor: pinned there, not coasting on the IMU. Not before the first
+        # Standing on the floor: pinned there, not coasting on the IMU (also in a take-off
+        # until the vehicle lifts off: the NAV_TAKEOFF climb is measured from it). Not before the first
         # update: that call compiles the filter's numba kernel (seconds on a loaded machine,
         # holding the GIL), which must happen at start-up, not in the first tick of a take-off,
         # where it starved the setpoint stream into the autopilot's offboard-loss failsafe.
         if (
             rest is not None
             and self._altitude_warm
-            and self.phase in (Phase.GROUND, Phase.LANDED)
+            and self.phase in (Phase.GROUND, Phase.LANDED, Phase.TAKEOFF)
             and self.ap.telemetry().landed
         ):
             alt = rest(f.t)
@@ -634,7 +646,7 @@ class OnboardLoop:
         try:
             if not self.ap.telemetry().armed:
                 self.ap.arm()
-            self.ap.start_offboard()
+            self.ap.start_offboard(takeoff=False)
         except AutopilotError as exc:
             self.events("takeoff_failed", self.now, error=str(exc))
             if self.job is not None:
@@ -642,6 +654,8 @@ class OnboardLoop:
             return
         self.takeoff_z = z
         self.after_takeoff = then
+        self._guided_takeoff_due = self.ap.firmware == "ardupilot" and self.ap.telemetry().landed
+        self._guided_takeoff = None
         self.phase = Phase.TAKEOFF
         self.hover_at = self.est.position.copy()
         self.hover_at[2] = z
@@ -650,6 +664,8 @@ class OnboardLoop:
         self.events("takeoff", self.now, target_z=round(z, 3))
 
     def _takeoff(self, t: float) -> None:
+        if self._guided_climb(t):
+            return
         p = self.est.position
         dz = self.takeoff_z - p[2]
         if abs(dz) < 0.1:
@@ -663,6 +679,39 @@ class OnboardLoop:
             return
         vz = float(np.clip(1.5 * dz, -self.cfg.takeoff_speed, self.cfg.takeoff_speed))
         self._command_world(self._hold_xy(self.hover_at), vz, 0.0)
+
+    def _guided_climb(self, t: float) -> bool:
+        """ArduPilot: take off with NAV_TAKEOFF, across ticks; True while it is not done.
+
+        ArduCopter ignores velocity setpoints on the ground and flies its GUIDED take-off
+        to the end before it takes them again (the SITL profile does the same), so the
+        NAV_TAKEOFF asks for the whole climb to ``takeoff_z`` (relative to the take-off
+        point, both in the altitude filter's frame, which the vision pose feeds the
+        vehicle). It is sent from a tick that has just fed that pose, and the loop keeps
+        ticking while the vehicle climbs (filter updated, vision pose fed), so take-off
+        target and completion are in the same frame: the frame the cruise height is in.
+        """
+        if self._guided_takeoff_due:
+            self._guided_takeoff_due = False
+            alt = max(self.takeoff_z - float(self.est.position[2]), 0.1)
+            try:
+                self.ap.takeoff(alt)
+            except AutopilotError as exc:
+                self.events("takeoff_failed", self.now, error=str(exc))
+                return False  # velocity from here: ArduCopter ignores it until it flies
+            self._guided_takeoff = t
+            self.events("guided_takeoff", t, altitude=round(alt, 3))
+        if self._guided_takeoff is None:
+            return False
+        tel = self.ap.telemetry()
+        if tel.landed_state == "in_air" and t - self._guided_takeoff > 0.5:
+            self._guided_takeoff = None
+            return False
+        if t - self._guided_takeoff > self.cfg.guided_takeoff_timeout_s:
+            self.events("takeoff_slow", t, after_s=round(t - self._guided_takeoff, 1), state=tel.landed_state)
+            self._guided_takeoff = t  # report again after another timeout
+        self._command_world(self._hold_xy(self.hover_at), 0.0, 0.0)  # ignored until the take-off ends
+        return True
 
     def _begin_job(self) -> None:
         if self.job is None:
@@ -682,8 +731,13 @@ class OnboardLoop:
             self._hover("start delay")
             return
         pos = self.est.position
-        for wp in job.follower.update(pos):
+        held = job.follower.target_position()[2] if self._ledge_hold else None
+        for wp in job.follower.update(pos, self.cfg.ledge_z_tolerance if self._ledge_hold else None):
+            if held is not None and pos[2] - float(held) > job.follower.config.z_tolerance:
+                dz = round(float(pos[2] - held), 3)
+                self.events("descent_blocked", self.now, node=wp.node, z=round(float(pos[2]), 3), dz=dz)
             self._reached(job, wp)
+            held = None
         if job.follower.done:
             self._arrive(job)
             return
@@ -759,7 +813,8 @@ class OnboardLoop:
         if "emergency" in avoided:
             yaw_rate = 0.0
         overrides = list(avoided)
-        if vz < 0.0 and (floor := self._footprint()) is not None and self.safety.descent_blocked(floor):
+        self._ledge_hold = vz < 0.0 and (floor := self._footprint()) is not None and self.safety.descent_blocked(floor)
+        if self._ledge_hold:
             vz = 0.0
             overrides.append("ledge")
         self.track_ticks += 1
@@ -802,6 +857,7 @@ class OnboardLoop:
         action = np.asarray(self.policy.act(depth_n, scan_n, state), dtype=np.float64)
         self.prev_action = np.clip(action, -1.0, 1.0)
         cmd = self.safety.apply(action, f.scan, stop_distance, self._footprint(), self._obstacle_points())
+        self._ledge_hold = "ledge" in cmd.overrides
         self._command_body(cmd.v_forward, cmd.v_left, cmd.v_z, cmd.yaw_rate)
         self.policy_ticks += 1
         self._maybe_trace(target, action, (cmd.v_forward, cmd.v_left, cmd.v_z, cmd.yaw_rate), list(cmd.overrides))
@@ -879,6 +935,7 @@ class OnboardLoop:
             self._start_landing(None, None, job.assignment_id, goal.node, finish=True)
 
     def _hover(self, reason: str) -> None:
+        self._ledge_hold = False  # set again by the next flown command
         if self.phase != Phase.HOVER:
             self.resume_phase = self.phase if self.phase in (Phase.FLY, Phase.TAKEOFF) else Phase.FLY
             self.phase = Phase.HOVER

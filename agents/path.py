@@ -90,15 +90,24 @@ class PathFollower:
     def target_position(self) -> NDArray[np.float64]:
         return self._pos[self.index].copy()
 
-    def update(self, position: ArrayLike) -> list[Waypoint]:
-        """Advance past every point reached from ``position``; returns the points reached (in order)."""
+    def update(self, position: ArrayLike, above_tolerance: float | None = None) -> list[Waypoint]:
+        """Advance past every point reached from ``position``; returns the points reached (in order).
+
+        Args:
+            position: the UAV's position, world ENU.
+            above_tolerance: when given, a point up to this far *below* the UAV also counts
+                as reached (the caller may not descend: the ledge rule holds its height),
+                metres; below the point, ``z_tolerance`` still applies.
+        """
         p = np.asarray(position, dtype=np.float64)
         reached: list[Waypoint] = []
+        up = self.config.z_tolerance if above_tolerance is None else max(above_tolerance, self.config.z_tolerance)
         while not self._done:
             t = self._pos[self.index]
             radius = self.config.goal_radius if self.on_final and not self.fly_through else self.config.pass_radius
             horiz = float(np.linalg.norm(t[:2] - p[:2]))
-            if horiz > radius or abs(t[2] - p[2]) > self.config.z_tolerance:
+            dz = float(p[2] - t[2])  # > 0: the UAV is above the point
+            if horiz > radius or dz < -self.config.z_tolerance or dz > up:
                 break
             reached.append(self.points[self.index])
             if self.on_final:
