@@ -145,6 +145,11 @@ class AutopilotConfig:
         in_progress_timeout_s: after MAV_RESULT_IN_PROGRESS, how long to wait for the final ack.
         setpoint_rate_hz: setpoint stream rate in vehicle time (PX4 needs more than 2 Hz;
             10 Hz or more is the documented requirement for offboard).
+        setpoint_max_age_s: when set, the stream sends a zero velocity (hover) instead of a
+            setpoint its caller has not renewed for this long, vehicle seconds: a stalled
+            control loop (ticks of up to 3 s on a loaded machine) must not leave the
+            vehicle flying its last velocity blind; the brake's response time assumes a
+            fresh command every tick. ``None``: the last setpoint is streamed for ever.
         offboard_lead_s: setpoint stream before the switch into offboard, vehicle seconds
             (PX4 accepts OFFBOARD only after more than 1 s of stream; 0.2 s of margin).
         time_scale: vehicle seconds per wall second (a SITL run faster than real time);
@@ -172,6 +177,7 @@ class AutopilotConfig:
     reject_backoff_s: float = 0.2
     in_progress_timeout_s: float = 10.0
     setpoint_rate_hz: float = 20.0
+    setpoint_max_age_s: float | None = None
     offboard_lead_s: float = 1.2
     time_scale: float = 1.0
     guided_takeoff_alt: float = 0.5
@@ -184,6 +190,8 @@ class AutopilotConfig:
                 raise ValueError(f"AutopilotConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.command_retries < 1:
             raise ValueError(f"AutopilotConfig.command_retries must be >= 1, got {self.command_retries}")
+        if self.setpoint_max_age_s is not None and not self.setpoint_max_age_s > 0.0:
+            raise ValueError(f"AutopilotConfig.setpoint_max_age_s must be > 0 or None, got {self.setpoint_max_age_s}")
 
 
 @dataclass(frozen=True)
@@ -293,6 +301,9 @@ class Autopilot:
         self._ack_cond = threading.Condition(self._lock)
         self._heartbeat_event = threading.Event()
         self._setpoint = VelocitySetpoint()
+        self._setpoint_wall = time.monotonic()
+        self._stale = False
+        self.stale_setpoints = 0  # times the stream fell back to a hover (see setpoint_max_age_s)
         self._streaming = False
         self._stop = threading.Event()
         self._on_message: list[Callable[[object], None]] = []
@@ -653,6 +664,7 @@ class Autopilot:
         if not np.all(np.isfinite(v)) or not math.isfinite(yaw_rate):
             raise ValueError(f"non-finite setpoint: velocity={v.tolist()} yaw_rate={yaw_rate}")
         self._setpoint = VelocitySetpoint(velocity=tuple(float(x) for x in v), yaw_rate=float(yaw_rate))
+        self._setpoint_wall = time.monotonic()
         if not self.link_lost:  # lost: recorded only; nothing is commanded to a silent autopilot
             self._send_setpoint(self._setpoint)
 
@@ -728,8 +740,20 @@ class Autopilot:
             self._check_link()
             if self._streaming and self._heartbeat_event.is_set() and not self.link_lost:
                 with contextlib.suppress(OSError):
-                    self._send_setpoint(self._setpoint)
+                    self._send_setpoint(self._fresh_setpoint(now))
             self._stop.wait(1.0 / (self.config.setpoint_rate_hz * self.config.time_scale))
+
+    def _fresh_setpoint(self, now: float) -> VelocitySetpoint:
+        """The setpoint to stream: the caller's, or a hover once it is older than ``setpoint_max_age_s``."""
+        sp, age = self._setpoint, self.config.setpoint_max_age_s
+        if age is None or (now - self._setpoint_wall) * self.config.time_scale <= age:
+            self._stale = False
+            return sp
+        if not self._stale and (any(sp.velocity) or sp.yaw_rate):
+            self._stale = True
+            self.stale_setpoints += 1
+            log.warning("setpoint not renewed for %.2f s: streaming a hover until the next one", age)
+        return VelocitySetpoint(velocity=(0.0, 0.0, 0.0), yaw_rate=0.0)
 
 
 def _cmd_name(command: int) -> str:

@@ -63,7 +63,8 @@ def _run(args: argparse.Namespace) -> int:
     except (ConnectionError, ValueError) as exc:
         print(f"error: sensor channel: {exc}", file=sys.stderr)
         return 1
-    ap = Autopilot(AutopilotConfig(address=args.mavlink, time_scale=args.speed))
+    # A tick that stalls (a loaded machine) must not leave the vehicle flying its last command blind.
+    ap = Autopilot(AutopilotConfig(address=args.mavlink, time_scale=args.speed, setpoint_max_age_s=0.4))
     link = GcsLink(LinkConfig(url=args.gcs, uav_id=args.uav, token=token, agent=f"coopsar-agent/{policy_name}"))
     try:
         try:

@@ -57,7 +57,7 @@ from agents.autopilot import Autopilot, AutopilotError, Telemetry
 from agents.blocked import BlockedConfig, EdgeWatch
 from agents.link import GcsLink
 from agents.path import FollowConfig, PathFollower, Waypoint
-from agents.safety import SafetyLayer, depth_obstacle_points
+from agents.safety import SafetyLayer, depth_obstacle_points, floor_footprint
 from agents.sensors import SensorFrame, SensorSource, resize_depth
 from coopsar import protocol as P
 from coopsar.guidance_io import normalise_depth, normalise_scan, state_vector
@@ -871,36 +871,14 @@ class OnboardLoop:
         return depth_obstacle_points(d, self.cfg.depth_hfov_deg, self.cfg.depth_vfov_deg, max_range=brake_range)
 
     def _footprint(self) -> NDArray[np.float64] | None:
-        """Floor ranges under the airframe only (radius ``footprint_radius``), for the ledge rule.
-
-        The downward camera's 87 x 58 degree view covers metres of floor at cruise height;
-        a platform edge that far to the side must not stop a descent over open floor. The
-        window kept is where rays meet the floor within the footprint radius, reduced to
-        the medians of a 3 x 3 grid of cells.
-        """
+        """Floor ranges under the airframe only (:func:`agents.safety.floor_footprint`), for the ledge rule."""
         d = self.frame.down_depth
         if d is None or d.ndim != 2:
             return None
-        finite = d[np.isfinite(d)]
-        if not finite.size:
-            return np.zeros(0)  # nothing valid (closer than the camera's minimum range): no descent
-        h = max(float(np.median(finite)), 0.05)
-        tan_r = self.cfg.footprint_radius / h
-        rows, cols = d.shape
-        half_c = max(1, round(cols / 2 * tan_r / math.tan(math.radians(self.cfg.down_hfov_deg) / 2)))
-        half_r = max(1, round(rows / 2 * tan_r / math.tan(math.radians(self.cfg.down_vfov_deg) / 2)))
-        r0, c0 = rows // 2, cols // 2
-        window = d[max(0, r0 - half_r) : r0 + half_r, max(0, c0 - half_c) : c0 + half_c]
-        # Medians of a 3 x 3 grid of cells: a stereo camera's flying pixels and holes must not
-        # read as a ledge (raw pixel spread is always over the 0.25 m ledge step).
-        meds = []
-        for rows_i in np.array_split(np.arange(window.shape[0]), 3):
-            for cols_i in np.array_split(np.arange(window.shape[1]), 3):
-                cell = window[np.ix_(rows_i, cols_i)]
-                ok = cell[np.isfinite(cell)]
-                if ok.size >= max(3, 0.3 * cell.size):
-                    meds.append(float(np.median(ok)))
-        return np.array(meds)
+        f = self.frame
+        return floor_footprint(
+            d, self.cfg.footprint_radius, self.cfg.down_hfov_deg, self.cfg.down_vfov_deg, (f.roll, f.pitch)
+        )
 
     def _reached(self, job: _Job, wp: Waypoint) -> None:
         if wp.node is not None:
@@ -1216,6 +1194,7 @@ class OnboardLoop:
             "policy_share": round(self.policy_ticks / max(1, self.policy_ticks + self.track_ticks), 3),
             "ticks": self.ticks.summary(),
             "blocked_reports": self.blocked_reports,
+            "stale_setpoints": int(getattr(self.ap, "stale_setpoints", 0)),
         }
 
 

@@ -410,3 +410,72 @@ def depth_obstacle_points(
             r, c = r_idx[k // len(c_idx)], c_idx[k % len(c_idx)]
             out.append((z, -cols[c] * z, -rows[r] * z))
     return np.array(out, dtype=np.float64).reshape(-1, 3)
+
+
+def floor_footprint(
+    down_depth_m: ArrayLike,
+    radius: float = 0.5,
+    hfov_deg: float = 87.0,
+    vfov_deg: float = 58.0,
+    attitude: tuple[float, float] | None = None,
+) -> np.ndarray:
+    """Floor heights under the airframe only, for the ledge rule (:meth:`SafetyLayer.descent_blocked`).
+
+    The downward camera's 87 x 58 degree view covers metres of floor at cruise height; a
+    platform edge that far to the side must not stop a descent over open floor. The window
+    kept is where rays meet the floor within ``radius`` metres of the nadir, reduced to the
+    medians of a 3 x 3 grid of cells: a stereo camera's flying pixels and holes must not
+    read as a ledge (raw pixel spread is always over the 0.25 m ledge step).
+
+    With ``attitude`` each pixel's z-depth becomes its height along the world vertical and
+    the window is centred on the nadir: z-depths of a flat floor seen from a tilted camera
+    differ across the window (0.25 m at 20 degrees, a hard brake, where the cells' medians
+    then read as a ledge over open floor).
+
+    Args:
+        down_depth_m: ``(H, W)`` downward z-depths, metres (``nan``/``inf`` invalid); image
+            convention of :mod:`agents.altitude.patches` (columns body forward, rows body right).
+        radius: footprint radius on the floor, metres.
+        hfov_deg, vfov_deg: the downward camera's field of view (D455: 87 x 58 degrees).
+        attitude: ``(roll, pitch)``, rad (roll positive right wing down, pitch positive nose
+            up); ``None``: a level camera.
+
+    Returns:
+        Up to 9 cell medians; none when nothing valid is seen (closer than the camera's
+        minimum range: the ledge rule then forbids descending).
+    """
+    d = np.asarray(down_depth_m, dtype=np.float64)
+    if d.ndim != 2:
+        raise ValueError(f"down_depth_m must be an (H, W) image, got shape {d.shape}")
+    rows, cols = d.shape
+    fx = (cols / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
+    fy = (rows / 2.0) / math.tan(math.radians(vfov_deg) / 2.0)
+    c0, r0 = cols // 2, rows // 2
+    if attitude is not None:
+        roll, pitch = float(attitude[0]), float(attitude[1])
+        if not (math.isfinite(roll) and math.isfinite(pitch)):
+            raise ValueError(f"attitude must be finite, got {attitude}")
+        # World down in the camera frame (body forward, right, down), as agents.altitude.patches has it.
+        down = (-math.sin(pitch), math.sin(roll) * math.cos(pitch), math.cos(roll) * math.cos(pitch))
+        x = (np.arange(cols) + 0.5 - cols / 2.0) / fx
+        y = (np.arange(rows) + 0.5 - rows / 2.0) / fy
+        d = d * (down[0] * x[None, :] + down[1] * y[:, None] + down[2])
+        if down[2] > 1e-3:
+            c0 = min(max(round(cols / 2.0 + fx * down[0] / down[2]), 0), cols - 1)
+            r0 = min(max(round(rows / 2.0 + fy * down[1] / down[2]), 0), rows - 1)
+    finite = d[np.isfinite(d)]
+    if not finite.size:
+        return np.zeros(0)
+    h = max(float(np.median(finite)), 0.05)
+    tan_r = radius / h
+    half_c = max(1, round(fx * tan_r))
+    half_r = max(1, round(fy * tan_r))
+    window = d[max(0, r0 - half_r) : r0 + half_r, max(0, c0 - half_c) : c0 + half_c]
+    meds = []
+    for rows_i in np.array_split(np.arange(window.shape[0]), 3):
+        for cols_i in np.array_split(np.arange(window.shape[1]), 3):
+            cell = window[np.ix_(rows_i, cols_i)]
+            ok = cell[np.isfinite(cell)]
+            if ok.size >= max(3, 0.3 * cell.size):
+                meds.append(float(np.median(ok)))
+    return np.array(meds)

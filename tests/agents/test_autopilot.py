@@ -69,6 +69,33 @@ def test_stream_rate_keeps_offboard_alive(pair: tuple[Autopilot, MavlinkPeer]) -
     ap.wait_for(lambda t: t.mode == "HOLD", 2.0, "the peer's offboard-loss failsafe")
 
 
+def test_a_setpoint_not_renewed_in_time_is_replaced_by_a_hover() -> None:
+    """A stalled control loop must not leave the vehicle flying its last velocity blind."""
+    ap = Autopilot(
+        AutopilotConfig(
+            address="udpin:127.0.0.1:0", command_timeout_s=0.5, heartbeat_timeout_s=5, setpoint_max_age_s=0.3
+        )
+    )
+    peer = MavlinkPeer(ap.conn.port.getsockname()[1])
+    try:
+        ap.connect()
+        ap.arm()
+        ap.start_offboard()
+        ap.set_velocity((1.0, 0.0, 0.0), 0.0)
+        time.sleep(0.15)
+        assert peer.vel[1] == pytest.approx(1.0)  # renewed in time: flown (NED: east is +y)
+        time.sleep(0.6)  # the caller stalls
+        assert peer.vel == pytest.approx([0.0, 0.0, 0.0]) and ap.stale_setpoints == 1
+        east = peer.ned[1]
+        assert 0.25 < east < 0.7  # it flew ~0.3 s of the command, not the whole stall
+        ap.set_velocity((1.0, 0.0, 0.0), 0.0)  # the loop is back
+        time.sleep(0.15)
+        assert peer.vel[1] == pytest.approx(1.0) and ap.telemetry().mode == "OFFBOARD"
+    finally:
+        ap.close()
+        peer.close()
+
+
 def test_body_velocity_rotates_with_yaw(pair: tuple[Autopilot, MavlinkPeer]) -> None:
     ap, peer = pair
     peer.yaw = -math.pi / 2  # NED yaw -90 deg (facing west) is ENU yaw pi (facing -x)

@@ -32,6 +32,15 @@ def test_altitude_must_match_to_reach() -> None:
     assert [w.node for w in f.update((1.0, 0.0, 1.9))] == ["B"]
 
 
+def test_a_uav_held_up_by_the_ledge_rule_reaches_a_node_below_it_within_the_given_tolerance() -> None:
+    """The demo's UAV hovered 0.27-0.3 m over its node (z_tolerance 0.25) for 75 s, never reaching it."""
+    f = PathFollower([wp("A", 0, 0), wp("B", 1, 0, 1.0)])
+    assert f.update((1.0, 0.0, 1.3)) == []  # too high without the allowance
+    assert f.update((1.0, 0.0, 1.6), above_tolerance=0.5) == []  # beyond it
+    assert f.update((1.0, 0.0, 0.7), above_tolerance=0.5) == []  # below the node: z_tolerance still rules
+    assert [w.node for w in f.update((1.0, 0.0, 1.3), above_tolerance=0.5)] == ["B"] and f.done
+
+
 def test_stop_distance_runs_through_straight_nodes_and_stops_before_turns() -> None:
     f = PathFollower(L_PATH)
     assert f.stop_distance((1.0, 0.0, 1.0)) == pytest.approx(5.0)  # B is straight on: to C, where it turns

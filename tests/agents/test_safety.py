@@ -10,7 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.safety import SafetyConfig, SafetyLayer, depth_obstacle_points
+from agents.safety import SafetyConfig, SafetyLayer, depth_obstacle_points, floor_footprint
+from coopsar.geometry import Boxes
+from sim.sensors.downward import DownwardCamera, DownwardCameraParams
 
 OPEN = np.full(72, np.inf)
 
@@ -244,6 +246,48 @@ def test_ledge_blocks_descent_onto_a_close_floor_or_blind_camera() -> None:
     layer = SafetyLayer()
     assert layer.apply([0.0, 0.0, -1.0], OPEN, 3.0, floor_ranges_m=[0.2] * 5).v_z == 0.0
     assert layer.apply([0.0, 0.0, -1.0], OPEN, 3.0, floor_ranges_m=[np.nan] * 5).v_z == 0.0
+
+
+def _down_frames(boxes: Boxes, position: tuple[float, float, float], roll: float, pitch: float, n: int) -> list:
+    """``n`` noisy downward depth frames (the simulator's D455 model) at ``position``."""
+    cam = DownwardCamera(DownwardCameraParams())
+    rng = np.random.default_rng(7)
+    return [cam.render([position], [0.0], boxes, rng, [[roll, pitch]])[0] for _ in range(n)]
+
+
+NO_BOXES = Boxes(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=bool))
+TILTS = [(0.0, 0.0), (0.0, 0.35), (0.0, -0.35), (0.35, 0.0), (-0.26, 0.17)]
+"""(roll, pitch), rad: level, 20 degrees nose up / down, 20 degrees right wing down, a mix."""
+
+
+@pytest.mark.parametrize("height", [0.6, 1.0, 1.3, 2.0])
+@pytest.mark.parametrize(("roll", "pitch"), TILTS)
+def test_ledge_rule_lets_a_uav_descend_over_a_flat_floor_with_depth_noise(
+    height: float, roll: float, pitch: float
+) -> None:
+    """Noise, holes, flying pixels and tilt must not read as a ledge; only a frame with no
+    valid floor at all (a dropped frame) may hold the UAV's height."""
+    layer = SafetyLayer()
+    free = 0
+    for d in _down_frames(NO_BOXES, (0.0, 0.0, height), roll, pitch, 20):
+        fp = floor_footprint(d, attitude=(roll, pitch))
+        if layer.descent_blocked(fp):
+            assert fp.size == 0, (fp.min(), fp.max())
+        else:
+            free += 1
+            assert fp.size >= 6 and abs(float(np.median(fp)) - height) < 0.05
+    assert free >= 17
+
+
+@pytest.mark.parametrize(("roll", "pitch"), [(0.0, 0.0), (0.0, 0.26)])
+def test_ledge_rule_still_holds_a_uav_straddling_a_platform_edge(roll: float, pitch: float) -> None:
+    platform = Boxes(np.array([[0.2, -2.0, 0.0]]), np.array([[3.0, 2.0, 0.6]]), np.array([True]))
+    layer = SafetyLayer()
+    frames = _down_frames(platform, (0.1, 0.0, 1.3), roll, pitch, 10)  # the edge 0.1 m off the nadir
+    assert all(layer.descent_blocked(floor_footprint(d, attitude=(roll, pitch))) for d in frames)
+    for x in (-1.5, 1.6):  # open floor beside it, the middle of its top
+        frames = _down_frames(platform, (x, 0.0, 1.3), roll, pitch, 10)
+        assert sum(layer.descent_blocked(floor_footprint(d, attitude=(roll, pitch))) for d in frames) <= 1
 
 
 def test_bad_input_is_refused_with_a_clear_message() -> None:
