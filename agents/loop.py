@@ -191,6 +191,10 @@ class LoopConfig:
             raise ValueError(f"rate_hz must be in [1, 100], got {self.rate_hz}")
         if self.time_scale <= 0.0:
             raise ValueError(f"time_scale must be positive, got {self.time_scale}")
+        if not self.ledge_z_tolerance >= 0.0:
+            raise ValueError(f"ledge_z_tolerance must be >= 0, got {self.ledge_z_tolerance}")
+        if not self.guided_takeoff_timeout_s > 0.0:
+            raise ValueError(f"guided_takeoff_timeout_s must be positive, got {self.guided_takeoff_timeout_s}")
         if self.link_loss_action not in ("rtl", "land"):
             raise ValueError(f"link_loss_action must be 'rtl' or 'land', got {self.link_loss_action!r}")
 
