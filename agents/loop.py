@@ -650,7 +650,10 @@ class OnboardLoop:
         try:
             if not self.ap.telemetry().armed:
                 self.ap.arm()
-            self.ap.start_offboard(takeoff=False)
+            if self._ardupilot:
+                self.ap.start_offboard(takeoff=False)  # the take-off is flown across ticks (_guided_climb)
+            else:
+                self.ap.start_offboard()
         except AutopilotError as exc:
             self.events("takeoff_failed", self.now, error=str(exc))
             if self.job is not None:
@@ -658,7 +661,7 @@ class OnboardLoop:
             return
         self.takeoff_z = z
         self.after_takeoff = then
-        self._guided_takeoff_due = self.ap.firmware == "ardupilot" and self.ap.telemetry().landed
+        self._guided_takeoff_due = self._ardupilot and self.ap.telemetry().landed
         self._guided_takeoff = None
         self.phase = Phase.TAKEOFF
         self.hover_at = self.est.position.copy()
@@ -683,6 +686,11 @@ class OnboardLoop:
             return
         vz = float(np.clip(1.5 * dz, -self.cfg.takeoff_speed, self.cfg.takeoff_speed))
         self._command_world(self._hold_xy(self.hover_at), vz, 0.0)
+
+    @property
+    def _ardupilot(self) -> bool:
+        """Whether the autopilot is ArduPilot (vehicles without a ``firmware`` are PX4-like)."""
+        return getattr(self.ap, "firmware", "px4") == "ardupilot"
 
     def _guided_climb(self, t: float) -> bool:
         """ArduPilot: take off with NAV_TAKEOFF, across ticks; True while it is not done.
