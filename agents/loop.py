@@ -746,8 +746,12 @@ class OnboardLoop:
         held = job.follower.target_position()[2] if self._ledge_hold else None
         for wp in job.follower.update(pos, self.cfg.ledge_z_tolerance if self._ledge_hold else None):
             if held is not None and pos[2] - float(held) > job.follower.config.z_tolerance:
+                # The floor seen below says why: a ledge under the footprint, or a floor nearer
+                # than the clearance (then the filter's z is what disagrees with the plan).
+                fp = self._footprint()
+                floor = round(float(np.min(fp)), 3) if fp is not None and fp.size else None
                 dz = round(float(pos[2] - held), 3)
-                self.events("descent_blocked", self.now, node=wp.node, z=round(float(pos[2]), 3), dz=dz)
+                self.events("descent_blocked", self.now, node=wp.node, z=round(float(pos[2]), 3), dz=dz, floor_m=floor)
             self._reached(job, wp)
             held = None
         if job.follower.done:

@@ -22,7 +22,7 @@ from agents.blocked import BlockedConfig
 from agents.guidance.policy import ApfPolicy
 from agents.link import GcsLink, LinkConfig
 from agents.loop import EventLog, LoopConfig, OnboardLoop, Phase
-from agents.safety import SafetyLayer
+from agents.safety import SafetyConfig, SafetyLayer
 from agents.sensors import SensorFrame
 from coopsar import protocol as P
 from coopsar.frames import ned_to_enu, yaw_ned_to_enu
@@ -39,8 +39,9 @@ SCALE = 3.0
 class PeerSensors:
     """Ground-truth sensors of the kinematic peer in an empty room."""
 
-    def __init__(self, peer: MavlinkPeer) -> None:
+    def __init__(self, peer: MavlinkPeer, down_shape: tuple[int, int] = (4, 4)) -> None:
         self.peer = peer
+        self.down_shape = down_shape
         self.t0 = time.monotonic()
         self.last = 0.0
 
@@ -57,7 +58,7 @@ class PeerSensors:
             slam_pose=(float(p[0]), float(p[1]), float(p[2]), yaw_ned_to_enu(self.peer.yaw)),
             depth=np.full((24, 32), np.inf, np.float32),
             scan=np.full(72, np.inf),
-            down_depth=np.full((4, 4), h if h > 0.05 else 0.05, np.float32),
+            down_depth=np.full(self.down_shape, h if h > 0.05 else 0.05, np.float32),
             imu_vz=-float(self.peer.vel[2]),
             cloud=np.random.default_rng(0).normal(size=(100, 3)).astype(np.float32),
         )
@@ -78,7 +79,9 @@ def pp(node: str, x: float, y: float, z: float) -> P.PathPoint:
 
 
 class Rig:
-    def __init__(self, link_loss_timeout_s: float = 20.0, blocked_after_s: float = 10.0) -> None:
+    def __init__(
+        self, link_loss_timeout_s: float = 20.0, blocked_after_s: float = 10.0, safety: SafetyLayer | None = None
+    ) -> None:
         self.server = ScriptedServer()
         self.ap = Autopilot(AutopilotConfig(address="udpin:127.0.0.1:0", command_timeout_s=1.0, time_scale=SCALE))
         self.peer = MavlinkPeer(self.ap.conn.port.getsockname()[1], time_scale=SCALE)
@@ -93,7 +96,14 @@ class Rig:
             blocked=BlockedConfig(after_s=blocked_after_s),
         )
         self.loop = OnboardLoop(
-            cfg, self.ap, self.link, PeerSensors(self.peer), ApfPolicy(), SafetyLayer(), RangeAltitude(), self.events
+            cfg,
+            self.ap,
+            self.link,
+            PeerSensors(self.peer, (60, 106)) if safety is not None else PeerSensors(self.peer),
+            ApfPolicy(),
+            safety or SafetyLayer(),
+            RangeAltitude(),
+            self.events,
         )
         self.thread = threading.Thread(target=self.loop.run, daemon=True)
         self.thread.start()
@@ -323,6 +333,31 @@ def test_a_blocked_edge_is_reported_and_the_replan_flown_from_the_edge_start() -
         reached = [(m.assignment_id, m.node) for m in rig.server.messages if isinstance(m, P.Reached)]
         assert reached[-2:] == [(2, "H1"), (2, "B")], "back to the edge's start first, then the new route"
         assert rig.loop.blocked_reports == 1 and "blocked" in rig.kinds()
+    finally:
+        rig.close()
+
+
+def test_a_node_below_a_uav_the_floor_clearance_holds_up_is_reached_and_reported() -> None:
+    """The demo's UAV hovered 0.27 m over its node for 75 s: the floor-clearance rule forbade
+    descending (rightly: its altitude filter had put it 0.7 m higher than it was), and the
+    node's 0.25 m z tolerance was never met. Now the node counts as reached, with an event."""
+    rig = Rig(blocked_after_s=6.0, safety=SafetyLayer(SafetyConfig(min_floor_clearance=1.15)))
+    try:
+        task = P.Assignment(
+            assignment_id=1, mission_id="m", task="T", path=[pp("H1", 0, 0, 1.2), pp("T", 1.5, 0, 0.85)], speed=0.6
+        )
+
+        def reply(msg: BaseModel) -> list[BaseModel]:
+            if isinstance(msg, P.TaskRequest) and msg.request_id == 1:
+                return [task.model_copy(update={"request_id": 1})]
+            return []
+
+        rig.server.reply = reply
+        assert wait(lambda: any(isinstance(m, P.Reached) and m.node == "T" for m in rig.server.messages), 40)
+        (ev,) = [e for e in rig.events.events if e["event"] == "descent_blocked"]
+        assert ev["node"] == "T" and 0.25 < ev["dz"] <= 0.5 and ev["floor_m"] < 1.15
+        assert rig.loop.blocked_reports == 0 and rig.loop.tasks_done == ["T"]
+        assert -rig.peer.ned[2] > 1.1  # it never went below the clearance
     finally:
         rig.close()
 
