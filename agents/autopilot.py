@@ -752,7 +752,7 @@ class Autopilot:
         if not self._stale and (any(sp.velocity) or sp.yaw_rate):
             self._stale = True
             self.stale_setpoints += 1
-            log.warning("setpoint not renewed for %.2f s: streaming a hover until the next one", age)
+            log.info("setpoint not renewed for %.2f s: streaming a hover until the next one", age)
         return VelocitySetpoint(velocity=(0.0, 0.0, 0.0), yaw_rate=0.0)
 
 
