@@ -30,6 +30,7 @@ flight controller, :class:`SafetyLayer` applies, in order:
    while part of the footprint still sees the raised ledge (downward depth samples differ
    by more than ``ledge_step``), or while the nearest surface below is closer than
    ``min_floor_clearance``. The UAV clears the ledge completely before it descends.
+   :func:`floor_footprint` gives those samples from the downward image, tilt-compensated.
 6. **Emergency back-off** (the paper's rule, along the obstacle normal): an obstacle nearer
    than ``emergency_range`` (the radius plus ``emergency_margin``) gets no closing speed at
    all and adds a back-off of up to ``emergency_speed`` (0.2 m/s) along the horizontal
