@@ -70,7 +70,10 @@ def _run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    ap = Autopilot(AutopilotConfig(address=args.mavlink, time_scale=args.speed, signing_key=key))
+    # A tick that stalls (a loaded machine) must not leave the vehicle flying its last command blind.
+    ap = Autopilot(
+        AutopilotConfig(address=args.mavlink, time_scale=args.speed, signing_key=key, setpoint_max_age_s=0.4)
+    )
     link = GcsLink(LinkConfig(url=args.gcs, uav_id=args.uav, token=token, agent=f"coopsar-agent/{policy_name}"))
     try:
         try:

@@ -57,7 +57,7 @@ from agents.autopilot import Autopilot, AutopilotError, Telemetry
 from agents.blocked import BlockedConfig, EdgeWatch
 from agents.link import GcsLink
 from agents.path import FollowConfig, PathFollower, Waypoint
-from agents.safety import SafetyLayer, depth_obstacle_points
+from agents.safety import SafetyLayer, depth_obstacle_points, floor_footprint
 from agents.sensors import SensorFrame, SensorSource, resize_depth
 from coopsar import protocol as P
 from coopsar.guidance_io import normalise_depth, normalise_scan, state_vector
@@ -141,6 +141,12 @@ class LoopConfig:
             braking rule's obstacle points (D455: 87 x 58 degrees).
         blocked: when an edge without progress is reported blocked (:mod:`agents.blocked`).
         health_min_s: at most one ``health`` message this often, seconds (vehicle time).
+        guided_takeoff_timeout_s: ArduPilot: vehicle seconds the NAV_TAKEOFF may take
+            before a ``takeoff_slow`` event reports it (the loop keeps waiting).
+        ledge_z_tolerance: while the ledge rule forbids descending, a node this far below
+            the UAV (and within its horizontal radius) counts as reached, metres: a UAV that
+            may not descend to the planned height must not stall over the node until the
+            edge is reported blocked. Each such node raises a ``descent_blocked`` event.
     """
 
     uav_id: str
@@ -177,12 +183,18 @@ class LoopConfig:
     depth_vfov_deg: float = 58.0
     blocked: BlockedConfig = field(default_factory=BlockedConfig)
     health_min_s: float = 1.0
+    guided_takeoff_timeout_s: float = 30.0
+    ledge_z_tolerance: float = 0.5
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 100.0:
             raise ValueError(f"rate_hz must be in [1, 100], got {self.rate_hz}")
         if self.time_scale <= 0.0:
             raise ValueError(f"time_scale must be positive, got {self.time_scale}")
+        if not self.ledge_z_tolerance >= 0.0:
+            raise ValueError(f"ledge_z_tolerance must be >= 0, got {self.ledge_z_tolerance}")
+        if not self.guided_takeoff_timeout_s > 0.0:
+            raise ValueError(f"guided_takeoff_timeout_s must be positive, got {self.guided_takeoff_timeout_s}")
         if self.link_loss_action not in ("rtl", "land"):
             raise ValueError(f"link_loss_action must be 'rtl' or 'land', got {self.link_loss_action!r}")
 
@@ -316,6 +328,9 @@ class OnboardLoop:
         self.mission_done = False
         self.after_takeoff: Callable[[], None] | None = None
         self.takeoff_z = 0.0
+        self._guided_takeoff: float | None = None  # vehicle time of the NAV_TAKEOFF, while it climbs
+        self._guided_takeoff_due = False  # ArduPilot on the ground: NAV_TAKEOFF still to send
+        self._ledge_hold = False  # the last command had its descent removed by the ledge rule
         self.next_telemetry_t = 0.0
         self.next_scan_t = 0.0
         self.distance_m = 0.0
@@ -408,14 +423,15 @@ class OnboardLoop:
     def _estimate(self, f: SensorFrame) -> None:
         x, y, _slam_z, yaw = f.slam_pose
         rest = getattr(self.altitude, "rest", None)
-        # Standing on the floor: pinned there, not coasting on the IMU. Not before the first
+        # Standing on the floor: pinned there, not coasting on the IMU (also in a take-off
+        # until the vehicle lifts off: the NAV_TAKEOFF climb is measured from it). Not before the first
         # update: that call compiles the filter's numba kernel (seconds on a loaded machine,
         # holding the GIL), which must happen at start-up, not in the first tick of a take-off,
         # where it starved the setpoint stream into the autopilot's offboard-loss failsafe.
         if (
             rest is not None
             and self._altitude_warm
-            and self.phase in (Phase.GROUND, Phase.LANDED)
+            and self.phase in (Phase.GROUND, Phase.LANDED, Phase.TAKEOFF)
             and self.ap.telemetry().landed
         ):
             alt = rest(f.t)
@@ -634,7 +650,10 @@ class OnboardLoop:
         try:
             if not self.ap.telemetry().armed:
                 self.ap.arm()
-            self.ap.start_offboard()
+            if self._ardupilot:
+                self.ap.start_offboard(takeoff=False)  # the take-off is flown across ticks (_guided_climb)
+            else:
+                self.ap.start_offboard()
         except AutopilotError as exc:
             self.events("takeoff_failed", self.now, error=str(exc))
             if self.job is not None:
@@ -642,6 +661,8 @@ class OnboardLoop:
             return
         self.takeoff_z = z
         self.after_takeoff = then
+        self._guided_takeoff_due = self._ardupilot and self.ap.telemetry().landed
+        self._guided_takeoff = None
         self.phase = Phase.TAKEOFF
         self.hover_at = self.est.position.copy()
         self.hover_at[2] = z
@@ -650,6 +671,8 @@ class OnboardLoop:
         self.events("takeoff", self.now, target_z=round(z, 3))
 
     def _takeoff(self, t: float) -> None:
+        if self._guided_climb(t):
+            return
         p = self.est.position
         dz = self.takeoff_z - p[2]
         if abs(dz) < 0.1:
@@ -663,6 +686,44 @@ class OnboardLoop:
             return
         vz = float(np.clip(1.5 * dz, -self.cfg.takeoff_speed, self.cfg.takeoff_speed))
         self._command_world(self._hold_xy(self.hover_at), vz, 0.0)
+
+    @property
+    def _ardupilot(self) -> bool:
+        """Whether the autopilot is ArduPilot (vehicles without a ``firmware`` are PX4-like)."""
+        return getattr(self.ap, "firmware", "px4") == "ardupilot"
+
+    def _guided_climb(self, t: float) -> bool:
+        """ArduPilot: take off with NAV_TAKEOFF, across ticks; True while it is not done.
+
+        ArduCopter ignores velocity setpoints on the ground and flies its GUIDED take-off
+        to the end before it takes them again (the SITL profile does the same), so the
+        NAV_TAKEOFF asks for the whole climb to ``takeoff_z`` (relative to the take-off
+        point, both in the altitude filter's frame, which the vision pose feeds the
+        vehicle). It is sent from a tick that has just fed that pose, and the loop keeps
+        ticking while the vehicle climbs (filter updated, vision pose fed), so take-off
+        target and completion are in the same frame: the frame the cruise height is in.
+        """
+        if self._guided_takeoff_due:
+            self._guided_takeoff_due = False
+            alt = max(self.takeoff_z - float(self.est.position[2]), 0.1)
+            try:
+                self.ap.takeoff(alt)
+            except AutopilotError as exc:
+                self.events("takeoff_failed", self.now, error=str(exc))
+                return False  # velocity from here: ArduCopter ignores it until it flies
+            self._guided_takeoff = t
+            self.events("guided_takeoff", t, altitude=round(alt, 3))
+        if self._guided_takeoff is None:
+            return False
+        tel = self.ap.telemetry()
+        if tel.landed_state == "in_air" and t - self._guided_takeoff > 0.5:
+            self._guided_takeoff = None
+            return False
+        if t - self._guided_takeoff > self.cfg.guided_takeoff_timeout_s:
+            self.events("takeoff_slow", t, after_s=round(t - self._guided_takeoff, 1), state=tel.landed_state)
+            self._guided_takeoff = t  # report again after another timeout
+        self._command_world(self._hold_xy(self.hover_at), 0.0, 0.0)  # ignored until the take-off ends
+        return True
 
     def _begin_job(self) -> None:
         if self.job is None:
@@ -682,8 +743,17 @@ class OnboardLoop:
             self._hover("start delay")
             return
         pos = self.est.position
-        for wp in job.follower.update(pos):
+        held = job.follower.target_position()[2] if self._ledge_hold else None
+        for wp in job.follower.update(pos, self.cfg.ledge_z_tolerance if self._ledge_hold else None):
+            if held is not None and pos[2] - float(held) > job.follower.config.z_tolerance:
+                # The floor seen below says why: a ledge under the footprint, or a floor nearer
+                # than the clearance (then the filter's z is what disagrees with the plan).
+                fp = self._footprint()
+                floor = round(float(np.min(fp)), 3) if fp is not None and fp.size else None
+                dz = round(float(pos[2] - held), 3)
+                self.events("descent_blocked", self.now, node=wp.node, z=round(float(pos[2]), 3), dz=dz, floor_m=floor)
             self._reached(job, wp)
+            held = None
         if job.follower.done:
             self._arrive(job)
             return
@@ -759,7 +829,8 @@ class OnboardLoop:
         if "emergency" in avoided:
             yaw_rate = 0.0
         overrides = list(avoided)
-        if vz < 0.0 and (floor := self._footprint()) is not None and self.safety.descent_blocked(floor):
+        self._ledge_hold = vz < 0.0 and (floor := self._footprint()) is not None and self.safety.descent_blocked(floor)
+        if self._ledge_hold:
             vz = 0.0
             overrides.append("ledge")
         self.track_ticks += 1
@@ -802,6 +873,7 @@ class OnboardLoop:
         action = np.asarray(self.policy.act(depth_n, scan_n, state), dtype=np.float64)
         self.prev_action = np.clip(action, -1.0, 1.0)
         cmd = self.safety.apply(action, f.scan, stop_distance, self._footprint(), self._obstacle_points())
+        self._ledge_hold = "ledge" in cmd.overrides
         self._command_body(cmd.v_forward, cmd.v_left, cmd.v_z, cmd.yaw_rate)
         self.policy_ticks += 1
         self._maybe_trace(target, action, (cmd.v_forward, cmd.v_left, cmd.v_z, cmd.yaw_rate), list(cmd.overrides))
@@ -815,36 +887,14 @@ class OnboardLoop:
         return depth_obstacle_points(d, self.cfg.depth_hfov_deg, self.cfg.depth_vfov_deg, max_range=brake_range)
 
     def _footprint(self) -> NDArray[np.float64] | None:
-        """Floor ranges under the airframe only (radius ``footprint_radius``), for the ledge rule.
-
-        The downward camera's 87 x 58 degree view covers metres of floor at cruise height;
-        a platform edge that far to the side must not stop a descent over open floor. The
-        window kept is where rays meet the floor within the footprint radius, reduced to
-        the medians of a 3 x 3 grid of cells.
-        """
+        """Floor ranges under the airframe only (:func:`agents.safety.floor_footprint`), for the ledge rule."""
         d = self.frame.down_depth
         if d is None or d.ndim != 2:
             return None
-        finite = d[np.isfinite(d)]
-        if not finite.size:
-            return np.zeros(0)  # nothing valid (closer than the camera's minimum range): no descent
-        h = max(float(np.median(finite)), 0.05)
-        tan_r = self.cfg.footprint_radius / h
-        rows, cols = d.shape
-        half_c = max(1, round(cols / 2 * tan_r / math.tan(math.radians(self.cfg.down_hfov_deg) / 2)))
-        half_r = max(1, round(rows / 2 * tan_r / math.tan(math.radians(self.cfg.down_vfov_deg) / 2)))
-        r0, c0 = rows // 2, cols // 2
-        window = d[max(0, r0 - half_r) : r0 + half_r, max(0, c0 - half_c) : c0 + half_c]
-        # Medians of a 3 x 3 grid of cells: a stereo camera's flying pixels and holes must not
-        # read as a ledge (raw pixel spread is always over the 0.25 m ledge step).
-        meds = []
-        for rows_i in np.array_split(np.arange(window.shape[0]), 3):
-            for cols_i in np.array_split(np.arange(window.shape[1]), 3):
-                cell = window[np.ix_(rows_i, cols_i)]
-                ok = cell[np.isfinite(cell)]
-                if ok.size >= max(3, 0.3 * cell.size):
-                    meds.append(float(np.median(ok)))
-        return np.array(meds)
+        f = self.frame
+        return floor_footprint(
+            d, self.cfg.footprint_radius, self.cfg.down_hfov_deg, self.cfg.down_vfov_deg, (f.roll, f.pitch)
+        )
 
     def _reached(self, job: _Job, wp: Waypoint) -> None:
         if wp.node is not None:
@@ -879,6 +929,7 @@ class OnboardLoop:
             self._start_landing(None, None, job.assignment_id, goal.node, finish=True)
 
     def _hover(self, reason: str) -> None:
+        self._ledge_hold = False  # set again by the next flown command
         if self.phase != Phase.HOVER:
             self.resume_phase = self.phase if self.phase in (Phase.FLY, Phase.TAKEOFF) else Phase.FLY
             self.phase = Phase.HOVER
@@ -1159,6 +1210,7 @@ class OnboardLoop:
             "policy_share": round(self.policy_ticks / max(1, self.policy_ticks + self.track_ticks), 3),
             "ticks": self.ticks.summary(),
             "blocked_reports": self.blocked_reports,
+            "stale_setpoints": int(getattr(self.ap, "stale_setpoints", 0)),
         }
 
 
