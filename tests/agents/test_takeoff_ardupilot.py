@@ -71,6 +71,7 @@ class TruthLog:
 def vehicle() -> Iterator[dict]:
     argv = [sys.executable, "-m", "coopsar", "sim", "vehicle", "--scenario", "sapience", "--uav", "uav1"]
     argv += ["--mavlink", "udpin:127.0.0.1:0", "--sensors", "127.0.0.1:0", "--firmware", "ardupilot", "--seed", "3"]
+    argv += ["--mavlink-unsigned"]  # this test is about the take-off, not signing (tests/security covers it)
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, text=True, start_new_session=True)
     try:
         yield json.loads(proc.stdout.readline())
