@@ -27,6 +27,11 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--walls", type=int, default=2)
     p.add_argument("--obstacles", type=int, default=3)
     p.add_argument("--platform", action="store_true")
+    p.add_argument(
+        "--family",
+        help="a building family instead of the open hall: rooms, aisles, pillars, clutter, mezzanine, deadends "
+        "(--uavs applies; the layout, tasks and split follow from the family and seed)",
+    )
     p.add_argument("-o", "--output", help="file to write (default: stdout)")
 
 
@@ -74,10 +79,19 @@ def _schema(_args: argparse.Namespace) -> int:
 def _generate(args: argparse.Namespace) -> int:
     from coopsar.generate import GeneratorConfig, generate_scenario
 
-    cfg = GeneratorConfig(
-        n_uavs=args.uavs, n_tasks=args.tasks, n_walls=args.walls, n_obstacles=args.obstacles, platform=args.platform
-    )
-    s = generate_scenario(args.seed, cfg)
+    if args.family:
+        from coopsar.families import generate_building
+
+        try:
+            s = generate_building(args.family, args.seed, n_uavs=args.uavs).scenario
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    else:
+        cfg = GeneratorConfig(
+            n_uavs=args.uavs, n_tasks=args.tasks, n_walls=args.walls, n_obstacles=args.obstacles, platform=args.platform
+        )
+        s = generate_scenario(args.seed, cfg)
     text = json.dumps(s.model_dump(mode="json", exclude_none=True), indent=2)
     if args.output:
         with open(args.output, "w") as f:
