@@ -1,17 +1,10 @@
 """``coopsar bench gaps``: the narrowest door and aisle the deployed flight stack passes.
 
 The deployed stack is what ``coopsar agent`` flies: the guidance policy, the safety layer
-and the path follower, run here by the agent's own :class:`agents.loop.OnboardLoop` (its
-``step``: pose estimate from the altitude filter, phases, pure pursuit along the graph
-edge, the stall and approach tracker, the safety layer). Only the links are replaced, by
-in-process lock-step stand-ins: :class:`LockstepVehicle` turns the loop's world-frame
-velocity setpoints into body commands for :class:`sim.dynamics.Quadrotor` (PX4's offboard
-velocity mode), :class:`LockstepSensors` renders the SITL's sensors
-(:class:`sim.sitl.suite.SensorSuite`: forward depth, planar scan, downward depth, IMU,
-SLAM odometry) each control tick, and :class:`OneAssignmentLink` hands the loop one
-assignment as the ground station would. Vehicle time advances one control tick per
-:meth:`OnboardLoop.step`, so a run is reproducible from its seed and costs no wall-clock
-waiting.
+and the path follower, run by the agent's own :class:`agents.loop.OnboardLoop` in lock step
+with the simulator (:class:`agents.lockstep.LockstepFlight`: the SITL's sensors and
+:class:`sim.dynamics.Quadrotor` through in-process stand-ins for the links), so a run is
+reproducible from its seed and costs no wall-clock waiting.
 
 Each run flies a 4-node path ``S -> A -> B -> G`` through one gap: a door (a wall across the
 hall with one opening of the given width) or an aisle (a 4 m corridor between two shelf
@@ -29,16 +22,15 @@ speed), the figure the safety layer's braking model starts from (see
 
 from __future__ import annotations
 
-import io
 import math
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
 import numpy as np
 
-from agents.sensors import SensorFrame
-from coopsar import protocol as P
+from agents.lockstep import FlightConfig, LockstepFlight
+from agents.lockstep import load_policy as _load_policy
 from coopsar.scenario import Scenario, parse_scenario
 
 GapKind = Literal["door", "aisle"]
@@ -84,124 +76,6 @@ def gap_scenario(kind: GapKind, width: float, radius: float = 0.4) -> Scenario:
         "graph": {"nodes": nodes, "edges": [["S", "A"], ["A", "B"], ["B", "G"]]},
     }
     return parse_scenario(data, f"bench gaps {kind} {width:.2f}")
-
-
-# ---------------------------------------------------------------------- lock-step stand-ins
-class LockstepVehicle:
-    """The autopilot interface the loop uses, over one :class:`Quadrotor` (offboard velocity mode).
-
-    The loop's world-frame (ENU) velocity setpoint is rotated into the body frame with the
-    vehicle's yaw and held until the next one; :meth:`advance` steps the physics.
-    """
-
-    def __init__(self, quad: Any) -> None:
-        self.quad = quad
-        self.cmd = np.zeros(4)
-        self.t = 0.0
-        self.firmware = "lockstep"
-
-    def telemetry(self) -> Any:
-        from agents.autopilot import Telemetry
-
-        q = self.quad
-        return Telemetry(
-            position=q.pos[0].copy(),
-            velocity=q.vel[0].copy(),
-            yaw=float(q.yaw[0]),
-            roll=0.0,
-            pitch=0.0,
-            yaw_rate=float(q.yaw_rate[0]),
-            armed=True,
-            mode="OFFBOARD",
-            landed_state="on_ground" if q.landed[0] else "in_air",
-            battery_remaining=100,
-            voltage=24.0,
-            distance_bottom=float("nan"),
-            vehicle_time_s=self.t,
-            heartbeat_age_s=0.0,
-            crashed=bool(q.collided[0]),
-        )
-
-    def set_velocity(self, velocity_enu: tuple[float, float, float], yaw_rate: float) -> None:
-        yaw = float(self.quad.yaw[0])
-        c, s = math.cos(yaw), math.sin(yaw)
-        vx, vy, vz = (float(v) for v in velocity_enu)
-        self.cmd = np.array([c * vx + s * vy, -s * vx + c * vy, vz, float(yaw_rate)])
-
-    def advance(self, dt: float) -> None:
-        self.quad.step(self.cmd[None], dt)
-        self.t += dt
-
-    def send_vision_pose(self, *_args: Any) -> None:
-        pass
-
-    def arm(self) -> None:
-        pass
-
-    def start_offboard(self) -> None:
-        pass
-
-    def stream(self, _on: bool) -> None:
-        pass
-
-    def disarm(self) -> None:
-        pass
-
-
-class LockstepSensors:
-    """The SITL vehicle's sensor frame of the current vehicle time, one per :meth:`read`."""
-
-    def __init__(self, vehicle: LockstepVehicle, suite: Any, dt: float) -> None:
-        self.vehicle, self.suite, self.dt = vehicle, suite, dt
-
-    def read(self, _timeout_s: float) -> SensorFrame:
-        q, s = self.vehicle.quad, self.suite
-        slam = s.step_slam(q, self.dt)
-        vz, att = s.step_imu(q, self.dt)
-        return SensorFrame(
-            t=self.vehicle.t,
-            slam_pose=(float(slam.pos[0]), float(slam.pos[1]), float(slam.pos[2]), float(slam.yaw)),
-            depth=s.forward_depth(q),
-            scan=s.planar_scan(q),
-            down_depth=s.down_depth(q),
-            imu_vz=vz,
-            roll=float(att[0]),
-            pitch=float(att[1]),
-        )
-
-    def close(self) -> None:
-        pass
-
-
-@dataclass
-class _LinkStats:
-    scans_sent: int = 0
-    scans_acked: int = 0
-
-
-class OneAssignmentLink:
-    """The ground link as far as one flight needs it: connected, one assignment, replies dropped."""
-
-    def __init__(self, assignment: P.Assignment) -> None:
-        self.pending: list[Any] = [assignment]
-        self.connected = True
-        self.stats = _LinkStats()
-
-    def poll(self) -> list[Any]:
-        out, self.pending = self.pending, []
-        return out
-
-    def send(self, _msg: Any) -> None:
-        pass
-
-    def send_telemetry(self, _msg: Any) -> None:
-        pass
-
-    def send_scan(self, *_args: Any) -> None:
-        self.stats.scans_sent += 1
-
-    def close(self) -> None:
-        pass
 
 
 # ---------------------------------------------------------------------- one run
@@ -257,90 +131,49 @@ class RunResult:
 
 def load_policy(cfg: GapConfig) -> tuple[Any, tuple[int, int] | None]:
     """The guidance policy and its depth input shape, as ``coopsar agent`` builds them."""
-    from agents.guidance.policy import ApfPolicy, GuidancePolicy
-
-    if cfg.policy == "apf":
-        return ApfPolicy(), None
-    import torch
-
-    torch.set_num_threads(1)
-    policy = GuidancePolicy.load(cfg.weights)
-    return policy, policy.depth_shape
-
-
-def _safety(radius: float) -> Any:
-    from agents.safety import SafetyConfig, SafetyLayer
-
-    base = SafetyConfig(min_floor_clearance=0.6)  # as ``coopsar agent`` configures it
-    if "radius" in SafetyConfig.__dataclass_fields__:
-        base = replace(base, radius=radius)
-    return SafetyLayer(base)
+    return _load_policy(cfg.policy, cfg.weights)
 
 
 def run_once(
     scenario: Scenario, cfg: GapConfig, policy: Any, depth_shape: tuple[int, int] | None, seed: int
 ) -> RunResult:
     """Fly ``S -> A -> B -> G`` once through the agent's loop (see the module docstring)."""
-    from agents.altitude import AltitudeFilter
-    from agents.loop import EventLog, LoopConfig, OnboardLoop, Phase
-    from coopsar.geometry import Boxes, clearance
-    from sim.dynamics import Quadrotor, QuadrotorParams
-    from sim.scene import SimScene
-    from sim.sitl.suite import SensorSuite, SuiteParams
+    from agents.loop import Phase
 
     rng = np.random.default_rng(seed)
     pos = {n.id: np.array(n.position, dtype=np.float64) for n in scenario.graph.nodes}
     pos["S"][1], pos["G"][1] = rng.uniform(-1.0, 1.0, 2)
-    scene = SimScene.from_scenario(scenario)
-    boxes = Boxes.from_scenario(scenario)
-    quad = Quadrotor(1, scene, QuadrotorParams(radius=cfg.radius))
-    quad.reset([0], pos["S"][None], [rng.uniform(-math.pi, math.pi)])
-    dt = 1.0 / cfg.rate_hz
-    vehicle = LockstepVehicle(quad)
-    sensors = LockstepSensors(vehicle, SensorSuite(scene, SuiteParams(), seed=seed), dt)
-    path = [P.PathPoint(node=k, position=tuple(float(v) for v in pos[k])) for k in ("S", "A", "B", "G")]
-    link = OneAssignmentLink(P.Assignment(assignment_id=1, mission_id="bench", task="G", path=path, speed=0.6))
-    loop_cfg = LoopConfig(
-        uav_id="u1",
-        rate_hz=cfg.rate_hz,
-        time_scale=1e-6,  # vehicle time is the lock-step clock: wall time between ticks counts for nothing
-        lookahead=1.0 if cfg.policy == "apf" else 3.0,  # as ``coopsar agent`` sets it
-        trace_hz=cfg.rate_hz,  # every command's overrides, to count the emergency back-offs
-    )
-    events = EventLog("u1", stream=io.StringIO())
-    loop = OnboardLoop(
-        loop_cfg,
-        vehicle,  # type: ignore[arg-type]
-        link,  # type: ignore[arg-type]
-        sensors,
+    flight = LockstepFlight(
+        scenario,
+        pos["S"],
+        float(rng.uniform(-math.pi, math.pi)),
         policy,
-        _safety(cfg.radius),
-        AltitudeFilter(home_floor_z=0.0, initial_z=float(pos["S"][2])),
-        events,
         depth_shape,
+        seed,
+        FlightConfig(policy=cfg.policy, radius=cfg.radius, rate_hz=cfg.rate_hz),
     )
-    margin, t_fly = math.inf, None
+    flight.assign([(k, pos[k]) for k in ("S", "A", "B", "G")], task="G", mission="bench")
+    loop = flight.loop
+    t_fly = None
     limit_ticks = round((cfg.time_limit_s + 10.0) * cfg.rate_hz)
     for _ in range(limit_ticks):
         loop.step(timeout_s=0.0)
         if t_fly is None and loop.phase == Phase.FLY:
-            t_fly = vehicle.t
-        if loop.tasks_done or quad.collided[0]:
+            t_fly = flight.t
+        if loop.tasks_done or flight.collided:
             break
-        if t_fly is not None and vehicle.t - t_fly > cfg.time_limit_s:
+        if t_fly is not None and flight.t - t_fly > cfg.time_limit_s:
             break
-        vehicle.advance(dt)
-        margin = min(margin, float(clearance(quad.pos[:1], boxes)[0]) - cfg.radius)
-    emergency = sum(e["event"] == "trace" and "emergency" in e["overrides"] for e in events.events)
-    passed = bool(loop.tasks_done) and not quad.collided[0]
-    t_goal = vehicle.t - (t_fly if t_fly is not None else 0.0)
+        flight.advance()
+    passed = bool(loop.tasks_done) and not flight.collided
+    t_goal = flight.t - (t_fly if t_fly is not None else 0.0)
     return RunResult(
         passed=passed,
-        contact=bool(quad.collided[0]),
+        contact=flight.collided,
         time_s=round(t_goal, 2),
-        min_margin_m=round(margin, 3),
-        emergency_ticks=emergency,
-        end=tuple(round(float(v), 2) for v in quad.pos[0]),
+        min_margin_m=round(flight.min_margin, 3),
+        emergency_ticks=flight.emergency_ticks(),
+        end=tuple(round(float(v), 2) for v in flight.position),
     )
 
 

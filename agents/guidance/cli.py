@@ -45,9 +45,26 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--no-select", action="store_true", help="skip model selection at the end")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
-    p = cli.subcommand("eval", "guidance", "fly the guidance policy and the APF controller through a course", _eval)
+    p = cli.subcommand(
+        "eval", "guidance", "fly the guidance policy, bare or in the deployed stack, over a course or scenario", _eval
+    )
     p.add_argument("--weights", help="actor .pt or checkpoint (default: the shipped weights)")
-    p.add_argument("--course", default="validation", help="validation, training, generated:SEED or a course JSON")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--course", help="validation (default), training, generated:SEED or a course JSON")
+    where.add_argument(
+        "--scenario",
+        help="any scenario, flown as a walk over its graph: a scenario JSON, a shipped name (sapience, demo) "
+        "or FAMILY:SEED for a generated building",
+    )
+    p.add_argument(
+        "--stack",
+        choices=("bare", "deployed"),
+        default="bare",
+        help="bare: the policy alone in the batched env (with the APF references); deployed: policy + safety "
+        "layer + path follower through the agent's own loop, in lock step with the SITL sensors (default: bare)",
+    )
+    p.add_argument("--goals", type=int, default=12, help="goals of the walk over a --scenario graph (default 12)")
+    p.add_argument("--walk-seed", type=int, default=0, help="seed of the walk over a --scenario graph (default 0)")
     p.add_argument("--runs", type=int, default=20)
     p.add_argument("--seed", type=int, default=10_000)
     p.add_argument("--no-reference", action="store_true", help="skip the APF controllers")
@@ -127,29 +144,40 @@ def _train(args: argparse.Namespace) -> int:
 
 def _eval(args: argparse.Namespace) -> int:
     use_threads(1)
-    from agents.guidance.courses import load_course
+    from agents.guidance.courses import load_course, scenario_course
     from agents.guidance.evaluate import apf_act, evaluate_course, format_results, policy_act
     from agents.guidance.policy import GuidancePolicy
     from agents.guidance.teacher import blend_teacher
 
-    if args.runs < 1:
-        print("error: --runs must be >= 1", file=sys.stderr)
+    if args.runs < 1 or args.goals < 1:
+        print("error: --runs and --goals must be >= 1", file=sys.stderr)
         return 2
+    name = args.scenario or args.course or "validation"
     try:
-        course = load_course(args.course)
+        course = scenario_course(args.scenario, args.walk_seed, args.goals) if args.scenario else load_course(name)
         policy = GuidancePolicy.load(args.weights)
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    rows = {"learned policy": evaluate_course(policy_act(policy), course, args.runs, args.seed, policy.depth_shape)}
-    if not args.no_reference:
-        rows["APF (paper a*)"] = evaluate_course(apf_act, course, args.runs, args.seed, policy.depth_shape)
-        rows["APF blend (teacher)"] = evaluate_course(blend_teacher, course, args.runs, args.seed, policy.depth_shape)
+    if args.stack == "deployed":
+        from agents.guidance.deployed import evaluate_deployed
+
+        rows = {"deployed stack (learned)": evaluate_deployed(course, policy, policy.depth_shape, args.runs, args.seed)}
+    else:
+        act = policy_act(policy)
+        rows = {"learned policy": evaluate_course(act, course, args.runs, args.seed, policy.depth_shape)}
+        if not args.no_reference:
+            rows["APF (paper a*)"] = evaluate_course(apf_act, course, args.runs, args.seed, policy.depth_shape)
+            rows["APF blend (teacher)"] = evaluate_course(
+                blend_teacher, course, args.runs, args.seed, policy.depth_shape
+            )
     if args.json:
         print(
             json.dumps(
                 {
-                    "course": args.course,
+                    "course" if not args.scenario else "scenario": name,
+                    "stack": args.stack,
+                    "goals_per_run": course.n_goals,
                     "runs": args.runs,
                     "weights": args.weights or "shipped",
                     "results": {k: v.to_dict() for k, v in rows.items()},
@@ -157,7 +185,7 @@ def _eval(args: argparse.Namespace) -> int:
             )
         )
     else:
-        print(format_results(rows, args.course, args.runs))
+        print(format_results(rows, f"{name} ({args.stack} stack, {course.n_goals} goals)", args.runs))
     return 0
 
 

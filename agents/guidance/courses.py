@@ -13,6 +13,8 @@ edges, so scenario validation proves each leg is line-of-sight with the UAV's cl
   corridor wall's end, the corridor with its debris and a dead-end turn-back.
 * ``generated:SEED``: a procedural hall (:func:`coopsar.generate.generate_scenario`) whose
   goals follow graph shortest paths between random nodes, for generalisation.
+* any scenario (:func:`scenario_course`, ``coopsar eval guidance --scenario``): a walk over
+  its graph the same way (:func:`walk_course`), so every leg is one graph edge.
 
 A course is flown leg by leg (:class:`Leg`): each leg starts where the previous one ended.
 """
@@ -141,20 +143,76 @@ def load_course(name_or_path: str | Path) -> Course:
     if not p.is_file():
         known = sorted(f.stem for f in COURSES_DIR.glob("*.json"))
         raise FileNotFoundError(f"course {s!r} not found (shipped: {known}, or generated:SEED, or a path)")
-    return parse_course(json.loads(p.read_text()), str(p))
+    data = _read_json(p)
+    if _looks_like_scenario(data):
+        raise ValueError(
+            f"{p} is a scenario file, not a course (it has 'arena' and 'graph' but no 'paths'): "
+            "fly it with --scenario, which walks its graph"
+        )
+    return parse_course(data, str(p))
 
 
-def generated_course(seed: int, n_goals: int = 12) -> Course:
-    """A procedural hall with a platform; goals follow graph shortest paths between random nodes.
+def _read_json(p: Path) -> dict:
+    try:
+        data = json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{p} is not JSON: {exc.msg} at line {exc.lineno}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{p} holds a JSON {type(data).__name__}, not an object")
+    return data
 
-    Every leg is a graph edge, hence line-of-sight with the UAV's clearance.
+
+def _looks_like_scenario(data: dict) -> bool:
+    return "paths" not in data and "arena" in data and "graph" in data
+
+
+def scenario_course(name_or_path: str, seed: int = 0, n_goals: int = 12) -> Course:
+    """A course over any scenario: a scenario JSON path, a shipped name or ``FAMILY:SEED``.
+
+    ``FAMILY:SEED`` is a generated building (:func:`coopsar.families.generate_building`).
+    The goals are a walk over the scenario's graph (:func:`walk_course`).
+
+    Raises:
+        FileNotFoundError: for a missing file or unknown shipped name.
+        ValueError: for a course file given as a scenario, or an unknown family.
+        ScenarioError: for an invalid scenario.
     """
-    cfg = GeneratorConfig(n_uavs=1, n_tasks=10, n_waypoints=4, n_walls=2, n_obstacles=3, platform=seed % 2 == 0)
-    scenario = generate_scenario(seed, cfg)
+    from coopsar.families import FAMILIES, generate_building
+    from coopsar.scenario import shipped_scenario
+
+    family, _, tail = name_or_path.partition(":")
+    if tail and family in FAMILIES:
+        try:
+            building_seed = int(tail)
+        except ValueError:
+            raise ValueError(f"a generated building is FAMILY:SEED, integer seed; got {name_or_path!r}") from None
+        scenario = generate_building(family, building_seed).scenario
+        return walk_course(scenario, name_or_path, seed, n_goals)
+    p = shipped_scenario(name_or_path)
+    if not p.is_file():
+        raise FileNotFoundError(
+            f"scenario {name_or_path!r} not found (a JSON path, a shipped scenario, or FAMILY:SEED with FAMILY one of "
+            f"{', '.join(FAMILIES)})"
+        )
+    data = _read_json(p)
+    if "paths" in data and "scenario" in data:
+        raise ValueError(f"{p} is a guidance course file, not a scenario (it has 'paths' and 'scenario'): use --course")
+    return walk_course(parse_scenario(data, str(p)), p.stem, seed, n_goals)
+
+
+def walk_course(scenario: Scenario, name: str, seed: int, n_goals: int = 12) -> Course:
+    """Goals along graph shortest paths between random nodes, from the first UAV's home node.
+
+    Every leg is a graph edge, hence line-of-sight with the UAV's clearance (or an explicit
+    edge the scenario's validation checked).
+    """
     graph = WaypointGraph(scenario)
     rng = np.random.default_rng(seed)
     ids = [n.id for n in scenario.graph.nodes]
-    cur = scenario.uavs[0].home_node or ids[0]
+    if len(ids) < 2:
+        raise ValueError(f"scenario {name!r} has {len(ids)} graph node(s); a walk needs two")
+    first = scenario.uavs[0].home_node or ids[0]
+    cur = first
     seq: list[str] = []
     while len(seq) < n_goals:
         nxt = ids[int(rng.integers(len(ids)))]
@@ -164,8 +222,16 @@ def generated_course(seed: int, n_goals: int = 12) -> Course:
         seq.extend(hop)
         cur = nxt
     seq = seq[:n_goals]
-    home = scenario.node(scenario.uavs[0].home_node or ids[0]).position
-    start = CoursePath(
-        name="generated", start=Pose(position=home, yaw=float(rng.uniform(-math.pi, math.pi))), goals=seq
-    )
-    return Course(f"generated:{seed}", scenario, {"generated": _legs(scenario, start)}, 0.3, 40.0)
+    home = scenario.node(first).position
+    start = CoursePath(name="walk", start=Pose(position=home, yaw=float(rng.uniform(-math.pi, math.pi))), goals=seq)
+    return Course(name, scenario, {"walk": _legs(scenario, start)}, 0.3, 40.0)
+
+
+def generated_course(seed: int, n_goals: int = 12) -> Course:
+    """A procedural hall with a platform; goals follow graph shortest paths between random nodes.
+
+    Every leg is a graph edge, hence line-of-sight with the UAV's clearance.
+    """
+    cfg = GeneratorConfig(n_uavs=1, n_tasks=10, n_waypoints=4, n_walls=2, n_obstacles=3, platform=seed % 2 == 0)
+    walk = walk_course(generate_scenario(seed, cfg), f"generated:{seed}", seed, n_goals)
+    return Course(walk.name, walk.scenario, {"generated": walk.paths["walk"]}, walk.goal_radius, walk.leg_time_s)

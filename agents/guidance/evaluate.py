@@ -35,6 +35,9 @@ class CourseResult:
         mean_time_s: mean flight time of the reached legs, seconds.
         mean_path_m: mean flown path length of the reached legs, metres.
         per_goal: goals reached per goal index (summed over runs), keyed ``path/index``.
+        emergency_ticks: deployed stack only: control ticks the safety layer's emergency
+            back-off changed the command.
+        min_margin_m: deployed stack only: the smallest distance between the UAV's sphere and a box.
     """
 
     attempts: int = 0
@@ -44,6 +47,8 @@ class CourseResult:
     mean_time_s: float = float("nan")
     mean_path_m: float = float("nan")
     per_goal: dict[str, int] = field(default_factory=dict)
+    emergency_ticks: int | None = None
+    min_margin_m: float | None = None
 
     @property
     def success(self) -> float:
