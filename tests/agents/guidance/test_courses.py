@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.guidance.courses import COURSES_DIR, generated_course, load_course, parse_course
+from agents.guidance.courses import COURSES_DIR, generated_course, load_course, parse_course, scenario_course
 from coopsar.geometry import Boxes, floor_height
 from coopsar.scenario import ScenarioError
 
@@ -74,3 +74,34 @@ def test_bad_courses_are_refused_with_the_field(tmp_path: Path) -> None:
     data["goal_radius"] = -1
     with pytest.raises(ScenarioError, match="goal_radius"):
         parse_course(data)
+
+
+@pytest.mark.parametrize("name", ["rooms:7", "mezzanine:11", "sapience", "demo"])
+def test_a_scenario_course_walks_graph_edges_from_the_home(name: str) -> None:
+    from coopsar.graph import WaypointGraph
+
+    course = scenario_course(name, seed=3, n_goals=9)
+    again = scenario_course(name, seed=3, n_goals=9)
+    assert [lg.goal for lg in course.legs()] == [lg.goal for lg in again.legs()]
+    assert course.n_goals == 9
+    graph = WaypointGraph(course.scenario)
+    by_pos = {tuple(float(c) for c in graph.position(n)): n for n in graph.ids}
+    home = course.scenario.uavs[0].home_node
+    assert by_pos[course.legs()[0].start] == home
+    for leg in course.legs():
+        assert graph.has_edge(by_pos[leg.start], by_pos[leg.goal]), leg
+
+
+def test_the_wrong_kind_of_file_is_named(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match=r"is a scenario file, not a course.*--scenario"):
+        load_course(str(COURSES_DIR.parent / "demo.json"))
+    with pytest.raises(ValueError, match=r"is a guidance course file, not a scenario.*--course"):
+        scenario_course(str(COURSES_DIR / "validation.json"))
+    with pytest.raises(FileNotFoundError, match="FAMILY:SEED"):
+        scenario_course("nowhere")
+    with pytest.raises(ValueError, match="integer seed"):
+        scenario_course("rooms:x")
+    bad = tmp_path / "list.json"
+    bad.write_text("[1, 2]")
+    with pytest.raises(ValueError, match="JSON list, not an object"):
+        scenario_course(str(bad))
