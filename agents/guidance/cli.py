@@ -67,7 +67,9 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--walk-seed", type=int, default=0, help="seed of the walk over a --scenario graph (default 0)")
     p.add_argument("--runs", type=int, default=20)
     p.add_argument("--seed", type=int, default=10_000)
-    p.add_argument("--no-reference", action="store_true", help="skip the APF controllers")
+    p.add_argument(
+        "--no-reference", action="store_true", help="skip the APF controllers (bare stack; deployed flies none)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
 
     p = cli.subcommand(
