@@ -412,10 +412,15 @@ class OnboardLoop:
         # update: that call compiles the filter's numba kernel (seconds on a loaded machine,
         # holding the GIL), which must happen at start-up, not in the first tick of a take-off,
         # where it starved the setpoint stream into the autopilot's offboard-loss failsafe.
+        # Take-off counts as standing until the land detector says the vehicle left the
+        # floor: when the take-off is decided in the same tick as that first update (an
+        # assignment waiting in the welcome), the next update would otherwise integrate one
+        # IMU sample over the whole compile (26 vehicle s at x2: +1.9 m on the floor), the
+        # take-off would then descend, and the autopilot auto-disarm the vehicle where it stood.
         if (
             rest is not None
             and self._altitude_warm
-            and self.phase in (Phase.GROUND, Phase.LANDED)
+            and self.phase in (Phase.GROUND, Phase.LANDED, Phase.TAKEOFF)
             and self.ap.telemetry().landed
         ):
             alt = rest(f.t)

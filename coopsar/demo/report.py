@@ -68,12 +68,14 @@ class FaultRecord:
     mission 5``); once injected, ``mission`` is the index of the mission it happened in and
     ``at_s`` the mission seconds into it.
 
-    ``alerts`` are the server events (``GET /api/events``) from the injection until
-    ``alert_window_s`` mission seconds after its end that count as operator alerts: those
-    with a severity of warning or critical, or, from a server that gives no severity,
-    the kinds listed in :data:`coopsar.demo.alerts.FALLBACK_ALERT_KINDS`.
+    ``alerts`` are the server's alerts (``GET /api/events``, severity warning or critical)
+    from the injection until ``alert_window_s`` mission seconds after its end that report
+    this fault (:data:`coopsar.demo.witness.FAULT_ALERTS`: ``mission_restored`` for a
+    server restart, ``link_down``/``link_silent``/``uav_dropped`` of the UAV for a link
+    outage or a killed agent).
     ``recovered`` says what came back (server restart: the missions it resumed, the map's
-    point count before and after; link outage: when the link was up again).
+    point count before and after, the scans it rebuilt from disk; link outage: when the
+    link was up again).
     """
 
     kind: str

@@ -611,6 +611,10 @@ class Demo(FaultInjection):
         finally:
             with contextlib.suppress(OSError):
                 self._link_outages_due(end_all=True)
+            # Agents first: their exit summaries are then their final scan counters, and no
+            # scan is acknowledged after the maps are read (a landed-late or crashed UAV keeps
+            # scanning; reading the maps first counted its last acks as "in no map").
+            self._stop_agents()
             self._fetch_all_maps()
             self.procs.stop_all()
             self._read_events()  # the agents' exit summaries
@@ -646,6 +650,15 @@ class Demo(FaultInjection):
                 raise DemoError(failure)
             if not figures.completed:
                 raise DemoError(f"mission {figures.mission_id} ({spec}) ended {figures.state}; the sequence stops")
+
+    def _stop_agents(self) -> None:
+        """Stop every agent still running (SIGTERM: each prints its exit summary)."""
+        for u in self.uavs:
+            if u.agent is not None and u.agent.alive():
+                try:
+                    self.procs.stop(u.agent)
+                except Exception as exc:  # stop_all tries again; keep going
+                    self.say(f"demo: could not stop {u.agent.name}: {exc}")
 
     def _fetch_all_maps(self) -> None:
         """Every map the server holds (each mission's, and scans that came between missions), per UAV.
@@ -702,7 +715,10 @@ class Demo(FaultInjection):
         seen = [{**e, "t": e["seen_wall"]} for e in self.server_events]
         for rec in report.faults:
             if rec.injected and rec.start_wall is not None:
-                rec.alerts = witness.alerts_between(seen, rec.start_wall, (rec.end_wall or time.time()) + window)
+                t1 = (rec.end_wall or time.time()) + window
+                rec.alerts = witness.fault_alerts(seen, rec.kind, rec.target, rec.start_wall, t1)
+                if rec.kind == "kill_server":
+                    self._note_restored(rec, seen, t1)
         report.scans_by_uav = self._scan_totals()
         report.problems = self._problems(report)
         report.notes = [
@@ -714,6 +730,15 @@ class Demo(FaultInjection):
         if report.missions and all(m.scans is not None and m.scans.stored is None for m in report.missions):
             report.notes.append("scans stored: the ground station does not report a durable-store count (n/a)")
         report.ok = not report.problems and report.failure is None
+
+    @staticmethod
+    def _note_restored(rec: Any, seen: list[dict[str, Any]], t1: float) -> None:
+        """What the restarted ground station says it rebuilt from disk (its ``scans_restored`` events)."""
+        restored = [e for e in seen if e.get("kind") == "scans_restored" and (rec.start_wall or 0.0) <= e["t"] <= t1]
+        for e in restored:
+            d = e.get("data") or {}
+            key = e.get("mission_id") or "unassigned"
+            rec.recovered[f"scans_restored_{key}"] = {k: d.get(k) for k in ("scans", "points", "unreadable")}
 
     def _problems(self, report: DemoReport) -> list[str]:
         out = []

@@ -1,9 +1,15 @@
 """What the demo reads off its witnesses beyond the mission report: alerts, scans, repeated tasks.
 
-* Alerts are ground-station events (``GET /api/events``). An event is an alert when it
-  carries a ``severity`` (top level or in its data) of ``warning`` or ``critical``; a
-  server that gives events no severity yet is read by kind instead
-  (:data:`FALLBACK_ALERT_KINDS`: the events an operator is shown as trouble today).
+* Alerts are ground-station events (``GET /api/events``). Every event carries a top-level
+  ``severity`` (``info``, ``warning``, ``critical``; :data:`gcs.mission.records.SEVERITY`),
+  and an alert is one of ``warning`` or ``critical``, what the operator UI shows as one.
+  An event without a severity (a server older than protocol 2) is read by its kind
+  (:data:`FALLBACK_ALERT_KINDS`).
+* A fault is credited only with the alerts that report it (:data:`FAULT_ALERTS`): a
+  ground-station restart under a live mission is ``mission_restored``; a UAV's link cut
+  is ``link_down`` (closed), ``link_silent`` (open but quiet) or ``uav_dropped`` for that
+  UAV; a killed agent is ``uav_dropped`` or ``link_down`` for that UAV. Other alerts in
+  the same window (a tick overrun, a planning fallback) are the mission's, not the fault's.
 * Scans sent and acknowledged are the agents' own link counters, which they print in
   their 1 Hz ``trace`` lines; a mission's figure is the last value inside its window
   minus the last value before it, summed over UAVs (``None`` when no agent prints them).
@@ -21,8 +27,14 @@ from typing import Any
 
 ALERT_SEVERITIES = frozenset({"warning", "critical"})
 FALLBACK_ALERT_KINDS = frozenset(
-    {"link_down", "uav_dropped", "task_released", "allocator_error", "allocator_fallback", "map_failed"}
+    {"link_down", "link_silent", "uav_dropped", "allocator_error", "allocator_fallback", "map_failed"}
 )
+FAULT_ALERTS: dict[str, tuple[frozenset[str], bool]] = {
+    # fault kind -> (the alert kinds that report it, whether they must name the fault's UAV)
+    "kill_server": (frozenset({"mission_restored"}), False),
+    "link_outage": (frozenset({"link_down", "link_silent", "uav_dropped"}), True),
+    "kill_agent": (frozenset({"uav_dropped", "link_down"}), True),
+}
 
 
 def severity(event: dict[str, Any]) -> str | None:
@@ -48,6 +60,20 @@ def alerts_between(events: Iterable[dict[str, Any]], t0: float, t1: float) -> li
         for e in events
         if t0 <= float(e.get("t", 0.0)) <= t1 and is_alert(e)
     ]
+
+
+def fault_alerts(
+    events: Iterable[dict[str, Any]], kind: str, target: str, t0: float, t1: float
+) -> list[dict[str, Any]]:
+    """The alerts in ``[t0, t1]`` that report a fault of ``kind`` on ``target`` (:data:`FAULT_ALERTS`).
+
+    Raises:
+        ValueError: for a fault kind with no known alert.
+    """
+    if kind not in FAULT_ALERTS:
+        raise ValueError(f"no alert is known for fault kind {kind!r}; known: {', '.join(sorted(FAULT_ALERTS))}")
+    kinds, per_uav = FAULT_ALERTS[kind]
+    return [a for a in alerts_between(events, t0, t1) if a["kind"] in kinds and (not per_uav or a["uav"] == target)]
 
 
 def counter_delta(events: list[dict[str, Any]], key: str, t0: float, t1: float) -> int | None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from coopsar.demo import witness
 
 
@@ -48,3 +50,21 @@ def test_tasks_done_twice() -> None:
         {"event": "arrived", "task": None, "assignment": 9},  # a return flight
     ]
     assert witness.tasks_done_twice(server, agents) == ["T2", "T3"]
+
+
+def test_a_fault_is_credited_only_with_the_alerts_that_report_it() -> None:
+    events = [
+        {**ev("tick_overrun", 10.0), "severity": "warning"},  # the mission's trouble, not the fault's
+        {**ev("mission_restored", 11.0), "uav_id": None, "severity": "warning"},
+        {**ev("scans_restored", 11.5), "uav_id": None, "severity": "info"},  # recovery, not an alert
+        {**ev("link_silent", 12.0), "severity": "warning"},
+        {**ev("link_down", 13.0), "uav_id": "uav2", "severity": "warning"},
+        {**ev("uav_dropped", 14.0), "uav_id": "uav2", "severity": "warning"},
+    ]
+    kinds = lambda kind, uav: [(a["kind"], a["uav"]) for a in witness.fault_alerts(events, kind, uav, 0.0, 20.0)]  # noqa: E731
+    assert kinds("kill_server", "ground station") == [("mission_restored", None)]
+    assert kinds("link_outage", "uav1") == [("link_silent", "uav1")]
+    assert kinds("kill_agent", "uav2") == [("link_down", "uav2"), ("uav_dropped", "uav2")]
+    assert kinds("kill_agent", "uav1") == []
+    with pytest.raises(ValueError, match="no alert is known for fault kind 'flood'"):
+        witness.fault_alerts(events, "flood", "uav1", 0.0, 20.0)

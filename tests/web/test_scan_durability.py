@@ -85,6 +85,8 @@ def test_dedup_and_map_survive_sigkill_restart(srv: ServerProcess) -> None:
         ack = reply(ws)
         assert isinstance(ack, proto.ScanAck) and (ack.seq, ack.stored, ack.duplicate) == (seq, True, True)
     assert points(srv) == before, "a duplicate is acknowledged, not stored twice"
+    uav = srv.get("/api/maps/unassigned").json()["uavs"]["uav1"]
+    assert (uav["stored"], uav["scans"]) == (len(seqs), len(seqs)), "stored: the scan log's count, after the restart"
     ws.send(scan(proto.MAX_SCAN_SEQ))  # the last valid number
     ack = reply(ws)
     assert isinstance(ack, proto.ScanAck) and ack.stored and not ack.duplicate

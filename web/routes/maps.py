@@ -31,7 +31,8 @@ def _info(rt: Runtime, mission_id: str) -> MapInfo:
         for u in b.uav_ids():
             try:
                 stats = {k: v for k, v in vars(b.stats(u)).items() if isinstance(v, int | float | str)}
-                uavs[u] = {"points": b.point_count(u), **stats}
+                # "stored": scans of this UAV in the durable scan log (what was acknowledged)
+                uavs[u] = {"points": b.point_count(u), **stats, "stored": rt.scanlog.count(mission_id, u)}
             except ValueError as exc:
                 uavs[u] = {"points": 0, "error": str(exc)}
                 problem = problem or f"{u}: {exc}"
