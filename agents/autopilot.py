@@ -149,6 +149,12 @@ class AutopilotConfig:
             (PX4 accepts OFFBOARD only after more than 1 s of stream; 0.2 s of margin).
         time_scale: vehicle seconds per wall second (a SITL run faster than real time);
             the stream rate and the timeouts scale with it.
+        setpoint_max_age_s: vehicle seconds a velocity setpoint is re-streamed without a new
+            :meth:`Autopilot.set_velocity`; past it the stream sends zero velocity (hover) until
+            the caller commands again, so a control loop that stalls (a starved CPU: ticks of
+            1-2 s were measured on a loaded machine) does not fly blind on its last command
+            into a wall. ``None``: re-stream the last setpoint for ever (a caller that sets one
+            velocity and waits).
         guided_takeoff_alt: ArduPilot: height of the NAV_TAKEOFF that follows the switch to
             GUIDED on the ground, m (the caller's velocity climb continues from there).
         gps_origin: ArduPilot: (lat deg, lon deg, alt m AMSL) sent as SET_GPS_GLOBAL_ORIGIN on
@@ -174,6 +180,7 @@ class AutopilotConfig:
     setpoint_rate_hz: float = 20.0
     offboard_lead_s: float = 1.2
     time_scale: float = 1.0
+    setpoint_max_age_s: float | None = None
     guided_takeoff_alt: float = 0.5
     gps_origin: tuple[float, float, float] | None = (47.397742, 8.545594, 488.0)
     message_rates: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_MESSAGE_RATES))
@@ -184,6 +191,8 @@ class AutopilotConfig:
                 raise ValueError(f"AutopilotConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.command_retries < 1:
             raise ValueError(f"AutopilotConfig.command_retries must be >= 1, got {self.command_retries}")
+        if self.setpoint_max_age_s is not None and not self.setpoint_max_age_s > 0.0:
+            raise ValueError(f"AutopilotConfig.setpoint_max_age_s must be > 0 or None, got {self.setpoint_max_age_s}")
 
 
 @dataclass(frozen=True)
@@ -293,6 +302,8 @@ class Autopilot:
         self._ack_cond = threading.Condition(self._lock)
         self._heartbeat_event = threading.Event()
         self._setpoint = VelocitySetpoint()
+        self._setpoint_wall = time.monotonic()
+        self.stale_setpoints = 0  # stream periods that sent a hover for a setpoint past its age
         self._streaming = False
         self._stop = threading.Event()
         self._on_message: list[Callable[[object], None]] = []
@@ -645,6 +656,7 @@ class Autopilot:
         if not np.all(np.isfinite(v)) or not math.isfinite(yaw_rate):
             raise ValueError(f"non-finite setpoint: velocity={v.tolist()} yaw_rate={yaw_rate}")
         self._setpoint = VelocitySetpoint(velocity=tuple(float(x) for x in v), yaw_rate=float(yaw_rate))
+        self._setpoint_wall = time.monotonic()
         if not self.link_lost:  # lost: recorded only; nothing is commanded to a silent autopilot
             self._send_setpoint(self._setpoint)
 
@@ -705,6 +717,15 @@ class Autopilot:
             )
         )
 
+    def _streamed(self, now: float) -> VelocitySetpoint:
+        """What the stream sends now: the last setpoint, or a hover once it is past its age."""
+        sp, limit = self._setpoint, self.config.setpoint_max_age_s
+        if limit is None or now - self._setpoint_wall <= limit / self.config.time_scale:
+            return sp
+        if sp.velocity != (0.0, 0.0, 0.0) or sp.yaw_rate != 0.0:
+            self.stale_setpoints += 1
+        return VelocitySetpoint()
+
     def _stream_loop(self) -> None:
         next_hb = 0.0
         while not self._stop.is_set():
@@ -720,7 +741,7 @@ class Autopilot:
             self._check_link()
             if self._streaming and self._heartbeat_event.is_set() and not self.link_lost:
                 with contextlib.suppress(OSError):
-                    self._send_setpoint(self._setpoint)
+                    self._send_setpoint(self._streamed(now))
             self._stop.wait(1.0 / (self.config.setpoint_rate_hz * self.config.time_scale))
 
 

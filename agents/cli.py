@@ -63,7 +63,9 @@ def _run(args: argparse.Namespace) -> int:
     except (ConnectionError, ValueError) as exc:
         print(f"error: sensor channel: {exc}", file=sys.stderr)
         return 1
-    ap = Autopilot(AutopilotConfig(address=args.mavlink, time_scale=args.speed))
+    # A stalled control loop must not fly blind on its last command: 0.5 vehicle s, ten
+    # ticks at 20 Hz, then the stream hovers (see AutopilotConfig.setpoint_max_age_s).
+    ap = Autopilot(AutopilotConfig(address=args.mavlink, time_scale=args.speed, setpoint_max_age_s=0.5))
     link = GcsLink(LinkConfig(url=args.gcs, uav_id=args.uav, token=token, agent=f"coopsar-agent/{policy_name}"))
     try:
         try:

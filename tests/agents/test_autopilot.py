@@ -169,3 +169,37 @@ def test_against_the_sitl_vehicle(sitl: Autopilot) -> None:
     ap.wait_for(lambda t: t.landed, 20.0, "touchdown")
     ap.disarm()
     assert not ap.telemetry().armed
+
+
+def test_a_setpoint_past_its_age_is_streamed_as_a_hover() -> None:
+    """A control loop that stalls (starved CPU) must not fly blind on its last command."""
+    ap = Autopilot(
+        AutopilotConfig(
+            address="udpin:127.0.0.1:0", command_timeout_s=0.5, heartbeat_timeout_s=5, setpoint_max_age_s=0.3
+        )
+    )
+    peer = MavlinkPeer(ap.conn.port.getsockname()[1])
+    try:
+        ap.connect()
+        ap.arm()
+        ap.start_offboard()
+        for _ in range(10):  # a live loop: refreshed every 0.1 s, the stream goes on
+            ap.set_velocity((1.0, 0.0, 0.0), 0.0)
+            time.sleep(0.1)
+        assert peer.vel[1] > 0.9 and ap.stale_setpoints == 0  # NED: east is +y
+        moving_from = peer.ned[1]
+        time.sleep(1.2)  # the loop stalls: no new setpoint
+        assert peer.vel == [0.0, 0.0, 0.0], "the stream hovers once the setpoint is 0.3 s old"
+        assert peer.ned[1] - moving_from < 0.6 and ap.stale_setpoints > 0
+        assert ap.telemetry().mode == "OFFBOARD", "a hover setpoint keeps offboard alive"
+        ap.set_velocity((1.0, 0.0, 0.0), 0.0)  # the loop is back
+        time.sleep(0.15)
+        assert peer.vel[1] > 0.9
+    finally:
+        ap.close()
+        peer.close()
+
+
+def test_setpoint_max_age_must_be_positive() -> None:
+    with pytest.raises(ValueError, match=r"setpoint_max_age_s must be > 0 or None, got 0\.0"):
+        AutopilotConfig(address="udpin:127.0.0.1:0", setpoint_max_age_s=0.0)

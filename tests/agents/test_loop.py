@@ -77,8 +77,36 @@ def pp(node: str, x: float, y: float, z: float) -> P.PathPoint:
     return P.PathPoint(node=node, position=(x, y, z))
 
 
+class CoastingAltitude:
+    """An altitude filter's behaviour on the floor: below the camera's minimum range it coasts on
+    the (biased) IMU; above it, it measures. Its first update stalls like a numba compile."""
+
+    def __init__(self, first_update_s: float, imu_bias: float = 0.3) -> None:
+        self.first_update_s = first_update_s
+        self.imu_bias = imu_bias
+        self.z = 0.0
+        self.t: float | None = None
+        self.calls = 0
+
+    def update(self, depth_m: np.ndarray, imu_vz: float, t: float, attitude: object = None) -> float:
+        self.calls += 1
+        if self.calls == 1:
+            time.sleep(self.first_update_s)
+        dt = 0.0 if self.t is None else t - self.t
+        self.t = t
+        h = float(np.median(depth_m))
+        self.z = h if h > 0.06 else self.z + (imu_vz + self.imu_bias) * dt
+        return self.z
+
+    def rest(self, t: float) -> float:
+        self.t, self.z = t, 0.0
+        return self.z
+
+
 class Rig:
-    def __init__(self, link_loss_timeout_s: float = 20.0, blocked_after_s: float = 10.0) -> None:
+    def __init__(
+        self, link_loss_timeout_s: float = 20.0, blocked_after_s: float = 10.0, altitude: object | None = None
+    ) -> None:
         self.server = ScriptedServer()
         self.ap = Autopilot(AutopilotConfig(address="udpin:127.0.0.1:0", command_timeout_s=1.0, time_scale=SCALE))
         self.peer = MavlinkPeer(self.ap.conn.port.getsockname()[1], time_scale=SCALE)
@@ -93,7 +121,14 @@ class Rig:
             blocked=BlockedConfig(after_s=blocked_after_s),
         )
         self.loop = OnboardLoop(
-            cfg, self.ap, self.link, PeerSensors(self.peer), ApfPolicy(), SafetyLayer(), RangeAltitude(), self.events
+            cfg,
+            self.ap,
+            self.link,
+            PeerSensors(self.peer),
+            ApfPolicy(),
+            SafetyLayer(),
+            altitude or RangeAltitude(),
+            self.events,
         )
         self.thread = threading.Thread(target=self.loop.run, daemon=True)
         self.thread.start()
@@ -348,3 +383,23 @@ def test_a_new_mission_resets_the_onboard_mission_state(rig: Rig) -> None:
     assert rig.loop.job_mission == "m2"
     reached = [(m.assignment_id, m.node) for m in rig.server.messages if isinstance(m, P.Reached)]
     assert reached[:2] == [(1, "T"), (1, "H1")]  # the second mission's assignment 1 was flown, not ignored
+
+
+def test_a_take_off_decided_in_the_first_tick_starts_from_the_floor() -> None:
+    """The soak's grounded UAV: the first altitude update stalls (a numba compile on a loaded
+    machine) while the welcome brings an open assignment, so the same tick takes off. The next
+    update must not integrate one IMU sample over the stall (z 1 m+ "up" on the floor, a take-off
+    that descends, a vehicle that never leaves the ground): until the autopilot says the vehicle
+    left the floor, the take-off rests the filter on it."""
+    rig = Rig(altitude=CoastingAltitude(first_update_s=1.5))
+    try:
+        rig.server.welcome_assignment = P.Assignment(
+            assignment_id=1, mission_id="m", task="T", path=[pp("H1", 0, 0, 1), pp("T", 1.5, 0, 1)], speed=0.6
+        )
+        assert wait(lambda: "airborne" in rig.kinds(), 30), rig.events.events[-5:]
+        airborne = next(e for e in rig.events.events if e["event"] == "airborne")
+        assert abs(airborne["z"] - 1.0) < 0.15
+        assert wait(lambda: "arrived" in rig.kinds(), 30), rig.events.events[-5:]
+        assert abs(-rig.peer.ned[2] - 1.0) < 0.2, "the vehicle really flies at 1 m"
+    finally:
+        rig.close()

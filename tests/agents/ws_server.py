@@ -16,7 +16,7 @@ from collections.abc import Callable
 import websockets
 from pydantic import BaseModel
 
-from coopsar.protocol import Error, Hello, ScanAck, Welcome, decode_scan, encode, parse_uav_message
+from coopsar.protocol import Assignment, Error, Hello, ScanAck, Welcome, decode_scan, encode, parse_uav_message
 
 
 class ScriptedServer:
@@ -30,6 +30,7 @@ class ScriptedServer:
         self.acked: set[int] = set()
         self.ack_filter = lambda seq: True
         self.reply: Callable[[BaseModel], list[BaseModel]] = lambda msg: []
+        self.welcome_assignment: Assignment | None = None  # a resumed mission's open assignment
         self.hellos = 0
         self._ws: set[websockets.ServerConnection] = set()
         self._loop = asyncio.new_event_loop()
@@ -58,7 +59,18 @@ class ScriptedServer:
             await ws.send(encode(Error(code="bad_token", message="wrong token", fatal=True)))
             await ws.close()
             return
-        await ws.send(encode(Welcome(uav_id=hello.uav_id, server_time=time.time())))
+        a = self.welcome_assignment
+        await ws.send(
+            encode(
+                Welcome(
+                    uav_id=hello.uav_id,
+                    server_time=time.time(),
+                    mission_id=a.mission_id if a else None,
+                    mission_state="running" if a else None,
+                    assignment=a,
+                )
+            )
+        )
         self._ws.add(ws)
         try:
             async for raw in ws:
