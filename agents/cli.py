@@ -7,11 +7,13 @@ import logging
 import os
 import signal
 import sys
+import time
 from typing import TYPE_CHECKING
 
 from coopsar.threads import use_threads
 
 if TYPE_CHECKING:
+    from agents.link import GcsLink
     from coopsar.cli.main import CommandLine
 
 
@@ -103,6 +105,7 @@ def _run(args: argparse.Namespace) -> int:
         signal.signal(signal.SIGTERM, _stop)
         signal.signal(signal.SIGINT, _stop)
         loop.run()
+        _drain(link, args.drain_timeout)
         events("summary", loop.now, **loop.summary())
         return 0
     finally:
@@ -172,6 +175,12 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--weights", default=None, help="guidance weights file (default: the shipped ones)")
     p.add_argument("--speed", type=float, default=1.0, help="vehicle seconds per wall second (match the SITL)")
     p.add_argument("--rate", type=float, default=15.0, help="control rate, Hz of vehicle time (default 15)")
+    p.add_argument(
+        "--drain-timeout",
+        type=float,
+        default=1.5,
+        help="wall seconds to wait at exit for the acks of scans still in flight (default 1.5)",
+    )
     p.add_argument("--link-loss-timeout", type=float, default=20.0, help="seconds of lost link before the failsafe")
     p.add_argument("--link-loss-action", choices=["rtl", "land"], default="rtl", help="failsafe action (default rtl)")
     p.add_argument(
@@ -197,3 +206,16 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--max-time", type=float, default=None, help="stop after this many vehicle seconds")
     p.add_argument("--trace-hz", type=float, default=0.0, help="rate of trace events while flying (0: off)")
     p.add_argument("--log-level", default="warning", help="python log level (default warning)")
+
+
+def _drain(link: GcsLink, timeout_s: float) -> None:
+    """At exit, wait up to ``timeout_s`` for the acks of the scans still in flight.
+
+    The loop has stopped, so no new scan is buffered; what the server stored in the last
+    moments is then acknowledged (and counted in the exit summary) rather than left
+    "stored but never acknowledged" in the books. Only while connected: a dead link would
+    only make the exit slower.
+    """
+    deadline = time.monotonic() + max(0.0, timeout_s)
+    while link.connected and link.pending_scans and time.monotonic() < deadline:
+        time.sleep(0.05)

@@ -1161,6 +1161,7 @@ class OnboardLoop:
             "scans_acked": self.link.stats.scans_acked,
             "scans_dropped": self.link.stats.scans_dropped,
             "scans_refused": self.link.stats.scans_refused,
+            "scans_pending": self.link.pending_scans,  # sent or buffered, no ack (yet) at this moment
             "policy_share": round(self.policy_ticks / max(1, self.policy_ticks + self.track_ticks), 3),
             "ticks": self.ticks.summary(),
             "blocked_reports": self.blocked_reports,

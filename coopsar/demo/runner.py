@@ -701,6 +701,9 @@ class Demo(FaultInjection):
                 "stale": sum(int(v.get("stale", 0)) for v in mine) if self.final_maps else None,
                 # Acknowledged but in no map (a duplicate's first copy is in one): > 0 is data lost.
                 "lost": None if acked is None or in_maps is None or dups is None else int(acked) - in_maps - dups,
+                # Stored by the server, ack not yet seen when the agent stopped (after its drain):
+                # a negative "lost" up to this is in flight, not an accounting error.
+                "pending_at_exit": None if summary is None else summary.get("scans_pending"),
                 "exact": summary is not None,
             }
         return out

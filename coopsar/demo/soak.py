@@ -92,10 +92,21 @@ def run(cfg: SoakConfig, out: Any = None) -> dict[str, Any]:
 
 
 def _scans_kept(totals: dict[str, dict[str, Any]]) -> bool | None:
-    """Every acknowledged scan in a map: ``lost`` is 0 for each UAV (at most 0 for a killed agent's)."""
+    """Every acknowledged scan in a map, and the maps hold nothing unexplained, per UAV.
+
+    ``lost`` (acknowledged - in the maps) must be 0; below 0 only by scans whose ack the
+    agent had not seen when it stopped (``pending_at_exit`` of its summary), or, for a
+    killed agent, whose counters are its last trace, by any amount.
+    """
     if not totals or any(t["lost"] is None for t in totals.values()):
         return None
-    return all(t["lost"] == 0 if t["exact"] else t["lost"] <= 0 for t in totals.values())
+
+    def kept(t: dict[str, Any]) -> bool:
+        if not t["exact"]:
+            return t["lost"] <= 0
+        return 0 >= t["lost"] >= -int(t.get("pending_at_exit") or 0)
+
+    return all(kept(t) for t in totals.values())
 
 
 def mission_row(m: MissionFigures, faults: list[dict[str, Any]]) -> dict[str, Any]:
@@ -214,6 +225,7 @@ def render(result: dict[str, Any]) -> str:
         lines.append(
             f"{uav} over the day: scans sent {_v(t['sent'])}, acknowledged {_v(t['acked'])}, in the maps "
             f"{_v(t['in_maps'])} (+{_v(t['duplicates'])} duplicates), acknowledged but in no map {_v(t['lost'])}"
+            + (f", in flight at exit {t['pending_at_exit']}" if t.get("pending_at_exit") else "")
             + ("" if t["exact"] else " (agent killed: counters from its last trace)")
         )
     for e in result["edits"]:

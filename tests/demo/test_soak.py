@@ -58,6 +58,17 @@ def _report(lost: int = 0, alerts: int = 1, done: int = 4) -> DemoReport:
 CFG = SoakConfig(missions=("mapping", "delivery"), edit_before=None)
 
 
+def test_scans_in_flight_at_exit_explain_a_surplus_in_the_maps_and_nothing_else() -> None:
+    r = _report(lost=-1)
+    r.scans_by_uav["uav1"]["pending_at_exit"] = 1  # stored, the ack not seen before the agent stopped
+    assert summarise(r, CFG)["verdict"]["scans_acked_in_map"] is True
+    r.scans_by_uav["uav1"]["pending_at_exit"] = 0  # a surplus nobody explains
+    assert summarise(r, CFG)["verdict"]["scans_acked_in_map"] is False
+    r = _report(lost=1)
+    r.scans_by_uav["uav1"]["pending_at_exit"] = 5  # in flight never excuses an acknowledged scan missing
+    assert summarise(r, CFG)["verdict"]["scans_acked_in_map"] is False
+
+
 def test_verdict_ok_only_when_every_criterion_holds() -> None:
     assert summarise(_report(), CFG)["verdict"]["ok"] is True
     for bad, key in [(_report(lost=3), "scans_acked_in_map"), (_report(alerts=0), "faults_with_alert")]:
