@@ -428,6 +428,11 @@ class OnboardLoop:
         # update: that call compiles the filter's numba kernel (seconds on a loaded machine,
         # holding the GIL), which must happen at start-up, not in the first tick of a take-off,
         # where it starved the setpoint stream into the autopilot's offboard-loss failsafe.
+        # Take-off counts as standing until the land detector says the vehicle left the
+        # floor: when the take-off is decided in the same tick as that first update (an
+        # assignment waiting in the welcome), the next update would otherwise integrate one
+        # IMU sample over the whole compile (26 vehicle s at x2: +1.9 m on the floor), the
+        # take-off would then descend, and the autopilot auto-disarm the vehicle where it stood.
         if (
             rest is not None
             and self._altitude_warm
@@ -1207,6 +1212,7 @@ class OnboardLoop:
             "scans_acked": self.link.stats.scans_acked,
             "scans_dropped": self.link.stats.scans_dropped,
             "scans_refused": self.link.stats.scans_refused,
+            "scans_pending": self.link.pending_scans,  # sent or buffered, no ack (yet) at this moment
             "policy_share": round(self.policy_ticks / max(1, self.policy_ticks + self.track_ticks), 3),
             "ticks": self.ticks.summary(),
             "blocked_reports": self.blocked_reports,
