@@ -351,6 +351,7 @@ class OnboardLoop:
         self._stop = threading.Event()
         self._t0: float | None = None
         self.ticks = TickStats(budget_s=1.0 / config.rate_hz)
+        self._command_wait_s = 0.0  # this tick's deliberate waits on autopilot commands
         self._altitude_warm = False
         self.edges = EdgeWatch(config.blocked)
         self.blocked_reports = 0
@@ -384,7 +385,8 @@ class OnboardLoop:
                 if self.phase not in (Phase.GROUND, Phase.LANDED):
                     with contextlib.suppress(Exception):
                         self.ap.set_velocity((0.0, 0.0, 0.0), 0.0)
-            if self.ticks.record(time.monotonic() - started) and self.est is not None:
+            waited, self._command_wait_s = self._command_wait_s, 0.0
+            if self.ticks.record(time.monotonic() - started, waited) and self.est is not None:
                 self.events("overrun", self.now, tick_ms=round(self.ticks.last_s * 1e3, 1), phase=self.phase.value)
             if self.cfg.max_run_s is not None and self._t0 is not None and self.now - self._t0 > self.cfg.max_run_s:
                 break
@@ -652,6 +654,7 @@ class OnboardLoop:
 
     def _take_off(self, z: float, then: Callable[[], None]) -> None:
         """Arm, enter offboard and climb to world altitude ``z``; then call ``then``."""
+        began = time.monotonic()
         try:
             if not self.ap.telemetry().armed:
                 self.ap.arm()
@@ -660,10 +663,12 @@ class OnboardLoop:
             else:
                 self.ap.start_offboard()
         except AutopilotError as exc:
+            self._command_wait_s += time.monotonic() - began
             self.events("takeoff_failed", self.now, error=str(exc))
             if self.job is not None:
                 self.job.start_at = self.now + 2.0
             return
+        self._command_wait_s += time.monotonic() - began
         self.takeoff_z = z
         self.after_takeoff = then
         self._guided_takeoff_due = self._ardupilot and self.ap.telemetry().landed
@@ -1105,11 +1110,14 @@ class OnboardLoop:
         else:
             self.events("autopilot_restored", t, phase=self.phase.value, landed=bool(tel.landed))
             if not tel.landed and self.phase in (Phase.FLY, Phase.TAKEOFF, Phase.HOVER):
+                began = time.monotonic()
                 try:
                     self.ap.start_offboard()
                 except AutopilotError as exc:
                     self.events("autopilot_error", t, error=str(exc))
                     return
+                finally:
+                    self._command_wait_s += time.monotonic() - began
                 if self.hold_reason == "autopilot lost":
                     self._resume_after_hold()
         self._maybe_health(t, force=True)
@@ -1226,7 +1234,10 @@ class TickStats:
 
     ``record`` returns True for a tick over ``alarm`` budgets (reported as an ``overrun``
     event, at most once a second), so a starved CPU shows up in the onboard log instead of
-    as an unexplained crash.
+    as an unexplained crash. The time a tick deliberately waited on autopilot commands (arm,
+    the 1.2 s setpoint lead before offboard) is not an overrun: the vehicle is on the ground
+    or streaming the loop's own setpoint meanwhile, and counting it made every take-off an
+    operator alert.
     """
 
     budget_s: float
@@ -1239,7 +1250,9 @@ class TickStats:
     _recent: list[float] = field(default_factory=list)
     _last_alarm: float = -math.inf
 
-    def record(self, seconds: float) -> bool:
+    def record(self, seconds: float, command_wait_s: float = 0.0) -> bool:
+        """Count one tick of ``seconds``, of which ``command_wait_s`` were waits on autopilot commands."""
+        seconds = max(0.0, seconds - command_wait_s)
         self.count += 1
         self.last_s = seconds
         self.max_s = max(self.max_s, seconds)
