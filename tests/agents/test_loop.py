@@ -111,8 +111,11 @@ class Rig:
         blocked_after_s: float = 10.0,
         safety: SafetyLayer | None = None,
         altitude: object | None = None,
+        welcome_assignment: P.Assignment | None = None,
     ) -> None:
         self.server = ScriptedServer()
+        # set before the link starts: its first hello may be answered at once
+        self.server.welcome_assignment = welcome_assignment
         self.ap = Autopilot(AutopilotConfig(address="udpin:127.0.0.1:0", command_timeout_s=1.0, time_scale=SCALE))
         self.peer = MavlinkPeer(self.ap.conn.port.getsockname()[1], time_scale=SCALE)
         self.ap.connect(5)
@@ -421,11 +424,11 @@ def test_a_take_off_decided_in_the_first_tick_starts_from_the_floor() -> None:
     update must not integrate one IMU sample over the stall (z 1 m+ "up" on the floor, a take-off
     that descends, a vehicle that never leaves the ground): until the autopilot says the vehicle
     left the floor, the take-off rests the filter on it."""
-    rig = Rig(altitude=CoastingAltitude(first_update_s=1.5))
+    task = P.Assignment(
+        assignment_id=1, mission_id="m", task="T", path=[pp("H1", 0, 0, 1), pp("T", 1.5, 0, 1)], speed=0.6
+    )
+    rig = Rig(altitude=CoastingAltitude(first_update_s=1.5), welcome_assignment=task)
     try:
-        rig.server.welcome_assignment = P.Assignment(
-            assignment_id=1, mission_id="m", task="T", path=[pp("H1", 0, 0, 1), pp("T", 1.5, 0, 1)], speed=0.6
-        )
         assert wait(lambda: "airborne" in rig.kinds(), 30), rig.events.events[-5:]
         airborne = next(e for e in rig.events.events if e["event"] == "airborne")
         assert abs(airborne["z"] - 1.0) < 0.15
