@@ -8,62 +8,25 @@ auto-disarm. It also reads the sensor channel with the subscriber the onboard ag
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
-import sys
 import time
 from collections.abc import Callable, Iterator
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from sim.channel import SensorSubscriber
+from tests.sim.sitl.vehicle_proc import sitl_vehicle
 
 pytestmark = pytest.mark.integration
 
-ROOT = Path(__file__).resolve().parents[3]
 SPEED = 2.0
 
 
 @pytest.fixture(scope="module")
 def vehicle() -> Iterator[dict]:
-    cmd = [
-        sys.executable,
-        "-m",
-        "coopsar",
-        "sim",
-        "vehicle",
-        "--scenario",
-        "sapience",
-        "--uav",
-        "uav1",
-        "--mavlink",
-        "udpin:127.0.0.1:0",
-        "--speed",
-        str(SPEED),
-        "--failsafe-land",
-        "1.0",
-        "--cloud-hz",
-        "2",
-        "--mavlink-unsigned",
-    ]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        line = proc.stdout.readline() if proc.stdout else ""
-        if not line:
-            raise RuntimeError(f"vehicle did not start: {proc.stderr.read() if proc.stderr else ''}")
-        info = json.loads(line)
-        assert info["event"] == "ready"
-        info["proc"] = proc
+    with sitl_vehicle("--failsafe-land", "1.0", "--cloud-hz", "2", speed=SPEED, sensors=None) as info:
         yield info
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
 
 
 @pytest.fixture(scope="module")

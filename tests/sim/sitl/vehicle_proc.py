@@ -13,10 +13,13 @@ ROOT = Path(__file__).resolve().parents[3]
 
 
 @contextlib.contextmanager
-def sitl_vehicle(*extra: str, speed: float = 2.0, mavlink: str = "udpin:127.0.0.1:0") -> Iterator[dict]:
-    """Run one SITL vehicle (sapience, uav1, sensors off); yield its ready info with ``proc``."""
+def sitl_vehicle(
+    *extra: str, speed: float = 2.0, mavlink: str = "udpin:127.0.0.1:0", sensors: str | None = "none"
+) -> Iterator[dict]:
+    """Run one SITL vehicle (sapience, uav1; sensors off unless ``sensors`` is None, the
+    vehicle's default channel); yield its ready info with ``proc``."""
     cmd = [sys.executable, "-m", "coopsar", "sim", "vehicle", "--scenario", "sapience", "--uav", "uav1"]
-    cmd += ["--mavlink", mavlink, "--sensors", "none", "--speed", str(speed)]
+    cmd += ["--mavlink", mavlink, "--speed", str(speed), *([] if sensors is None else ["--sensors", sensors])]
     # Standard clients (MAVSDK, QGC, an unsigned ground station) have no key: run unsigned
     # unless the test passes its own signing options.
     cmd += [*([] if any(a.startswith("--mavlink-key") for a in extra) else ["--mavlink-unsigned"]), *extra]
