@@ -3,33 +3,15 @@
 from __future__ import annotations
 
 import itertools
-import json
-import time
 
 import pytest
-from websockets.sync.client import connect
 
 from coopsar import protocol as proto
 from tests.web.conftest import Api
-from tests.web.server_proc import UAV_TOKENS
+from tests.web.uav_ws import next_message as _next
+from tests.web.uav_ws import uav_link as _link
 
 pytestmark = pytest.mark.integration
-
-
-def _link(server, uav: str):
-    ws = connect(f"{server.ws_url}/ws/uav", open_timeout=5)
-    ws.send(json.dumps({"type": "hello", "uav_id": uav, "token": UAV_TOKENS[uav], "version": proto.PROTOCOL_VERSION}))
-    assert proto.parse_server_message(ws.recv(timeout=5)).type == "welcome"
-    return ws
-
-
-def _next(ws, kind, timeout: float = 10.0):
-    end = time.time() + timeout
-    while time.time() < end:
-        msg = proto.parse_server_message(ws.recv(timeout=timeout))
-        if isinstance(msg, kind):
-            return msg
-    raise AssertionError(f"no {kind}")
 
 
 def test_blocked_report_replans_alerts_and_the_operator_clears_it(server, api: Api) -> None:

@@ -7,34 +7,17 @@ overflow) is raised once, with its severity, by a real server over real websocke
 
 from __future__ import annotations
 
-import json
 import time
 
 import pytest
-from websockets.sync.client import connect
 
 from coopsar import protocol as proto
 from tests.web.conftest import Api, make_settings
-from tests.web.server_proc import UAV_TOKENS
+from tests.web.uav_ws import next_message as _next
+from tests.web.uav_ws import uav_link as _link
 from web.server import BackgroundServer
 
 pytestmark = pytest.mark.integration
-
-
-def _link(server, uav: str):
-    ws = connect(f"{server.ws_url}/ws/uav", open_timeout=5)
-    ws.send(json.dumps({"type": "hello", "uav_id": uav, "token": UAV_TOKENS[uav], "version": proto.PROTOCOL_VERSION}))
-    assert proto.parse_server_message(ws.recv(timeout=5)).type == "welcome"
-    return ws
-
-
-def _next(ws, kind: type, timeout: float = 10.0):
-    end = time.time() + timeout
-    while time.time() < end:
-        msg = proto.parse_server_message(ws.recv(timeout=timeout))
-        if isinstance(msg, kind):
-            return msg
-    raise AssertionError(f"no {kind.__name__}")
 
 
 def test_low_battery_sends_home_and_reassigns(server, api: Api) -> None:
