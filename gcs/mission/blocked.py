@@ -9,17 +9,23 @@ check, the node paths and the conflict reroutes all go around them.
 
 Marks last for the mission: the next mission starts from the scenario's graph, and an edge
 still blocked is reported again within the agent's ``after_s``. An operator clears a mark
-(``DELETE /api/missions/{id}/blocked``) once the way is free.
+(``DELETE /api/missions/{id}/blocked``) once the way is free. Marks survive a restart of the
+ground station: every mark and every clearing is an event in the store (``edge_blocked``,
+``edge_cleared``), and a restored mission replays them in order
+(:meth:`BlockedEdges.from_events`), so it does not send a UAV back into a gap it already
+failed to pass.
 """
 
 from __future__ import annotations
 
 import copy
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 from scipy.sparse.csgraph import shortest_path
 
 from coopsar.graph import WaypointGraph
+from gcs.mission.records import Event
 
 
 def edge_key(a: str, b: str) -> tuple[str, str]:
@@ -83,6 +89,26 @@ class BlockedEdges:
             have = ", ".join(f"{x}-{y}" for x, y in sorted(self.marks)) or "none"
             raise KeyError(f"edge {a}-{b} is not marked blocked; marked: {have}")
         return [self.marks.pop(key)]
+
+    @classmethod
+    def from_events(cls, events: Iterable[Event]) -> BlockedEdges:
+        """The marks left by a mission's ``edge_blocked`` and ``edge_cleared`` events, oldest first.
+
+        An event without both ends or a radius (a store written by hand) is skipped: a
+        restore never fails on it, and the worst case is one more stall before a re-report.
+        """
+        out = cls()
+        for e in events:
+            a, b = e.data.get("a"), e.data.get("b")
+            if not isinstance(a, str) or not isinstance(b, str):
+                continue
+            if e.kind == "edge_blocked" and isinstance(e.data.get("radius"), (int, float)):
+                stalled = e.data.get("stalled_s")
+                why = f"{e.uav_id} made no progress for {stalled:.1f} s" if isinstance(stalled, (int, float)) else ""
+                out.mark(a, b, float(e.data["radius"]), e.uav_id or "", e.t, why)
+            elif e.kind == "edge_cleared":
+                out.marks.pop(edge_key(a, b), None)
+        return out
 
     def for_radius(self, radius: float) -> frozenset[tuple[str, str]]:
         """Edges blocked for a UAV of this radius."""

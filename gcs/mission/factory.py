@@ -19,10 +19,11 @@ from coopsar.scenario import Scenario
 from gcs.allocation.base import Allocator
 from gcs.allocation.registry import make_allocator
 from gcs.mission.base import Mission, MissionConfig
+from gcs.mission.blocked import BlockedEdges
 from gcs.mission.delivery import DeliveryMission, delivery_tasks
 from gcs.mission.events import EventBus
 from gcs.mission.mapping import MappingMission, mapping_tasks
-from gcs.mission.records import MissionRecord
+from gcs.mission.records import Event, MissionRecord
 from gcs.store import Store
 
 log = logging.getLogger(__name__)
@@ -132,6 +133,7 @@ def restore_mission(
         uavs=store.uavs(record.id),
         assignments=store.assignments(record.id),
     )
+    mission.blocked = BlockedEdges.from_events(stored_events(store, record.id, ("edge_blocked", "edge_cleared")))
     done = sum(1 for t in mission.tasks.values() if t.status == "done")
     bus.publish(
         "mission_restored",
@@ -141,5 +143,17 @@ def restore_mission(
         done=done,
         total=len(mission.tasks),
         open_assignments=len(mission.open_assignments()),
+        blocked_edges=len(mission.blocked),
     )
     return mission
+
+
+def stored_events(store: Store, mission_id: str, kinds: tuple[str, ...], page: int = 1000) -> list[Event]:
+    """Every stored event of these kinds for one mission, oldest first (read page by page)."""
+    out: list[Event] = []
+    for kind in kinds:
+        since = 0
+        while batch := store.events(mission_id, since=since, limit=page, kind=kind):
+            out.extend(batch)
+            since = batch[-1].seq
+    return sorted(out, key=lambda e: e.seq)

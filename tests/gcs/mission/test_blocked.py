@@ -11,8 +11,10 @@ import pytest
 from coopsar import protocol as proto
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario
-from gcs.mission import MissionInputError, MissionState
+from gcs.mission import EventBus, MissionInputError, MissionState, restore_mission
 from gcs.mission.blocked import BlockedEdges, edge_key, without_edges
+from gcs.mission.records import Event
+from gcs.store import SqliteStore
 from tests.gcs.mission.conftest import Rig
 
 
@@ -130,3 +132,38 @@ def test_without_edges_recomputes_paths(demo_scenario: Scenario) -> None:
     p = h.path("HA", "T7")
     assert len(p) == 3 and h.distance("HA", "T7") > g.distance("HA", "T7")
     assert g.path("HA", "T7") == ["HA", "T7"]  # the original is untouched
+
+
+def test_marks_survive_a_restart_of_the_ground_station(demo_rig: Rig, tmp_path: Path) -> None:
+    m, fleet, first = _started(demo_rig)
+    a1, a2 = first["uav1"], first["uav2"]
+    fleet.deliver(m.handle_blocked("uav1", _blocked(a1, 11.0)))
+    fleet.deliver(m.handle_blocked("uav2", _blocked(a2, 12.0)))
+    kept = edge_key(a1.path[0].node, a1.path[1].node)
+    gone = edge_key(a2.path[0].node, a2.path[1].node)
+    assert kept != gone and len(m.blocked) == 2
+    m.clear_blocked(*gone, "door opened")
+    demo_rig.store.close()
+
+    store = SqliteStore(tmp_path / "gcs.db")
+    bus = EventBus(clock=demo_rig.clock)
+    restored: list = []
+    bus.subscribe(restored.append)
+    m2 = restore_mission(store.mission("m1"), demo_rig.scenario, demo_rig.graph, bus, store, demo_rig.clock)
+    assert set(m2.blocked.marks) == {kept}
+    mark = m2.blocked.marks[kept]
+    assert (mark.uav_id, mark.radius) == ("uav1", 0.4) and "11.0 s" in mark.reason
+    assert kept in m2.blocked.for_radius(0.4) and m2.graph_for("uav1") is not m2.graph
+    (note,) = [e for e in restored if e.kind == "mission_restored"]
+    assert note.data["blocked_edges"] == 1
+
+
+def test_replay_skips_malformed_events_and_applies_clearings_in_order() -> None:
+    ev = [
+        Event(1.0, "edge_blocked", "m1", "uav1", {"a": "T1", "b": "HA", "radius": 0.4}),
+        Event(2.0, "edge_blocked", "m1", "uav1", {"a": "T2"}),  # no other end: skipped
+        Event(3.0, "edge_cleared", "m1", "uav1", {"a": "HA", "b": "T1"}),
+        Event(4.0, "edge_blocked", "m1", "uav2", {"a": "T3", "b": "T1", "radius": 0.3, "stalled_s": 9.5}),
+    ]
+    marks = BlockedEdges.from_events(ev)
+    assert set(marks.marks) == {("T1", "T3")} and marks.marks[("T1", "T3")].radius == 0.3
