@@ -46,6 +46,7 @@ class LockstepVehicle:
         self.cmd = np.zeros(4)
         self.t = 0.0
         self.firmware = "lockstep"
+        self.dz = 0.0  # vertical displacement since the sensors last read it (the IMU's integral)
 
     def telemetry(self) -> Any:
         from agents.autopilot import Telemetry
@@ -76,7 +77,9 @@ class LockstepVehicle:
         self.cmd = np.array([c * vx + s * vy, -s * vx + c * vy, vz, float(yaw_rate)])
 
     def advance(self, dt: float) -> None:
+        z0 = float(self.quad.pos[0, 2])
         self.quad.step(self.cmd[None], dt)
+        self.dz += float(self.quad.pos[0, 2]) - z0
         self.t += dt
 
     def send_vision_pose(self, *_args: Any) -> None:
@@ -100,11 +103,17 @@ class LockstepSensors:
 
     def __init__(self, vehicle: LockstepVehicle, suite: Any, dt: float) -> None:
         self.vehicle, self.suite, self.dt = vehicle, suite, dt
+        self._t: float | None = None
 
     def read(self, _timeout_s: float) -> SensorFrame:
-        q, s = self.vehicle.quad, self.suite
+        """The frame now; its ``imu_dz`` is the motion since the last read plus this IMU sample's error
+        over that interval (several physics ticks when the loop skipped some, as a late agent does)."""
+        q, s, v = self.vehicle.quad, self.suite, self.vehicle
         slam = s.step_slam(q, self.dt)
         vz, att = s.step_imu(q, self.dt)
+        span = 0.0 if self._t is None else v.t - self._t
+        imu_dz = None if self._t is None else v.dz + (vz - float(q.vel[0, 2])) * span
+        self._t, v.dz = v.t, 0.0
         return SensorFrame(
             t=self.vehicle.t,
             slam_pose=(float(slam.pos[0]), float(slam.pos[1]), float(slam.pos[2]), float(slam.yaw)),
@@ -114,6 +123,7 @@ class LockstepSensors:
             imu_vz=vz,
             roll=float(att[0]),
             pitch=float(att[1]),
+            imu_dz=imu_dz,
         )
 
     def close(self) -> None:
@@ -184,12 +194,30 @@ class FlightConfig:
         radius: the UAV's collision radius, metres (the simulator's and the safety layer's).
         rate_hz: control rate (the agent's default 15 Hz).
         speed: assignment cruise speed, m/s.
+        late_tick_p, late_tick_max_s: CPU starvation, emulated: before a tick, with
+            probability ``late_tick_p`` the loop misses 2 ticks up to ``late_tick_max_s``
+            seconds (uniform) while the physics and the IMU run on. The vehicle flies the
+            last setpoint meanwhile, for at most ``stale_hover_s`` (the agent's
+            ``setpoint_max_age_s``: its stream then sends a hover), as ``coopsar agent``
+            does when its process gets no CPU. ``0``: every tick on time.
     """
 
     policy: PolicyKind = "learned"
     radius: float = 0.4
     rate_hz: float = 15.0
     speed: float = 0.6
+    late_tick_p: float = 0.0
+    late_tick_max_s: float = 0.0
+    stale_hover_s: float = 0.4
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.late_tick_p <= 1.0:
+            raise ValueError(f"late_tick_p must be in [0, 1], got {self.late_tick_p}")
+        if self.late_tick_p > 0.0 and not self.late_tick_max_s >= 2.0 / self.rate_hz:
+            raise ValueError(
+                f"late_tick_max_s must be at least two control ticks ({2.0 / self.rate_hz:.3f} s), "
+                f"got {self.late_tick_max_s}"
+            )
 
 
 class LockstepFlight:
@@ -252,6 +280,8 @@ class LockstepFlight:
         )
         self._next_id = 1
         self.min_margin = math.inf
+        self._late_rng = np.random.default_rng(seed + 7919)
+        self.late_ticks = 0
 
     def assign(self, path: list[tuple[str, ArrayLike]], task: str, mission: str = "eval") -> None:
         """Queue an assignment to fly ``path`` (node id, world position) to the task node ``task``."""
@@ -262,10 +292,30 @@ class LockstepFlight:
         self._next_id += 1
 
     def tick(self) -> None:
-        """One control tick of the loop, then (unless it crashed) one tick of the physics."""
+        """One control tick of the loop, then (unless it crashed) one tick of the physics.
+
+        With :attr:`FlightConfig.late_tick_p`, the tick may come late (see there).
+        """
+        if self.cfg.late_tick_p > 0.0 and self._late_rng.random() < self.cfg.late_tick_p:
+            self._miss_ticks()
+            if self.collided:
+                return
         self.loop.step(timeout_s=0.0)
         if not self.collided:
             self.advance()
+
+    def _miss_ticks(self) -> None:
+        """Run the physics for the ticks a starved agent misses; the stale setpoint becomes a hover."""
+        most = max(2, int(self.cfg.late_tick_max_s * self.cfg.rate_hz))
+        held = self.vehicle.cmd.copy()
+        self.late_ticks += 1
+        for k in range(int(self._late_rng.integers(2, most + 1))):
+            if (k + 1) * self.dt > self.cfg.stale_hover_s:
+                self.vehicle.cmd = np.zeros(4)
+            self.advance()
+            if self.collided:
+                break
+        self.vehicle.cmd = held
 
     def advance(self) -> None:
         """One tick of the physics; track the smallest margin between the UAV's sphere and a box."""

@@ -88,7 +88,14 @@ class AltitudeEstimator(Protocol):
     ``floor_z`` under the vehicle (or a bare float z).
     """
 
-    def update(self, depth_m: Any, imu_vz: float, t: float, attitude: tuple[float, float] | None = None) -> Any: ...
+    def update(
+        self,
+        depth_m: Any,
+        imu_vz: float,
+        t: float,
+        attitude: tuple[float, float] | None = None,
+        imu_dz: float | None = None,
+    ) -> Any: ...
 
 
 @dataclass(frozen=True)
@@ -443,7 +450,7 @@ class OnboardLoop:
         ):
             alt = rest(f.t)
         else:
-            alt = self.altitude.update(f.down_depth, f.imu_vz, f.t, attitude=(f.roll, f.pitch))
+            alt = self.altitude.update(f.down_depth, f.imu_vz, f.t, attitude=(f.roll, f.pitch), imu_dz=f.imu_dz)
             self._altitude_warm = True
         z = _as_float(alt)
         if hasattr(alt, "floor_z"):

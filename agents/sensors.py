@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,6 +39,11 @@ class SensorFrame:
             altitude filter's input.
         imu_vz: IMU vertical velocity, m/s up.
         roll, pitch: attitude, radians.
+        imu_dz: vertical displacement integrated from every IMU sample since the previous
+            frame the source returned, metres up (``None``: unknown, the altitude filter then
+            predicts with ``imu_vz`` times the frame interval). A reader that fell behind
+            skips frames but not their motion: without it, a 1 s stall of the agent during a
+            climb left the altitude estimate 1.2 m low, and the UAV climbed into the ceiling.
         cloud: 3-D LiDAR points ``(K, 3)`` in the body frame (FLU), or ``None`` when this
             frame carries no new sweep.
     """
@@ -52,6 +57,7 @@ class SensorFrame:
     roll: float = 0.0
     pitch: float = 0.0
     cloud: F32 | None = None
+    imu_dz: float | None = None
 
     def __post_init__(self) -> None:
         if np.shape(self.scan) != (SCAN_SECTORS,):
@@ -97,6 +103,15 @@ def resize_depth(depth: F32, shape: tuple[int, int]) -> F32:
     return d[np.ix_(rows, cols)]
 
 
+#: Topics every frame needs (the first tick after connecting usually lacks some).
+_FRAME_TOPICS = ("slam", "depth", "scan", "down")
+
+
+def _complete(bundle: Any) -> bool:
+    """Whether a tick carries every topic a frame needs (ground truth does not count)."""
+    return all(t in bundle.messages and not bundle.messages[t].is_truth for t in _FRAME_TOPICS)
+
+
 class SimSensorSource:
     """The simulation adapter: reads the SITL vehicle's sensor channel (:mod:`sim.channel`).
 
@@ -121,8 +136,11 @@ class SimSensorSource:
         self._sub = SensorSubscriber(address, connect_timeout_s=connect_timeout_s)
         self._last_seq: int | None = None
         self._imu: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._imu_t: float | None = None
+        self._dz = 0.0  # integrated since the last frame returned
         self.frames = 0
         self.incomplete = 0
+        self.skipped = 0  # complete ticks passed over because a newer one was waiting
 
     @property
     def connected(self) -> bool:
@@ -140,26 +158,43 @@ class SimSensorSource:
                 return frame
 
     def _read_once(self, timeout_s: float) -> SensorFrame | None:
-        bundle = self._sub.read_bundle(timeout_s, latest=True)
-        if bundle is None or bundle.seq == self._last_seq:
-            return None
+        bundles = [b for b in self._sub.read_bundles(timeout_s) if b.seq != self._last_seq]
+        complete = [i for i, b in enumerate(bundles) if _complete(b)]
+        self.incomplete += len(bundles) - len(complete)
+        last = complete[-1] if complete else len(bundles) - 1
+        for b in bundles[: last + 1]:
+            self._integrate_imu(b)
+        frame = self._frame(bundles[last]) if complete else None
+        for b in bundles[last + 1 :]:  # incomplete ticks after the frame: their motion is the next frame's
+            self._integrate_imu(b)
+        self.skipped += max(len(complete) - 1, 0)
+        return frame
+
+    def _integrate_imu(self, bundle: Any) -> None:
+        """Add one tick's IMU sample to the displacement since the last frame (trapezoidal)."""
+        imu = bundle.messages.get("imu")
+        if imu is None or imu.is_truth:
+            return
+        att = np.asarray(imu.arrays.get("attitude", np.zeros(3)), dtype=np.float64).ravel()
+        vz = float(np.asarray(imu.arrays["vz"]).ravel()[0])
+        t = float(bundle.stamp)
+        if self._imu_t is not None and t > self._imu_t:
+            self._dz += 0.5 * (self._imu[0] + vz) * (t - self._imu_t)
+        self._imu, self._imu_t = (vz, float(att[0]), float(att[1])), t
+
+    def _frame(self, bundle: Any) -> SensorFrame:
+        """The frame of one complete tick (every topic of :data:`_FRAME_TOPICS` present)."""
         msgs = {k: m for k, m in bundle.messages.items() if not m.is_truth}
-        imu = msgs.get("imu")
-        if imu is not None:
-            att = np.asarray(imu.arrays.get("attitude", np.zeros(3)), dtype=np.float64).ravel()
-            self._imu = (float(np.asarray(imu.arrays["vz"]).ravel()[0]), float(att[0]), float(att[1]))
-        try:
-            pose = np.asarray(msgs["slam"].arrays["pose"], dtype=np.float64).ravel()
-            depth = msgs["depth"].arrays["depth"]
-            scan = np.asarray(msgs["scan"].arrays["ranges"], dtype=np.float64).ravel()
-            down = msgs["down"].arrays["depth"]
-        except KeyError:
-            self.incomplete += 1
-            return None
+        pose = np.asarray(msgs["slam"].arrays["pose"], dtype=np.float64).ravel()
+        depth = msgs["depth"].arrays["depth"]
+        scan = np.asarray(msgs["scan"].arrays["ranges"], dtype=np.float64).ravel()
+        down = msgs["down"].arrays["depth"]
         cloud = msgs["cloud"].arrays["points"] if "cloud" in msgs else None
+        first = self._last_seq is None
         self._last_seq = bundle.seq
         self.frames += 1
         vz, roll, pitch = self._imu
+        dz, self._dz = self._dz, 0.0
         return SensorFrame(
             t=float(bundle.stamp),
             slam_pose=(float(pose[0]), float(pose[1]), float(pose[2]), float(pose[3])),
@@ -170,6 +205,7 @@ class SimSensorSource:
             roll=roll,
             pitch=pitch,
             cloud=None if cloud is None else np.asarray(cloud, dtype=np.float32),
+            imu_dz=None if first else dz,
         )
 
     def close(self) -> None:

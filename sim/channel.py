@@ -339,7 +339,8 @@ class SensorSubscriber:
                 time.sleep(0.05)
         self._sock.settimeout(0.5)
         self._q: queue.Queue[Message] = queue.Queue(maxsize=max_queue)
-        self._bundles: queue.Queue[SensorBundle] = queue.Queue(maxsize=16)
+        # several seconds of ticks: a reader that fell behind still gets every IMU sample
+        self._bundles: queue.Queue[SensorBundle] = queue.Queue(maxsize=64)
         self._pending: dict[int, SensorBundle] = {}
         self._running = True
         self.error: Exception | None = None
@@ -412,6 +413,23 @@ class SensorSubscriber:
                 except queue.Empty:
                     break
         return b
+
+    def read_bundles(self, timeout_s: float = 1.0) -> list[SensorBundle]:
+        """Every complete tick waiting, oldest first (waits up to ``timeout_s`` for the first one).
+
+        For a reader that fell behind and still needs what it skipped: the IMU samples of
+        the ticks between two frames it processes (:class:`agents.sensors.SimSensorSource`
+        integrates them). Empty when nothing came in time.
+        """
+        try:
+            out = [self._bundles.get(timeout=timeout_s)]
+        except queue.Empty:
+            return []
+        while True:
+            try:
+                out.append(self._bundles.get_nowait())
+            except queue.Empty:
+                return out
 
     def close(self) -> None:
         self._running = False

@@ -2,7 +2,9 @@
 
 One :meth:`AltitudeFilter.update` per depth frame does, in order:
 
-1. **Prediction.** ``z_pred = z + (vz_imu - b) dt`` with the estimated IMU bias ``b``.
+1. **Prediction.** ``z_pred = z + (vz_imu - b) dt`` with the estimated IMU bias ``b``
+   (``z + dz_imu - b dt`` when the caller gives the displacement integrated from every IMU
+   sample since the last frame: after skipped frames ``vz_imu dt`` misses the motion).
 2. **Five-patch height** ``h`` (:mod:`agents.altitude.patches`), the predicted height
    ``h_pred = z_pred + camera_height - floor`` steering its hysteresis.
 3. **Level-change detection.** The paper compares the IMU vertical velocity with the one
@@ -16,9 +18,11 @@ One :meth:`AltitudeFilter.update` per depth frame does, in order:
 4. **Complementary filter** with bias estimation. The depth-derived global z
    ``z_meas = floor + h - camera_height`` corrects the prediction through a second-order
    loop, ``z += k1 dt e`` and ``b -= k2 dt e`` with ``e = z_meas - z_pred``,
-   ``k1 = 2 zeta w``, ``k2 = w^2``. A first-order complementary filter (no ``b``) would sit
-   ``bias * time_constant`` off the truth and leak that error into every floor offset it
-   sets; the integral term estimates the bias instead, so the steady error is zero.
+   ``k1 = 2 zeta w``, ``k2 = w^2`` (the z gain capped at 1; the bias learnt only from
+   frames at most ``bias_max_dt`` apart, see :class:`AltitudeFilterParams`). A first-order
+   complementary filter (no ``b``) would sit ``bias * time_constant`` off the truth and
+   leak that error into every floor offset it sets; the integral term estimates the bias
+   instead, so the steady error is zero.
 5. **Coasting.** With no valid patch (below the camera's minimum depth at take-off and
    landing, a dropped frame, a hole-filled view) the filter integrates the bias-corrected
    IMU velocity and says so (``coasting``, ``coast_time``).
@@ -85,6 +89,12 @@ class AltitudeFilterParams:
             the evaluation's ablation.
         rest_height: height of the position reference above the floor while the vehicle
             stands on it, m (:meth:`AltitudeFilter.rest`).
+        bias_max_dt: a frame further than this after the previous one corrects z but does
+            not update the bias, s. The integral gain ``k2 dt`` is only a small correction
+            for frame intervals well under the loop's time constant; after a late control
+            tick (1 to 2 s under CPU starvation) it moved the bias by up to 5x the error per
+            frame, swung it to ``max_bias``, and the next gap's ``bias * dt`` then read as a
+            change of floor level (the full-loop demo's UAV climbed into the ceiling).
     """
 
     step_threshold: float = 0.15
@@ -105,6 +115,7 @@ class AltitudeFilterParams:
     init_frames: int = 3
     estimate_bias: bool = True
     rest_height: float = 0.0
+    bias_max_dt: float = 0.2
 
     def __post_init__(self) -> None:
         if not self.step_threshold > 0.0:
@@ -131,6 +142,8 @@ class AltitudeFilterParams:
             raise ValueError(f"init_frames must be >= 1, got {self.init_frames}")
         if self.max_levels < 1:
             raise ValueError(f"max_levels must be >= 1, got {self.max_levels}")
+        if not self.bias_max_dt > 0.0:
+            raise ValueError(f"bias_max_dt must be > 0 s, got {self.bias_max_dt}")
         if not (math.isfinite(self.rest_height) and self.rest_height >= 0.0):
             raise ValueError(f"rest_height must be finite and >= 0 m, got {self.rest_height}")
 
@@ -259,6 +272,7 @@ class AltitudeFilter:
         imu_vz: float,
         t: float,
         attitude: tuple[float, float] | None = None,
+        imu_dz: float | None = None,
     ) -> AltitudeEstimate:
         """Feed one depth frame with the IMU vertical velocity at its time.
 
@@ -271,6 +285,11 @@ class AltitudeFilter:
             attitude: optional ``(roll, pitch)``, rad (roll positive right wing down, pitch
                 positive nose up): tilt-compensates the depths and centres the patches on
                 the nadir.
+            imu_dz: optional vertical displacement integrated from every IMU sample since
+                the previous call, metres up (:attr:`agents.sensors.SensorFrame.imu_dz`). The
+                prediction then uses it instead of ``imu_vz * dt``: after frames were skipped
+                (a late control tick), ``imu_vz * dt`` misses the motion in between, and the
+                filter takes the climb it missed for a change of floor level.
 
         Raises:
             ValueError: a malformed image, a non-finite ``imu_vz`` or ``t``, or ``t`` not
@@ -282,12 +301,14 @@ class AltitudeFilter:
         t = float(t)
         if not (math.isfinite(vz) and math.isfinite(t)):
             raise ValueError(f"imu_vz and t must be finite, got imu_vz={imu_vz}, t={t}")
+        if imu_dz is not None and not math.isfinite(imu_dz):
+            raise ValueError(f"imu_dz must be finite or None, got {imu_dz}")
         if self._t is not None and not t > self._t:
             raise ValueError(f"sample times must increase: t={t} after t={self._t}")
         dt = 0.0 if self._t is None else t - self._t
         self._t = t
         p = self.params
-        z_pred = self.z + (vz - self.bias) * dt
+        z_pred = self.z + (vz * dt if imu_dz is None else float(imu_dz)) - self.bias * dt
         down = None
         if attitude is not None:
             roll, pitch = float(attitude[0]), float(attitude[1])
@@ -327,7 +348,7 @@ class AltitudeFilter:
             self._pending = 0
             e = self.floor_z + h - p.camera_height - z_pred
             self.z = z_pred + min(self._k1 * dt, 1.0) * e
-            if not level_change:
+            if not level_change and dt <= p.bias_max_dt:
                 b = self.bias - self._k2 * dt * e
                 self.bias = min(max(b, -p.max_bias), p.max_bias)
         return self._estimate(t, h, residual, level_change, m.valid_patches == 0, m.valid_patches)

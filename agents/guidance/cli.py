@@ -63,6 +63,14 @@ def register(cli: CommandLine) -> None:
         help="bare: the policy alone in the batched env (with the APF references); deployed: policy + safety "
         "layer + path follower through the agent's own loop, in lock step with the SITL sensors (default: bare)",
     )
+    p.add_argument(
+        "--late-ticks",
+        default=None,
+        metavar="P:MAX_S",
+        help="deployed stack: also fly it with late control ticks (CPU starvation): before a tick, with "
+        "probability P the loop misses up to MAX_S seconds while the vehicle flies on (e.g. 0.3:1.3); "
+        "printed beside the on-time row",
+    )
     p.add_argument("--goals", type=int, default=12, help="goals of the walk over a --scenario graph (default 12)")
     p.add_argument("--walk-seed", type=int, default=0, help="seed of the walk over a --scenario graph (default 0)")
     p.add_argument("--runs", type=int, default=20)
@@ -154,6 +162,14 @@ def _eval(args: argparse.Namespace) -> int:
     if args.runs < 1 or args.goals < 1:
         print("error: --runs and --goals must be >= 1", file=sys.stderr)
         return 2
+    try:
+        late = _late_ticks(args.late_ticks)
+    except ValueError as e:
+        print(f"error: --late-ticks: {e}", file=sys.stderr)
+        return 2
+    if late is not None and args.stack != "deployed":
+        print("error: --late-ticks needs --stack deployed (the bare policy has no control loop)", file=sys.stderr)
+        return 2
     name = args.scenario or args.course or "validation"
     try:
         course = scenario_course(args.scenario, args.walk_seed, args.goals) if args.scenario else load_course(name)
@@ -163,8 +179,14 @@ def _eval(args: argparse.Namespace) -> int:
         return 2
     if args.stack == "deployed":
         from agents.guidance.deployed import evaluate_deployed
+        from agents.lockstep import FlightConfig
 
         rows = {"deployed stack (learned)": evaluate_deployed(course, policy, policy.depth_shape, args.runs, args.seed)}
+        if late is not None:
+            cfg = FlightConfig(late_tick_p=late[0], late_tick_max_s=late[1])
+            rows[f"late ticks {late[0]:g}:{late[1]:g} s"] = evaluate_deployed(
+                course, policy, policy.depth_shape, args.runs, args.seed, cfg
+            )
     else:
         act = policy_act(policy)
         rows = {"learned policy": evaluate_course(act, course, args.runs, args.seed, policy.depth_shape)}
@@ -189,6 +211,23 @@ def _eval(args: argparse.Namespace) -> int:
     else:
         print(format_results(rows, f"{name} ({args.stack} stack, {course.n_goals} goals)", args.runs))
     return 0
+
+
+def _late_ticks(text: str | None) -> tuple[float, float] | None:
+    """``P:MAX_S`` -> ``(P, MAX_S)``, checked as :class:`agents.lockstep.FlightConfig` checks it."""
+    from agents.lockstep import FlightConfig
+
+    if text is None:
+        return None
+    parts = text.split(":")
+    if len(parts) != 2:
+        raise ValueError(f"expected P:MAX_S (e.g. 0.3:1.3), got {text!r}")
+    try:
+        p, most = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise ValueError(f"P and MAX_S must be numbers, got {text!r}") from None
+    FlightConfig(late_tick_p=p, late_tick_max_s=most)  # raises with the reason
+    return p, most
 
 
 def _bench_reward(args: argparse.Namespace) -> int:

@@ -79,16 +79,14 @@ def _fly_from(
     leg0 = legs[k]
     yaw = float(rng.uniform(-math.pi, math.pi)) if k == 0 else _heading(leg0.start, leg0.goal, leg0.start_yaw)
     flight = LockstepFlight(course.scenario, leg0.start, yaw, policy, depth_shape, seed, cfg)
-    limit = round(course.leg_time_s * cfg.rate_hz)
     try:
         for j in range(k, len(legs)):
             key = f"{pname}/{j}"
             flight.assign([(f"{pname}/{j - 1}" if j else "start", legs[j].start), (key, legs[j].goal)], task=key)
             done, path_m, prev = len(flight.loop.tasks_done), 0.0, flight.position
-            outcome, ticks = "timeout", 0
-            while ticks < limit:
+            outcome, t0 = "timeout", flight.t
+            while flight.t - t0 < course.leg_time_s - 0.5 * flight.dt:  # vehicle time: late ticks count too
                 flight.tick()
-                ticks += 1
                 path_m += float(np.linalg.norm(flight.position - prev))
                 prev = flight.position
                 if flight.collided:
@@ -101,7 +99,7 @@ def _fly_from(
             if outcome == "goal":
                 res.goals += 1
                 res.per_goal[key] += 1
-                tally.times.append(ticks / cfg.rate_hz)
+                tally.times.append(flight.t - t0)
                 tally.paths.append(path_m)
                 continue
             if outcome == "crash":

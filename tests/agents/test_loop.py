@@ -70,7 +70,9 @@ class PeerSensors:
 class RangeAltitude:
     """Stand-in altitude source for the empty room: height above the floor at z = 0."""
 
-    def update(self, depth_m: np.ndarray, imu_vz: float, t: float, attitude: object = None) -> float:
+    def update(
+        self, depth_m: np.ndarray, imu_vz: float, t: float, attitude: object = None, imu_dz: object = None
+    ) -> float:
         return float(np.median(depth_m)) if float(np.median(depth_m)) > 0.06 else 0.0
 
 
@@ -89,7 +91,9 @@ class CoastingAltitude:
         self.t: float | None = None
         self.calls = 0
 
-    def update(self, depth_m: np.ndarray, imu_vz: float, t: float, attitude: object = None) -> float:
+    def update(
+        self, depth_m: np.ndarray, imu_vz: float, t: float, attitude: object = None, imu_dz: object = None
+    ) -> float:
         self.calls += 1
         if self.calls == 1:
             time.sleep(self.first_update_s)

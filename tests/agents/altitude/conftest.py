@@ -66,23 +66,37 @@ def fly(
     blind: np.ndarray | None = None,
     boxes: Boxes = PLATFORM,
     camera: DownwardCameraParams | None = None,
+    skip: np.ndarray | None = None,
 ) -> Flown:
     """Fly ``positions`` (level attitude) and feed every frame to ``filt``.
 
-    ``blind`` marks frames whose depth image is all ``nan``.
+    ``blind`` marks frames whose depth image is all ``nan``. ``skip`` marks frames the
+    consumer never sees (a late control tick): the IMU still samples them, and the next
+    frame fed carries their integrated displacement (``imu_dz``), as
+    :class:`agents.sensors.SimSensorSource` gives it. ``Flown`` then lists the fed frames only.
     """
     rng = np.random.default_rng(seed)
     cam = DownwardCamera(camera or CAMERA)
     imu = imu or Imu(ImuParams(), np.random.default_rng(seed + 1), 1)
     vel = np.gradient(positions, DT, axis=0)
-    est = []
+    est, fed = [], []
+    dz, vz_prev = None if skip is None else 0.0, None
     for k, p in enumerate(positions):
         depth = cam.render(p[None, :], np.zeros(1), boxes, rng)[0]
         if blind is not None and blind[k]:
             depth[:] = np.nan
-        reading = imu.step(vel[k][None, :], np.zeros((1, 3)), DT)
-        est.append(filt.update(depth, float(reading.vz[0]), k * DT, (0.0, 0.0)))
-    return Flown(np.arange(len(positions)) * DT, positions, floor_height(positions[:, :2], boxes), est)
+        vz = float(imu.step(vel[k][None, :], np.zeros((1, 3)), DT).vz[0])
+        if dz is not None and vz_prev is not None:
+            dz += 0.5 * (vz_prev + vz) * DT
+        vz_prev = vz
+        if skip is not None and skip[k]:
+            continue
+        first = not fed
+        est.append(filt.update(depth, vz, k * DT, (0.0, 0.0), imu_dz=None if dz is None or first else dz))
+        fed.append(k)
+        dz = None if dz is None else 0.0
+    pos = positions[fed]
+    return Flown(np.array(fed) * DT, pos, floor_height(pos[:, :2], boxes), est)
 
 
 @pytest.fixture

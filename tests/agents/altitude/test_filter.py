@@ -80,6 +80,62 @@ def test_all_patches_invalid_coasts_on_the_imu_and_says_so() -> None:
     assert f.level_frames() == []
 
 
+def _late_ticks(n: int, seed: int) -> np.ndarray:
+    """Frames a starved agent skips: runs of 0.33 to 1.33 s (10 to 40 frames) after about a third of ticks."""
+    rng = np.random.default_rng(seed)
+    skip = np.zeros(n, dtype=bool)
+    k = 30
+    while k < n - 1:
+        if rng.random() < 0.3:
+            run = int(rng.integers(10, 41))
+            skip[k : min(k + run, n - 1)] = True
+            k += run
+        k += 1
+    return skip
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_late_ticks_over_climbs_and_the_ledge_keep_the_estimate(seed: int) -> None:
+    """A starved agent reads a frame only every 0.3 to 1.3 s: no false level change, z stays on the truth.
+
+    Before the IMU displacement and the bias guard, a 1 s gap during a 0.3 m/s climb read as a
+    0.3 m floor step, and the bias swung to its limit after a few gaps.
+    """
+    low, high = [0.8, 0.0, 0.8], [0.8, 0.0, 2.4]
+    flight = np.concatenate(
+        [hover(low, 1.0)]
+        + [path((*low, 1.0), (*high, 0.3), (*low, 0.5)) for _ in range(2)]
+        + [hover([0.8, 0.0, 2.0], 1.0), path((0.8, 0.0, 2.0, 1.0), (3.2, 0.0, 2.0, 0.5)), hover([3.2, 0.0, 2.0], 1.0)]
+    )
+    skip = _late_ticks(len(flight), seed)
+    assert skip.sum() > 0.4 * len(flight)
+    filt = AltitudeFilter(home_floor_z=0.0)
+    f = fly(flight, filt, seed=seed, skip=skip)
+    true_steps = f.true_step_frames()
+    assert len(true_steps) == 1 and len(f.level_frames()) == 1, (f.level_frames(), true_steps)
+    assert abs(f.level_frames()[0] - true_steps[0]) <= 1
+    assert f.est[-1].floor_z == pytest.approx(1.0, abs=0.05)
+    assert f.err.max() < 0.08
+    assert abs(f.est[-1].vz_bias) < 0.1
+
+
+def test_a_frame_after_a_long_gap_corrects_z_but_not_the_bias() -> None:
+    filt = AltitudeFilter(home_floor_z=0.0)
+    flight = hover([0.8, 0.0, 1.5], 3.0)
+    skip = np.zeros(len(flight), dtype=bool)
+    skip[-31:-1] = True  # one second unseen before the last frame
+    imu = Imu(ImuParams(vz_bias_init_std=0.0, vz_bias_walk=0.0), np.random.default_rng(4), 1)
+    imu.bias[:] = 0.05
+    f = fly(flight, filt, seed=4, imu=imu, skip=skip)
+    before, after = f.est[-2], f.est[-1]
+    assert after.vz_bias == before.vz_bias  # a 1 s interval teaches nothing about the bias
+    assert abs(after.z - 1.5) < 0.05
+    with pytest.raises(ValueError, match="imu_dz must be finite"):
+        filt.update(np.full((60, 106), 1.5), 0.0, 10.0, imu_dz=float("nan"))
+    with pytest.raises(ValueError, match="bias_max_dt"):
+        AltitudeFilterParams(bias_max_dt=0.0)
+
+
 def test_bias_is_estimated_and_a_first_order_filter_leaks_it_into_the_floor_offset() -> None:
     flight = np.concatenate(
         [hover([0.8, 0.0, 2.0], 20.0), path((0.8, 0.0, 2.0, 1.0), (3.2, 0.0, 2.0, 0.5)), hover([3.2, 0.0, 2.0], 2.0)]

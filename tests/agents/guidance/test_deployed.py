@@ -57,3 +57,27 @@ def test_cli_deployed_stack_on_a_generated_building_prints_json() -> None:
     assert out["stack"] == "deployed" and out["scenario"] == "rooms:7"
     [row] = out["results"].values()
     assert row["attempts"] == 1 and row["goals"] + row["crashes"] + row["timeouts"] == 1
+
+
+def test_late_ticks_fly_on_with_the_stale_setpoint_then_hover() -> None:
+    """A starved agent (FlightConfig.late_tick_*): the vehicle flies the last setpoint for at most
+    ``stale_hover_s``, then hovers, while the loop misses ticks; the leg is still flown and timed
+    in vehicle time."""
+    course = parse_course(_course([]))
+    policy, shape = load_policy("apf")
+    cfg = FlightConfig(policy="apf", late_tick_p=0.3, late_tick_max_s=1.3)
+    on_time = evaluate_deployed(course, policy, shape, runs=1, cfg=FlightConfig(policy="apf"))
+    late = evaluate_deployed(course, policy, shape, runs=1, cfg=cfg)
+    assert (late.attempts, late.goals, late.crashes) == (3, 3, 0)
+    assert late.mean_time_s > on_time.mean_time_s  # the missed ticks cost vehicle time, and it is counted
+
+
+def test_late_tick_settings_are_checked() -> None:
+    with pytest.raises(ValueError, match="late_tick_p"):
+        FlightConfig(late_tick_p=1.5)
+    with pytest.raises(ValueError, match="at least two control ticks"):
+        FlightConfig(late_tick_p=0.2, late_tick_max_s=0.05)
+    r = _cli("--scenario", "demo", "--stack", "deployed", "--late-ticks", "0.3")
+    assert r.returncode == 2 and "expected P:MAX_S" in r.stderr
+    r = _cli("--scenario", "demo", "--late-ticks", "0.3:1.0")
+    assert r.returncode == 2 and "needs --stack deployed" in r.stderr
