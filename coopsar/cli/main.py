@@ -20,7 +20,7 @@ PLUGINS: tuple[str, ...] = (
     "sim.cli",
     "agents.altitude.cli",
     "agents.guidance.cli",
-    "gcs.allocation.cli",
+    "gcs.allocation.training.cli",
     "gcs.mapping.cli",
     "web.cli",
     "agents.cli",

@@ -13,8 +13,9 @@ to its nearest other free task]`` (all in scale units, arrival = distance flown 
 The scale is the mean start-to-task distance of the instance, so one model serves halls of
 any size.
 
-Feature set 2 (``version=2``, :data:`NODE_DIMS` / :data:`PAIR_DIMS`) adds the facts a
-partition of the tasks between the UAVs hinges on, all cheap to compute per epoch:
+The shipped feature set (:data:`FEATURE_SET` = 2, recorded as ``arch["features"]`` in the
+weights file) adds the facts a partition of the tasks between the UAVs hinges on, all
+cheap to compute per epoch:
 
 - task nodes: the earliest arrival of any UAV, the distance to the nearest other free
   task, the mean distance to the free tasks (how central the task is);
@@ -24,17 +25,8 @@ partition of the tasks between the UAVs hinges on, all cheap to compute per epoc
   the regret ``d_nk`` minus the UAV's nearest free distance, and whether this UAV is the
   one that reaches the task first.
 
-Feature set 3 (``version=3``) keeps set 2's node and pair features and changes the
-edges, so attention can be a non-monotonic function of distance and ignores finished work:
-
-- edge features: the scaled distance and four Gaussian radial basis functions of it
-  (centres 0, 0.5, 1 and 2, width 0.5); ``GATConv`` adds a *linear* edge term to its
-  attention logits, so a single distance channel can only make a head prefer near nodes or
-  far ones, while the basis lets a head attend to "the next ring" of tasks;
-- visited tasks send no messages (their out-edges are dropped, self-loops kept), so late in
-  a mission the attention softmax is spread over the free tasks and the UAVs only.
-
-Version 1 (the first shipped weights) is kept so old weight files still load.
+Sets 1 (the base features only) and 3 (radial-basis edge features, visited tasks
+silenced) were measured and dropped; their record is in ``weights/README.md``.
 """
 
 from __future__ import annotations
@@ -46,16 +38,18 @@ import torch
 
 from gcs.allocation.base import IDLE, AllocationState
 
-NODE_DIM = 6
-PAIR_DIM = 4
-NODE_DIMS = {1: NODE_DIM, 2: NODE_DIM + 3, 3: NODE_DIM + 3}
-"""Node feature width per feature-set version."""
-PAIR_DIMS = {1: PAIR_DIM, 2: PAIR_DIM + 3, 3: PAIR_DIM + 3}
-"""Pair feature width per feature-set version."""
-EDGE_DIMS = {1: 1, 2: 1, 3: 5}
-"""Edge feature width per feature-set version."""
-_RBF_CENTRES = (0.0, 0.5, 1.0, 2.0)
-_RBF_WIDTH = 0.5
+FEATURE_SET = 2
+"""The feature set of the shipped weights (``arch["features"]``), the only one built."""
+BASE_NODE_DIM = 6
+"""Width of the base node features (before the partition features)."""
+BASE_PAIR_DIM = 4
+"""Width of the base pair features (before the partition features)."""
+NODE_DIM = BASE_NODE_DIM + 3
+"""Node feature width."""
+PAIR_DIM = BASE_PAIR_DIM + 3
+"""Pair feature width."""
+EDGE_DIM = 1
+"""Edge feature width: the scaled distance."""
 _BIG = 1e3
 
 
@@ -124,8 +118,8 @@ def _nearest_other_free(ep: EpochBatch) -> torch.Tensor:
     return tt.min(dim=2).values.clamp(max=5.0)
 
 
-def node_features(ep: EpochBatch, version: int = 1) -> torch.Tensor:
-    """``(B, P, NODE_DIMS[version])`` node features."""
+def node_features(ep: EpochBatch) -> torch.Tensor:
+    """``(B, P, NODE_DIM)`` node features."""
     b, n, m = ep.needs.shape[0], ep.n_uavs, ep.n_tasks
     rel = ep.travelled - ep.travelled.min(dim=1, keepdim=True).values
     left = (~ep.visited).float().mean(dim=1, keepdim=True)
@@ -151,24 +145,23 @@ def node_features(ep: EpochBatch, version: int = 1) -> torch.Tensor:
         ],
         dim=-1,
     )
-    if version >= 2:
-        free = ep.available()
-        fm = free.float()
-        count = fm.sum(dim=1, keepdim=True).clamp(min=1.0)
-        arrival = _arrival(ep)
-        first = arrival.masked_fill(~free[:, None, :], _BIG).min(dim=1).values.clamp(max=5.0)
-        mean_free = (ep.dist[:, n:, n:] * fm[:, None, :]).sum(dim=2) / count
-        owner = torch.nn.functional.one_hot(arrival.argmin(dim=1), n).float() * fm[:, :, None]
-        share = owner.sum(dim=1) / count
-        near = ep.dist[:, :n, n:].masked_fill(~free[:, None, :], _BIG).min(dim=2).values.clamp(max=5.0)
-        uav = torch.cat([uav, torch.stack([share, near, torch.zeros(b, n)], dim=-1)], dim=-1)
-        extra = torch.stack([first, _nearest_other_free(ep), mean_free.clamp(max=5.0)], dim=-1)
-        task = torch.cat([task, extra], dim=-1)
+    free = ep.available()
+    fm = free.float()
+    count = fm.sum(dim=1, keepdim=True).clamp(min=1.0)
+    arrival = _arrival(ep)
+    first = arrival.masked_fill(~free[:, None, :], _BIG).min(dim=1).values.clamp(max=5.0)
+    mean_free = (ep.dist[:, n:, n:] * fm[:, None, :]).sum(dim=2) / count
+    owner = torch.nn.functional.one_hot(arrival.argmin(dim=1), n).float() * fm[:, :, None]
+    share = owner.sum(dim=1) / count
+    near = ep.dist[:, :n, n:].masked_fill(~free[:, None, :], _BIG).min(dim=2).values.clamp(max=5.0)
+    uav = torch.cat([uav, torch.stack([share, near, torch.zeros(b, n)], dim=-1)], dim=-1)
+    extra = torch.stack([first, _nearest_other_free(ep), mean_free.clamp(max=5.0)], dim=-1)
+    task = torch.cat([task, extra], dim=-1)
     return torch.cat([uav, task], dim=1)
 
 
-def pair_features(ep: EpochBatch, version: int = 1) -> torch.Tensor:
-    """``(B, N, M, PAIR_DIMS[version])`` features of every (UAV, task) pair."""
+def pair_features(ep: EpochBatch) -> torch.Tensor:
+    """``(B, N, M, PAIR_DIM)`` features of every (UAV, task) pair."""
     n = ep.n_uavs
     d = ep.dist[:, :n, n:]
     arrival = _arrival(ep)
@@ -181,16 +174,15 @@ def pair_features(ep: EpochBatch, version: int = 1) -> torch.Tensor:
     comp = (arrival - peer_best).clamp(-5.0, 5.0)
     iso = _nearest_other_free(ep)[:, None, :].expand(-1, n, -1)
     parts = [d, arrival, comp, iso]
-    if version >= 2:
-        free = ep.available()[:, None, :].expand(-1, n, -1)
-        dm = d.masked_fill(~free, _BIG)
-        count = free.float().sum(dim=2, keepdim=True).clamp(min=1.0)
-        rank = dm.argsort(dim=2).argsort(dim=2).float() / count
-        near = dm.min(dim=2, keepdim=True).values
-        regret = (d - near).clamp(-5.0, 5.0)
-        am = arrival.masked_fill(~free, _BIG)
-        mine = (am <= am.min(dim=1, keepdim=True).values + 1e-6).float()
-        parts += [rank.clamp(max=1.0), regret, mine]
+    free = ep.available()[:, None, :].expand(-1, n, -1)
+    dm = d.masked_fill(~free, _BIG)
+    count = free.float().sum(dim=2, keepdim=True).clamp(min=1.0)
+    rank = dm.argsort(dim=2).argsort(dim=2).float() / count
+    near = dm.min(dim=2, keepdim=True).values
+    regret = (d - near).clamp(-5.0, 5.0)
+    am = arrival.masked_fill(~free, _BIG)
+    mine = (am <= am.min(dim=1, keepdim=True).values + 1e-6).float()
+    parts += [rank.clamp(max=1.0), regret, mine]
     return torch.stack(parts, dim=-1)
 
 
@@ -219,20 +211,8 @@ def edge_attr(ep: EpochBatch) -> torch.Tensor:
     return ep.dist.reshape(-1, 1)
 
 
-def graph_edges(ep: EpochBatch, version: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
-    """Edge index ``(2, E)`` and edge features ``(E, EDGE_DIMS[version])`` of a batch.
-
-    Sets 1 and 2: the fully connected graph with the scaled distance. Set 3: the distance
-    and its radial basis expansion, without the out-edges of visited tasks.
-    """
+def graph_edges(ep: EpochBatch) -> tuple[torch.Tensor, torch.Tensor]:
+    """Edge index ``(2, E)`` and edge features ``(E, EDGE_DIM)`` of a batch: the fully
+    connected graph with self-loops and the scaled distance."""
     b, p = ep.dist.shape[:2]
-    ei = full_edges(b, p)
-    if version < 3:
-        return ei, edge_attr(ep)
-    d = ep.dist.reshape(-1, 1)
-    centres = torch.tensor(_RBF_CENTRES)[None, :]
-    ea = torch.cat([d, torch.exp(-(((d - centres) / _RBF_WIDTH) ** 2))], dim=1)
-    n = ep.n_uavs
-    silent = torch.cat([torch.zeros(b, n, dtype=torch.bool), ep.visited], dim=1).reshape(-1)
-    keep = ~silent[ei[0]] | (ei[0] == ei[1])
-    return ei[:, keep], ea[keep]
+    return full_edges(b, p), edge_attr(ep)

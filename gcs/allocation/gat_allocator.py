@@ -3,7 +3,7 @@
 Loads the shipped weights (``weights/gat.pt``), builds the epoch's graph from an
 :class:`~gcs.allocation.base.AllocationState` and decodes the joint action of all asking
 UAVs from one forward pass, in UAV order, each masking the tasks already chosen (the same
-decoding as training, :func:`gcs.allocation.batch_env.run_batch`).
+decoding as training, :func:`gcs.allocation.training.batch_env.run_batch`).
 
 The distance unit (the mean start-to-task distance) is fixed at the first decision after
 :meth:`GATAllocator.reset`, so features keep one scale for a whole mission.
@@ -18,7 +18,7 @@ import torch
 
 from coopsar.threads import use_threads
 from gcs.allocation.base import IDLE, AllocationState, Assignment
-from gcs.allocation.features import NODE_DIMS, from_state, instance_scale
+from gcs.allocation.features import from_state, instance_scale
 from gcs.allocation.model import NEG, GATAllocatorNet, idle_blocked
 from gcs.allocation.solo import SoloRoute
 
@@ -57,6 +57,8 @@ class GATAllocator:
 
         Raises:
             FileNotFoundError: when the weights file does not exist.
+            ValueError: when the file has no ``arch`` record (the first weights, feature
+                set 1, no longer built) or records another feature set.
         """
         path = Path(weights) if weights else WEIGHTS
         if not path.exists():
@@ -65,10 +67,11 @@ class GATAllocator:
         blob = torch.load(path, map_location="cpu", weights_only=False)
         arch = dict(blob.get("arch") or {})
         if "features" not in arch:
-            # files without an "arch" record: the input width tells the feature set
-            width = blob["net"]["pre.weight"].shape[1]
-            arch["features"] = next((v for v, dim in NODE_DIMS.items() if dim == width), 1)
-        net = GATAllocatorNet(**arch)
+            raise ValueError(f"{path} has no architecture record: feature-set-1 weights are no longer supported")
+        try:
+            net = GATAllocatorNet(**arch)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
         net.load_state_dict(blob["net"])
         return cls(net, sample=sample, seed=seed, temperature=float(blob.get("sample_temperature", 1.0)))
 

@@ -1,4 +1,4 @@
-"""The GAT allocation network: a graph encoder, a per-UAV task scorer and twin critics.
+"""The GAT allocation network: a graph encoder and a per-UAV task scorer.
 
 - Preprocessing: linear layer from the node features to 64, BatchNorm, LeakyReLU.
 - Encoder: two stacked ``torch_geometric`` ``GATConv`` layers, five heads each (16 wide,
@@ -9,9 +9,8 @@
   peers finish); a masked ``(M+1)``-way softmax per UAV gives the joint action of all
   UAVs from one forward pass. Completed tasks and tasks a peer holds are masked; idle is
   masked only where it would stall the mission (:func:`idle_blocked`).
-- Critics: two Q heads sharing the encoder; each takes the chosen action (an ``(M+1)``
-  probability row per UAV) concatenated, as the action-weighted task embedding and the
-  idle probability, before its final layers (used by TD3).
+
+The twin Q heads of the TD3 trainer were dropped with it (``weights/README.md``).
 """
 
 from __future__ import annotations
@@ -21,9 +20,10 @@ from torch import nn
 from torch_geometric.nn import GATConv
 
 from gcs.allocation.features import (
-    EDGE_DIMS,
-    NODE_DIMS,
-    PAIR_DIMS,
+    EDGE_DIM,
+    FEATURE_SET,
+    NODE_DIM,
+    PAIR_DIM,
     EpochBatch,
     graph_edges,
     node_features,
@@ -52,30 +52,32 @@ def idle_blocked(needs: torch.Tensor, held: torch.Tensor, u: int, assigned: torc
 
 
 class GATAllocatorNet(nn.Module):
-    """Actor (and optional twin critics) over the UAV-task graph.
+    """Actor over the UAV-task graph.
 
     Args:
         hidden: embedding width (the paper's 64).
         heads: attention heads per GATConv layer (the paper's 5).
         head_dim: width of each head; the heads are concatenated (``heads * head_dim``).
-        critics: build the twin Q heads (TD3 training).
-        features: feature-set version (:mod:`gcs.allocation.features`; 1 for the first
-            shipped weights, 2 adds territory, rank and regret features, 3 adds radial
-            basis edge features and silences visited tasks).
+        features: feature set, as recorded in a weights file's ``arch``; only
+            :data:`~gcs.allocation.features.FEATURE_SET` is built.
+
+    Raises:
+        ValueError: for any other feature set (sets 1 and 3 were dropped).
     """
 
-    def __init__(
-        self, hidden: int = 64, heads: int = 5, head_dim: int = 16, critics: bool = False, features: int = 1
-    ) -> None:
+    def __init__(self, hidden: int = 64, heads: int = 5, head_dim: int = 16, features: int = FEATURE_SET) -> None:
         super().__init__()
-        if features not in NODE_DIMS:
-            raise ValueError(f"unknown feature set {features}; choose from {sorted(NODE_DIMS)}")
+        if features != FEATURE_SET:
+            raise ValueError(
+                f"feature set {features} is not built (only set {FEATURE_SET}, the shipped weights'; sets 1 and 3"
+                " were dropped, see gcs/allocation/weights/README.md)"
+            )
         self.features = features
-        self.pre = nn.Linear(NODE_DIMS[features], hidden)
+        self.pre = nn.Linear(NODE_DIM, hidden)
         self.bn = nn.BatchNorm1d(hidden)
         self.act = nn.LeakyReLU(0.1)
         width = head_dim * heads
-        edim = EDGE_DIMS[features]
+        edim = EDGE_DIM
         self.gat1 = GATConv(
             hidden, head_dim, heads=heads, concat=True, edge_dim=edim, residual=True, add_self_loops=False
         )
@@ -88,7 +90,7 @@ class GATAllocatorNet(nn.Module):
         self.score_u = nn.Linear(hidden, 2 * hidden)
         self.score_t = nn.Linear(hidden, 2 * hidden, bias=False)
         self.score_g = nn.Linear(hidden, 2 * hidden, bias=False)
-        self.score_p = nn.Linear(PAIR_DIMS[features], 2 * hidden, bias=False)
+        self.score_p = nn.Linear(PAIR_DIM, 2 * hidden, bias=False)
         self.score = nn.Sequential(
             nn.LeakyReLU(0.1),
             nn.Linear(2 * hidden, hidden),
@@ -96,21 +98,13 @@ class GATAllocatorNet(nn.Module):
             nn.Linear(hidden, 1),
         )
         self.idle = nn.Sequential(nn.Linear(2 * hidden + 3, hidden), nn.LeakyReLU(0.1), nn.Linear(hidden, 1))
-        self.q_heads = (
-            nn.ModuleList(
-                nn.Sequential(nn.Linear(4 * hidden + 1, 2 * hidden), nn.LeakyReLU(0.1), nn.Linear(2 * hidden, 1))
-                for _ in range(2)
-            )
-            if critics
-            else None
-        )
 
     def encode(self, ep: EpochBatch) -> torch.Tensor:
         """``(B, P, hidden)`` node embeddings."""
         b, p = ep.dist.shape[:2]
-        x = node_features(ep, self.features).reshape(b * p, -1)
+        x = node_features(ep).reshape(b * p, -1)
         x = self.act(self.bn(self.pre(x)))
-        ei, ea = graph_edges(ep, self.features)
+        ei, ea = graph_edges(ep)
         x = self.act(self.gat1(x, ei, ea))
         x = self.act(self.gat2(x, ei, ea))
         return x.reshape(b, p, -1)
@@ -131,7 +125,7 @@ class GATAllocatorNet(nn.Module):
         n = ep.n_uavs
         hu, ht = h[:, :n], h[:, n:]
         g = h.mean(dim=1)
-        pf = pair_features(ep, self.features)
+        pf = pair_features(ep)
         first = (
             (self.score_u(hu) + self.score_g(g)[:, None, :])[:, :, None, :]
             + self.score_t(ht)[:, None, :, :]
@@ -145,17 +139,3 @@ class GATAllocatorNet(nn.Module):
         idle_logit = self.idle(idle_in)
         out = torch.cat([idle_logit, task_logit], dim=-1)
         return out.masked_fill(~self.mask(ep), NEG)
-
-    def q_values(self, ep: EpochBatch, action: torch.Tensor, h: torch.Tensor | None = None) -> list[torch.Tensor]:
-        """Twin ``(B,)`` Q-values of ``action`` (``(B, N, M+1)`` probabilities), over askers."""
-        if self.q_heads is None:
-            raise RuntimeError("this network was built without critics")
-        h = self.encode(ep) if h is None else h
-        n = ep.n_uavs
-        hu, ht = h[:, :n], h[:, n:]
-        g = h.mean(dim=1)
-        chosen = torch.einsum("bnm,bmh->bnh", action[..., 1:], ht)
-        x = torch.cat([hu, g[:, None, :].expand(-1, n, -1), chosen, hu * chosen, action[..., :1]], dim=-1)
-        w = ep.needs.float()
-        denom = w.sum(dim=1).clamp(min=1.0)
-        return [(head(x).squeeze(-1) * w).sum(dim=1) / denom for head in self.q_heads]

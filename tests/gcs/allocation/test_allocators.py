@@ -12,25 +12,25 @@ from gcs.allocation.gat_allocator import GATAllocator
 from gcs.allocation.instance import AllocationInstance
 from gcs.allocation.model import GATAllocatorNet
 from gcs.allocation.registry import make_allocator, names
-from gcs.allocation.rollout import check_assignment, rollout, route_costs
+from gcs.allocation.training.rollout import check_assignment, rollout, route_costs
 from tests.gcs.allocation.strategies import instances, random_instance
 
 CLASSICAL = ("greedy", "auction", "matching", "reference")
 
 
-def _gat(sample: bool = False, features: int = 1) -> GATAllocator:
+def _gat(sample: bool = False) -> GATAllocator:
     import torch
 
     torch.manual_seed(0)
-    return GATAllocator(GATAllocatorNet(features=features), sample=sample, seed=1)
+    return GATAllocator(GATAllocatorNet(), sample=sample, seed=1)
 
 
 def _all_methods() -> list:
     import torch
 
     torch.manual_seed(0)
-    cold = GATAllocator(GATAllocatorNet(features=2), sample=True, seed=2, temperature=0.5)
-    return [make_allocator(n) for n in CLASSICAL] + [_gat(), _gat(sample=True), _gat(features=2), cold]
+    cold = GATAllocator(GATAllocatorNet(), sample=True, seed=2, temperature=0.5)
+    return [make_allocator(n) for n in CLASSICAL] + [_gat(), _gat(sample=True), cold]
 
 
 def test_registry_names_and_errors() -> None:
@@ -101,3 +101,17 @@ def test_gat_with_one_uav_flies_a_short_open_path(n_tasks: int) -> None:
     if n_tasks <= 13:
         ref = rollout(make_allocator("reference"), inst)
         assert gat.makespan == pytest.approx(ref.makespan)
+
+
+def test_gat_weights_of_a_dropped_feature_set_are_refused_by_name(tmp_path) -> None:
+    import torch
+
+    net = GATAllocatorNet()
+    bare, old = tmp_path / "bare.pt", tmp_path / "set3.pt"
+    torch.save({"net": net.state_dict()}, bare)
+    torch.save({"net": net.state_dict(), "arch": {"features": 3, "head_dim": 16}}, old)
+    with pytest.raises(ValueError, match="no architecture record"):
+        GATAllocator.load(bare)
+    with pytest.raises(ValueError, match="feature set 3 is not built"):
+        GATAllocator.load(old)
+    assert GATAllocator.load().net.features == 2  # the shipped file loads

@@ -11,7 +11,7 @@ from gcs.allocation.anytime import PlanProblem, fly, make_result, search
 from gcs.allocation.base import IDLE, AllocationState
 from gcs.allocation.reference import solve_exact
 from gcs.allocation.registry import make_allocator
-from gcs.allocation.rollout import rollout
+from gcs.allocation.training.rollout import rollout
 from tests.gcs.allocation.strategies import random_instance
 
 

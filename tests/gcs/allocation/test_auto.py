@@ -17,7 +17,7 @@ from gcs.allocation.env import check_assignment
 from gcs.allocation.instance import from_scenario
 from gcs.allocation.planner import Planner
 from gcs.allocation.registry import make_allocator
-from gcs.allocation.rollout import rollout
+from gcs.allocation.training.rollout import rollout
 from tests.gcs.allocation.strategies import random_instance
 
 pytestmark = pytest.mark.integration

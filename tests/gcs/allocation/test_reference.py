@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from gcs.allocation.instance import AllocationInstance
 from gcs.allocation.reference import ReferenceAllocator, solve, solve_exact, solve_ortools
-from gcs.allocation.rollout import rollout, route_costs
+from gcs.allocation.training.rollout import rollout, route_costs
 from tests.gcs.allocation.strategies import random_instance
 
 

@@ -32,7 +32,7 @@ def state_of(ep: EpochBatch, i: int) -> AllocationState:
 
 
 class PlanTeacher:
-    """Labels for :func:`gcs.allocation.batch_env.run_batch` (call :meth:`start` per batch).
+    """Labels for :func:`gcs.allocation.training.batch_env.run_batch` (call :meth:`start` per batch).
 
     Args:
         exact_max: largest free-task count solved exactly for two UAVs.

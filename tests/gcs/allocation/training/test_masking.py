@@ -7,11 +7,11 @@ import pytest
 import torch
 
 from gcs.allocation.base import IDLE, AllocationState
-from gcs.allocation.batch_env import run_batch
 from gcs.allocation.features import instance_scale
 from gcs.allocation.gat_allocator import GATAllocator
 from gcs.allocation.model import GATAllocatorNet
-from gcs.allocation.rollout import rollout
+from gcs.allocation.training.batch_env import run_batch
+from gcs.allocation.training.rollout import rollout
 from tests.gcs.allocation.strategies import random_instance
 
 
@@ -20,19 +20,18 @@ def _net(seed: int = 0, **kw) -> GATAllocatorNet:
     return GATAllocatorNet(**kw).eval()
 
 
-@pytest.mark.parametrize("features", [1, 2])
-def test_completed_and_held_tasks_are_masked(features: int) -> None:
+def test_completed_and_held_tasks_are_masked() -> None:
     inst = random_instance(1, 3, 8)
     visited = np.array([True, False, True, False, False, False, False, False])
     held = np.full(8, IDLE, dtype=np.int64)
     held[3] = 2
     state = AllocationState(inst.dist, visited, held, np.array([True, True, False]))
-    probs = GATAllocator(_net(features=features)).probabilities(state)
+    probs = GATAllocator(_net()).probabilities(state)
     assert probs.shape == (3, 9)
     assert np.allclose(probs[:, 1 + 0], 0) and np.allclose(probs[:, 1 + 2], 0) and np.allclose(probs[:, 1 + 3], 0)
     np.testing.assert_allclose(probs.sum(axis=1), 1.0, rtol=1e-5)
     for _ in range(5):
-        a = GATAllocator(_net(features=features), sample=True, seed=_).allocate(state)
+        a = GATAllocator(_net(), sample=True, seed=_).allocate(state)
         assert a[2] == IDLE and not {0, 2, 3} & set(a.tolist())
 
 
@@ -101,9 +100,8 @@ def test_two_uavs_never_share_a_task_even_when_both_prefer_it() -> None:
     assert torch.isfinite(out.makespan).all()
 
 
-@pytest.mark.parametrize("features", [1, 2])
-def test_batched_training_env_matches_the_benchmark_rollout(features: int) -> None:
-    net = _net(3, features=features)
+def test_batched_training_env_matches_the_benchmark_rollout() -> None:
+    net = _net(3)
     for seed, (n, m) in enumerate([(2, 7), (3, 9), (5, 12)]):
         inst = random_instance(seed, n, m)
         s = instance_scale(inst.dist, n)

@@ -92,7 +92,7 @@ def load_cache(path: Path = CACHE) -> dict[str, ReferenceEntry]:
 def save_cache(entries: dict[str, ReferenceEntry], path: Path = CACHE) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     body = {
-        "about": "Reference min-max open-path makespans of the benchmark groups (gcs/allocation/groups.py).",
+        "about": "Reference min-max open-path makespans of the benchmark groups (gcs/allocation/training/groups.py).",
         "entries": {k: asdict(v) for k, v in sorted(entries.items())},
     }
     path.write_text(json.dumps(body, indent=0, separators=(",", ":")) + "\n")
@@ -102,7 +102,7 @@ def solve_reference(instance: AllocationInstance, time_limit_s: float) -> tuple[
     """Solve one instance with the reference solver, warm-started from the best baseline."""
     from gcs.allocation.reference import exact_limit, solve_exact, solve_ortools
     from gcs.allocation.registry import make_allocator
-    from gcs.allocation.rollout import rollout
+    from gcs.allocation.training.rollout import rollout
 
     n = instance.n_uavs
     st, tt = instance.dist[:n, n:], instance.dist[n:, n:]

@@ -1,7 +1,7 @@
 """Imitation data: teacher-driven missions with injected mistakes, and the imitation loss.
 
 :func:`collect` flies missions in :class:`~gcs.allocation.env.AllocationEnv` following the
-:class:`~gcs.allocation.teacher.PlanTeacher`, except that with probability ``noise`` an
+:class:`~gcs.allocation.training.teacher.PlanTeacher`, except that with probability ``noise`` an
 asking UAV takes a random one of its few nearest free tasks instead; the teacher then
 re-plans from the state that mistake produced, so the data covers recoveries (DART-style
 noise injection, far cheaper than running the network in the loop). Every epoch yields
@@ -15,11 +15,7 @@ student's own mistakes lead to, which is where a greedy-decoded policy loses its
 
 :func:`imitation_loss` is the cross-entropy of the network's per-UAV softmax to those
 labels (idle included), with the tasks of lower-index askers masked and the stall rule
-applied as at decoding time. Where a sample carries exact regrets
-(:mod:`gcs.allocation.regret`: small two-UAV states), the one-hot target of that UAV is
-replaced by ``softmax(-regret / temperature)`` over the tasks, and the expected regret
-under the network's softmax is added with a weight: the student then learns how bad each
-alternative is, not only which one the teacher took.
+applied as at decoding time.
 """
 
 from __future__ import annotations
@@ -35,8 +31,7 @@ from gcs.allocation.env import AllocationEnv, EnvConfig
 from gcs.allocation.features import EpochBatch, from_state
 from gcs.allocation.instance import AllocationInstance
 from gcs.allocation.model import NEG, GATAllocatorNet, idle_blocked
-from gcs.allocation.regret import exact_regrets
-from gcs.allocation.teacher import PlanTeacher
+from gcs.allocation.training.teacher import PlanTeacher
 
 
 @dataclass
@@ -45,7 +40,6 @@ class Sample:
 
     epoch: EpochBatch
     labels: np.ndarray
-    regrets: np.ndarray | None = None
 
 
 Student = Callable[[AllocationState], np.ndarray]
@@ -76,7 +70,6 @@ def collect(
     noise: float,
     student: Student | None = None,
     beta: float = 0.0,
-    regrets: bool = False,
 ) -> list[Sample]:
     """Samples of one mission on scaled distances ``dist``.
 
@@ -89,8 +82,6 @@ def collect(
             instead of the executed action.
         student: when given, its decisions are flown (DAgger), else the teacher's.
         beta: with a student, probability per epoch of flying the teacher's decision.
-        regrets: attach exact regrets where :func:`~gcs.allocation.regret.exact_regrets`
-            applies.
     """
     env, state = _start(dist, n_uavs, teacher)
     out: list[Sample] = []
@@ -98,7 +89,7 @@ def collect(
     while not done:
         labels = teacher.label(0, state)
         if state.needs.any():
-            out.append(_sample(state, labels, regrets))
+            out.append(Sample(from_state(state, 1.0), labels.copy()))
         action = np.where(state.needs & (labels >= 0), labels, IDLE)
         if student is not None and state.needs.any() and rng.random() >= beta:
             action = np.asarray(student(state), dtype=np.int64)
@@ -114,7 +105,7 @@ def collect(
     return out
 
 
-def first_epoch(dist: np.ndarray, n_uavs: int, teacher: PlanTeacher, regrets: bool = False) -> Sample:
+def first_epoch(dist: np.ndarray, n_uavs: int, teacher: PlanTeacher) -> Sample:
     """The labelled first decision epoch of a mission on ``dist`` (every UAV asks).
 
     The first epoch places every UAV at once and decides the split of the hall between
@@ -123,7 +114,7 @@ def first_epoch(dist: np.ndarray, n_uavs: int, teacher: PlanTeacher, regrets: bo
     ones at the price of a single teacher plan each.
     """
     _, state = _start(dist, n_uavs, teacher)
-    return _sample(state, teacher.label(0, state), regrets)
+    return Sample(from_state(state, 1.0), teacher.label(0, state).copy())
 
 
 def _start(dist: np.ndarray, n_uavs: int, teacher: PlanTeacher) -> tuple[AllocationEnv, AllocationState]:
@@ -133,57 +124,17 @@ def _start(dist: np.ndarray, n_uavs: int, teacher: PlanTeacher) -> tuple[Allocat
     return env, env.reset()
 
 
-def _sample(state: AllocationState, labels: np.ndarray, regrets: bool) -> Sample:
-    """The labelled sample of ``state`` (exact regrets attached when asked and defined)."""
-    reg = exact_regrets(state, labels) if regrets else None
-    return Sample(from_state(state, 1.0), labels.copy(), reg)
-
-
-def stack(samples: list[Sample]) -> tuple[EpochBatch, torch.Tensor, torch.Tensor | None]:
-    """One batch (all samples of the same size), its ``(B, N)`` labels and ``(B, N, M)``
-    regrets (NaN where unknown; None when no sample has any)."""
+def stack(samples: list[Sample]) -> tuple[EpochBatch, torch.Tensor]:
+    """One batch (all samples of the same size) and its ``(B, N)`` labels."""
     fields = ("dist", "visited", "held", "needs", "travelled")
     ep = EpochBatch(*(torch.cat([getattr(s.epoch, f) for s in samples]) for f in fields))
     labels = torch.as_tensor(np.stack([s.labels for s in samples]), dtype=torch.long)
-    if all(s.regrets is None for s in samples):
-        return ep, labels, None
-    blank = np.full((ep.n_uavs, ep.n_tasks), np.nan)
-    reg = np.stack([blank if s.regrets is None else s.regrets for s in samples])
-    return ep, labels, torch.as_tensor(reg, dtype=torch.float32)
+    return ep, labels
 
 
-def _soft_terms(
-    lg: torch.Tensor, reg: torch.Tensor, temperature: float, weight: float
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Per-row loss against regret targets, and the rows it applies to.
-
-    Args:
-        lg: ``(B, M+1)`` decoding-masked logits of one UAV (column 0 idle).
-        reg: ``(B, M)`` regrets of that UAV, NaN where unknown or not allowed.
-    """
-    known = torch.isfinite(reg) & (lg[:, 1:] > NEG / 2)
-    rows = known.any(dim=1)
-    r = torch.where(known, reg, torch.zeros_like(reg))
-    target = torch.softmax((-r / temperature).masked_fill(~known, NEG), dim=1)
-    logp = torch.log_softmax(lg, dim=1)[:, 1:]
-    ce = -(target * logp.masked_fill(~known, 0.0)).sum(dim=1)
-    expected = (logp.exp() * r).sum(dim=1)
-    return ce + weight * expected, rows
-
-
-def imitation_loss(
-    net: GATAllocatorNet,
-    ep: EpochBatch,
-    labels: torch.Tensor,
-    regrets: torch.Tensor | None = None,
-    temperature: float = 0.02,
-    regret_weight: float = 10.0,
-) -> tuple[torch.Tensor, float]:
-    """Mean loss over labelled (epoch, UAV) pairs, and the top-1 agreement with the labels.
-
-    Pairs with known regrets use the soft target and expected-regret term
-    (:func:`_soft_terms`), the others the cross-entropy to the teacher's task.
-    """
+def imitation_loss(net: GATAllocatorNet, ep: EpochBatch, labels: torch.Tensor) -> tuple[torch.Tensor, float]:
+    """Mean cross-entropy to the teacher's task over labelled (epoch, UAV) pairs, and the
+    top-1 agreement with the labels."""
     logits = net.logits(ep)
     b, n, k = logits.shape
     taken = torch.zeros(b, k, dtype=torch.bool)
@@ -198,17 +149,10 @@ def imitation_loss(
         idle_col = torch.where(none_left, torch.zeros_like(lg[:, :1]), lg[:, :1]).masked_fill(block, NEG)
         lg = torch.cat([idle_col, lg[:, 1:]], dim=1)
         ok = ok & (torch.gather(lg, 1, (lab + 1).clamp(min=0)[:, None]).squeeze(1) > NEG / 2)
-        soft = torch.zeros_like(ok)
-        if regrets is not None:
-            row_loss, soft = _soft_terms(lg, regrets[:, u], temperature, regret_weight)
-            soft = soft & ep.needs[:, u] & (lab >= 0)
-            if soft.any():
-                losses.append(row_loss[soft])
         if ok.any():
             logp = torch.log_softmax(lg[ok], dim=-1)
             target = lab[ok] + 1
-            hard = ~soft[ok]
-            losses.append(-logp.gather(1, target[:, None]).squeeze(1)[hard])
+            losses.append(-logp.gather(1, target[:, None]).squeeze(1))
             hits.append((logp.argmax(dim=-1) == target).float())
         task = ep.needs[:, u] & (lab >= 0)
         onehot = torch.nn.functional.one_hot((lab + 1).clamp(min=0), k).bool() & task[:, None]

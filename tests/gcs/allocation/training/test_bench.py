@@ -9,16 +9,16 @@ import pytest
 import torch
 
 from coopsar.cli.main import main
-from gcs.allocation.bench import check_targets, render, run
-from gcs.allocation.groups import Group
 from gcs.allocation.model import GATAllocatorNet
+from gcs.allocation.training.bench import check_targets, render, run
+from gcs.allocation.training.groups import Group
 
 
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory: pytest.TempPathFactory) -> Path:
     torch.manual_seed(0)
     path = tmp_path_factory.mktemp("w") / "gat.pt"
-    torch.save({"net": GATAllocatorNet().state_dict()}, path)
+    torch.save({"net": GATAllocatorNet().state_dict(), "arch": {"features": 2, "head_dim": 16}}, path)
     return path
 
 
@@ -85,7 +85,7 @@ def test_cli_json_and_errors(capsys: pytest.CaptureFixture[str]) -> None:
 @pytest.mark.integration
 def test_auto_methods_under_both_cost_models(weights: Path) -> None:
     """The anytime planner's rows (first plan, producing stages) and the side-by-side ratios."""
-    from gcs.allocation.bench import render_side_by_side, side_by_side
+    from gcs.allocation.training.bench import render_side_by_side, side_by_side
 
     group = Group(2, 6, 2, 424_242, 0.0)
     results = {

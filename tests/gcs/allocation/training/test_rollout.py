@@ -8,7 +8,7 @@ import pytest
 from gcs.allocation.base import IDLE, AllocationState
 from gcs.allocation.greedy import GreedyAllocator
 from gcs.allocation.instance import AllocationInstance
-from gcs.allocation.rollout import InvalidAssignmentError, check_assignment, rollout, route_costs
+from gcs.allocation.training.rollout import InvalidAssignmentError, check_assignment, rollout, route_costs
 
 
 def _line_instance() -> AllocationInstance:

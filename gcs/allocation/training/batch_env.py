@@ -1,4 +1,4 @@
-"""Batched, differentiable-policy version of :func:`gcs.allocation.rollout.rollout`.
+"""Batched, differentiable-policy version of :func:`gcs.allocation.training.rollout.rollout`.
 
 Runs ``B`` missions of the same size at once in torch, with the same event semantics as
 the numpy simulator (epochs at arrivals, UAVs in flight shown at the node they fly to,
@@ -10,19 +10,14 @@ share a task.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from gcs.allocation.features import EpochBatch
 from gcs.allocation.model import NEG, GATAllocatorNet, idle_blocked
 
 _TIE = 1e-6
-
-Teacher = Callable[[int, EpochBatch], np.ndarray]
-"""Returns, for episode ``i`` of the batch, the teacher's task per UAV (``-1``: none)."""
 
 
 @dataclass
@@ -34,16 +29,14 @@ class BatchResult:
         total: ``(B,)`` distance flown by all UAVs.
         log_prob: ``(B,)`` sum of log-probabilities of the decoded actions.
         entropy: ``(B,)`` summed entropy of the asking UAVs' distributions.
-        imitation: mean cross-entropy to the teacher's choices (0 without a teacher).
         steps: ``(B,)`` moves between nodes of the busiest UAV (the paper's "steps", as in
-            :class:`gcs.allocation.rollout.RolloutResult`).
+            :class:`gcs.allocation.training.rollout.RolloutResult`).
     """
 
     makespan: torch.Tensor
     total: torch.Tensor
     log_prob: torch.Tensor
     entropy: torch.Tensor
-    imitation: torch.Tensor
     steps: torch.Tensor
 
 
@@ -53,13 +46,8 @@ def run_batch(
     n_uavs: int,
     *,
     sample: bool = True,
-    teacher: Teacher | None = None,
-    follow_teacher: float = 0.0,
     generator: torch.Generator | None = None,
     temperature: float = 1.0,
-    record: list[torch.Tensor] | None = None,
-    forced: list[torch.Tensor] | None = None,
-    sample_epoch: int | None = None,
 ) -> BatchResult:
     """Fly ``B`` missions with the policy.
 
@@ -68,19 +56,9 @@ def run_batch(
         dist: ``(B, P, P)`` scaled distances, starts first.
         n_uavs: ``N``.
         sample: sample actions (else argmax).
-        teacher: optional labeller for imitation (DAgger: states come from the policy).
-        follow_teacher: probability of executing the teacher's action instead (mixing).
         generator: random source for sampling.
         temperature: softmax temperature of sampling (``log_prob`` is of the tempered
             distribution); 1 in training.
-        record: when given, one ``(B, N)`` tensor per epoch is appended: the column each
-            UAV chose (0 idle, ``k + 1`` task ``k``), ``-1`` for UAVs that did not ask.
-        forced: per-epoch choices in ``record``'s format to execute instead of the
-            policy's (replaying a recorded mission, which the event semantics reproduce
-            exactly); ``imitation`` is then their mean cross-entropy (self-imitation).
-        sample_epoch: when given (with ``sample``), only that epoch is sampled and every
-            other one is decoded greedily: the missions follow the greedy one up to that
-            epoch, try another decision there and finish greedily (rollout improvement).
     """
     b, p, _ = dist.shape
     n, m = n_uavs, p - n_uavs
@@ -95,14 +73,11 @@ def run_batch(
     needs = torch.ones(b, n, dtype=torch.bool)
     log_prob = torch.zeros(b)
     entropy = torch.zeros(b)
-    imit_sum, imit_count = torch.zeros(()), 0
     now = torch.zeros(b)
     live = torch.ones(b, dtype=torch.bool)
     task_idx = torch.arange(n, p)
-    if teacher is not None and hasattr(teacher, "start"):
-        teacher.start(b)
-    for epoch in range(4 * p):
-        if not live.any() or (forced is not None and epoch >= len(forced)):
+    for _ in range(4 * p):
+        if not live.any():
             break
         rows = torch.where(target < 0, pos, n + target.clamp(min=0))
         idx = torch.cat([rows, task_idx.repeat(b, 1)], dim=1)
@@ -113,12 +88,8 @@ def run_batch(
         logits = net.logits(ep)
         if temperature != 1.0:
             logits = logits / temperature
-        labels = None
-        if teacher is not None:
-            labels = np.stack([teacher(i, ep) if live[i] else np.full(n, -1) for i in range(b)])
         taken = torch.zeros(b, m + 1, dtype=torch.bool)
         assigned = torch.zeros(b, dtype=torch.bool)
-        chosen = torch.full((b, n), -1, dtype=torch.long)
         for u in range(n):
             rows_u = ask[:, u]
             if not rows_u.any():
@@ -130,28 +101,10 @@ def run_batch(
             idle_col = idle_col.masked_fill(block, NEG)
             lg = torch.cat([idle_col, lg[:, 1:]], dim=1)
             logp = torch.log_softmax(lg, dim=-1)
-            if sample and (sample_epoch is None or epoch == sample_epoch):
+            if sample:
                 choice = torch.multinomial(logp.exp().detach(), 1, generator=generator).squeeze(1)
             else:
                 choice = logp.argmax(dim=-1)
-            if labels is not None:
-                lab = torch.as_tensor(labels[:, u], dtype=torch.long) + 1
-                ok = rows_u & (lab > 0)
-                ok &= torch.gather(lg, 1, lab.clamp(min=0)[:, None]).squeeze(1) > NEG / 2
-                if ok.any():
-                    imit_sum = imit_sum - logp[ok, lab[ok]].sum()
-                    imit_count += int(ok.sum())
-                    if follow_teacher > 0:
-                        swap = ok & (torch.rand(b, generator=generator) < follow_teacher)
-                        choice = torch.where(swap, lab, choice)
-            if forced is not None:
-                want = forced[epoch][:, u]
-                ok = rows_u & (want >= 0)
-                if ok.any():
-                    imit_sum = imit_sum - logp[ok, want[ok]].sum()
-                    imit_count += int(ok.sum())
-                choice = torch.where(ok, want, choice)
-            chosen[:, u] = torch.where(rows_u, choice, chosen[:, u])
             lp = logp[ar, choice]
             log_prob = log_prob + torch.where(rows_u, lp, torch.zeros(()))
             ent = -(logp.exp() * logp.clamp(min=-30)).sum(dim=-1)
@@ -166,8 +119,6 @@ def run_batch(
             clock[:, u] = torch.where(pick, now + leg, clock[:, u])
             target[:, u] = torch.where(pick, k, target[:, u])
             held[ar[pick], k[pick]] = u
-        if record is not None:
-            record.append(chosen)
         busy = target >= 0
         now = torch.where(busy, clock, torch.full_like(clock, float("inf"))).min(dim=1).values
         now = torch.where(torch.isfinite(now), now, torch.zeros_like(now))
@@ -180,7 +131,4 @@ def run_batch(
         pos[bi, ui] = n + kk
         target[bi, ui] = -1
         live = ~visited.all(dim=1)
-    imitation = imit_sum / max(imit_count, 1)
-    return BatchResult(
-        travelled.max(dim=1).values, travelled.sum(dim=1), log_prob, entropy, imitation, moves.max(dim=1).values
-    )
+    return BatchResult(travelled.max(dim=1).values, travelled.sum(dim=1), log_prob, entropy, moves.max(dim=1).values)

@@ -4,7 +4,7 @@ seeded random groups, with the paper's columns and the makespan gap to the refer
 Columns per method: total distance, makespan (largest distance flown by one UAV, open
 paths), steps (moves of the busiest UAV) and decision latency (wall time of one
 ``allocate`` call). On the random groups: mean, median and p95 of the makespan gap to the
-cached reference (:mod:`gcs.allocation.groups`) and the share of instances where the GAT
+cached reference (:mod:`gcs.allocation.training.groups`) and the share of instances where the GAT
 beats each baseline. ``gat`` is greedy decoding; ``gat16`` the best of 16 sampled
 rollouts (its latency is that of one sampled mission, not a single decision), sampled at
 the softmax temperature stored with the weights (``sample_temperature``, chosen on the
@@ -28,9 +28,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from coopsar.threads import use_threads
-from gcs.allocation.groups import GROUPS, Group, fingerprint, load_cache, solve_reference
 from gcs.allocation.instance import AllocationInstance, from_scenario
-from gcs.allocation.rollout import rollout
+from gcs.allocation.training.groups import GROUPS, Group, fingerprint, load_cache, solve_reference
+from gcs.allocation.training.rollout import rollout
 
 BASELINES = ("greedy", "auction", "matching")
 AUTO_TARGETS = {"2x10": 1.0, "3x20": 1.0, "5x50": 1.0}
@@ -94,8 +94,8 @@ def best_of_samples(weights: str | None, instance: AllocationInstance, samples: 
     """
     import torch
 
-    from gcs.allocation.batch_env import run_batch
     from gcs.allocation.features import instance_scale
+    from gcs.allocation.training.batch_env import run_batch
 
     gat = _gat(weights)
     net = gat.net
