@@ -23,9 +23,13 @@ setup-test: $(TEST_STAMP)
 demo: $(STAMP)
 	$(BIN)/coopsar demo --headless
 
+# Lint, format, the layers (import-linter contracts in pyproject.toml), dead code (vulture,
+# its allowlist in vulture_allowlist.py), then the tests.
 test: $(TEST_STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
+	$(BIN)/vulture
 	$(BIN)/python -m pytest
 
 # The installed versions are exactly the locked ones (CI runs this on its fresh install).

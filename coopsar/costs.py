@@ -119,10 +119,6 @@ class CostModel:
             return np.linalg.norm(d, axis=1)
         return np.linalg.norm(d[:, :2], axis=1) / self.cruise_speed + np.abs(d[:, 2]) / self.climb_speed
 
-    def path_cost(self, points: ArrayLike) -> float:
-        """Cost of a polyline flown segment by segment (no dwell)."""
-        return float(self.segment_costs(points).sum())
-
     def dwell(
         self,
         kind: Literal["pass_through", "delivery", "sync", "none"] = "pass_through",

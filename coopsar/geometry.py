@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from coopsar.scenario import Scenario
+from coopsar.schema import Scenario
 
 FloatArray = NDArray[np.float64]
 

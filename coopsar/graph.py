@@ -18,7 +18,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components, shortest_path
 
 from coopsar.geometry import Boxes, segment_clear
-from coopsar.scenario import Scenario
+from coopsar.schema import Scenario
 
 
 @dataclass(frozen=True)

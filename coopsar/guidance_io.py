@@ -23,8 +23,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-DEPTH_MIN = 0.4
-"""RealSense D455 minimum depth, metres."""
 DEPTH_MAX = 6.0
 """Depth range used by the policy, metres (the D455 is usable to about 6 m indoors)."""
 SCAN_SECTORS = 72

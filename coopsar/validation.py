@@ -25,7 +25,7 @@ from coopsar.geometry import (
     segment_box_distance,
     segment_clear,
 )
-from coopsar.scenario import DeliveryMission, MappingMission, Scenario
+from coopsar.schema import DeliveryMission, MappingMission, Scenario
 
 Problem = tuple[str, str]
 

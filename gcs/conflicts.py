@@ -345,13 +345,6 @@ def detect(a: Trajectory, b: Trajectory, cfg: ConflictConfig | None = None, firs
     return out
 
 
-def detect_all(
-    candidate: Trajectory, others: Sequence[Trajectory], cfg: ConflictConfig | None = None
-) -> list[Conflict]:
-    """Conflicts of ``candidate`` against every other trajectory."""
-    return [c for o in others if o.uav_id != candidate.uav_id for c in detect(candidate, o, cfg)]
-
-
 class _Pack:
     """Every committed trajectory's arrays stacked, so one candidate is checked against all at once."""
 
@@ -475,12 +468,6 @@ def _pair_distances(
     safe = np.where(vv > 1e-12, vv, 1.0)
     s = np.where(vv > 1e-12, np.clip(-np.einsum("ij,ij->i", r0, rv) / safe, 0.0, 1.0), 0.0)
     return ia, np.linalg.norm(r0 + rv * s[:, None], axis=1)
-
-
-def conflicts_any(candidate: Trajectory, others: Sequence[Trajectory], cfg: ConflictConfig) -> bool:
-    """Whether ``candidate`` conflicts with any other trajectory."""
-    a = _arrays(candidate)
-    return _Pack(others, cfg, a.lo, a.hi, candidate.start).hit(candidate, cfg)
 
 
 @dataclass

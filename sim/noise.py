@@ -64,12 +64,6 @@ def hash3(key: np.uint64, counter: np.uint64, index: np.uint64) -> np.uint64:
 
 
 @nb.njit(cache=True, inline="always")
-def table_normal(h: np.uint64, table: np.ndarray) -> float:
-    """Standard normal from the low bits of a hash."""
-    return table[h & NORMAL_MASK]
-
-
-@nb.njit(cache=True, inline="always")
 def hash_uniform_a(h: np.uint64) -> float:
     """Uniform in [0, 1) from bits 16..39 of a hash."""
     return float((h >> _S16) & _MASK24) * _INV24

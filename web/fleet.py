@@ -101,9 +101,6 @@ class ScriptedUav:
             with contextlib.suppress(websockets.ConnectionClosed):
                 await self._ws.send(proto.encode(msg))
 
-    def of_type(self, kind: type) -> list[Any]:
-        return [r.msg for r in self.received if isinstance(r.msg, kind)]
-
     async def stop(self) -> None:
         """Close the link and do not reconnect."""
         self._stop.set()

@@ -22,6 +22,7 @@ PLUGINS: tuple[str, ...] = (
     "agents.guidance.cli",
     "gcs.allocation.training.cli",
     "gcs.mapping.cli",
+    "gcs.mission.cli",
     "web.cli",
     "agents.cli",
     "coopsar.demo.cli",

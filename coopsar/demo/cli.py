@@ -89,19 +89,6 @@ def _bench_soak(args: argparse.Namespace) -> int:
     return 0 if result["verdict"]["ok"] else 1
 
 
-def _bench_mapping(args: argparse.Namespace) -> int:
-    from coopsar.demo.runner import DemoError
-    from coopsar.demo.speedup import render, run
-
-    try:
-        result = run(tuple(args.scenario), args.policy, args.speed, args.allocator, args.run_dir)
-    except (DemoError, ValueError) as exc:
-        print(f"bench mapping failed: {exc}", file=sys.stderr)
-        return 1
-    print(json.dumps(result, default=str) if args.json else render(result))
-    return 0
-
-
 def register(cli: CommandLine) -> None:
     p = cli.command(
         "demo",
@@ -156,19 +143,6 @@ def register(cli: CommandLine) -> None:
         help="the SITL vehicles' firmware profile (the agents learn it from the heartbeat; default px4)",
     )
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
-
-    b = cli.subcommand(
-        "bench",
-        "mapping",
-        "mapping time with one UAV against the whole team, full system, same code and speed",
-        _bench_mapping,
-    )
-    b.add_argument("--scenario", nargs="+", default=["sapience", "demo"], help="scenarios (default sapience demo)")
-    b.add_argument("--policy", choices=["learned", "apf", "auto"], default="learned", help="agents' guidance")
-    b.add_argument("--speed", type=float, default=1.0, help="simulation speed factor (default 1)")
-    b.add_argument("--allocator", default=None, help="task allocator (default: the server's)")
-    b.add_argument("--run-dir", type=Path, default=Path("runs/bench/mapping"), help="logs of the runs")
-    b.add_argument("--json", action="store_true", help="print one JSON object")
 
     k = cli.subcommand(
         "bench",

@@ -134,10 +134,6 @@ class ProcessSet:
                 signal.signal(sig, handler)
         atexit.unregister(self.stop_all)
 
-    def dead(self) -> list[Child]:
-        """Children that exited on their own."""
-        return [c for c in self.children if not c.alive()]
-
     def __enter__(self) -> ProcessSet:
         return self
 

@@ -346,17 +346,6 @@ def _spin(t: F64, angle: float, pivot: F64) -> F64:
     return m @ t
 
 
-def _turn_at_origin(prior: F64, angle: float) -> F64:
-    """Turn the prior's yaw by ``angle`` keeping the source frame's origin where the prior puts it.
-
-    The prior's uncertainty is in the pose of the source origin (x, y, z, yaw), so this is
-    the seed that stays within the prior's position error while sweeping its yaw error.
-    """
-    m = np.eye(4)
-    m[:3, :3] = yaw_matrix(angle)
-    return prior @ m
-
-
 def _seeded_search(level: _Level, prior: F64, cfg: MergeConfig) -> Candidate:
     """Best coarse alignment inside the prior's bounds.
 

@@ -412,9 +412,6 @@ class Autopilot:
         """The RTL waypoints not reached yet (world ENU)."""
         return [w.copy() for w in self._route]
 
-    def seconds_since_setpoint(self, t: float) -> float:
-        return t - self._last_sp_t
-
     def drain_messages(self) -> list[str]:
         out, self.messages = self.messages, []
         return out

@@ -215,10 +215,6 @@ class MissionServer:
         up.retries += 1
         self._request(up)
 
-    @property
-    def uploading(self) -> bool:
-        return self._upload is not None
-
     # ---------------------------------------------------------------- internals
     def _type_ok(self, src: tuple[int, int], mtype: int) -> bool:
         if mtype in TYPES:

@@ -69,7 +69,7 @@ from coopsar.frames import (
     yaw_rate_enu_to_ned,
     yaw_rate_ned_to_enu,
 )
-from coopsar.geo import Geodetic, enu_to_geodetic, geodetic_to_enu
+from coopsar.geo import Geodetic, enu_to_geodetic
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario
 from sim.channel import SensorPublisher
@@ -750,10 +750,6 @@ class SitlVehicle:
         self.origin = Geodetic(lat, lon, alt_mm / 1000.0)
         self.send("GPS_GLOBAL_ORIGIN")
         self.send("HOME_POSITION")
-
-    def local_of(self, lat: float, lon: float, alt: float) -> F64:
-        """World ENU of a geodetic point under the current origin (inverse of the reports)."""
-        return np.array(geodetic_to_enu(self.origin, Geodetic(lat, lon, alt)))
 
 
 _RESULT = {

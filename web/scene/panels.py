@@ -10,7 +10,8 @@ from __future__ import annotations
 import html
 import logging
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import viser
@@ -32,9 +33,36 @@ from web.scene.picking import pick_floor
 from web.scene.ply import ply_bytes
 
 if TYPE_CHECKING:
-    from web.scene.server import SceneServer
+    from coopsar.graph import WaypointGraph
+    from web.scene.config import SceneConfig
+    from web.scene.editor import GraphEditor
+    from web.scene.graph_view import GraphView
+    from web.scene.map_view import MissionMap
 
 log = logging.getLogger(__name__)
+
+
+class SceneOwner(Protocol):
+    """What a panel needs of the scene server that owns it (:class:`web.scene.server.SceneServer`).
+
+    A protocol rather than the server class, so the server can import the panels without
+    the panels importing the server.
+    """
+
+    config: SceneConfig
+    editor: GraphEditor
+    graph: WaypointGraph
+    graph_view: GraphView
+
+    def apply_edit(self, edit: GraphEdit, source: str = "scene") -> EditResult: ...
+
+    def undo(self) -> None: ...
+
+    def save(self, name: str | None = None) -> Path: ...
+
+    def completed_missions(self) -> list[str]: ...
+
+    def load_map(self, mission_id: str) -> MissionMap: ...
 
 
 def _ray_passes_node(
@@ -62,7 +90,7 @@ class EditorPanel:
         owner: the scene server holding the shared editor and views.
     """
 
-    def __init__(self, client: viser.ClientHandle, owner: SceneServer) -> None:
+    def __init__(self, client: viser.ClientHandle, owner: SceneOwner) -> None:
         self.client = client
         self.owner = owner
         self.selected: str | None = None
@@ -212,7 +240,7 @@ class EditorPanel:
 class InspectPanel:
     """Post-flight map inspection for one client: pick a completed mission, toggle layers."""
 
-    def __init__(self, client: viser.ClientHandle, owner: SceneServer) -> None:
+    def __init__(self, client: viser.ClientHandle, owner: SceneOwner) -> None:
         self.client = client
         self.owner = owner
         self.view = MapView(client.scene, point_size=owner.config.map_point_size)

@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coopsar.demo.speedup import minmax_split, render
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import load_scenario, parse_scenario, shipped_scenario
+from gcs.mission.speedup import minmax_split, render
 
 TASKS = ["T1", "T3", "T5", "T7", "T8"]
 

@@ -17,6 +17,10 @@ the tasks into open paths (tasks done) and into tours ending at each UAV's final
 (mission), from :func:`minmax_split`. The ratio of the bounds shows how much of a miss is
 the allocation's and how much the building's (two UAVs whose homes are side by side cannot
 halve a tour that must come back).
+
+It lives in ``gcs`` because the bound is the allocation's exact solver
+(:func:`gcs.allocation.reference.held_karp`); the flights go through
+:mod:`coopsar.demo.runner` like the demo's.
 """
 
 from __future__ import annotations
