@@ -437,8 +437,9 @@ def train(cfg: TrainConfig) -> Path:
 def export(best: Path, out: Path, run_dir: Path, temperatures: tuple[float, ...] = ()) -> float:
     """Write the weights file the server loads (``GATAllocator.load``) from ``best``.
 
-    With ``temperatures``, the best-of-16 sampling temperature is chosen on the validation
-    set (cached beside ``run_dir``) and stored as ``sample_temperature``; else 1.
+    With ``temperatures``, the best-of-16 sampling temperature is chosen on the run's
+    validation set (its ``val_spec``, cached beside ``run_dir``) and stored as
+    ``sample_temperature``; else 1.
 
     Returns:
         the stored sampling temperature.
@@ -446,7 +447,8 @@ def export(best: Path, out: Path, run_dir: Path, temperatures: tuple[float, ...]
     blob = torch.load(best, weights_only=False)
     temperature = 1.0
     if temperatures:
-        spec = TrainConfig().val_spec
+        recorded = (blob.get("config") or {}).get("val_spec") or TrainConfig().val_spec
+        spec = tuple(tuple(int(v) for v in row) for row in recorded)
         val = validation_set(run_dir.parent / validation_cache_name(spec), spec)
         net = GATAllocatorNet(**blob.get("arch", ARCH))
         net.load_state_dict(blob["net"])

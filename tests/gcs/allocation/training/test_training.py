@@ -111,6 +111,23 @@ def test_training_resumes_from_its_checkpoint(tmp_path) -> None:
     assert again["state"]["it"] > it and again["state"]["phase"] == "rl"
 
 
+def test_export_writes_a_file_the_server_loads_with_the_chosen_temperature(tmp_path) -> None:
+    from gcs.allocation.gat_allocator import GATAllocator
+    from gcs.allocation.training.train import ARCH, TrainConfig, export
+
+    torch.manual_seed(9)
+    cfg = TrainConfig(run_dir=str(tmp_path / "run"), val_spec=((2, 6, 2),))
+    best = tmp_path / "best.pt"
+    torch.save({"net": GATAllocatorNet().state_dict(), "arch": ARCH, "config": cfg.__dict__}, best)
+    out = tmp_path / "weights" / "gat.pt"
+    temperature = export(best, out, tmp_path / "run", (1.0, 0.5))
+    assert temperature in (1.0, 0.5)
+    assert (tmp_path / "val_2x6x2.npz").exists()  # the run's own validation set was built
+    loaded = GATAllocator.load(out)
+    assert loaded.temperature == temperature and loaded.net.features == 2
+    assert export(best, tmp_path / "plain.pt", tmp_path / "run") == 1.0
+
+
 def test_first_epoch_sample_places_every_uav_like_the_teachers_plan() -> None:
     from gcs.allocation.training.imitation import first_epoch
 
