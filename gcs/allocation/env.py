@@ -1,6 +1,7 @@
 """The allocation environment: one mission, stepped one decision epoch at a time.
 
-Dynamics (shared by :func:`gcs.allocation.training.rollout.rollout` and training): all UAVs start
+Dynamics (shared by the anytime planner's whole-mission runs, :func:`gcs.allocation.anytime.fly`,
+by :func:`gcs.allocation.training.rollout.rollout` and by training): all UAVs start
 at their start nodes and ask for a task; each flies its shortest path to its task at the
 same speed; the next epoch is the moment the first UAV arrives (all UAVs arriving then
 ask together). UAVs in flight keep their tasks and appear in the state at the node they
