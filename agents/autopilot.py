@@ -96,6 +96,10 @@ ROLE_MODES: dict[str, dict[str, str]] = {
 }
 
 #: Velocity + yaw-rate only: ignore position, acceleration and yaw.
+#: Offboard switches refused as DENIED that :meth:`Autopilot.start_offboard` asks again, each
+#: after another ``offboard_lead_s`` of streaming.
+OFFBOARD_ATTEMPTS = 3
+
 VELOCITY_TYPE_MASK = (
     mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
     | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
@@ -117,6 +121,14 @@ LANDED_STATES = {
 
 class AutopilotError(RuntimeError):
     """The autopilot did not answer, or refused a command (the message says which)."""
+
+
+class CommandRefused(AutopilotError):
+    """The autopilot answered a command with a final refusal (``result``, a ``MAV_RESULT``)."""
+
+    def __init__(self, message: str, result: int) -> None:
+        super().__init__(message)
+        self.result = result
 
 
 class AutopilotLinkLost(AutopilotError):
@@ -311,6 +323,7 @@ class Autopilot:
         self._setpoint = VelocitySetpoint()
         self._setpoint_wall = time.monotonic()
         self._stale = False
+        self.offboard_retries = 0  # offboard switches refused and asked again (see start_offboard)
         self.stale_setpoints = 0  # times the stream fell back to a hover (see setpoint_max_age_s)
         self._streaming = False
         self._stop = threading.Event()
@@ -569,7 +582,7 @@ class Autopilot:
                     backoff *= 2.0
                 continue
             if result != mavlink.MAV_RESULT_ACCEPTED:
-                raise AutopilotError(f"{name} refused by the autopilot: {_result_name(result)}")
+                raise CommandRefused(f"{name} refused by the autopilot: {_result_name(result)}", result)
             return result
         if rejected:
             raise AutopilotError(f"{name} gave up: MAV_RESULT_TEMPORARILY_REJECTED {rejected} of {tries} tries")
@@ -644,8 +657,22 @@ class Autopilot:
         """
         self.set_velocity((0.0, 0.0, 0.0), 0.0)
         self._streaming = True
-        time.sleep(self.config.offboard_lead_s / self.config.time_scale)
-        self.set_mode("offboard")
+        for attempt in range(OFFBOARD_ATTEMPTS):
+            time.sleep(self.config.offboard_lead_s / self.config.time_scale)
+            try:
+                self.set_mode("offboard")
+                break
+            except CommandRefused as e:
+                # PX4 refuses while its setpoint signal is younger than a second; a stream
+                # thread starved of CPU (a loaded companion computer) resets that clock
+                if e.result != mavlink.MAV_RESULT_DENIED or attempt + 1 == OFFBOARD_ATTEMPTS:
+                    raise
+                self.offboard_retries += 1
+                log.warning(
+                    "offboard refused (%s); streaming another %.1f s before asking again",
+                    e,
+                    self.config.offboard_lead_s,
+                )
         tel = self.wait_for(lambda t: t.mode in ("OFFBOARD", "GUIDED"), 5.0, "offboard mode")
         if takeoff and self.firmware == "ardupilot" and tel.landed:
             self._guided_takeoff(tel)

@@ -51,6 +51,7 @@ class MavlinkPeer:
         self.vision: list[object] = []
         self.commands: list[int] = []
         self.refuse_arm = False
+        self.deny_offboard = 0  # refuse this many offboard switches whatever the stream (a stream gap)
         self.silent = False
         self.temp_reject = 0
         self.in_progress_s: float | None = None
@@ -97,9 +98,10 @@ class MavlinkPeer:
                 mode = (int(msg.param2), int(msg.param3))
                 # PX4: offboard only after more than a second of unbroken setpoint stream
                 now = time.monotonic()
-                if mode == OFFBOARD and (
-                    now - self.last_setpoint > 0.5 / self.time_scale or now - self.stream_start < 1.0 / self.time_scale
-                ):
+                gap = now - self.last_setpoint > 0.5 / self.time_scale
+                young = gap or now - self.stream_start < 1.0 / self.time_scale
+                if mode == OFFBOARD and (young or self.deny_offboard > 0):
+                    self.deny_offboard = max(0, self.deny_offboard - 1)
                     self._ack(msg.command, mavlink.MAV_RESULT_DENIED)
                     return
                 self.mode = mode

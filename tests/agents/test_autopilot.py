@@ -8,8 +8,9 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
-from agents.autopilot import Autopilot, AutopilotConfig, AutopilotError
+from agents.autopilot import OFFBOARD_ATTEMPTS, Autopilot, AutopilotConfig, AutopilotError, CommandRefused
 from tests.agents.mavlink_peer import MavlinkPeer
 
 pytestmark = pytest.mark.integration
@@ -67,6 +68,25 @@ def test_stream_rate_keeps_offboard_alive(pair: tuple[Autopilot, MavlinkPeer]) -
     assert peer.failsafe_events == 0 and ap.telemetry().mode == "OFFBOARD"
     ap.stream(False)
     ap.wait_for(lambda t: t.mode == "HOLD", 2.0, "the peer's offboard-loss failsafe")
+
+
+def test_offboard_refused_once_is_asked_again_after_more_streaming(pair: tuple[Autopilot, MavlinkPeer]) -> None:
+    """A stream gap (a stream thread starved of CPU) makes PX4 deny offboard: stream on and ask again."""
+    ap, peer = pair
+    ap.arm()
+    peer.deny_offboard = 1
+    ap.start_offboard()
+    assert ap.telemetry().mode == "OFFBOARD" and ap.offboard_retries == 1 and peer.deny_offboard == 0
+
+
+def test_offboard_denied_every_time_fails_with_the_reason(pair: tuple[Autopilot, MavlinkPeer]) -> None:
+    ap, peer = pair
+    ap.arm()
+    peer.deny_offboard = 10
+    with pytest.raises(CommandRefused, match="MAV_CMD_DO_SET_MODE refused by the autopilot: MAV_RESULT_DENIED") as e:
+        ap.start_offboard()
+    assert e.value.result == mavlink.MAV_RESULT_DENIED
+    assert ap.offboard_retries == OFFBOARD_ATTEMPTS - 1 and peer.deny_offboard == 10 - OFFBOARD_ATTEMPTS
 
 
 def test_a_setpoint_not_renewed_in_time_is_replaced_by_a_hover() -> None:
