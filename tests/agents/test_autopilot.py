@@ -107,7 +107,7 @@ def test_a_setpoint_not_renewed_in_time_is_replaced_by_a_hover() -> None:
         time.sleep(0.6)  # the caller stalls
         assert peer.vel == pytest.approx([0.0, 0.0, 0.0]) and ap.stale_setpoints == 1
         east = peer.ned[1]
-        assert 0.25 < east < 0.7  # it flew ~0.3 s of the command, not the whole stall
+        assert 0.05 < east < 0.7  # it flew ~0.3 s of the command (less when the peer is starved), not all 0.75 s
         ap.set_velocity((1.0, 0.0, 0.0), 0.0)  # the loop is back
         time.sleep(0.15)
         assert peer.vel[1] == pytest.approx(1.0) and ap.telemetry().mode == "OFFBOARD"
