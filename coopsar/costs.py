@@ -119,6 +119,25 @@ class CostModel:
             return np.linalg.norm(d, axis=1)
         return np.linalg.norm(d[:, :2], axis=1) / self.cruise_speed + np.abs(d[:, 2]) / self.climb_speed
 
+    def flight_times(self, points: ArrayLike, cruise_speed: float) -> NDArray[np.float64]:
+        """``(K-1,)`` seconds a UAV cruising at ``cruise_speed`` takes for each segment of a polyline.
+
+        Conflict detection times trajectories with this: under ``distance`` a segment takes
+        its length over the cruise speed (the straight-line model the server always used);
+        under ``time`` the horizontal part at the cruise speed and the vertical part at the
+        climb limit, one after the other (:meth:`segment_costs` at that speed).
+
+        Raises:
+            ValueError: a non-positive speed.
+        """
+        if not (np.isfinite(cruise_speed) and cruise_speed > 0):
+            raise ValueError(f"cruise_speed must be a positive speed in m/s, got {cruise_speed!r}")
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        d = np.diff(p, axis=0)
+        if self.kind == "distance":
+            return np.linalg.norm(d, axis=1) / cruise_speed
+        return np.linalg.norm(d[:, :2], axis=1) / cruise_speed + np.abs(d[:, 2]) / self.climb_speed
+
     def path_cost(self, points: ArrayLike) -> float:
         """Cost of a polyline flown segment by segment (no dwell)."""
         return float(self.segment_costs(points).sum())

@@ -33,6 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse.csgraph import shortest_path
 
+from coopsar.costs import CostModel
 from coopsar.graph import WaypointGraph
 
 ConflictKind = Literal["vertex", "edge_head_on", "edge_following", "separation"]
@@ -162,6 +163,7 @@ def timed_path(
     start_dwell: float = 0.0,
     goal_dwell: float = 2.0,
     priority: int = 0,
+    costs: CostModel | None = None,
 ) -> Trajectory:
     """Time-parameterise a node path flown at ``speed`` from time ``start``.
 
@@ -174,29 +176,35 @@ def timed_path(
         start_dwell: seconds it waits there before moving (a hold).
         goal_dwell: seconds it stays at the goal (landing, hovering until the next task).
         priority: higher keeps its path when conflicts are resolved.
+        costs: the cost model that times each segment (:meth:`CostModel.flight_times`):
+            None or ``distance`` flies the straight segment at ``speed``; ``time`` flies the
+            horizontal part at ``speed`` and the vertical part at the climb limit.
     """
     if not nodes:
         raise ValueError("a trajectory needs at least one node")
     if not speed > 0:
         raise ValueError(f"speed must be positive, got {speed}")
+    timed = costs is not None and costs.kind == "time"
 
     def pos(n: str) -> tuple[float, float, float]:
         p = position.position(n) if isinstance(position, WaypointGraph) else position[n]
         return (float(p[0]), float(p[1]), float(p[2]))
 
+    points = [pos(n) for n in nodes]
+    if timed:
+        legs = [float(x) for x in costs.flight_times(points, speed)]  # type: ignore[union-attr]
+    else:
+        legs = [math.dist(a, b) / speed for a, b in itertools.pairwise(points)]
     visits: list[Visit] = []
     t = start
-    prev = None
-    for i, n in enumerate(nodes):
-        p = pos(n)
-        if prev is not None:
-            t += math.dist(prev, p) / speed
+    for i, (n, p) in enumerate(zip(nodes, points, strict=True)):
+        if i > 0:
+            t += legs[i - 1]
         dwell = start_dwell if i == 0 else 0.0
         if i == len(nodes) - 1:
             dwell += goal_dwell
         visits.append(Visit(n, p, t, t + dwell))
         t += dwell
-        prev = p
     return Trajectory(uav_id, tuple(visits), priority)
 
 
@@ -565,6 +573,7 @@ def resolve(
     start_dwell: float = 0.0,
     goal_dwell: float | None = None,
     priority: int = 0,
+    costs: CostModel | None = None,
 ) -> Resolution:
     """Plan a conflict-free trajectory for a new assignment against the committed ones.
 
@@ -578,7 +587,7 @@ def resolve(
 
     def plan(nodes: list[str]) -> Trajectory:
         return timed_path(
-            uav_id, nodes, graph, speed, now, start_dwell=start_dwell, goal_dwell=dwell, priority=priority
+            uav_id, nodes, graph, speed, now, start_dwell=start_dwell, goal_dwell=dwell, priority=priority, costs=costs
         )
 
     shortest = graph.path(start_node, goal_node)

@@ -35,7 +35,11 @@ from gcs.mission.records import (
     UavRecord,
 )
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""1: the first schema; 2: ``assignments.method`` (what chose each task), added in place."""
+
+_MIGRATIONS: dict[int, str] = {1: "ALTER TABLE assignments ADD COLUMN method TEXT"}
+"""Schema N -> N+1, applied in order when an older database is opened."""
 
 
 def scenario_hash(data: dict[str, Any]) -> str:
@@ -134,7 +138,7 @@ CREATE TABLE IF NOT EXISTS tasks (
 CREATE TABLE IF NOT EXISTS assignments (
     mission_id TEXT NOT NULL REFERENCES missions(id), id INTEGER NOT NULL, uav TEXT NOT NULL, task TEXT,
     kind TEXT NOT NULL, nodes TEXT NOT NULL, status TEXT NOT NULL, message TEXT NOT NULL, created REAL NOT NULL,
-    finished REAL, reached TEXT NOT NULL, hold_s REAL NOT NULL, rerouted INTEGER NOT NULL,
+    finished REAL, reached TEXT NOT NULL, hold_s REAL NOT NULL, rerouted INTEGER NOT NULL, method TEXT,
     PRIMARY KEY (mission_id, id));
 CREATE TABLE IF NOT EXISTS uavs (
     mission_id TEXT NOT NULL REFERENCES missions(id), id TEXT NOT NULL, node TEXT NOT NULL, phase TEXT NOT NULL,
@@ -178,8 +182,19 @@ class SqliteStore(Store):
         row = self._db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
         if row is None:
             self._db.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
-        elif int(row[0]) != SCHEMA_VERSION:
-            raise RuntimeError(f"database {self.path} has schema {row[0]}, this code needs {SCHEMA_VERSION}")
+        else:
+            self._migrate(int(row[0]))
+
+    def _migrate(self, version: int) -> None:
+        """Bring a database of an older schema up to :data:`SCHEMA_VERSION` (newer ones are refused)."""
+        if version > SCHEMA_VERSION or (version < SCHEMA_VERSION and version not in _MIGRATIONS):
+            raise RuntimeError(f"database {self.path} has schema {version}, this code needs {SCHEMA_VERSION}")
+        while version < SCHEMA_VERSION:
+            self._db.execute("BEGIN")
+            self._db.execute(_MIGRATIONS[version])
+            version += 1
+            self._db.execute("UPDATE meta SET value=? WHERE key='schema'", (str(version),))
+            self._db.execute("COMMIT")
 
     def _exec(self, sql: str, args: tuple = ()) -> sqlite3.Cursor:
         with self._lock:
@@ -287,7 +302,7 @@ class SqliteStore(Store):
     # assignments
     def save_assignment(self, mission_id: str, record: AssignmentRecord) -> None:
         self._exec(
-            "INSERT OR REPLACE INTO assignments VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            "INSERT OR REPLACE INTO assignments VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
             (
                 mission_id,
                 record.id,
@@ -302,6 +317,7 @@ class SqliteStore(Store):
                 json.dumps(record.reached),
                 record.hold_s,
                 int(record.rerouted),
+                record.method,
             ),
         )
 
@@ -309,9 +325,21 @@ class SqliteStore(Store):
         rows = self._all("SELECT * FROM assignments WHERE mission_id=? ORDER BY id", (mission_id,))
         out = [
             AssignmentRecord(
-                aid, uav, task, kind, json.loads(nodes), status, msg, created, fin, json.loads(reached), hold, bool(rr)
+                aid,
+                uav,
+                task,
+                kind,
+                json.loads(nodes),
+                status,
+                msg,
+                created,
+                fin,
+                json.loads(reached),
+                hold,
+                bool(rr),
+                method,
             )
-            for _m, aid, uav, task, kind, nodes, status, msg, created, fin, reached, hold, rr in rows
+            for _m, aid, uav, task, kind, nodes, status, msg, created, fin, reached, hold, rr, method in rows
         ]
         return [a for a in out if uav_id is None or a.uav == uav_id]
 

@@ -44,7 +44,8 @@ from gcs.mapping.ingest import MapBuilder
 from gcs.mapping.mission import MissionMap, build_mission_map, load_mission_map
 from gcs.mavlink_ground import GroundStation, MavlinkRejection, Vehicle
 from gcs.mission import EventBus, Mission, MissionState, create_mission, restore_mission
-from gcs.mission.base import Command
+from gcs.mission.base import Command, MissionConfig
+from gcs.mission.planning import PlanHooks, loop_spawn
 from gcs.mission.records import Event, MissionRecord, TelemetrySummary
 from gcs.scanlog import Appended, ScanLog
 from gcs.store import SqliteStore, Store
@@ -181,6 +182,7 @@ class Runtime:
         self.mavlink: GroundStation | None = None
         self.loop: asyncio.AbstractEventLoop | None = None
         self._tasks: list[asyncio.Task[None]] = []
+        self._plan_tasks: set[asyncio.Task[None]] = set()
         self.counters = {
             "uav_messages": 0,
             "uav_errors": 0,
@@ -320,7 +322,8 @@ class Runtime:
                 log.error("cannot resume mission %s: %s", record.id, exc)
                 continue
             graph = WaypointGraph(scenario)
-            m = restore_mission(record, scenario, graph, self.bus, self.store, self.clock)
+            m = restore_mission(record, scenario, graph, self.bus, self.store, self.clock, self.mission_config())
+            m.attach_planning(self._plan_hooks(m))
             self.missions[m.id] = m
             self.active = m
             self.editor.replace(scenario)
@@ -358,10 +361,32 @@ class Runtime:
             self.store,
             allocator or self.settings.default_allocator,
             self.clock,
+            config=self.mission_config(),
             start_nodes=self.current_nodes(),
         )
+        m.attach_planning(self._plan_hooks(m))
         self.missions[m.id] = m
         return m
+
+    def mission_config(self) -> MissionConfig:
+        """Mission settings from the server's: the cost model (``cost_model``) for allocation and conflicts."""
+        return MissionConfig(costs=self.settings.cost_model)
+
+    def _plan_hooks(self, m: Mission) -> PlanHooks:
+        """How mission ``m`` plans off the event loop (:mod:`gcs.mission.planning`)."""
+
+        def deliver(fn: Callable[[], list[Command]]) -> None:
+            try:
+                with self.store.transaction():
+                    out = fn()
+            except Exception as exc:  # the mission and the links must survive a server bug
+                log.exception("applying a plan to mission %s failed", m.id)
+                self.bus.publish("allocator_error", m.id, None, error=f"applying the plan: {type(exc).__name__}: {exc}")
+                return
+            self.after_mission_message(m)
+            self.send(out)
+
+        return PlanHooks(spawn=lambda coro: loop_spawn(coro, self._plan_tasks), deliver=deliver)
 
     def current_nodes(self) -> dict[str, str]:
         """Where each UAV is now, as a graph node: what a new mission plans from.
@@ -912,9 +937,9 @@ class Runtime:
             await self.build_map(mission_id)
 
     async def stop(self) -> None:
-        for t in self._tasks:
+        for t in [*self._tasks, *self._plan_tasks]:
             t.cancel()
-        for t in self._tasks:
+        for t in [*self._tasks, *self._plan_tasks]:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
         self._tasks = []

@@ -13,7 +13,7 @@ import os
 import secrets
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -36,10 +36,15 @@ class Settings(BaseSettings):
     viewer_tokens: list[str] = Field(default_factory=list, description="Bearer tokens with the viewer role.")
     uav_tokens: dict[str, str] = Field(default_factory=dict, description="UAV id -> drone-link token.")
     default_allocator: str = Field(
-        "auto@0.05",
-        description="Allocator of missions created without one (default: the anytime planner with a 50 ms"
-        " deadline, 'auto@SECONDS' for another; the mission still asks it on the event loop, so a longer"
-        " deadline stalls every drone link that long when it re-plans).",
+        "auto",
+        description="Allocator of missions created without one (default: the anytime planner with a 1 s"
+        " deadline; 'auto@SECONDS' for another deadline). It plans in a worker process while the event loop"
+        " keeps serving the drone links.",
+    )
+    cost_model: Literal["distance", "time"] = Field(
+        "time",
+        description="How missions price moves for allocation and time conflict checks: 'time' (seconds:"
+        " climbs at the 0.3 m/s limit, node dwell) or 'distance' (graph metres).",
     )
     link_timeout_s: float = Field(5.0, gt=0, description="A UAV offline this long is dropped from its mission.")
     hello_timeout_s: float = Field(5.0, gt=0, description="Time a new drone link has to send its hello.")

@@ -19,7 +19,11 @@ server to publish. Every decision records which method produced it
 
 :meth:`AutoAllocator.allocate` waits for the worker on the calling thread (the CPU work is
 in the worker, but the caller is blocked until the deadline); :meth:`AutoAllocator.decide_async`
-awaits it without blocking an event loop.
+awaits it without blocking an event loop. A mission on the server splits the two halves
+(:mod:`gcs.mission.planning`): :meth:`AutoAllocator.replan` plans and adopts off the loop
+while UAVs keep flying, :meth:`AutoAllocator.follow` hands out the next task of each
+route at once (skipping tasks committed meanwhile), :meth:`AutoAllocator.followable` says
+which askers need not wait for the plan.
 """
 
 from __future__ import annotations
@@ -103,22 +107,52 @@ class AutoAllocator:
         return self.decide(state).assignment
 
     def decide(self, state: AllocationState) -> AllocationResult:
-        """Like :meth:`allocate`, with the method that produced each task."""
-        if not self._needs_plan(state):
+        """Like :meth:`allocate`, with the method that produced each task (blocks until the plan comes)."""
+        if not self.needs_plan(state):
             return self._hand_out(state, planned=False)
         problem, free = PlanProblem.from_state(state)
         outcome = self.planner.plan_sync(problem, self.deadline_s)
-        return self._adopt(state, free, outcome)
+        reason = self._adopt(state, free, outcome)
+        return self._hand_out(state, planned=True, fallback=reason)
 
     async def decide_async(self, state: AllocationState) -> AllocationResult:
         """:meth:`decide` for an event loop: the wait for the worker runs in a thread."""
-        if not self._needs_plan(state):
+        if not self.needs_plan(state):
             return self._hand_out(state, planned=False)
+        await self.replan(state)
+        return self._hand_out(state, planned=True, fallback=self.last_outcome_reason())
+
+    async def replan(self, state: AllocationState) -> PlanOutcome:
+        """Plan the free tasks of ``state`` off the event loop and adopt the result; hand nothing out.
+
+        The mission calls this while UAVs fly (see :mod:`gcs.mission.planning`) and then
+        :meth:`follow` with the state at arrival: tasks committed meanwhile are skipped.
+        """
         problem, free = PlanProblem.from_state(state)
         outcome = await self.planner.plan(problem, self.deadline_s)
-        return self._adopt(state, free, outcome)
+        self._adopt(state, free, outcome)
+        return outcome
 
-    def _needs_plan(self, state: AllocationState) -> bool:
+    def follow(self, state: AllocationState) -> AllocationResult:
+        """Hand out the next task of each asker's route in the current plan; never plans."""
+        return self._hand_out(state, planned=False)
+
+    def followable(self, state: AllocationState) -> set[int]:
+        """Rows of the asking UAVs whose route in the current plan still holds a free task."""
+        avail = state.available()
+        queues = self._queues(state)
+        return {int(u) for u in np.flatnonzero(state.needs) if any(avail[k] for k in queues.get(int(u), ()))}
+
+    def last_outcome_reason(self) -> str | None:
+        """Why the last plan request fell back (None when it delivered a plan)."""
+        o = self.last_outcome
+        if o is None or o.plan is not None:
+            return None
+        return o.reason or o.status
+
+    def needs_plan(self, state: AllocationState) -> bool:
+        """Whether ``state`` needs a new plan: none yet, the team changed, an asker's route
+        lost its next task, or a free task is in nobody's route."""
         free = state.available()
         if not free.any() or not state.needs.any():
             return False
@@ -132,7 +166,20 @@ class AutoAllocator:
         queued = {k for q in p.queues for k in q}
         return not set(np.flatnonzero(free).tolist()) <= queued
 
-    def _adopt(self, state: AllocationState, free: np.ndarray, outcome: PlanOutcome) -> AllocationResult:
+    def _queues(self, state: AllocationState) -> dict[int, list[int]]:
+        """Row of ``state`` -> its route in the current plan (matched by UAV id when both have ids)."""
+        p = self._plan
+        if p is None:
+            return {}
+        if p.uav_ids and state.uav_ids:
+            by_id = dict(zip(p.uav_ids, p.queues, strict=True))
+            return {i: by_id[u] for i, u in enumerate(state.uav_ids) if u in by_id}
+        if len(p.queues) != state.n_uavs:
+            return {}
+        return dict(enumerate(p.queues))
+
+    def _adopt(self, state: AllocationState, free: np.ndarray, outcome: PlanOutcome) -> str | None:
+        """Make the outcome the current plan (or the fallback plan); returns the fallback reason."""
         self.last_outcome = outcome
         reason = None
         self.plans.append((outcome.plan.method if outcome.plan else "fallback", outcome.status))
@@ -147,13 +194,14 @@ class AutoAllocator:
             self.events.append(
                 {"kind": "planner_fallback", "status": outcome.status, "reason": reason, "used": self._plan.method}
             )
-        return self._hand_out(state, planned=True, fallback=reason)
+        return reason
 
     def _fallback(self, state: AllocationState, free: np.ndarray, outcome: PlanOutcome) -> _Plan:
         avail = state.available()
         old = self._plan
-        if old is not None and len(old.queues) == state.n_uavs:
-            queues = [[k for k in q if avail[k]] for q in old.queues]
+        if old is not None:
+            by_row = self._queues(state)
+            queues = [[k for k in by_row.get(i, []) if avail[k]] for i in range(state.n_uavs)]
             if set(np.flatnonzero(avail).tolist()) <= {k for q in queues for k in q}:
                 return _Plan(queues, "fallback:last-plan", state.uav_ids)
         if outcome.first is not None:
@@ -167,11 +215,12 @@ class AutoAllocator:
         methods: list[str | None] = [None] * state.n_uavs
         p = self._plan
         avail = state.available()
-        if p is not None and len(p.queues) == state.n_uavs:
+        queues = self._queues(state)
+        if p is not None:
             for u in np.flatnonzero(state.needs):
-                q = p.queues[u]
+                q = queues.get(int(u))
                 while q and not avail[q[0]]:
-                    q.pop(0)  # taken meanwhile (only after a fallback plan): skip it
+                    q.pop(0)  # committed or done meanwhile (a fallback plan, or a plan that came late)
                 if q:
                     out[u] = q.pop(0)
                     avail[out[u]] = False

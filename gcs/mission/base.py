@@ -23,11 +23,13 @@ import numpy as np
 from pydantic import BaseModel
 
 from coopsar import protocol as proto
+from coopsar.costs import CostKind, CostModel, CostTable
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario
 from gcs.allocation.base import IDLE, AllocationState, Allocator
 from gcs.conflicts import ConflictConfig, Resolution, Trajectory, Visit, resolve, timed_path
 from gcs.mission.events import EventBus
+from gcs.mission.planning import PlannedDispatch
 from gcs.mission.records import (
     TRANSITIONS,
     AssignmentRecord,
@@ -72,6 +74,9 @@ class MissionConfig:
             on the ground, out of everyone's way, once finished).
         retry_after_s: what an ``idle`` reply tells the UAV to wait before asking again.
         speed: planning speed for every UAV; None uses each UAV's ``cruise_speed``.
+        costs: the cost model (:mod:`coopsar.costs`), by name or built: ``distance`` (graph
+            metres; conflict timing at the cruise speed) or ``time`` (seconds: climbs at the
+            climb limit, node dwell in the allocation costs and in conflict timing).
     """
 
     conflicts: ConflictConfig = field(default_factory=ConflictConfig)
@@ -79,9 +84,10 @@ class MissionConfig:
     landing_s: float = 6.0
     retry_after_s: float = 1.0
     speed: float | None = None
+    costs: CostKind | CostModel = "distance"
 
 
-class Mission(Replanning):
+class Mission(Replanning, PlannedDispatch):
     """Base mission: subclasses say which tasks exist, which are eligible and what arrival means.
 
     Args:
@@ -135,6 +141,9 @@ class Mission(Replanning):
         self.assignments: dict[int, AssignmentRecord] = {a.id: a for a in assignments or []}
         self._next_id = max(self.assignments, default=0) + 1
         self.speeds = {u.id: self.config.speed or u.cruise_speed for u in scenario.uavs}
+        c = self.config.costs
+        self.costs = c if isinstance(c, CostModel) else CostModel.for_scenario(scenario, c)
+        self._cost_table: CostTable | None = None
         self.priority = {u.id: len(scenario.uavs) - i for i, u in enumerate(scenario.uavs)}
         self.trajectories: dict[str, Trajectory] = {}
         self.online: set[str] = set()
@@ -142,6 +151,7 @@ class Mission(Replanning):
         self.views: dict[str, GraphView] = {uid: GraphView(uid) for uid in self.uavs}
         self.sync_ready: set[str] = set()
         self._init_replanning()
+        self._init_planning()
         self.progress_at: dict[str, float] = {}
         """Mission clock of each UAV's last progress (assignment issued, node reached, action done)."""
         self._refresh_views()
@@ -491,7 +501,23 @@ class Mission(Replanning):
         return aid
 
     def _plan(self, uav_id: str, nodes: list[str], start: float, dwell: float) -> Trajectory:
-        return timed_path(uav_id, nodes, self.graph_for(uav_id), self.speeds[uav_id], start, goal_dwell=dwell)
+        g = self.graph_for(uav_id)
+        return timed_path(uav_id, nodes, g, self.speeds[uav_id], start, goal_dwell=dwell, costs=self.costs)
+
+    @property
+    def cost_table(self) -> CostTable:
+        """All-pairs costs of the mission's graph under its cost model (built on first use)."""
+        if self._cost_table is None or self._cost_table.graph is not self.graph:
+            self._cost_table = CostTable(self.graph, self.costs)
+        return self._cost_table
+
+    def _task_cost_dwell(self, t: TaskRecord) -> float:
+        """Dwell the cost model charges on arrival at ``t`` (0 under ``distance``)."""
+        if t.kind != "delivery":
+            return self.costs.dwell("pass_through")
+        drop = max(0.0, float(self.graph.position(t.node)[2]) - (t.landing_height or 0.0))
+        kind = "sync" if t.sync else "delivery"
+        return self.costs.dwell(kind, drop_m=drop, land_duration_s=t.land_duration_s)
 
     def _goal_dwell_for(self, a: AssignmentRecord) -> float:
         if a.kind == "final":
@@ -501,7 +527,16 @@ class Mission(Replanning):
         return self.config.goal_dwell_s
 
     def _task_dwell(self, t: TaskRecord) -> float:
-        return self.config.goal_dwell_s + t.land_duration_s
+        """How long the UAV occupies a task's node (conflict timing): hover, plus the landing.
+
+        Under the ``time`` model a delivery also descends to its landing height and climbs
+        back at the climb limit.
+        """
+        dwell = self.config.goal_dwell_s + t.land_duration_s
+        if self.costs.kind == "time" and t.kind == "delivery":
+            drop = max(0.0, float(self.graph.position(t.node)[2]) - (t.landing_height or 0.0))
+            dwell += 2.0 * drop / self.costs.climb_speed
+        return dwell
 
     def _reanchor(self, uav_id: str, node: str) -> None:
         """Shift the UAV's predicted trajectory so that it is at ``node`` now."""
@@ -552,30 +587,73 @@ class Mission(Replanning):
         held = np.array(
             [row_of.get(t.uav, IDLE) if t.status == "assigned" and t.uav else IDLE for t in tasks], dtype=np.int64
         )
-        state = AllocationState.from_graph(
-            self.graph.dist,
-            uav_nodes,
-            [self.graph.index[t.node] for t in tasks],
+        task_nodes = [self.graph.index[t.node] for t in tasks]
+        if self.costs.kind == "distance":
+            dist = self.graph.dist[np.ix_(uav_nodes + task_nodes, uav_nodes + task_nodes)]
+            offsets = np.array([self.uavs[u].travelled for u in rows])
+        else:
+            dwell = [self._task_cost_dwell(t) for t in tasks]
+            dist = self.cost_table.matrix(uav_nodes, task_nodes, dwell)
+            offsets = np.array([self._busy_for(u) for u in rows])
+        state = AllocationState(
+            dist,
             visited.astype(bool),
             held,
             np.array([u in need for u in rows], dtype=bool),
-            np.array([self.uavs[u].travelled for u in rows]),
+            offsets,
             tuple(rows),
             tuple(t.id for t in tasks),
         )
         return state, rows, tasks
 
-    def _allocate(self, state: AllocationState) -> np.ndarray:
+    def _busy_for(self, uav_id: str) -> float:
+        """Time-model offset of a UAV: seconds until it is free at the node it flies to.
+
+        Every UAV has flown since the mission started, so the time already flown is the same
+        for all and drops out of the min-max; what differs is how long each is still busy:
+        the rest of its leg (its predicted trajectory) plus the cost model's dwell there.
+        """
+        a = self.current(uav_id)
+        traj = self.trajectories.get(uav_id)
+        if a is None or traj is None:
+            return 0.0
+        rest = max(0.0, traj.arrival - self.clock())
+        if a.task is not None and a.task in self.tasks:
+            rest += self._task_cost_dwell(self.tasks[a.task])
+        return rest
+
+    def _allocate(self, state: AllocationState) -> tuple[np.ndarray, list[str | None]]:
+        """The allocator's choice for ``state`` (blocking) and the method behind each row's task."""
+        methods: list[str | None] = [None] * state.n_uavs
+        decide = getattr(self.allocator, "decide", None)
         try:
-            out = np.asarray(self.allocator.allocate(state), dtype=np.int64).reshape(-1)
+            if decide is not None:
+                res = decide(state)
+                out = np.asarray(res.assignment, dtype=np.int64).reshape(-1)
+                methods = list(res.methods) + [None] * max(0, state.n_uavs - len(res.methods))
+            else:
+                out = np.asarray(self.allocator.allocate(state), dtype=np.int64).reshape(-1)
+                methods = [self.record.allocator] * state.n_uavs
         except Exception as exc:
             log.exception("allocator %s failed", self.record.allocator)
             self.emit("allocator_error", error=f"{type(exc).__name__}: {exc}")
             out = np.full(state.n_uavs, IDLE, dtype=np.int64)
+        self._publish_allocator_events()
+        return self._checked_choice(state, out, methods), methods
+
+    def _publish_allocator_events(self) -> None:
+        """Publish what the allocator recorded (``planner_fallback`` and the like)."""
         drain = getattr(self.allocator, "drain_events", None)
         for ev in drain() if drain is not None else ():
             details = {k: v for k, v in ev.items() if k != "kind"}
             self.emit(str(ev.get("kind", "planner_fallback")), **details)
+
+    def _checked_choice(self, state: AllocationState, out: np.ndarray, methods: list[str | None]) -> np.ndarray:
+        """Keep the allocator honest: asking rows only, available tasks, no task twice.
+
+        A bad entry is replaced by the nearest free task (``methods`` says ``override:invalid``)
+        and reported as ``allocator_error``.
+        """
         if out.shape != (state.n_uavs,):
             self.emit("allocator_error", error=f"allocator returned shape {out.shape}, expected ({state.n_uavs},)")
             out = np.full(state.n_uavs, IDLE, dtype=np.int64)
@@ -594,20 +672,45 @@ class Mission(Replanning):
                 free = [j for j in range(state.n_tasks) if avail[j] and j not in used]
                 k = min(free, key=lambda j: cost[i, j]) if free else IDLE
                 out[i] = k
+                methods[i] = "override:invalid"
             if k != IDLE:
                 used.add(k)
         return out
 
     def _dispatch(self, uav_ids: list[str], request_ids: dict[str, int] | None = None) -> list[Command]:
-        """Allocate tasks to the listed UAVs (those without an open assignment)."""
+        """Allocate tasks to the listed UAVs (those without an open assignment).
+
+        With an anytime allocator and planning hooks attached (the server), the plan is made
+        off the event loop (:meth:`~gcs.mission.planning.PlannedDispatch._dispatch_planned`);
+        otherwise the allocator is called here.
+        """
         if self.state != MissionState.RUNNING:
             return []
         rid = request_ids or {}
         want = [u for u in uav_ids if self.uavs[u].active and self.current(u) is None]
         if not want:
             return []
+        if self._planning_allocator() is not None:
+            return self._dispatch_planned(want, rid)
         state, rows, tasks = self._allocation_state(want)
-        choice = self._allocate(state) if state.available().any() else np.full(len(rows), IDLE, dtype=np.int64)
+        if state.available().any():
+            choice, methods = self._allocate(state)
+        else:
+            choice, methods = np.full(len(rows), IDLE, dtype=np.int64), [None] * len(rows)
+        return self._hand_out_choice(state, rows, tasks, choice, methods, want, rid)
+
+    def _hand_out_choice(
+        self,
+        state: AllocationState,
+        rows: list[str],
+        tasks: list[TaskRecord],
+        choice: np.ndarray,
+        methods: list[str | None],
+        want: list[str],
+        rid: dict[str, int],
+    ) -> list[Command]:
+        """Turn a checked choice into assignments (or idles) for the asking UAVs ``want``."""
+        before = choice.copy()
         choice = self._reachable_choice(state, rows, tasks, choice)
         out: list[Command] = []
         for i, u in enumerate(rows):
@@ -617,7 +720,8 @@ class Mission(Replanning):
             if k == IDLE:
                 out += self._no_task(u, rid.get(u), bool(state.available().any()))
             else:
-                out += self._assign(u, tasks[k], rid.get(u))
+                method = methods[i] if k == int(before[i]) else "override:nearest"
+                out += self._assign(u, tasks[k], rid.get(u), method or self.record.allocator)
         return out
 
     def _no_task(self, uav_id: str, request_id: int | None, available: bool) -> list[Command]:
@@ -669,6 +773,7 @@ class Mission(Replanning):
             self.config.conflicts,
             goal_dwell=dwell,
             priority=self.priority[uav_id],
+            costs=self.costs,
         )
         for c in res.found:
             self.emit(
@@ -727,13 +832,16 @@ class Mission(Replanning):
             hold_s=a.hold_s,
             rerouted=a.rerouted,
             eta=round(res.trajectory.arrival, 2),
+            method=a.method,
         )
         return [(u.id, msg)]
 
-    def _assign(self, uav_id: str, t: TaskRecord, request_id: int | None) -> list[Command]:
+    def _assign(self, uav_id: str, t: TaskRecord, request_id: int | None, method: str | None = None) -> list[Command]:
+        """Send ``t`` to the UAV; ``method`` is what chose it (``exact``, ``greedy``, ``override:nearest``...)."""
         u = self.uavs[uav_id]
         res = self._resolve(uav_id, t.node, self._task_dwell(t))
         a = self._record(uav_id, t.id, "delivery" if t.kind == "delivery" else "task", res)
+        a.method = method
         on_arrival = self.on_arrival(t)
         msg = proto.Assignment(
             assignment_id=a.id,
@@ -751,7 +859,7 @@ class Mission(Replanning):
         t.status, t.uav, t.assignment_id = "assigned", uav_id, a.id
         self._save_task(t)
         self._touch_views(t)
-        self.emit("task_assigned", uav_id, task=t.id, node=t.node, assignment_id=a.id)
+        self.emit("task_assigned", uav_id, task=t.id, node=t.node, assignment_id=a.id, method=method)
         return self._issue(u, a, msg, res)
 
     # ------------------------------------------------------------------ reporting

@@ -64,9 +64,9 @@ class DeliveryMission(_Mission):
     def on_arrival(self, task: TaskRecord) -> str:
         return "ready" if task.sync else "land"
 
-    def _assign(self, uav_id: str, t: TaskRecord, request_id: int | None) -> list[Command]:
+    def _assign(self, uav_id: str, t: TaskRecord, request_id: int | None, method: str | None = None) -> list[Command]:
         was_locked = any(s.sync and s.status == "pending" and not self.eligible(s) for s in self.tasks.values())
-        out = super()._assign(uav_id, t, request_id)
+        out = super()._assign(uav_id, t, request_id, method)
         if was_locked and not t.sync and all(self.eligible(s) for s in self.tasks.values() if s.sync):
             self._refresh_views()
             self.emit("sync_unlocked", tasks=[s.id for s in self.tasks.values() if s.sync])

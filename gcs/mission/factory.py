@@ -1,9 +1,10 @@
 """Building missions: from a scenario's mission spec (new) or from the store (resume).
 
 The allocator is chosen per mission by name through :func:`gcs.allocation.registry.make_allocator`.
-``gat`` is the default; when its weights cannot be loaded the mission falls back to a
-baseline, says so on the log and in an ``allocator_fallback`` event, and records both the
-requested and the actual method.
+``auto`` (the anytime planner, 1 s deadline, planned off the event loop on the server: see
+:mod:`gcs.mission.planning`) is the default; when it or the GAT cannot be built the mission
+falls back to a baseline, says so on the log and in an ``allocator_fallback`` event, and
+records both the requested and the actual method.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ from gcs.store import Store
 
 log = logging.getLogger(__name__)
 
-DEFAULT_ALLOCATOR = "auto@0.05"
+DEFAULT_ALLOCATOR = "auto"
+"""The anytime planner with its 1 s deadline (:data:`gcs.allocation.auto.DEFAULT_DEADLINE_S`)."""
 FALLBACK_ALLOCATOR = "greedy"
 
 

@@ -150,6 +150,10 @@ class AssignmentRecord:
         reached: nodes of the path reported reached so far.
         hold_s: take-off delay added by conflict resolution.
         rerouted: True when conflict resolution picked a longer path.
+        method: what chose the task: the allocator's name (``greedy``, ``gat``...) or, for
+            ``auto``, the planner stage whose plan it came from (``exact``, ``gat+ls``,
+            ``ortools(...)``, ``fallback:last-plan``...); ``override:nearest`` when the
+            mission replaced the allocator's choice; None for returns.
     """
 
     id: int
@@ -164,6 +168,7 @@ class AssignmentRecord:
     reached: list[str] = field(default_factory=list)
     hold_s: float = 0.0
     rerouted: bool = False
+    method: str | None = None
 
 
 @dataclass

@@ -12,7 +12,9 @@ from web.settings import Settings
 
 def test_defaults_bind_loopback() -> None:
     s = Settings()
-    assert s.host == "127.0.0.1" and s.mavlink_port == 14550 and s.default_allocator == "auto@0.05"
+    assert (
+        s.host == "127.0.0.1" and s.mavlink_port == 14550 and s.default_allocator == "auto" and s.cost_model == "time"
+    )
     assert s.scenario.name == "sapience.json"
 
 
