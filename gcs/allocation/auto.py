@@ -72,14 +72,23 @@ class AutoAllocator:
         deadline_s: planning budget per plan, seconds.
         planner: the worker client (default: the process-wide :func:`shared_planner`).
         start: start the worker now (it loads the GAT in the background).
+        stall_s: the worker sleeps this long before each plan (an overloaded worker: the
+            tests of the deadline, the fallback and the event loop use it; 0 in service).
     """
 
     name = "auto"
 
-    def __init__(self, deadline_s: float = DEFAULT_DEADLINE_S, planner: Planner | None = None, start: bool = True):
+    def __init__(
+        self,
+        deadline_s: float = DEFAULT_DEADLINE_S,
+        planner: Planner | None = None,
+        start: bool = True,
+        stall_s: float = 0.0,
+    ) -> None:
         if not (isinstance(deadline_s, int | float) and deadline_s > 0):
             raise ValueError(f"auto allocator deadline_s must be a positive number of seconds, got {deadline_s!r}")
         self.deadline_s = float(deadline_s)
+        self.stall_s = float(stall_s)
         self.planner = planner or shared_planner()
         if start:
             self.planner.start(wait_s=0.0)
@@ -111,7 +120,7 @@ class AutoAllocator:
         if not self.needs_plan(state):
             return self._hand_out(state, planned=False)
         problem, free = PlanProblem.from_state(state)
-        outcome = self.planner.plan_sync(problem, self.deadline_s)
+        outcome = self.planner.plan_sync(problem, self.deadline_s, self.stall_s)
         reason = self._adopt(state, free, outcome)
         return self._hand_out(state, planned=True, fallback=reason)
 
@@ -129,7 +138,7 @@ class AutoAllocator:
         :meth:`follow` with the state at arrival: tasks committed meanwhile are skipped.
         """
         problem, free = PlanProblem.from_state(state)
-        outcome = await self.planner.plan(problem, self.deadline_s)
+        outcome = await self.planner.plan(problem, self.deadline_s, self.stall_s)
         self._adopt(state, free, outcome)
         return outcome
 

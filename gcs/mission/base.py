@@ -886,12 +886,41 @@ class Mission(Replanning, PlannedDispatch):
                     "travelled": round(u.travelled, 3),
                     "assignment_id": u.assignment_id,
                     "drop_reason": u.drop_reason,
+                    "method": self._method_of(u.id),
                 }
                 for u in self.uavs.values()
             ],
+            "planning": self.plan_round is not None,
             "done": sum(1 for t in self.tasks.values() if t.status == "done"),
             "total": len(self.tasks),
         }
+
+    def _method_of(self, uav_id: str) -> str | None:
+        """What chose the UAV's current task (else its last task): for the dashboard's UAV card."""
+        a = self.current(uav_id)
+        if a is not None and a.task is not None:
+            return a.method
+        given = [a for a in self.assignments.values() if a.uav == uav_id and a.task is not None]
+        return given[-1].method if given else None
+
+    def _methods_by_uav(self) -> dict[str, dict[str, int]]:
+        """UAV -> method -> number of its completed task assignments that method chose."""
+        out: dict[str, dict[str, int]] = {}
+        for a in self.assignments.values():
+            if a.task is None or a.status != "done":
+                continue
+            per = out.setdefault(a.uav, {})
+            key = a.method or "unrecorded"
+            per[key] = per.get(key, 0) + 1
+        return out
+
+    @staticmethod
+    def _method_counts(by_uav: dict[str, dict[str, int]]) -> dict[str, int]:
+        total: dict[str, int] = {}
+        for per in by_uav.values():
+            for k, v in per.items():
+                total[k] = total.get(k, 0) + v
+        return dict(sorted(total.items(), key=lambda kv: -kv[1]))
 
     def report(self) -> dict[str, object]:
         """End-of-mission (or live) report: who did what, distances, conflicts, durations."""
@@ -902,9 +931,11 @@ class Mission(Replanning, PlannedDispatch):
                 counts[e.kind] = counts.get(e.kind, 0) + 1
         started = [e.t for e in events if e.kind == "mission_state" and e.data.get("to") == "running"]
         ended = [e.t for e in events if e.kind == "mission_state" and e.data.get("to") in ("completed", "aborted")]
+        methods = self._methods_by_uav()
         per_uav = {
             u.id: {
                 "tasks_done": sorted(t.id for t in self.tasks.values() if t.status == "done" and t.uav == u.id),
+                "methods": methods.get(u.id, {}),
                 "travelled_m": round(u.travelled, 3),
                 "phase": u.phase,
                 "drop_reason": u.drop_reason,
@@ -918,6 +949,8 @@ class Mission(Replanning, PlannedDispatch):
             **self.snapshot(),
             "per_uav": per_uav,
             "event_counts": counts,
+            "methods": self._method_counts(methods),
+            "cost_model": self.costs.kind,
             "conflicts_detected": counts.get("conflict_detected", 0),
             "conflicts_unresolved": counts.get("conflict_unresolved", 0),
             "duration_s": round(duration, 3) if math.isfinite(duration) else None,

@@ -174,7 +174,7 @@ class PlannedDispatch:
             out += self._hand_out_choice(s2, rows2, tasks2, choice, methods, now, rid)
         for u in wait:
             self.parked[u] = rid.get(u, self.parked.get(u))
-        if self.plan_round is None and not self._start_round("first plan" if not self.rounds else "plan out of date"):
+        if self.plan_round is None and not self.request_plan("first plan" if not self.rounds else "plan out of date"):
             # no event loop after all (a tool driving the mission): plan here, blocking
             parked, self.parked = self.parked, {}
             ask = [u for u in parked if self.uavs[u].active and self.current(u) is None]
@@ -184,14 +184,22 @@ class PlannedDispatch:
                 out += self._hand_out_choice(s3, rows3, tasks3, choice, methods, ask, rid)
         return out
 
-    def _start_round(self: Mission, reason: str) -> bool:
-        """Ask the worker for a plan of the remaining problem as it is now (off the loop).
+    def request_plan(self: Mission, reason: str) -> bool:
+        """Start a plan round for the remaining problem as it is now (off the loop).
+
+        The mission calls it when an asker cannot follow the current plan; it may also be
+        called to plan ahead (nobody waits; the plan is used by the next UAVs to ask).
+        Nothing starts while a round is pending or when nothing is left to plan.
 
         Returns:
-            False when there is no event loop to plan on (nothing was started).
+            False when the mission cannot plan off the loop (no anytime allocator, no hooks,
+            no running event loop); True otherwise.
         """
         alloc = self._planning_allocator()
-        assert alloc is not None and self.plan_hooks is not None
+        if alloc is None or self.plan_hooks is None:
+            return False
+        if self.plan_round is not None:
+            return True
         askers = [u for u in self.parked if self.uavs[u].active and self.current(u) is None]
         state, _rows, _tasks = self._allocation_state(askers)
         if not state.available().any():
