@@ -254,7 +254,9 @@ function renderUavs() {
     set('state', [u.mode, u.missionState?.phase, u.landed ? 'landed' : (u.armed ? 'flying' : null),
       u.missionState && !u.missionState.active ? `dropped: ${u.missionState.drop_reason}` : null].filter(Boolean).join(' · ') || '—');
     set('position', u.position ? u.position.map((v) => Number(v).toFixed(2)).join(', ') : '—');
-    set('task', u.task ?? '—');
+    // the method that chose the task (planner stage, baseline or override): issue 22
+    const method = u.method !== undefined ? u.method : u.missionState?.method;
+    set('task', u.task ? (method ? `${u.task} · by ${method}` : u.task) : '—');
     set('path', u.path && u.path.length ? u.path.join(' → ') : '—');
     const pct = u.battery === undefined || u.battery === null ? null : u.battery * 100;
     const batt = card.querySelector('[data-field="battery"]');
@@ -340,7 +342,7 @@ function trackEvent(e) {
   const d = e.data || {};
   if (e.kind === 'assignment' && e.uav_id) {
     const u = S.uavs.get(e.uav_id) || { id: e.uav_id };
-    u.task = d.task ?? d.kind; u.path = d.path || []; S.uavs.set(e.uav_id, u); scheduleUavRender();
+    u.task = d.task ?? d.kind; u.method = d.task ? (d.method ?? null) : null; u.path = d.path || []; S.uavs.set(e.uav_id, u); scheduleUavRender();
   } else if ((e.kind === 'uav_finished' || e.kind === 'uav_dropped') && e.uav_id) {
     const u = S.uavs.get(e.uav_id); if (u) { u.task = e.kind === 'uav_finished' ? 'finished' : 'dropped'; u.path = []; scheduleUavRender(); }
   } else if (e.kind === 'mission_state' && e.mission_id) {

@@ -9,6 +9,12 @@ conflict checks; when a mapping mission completes the benchmark starts the next 
 
 It reports the task-request round trip (p50, p99, max; assignments separately), the
 message rate the server actually received against the offered rate, and the mission count.
+
+``--plan-every S --plan-size NxM`` adds planning load: every ``S`` seconds the benchmark
+asks the server's planner worker (``POST /api/planner/probe``, the worker missions on
+``auto`` use) for a plan of a random ``N x M`` problem with ``--plan-deadline``; each fleet
+size then runs twice, without and with that load, so the two rows compare the drone-link
+round trip side by side (the event-loop stall planning causes, if any).
 """
 
 from __future__ import annotations
@@ -62,6 +68,10 @@ class RunResult:
     link_errors: int
     unanswered: int
     server_handling_ms: dict[str, Any] = field(default_factory=dict)
+    plan: str = "none"
+    plans: int = 0
+    plan_statuses: dict[str, int] = field(default_factory=dict)
+    plan_waited_p50_s: float | None = None
     error: str | None = None
     latencies_ms: list[float] = field(default_factory=list, repr=False)
 
@@ -201,7 +211,59 @@ def _received(server: _Server) -> int:
     return sum((u.get("link") or {}).get("received", 0) for u in server.http.get("/api/uavs").json())
 
 
-async def _drive(server: _Server, uavs: list[_Uav], duration: float, warmup: float) -> tuple[float, int, int]:
+@dataclass(frozen=True)
+class PlanLoad:
+    """Planning load during a run: a ``uavs x tasks`` plan with ``deadline_s`` every ``every_s`` seconds."""
+
+    every_s: float
+    uavs: int
+    tasks: int
+    deadline_s: float
+
+    @property
+    def label(self) -> str:
+        return f"{self.uavs}x{self.tasks} every {self.every_s:g} s ({self.deadline_s:g} s)"
+
+    @classmethod
+    def parse(cls, every_s: float, size: str, deadline_s: float) -> PlanLoad | None:
+        """From the CLI options; None when ``every_s`` is 0.
+
+        Raises:
+            ValueError: a size that is not ``NxM`` with positive integers, or a bad period/deadline.
+        """
+        if every_s == 0:
+            return None
+        m = re.fullmatch(r"\s*(\d+)\s*x\s*(\d+)\s*", size)
+        if m is None or int(m.group(1)) < 1 or int(m.group(2)) < 1:
+            raise ValueError(f"--plan-size must be UAVSxTASKS such as 5x50, got {size!r}")
+        if not every_s > 0 or not deadline_s > 0:
+            raise ValueError(f"--plan-every and --plan-deadline must be positive, got {every_s}, {deadline_s}")
+        return cls(every_s, int(m.group(1)), int(m.group(2)), deadline_s)
+
+    def body(self, seed: int, wait_ready_s: float = 0.0) -> dict[str, Any]:
+        return {
+            "uavs": self.uavs,
+            "tasks": self.tasks,
+            "deadline_s": self.deadline_s,
+            "seed": seed,
+            "wait_ready_s": wait_ready_s,
+        }
+
+
+async def _plan_loop(server: _Server, load: PlanLoad, stop: asyncio.Event, out: list[dict[str, Any]]) -> None:
+    """Ask for a plan every ``load.every_s`` seconds until ``stop`` (answers go to ``out``)."""
+    seed = 1
+    while not stop.is_set():
+        t = time.perf_counter()
+        r = await asyncio.to_thread(server.http.post, "/api/planner/probe", json=load.body(seed))
+        out.append(r.json() if r.status_code == 200 else {"status": f"http {r.status_code}"})
+        seed += 1
+        await asyncio.sleep(max(0.0, load.every_s - (time.perf_counter() - t)))
+
+
+async def _drive(
+    server: _Server, uavs: list[_Uav], duration: float, warmup: float, load: PlanLoad | None = None
+) -> tuple[float, int, int, list[dict[str, Any]]]:
     stop = asyncio.Event()
     for u in uavs:
         u.stop = stop
@@ -218,9 +280,17 @@ async def _drive(server: _Server, uavs: list[_Uav], duration: float, warmup: flo
         return mid
 
     mid = await asyncio.to_thread(new_mission)
+    plans: list[dict[str, Any]] = []
+    planning: asyncio.Task[None] | None = None
+    if load is not None:  # start the worker (it loads the GAT) before measuring
+        r = await asyncio.to_thread(server.http.post, "/api/planner/probe", json=load.body(0, wait_ready_s=180.0))
+        if r.status_code != 200 or r.json()["status"] == "not_ready":
+            raise RuntimeError(f"planner worker not ready: {r.status_code} {r.text[:200]}")
     await asyncio.sleep(warmup)
     for u in uavs:
         u.measuring = True
+    if load is not None:
+        planning = asyncio.create_task(_plan_loop(server, load, stop, plans))
     r0 = await asyncio.to_thread(_received, server)
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < duration:
@@ -235,14 +305,19 @@ async def _drive(server: _Server, uavs: list[_Uav], duration: float, warmup: flo
     r1 = await asyncio.to_thread(_received, server)
     server.stats = (await asyncio.to_thread(server.http.get, "/api/stats")).json()
     stop.set()
+    if planning is not None:
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(planning, 30)
     for t in runs:
         t.cancel()
     await asyncio.gather(*runs, return_exceptions=True)
-    return elapsed, r1 - r0, missions
+    return elapsed, r1 - r0, missions, plans
 
 
-def run_fleet(n: int, duration: float, rate: float, period: float, workdir: Path, log: Any = None) -> RunResult:
-    """Benchmark one fleet size (see the module docstring)."""
+def run_fleet(
+    n: int, duration: float, rate: float, period: float, workdir: Path, log: Any = None, load: PlanLoad | None = None
+) -> RunResult:
+    """Benchmark one fleet size (see the module docstring); ``load`` adds planning requests."""
     if log:
         log(f"generating a scenario with {n} UAVs and {2 * n} tasks")
     scenario = generate_scenario(7, GeneratorConfig(n_uavs=n, n_tasks=2 * n, n_walls=2, n_obstacles=4))
@@ -267,10 +342,11 @@ def run_fleet(n: int, duration: float, rate: float, period: float, workdir: Path
     server = _Server(cfg_path)
     uavs = [_Uav(u.id, tokens[u.id], rate, period, asyncio.Event()) for u in scenario.uavs]
     error = None
+    plans: list[dict[str, Any]] = []
     try:
         if log:
-            log(f"driving {n} links for {duration:.0f} s")
-        elapsed, received, missions = asyncio.run(_drive(server, uavs, duration, warmup=2.0))
+            log(f"driving {n} links for {duration:.0f} s" + (f", planning {load.label}" if load else ""))
+        elapsed, received, missions, plans = asyncio.run(_drive(server, uavs, duration, 2.0, load))
     except Exception as exc:
         error = f"{type(exc).__name__}: {exc}"
         elapsed, received, missions = duration, 0, 0
@@ -282,6 +358,10 @@ def run_fleet(n: int, duration: float, rate: float, period: float, workdir: Path
     assign = [ms for u in uavs for ms, k in u.latencies if k == "assignment"]
     offered = n * (rate + 1.0 / period)
     sent = sum(u.sent for u in uavs) / elapsed
+    statuses: dict[str, int] = {}
+    for p in plans:
+        statuses[str(p.get("status"))] = statuses.get(str(p.get("status")), 0) + 1
+    waited = [float(p["waited_s"]) for p in plans if p.get("waited_s") is not None]
     return RunResult(
         uavs=n,
         duration_s=round(elapsed, 2),
@@ -300,6 +380,10 @@ def run_fleet(n: int, duration: float, rate: float, period: float, workdir: Path
         link_errors=sum(u.errors for u in uavs),
         unanswered=sum(u.unanswered() for u in uavs),
         server_handling_ms=server.stats.get("handling_ms", {}),
+        plan=load.label if load is not None else "none",
+        plans=len(plans),
+        plan_statuses=statuses,
+        plan_waited_p50_s=round(_percentile(waited, 50), 3) if waited else None,
         error=error,
         latencies_ms=lat,
     )
@@ -308,21 +392,26 @@ def run_fleet(n: int, duration: float, rate: float, period: float, workdir: Path
 def main(args: argparse.Namespace) -> int:
     sizes = [int(s) for s in str(args.uavs).split(",") if s.strip()]
     say = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
+    load = PlanLoad.parse(getattr(args, "plan_every", 0.0), getattr(args, "plan_size", "5x50"), args.plan_deadline)
     results = []
     with tempfile.TemporaryDirectory(prefix="coopsar-bench-") as tmp:
         for n in sizes:
-            results.append(run_fleet(n, args.duration, args.rate, args.request_period, Path(tmp), say))
+            for lo in (None, load) if load is not None else (None,):
+                work = Path(tmp) / f"{n}-{'plan' if lo else 'base'}"
+                work.mkdir()
+                results.append(run_fleet(n, args.duration, args.rate, args.request_period, work, say, lo))
     rows = [{k: v for k, v in asdict(r).items() if k != "latencies_ms"} for r in results]
-    at20 = next((r for r in results if r.uavs == 20), None)
+    at20 = next((r for r in reversed(results) if r.uavs == 20), None)
     out = {
         "benchmark": "server",
         "rate_hz": args.rate,
         "request_period_s": args.request_period,
         "target_p99_ms_at_20": TARGET_P99_MS,
         "target_met": None if at20 is None else bool(at20.p99_ms <= TARGET_P99_MS),
+        "plan_load": load.label if load is not None else None,
         "runs": rows,
     }
-    if len(results) >= 2:
+    if len(results) >= 2 and load is None:
         a, b = results[0], results[-1]
         out["ratios"] = {
             f"p99_{b.uavs}_over_{a.uavs}": round(b.p99_ms / a.p99_ms, 2) if a.p99_ms else None,
@@ -335,6 +424,7 @@ def main(args: argparse.Namespace) -> int:
         return 0
     cols = [
         "uavs",
+        "plan",
         "offered_msg_s",
         "received_msg_s",
         "held_ratio",
@@ -348,17 +438,26 @@ def main(args: argparse.Namespace) -> int:
         "unanswered",
         "srv_request_ms",
     ]
+    if load is not None:
+        cols += ["plans", "plan_waited_p50_s"]
     for r in rows:
         r["srv_request_ms"] = r["server_handling_ms"].get("task_request", {}).get("mean")
+    for r in rows:
+        r["plan"] = "none" if r["plan"] == "none" else f"{load.uavs}x{load.tasks}"  # type: ignore[union-attr]
     print(" ".join(f"{c:>15}" for c in cols))
     for r in rows:
         print(" ".join(f"{r[c]!s:>15}" for c in cols))
         if r["error"]:
             print(f"  {r['uavs']} UAVs: {r['error']}")
+        if r["plan_statuses"]:
+            print(f"  plan statuses: {r['plan_statuses']}")
+    if load is not None:
+        print(f"plan load: {load.label}, on the server's planner worker")
     print("srv_request_ms: mean server-side handling time of a task request (the rest of the latency is queueing)")
     if at20 is not None:
         verdict = "met" if out["target_met"] else "MISSED"
-        print(f"target p99 <= {TARGET_P99_MS:.0f} ms at 20 UAVs: {verdict} ({at20.p99_ms} ms)")
+        what = f" while planning {load.label}" if load is not None else ""
+        print(f"target p99 <= {TARGET_P99_MS:.0f} ms at 20 UAVs{what}: {verdict} ({at20.p99_ms} ms)")
     for k, v in out.get("ratios", {}).items():
         print(f"{k}: {v}")
     return 0

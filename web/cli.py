@@ -82,4 +82,12 @@ def register(cli: CommandLine) -> None:
     b.add_argument("--duration", type=float, default=10.0, help="seconds per fleet size (default 10)")
     b.add_argument("--rate", type=float, default=20.0, help="telemetry Hz per UAV (default 20)")
     b.add_argument("--request-period", type=float, default=1.0, help="seconds between task requests per UAV")
+    b.add_argument(
+        "--plan-every",
+        type=float,
+        default=0.0,
+        help="also ask the server's planner for a plan every S seconds (0: off); each size runs without and with it",
+    )
+    b.add_argument("--plan-size", default="5x50", help="UAVSxTASKS of the random planning problem (default 5x50)")
+    b.add_argument("--plan-deadline", type=float, default=1.0, help="planning deadline, seconds (default 1)")
     b.add_argument("--json", action="store_true", help="print one JSON object instead of the table")

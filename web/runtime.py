@@ -820,6 +820,7 @@ class Runtime:
                         "active": rec.active,  # type: ignore[union-attr]
                         "assignment_id": rec.assignment_id,
                         "drop_reason": rec.drop_reason,
+                        "method": m.method_of(u.id),  # type: ignore[union-attr]
                     },
                 }
             )

@@ -130,7 +130,7 @@ class AllocatorsOut(BaseModel):
 
 class MissionIn(_In):
     mission: str = Field(description="Mission id inside the scenario (e.g. 'mapping', 'delivery').")
-    allocator: str | None = Field(None, description="Allocator method; default from the server settings (gat).")
+    allocator: str | None = Field(None, description="Allocator method; default from the server settings (auto).")
 
 
 class MissionTask(BaseModel):
@@ -150,6 +150,9 @@ class MissionUav(BaseModel):
     travelled: float
     assignment_id: int | None
     drop_reason: str
+    method: str | None = Field(
+        None, description="What chose the UAV's current (else last) task: planner stage, baseline or override."
+    )
 
 
 class MissionOut(BaseModel):
@@ -165,6 +168,7 @@ class MissionOut(BaseModel):
     uavs: list[MissionUav]
     done: int
     total: int
+    planning: bool = Field(False, description="A plan is being computed off the event loop (auto).")
 
 
 class MissionReport(MissionOut):
@@ -180,6 +184,11 @@ class MissionReport(MissionOut):
     )
     total_travelled_m: float
     makespan_m: float
+    methods: dict[str, int] = Field(
+        default_factory=dict,
+        description="Completed task assignments per method that chose them (exact, gat+ls, greedy, override...).",
+    )
+    cost_model: str = Field("distance", description="The mission's cost model: distance (metres) or time (seconds).")
 
 
 class MissionRecordOut(BaseModel):

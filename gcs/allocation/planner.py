@@ -310,6 +310,23 @@ class Planner:
             self._handle_stale(msg)
 
 
+def probe_problem(n_uavs: int, n_tasks: int, seed: int = 0) -> PlanProblem:
+    """A random ``n_uavs x n_tasks`` problem (points in a 20 m box, straight-line metres).
+
+    Cheap to build (one distance matrix), so a load probe can ask the worker for a plan of a
+    given size without doing graph work on the caller's thread (``coopsar bench server
+    --plan-every``).
+
+    Raises:
+        ValueError: a non-positive size.
+    """
+    if n_uavs < 1 or n_tasks < 1:
+        raise ValueError(f"a probe problem needs at least one UAV and one task, got {n_uavs}x{n_tasks}")
+    pts = np.random.default_rng(seed).uniform(0.0, 20.0, size=(n_uavs + n_tasks, 3))
+    dist = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)
+    return PlanProblem(dist, n_uavs, np.zeros(n_uavs), np.ones(n_uavs, bool))
+
+
 _SHARED: Planner | None = None
 _SHARED_LOCK = threading.Lock()
 

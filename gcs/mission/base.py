@@ -886,7 +886,7 @@ class Mission(Replanning, PlannedDispatch):
                     "travelled": round(u.travelled, 3),
                     "assignment_id": u.assignment_id,
                     "drop_reason": u.drop_reason,
-                    "method": self._method_of(u.id),
+                    "method": self.method_of(u.id),
                 }
                 for u in self.uavs.values()
             ],
@@ -895,7 +895,7 @@ class Mission(Replanning, PlannedDispatch):
             "total": len(self.tasks),
         }
 
-    def _method_of(self, uav_id: str) -> str | None:
+    def method_of(self, uav_id: str) -> str | None:
         """What chose the UAV's current task (else its last task): for the dashboard's UAV card."""
         a = self.current(uav_id)
         if a is not None and a.task is not None:

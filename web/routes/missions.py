@@ -25,9 +25,9 @@ NOT_FOUND = {404: {"description": "No such mission"}}
 
 
 @router.get("/allocators", response_model=AllocatorsOut)
-async def allocators(_: Viewer) -> AllocatorsOut:
-    """Allocation methods a mission can use."""
-    return AllocatorsOut(names=names(), default=DEFAULT)
+async def allocators(rt: RuntimeDep, _: Viewer) -> AllocatorsOut:
+    """Allocation methods a mission can use, and the server's default (``auto``: the anytime planner, 1 s)."""
+    return AllocatorsOut(names=names(), default=rt.settings.default_allocator or DEFAULT)
 
 
 @router.get("/missions", response_model=list[MissionOut])
