@@ -574,6 +574,7 @@ def resolve(
     goal_dwell: float | None = None,
     priority: int = 0,
     costs: CostModel | None = None,
+    preferred: Sequence[str] | None = None,
 ) -> Resolution:
     """Plan a conflict-free trajectory for a new assignment against the committed ones.
 
@@ -581,6 +582,10 @@ def resolve(
     the conflict-free candidate that reaches the goal first. When none is conflict-free
     within ``cfg.max_hold_s``, returns the shortest path without a hold and lists its
     conflicts in ``remaining`` (the caller reports them as unresolved).
+
+    ``costs`` times the trajectories (see :func:`timed_path`); ``preferred`` is the path to
+    try first instead of the shortest in metres (the mission passes the cheapest path in
+    time under the ``time`` model), the metre alternatives following it.
     """
     cfg = cfg or ConflictConfig()
     dwell = cfg.goal_dwell_s if goal_dwell is None else goal_dwell
@@ -590,13 +595,14 @@ def resolve(
             uav_id, nodes, graph, speed, now, start_dwell=start_dwell, goal_dwell=dwell, priority=priority, costs=costs
         )
 
-    shortest = graph.path(start_node, goal_node)
+    shortest = list(preferred) if preferred else graph.path(start_node, goal_node)
     first = plan(shortest)
     others = [o for o in others if o.uav_id != uav_id]
     near = _Pack(others, cfg, _arrays(first).lo, _arrays(first).hi, now)
     if not near.hit(first, cfg):
         return Resolution(first, shortest, 0.0, False, [], [])
     paths = alternative_paths(graph, start_node, goal_node, cfg.reroutes, cfg.max_reroute_ratio)
+    paths = [shortest, *[p for p in paths if p != shortest]][: cfg.reroutes + 1]
     base = [first, *(plan(p) for p in paths[1:])]
     lo = np.min([_arrays(t).lo for t in base], axis=0)
     hi = np.max([_arrays(t).hi for t in base], axis=0)

@@ -760,6 +760,19 @@ class Mission(Replanning, PlannedDispatch):
         )
         return self._issue(u, a, msg, res)
 
+    def _preferred_path(self, uav_id: str, goal: str) -> list[str] | None:
+        """Under the ``time`` model, the cheapest path in time (None: the shortest in metres).
+
+        Only on the mission's own graph: with edges blocked for the UAV's class the metre
+        paths of its reduced graph are used.
+        """
+        if self.costs.kind != "time" or self.graph_for(uav_id) is not self.graph:
+            return None
+        start = self.uavs[uav_id].node
+        if not np.isfinite(self.cost_table.between(start, goal)):
+            return None
+        return self.cost_table.path(start, goal)
+
     def _resolve(self, uav_id: str, goal: str, dwell: float) -> Resolution:
         now = self.clock()
         res = resolve(
@@ -774,6 +787,7 @@ class Mission(Replanning, PlannedDispatch):
             goal_dwell=dwell,
             priority=self.priority[uav_id],
             costs=self.costs,
+            preferred=self._preferred_path(uav_id, goal),
         )
         for c in res.found:
             self.emit(

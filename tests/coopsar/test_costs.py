@@ -136,3 +136,14 @@ def test_bad_dwell_requests_are_refused() -> None:
     graph = WaypointGraph(ridge_scenario())
     with pytest.raises(ValueError, match="task_dwell"):
         CostTable(graph, m).matrix([0], [2], [1.0, 2.0])
+
+
+def test_flight_times_hand_computed() -> None:
+    pts = [(0.0, 0.0, 0.0), (3.0, 4.0, 0.0), (3.0, 4.0, 0.6)]
+    # the UAV's own cruise speed, not the model's: 5 m at 0.25 m/s, then 0.6 m up at the limit
+    t = CostModel("time", cruise_speed=0.5, climb_speed=0.3).flight_times(pts, 0.25)
+    np.testing.assert_allclose(t, [20.0, 2.0])
+    d = CostModel("distance").flight_times(pts, 0.25)
+    np.testing.assert_allclose(d, [20.0, 2.4])
+    with pytest.raises(ValueError, match="cruise_speed"):
+        CostModel("time").flight_times(pts, 0.0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from coopsar.costs import CostModel
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario, parse_scenario
 from gcs.conflicts import ConflictConfig, Trajectory, alternative_paths, detect, resolve, timed_path
@@ -49,6 +50,16 @@ def test_timed_path_uses_cruise_speed(open_graph: WaypointGraph) -> None:
     assert t.arrival == pytest.approx(15.0)
     assert t.end == pytest.approx(18.0)
     np.testing.assert_allclose(t.position_at(13.0), [4.0, 0.0, 1.0])
+
+
+def test_timed_path_under_time_costs_climbs_at_the_limit() -> None:
+    pos = {"A": (0.0, 0.0, 1.0), "B": (3.0, 4.0, 1.0), "C": (3.0, 4.0, 1.9)}
+    model = CostModel("time", climb_speed=0.3)
+    t = timed_path("uav1", ["A", "B", "C"], pos, speed=0.5, start=0.0, goal_dwell=0.0, costs=model)
+    # 5 m level at 0.5 m/s, then 0.9 m up at 0.3 m/s (the distance model would take 1.8 s for it)
+    assert [v.arrive for v in t.visits] == pytest.approx([0.0, 10.0, 13.0])
+    d = timed_path("uav1", ["A", "B", "C"], pos, speed=0.5, start=0.0, goal_dwell=0.0, costs=CostModel("distance"))
+    assert [v.arrive for v in d.visits] == pytest.approx([0.0, 10.0, 11.8])
 
 
 def test_vertex_conflict_at_shared_goal(open_graph: WaypointGraph) -> None:

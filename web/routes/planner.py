@@ -23,7 +23,7 @@ router = APIRouter(prefix="/api", tags=["system"], responses=ERRORS)
 class PlanProbeIn(_In):
     uavs: int = Field(5, ge=1, le=20, description="UAV rows of the random problem.")
     tasks: int = Field(50, ge=1, le=200, description="Tasks of the random problem.")
-    deadline_s: float = Field(1.0, gt=0, le=10, description="Planning deadline, seconds.")
+    deadline_s: float = Field(1.0, gt=0, le=5, description="Planning deadline, seconds.")
     seed: int = Field(0, ge=0, le=2**31 - 1, description="Seed of the random problem.")
     wait_ready_s: float = Field(0.0, ge=0, le=300, description="Wait this long for the worker to start first.")
 
