@@ -122,6 +122,28 @@ def test_schema_mismatch_refused(tmp_path: Path) -> None:
         SqliteStore(path)
 
 
+def test_schema_1_database_gains_the_method_column_in_place(tmp_path: Path) -> None:
+    """A database written before assignments recorded their method opens, keeps its rows, and stores methods."""
+    path = tmp_path / "gcs.db"
+    s1 = SqliteStore(path)
+    _mission(s1)
+    s1.save_assignment("m1", AssignmentRecord(1, "uav1", "T1", "task", ["H1", "T1"], method="exact"))
+    s1.close()
+    db = sqlite3.connect(path)  # make it a schema-1 file: no method column
+    db.execute("ALTER TABLE assignments DROP COLUMN method")
+    db.execute("UPDATE meta SET value='1' WHERE key='schema'")
+    db.commit()
+    db.close()
+    s2 = SqliteStore(path)
+    (old,) = s2.assignments("m1")
+    assert old.nodes == ["H1", "T1"] and old.method is None
+    s2.save_assignment("m1", AssignmentRecord(2, "uav2", "T2", "task", ["H2", "T2"], method="gat+ls"))
+    s2.close()
+    s3 = SqliteStore(path)
+    assert [a.method for a in s3.assignments("m1")] == [None, "gat+ls"]
+    assert s3._all("SELECT value FROM meta WHERE key='schema'") == [("2",)]
+
+
 def test_bad_synchronous_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="synchronous"):
         SqliteStore(tmp_path / "x.db", synchronous="SOMETIMES")
