@@ -112,6 +112,14 @@ def test_two_uavs_move_and_a_mission_starts_and_aborts_from_the_ui(
         what="both UAVs' positions to change",
     )
     assert moved["uav1"] != start["uav1"] and moved["uav2"] != start["uav2"]
+    # each UAV card says which method chose its task (issue 22)
+    wait_until(
+        lambda: (lambda cards: cards if len(cards) == 2 and all(" · by greedy" in c for c in cards) else None)(
+            js(page, "() => [...document.querySelectorAll('#uavs .uav [data-field=task]')].map((n) => n.textContent)")
+        ),
+        timeout=30,
+        what="the UAV cards' task with its method",
+    )
     with live_server.api() as api:
         assert api.get(f"/api/missions/{mission_id}").json()["state"] == "running"
     shot(page, "mission_running_uavs_moving")
