@@ -172,6 +172,12 @@ class PlannedDispatch:
             s2, rows2, tasks2 = self._allocation_state(now)
             choice, methods = self._follow_choice(s2)
             out += self._hand_out_choice(s2, rows2, tasks2, choice, methods, now, rid)
+        wait = [u for u in wait if self.uavs[u].active and self.current(u) is None]
+        if wait:
+            s_w, rows_w, tasks_w = self._allocation_state(wait)
+            if not s_w.available().any():  # the followers took the last free tasks: nothing to plan
+                none = np.full(len(rows_w), IDLE, dtype=np.int64)
+                return out + self._hand_out_choice(s_w, rows_w, tasks_w, none, [None] * len(rows_w), wait, rid)
         for u in wait:
             self.parked[u] = rid.get(u, self.parked.get(u))
         if self.plan_round is None and not self.request_plan("first plan" if not self.rounds else "plan out of date"):
