@@ -14,11 +14,12 @@ import shutil
 import time
 from collections import Counter
 
+import httpx
 import pytest
 
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import load_scenario, shipped_scenario
-from tests.web.server_proc import UAV_TOKENS, ServerProcess, write_config
+from tests.web.server_proc import OPERATOR, UAV_TOKENS, ServerProcess, write_config
 from web.fleet import ScriptedUav, UavScript
 
 pytestmark = pytest.mark.integration
@@ -39,8 +40,18 @@ def server(tmp_path_factory: pytest.TempPathFactory):
     srv.stop()
 
 
+def start_worker(server: ServerProcess, **body: object) -> httpx.Response:
+    """A probe that first waits for the planner worker (loading torch and the GAT can take a while under load)."""
+    return httpx.post(
+        server.url + "/api/planner/probe",
+        json={"wait_ready_s": 240, **body},
+        headers={"Authorization": f"Bearer {OPERATOR}"},
+        timeout=300,
+    )
+
+
 def test_planner_probe_plans_and_refuses_bad_sizes(server: ServerProcess) -> None:
-    r = server.post("/api/planner/probe", {"uavs": 3, "tasks": 12, "deadline_s": 0.3, "wait_ready_s": 240})
+    r = start_worker(server, uavs=3, tasks=12, deadline_s=0.3)
     assert r.status_code == 200, r.text
     body = r.json()
     assert body["status"] in ("complete", "deadline") and body["method"] and body["makespan"] > 0
@@ -51,7 +62,7 @@ def test_planner_probe_plans_and_refuses_bad_sizes(server: ServerProcess) -> Non
 
 def test_auto_mission_completes_with_the_method_of_each_assignment(server: ServerProcess) -> None:
     # the worker is started by the probe (loading the GAT takes a while on a loaded box)
-    assert server.post("/api/planner/probe", {"uavs": 1, "tasks": 2, "wait_ready_s": 240}).status_code == 200
+    assert start_worker(server, uavs=1, tasks=2).status_code == 200
     scenario = load_scenario(shipped_scenario("demo"))
     g = WaypointGraph(scenario)
     uavs = []
