@@ -917,6 +917,11 @@ class Runtime:
                     exc,
                 )
                 self.bus.publish("mavlink_unavailable", None, None, error=str(exc))
+        if self.settings.default_allocator.startswith("auto"):
+            # spawn the planner worker now: it loads torch and the GAT while nobody waits
+            from gcs.allocation.planner import shared_planner
+
+            shared_planner().start(wait_s=0.0)
         self._tasks = [
             asyncio.create_task(self._watchdog(), name="watchdog"),
             asyncio.create_task(self._flush_telemetry(), name="telemetry-flush"),
