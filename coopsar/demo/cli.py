@@ -124,7 +124,7 @@ def register(cli: CommandLine) -> None:
         default="learned",
         help="agents' guidance: the shipped learned policy (default), the APF controller, or auto",
     )
-    p.add_argument("--allocator", default=None, help="task allocator (default: the server's, GAT)")
+    p.add_argument("--allocator", default=None, help="task allocator (default: the server's, auto)")
     p.add_argument("--headless", action="store_true", help="no browser; exit when the missions end")
     p.add_argument("--run-dir", type=Path, default=None, help="logs, database and maps (default runs/demo/<time>)")
     p.add_argument("--timeout", type=float, default=1200.0, help="mission time limit, mission seconds")

@@ -70,7 +70,7 @@ class DemoConfig:
         missions: scenario mission ids to run, in order.
         speed: simulation speed factor (vehicle seconds per wall second) for every process.
         policy: the agents' guidance (``learned``, ``apf``, ``auto``).
-        allocator: mission allocator (default: the server's, GAT).
+        allocator: mission allocator (default: the server's, auto: the anytime planner, 1 s).
         headless: do not open a browser, and exit once the missions end.
         run_dir: where logs, the database and maps go (default ``runs/demo/<time>``).
         mission_timeout_s: a mission not over after this many mission seconds fails.

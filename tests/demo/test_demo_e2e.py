@@ -51,7 +51,7 @@ def run(
 
 
 def test_short_mapping_mission_with_real_processes(tmp_path: Path) -> None:
-    """What ships: the learned guidance policy and the server's default (GAT) allocator."""
+    """What ships: the learned guidance policy and the server's default allocator (auto, time costs)."""
     report = run(tmp_path, ["T1", "T7", "T8", "T5"], policy="learned", allocator=None)
     (m,) = report.missions
     assert report.policy.startswith("learned"), report.policy
