@@ -27,6 +27,7 @@ thread only (it waits on a pipe, the CPU work is in the worker);
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import logging
 import multiprocessing as mp
@@ -43,6 +44,9 @@ from gcs.allocation.anytime import PlanProblem, PlanResult
 log = logging.getLogger(__name__)
 
 Status = Literal["complete", "deadline", "overrun", "died", "not_ready"]
+
+WORKER_NICE = 10
+"""Niceness of the worker process: planning yields the CPU to the server's event loop."""
 
 
 @dataclass(frozen=True)
@@ -87,11 +91,16 @@ class PlanOutcome:
         return self.plan is None
 
 
-def _worker_main(conn: Connection, weights: str | None, use_gat: bool) -> None:
+def _worker_main(conn: Connection, weights: str | None, use_gat: bool, nice: int = 0) -> None:
     """Worker process: load the GAT, warm up, then answer requests until ``None`` or EOF."""
+    import os
+
     from coopsar.threads import use_threads
     from gcs.allocation import anytime
 
+    if nice > 0:
+        with contextlib.suppress(OSError, AttributeError):  # not every platform has nice
+            os.nice(nice)
     use_threads(1, numba=False)
     gat, error = None, None
     if use_gat:
@@ -129,12 +138,21 @@ class Planner:
         grace_s: how long past the deadline the caller still waits for the worker's answer.
         busy_wait_s: how long a new request waits for a worker still finishing an abandoned
             one (every stage checks its deadline, so it ends soon) before replacing it.
+        nice: scheduling niceness added to the worker (:data:`WORKER_NICE` by default): on
+            a busy machine the server's drone links, which wait on the CPU for every frame,
+            go before the planning, which only loses search time before its deadline.
     """
 
     def __init__(
-        self, weights: str | None = None, use_gat: bool = True, grace_s: float = 0.25, busy_wait_s: float = 2.0
+        self,
+        weights: str | None = None,
+        use_gat: bool = True,
+        grace_s: float = 0.25,
+        busy_wait_s: float = 2.0,
+        nice: int | None = None,
     ) -> None:
         self.weights, self.use_gat, self.grace_s, self.busy_wait_s = weights, use_gat, grace_s, busy_wait_s
+        self.nice = WORKER_NICE if nice is None else int(nice)
         self._proc: mp.process.BaseProcess | None = None
         self._conn: Connection | None = None
         self._ready = False
@@ -168,7 +186,10 @@ class Planner:
         ctx = mp.get_context("spawn")
         ours, theirs = ctx.Pipe(duplex=True)
         proc = ctx.Process(
-            target=_worker_main, args=(theirs, self.weights, self.use_gat), name="coopsar-planner", daemon=True
+            target=_worker_main,
+            args=(theirs, self.weights, self.use_gat, self.nice),
+            name="coopsar-planner",
+            daemon=True,
         )
         proc.start()
         theirs.close()

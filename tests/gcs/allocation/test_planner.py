@@ -121,3 +121,12 @@ def test_gat_worker_sends_the_greedy_decision_first() -> None:
         assert out.plan is not None and out.plan.makespan < float("inf")
     finally:
         p.close()
+
+
+def test_worker_runs_at_a_lower_priority_than_the_server(planner: Planner) -> None:
+    """The worker is niced (WORKER_NICE): on a busy CPU the drone links go first."""
+    from gcs.allocation.planner import WORKER_NICE
+
+    assert planner.pid is not None
+    mine = os.getpriority(os.PRIO_PROCESS, 0)
+    assert os.getpriority(os.PRIO_PROCESS, planner.pid) == min(19, mine + WORKER_NICE)
