@@ -14,7 +14,7 @@ it is given, as the ground station would. Vehicle time advances one control tick
 wall-clock waiting.
 
 Used by ``coopsar bench gaps`` (:mod:`agents.bench_gaps`) and ``coopsar eval guidance
---stack deployed`` (:mod:`agents.guidance.deployed`).
+--stack deployed`` (:mod:`agents.guidance.training.deployed`).
 """
 
 from __future__ import annotations

@@ -99,8 +99,8 @@ def register(cli: CommandLine) -> None:
 
 def _train(args: argparse.Namespace) -> int:
     use_threads(1)
-    from agents.guidance.td3 import TD3Config
-    from agents.guidance.train import TrainConfig, Trainer
+    from agents.guidance.training.td3 import TD3Config
+    from agents.guidance.training.train import TrainConfig, Trainer
 
     if args.resume:
         run_dir = Path(args.resume)
@@ -137,7 +137,7 @@ def _train(args: argparse.Namespace) -> int:
     out = trainer.run()
     print(f"run directory: {out} (log.csv, learning_curve.png, snapshots/)")
     if not args.no_select:
-        from agents.guidance.select import format_selection, select_model
+        from agents.guidance.training.select import format_selection, select_model
 
         sel = select_model(out, train_runs=3, top_k=2)
         print(format_selection(sel))
@@ -146,10 +146,10 @@ def _train(args: argparse.Namespace) -> int:
 
 def _eval(args: argparse.Namespace) -> int:
     use_threads(1)
-    from agents.guidance.courses import load_course, scenario_course
-    from agents.guidance.evaluate import apf_act, evaluate_course, format_results, policy_act
     from agents.guidance.policy import GuidancePolicy
-    from agents.guidance.teacher import blend_teacher
+    from agents.guidance.training.courses import load_course, scenario_course
+    from agents.guidance.training.evaluate import apf_act, evaluate_course, format_results, policy_act
+    from agents.guidance.training.teacher import blend_teacher
 
     if args.runs < 1 or args.goals < 1:
         print("error: --runs and --goals must be >= 1", file=sys.stderr)
@@ -162,7 +162,7 @@ def _eval(args: argparse.Namespace) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if args.stack == "deployed":
-        from agents.guidance.deployed import evaluate_deployed
+        from agents.guidance.training.deployed import evaluate_deployed
 
         rows = {"deployed stack (learned)": evaluate_deployed(course, policy, policy.depth_shape, args.runs, args.seed)}
     else:
@@ -193,7 +193,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _bench_reward(args: argparse.Namespace) -> int:
     use_threads(1)
-    from agents.guidance.bench_reward import format_bench, run_bench
+    from agents.guidance.training.bench_reward import format_bench, run_bench
 
     res = run_bench(
         args.seeds,
@@ -211,7 +211,7 @@ def _bench_reward(args: argparse.Namespace) -> int:
 
 def _bench_policy(args: argparse.Namespace) -> int:
     use_threads(args.threads)
-    from agents.guidance.bench_policy import format_table, run_bench
+    from agents.guidance.training.bench_policy import format_table, run_bench
 
     res = run_bench(args.weights, repeats=args.repeats)
     print(json.dumps(res) if args.json else format_table(res))

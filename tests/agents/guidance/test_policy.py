@@ -10,7 +10,7 @@ import torch
 
 from agents.guidance.networks import GuidanceNet, NetworkConfig, Obs
 from agents.guidance.policy import SHIPPED_WEIGHTS, ApfPolicy, GuidancePolicy
-from agents.guidance.td3 import export_actor
+from agents.guidance.training.td3 import export_actor
 
 
 def test_export_and_load_give_the_same_actions(tmp_path: Path) -> None:

@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from agents.guidance.networks import GuidanceNet, NetworkConfig, Obs
-from agents.guidance.replay import Batch
+from agents.guidance.training.replay import Batch
 
 
 @dataclass(frozen=True)

@@ -9,12 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from agents.guidance.courses import COURSES_DIR, parse_course
-from agents.guidance.deployed import evaluate_deployed
+from agents.guidance.training.courses import COURSES_DIR, parse_course
+from agents.guidance.training.deployed import evaluate_deployed
 from agents.lockstep import FlightConfig, load_policy
-from tests.agents.guidance.test_evaluate import _course
+from tests.agents.guidance.training.test_evaluate import _course
 
-ROOT = Path(__file__).resolve().parents[3]
+ROOT = Path(__file__).resolve().parents[4]
 
 
 @pytest.mark.slow

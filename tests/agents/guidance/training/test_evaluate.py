@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agents.guidance.courses import parse_course
-from agents.guidance.evaluate import evaluate_course
+from agents.guidance.training.courses import parse_course
+from agents.guidance.training.evaluate import evaluate_course
 
 WALL = {"id": "w", "kind": "wall", "min": [3.0, -2.0, 0.0], "max": [3.2, 2.0, 2.4]}
 
@@ -33,7 +33,7 @@ def _course(boxes: list[dict]) -> dict:
 
 
 def test_teacher_reaches_every_goal_of_an_open_course() -> None:
-    from agents.guidance.teacher import blend_teacher
+    from agents.guidance.training.teacher import blend_teacher
 
     course = parse_course(_course([]))
     res = evaluate_course(blend_teacher, course, runs=2, depth_shape=(16, 16))

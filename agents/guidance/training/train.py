@@ -3,14 +3,14 @@
 Phases (each named and measured in the CSV log, ``phase`` column):
 
 1. ``bc``: DAgger behaviour cloning of a teacher (``--teacher blend|apf``, see
-   :mod:`agents.guidance.teacher`). Round 0 flies the teacher; later rounds fly a mixture
+   :mod:`agents.guidance.training.teacher`). Round 0 flies the teacher; later rounds fly a mixture
    of teacher and the cloned policy (teacher share 0.5, 0.25, 0 ...), always labelled with
    the teacher's action at the visited observation, so the policy learns to recover from
    its own mistakes. ``--teacher none`` skips it (TD3 from scratch, as the reward bench does).
 2. ``critic``: the twin critics regress the chosen reward's returns of the cloned policy on
    the BC rollouts (TD3 critic steps with the actor fixed), so TD3 starts from a critic that
    already values the warm-started actor.
-3. ``td3``: TD3 on the env mix (:mod:`agents.guidance.envs`) with the chosen reward
+3. ``td3``: TD3 on the env mix (:mod:`agents.guidance.training.envs`) with the chosen reward
    (``--reward apf|distance``). After a BC warm start the encoder is frozen and the actor
    keeps a TD3+BC pull towards the teacher (``bc_weight``).
 
@@ -18,7 +18,7 @@ Every ``eval_every`` env steps the actor is exported (``snapshots/actor_<steps>.
 flown on the training course and the validation course; the CSV log and the learning-curve
 PNG are rewritten. ``checkpoint.pt`` (networks, optimisers, counters, phase) makes the run
 resumable (``--resume DIR``); the replay buffer is not saved and refills after a resume.
-At the end, model selection (:mod:`agents.guidance.select`) picks the weights.
+At the end, model selection (:mod:`agents.guidance.training.select`) picks the weights.
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ import numpy as np
 import torch
 
 from agents.guidance.networks import NetworkConfig
-from agents.guidance.replay import ReplayBuffer, obs_to_tensors
-from agents.guidance.td3 import TD3, TD3Config, export_actor
+from agents.guidance.training.replay import ReplayBuffer, obs_to_tensors
+from agents.guidance.training.td3 import TD3, TD3Config, export_actor
 from coopsar.threads import use_threads
 
 CSV_FIELDS = (
@@ -178,7 +178,7 @@ class Trainer:
     # ------------------------------------------------------------------ rollouts
     def _teacher_labels(self, obs: dict, ref: np.ndarray) -> np.ndarray:
         if self.cfg.teacher == "blend":
-            from agents.guidance.teacher import blend_teacher
+            from agents.guidance.training.teacher import blend_teacher
 
             return blend_teacher(obs).astype(np.float32)
         return ref.astype(np.float32)
@@ -242,9 +242,9 @@ class Trainer:
 
     # ------------------------------------------------------------------ evaluation
     def evaluate_snapshot(self, label: str) -> dict:
-        from agents.guidance.courses import load_course
-        from agents.guidance.evaluate import evaluate_course, policy_act
         from agents.guidance.policy import GuidancePolicy
+        from agents.guidance.training.courses import load_course
+        from agents.guidance.training.evaluate import evaluate_course, policy_act
 
         path = self.out / "snapshots" / f"actor_{label}.pt"
         export_actor(
@@ -313,7 +313,7 @@ class Trainer:
     def run(self) -> Path:
         from tqdm import tqdm
 
-        from agents.guidance.envs import EnvMix
+        from agents.guidance.training.envs import EnvMix
 
         cfg = self.cfg
         (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.guidance.courses import COURSES_DIR, generated_course, load_course, parse_course, scenario_course
+from agents.guidance.training.courses import COURSES_DIR, generated_course, load_course, parse_course, scenario_course
 from coopsar.geometry import Boxes, floor_height
 from coopsar.scenario import ScenarioError
 

@@ -1,6 +1,6 @@
 """Fly a course with the deployed stack: ``coopsar eval guidance --stack deployed``.
 
-The same protocol as the bare policy's evaluation (:func:`agents.guidance.evaluate.evaluate_course`):
+The same protocol as the bare policy's evaluation (:func:`agents.guidance.training.evaluate.evaluate_course`):
 every run flies every path of the course, each goal is one attempt with three outcomes
 (goal, crash, timeout after ``leg_time_s``), and after a crash or a time-out the UAV starts
 again hovering at the failed goal, facing the next one, so every run makes one attempt per
@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from agents.guidance.courses import Course, Leg
-from agents.guidance.evaluate import CourseResult
+from agents.guidance.training.courses import Course, Leg
+from agents.guidance.training.evaluate import CourseResult
 from agents.lockstep import FlightConfig, LockstepFlight
 
 

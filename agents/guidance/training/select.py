@@ -28,9 +28,9 @@ def select_model(
         FileNotFoundError: if the run has no log or no snapshots.
     """
 
-    from agents.guidance.courses import load_course
-    from agents.guidance.evaluate import evaluate_course, policy_act
     from agents.guidance.policy import GuidancePolicy
+    from agents.guidance.training.courses import load_course
+    from agents.guidance.training.evaluate import evaluate_course, policy_act
 
     use_threads(1)
     log = run_dir / "log.csv"

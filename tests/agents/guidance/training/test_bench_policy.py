@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from agents.guidance.bench_policy import format_table, run_bench
+from agents.guidance.training.bench_policy import format_table, run_bench
 
 
 @pytest.mark.slow

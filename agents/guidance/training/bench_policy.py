@@ -75,8 +75,8 @@ def actor_latency(actor: Actor, repeats: int) -> tuple[float, float, float]:
 
 def _update_time(shared: bool, repeats: int) -> tuple[float, float, float, int]:
     """Wall time of one TD3 update (critic step + delayed actor step averaged) at batch 128."""
-    from agents.guidance.replay import Batch
-    from agents.guidance.td3 import TD3
+    from agents.guidance.training.replay import Batch
+    from agents.guidance.training.td3 import TD3
 
     agent = TD3()
     b = 128

@@ -2,7 +2,7 @@
 
 Both rewards train the same network with the same TD3 settings, observations, env mix and
 env-step budget, for several seeds each (``runs/bench_reward/<reward>-s<seed>``, each a
-resumable :class:`agents.guidance.train.Trainer` run; finished runs are read back, not
+resumable :class:`agents.guidance.training.train.Trainer` run; finished runs are read back, not
 retrained). Every ``eval_every`` env steps the actor flies the validation course.
 
 Reported per run and per reward:
@@ -45,8 +45,8 @@ def run_one(
     envs_per_group: int = 2,
 ) -> dict:
     """Train (or resume, or read back) one run and summarise its validation curve."""
-    from agents.guidance.td3 import TD3Config
-    from agents.guidance.train import TrainConfig, Trainer
+    from agents.guidance.training.td3 import TD3Config
+    from agents.guidance.training.train import TrainConfig, Trainer
 
     run_dir = out / f"{reward}-{teacher}-s{seed}"
     ckpt = run_dir / "checkpoint.pt"

@@ -7,8 +7,8 @@ import copy
 import torch
 
 from agents.guidance.networks import Obs
-from agents.guidance.replay import Batch
-from agents.guidance.td3 import TD3, TD3Config
+from agents.guidance.training.replay import Batch
+from agents.guidance.training.td3 import TD3, TD3Config
 
 
 def _batch(b: int = 16, seed: int = 0) -> Batch:

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.guidance.replay import ReplayBuffer
+from agents.guidance.training.replay import ReplayBuffer
 
 
 def _batch(n: int, v: float) -> tuple[dict, np.ndarray, np.ndarray, dict, np.ndarray, np.ndarray]:

@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.guidance.courses import Course, Leg
+from agents.guidance.training.courses import Course, Leg
 
 ActFn = Callable[[dict[str, NDArray[np.float32]]], NDArray[np.float64]]
 

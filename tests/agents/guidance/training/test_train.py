@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from agents.guidance.bench_reward import _read_curve, format_bench
-from agents.guidance.train import CSV_FIELDS, TrainConfig, Trainer, plot_curve
+from agents.guidance.training.bench_reward import _read_curve, format_bench
+from agents.guidance.training.train import CSV_FIELDS, TrainConfig, Trainer, plot_curve
 
 
 def test_checkpoint_resume_restores_networks_counters_and_config(tmp_path: Path) -> None:

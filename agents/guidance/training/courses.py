@@ -33,7 +33,7 @@ from coopsar.generate import GeneratorConfig, generate_scenario
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import Pose, Scenario, ScenarioError, parse_scenario
 
-COURSES_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "courses"
+COURSES_DIR = Path(__file__).resolve().parents[3] / "scenarios" / "courses"
 
 
 class CoursePath(BaseModel):

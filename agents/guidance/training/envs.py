@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.guidance.courses import Course, generated_course, load_course
+from agents.guidance.training.courses import Course, generated_course, load_course
 
 Obs = dict[str, NDArray[np.float32]]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.guidance.teacher import apf_teacher, blend_teacher
+from agents.guidance.training.teacher import apf_teacher, blend_teacher
 from coopsar.apf import reference_action
 
 
