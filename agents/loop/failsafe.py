@@ -1,0 +1,116 @@
+"""The failsafe beside the phases: ground-link loss and autopilot-link loss.
+
+Link-loss failsafe (like PX4's data-link loss): when the ground link drops the UAV hovers
+where it is; if the link stays down ``link_loss_timeout_s`` it flies back along the nodes it
+came through and lands at home (``link_loss_action="rtl"``) or lands where it is
+(``"land"``). A link that returns before the timeout resumes the interrupted phase.
+
+Autopilot loss: the autopilot's heartbeat stopped (``Autopilot.link_lost``): hover on
+recorded setpoints, tell the server at once, re-enter offboard when it is back.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING
+
+from agents.autopilot import AutopilotError, Telemetry
+from agents.loop.state import Job, Phase
+from agents.path import PathFollower, Waypoint
+
+if TYPE_CHECKING:
+    from agents.loop.onboard import OnboardLoop
+
+
+class Failsafe:
+    """Watches the ground link and the autopilot link once per tick; takes over when one is lost.
+
+    Attributes:
+        action: the failsafe that fired (``rtl`` or ``land``), ``None`` while none has.
+        autopilot_lost: the autopilot's heartbeat is missing now.
+        autopilot_losses: how often it went missing.
+    """
+
+    def __init__(self, loop: OnboardLoop) -> None:
+        self.loop = loop
+        self.action: str | None = None
+        self.link_down_since: float | None = None
+        self.autopilot_lost = False
+        self.autopilot_losses = 0
+        self._ever_connected = False
+
+    def watch_link(self) -> None:
+        """Hover when the ground link drops; fire the failsafe when it stays down."""
+        lp = self.loop
+        t = lp.now
+        if lp.link.connected:
+            self._ever_connected = True
+            if self.link_down_since is not None:
+                lp.events("link_restored", t, down_s=round(t - self.link_down_since, 3))
+            self.link_down_since = None
+            return
+        if not self._ever_connected:
+            return
+        if self.link_down_since is None:
+            self.link_down_since = t
+            lp.events("link_lost", t, phase=lp.phase.value)
+            if lp.phase in (Phase.FLY, Phase.TAKEOFF):
+                lp.phases.hover.enter("link lost")
+        elif (
+            self.action is None
+            and t - self.link_down_since > lp.cfg.link_loss_timeout_s
+            and lp.phase in (Phase.FLY, Phase.HOVER, Phase.TAKEOFF)
+        ):
+            self.trigger(lp.cfg.link_loss_action)
+
+    def watch_autopilot(self, tel: Telemetry) -> None:
+        """The autopilot's heartbeat stopped (``Autopilot.link_lost``) or came back.
+
+        Recovery: while it is lost the client sends the autopilot nothing (its own
+        offboard-loss failsafe holds, then lands, as PX4 and ArduPilot do), the loop hovers on
+        recorded setpoints only, and the server is told at once (``health`` with
+        ``autopilot_lost``, an operator alert). When heartbeats return the loop re-enters
+        offboard if the vehicle is still airborne and resumes what it was doing; a vehicle
+        that landed meanwhile is left to the loop's landing logic.
+        """
+        lp = self.loop
+        lost = bool(getattr(lp.ap, "link_lost", False))
+        if lost == self.autopilot_lost:
+            return
+        self.autopilot_lost = lost
+        t = lp.now
+        if lost:
+            self.autopilot_losses += 1
+            lp.events("autopilot_lost", t, phase=lp.phase.value)
+            if lp.phase in (Phase.FLY, Phase.TAKEOFF):
+                lp.phases.hover.enter("autopilot lost")
+        else:
+            lp.events("autopilot_restored", t, phase=lp.phase.value, landed=bool(tel.landed))
+            if not tel.landed and lp.phase in (Phase.FLY, Phase.TAKEOFF, Phase.HOVER):
+                began = time.monotonic()
+                try:
+                    lp.ap.start_offboard()
+                except AutopilotError as exc:
+                    lp.events("autopilot_error", t, error=str(exc))
+                    return
+                finally:
+                    lp.command_wait_s += time.monotonic() - began
+                if lp.hold_reason == "autopilot lost":
+                    lp.phases.hover.resume()
+        lp.maybe_health(t, force=True)
+
+    def trigger(self, action: str) -> None:
+        """``land`` here, or ``rtl``: fly back along the nodes flown and land at home."""
+        lp = self.loop
+        self.action = action
+        lp.events("failsafe", lp.now, action=action)
+        lp.job = None
+        if action == "land" or len(lp.breadcrumb) < 1:
+            lp.phases.landing.begin(None, None, None, lp.node, finish=True)
+            return
+        back = list(reversed(lp.breadcrumb))
+        here = Waypoint(None, tuple(float(v) for v in lp.est.position))
+        follower = PathFollower([here, *back], lp.cfg.follow, start_index=1)
+        lp.job = Job(-1, "return", None, follower, "finish", start_at=lp.now)
+        lp.phase = Phase.FLY
+        lp.hold_reason = None
