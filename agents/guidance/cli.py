@@ -1,4 +1,4 @@
-"""``coopsar train guidance``, ``coopsar eval guidance``, ``coopsar bench reward``, ``coopsar bench policy``.
+"""``coopsar train guidance``, ``coopsar eval guidance``, ``coopsar bench policy``.
 
 Registration imports nothing heavy; each handler imports torch and the simulator itself.
 """
@@ -13,34 +13,35 @@ from pathlib import Path
 from coopsar.cli.main import CommandLine
 from coopsar.threads import use_threads
 
+_TRAIN_OPTIONS: tuple[tuple[str, str, type, str], ...] = (
+    ("--steps", "steps", int, "TD3 env steps after the warm start"),
+    ("--seed", "seed", int, "seed of torch, numpy and the envs"),
+    ("--bc-weight", "bc_weight", float, "TD3+BC pull towards the teacher during TD3 (0 = plain TD3)"),
+    ("--envs-per-group", "envs_per_group", int, "copies per env group (5 groups)"),
+    ("--eval-every", "eval_every", int, "TD3 env steps between snapshot evaluations"),
+    ("--threads", "threads", int, "torch threads"),
+    ("--dagger-rounds", "dagger_rounds", int, "behaviour-cloning DAgger rounds"),
+    ("--bc-round-steps", "bc_round_steps", int, "env steps collected per DAgger round"),
+    ("--bc-updates", "bc_updates", int, "BC minibatch updates per DAgger round"),
+    ("--bc-batch", "bc_batch", int, "BC minibatch size"),
+    ("--critic-updates", "critic_updates", int, "critic pre-training updates after BC"),
+    ("--eval-runs", "eval_runs_val", int, "validation runs per snapshot evaluation"),
+)
+"""``coopsar train guidance`` options: flag, :class:`TrainConfig` field, type, help. Defaults are the dataclass's."""
+
 
 def register(cli: CommandLine) -> None:
-    p = cli.subcommand("train", "guidance", "train the guidance policy (BC warm start + TD3); resumable", _train)
-    p.add_argument("--reward", choices=("apf", "distance"), default="apf", help="TD3 reward (default: apf)")
-    p.add_argument(
-        "--teacher",
-        choices=("blend", "apf", "none"),
-        default="blend",
-        help="behaviour-cloning teacher for the warm start; none = TD3 from scratch (default: blend)",
+    p = cli.subcommand(
+        "train",
+        "guidance",
+        "train the guidance policy (DAgger BC of the blend teacher, critic pre-training, TD3); resumable. "
+        "Every option left out takes the shipped recipe's value (agents.guidance.training.train.TrainConfig)",
+        _train,
     )
-    p.add_argument("--steps", type=int, default=16_000, help="TD3 env steps after the warm start (default: 16000)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument(
-        "--bc-weight",
-        type=float,
-        default=1.0,
-        help="TD3+BC pull towards the teacher during fine-tuning (0 = plain TD3; default 1.0)",
-    )
-    p.add_argument("--envs-per-group", type=int, default=4, help="copies per env group (5 groups; default 4)")
-    p.add_argument("--eval-every", type=int, default=8_000, help="env steps between snapshot evaluations")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    p.add_argument("--dagger-rounds", type=int, default=3, help="behaviour-cloning DAgger rounds (default 3)")
-    p.add_argument("--bc-round-steps", type=int, default=4_000, help="env steps collected per DAgger round")
-    p.add_argument("--bc-updates", type=int, default=250, help="BC minibatch updates per DAgger round")
-    p.add_argument("--bc-batch", type=int, default=128, help="BC minibatch size")
-    p.add_argument("--critic-updates", type=int, default=100, help="critic pre-training updates after BC")
-    p.add_argument("--eval-runs", type=int, default=3, help="validation runs per snapshot evaluation")
-    p.add_argument("--out", help="run directory (default: runs/guidance/<reward>-<teacher>-s<seed>)")
+    for flag, field, kind, what in _TRAIN_OPTIONS:
+        metavar = flag[2:].upper().replace("-", "_")
+        p.add_argument(flag, dest=field, type=kind, default=None, metavar=metavar, help=f"{what} (TrainConfig.{field})")
+    p.add_argument("--out", help="run directory (default: runs/guidance/apf-blend-s<seed>)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR from its checkpoint")
     p.add_argument("--no-select", action="store_true", help="skip model selection at the end")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -72,24 +73,6 @@ def register(cli: CommandLine) -> None:
     )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
 
-    p = cli.subcommand(
-        "bench", "reward", "APF vs distance reward under the same TD3 set-up, several seeds", _bench_reward
-    )
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    p.add_argument("--steps", type=int, default=2_000, help="TD3 env steps per run (default 2000)")
-    p.add_argument("--eval-every", type=int, default=1_000)
-    p.add_argument("--eval-runs", type=int, default=1, help="validation runs per evaluation point (default 1)")
-    p.add_argument(
-        "--teacher",
-        choices=("none", "apf"),
-        default="none",
-        help="warm start for both rewards (default none: TD3 from scratch; apf: short BC on the paper's a*)",
-    )
-    p.add_argument("--rewards", nargs="+", choices=("apf", "distance"), default=["apf", "distance"])
-    p.add_argument("--envs-per-group", type=int, default=2, help="copies per env group (5 groups; default 2)")
-    p.add_argument("--out", default="runs/bench_reward", help="directory of the runs (resumable)")
-    p.add_argument("--json", action="store_true")
-
     p = cli.subcommand("bench", "policy", "guidance actor forward-pass latency and CPU-technique costs", _bench_policy)
     p.add_argument("--weights", help="actor .pt (default: the shipped weights)")
     p.add_argument("--repeats", type=int, default=500)
@@ -99,7 +82,6 @@ def register(cli: CommandLine) -> None:
 
 def _train(args: argparse.Namespace) -> int:
     use_threads(1)
-    from agents.guidance.training.td3 import TD3Config
     from agents.guidance.training.train import TrainConfig, Trainer
 
     if args.resume:
@@ -107,29 +89,18 @@ def _train(args: argparse.Namespace) -> int:
         if not (run_dir / "checkpoint.pt").is_file():
             print(f"error: no checkpoint.pt in {run_dir}", file=sys.stderr)
             return 2
-        trainer = Trainer.resume(run_dir, progress=not args.quiet, steps=args.steps)
+        try:
+            trainer = Trainer.resume(run_dir, progress=not args.quiet, steps=args.steps)
+        except ValueError as e:
+            print(f"error: {run_dir}: {e}", file=sys.stderr)
+            return 2
     else:
-        if args.steps < 0:
+        given = {field: getattr(args, field) for _, field, _, _ in _TRAIN_OPTIONS if getattr(args, field) is not None}
+        if given.get("steps", 0) < 0:
             print("error: --steps must be >= 0", file=sys.stderr)
             return 2
-        cfg = TrainConfig(
-            reward=args.reward,
-            teacher=args.teacher,
-            steps=args.steps,
-            seed=args.seed,
-            envs_per_group=args.envs_per_group,
-            eval_every=args.eval_every,
-            threads=args.threads,
-            dagger_rounds=args.dagger_rounds,
-            bc_round_steps=args.bc_round_steps,
-            bc_updates=args.bc_updates,
-            bc_batch=args.bc_batch,
-            critic_updates=args.critic_updates,
-            eval_runs_val=args.eval_runs,
-            eval_runs_train=1,
-            td3=TD3Config(bc_weight=args.bc_weight if args.teacher != "none" else 0.0),
-        )
-        run_dir = Path(args.out or f"runs/guidance/{args.reward}-{args.teacher}-s{args.seed}")
+        cfg = TrainConfig(**given)
+        run_dir = Path(args.out or f"runs/guidance/apf-blend-s{cfg.seed}")
         if (run_dir / "checkpoint.pt").exists():
             print(f"error: {run_dir} already holds a run; use --resume {run_dir} or another --out", file=sys.stderr)
             return 2
@@ -188,24 +159,6 @@ def _eval(args: argparse.Namespace) -> int:
         )
     else:
         print(format_results(rows, f"{name} ({args.stack} stack, {course.n_goals} goals)", args.runs))
-    return 0
-
-
-def _bench_reward(args: argparse.Namespace) -> int:
-    use_threads(1)
-    from agents.guidance.training.bench_reward import format_bench, run_bench
-
-    res = run_bench(
-        args.seeds,
-        args.steps,
-        args.eval_every,
-        args.eval_runs,
-        args.teacher,
-        Path(args.out),
-        tuple(args.rewards),
-        args.envs_per_group,
-    )
-    print(json.dumps(res) if args.json else format_bench(res))
     return 0
 
 

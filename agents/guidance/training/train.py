@@ -1,24 +1,25 @@
-"""``coopsar train guidance``: BC warm start (DAgger), critic pre-training, then TD3 fine-tuning.
+"""``coopsar train guidance``: the shipped recipe, top to bottom.
 
-Phases (each named and measured in the CSV log, ``phase`` column):
-
-1. ``bc``: DAgger behaviour cloning of a teacher (``--teacher blend|apf``, see
-   :mod:`agents.guidance.training.teacher`). Round 0 flies the teacher; later rounds fly a mixture
-   of teacher and the cloned policy (teacher share 0.5, 0.25, 0 ...), always labelled with
-   the teacher's action at the visited observation, so the policy learns to recover from
-   its own mistakes. ``--teacher none`` skips it (TD3 from scratch, as the reward bench does).
-2. ``critic``: the twin critics regress the chosen reward's returns of the cloned policy on
+1. ``bc``: DAgger behaviour cloning of the blend teacher (:func:`.teacher.blend_teacher`).
+   Round 0 flies the teacher; later rounds fly a mixture of teacher and the cloned policy
+   (teacher share 0.5, 0.25, ..., 0 in the last round), always labelled with the teacher's
+   action at the visited observation, so the policy learns to recover from its own mistakes.
+2. ``critic``: the twin critics regress the APF reward's returns of the cloned policy on
    the BC rollouts (TD3 critic steps with the actor fixed), so TD3 starts from a critic that
    already values the warm-started actor.
-3. ``td3``: TD3 on the env mix (:mod:`agents.guidance.training.envs`) with the chosen reward
-   (``--reward apf|distance``). After a BC warm start the encoder is frozen and the actor
-   keeps a TD3+BC pull towards the teacher (``bc_weight``).
+3. ``td3``: TD3 on the env mix (:mod:`.envs`) with the paper's APF reward; the encoder is
+   frozen and the actor keeps a TD3+BC pull towards the teacher (``bc_weight``).
 
-Every ``eval_every`` env steps the actor is exported (``snapshots/actor_<steps>.pt``) and
-flown on the training course and the validation course; the CSV log and the learning-curve
-PNG are rewritten. ``checkpoint.pt`` (networks, optimisers, counters, phase) makes the run
-resumable (``--resume DIR``); the replay buffer is not saved and refills after a resume.
-At the end, model selection (:mod:`agents.guidance.training.select`) picks the weights.
+Every ``eval_every`` TD3 env steps (and at the end of BC and of TD3) the actor is exported
+(``snapshots/actor_<steps>.pt``) and flown on the training and validation courses; the CSV
+log and the learning-curve PNG are rewritten. ``checkpoint.pt`` (networks, optimisers,
+counters, phase, RNG states) makes the run resumable (``--resume DIR``); the replay buffer is
+not saved and refills after a resume. Model selection (:mod:`.select`) then picks the weights.
+
+The whole run is set by one dataclass, :class:`TrainConfig`, whose defaults are the command
+that produced the shipped weights (``agents/guidance/weights/README.md``). What was tried and
+dropped (the paper's ``a*`` as the BC teacher, TD3 from scratch, the distance reward and the
+reward bench that compared it) is recorded in that README.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from __future__ import annotations
 import csv
 import json
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +36,7 @@ import torch
 from agents.guidance.networks import NetworkConfig
 from agents.guidance.training.replay import ReplayBuffer, obs_to_tensors
 from agents.guidance.training.td3 import TD3, TD3Config, export_actor
+from agents.guidance.training.teacher import blend_teacher
 from coopsar.threads import use_threads
 
 CSV_FIELDS = (
@@ -56,61 +58,97 @@ CSV_FIELDS = (
     "snapshot",
 )
 
+REWARD = "apf"
+"""The TD3 reward: the paper's APF reward (:mod:`sim.envs`)."""
+
+BC_LR = 1e-3
+"""Adam learning rate of the behaviour-cloning updates."""
+BC_NOISE = 0.1
+"""Gaussian noise on the flown actions while collecting BC data and the critic's rollouts."""
+
 
 @dataclass
 class TrainConfig:
-    """A training run.
+    """One training run; the defaults are the shipped weights' command.
 
     Attributes:
-        reward: ``apf`` (the paper's) or ``distance`` (progress per step).
-        teacher: BC teacher, ``blend``, ``apf`` or ``none`` (no warm start).
-        steps: TD3 env steps (after BC).
+        steps: TD3 env steps after the warm start.
         seed: seeds torch, numpy and the envs.
         envs_per_group: copies per env group (5 groups: about 4.6x this many envs).
-        dagger_rounds: BC rounds; bc_round_steps: env steps collected per round.
+        dagger_rounds: behaviour-cloning rounds; bc_round_steps: env steps collected per round.
         bc_updates: BC minibatch updates per round; bc_batch: their batch size.
         critic_updates: critic pre-training updates after BC.
         updates_per_iter: TD3 updates per batched env step.
-        warmup_steps: random-action env steps before TD3 updates when there is no warm start.
         buffer: replay capacity (transitions).
-        eval_every: env steps between snapshots/evaluations.
-        eval_runs_val: validation runs per evaluation; eval_runs_train: training-course runs.
+        gamma: TD3 discount per 0.1 s step (0.97: a horizon of about 3 s).
+        tau: Polyak factor of the target networks.
+        actor_lr, critic_lr: TD3 learning rates (the critic's also trains the encoder, until it is frozen).
+        policy_noise, noise_clip: target-policy smoothing noise and its clip.
+        policy_delay: critic steps per actor step.
+        exploration_noise: std of the Gaussian noise on the flown actions during TD3.
+        batch_size: transitions per TD3 update.
+        bc_weight: TD3+BC pull of the actor towards the teacher's action during TD3 (0 = plain TD3).
+        eval_every: TD3 env steps between snapshots/evaluations.
+        eval_runs_val: validation-course runs per evaluation; eval_runs_train: training-course runs.
         threads: torch threads.
-        net: network sizes; td3: TD3 settings.
+        net: network sizes (:class:`agents.guidance.networks.NetworkConfig`).
     """
 
-    reward: str = "apf"
-    teacher: str = "blend"
-    steps: int = 60_000
+    steps: int = 8_000
     seed: int = 0
-    envs_per_group: int = 8
-    dagger_rounds: int = 4
-    bc_round_steps: int = 6_000
-    bc_updates: int = 400
-    bc_batch: int = 256
-    critic_updates: int = 300
+    envs_per_group: int = 4
+    dagger_rounds: int = 3
+    bc_round_steps: int = 3_000
+    bc_updates: int = 200
+    bc_batch: int = 64
+    critic_updates: int = 100
     updates_per_iter: int = 1
-    warmup_steps: int = 2_000
     buffer: int = 150_000
-    eval_every: int = 10_000
-    eval_runs_val: int = 4
-    eval_runs_train: int = 2
+    gamma: float = 0.97
+    tau: float = 0.005
+    actor_lr: float = 1e-4
+    critic_lr: float = 3e-4
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    policy_delay: int = 2
+    exploration_noise: float = 0.1
+    batch_size: int = 128
+    bc_weight: float = 1.0
+    eval_every: int = 4_000
+    eval_runs_val: int = 2
+    eval_runs_train: int = 1
     threads: int = 1
     net: NetworkConfig = field(default_factory=NetworkConfig)
-    td3: TD3Config = field(default_factory=TD3Config)
+
+    def td3(self) -> TD3Config:
+        """The TD3 learner's settings (encoder not frozen yet: it is frozen after BC)."""
+        names = {f.name for f in fields(TD3Config)} - {"freeze_encoder"}
+        return TD3Config(**{n: getattr(self, n) for n in names})
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["net"] = self.net.to_dict()
-        d["td3"] = self.td3.to_dict()
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
+        """Read a saved config; a run made with a removed option is refused with the option named.
+
+        Raises:
+            ValueError: the run used the distance reward or another teacher than blend.
+        """
         d = dict(d)
+        if d.pop("reward", REWARD) != REWARD or d.pop("teacher", "blend") != "blend":
+            raise ValueError(
+                "this run used a removed option (a reward other than apf or a teacher other than blend); "
+                "see agents/guidance/weights/README.md, 'Tried and removed'"
+            )
+        d.pop("warmup_steps", None)
+        old_td3 = d.pop("td3", None)  # runs saved before the settings were one dataclass
+        if old_td3 is not None:
+            d.update({k: v for k, v in old_td3.items() if k != "freeze_encoder"})
         net = NetworkConfig.from_dict(d.pop("net"))
-        td3 = TD3Config(**d.pop("td3"))
-        return cls(**d, net=net, td3=td3)
+        return cls(**d, net=net)
 
 
 class Trainer:
@@ -125,88 +163,107 @@ class Trainer:
         use_threads(cfg.threads, numba=False)
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
-        self.agent = TD3(cfg.net, cfg.td3)
+        self.agent = TD3(cfg.net, cfg.td3())
         self.buffer = ReplayBuffer(cfg.buffer, cfg.net.depth_shape)
-        self.state = {
-            "phase": "bc" if cfg.teacher != "none" else "td3",
-            "round": 0,
-            "env_steps": 0,
-            "td3_steps": 0,
-            "wall_s": 0.0,
-            "next_eval": 0,
-        }
+        self.state = {"phase": "bc", "round": 0, "env_steps": 0, "td3_steps": 0, "wall_s": 0.0, "next_eval": 0}
         self.rows: list[dict] = []
         self._t0 = time.perf_counter()
         self._ep = {"episodes": 0, "goals": 0, "crashes": 0, "reward_sum": 0.0, "reward_n": 0}
         self._losses: dict[str, list[float]] = {"critic": [], "actor": [], "bc": []}
 
-    # ------------------------------------------------------------------ persistence
-    def save_checkpoint(self) -> None:
-        self.state["wall_s"] = self._wall()
-        d = {
-            "agent": self.agent.state_dict(),
-            "state": self.state,
-            "config": self.cfg.to_dict(),
-            "torch_rng": torch.get_rng_state(),
-            "np_rng": self.rng.bit_generator.state,
-        }
-        tmp = self.out / "checkpoint.pt.tmp"
-        torch.save(d, tmp)
-        tmp.replace(self.out / "checkpoint.pt")
+    # ------------------------------------------------------------------ the recipe
+    def run(self) -> Path:
+        """Run (or continue) the three phases; returns the run directory."""
+        from tqdm import tqdm
 
-    @classmethod
-    def resume(cls, out_dir: Path, progress: bool = True, steps: int | None = None) -> Trainer:
-        d = torch.load(out_dir / "checkpoint.pt", map_location="cpu", weights_only=False)
-        cfg = TrainConfig.from_dict(d["config"])
-        if steps is not None:
-            cfg.steps = steps
-        tr = cls(cfg, out_dir, progress)
-        tr.agent = TD3.from_state_dict(d["agent"])
-        tr.state = d["state"]
-        torch.set_rng_state(d["torch_rng"])
-        tr.rng.bit_generator.state = d["np_rng"]
-        tr._t0 = time.perf_counter() - float(tr.state["wall_s"])
-        log = out_dir / "log.csv"
-        if log.exists():
-            with log.open() as f:
-                tr.rows = list(csv.DictReader(f))
-        return tr
+        from agents.guidance.training.envs import EnvMix
 
-    def _wall(self) -> float:
-        return time.perf_counter() - self._t0
+        cfg = self.cfg
+        (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+        env = EnvMix(
+            REWARD,
+            cfg.envs_per_group,
+            tuple(cfg.net.depth_shape),
+            generated_seeds=(100 + cfg.seed * 2, 101 + cfg.seed * 2),
+        )
+        use_threads(cfg.threads, numba=False)
+        obs, _ = env.reset(seed=cfg.seed * 7919 + self.state["env_steps"])
+        n = env.num_envs
+        self._bc_opt = torch.optim.Adam(self.agent.net.actor_parameters(), lr=BC_LR)
+        total = cfg.dagger_rounds * cfg.bc_round_steps + cfg.steps
+        bar = tqdm(
+            total=total,
+            initial=min(self.state["env_steps"], total),
+            unit="step",
+            disable=not self.progress,
+            desc=f"train {REWARD}",
+            mininterval=5.0,
+        )
 
-    # ------------------------------------------------------------------ rollouts
-    def _teacher_labels(self, obs: dict, ref: np.ndarray) -> np.ndarray:
-        if self.cfg.teacher == "blend":
-            from agents.guidance.training.teacher import blend_teacher
+        # 1. DAgger behaviour cloning of the blend teacher.
+        if self.state["phase"] == "bc":
+            while self.state["round"] < cfg.dagger_rounds:
+                r = self.state["round"]
+                share = 1.0 if r == 0 else 0.5**r if r < cfg.dagger_rounds - 1 else 0.0
+                obs = self._collect(
+                    env, obs, max(1, cfg.bc_round_steps // n), teacher_share=share, noise=BC_NOISE, bar=bar
+                )
+                for _ in range(cfg.bc_updates):
+                    self._losses["bc"].append(self._bc_update())
+                self.state["round"] += 1
+                self.log_row(evaluate=self.state["round"] == cfg.dagger_rounds)
+            self.state["phase"] = "critic"
 
-            return blend_teacher(obs).astype(np.float32)
-        return ref.astype(np.float32)
+        # 2. Critic pre-training on the BC rollouts, the encoder frozen from here on.
+        if self.state["phase"] == "critic":
+            if len(self.buffer) == 0:  # resumed here: the buffer was not saved
+                obs = self._collect(env, obs, max(1, cfg.bc_round_steps // n), noise=BC_NOISE, bar=bar)
+            self.agent.set_freeze_encoder(True)
+            self.agent.sync_target()
+            for _ in range(cfg.critic_updates):
+                st = self.agent.update(self.buffer.sample(cfg.batch_size, self.rng), train_actor=False)
+                self._losses["critic"].append(st.critic_loss)
+            self.agent.sync_target()
+            self.log_row(evaluate=False)
+            self.state["phase"] = "td3"
 
-    def _collect(
-        self,
-        env,
-        obs: dict,
-        ref: np.ndarray,
-        n_iters: int,
-        mode: str,
-        teacher_share: float = 0.0,
-        noise: float = 0.0,
-        bar=None,
-    ) -> tuple[dict, np.ndarray]:
-        """Fly ``n_iters`` batched steps, storing transitions (labelled with the teacher)."""
+        # 3. TD3 with the APF reward and the TD3+BC pull, evaluated every eval_every steps.
+        if not self.agent.cfg.freeze_encoder:
+            self.agent.set_freeze_encoder(True)
+        if self.state["next_eval"] <= self.state["td3_steps"]:
+            self.state["next_eval"] = self.state["td3_steps"] + cfg.eval_every
+        while self.state["td3_steps"] < cfg.steps:
+            before = self.state["env_steps"]
+            obs = self._collect(env, obs, 1, noise=cfg.exploration_noise, bar=bar)
+            self.state["td3_steps"] += self.state["env_steps"] - before
+            if len(self.buffer) >= cfg.batch_size:
+                for _ in range(cfg.updates_per_iter):
+                    st = self.agent.update(self.buffer.sample(cfg.batch_size, self.rng))
+                    self._losses["critic"].append(st.critic_loss)
+                    if not np.isnan(st.actor_loss):
+                        self._losses["actor"].append(st.actor_loss)
+            if self.state["td3_steps"] >= self.state["next_eval"]:
+                self.state["next_eval"] += cfg.eval_every
+                self.log_row(evaluate=True)
+        if not self.rows or self.rows[-1]["env_steps"] != self.state["env_steps"] or not self.rows[-1]["snapshot"]:
+            self.log_row(evaluate=True)
+        bar.close()
+        env.close()
+        return self.out
+
+    # ------------------------------------------------------------------ rollouts and updates
+    def _collect(self, env, obs: dict, n_iters: int, teacher_share: float = 0.0, noise: float = 0.0, bar=None) -> dict:
+        """Fly ``n_iters`` batched steps of the policy (a ``teacher_share`` of the envs fly the
+        teacher), storing every transition labelled with the teacher's action."""
         n = env.num_envs
         for _ in range(n_iters):
-            label = self._teacher_labels(obs, ref)
-            if mode == "random":
-                a = self.rng.uniform(-1.0, 1.0, (n, 3))
-            else:
-                a = self.agent.act(obs_to_tensors(obs)).numpy().astype(np.float64)
-                if teacher_share > 0.0:
-                    use_t = self.rng.random(n) < teacher_share
-                    a[use_t] = label[use_t]
-                if noise > 0.0:
-                    a = np.clip(a + noise * self.rng.standard_normal(a.shape), -1.0, 1.0)
+            label = blend_teacher(obs).astype(np.float32)
+            a = self.agent.act(obs_to_tensors(obs)).numpy().astype(np.float64)
+            if teacher_share > 0.0:
+                use_t = self.rng.random(n) < teacher_share
+                a[use_t] = label[use_t]
+            if noise > 0.0:
+                a = np.clip(a + noise * self.rng.standard_normal(a.shape), -1.0, 1.0)
             res = env.step(a)
             self.buffer.add(
                 obs,
@@ -223,10 +280,10 @@ class Trainer:
             self._ep["reward_sum"] += float(res.reward.sum())
             self._ep["reward_n"] += n
             self.state["env_steps"] += n
-            obs, ref = res.obs, res.ref_action
+            obs = res.obs
             if bar is not None:
                 bar.update(n)
-        return obs, ref
+        return obs
 
     def _bc_update(self) -> float:
         net = self.agent.net
@@ -240,7 +297,7 @@ class Trainer:
         self._bc_opt.step()
         return float(loss.detach())
 
-    # ------------------------------------------------------------------ evaluation
+    # ------------------------------------------------------------------ evaluation and log
     def evaluate_snapshot(self, label: str) -> dict:
         from agents.guidance.policy import GuidancePolicy
         from agents.guidance.training.courses import load_course
@@ -299,7 +356,7 @@ class Trainer:
             w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
             w.writeheader()
             w.writerows(self.rows)
-        plot_curve(self.rows, self.out / "learning_curve.png", title=f"{self.cfg.reward} reward, seed {self.cfg.seed}")
+        plot_curve(self.rows, self.out / "learning_curve.png", title=f"{REWARD} reward, seed {self.cfg.seed}")
         self.save_checkpoint()
         if self.progress and evaluate:
             print(
@@ -309,88 +366,40 @@ class Trainer:
                 flush=True,
             )
 
-    # ------------------------------------------------------------------ main loop
-    def run(self) -> Path:
-        from tqdm import tqdm
+    # ------------------------------------------------------------------ persistence
+    def save_checkpoint(self) -> None:
+        self.state["wall_s"] = self._wall()
+        d = {
+            "agent": self.agent.state_dict(),
+            "state": self.state,
+            "config": self.cfg.to_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "np_rng": self.rng.bit_generator.state,
+        }
+        tmp = self.out / "checkpoint.pt.tmp"
+        torch.save(d, tmp)
+        tmp.replace(self.out / "checkpoint.pt")
 
-        from agents.guidance.training.envs import EnvMix
+    @classmethod
+    def resume(cls, out_dir: Path, progress: bool = True, steps: int | None = None) -> Trainer:
+        d = torch.load(out_dir / "checkpoint.pt", map_location="cpu", weights_only=False)
+        cfg = TrainConfig.from_dict(d["config"])
+        if steps is not None:
+            cfg.steps = steps
+        tr = cls(cfg, out_dir, progress)
+        tr.agent = TD3.from_state_dict(d["agent"])
+        tr.state = d["state"]
+        torch.set_rng_state(d["torch_rng"])
+        tr.rng.bit_generator.state = d["np_rng"]
+        tr._t0 = time.perf_counter() - float(tr.state["wall_s"])
+        log = out_dir / "log.csv"
+        if log.exists():
+            with log.open() as f:
+                tr.rows = list(csv.DictReader(f))
+        return tr
 
-        cfg = self.cfg
-        (self.out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
-        env = EnvMix(
-            cfg.reward,
-            cfg.envs_per_group,
-            tuple(cfg.net.depth_shape),
-            generated_seeds=(100 + cfg.seed * 2, 101 + cfg.seed * 2),
-        )
-        use_threads(cfg.threads, numba=False)
-        obs, ref = env.reset(seed=cfg.seed * 7919 + self.state["env_steps"])
-        n = env.num_envs
-        self._bc_opt = torch.optim.Adam(self.agent.net.actor_parameters(), lr=1e-3)
-        total = (cfg.dagger_rounds * cfg.bc_round_steps if cfg.teacher != "none" else 0) + cfg.steps
-        bar = tqdm(
-            total=total,
-            initial=min(self.state["env_steps"], total),
-            unit="step",
-            disable=not self.progress,
-            desc=f"train {cfg.reward}",
-            mininterval=5.0,
-        )
-        if self.state["phase"] == "bc":
-            while self.state["round"] < cfg.dagger_rounds:
-                r = self.state["round"]
-                share = 1.0 if r == 0 else 0.5**r if r < cfg.dagger_rounds - 1 else 0.0
-                iters = max(1, cfg.bc_round_steps // n)
-                obs, ref = self._collect(env, obs, ref, iters, "policy", teacher_share=share, noise=0.1, bar=bar)
-                for _ in range(cfg.bc_updates):
-                    self._losses["bc"].append(self._bc_update())
-                self.state["round"] += 1
-                self.log_row(evaluate=self.state["round"] == cfg.dagger_rounds)
-            self.state["phase"] = "critic"
-        if self.state["phase"] == "critic":
-            if len(self.buffer) == 0:
-                obs, ref = self._collect(env, obs, ref, max(1, cfg.bc_round_steps // n), "policy", noise=0.1, bar=bar)
-            self.agent.set_freeze_encoder(cfg.teacher != "none")
-            self.agent.sync_target()
-            for _ in range(cfg.critic_updates):
-                st = self.agent.update(self.buffer.sample(cfg.td3.batch_size, self.rng), train_actor=False)
-                self._losses["critic"].append(st.critic_loss)
-            self.agent.sync_target()
-            self.log_row(evaluate=False)
-            self.state["phase"] = "td3"
-        # TD3
-        warm = cfg.teacher != "none"
-        if warm and not self.agent.cfg.freeze_encoder:
-            self.agent.set_freeze_encoder(True)
-        if self.state["next_eval"] <= self.state["td3_steps"]:
-            self.state["next_eval"] = self.state["td3_steps"] + cfg.eval_every
-        while self.state["td3_steps"] < cfg.steps:
-            random_phase = not warm and self.state["td3_steps"] < cfg.warmup_steps
-            before = self.state["env_steps"]
-            obs, ref = self._collect(
-                env,
-                obs,
-                ref,
-                1,
-                "random" if random_phase else "policy",
-                noise=self.agent.cfg.exploration_noise,
-                bar=bar,
-            )
-            self.state["td3_steps"] += self.state["env_steps"] - before
-            if len(self.buffer) >= cfg.td3.batch_size and not random_phase:
-                for _ in range(cfg.updates_per_iter):
-                    st = self.agent.update(self.buffer.sample(cfg.td3.batch_size, self.rng))
-                    self._losses["critic"].append(st.critic_loss)
-                    if not np.isnan(st.actor_loss):
-                        self._losses["actor"].append(st.actor_loss)
-            if self.state["td3_steps"] >= self.state["next_eval"]:
-                self.state["next_eval"] += cfg.eval_every
-                self.log_row(evaluate=True)
-        if not self.rows or self.rows[-1]["env_steps"] != self.state["env_steps"] or not self.rows[-1]["snapshot"]:
-            self.log_row(evaluate=True)
-        bar.close()
-        env.close()
-        return self.out
+    def _wall(self) -> float:
+        return time.perf_counter() - self._t0
 
 
 def _mean(v: list[float]) -> str:

@@ -1,15 +1,13 @@
-"""Trainer persistence and the reward-bench / selection summaries."""
+"""Trainer persistence, the recipe's one config dataclass and the learning curve."""
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import pytest
 import torch
 
-from agents.guidance.training.bench_reward import _read_curve, format_bench
-from agents.guidance.training.train import CSV_FIELDS, TrainConfig, Trainer, plot_curve
+from agents.guidance.training.train import TrainConfig, Trainer, plot_curve
 
 
 def test_checkpoint_resume_restores_networks_counters_and_config(tmp_path: Path) -> None:
@@ -26,44 +24,6 @@ def test_checkpoint_resume_restores_networks_counters_and_config(tmp_path: Path)
         assert torch.equal(p, q)
 
 
-def _write_log(d: Path, vals: list[float]) -> None:
-    d.mkdir(parents=True)
-    with (d / "log.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=CSV_FIELDS)
-        w.writeheader()
-        for i, v in enumerate(vals):
-            w.writerow(
-                {
-                    "env_steps": 1000 * (i + 1),
-                    "phase": "td3",
-                    "val_success": v,
-                    "val_crash": 0.01,
-                    "snapshot": f"actor_{i}.pt",
-                }
-            )
-
-
-def test_reward_bench_curve_metrics(tmp_path: Path) -> None:
-    _write_log(tmp_path / "r", [0.2, 0.96, 0.9])
-    curve = _read_curve(tmp_path / "r")
-    assert curve == [(1000, 0.2, 0.01), (2000, 0.96, 0.01), (3000, 0.9, 0.01)]
-    runs = [
-        {"reward": "apf", "seed": 0, "steps_to_95": 2000, "final_success": 0.9, "final_crash": 0.0, "auc": 0.69},
-        {"reward": "distance", "seed": 0, "steps_to_95": None, "final_success": 0.1, "final_crash": 0.2, "auc": 0.05},
-    ]
-    res = {
-        "steps": 3000,
-        "teacher": "none",
-        "eval_runs": 1,
-        "eval_every": 1000,
-        "runs": runs,
-        "summary": {},
-        "auc_ratio_apf_over_distance": None,
-    }
-    text = format_bench(res)
-    assert "not reached in budget" in text and "2000" in text
-
-
 def test_learning_curve_png_is_written(tmp_path: Path) -> None:
     rows = [
         {"env_steps": 100, "phase": "bc", "val_success": 0.5, "train_success": 0.4, "val_crash": 0.1},
@@ -76,3 +36,43 @@ def test_learning_curve_png_is_written(tmp_path: Path) -> None:
 def test_resume_without_checkpoint_fails(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError):
         Trainer.resume(tmp_path)
+
+
+def test_the_config_defaults_are_the_shipped_weights_command() -> None:
+    """``coopsar train guidance`` with no options reproduces the weights README's command."""
+    cfg = TrainConfig()
+    shipped = {
+        "steps": 8000,
+        "seed": 0,
+        "eval_every": 4000,
+        "envs_per_group": 4,
+        "dagger_rounds": 3,
+        "bc_round_steps": 3000,
+        "bc_updates": 200,
+        "bc_batch": 64,
+        "critic_updates": 100,
+        "eval_runs_val": 2,
+        "eval_runs_train": 1,
+        "bc_weight": 1.0,
+    }
+    assert {k: getattr(cfg, k) for k in shipped} == shipped
+    td3 = cfg.td3()
+    assert td3.bc_weight == 1.0 and td3.batch_size == cfg.batch_size and not td3.freeze_encoder
+
+
+def test_a_config_saved_before_the_flat_dataclass_still_loads() -> None:
+    old = TrainConfig().to_dict()
+    for k in ("gamma", "tau", "actor_lr", "critic_lr", "policy_noise", "noise_clip", "policy_delay"):
+        old.pop(k)
+    old.update(reward="apf", teacher="blend", warmup_steps=2000)
+    old["td3"] = {"gamma": 0.9, "tau": 0.01, "actor_lr": 1e-4, "critic_lr": 3e-4, "policy_noise": 0.2}
+    old["td3"].update(noise_clip=0.5, policy_delay=2, freeze_encoder=True)
+    cfg = TrainConfig.from_dict(old)
+    assert cfg.gamma == 0.9 and cfg.tau == 0.01
+
+
+@pytest.mark.parametrize("removed", [{"teacher": "none"}, {"teacher": "apf"}, {"reward": "distance"}])
+def test_a_run_made_with_a_removed_option_is_refused_by_name(removed: dict) -> None:
+    d = {**TrainConfig().to_dict(), **removed}
+    with pytest.raises(ValueError, match="removed option"):
+        TrainConfig.from_dict(d)
