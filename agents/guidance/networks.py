@@ -12,8 +12,8 @@ Architecture (Hickling et al., "Guidance Deep Neural Network Architecture"):
 * fusion: concatenate to 384, five fully connected layers with LeakyReLU, a linear layer
   and tanh giving ``[v_x, omega, v_z]``.
 
-Critics are the same fusion stack with the action concatenated to the 384 features, ending
-in one linear Q output.
+Critics (training only, :mod:`agents.guidance.training.actor_critic`) are the same fusion
+stack with the action concatenated to the 384 features, ending in one linear Q output.
 
 CPU sizing (documented deviation, measured by ``coopsar bench policy``): the depth image is
 24x32 instead of a camera-sized frame and the conv channels are narrow (4-4, 8-8, 8-8,
@@ -153,7 +153,8 @@ class Encoder(nn.Module):
         return torch.cat([self.depth(depth), self.scan(scan), self.state(state)], dim=-1)
 
 
-def _fusion(cin: int, cfg: NetworkConfig) -> nn.Sequential:
+def fusion(cin: int, cfg: NetworkConfig) -> nn.Sequential:
+    """Five fully connected LeakyReLU layers ``cin -> fusion_width`` (the actor's and the critics' body)."""
     layers: list[nn.Module] = []
     for _ in range(5):
         layers += [nn.Linear(cin, cfg.fusion_width), nn.LeakyReLU(cfg.leak)]
@@ -166,63 +167,11 @@ class ActorHead(nn.Module):
 
     def __init__(self, cfg: NetworkConfig, in_dim: int = 3 * FEATURES) -> None:
         super().__init__()
-        self.body = _fusion(in_dim, cfg)
+        self.body = fusion(in_dim, cfg)
         self.out = nn.Linear(cfg.fusion_width, ACTION_DIM)
 
     def forward(self, features: Tensor) -> Tensor:
         return torch.tanh(self.out(self.body(features)))
-
-
-class CriticHead(nn.Module):
-    """Fusion stack with the action concatenated: 384 + 3 -> five LeakyReLU layers -> Q."""
-
-    def __init__(self, cfg: NetworkConfig, in_dim: int = 3 * FEATURES) -> None:
-        super().__init__()
-        self.body = _fusion(in_dim + ACTION_DIM, cfg)
-        self.out = nn.Linear(cfg.fusion_width, 1)
-
-    def forward(self, features: Tensor, action: Tensor) -> Tensor:
-        return self.out(self.body(torch.cat([features, action], dim=-1))).squeeze(-1)
-
-
-@dataclass
-class Obs:
-    """A batch of observations as tensors: depth ``(B,1,H,W)``, scan ``(B,72)``, state ``(B,8)``."""
-
-    depth: Tensor
-    scan: Tensor
-    state: Tensor
-
-    def __len__(self) -> int:
-        return int(self.state.shape[0])
-
-
-class GuidanceNet(nn.Module):
-    """Actor and twin critics over one shared encoder.
-
-    ``act`` is the deployable actor (encoder + actor head); ``q`` gives both critics' values.
-    """
-
-    def __init__(self, cfg: NetworkConfig | None = None) -> None:
-        super().__init__()
-        self.cfg = cfg = cfg or NetworkConfig()
-        self.encoder = Encoder(cfg)
-        self.actor = ActorHead(cfg)
-        self.q1 = CriticHead(cfg)
-        self.q2 = CriticHead(cfg)
-
-    def features(self, obs: Obs) -> Tensor:
-        return self.encoder(obs.depth, obs.scan, obs.state)
-
-    def act(self, obs: Obs) -> Tensor:
-        return self.actor(self.features(obs))
-
-    def q(self, features: Tensor, action: Tensor) -> tuple[Tensor, Tensor]:
-        return self.q1(features, action), self.q2(features, action)
-
-    def actor_parameters(self) -> list[nn.Parameter]:
-        """Parameters the deployed policy needs (encoder + actor head)."""
-        return [*self.encoder.parameters(), *self.actor.parameters()]
 
 
 class Actor(nn.Module):

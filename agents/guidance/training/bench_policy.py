@@ -21,7 +21,8 @@ from dataclasses import dataclass
 
 import torch
 
-from agents.guidance.networks import Actor, NetworkConfig, Obs, count_parameters
+from agents.guidance.networks import Actor, NetworkConfig, count_parameters
+from agents.guidance.training.actor_critic import Obs
 
 
 @dataclass

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from agents.guidance.networks import Obs
+from agents.guidance.training.actor_critic import Obs
 
 
 @dataclass

@@ -24,7 +24,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from agents.guidance.networks import GuidanceNet, NetworkConfig, Obs
+from agents.guidance.networks import NetworkConfig
+from agents.guidance.training.actor_critic import GuidanceNet, Obs
 from agents.guidance.training.replay import Batch
 
 

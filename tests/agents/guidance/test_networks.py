@@ -6,7 +6,8 @@ import pytest
 import torch
 from torch import nn
 
-from agents.guidance.networks import Actor, GuidanceNet, NetworkConfig, Obs
+from agents.guidance.networks import Actor, NetworkConfig
+from agents.guidance.training.actor_critic import GuidanceNet, Obs
 
 
 def _obs(b: int, shape: tuple[int, int] = (24, 32)) -> Obs:

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from agents.guidance.networks import GuidanceNet, NetworkConfig, Obs
+from agents.guidance.networks import NetworkConfig
 from agents.guidance.policy import SHIPPED_WEIGHTS, ApfPolicy, GuidancePolicy
+from agents.guidance.training.actor_critic import GuidanceNet, Obs
 from agents.guidance.training.td3 import export_actor
 
 

@@ -6,7 +6,7 @@ import copy
 
 import torch
 
-from agents.guidance.networks import Obs
+from agents.guidance.training.actor_critic import Obs
 from agents.guidance.training.replay import Batch
 from agents.guidance.training.td3 import TD3, TD3Config
 
