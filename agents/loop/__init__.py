@@ -38,7 +38,8 @@ Layout: :mod:`agents.loop.onboard` is the dispatcher (:class:`OnboardLoop`: esti
 messages, the current phase, reports); :mod:`agents.loop.phases` holds one module per phase
 behind one interface (:class:`~agents.loop.phases.PhaseBehaviour`: ``tick(tel, t)``, plus
 each phase's entry method); :mod:`agents.loop.failsafe` the link-loss and autopilot-loss
-failsafe beside them; :mod:`agents.loop.messages` the ground station's messages;
+failsafe beside them; :mod:`agents.loop.messages` the ground station's messages and
+:mod:`agents.loop.reports` telemetry, health and sweeps;
 :mod:`agents.loop.config`, :mod:`agents.loop.events`, :mod:`agents.loop.ticks` and
 :mod:`agents.loop.state` the settings, the event log, the tick statistics and the shared
 state types.

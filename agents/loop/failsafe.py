@@ -97,7 +97,7 @@ class Failsafe:
                     lp.command_wait_s += time.monotonic() - began
                 if lp.hold_reason == "autopilot lost":
                     lp.phases.hover.resume()
-        lp.maybe_health(t, force=True)
+        lp.reports.maybe_health(t, force=True)
 
     def trigger(self, action: str) -> None:
         """``land`` here, or ``rtl``: fly back along the nodes flown and land at home."""

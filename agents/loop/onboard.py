@@ -4,7 +4,8 @@
 autopilot, ground link, event log) and, each tick, estimates the pose, watches the vehicle
 and both links (:class:`agents.loop.failsafe.Failsafe`), hands the ground station's messages
 to :class:`agents.loop.messages.GroundMessages`, runs the current phase
-(:mod:`agents.loop.phases`) and sends telemetry, health and LiDAR sweeps.
+(:mod:`agents.loop.phases`) and sends telemetry, health and LiDAR sweeps
+(:class:`agents.loop.reports.Reports`).
 """
 
 from __future__ import annotations
@@ -27,12 +28,12 @@ from agents.loop.events import EventLog
 from agents.loop.failsafe import Failsafe
 from agents.loop.messages import GroundMessages
 from agents.loop.phases import PhaseSet
+from agents.loop.reports import Reports
 from agents.loop.state import AltitudeEstimator, Estimate, Job, Landing, Phase, Policy
 from agents.loop.ticks import TickStats
 from agents.path import Waypoint
 from agents.safety import SafetyLayer
 from agents.sensors import SensorFrame, SensorSource
-from coopsar import protocol as P
 
 log = logging.getLogger(__name__)
 
@@ -96,8 +97,6 @@ class OnboardLoop:
         self.next_request_t = 0.0
         self.mission_done = False
         self.ledge_hold = False  # the last command had its descent removed by the ledge rule
-        self.next_telemetry_t = 0.0
-        self.next_scan_t = 0.0
         self.distance_m = 0.0
         self._last_xy: NDArray[np.float64] | None = None
         self.flight_time_s = 0.0
@@ -111,11 +110,10 @@ class OnboardLoop:
         self._altitude_warm = False
         self.edges = EdgeWatch(config.blocked)
         self.blocked_reports = 0
-        self._health_sent: tuple[int, int, int, bool] = (0, 0, 0, False)
-        self._next_health_t = 0.0
         self.phases = PhaseSet.build(self)
         self.failsafe = Failsafe(self)
         self.messages = GroundMessages(self)
+        self.reports = Reports(self)
 
     # ------------------------------------------------------------------ running
     def stop(self) -> None:
@@ -176,7 +174,7 @@ class OnboardLoop:
             self._command_zero()
         else:
             self.phases[self.phase].tick(tel, self.now)
-        self._report(tel)
+        self.reports.send(tel)
 
     # ------------------------------------------------------------------ estimation
     def _estimate(self, f: SensorFrame) -> None:
@@ -246,66 +244,6 @@ class OnboardLoop:
     def _command_zero(self) -> None:
         if self.phase != Phase.GROUND:
             self.ap.set_velocity((0.0, 0.0, 0.0), 0.0)
-
-    def _report(self, tel: Telemetry) -> None:
-        t = self.now
-        e = self.est
-        if t >= self.next_telemetry_t:
-            self.next_telemetry_t = t + 1.0 / self.cfg.telemetry_hz
-            battery = min(1.0, max(0.0, tel.battery_remaining / 100.0)) if tel.battery_remaining >= 0 else 1.0
-            v = tel.velocity if np.all(np.isfinite(tel.velocity)) else np.zeros(3)
-            self.link.send_telemetry(
-                P.Telemetry(
-                    t=float(t),
-                    position=tuple(float(x) for x in e.position),
-                    velocity=tuple(float(x) for x in v),
-                    yaw=e.yaw,
-                    battery=battery,
-                    mode=tel.mode[:32],
-                    armed=tel.armed,
-                    landed=self.phase in (Phase.GROUND, Phase.LANDED),
-                    node=self.node,
-                )
-            )
-        self.maybe_health(t)
-        f = self.frame
-        if f.cloud is not None and len(f.cloud) and t >= self.next_scan_t and self.phase != Phase.GROUND:
-            self.next_scan_t = t + 1.0 / self.cfg.scan_hz
-            pts = f.cloud
-            if len(pts) > self.cfg.scan_max_points:
-                step = math.ceil(len(pts) / self.cfg.scan_max_points)
-                pts = pts[::step]
-            pts = np.asarray(pts, dtype=np.float32) + np.asarray(self.cfg.lidar_offset, dtype=np.float32)
-            self.link.send_scan(pts, self.odometry_pose(), f.t)
-
-    def maybe_health(self, t: float, force: bool = False) -> None:
-        """Send the health counters when one grew (at most every ``health_min_s``, unless ``force``)."""
-        counts = (
-            self.ticks.alarms,
-            int(getattr(self.link.stats, "scans_dropped", 0)),
-            self.failsafe.autopilot_losses,
-            self.failsafe.autopilot_lost,
-        )
-        if counts == self._health_sent or (t < self._next_health_t and not force):
-            return
-        self._health_sent, self._next_health_t = counts, t + self.cfg.health_min_s
-        self.link.send(
-            P.Health(
-                t=float(t),
-                tick_overruns=counts[0],
-                tick_max_ms=round(self.ticks.max_s * 1e3, 1),
-                scans_dropped=counts[1],
-                autopilot_losses=counts[2],
-                autopilot_lost=counts[3],
-            )
-        )
-
-    def odometry_pose(self) -> tuple[float, float, float, float]:
-        """The pose in the odometry frame the map expects: origin and heading at the take-off pose."""
-        d = self.est.position - self.home
-        c, s = math.cos(-self.odom_yaw0), math.sin(-self.odom_yaw0)
-        yaw = math.atan2(math.sin(self.est.yaw - self.odom_yaw0), math.cos(self.est.yaw - self.odom_yaw0))
-        return (float(c * d[0] - s * d[1]), float(s * d[0] + c * d[1]), float(d[2]), yaw)
 
     def summary(self) -> dict[str, Any]:
         """Per-UAV figures for the mission report."""
