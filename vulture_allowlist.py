@@ -27,6 +27,9 @@ _.completeness_upward  # gcs/mapping/accuracy.py: merge.json's accuracy block
 _.prior_rot_err_deg  # gcs/mapping/bench.py: the benchmark's JSON
 _.prior_trans_err_m  # gcs/mapping/bench.py
 _.rmse_m  # gcs/mapping/bench.py
+_.plan_statuses  # web/bench.py: the benchmark's JSON
+_.plan_waited_p50_s  # web/bench.py
+_.first_plan_ms  # web/routes/planner.py: a REST response field
 _.correction_tilt_deg  # gcs/mapping/merge.py: merge.json's pair record
 _.source_points  # gcs/mapping/merge.py
 _.target_points  # gcs/mapping/merge.py

@@ -19,7 +19,7 @@ PLUGINS: tuple[str, ...] = (
     "coopsar.cli.scenario",
     "sim.cli",
     "agents.altitude.cli",
-    "agents.guidance.cli",
+    "agents.guidance.training.cli",
     "gcs.allocation.training.cli",
     "gcs.mapping.cli",
     "gcs.mission.cli",

@@ -24,7 +24,7 @@ class AllocationState:
     Attributes:
         dist: ``(P, P)`` shortest collision-free path lengths between the points of
             interest: the first ``N`` rows are the UAVs' current positions (their current
-            nodes), the next ``M`` are the tasks. Build it with :meth:`from_graph`. For a
+            nodes), the next ``M`` are the tasks (rows and columns of the graph's ``dist``). For a
             UAV in flight, give the node it is flying to and count that leg in
             ``travelled`` (where and when it will be free): the benchmark and training
             simulator (:mod:`gcs.allocation.env`) do so, and the learned allocator was
@@ -73,23 +73,6 @@ class AllocationState:
     def available(self) -> NDArray[np.bool_]:
         """``(M,)`` tasks that may be given out: not visited and not held by anyone."""
         return ~self.visited & (self.held == IDLE)
-
-    @classmethod
-    def from_graph(
-        cls,
-        graph_dist: NDArray[np.float64],
-        uav_nodes: list[int],
-        task_nodes: list[int],
-        visited: NDArray[np.bool_],
-        held: NDArray[np.int64],
-        needs: NDArray[np.bool_],
-        travelled: NDArray[np.float64] | None = None,
-        uav_ids: tuple[str, ...] = (),
-        task_ids: tuple[str, ...] = (),
-    ) -> AllocationState:
-        """Build a state from a :class:`coopsar.graph.WaypointGraph`'s ``dist`` matrix."""
-        idx = list(uav_nodes) + list(task_nodes)
-        return cls(graph_dist[np.ix_(idx, idx)], visited, held, needs, travelled, uav_ids, task_ids)
 
 
 Assignment = NDArray[np.int64]

@@ -20,7 +20,6 @@ from tests.coopsar.test_costs import ridge_scenario
 from tests.gcs.mission.scripted import FakeClock
 
 OVER_M = 2 * math.hypot(3.0, 2.5)
-OVER_S = 2 * (3.0 / 0.6 + 2.5 / 0.3)
 AROUND_S = (4.0 + 6.0 + 4.0) / 0.6
 
 

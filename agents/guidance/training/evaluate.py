@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.guidance.courses import Course, Leg
+from agents.guidance.training.courses import Course, Leg
 
 ActFn = Callable[[dict[str, NDArray[np.float32]]], NDArray[np.float64]]
 
@@ -166,7 +166,7 @@ def _torch_threads() -> int | None:
 
 
 def _restore_threads(n: int | None) -> None:
-    """Undo numba's OpenMP reset of the process-wide thread count (see ``agents.guidance.cli``)."""
+    """Undo numba's OpenMP reset of the process-wide thread count (see ``agents.guidance.training.cli``)."""
     import sys
 
     torch = sys.modules.get("torch")
