@@ -20,7 +20,7 @@ import sqlite3
 import threading
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -97,9 +97,14 @@ class Store(ABC):
 
     @abstractmethod
     def events(
-        self, mission_id: str | None = None, since: int = 0, limit: int = 1000, kind: str | None = None
+        self,
+        mission_id: str | None = None,
+        since: int = 0,
+        limit: int = 1000,
+        kind: str | None = None,
+        kinds: Sequence[str] | None = None,
     ) -> list[Event]:
-        """Events after sequence ``since``, oldest first."""
+        """Events after sequence ``since``, oldest first (of one ``kind``, or of any of ``kinds``)."""
 
     @abstractmethod
     def save_telemetry(self, summary: TelemetrySummary) -> None:
@@ -108,6 +113,18 @@ class Store(ABC):
     @abstractmethod
     def telemetry(self, mission_id: str | None = None) -> list[TelemetrySummary]:
         """Telemetry summaries (of one mission, or all)."""
+
+    def ack_alert(self, seq: int, t: float, by: str, note: str = "") -> None:
+        """Record that the alert (event) ``seq`` was acknowledged (idempotent: the first ack stays).
+
+        The default keeps acks in memory; :class:`SqliteStore` persists them.
+        """
+        acks: dict[int, tuple[float, str, str]] = self.__dict__.setdefault("_acks", {})
+        acks.setdefault(seq, (t, by, note))
+
+    def alert_acks(self) -> dict[int, tuple[float, str, str]]:
+        """Acknowledged alerts: event seq -> (time, who, note)."""
+        return dict(self.__dict__.get("_acks", {}))
 
     def close(self) -> None:  # noqa: B027 - optional for implementations without resources
         """Release resources."""
@@ -144,10 +161,13 @@ CREATE TABLE IF NOT EXISTS events (
     seq INTEGER PRIMARY KEY AUTOINCREMENT, t REAL NOT NULL, kind TEXT NOT NULL, mission_id TEXT, uav_id TEXT,
     data TEXT NOT NULL);
 CREATE INDEX IF NOT EXISTS events_mission ON events (mission_id, seq);
+CREATE INDEX IF NOT EXISTS events_kind ON events (kind, seq);
 CREATE TABLE IF NOT EXISTS telemetry (
     mission_id TEXT NOT NULL, uav_id TEXT NOT NULL, source TEXT NOT NULL, count INTEGER NOT NULL,
     first_t REAL, last_t REAL, last_position TEXT, min_battery REAL, max_speed REAL NOT NULL,
     distance REAL NOT NULL, PRIMARY KEY (mission_id, uav_id, source));
+CREATE TABLE IF NOT EXISTS alert_acks (
+    seq INTEGER PRIMARY KEY REFERENCES events(seq), t REAL NOT NULL, by TEXT NOT NULL, note TEXT NOT NULL);
 """
 
 
@@ -348,10 +368,18 @@ class SqliteStore(Store):
         return event.seq
 
     def events(
-        self, mission_id: str | None = None, since: int = 0, limit: int = 1000, kind: str | None = None
+        self,
+        mission_id: str | None = None,
+        since: int = 0,
+        limit: int = 1000,
+        kind: str | None = None,
+        kinds: Sequence[str] | None = None,
     ) -> list[Event]:
         sql = "SELECT seq, t, kind, mission_id, uav_id, data FROM events WHERE seq > ?"
         args: list[Any] = [since]
+        if kinds is not None:
+            sql += f" AND kind IN ({', '.join('?' * len(kinds))})" if kinds else " AND 0"
+            args.extend(kinds)
         if mission_id is not None:
             sql += " AND mission_id = ?"
             args.append(mission_id)
@@ -390,6 +418,13 @@ class SqliteStore(Store):
             p = tuple(json.loads(pos)) if pos else None
             out.append(TelemetrySummary(uid, mid or None, count, t0, t1, p, batt, vmax, dist, src))  # type: ignore[arg-type]
         return out
+
+    # alert acknowledgements
+    def ack_alert(self, seq: int, t: float, by: str, note: str = "") -> None:
+        self._exec("INSERT OR IGNORE INTO alert_acks VALUES (?, ?, ?, ?)", (seq, t, by, note))
+
+    def alert_acks(self) -> dict[int, tuple[float, str, str]]:
+        return {seq: (t, by, note) for seq, t, by, note in self._all("SELECT seq, t, by, note FROM alert_acks")}
 
     def close(self) -> None:
         with self._lock:

@@ -193,6 +193,8 @@ class Runtime:
         }
         self.timings: dict[str, list[float]] = {}
         self.link_reports: dict[str, proto.LinkReport] = {}
+        self.held: set[str] = set()
+        """UAVs an operator told to hold and has not resumed (the dashboard offers Resume)."""
         self.watch = Watchdogs(self)
         self._resume_missions()
         self._restore_scans()
@@ -392,6 +394,71 @@ class Runtime:
             raise NotFound(f"no mission {mission_id!r}")
         return m
 
+    def any_mission(self, mission_id: str) -> Mission:
+        """A live mission, or one of the store's earlier missions rebuilt read-only
+        (:func:`web.history.archived_mission`) for its snapshot and report.
+
+        Raises:
+            NotFound: the store has no such mission.
+        """
+        if mission_id in self.missions:
+            return self.missions[mission_id]
+        from web.history import archived_mission
+
+        try:
+            record = self.store.mission(mission_id)
+        except KeyError:
+            raise NotFound(f"no mission {mission_id!r} in this database") from None
+        try:
+            return archived_mission(self, record)
+        except ValueError as exc:
+            raise Conflict(str(exc)) from None
+
+    def reassign(self, mission_id: str, task_id: str, uav_id: str, by: str = "operator") -> dict[str, Any]:
+        """Give a task to a chosen UAV through the allocator's checks and conflict detection.
+
+        Raises:
+            NotFound: no such live mission. Conflict: refused (the reason says why).
+        """
+        from gcs.mission.reassign import ReassignRefused, reassign
+
+        m = self.mission(mission_id)
+        previous = m.tasks[task_id].uav if task_id in m.tasks and m.tasks[task_id].status == "assigned" else None
+        try:
+            with self.store.transaction():
+                commands, aid = reassign(m, task_id, uav_id, by)
+        except ReassignRefused as exc:
+            self.bus.publish("reassign_refused", m.id, uav_id, task=task_id, reason=str(exc))
+            raise Conflict(str(exc)) from None
+        self.send(commands)
+        a = m.assignments[aid]
+        return {
+            "mission_id": m.id,
+            "task": task_id,
+            "uav": uav_id,
+            "previous": previous,
+            "assignment_id": aid,
+            "path": list(a.nodes),
+            "hold_s": a.hold_s,
+        }
+
+    def return_all(self, reason: str) -> dict[str, Any]:
+        """Send every connected UAV home; a running mission is paused first so no new task goes out."""
+        paused = None
+        m = self.active
+        if m is not None and m.state == MissionState.RUNNING:
+            m.pause()  # its holds are not sent: the return_home below supersedes them
+            paused = m.id
+        sent, unreachable = [], []
+        for u in self.scenario.uavs:
+            if u.id in self.links:
+                self.command_uav(u.id, "return_home", "link", reason)
+                sent.append(u.id)
+            else:
+                unreachable.append(u.id)
+        self.bus.publish("return_all", paused, None, reason=reason, sent=sent, unreachable=unreachable)
+        return {"sent": sent, "unreachable": unreachable, "mission_paused": paused}
+
     def clear_blocked(self, mission_id: str, a: str | None, b: str | None, reason: str) -> list[dict[str, object]]:
         """Clear one blocked-edge mark of a mission (or all) and send the re-planned tasks.
 
@@ -422,6 +489,13 @@ class Runtime:
                 if uid in m.uavs and not link.closing:
                     m.set_online(uid, True)
             if m.state == MissionState.DRAFT:  # UAVs may have moved since it was created
+                from web.preflight import preflight
+
+                check = preflight(self, m)
+                if not check["ok"]:
+                    why = "; ".join(check["problems"])
+                    self.bus.publish("start_refused", m.id, None, reason=why, problems=check["problems"])
+                    raise Conflict(f"cannot start mission {m.id}: {why}")
                 for uid, node in self.current_nodes().items():
                     m.place(uid, node)
         from gcs.mission import TransitionError
@@ -707,6 +781,10 @@ class Runtime:
                 sent["mavlink"] = True
         if not (sent["link"] or sent["mavlink"]):
             raise Conflict(f"{uav_id} is not reachable via {via} (link connected: {uav_id in self.links})")
+        if command == "hold":
+            self.held.add(uav_id)
+        elif command in ("resume", "return_home", "land", "abort"):
+            self.held.discard(uav_id)
         self.bus.publish(
             "operator_command",
             self.active.id if self.active else None,
@@ -762,8 +840,11 @@ class Runtime:
 
     # ------------------------------------------------------------------ status
     def uav_status(self) -> list[dict[str, Any]]:
+        from web.alerts import uav_levels
+
         out = []
         m = self.active
+        levels = uav_levels(self)
         for u in self.scenario.uavs:
             live = self.live.get(u.id) or UavLive(u.id)
             link = self.links.get(u.id)
@@ -786,6 +867,8 @@ class Runtime:
                     "telemetry": live.telemetry.model_dump() if live.telemetry else None,
                     "telemetry_age_s": None if live.received_at is None else round(time.time() - live.received_at, 3),
                     "mavlink": live.mavlink,
+                    "held": u.id in self.held,
+                    "alert": levels.get(u.id),
                     "mission": None
                     if rec is None
                     else {

@@ -192,6 +192,10 @@ class MissionRecordOut(BaseModel):
     allocator: str
     created: float
     updated: float
+    done: int = Field(0, description="Tasks done (from the store).")
+    total: int = Field(0, description="Tasks of the mission (from the store).")
+    has_map: bool = Field(False, description="A merged map is stored, or its scans are.")
+    report: str = Field("", description="Path of the mission's report.")
 
 
 class ViewOut(BaseModel):
@@ -236,6 +240,8 @@ class UavOut(BaseModel):
     telemetry: dict[str, Any] | None
     telemetry_age_s: float | None
     mavlink: dict[str, Any] | None
+    held: bool = Field(False, description="Told to hold by an operator and not resumed since.")
+    alert: UavLevelOut | None = Field(None, description="Worst open problem of this UAV and the reasons.")
     mission: dict[str, Any] | None
 
 
@@ -291,3 +297,78 @@ class MavlinkCommandIn(_In):
 
 class MavlinkCommandOut(BaseModel):
     sent_to: list[int]
+
+
+# ---------------------------------------------------------------- alerts, pre-start checks, controls
+class AlertOut(BaseModel):
+    """A warning or critical event, the UAV it concerns, and whether an operator acknowledged it."""
+
+    seq: int
+    t: float
+    kind: str
+    severity: Literal["warning", "critical"]
+    mission_id: str | None
+    uav_id: str | None
+    data: dict[str, Any]
+    open: bool
+    acked_at: float | None
+    acked_by: str | None
+    ack_note: str | None
+
+
+class AckIn(_In):
+    note: str = Field("", max_length=500, description="Why it is acknowledged (kept with the ack).")
+
+
+class UavLevelOut(BaseModel):
+    """How a UAV's card should look: its worst open problem and every reason."""
+
+    level: Literal["ok", "warning", "critical"]
+    reasons: list[str]
+
+
+class PreflightUav(BaseModel):
+    id: str
+    connected: bool
+    position: Vec3 | None = Field(None, description="Last reported position, world frame, metres.")
+    altitude_m: float | None = Field(None, description="Height above the arena floor, metres.")
+    node: str | None = Field(None, description="Graph node the mission would plan it from.")
+    implausible: str | None = Field(None, description="Why its position estimate is not believable, if it is not.")
+    telemetry_age_s: float | None
+
+
+class PreflightOut(BaseModel):
+    """Pre-start check of a mission: which UAVs it would fly with and what stops it starting."""
+
+    mission_id: str
+    ok: bool
+    needs: int = Field(description="Connected UAVs with a plausible estimate the mission needs.")
+    uavs: list[PreflightUav]
+    problems: list[str]
+
+
+class ReassignIn(_In):
+    uav: str = Field(min_length=1, max_length=64, description="UAV that should fly the task now.")
+
+
+class ReassignOut(BaseModel):
+    mission_id: str
+    task: str
+    uav: str
+    previous: str | None
+    assignment_id: int
+    path: list[str]
+    hold_s: float
+
+
+class ReturnAllIn(_In):
+    """Send every UAV home. ``confirm`` must be exactly ``"RETURN ALL"``."""
+
+    confirm: str = Field(description='Type "RETURN ALL" to confirm.')
+    reason: str = Field("operator: return all", max_length=200)
+
+
+class ReturnAllOut(BaseModel):
+    sent: list[str] = Field(description="UAVs told to return home.")
+    unreachable: list[str] = Field(description="UAVs without a link, not told.")
+    mission_paused: str | None = Field(None, description="The live mission paused so no new task goes out.")

@@ -33,6 +33,7 @@ SEVERITY: dict[str, Severity] = {
     "autopilot_lost": "critical",
     "scan_buffer_overflow": "warning",
     "link_outbox_overflow": "warning",
+    "link_overflow": "warning",
     "scan_refused": "warning",
     "scan_storage_failed": "critical",
     "scans_unreadable": "warning",
@@ -45,7 +46,12 @@ SEVERITY: dict[str, Severity] = {
     "mission_restored": "warning",
     "map_failed": "warning",
     "mavlink_unavailable": "warning",
+    "mavlink_rejected": "warning",
+    "mavlink_unsigned": "warning",
     "land_all": "critical",
+    # operator requests the server refused (the operator sees why)
+    "start_refused": "warning",
+    "reassign_refused": "warning",
 }
 """Severity of each event kind that is not ``info``: the watchdogs' alerts and the fallbacks."""
 

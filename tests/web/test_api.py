@@ -9,6 +9,7 @@ import pytest
 
 from tests.web.conftest import Api
 from tests.web.server_proc import VIEWER
+from tests.web.uav_ws import uav_link
 
 pytestmark = pytest.mark.integration
 
@@ -105,6 +106,9 @@ def test_mission_lifecycle_over_rest(api: Api) -> None:
     mid = m.json()["id"]
     assert m.json()["state"] == "draft" and m.json()["total"] == 13
     assert api.post(f"/api/missions/{mid}/pause").status_code == 409
+    refused = api.post(f"/api/missions/{mid}/start")  # no UAV connected: the pre-start check refuses
+    assert refused.status_code == 409 and "needs 1 connected UAV" in refused.json()["detail"]
+    link = uav_link(api.srv, "uav1")
     assert api.post(f"/api/missions/{mid}/start").json()["state"] == "running"
     other = api.post("/api/missions", {"mission": "delivery"}).json()["id"]
     r = api.post(f"/api/missions/{other}/start")
@@ -124,6 +128,7 @@ def test_mission_lifecycle_over_rest(api: Api) -> None:
     view = api.get(f"/api/missions/{mid}/views/uav1").json()
     assert set(view["status"]) == set(rep["tasks"][i]["id"] for i in range(13))
     assert api.get("/api/missions/zzz").status_code == 404
+    link.close()
 
 
 def test_event_queries_refuse_sequence_numbers_the_store_cannot_hold(api: Api) -> None:

@@ -8,6 +8,8 @@ from fastapi import APIRouter, HTTPException
 
 from gcs.allocation.registry import DEFAULT, names
 from web.auth import Operator, Viewer
+from web.history import history
+from web.preflight import preflight
 from web.routes.deps import ERRORS, RuntimeDep, Since
 from web.schemas import (
     AllocatorsOut,
@@ -17,6 +19,9 @@ from web.schemas import (
     MissionOut,
     MissionRecordOut,
     MissionReport,
+    PreflightOut,
+    ReassignIn,
+    ReassignOut,
     ViewOut,
 )
 
@@ -37,20 +42,10 @@ async def list_missions(rt: RuntimeDep, _: Viewer) -> list[MissionOut]:
 
 
 @router.get("/missions/history", response_model=list[MissionRecordOut])
-async def history(rt: RuntimeDep, _: Viewer) -> list[MissionRecordOut]:
-    """Every mission in the store, including those of earlier runs."""
-    return [
-        MissionRecordOut(
-            id=r.id,
-            kind=r.kind,
-            name=r.name,
-            state=r.state.value,
-            allocator=r.allocator,
-            created=r.created,
-            updated=r.updated,
-        )
-        for r in rt.store.missions()
-    ]
+async def list_history(rt: RuntimeDep, _: Viewer) -> list[MissionRecordOut]:
+    """Every mission in the store, oldest first, including those of earlier runs (read from the
+    store, not from memory), with progress, whether it has a map, and where its report is."""
+    return [MissionRecordOut(**m) for m in history(rt)]
 
 
 @router.post("/missions", response_model=MissionOut, status_code=201, responses={404: {}, 422: {}})
@@ -65,8 +60,8 @@ async def create(body: MissionIn, rt: RuntimeDep, _: Operator) -> MissionOut:
 
 @router.get("/missions/{mission_id}", response_model=MissionOut, responses=NOT_FOUND)
 async def get_mission(mission_id: str, rt: RuntimeDep, _: Viewer) -> MissionOut:
-    """A mission's live state: tasks, UAV standings, progress."""
-    return MissionOut(**rt.mission(mission_id).snapshot())
+    """A mission's state: tasks, UAV standings, progress (also of missions of earlier runs)."""
+    return MissionOut(**rt.any_mission(mission_id).snapshot())
 
 
 @router.post(
@@ -106,8 +101,25 @@ async def clear_blocked(
 
 @router.get("/missions/{mission_id}/report", response_model=MissionReport, responses=NOT_FOUND)
 async def report(mission_id: str, rt: RuntimeDep, _: Viewer) -> MissionReport:
-    """Who did what, how far, how long, and every conflict found."""
-    return MissionReport(**rt.mission(mission_id).report())
+    """Who did what, how far, how long, and every conflict found (also after a restart)."""
+    return MissionReport(**rt.any_mission(mission_id).report())
+
+
+@router.get("/missions/{mission_id}/preflight", response_model=PreflightOut, responses=NOT_FOUND)
+async def preflight_check(mission_id: str, rt: RuntimeDep, _: Viewer) -> PreflightOut:
+    """Pre-start check: which UAVs are connected, where they are, implausible estimates, and
+    why the mission would be refused (``start`` refuses with the same problems)."""
+    return PreflightOut(**preflight(rt, rt.mission(mission_id)))
+
+
+@router.post(
+    "/missions/{mission_id}/tasks/{task_id}/reassign",
+    response_model=ReassignOut,
+    responses={**NOT_FOUND, 409: {"description": "Refused by the allocator's checks or conflict detection"}},
+)
+async def reassign(mission_id: str, task_id: str, body: ReassignIn, rt: RuntimeDep, role: Operator) -> ReassignOut:
+    """Give a task to a chosen UAV; checked like an allocator's choice and conflict-resolved."""
+    return ReassignOut(**rt.reassign(mission_id, task_id, body.uav, by=role))
 
 
 @router.get("/missions/{mission_id}/events", response_model=list[EventOut], responses=NOT_FOUND)

@@ -6,10 +6,11 @@ from fastapi import APIRouter, HTTPException
 
 from web.auth import Operator, Viewer
 from web.routes.deps import ERRORS, RuntimeDep
-from web.schemas import CommandIn, CommandOut, LandAllIn, LandAllOut, UavOut
+from web.schemas import CommandIn, CommandOut, LandAllIn, LandAllOut, ReturnAllIn, ReturnAllOut, UavOut
 
 router = APIRouter(prefix="/api", tags=["uavs"], responses=ERRORS)
 CONFIRM = "LAND ALL"
+RETURN_CONFIRM = "RETURN ALL"
 
 
 @router.get("/uavs", response_model=list[UavOut])
@@ -24,6 +25,14 @@ async def land_all(body: LandAllIn, rt: RuntimeDep, _: Operator) -> LandAllOut:
     if body.confirm != CONFIRM:
         raise HTTPException(422, f'land-all needs confirm="{CONFIRM}" (got {body.confirm!r})')
     return LandAllOut(**rt.land_all(body.reason, body.via))
+
+
+@router.post("/uavs/return-all", response_model=ReturnAllOut, responses={422: {"description": "Not confirmed"}})
+async def return_all(body: ReturnAllIn, rt: RuntimeDep, _: Operator) -> ReturnAllOut:
+    """Send every connected UAV home (the live mission is paused so no new task goes out)."""
+    if body.confirm != RETURN_CONFIRM:
+        raise HTTPException(422, f'return-all needs confirm="{RETURN_CONFIRM}" (got {body.confirm!r})')
+    return ReturnAllOut(**rt.return_all(body.reason))
 
 
 @router.get("/uavs/{uav_id}", response_model=UavOut, responses={404: {}})
