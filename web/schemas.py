@@ -281,6 +281,10 @@ class MapInfo(BaseModel):
     download: str
     merged: dict[str, Any] | None = None
     error: str | None = None
+    files: dict[str, str] = Field(
+        default_factory=dict,
+        description="Stored map files (merged.ply, merged.pcd, <uav>.ply, <uav>.pcd) -> download path.",
+    )
 
 
 class MavlinkOut(BaseModel):

@@ -84,12 +84,17 @@ class OperatorUi:
                 scene.save_fn = rt.save_scenario
                 scene.list_maps = lambda: completed_with_maps(self.runtime)
                 scene.load_map_fn = lambda mid: mission_map(self.runtime, mid)
+                scene.stored_file_fn = self._stored_file
                 scene.start()
                 self._scene = scene
                 loop = getattr(rt, "loop", None)
                 if loop is not None:
                     loop.call_soon_threadsafe(self._start_feed)
             return self._scene
+
+    def _stored_file(self, mission_id: str, name: str) -> Path | None:
+        mm = self.runtime.stored_map(mission_id)
+        return None if mm is None else mm.files.get(name)
 
     def _call_in_app(self, fn: Any) -> Any:
         """Run ``fn`` on the app's event loop (where the runtime's state lives) and wait."""

@@ -79,3 +79,29 @@ def test_scans_to_merged_map(api: Api, server, sapience: Scenario) -> None:
         ws.close()
     kinds = [e["kind"] for e in api.get(f"/api/missions/{mid}/events").json()]
     assert "map_built" in kinds
+
+
+def test_stored_map_files_download_and_inspection_reads_them_from_disk(api: Api, server) -> None:
+    """Runs after ``test_scans_to_merged_map`` (same server): its mission's merged map is on disk."""
+    (info,) = [m for m in api.get("/api/maps").json() if m["merged"] is not None]
+    mid = info["mission_id"]
+    assert set(info["files"]) >= {"merged.ply", "merged.pcd", "uav1.ply", "uav1.pcd", "uav2.pcd"}
+    pcd = api.get(info["files"]["merged.pcd"])
+    assert pcd.status_code == 200 and b"POINTS" in pcd.content[:400]
+    assert f'filename="{mid}_merged.pcd"' in pcd.headers["content-disposition"]
+    one = api.get(f"/api/maps/{mid}/files/uav2.ply")
+    assert one.status_code == 200 and one.content.startswith(b"ply")
+    missing = api.get(f"/api/maps/{mid}/files/uav9.pcd")
+    assert missing.status_code == 404 and "it has: merged.pcd, merged.ply" in missing.json()["detail"]
+    assert api.get(f"/api/maps/{mid}/files/scenario.json").status_code == 404
+    assert api.get("/api/maps/nope/files/merged.pcd").status_code == 404
+    (past,) = [m for m in api.get("/api/missions/history").json() if m["id"] == mid]
+    assert past["has_map"] is True
+    from web.scene.map_source import completed_with_maps, mission_map
+
+    rt = server.app.state.runtime
+    assert mid in completed_with_maps(rt)
+    shown = mission_map(rt, mid)
+    assert shown.source == "stored" and set(shown.per_uav) == {"uav1", "uav2"}
+    assert len(shown.merged) == info["merged"]["points"]["merged"]
+    assert set(shown.normals) >= {"merged", "uav:uav1"} and shown.normals["merged"].shape == shown.merged.shape

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+from pathlib import Path
 
 from fastapi import APIRouter, HTTPException
 from fastapi.responses import FileResponse
@@ -44,6 +45,7 @@ def _info(rt: Runtime, mission_id: str) -> MapInfo:
         download=f"/api/maps/{mission_id}/map.ply",
         merged=mm.record if mm is not None else None,
         error=problem,
+        files={name: f"/api/maps/{mission_id}/files/{name}" for name in sorted(mm.files)} if mm is not None else {},
     )
 
 
@@ -98,3 +100,24 @@ async def download(mission_id: str, rt: RuntimeDep, _: Viewer) -> FileResponse:
     path = rt.settings.data_dir / "maps" / f"{mission_id}.live.ply"
     await asyncio.to_thread(write_ply, path, pts, owners)
     return FileResponse(path, media_type="application/octet-stream", filename=f"{mission_id}.live.ply")
+
+
+MEDIA = {".ply": "application/octet-stream", ".pcd": "application/octet-stream"}
+
+
+@router.get(
+    "/maps/{mission_id}/files/{name}",
+    response_class=FileResponse,
+    responses={200: {"content": {"application/octet-stream": {}}}, 404: {}},
+)
+async def map_file(mission_id: str, name: str, rt: RuntimeDep, _: Viewer) -> FileResponse:
+    """One file of the stored merged map: ``merged.ply``/``merged.pcd`` (all registered UAVs) or
+    ``<uav>.ply``/``<uav>.pcd`` (one UAV's cloud), world frame, metres."""
+    mm = rt.stored_map(mission_id)
+    if mm is None:
+        raise HTTPException(404, f"mission {mission_id!r} has no stored merged map (POST /api/maps/{mission_id}/build)")
+    path = mm.files.get(name)
+    if path is None or Path(name).suffix not in MEDIA:
+        have = ", ".join(sorted(mm.files)) or "none"
+        raise HTTPException(404, f"the map of {mission_id} has no file {name!r}; it has: {have}")
+    return FileResponse(path, media_type=MEDIA[Path(name).suffix], filename=f"{mission_id}_{name}")

@@ -2,8 +2,10 @@
 
 Large maps (a million points and more) are sent once, re-centred on their mean and in
 float32, so the browser keeps millimetre precision. Switching layers on and off and
-changing the point size only update properties; colouring by height re-sends colours,
-never positions.
+changing the point size only update properties; colouring (by height, by UAV, or by the
+stored normal: the view direction of each point) re-sends colours, never positions.
+:meth:`MapView.pick` finds the map point a click ray passes nearest to (for measuring),
+:meth:`MapView.bounds` the box that frames the camera.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from numpy.typing import NDArray
 
 from web.scene.colors import height_colors, uav_color
 
-ColorMode = Literal["height", "uav"]
+ColorMode = Literal["height", "uav", "normal"]
 
 
 @dataclass
@@ -30,6 +32,8 @@ class MissionMap:
         per_uav: each UAV's own cloud, ``(M, 3)``.
         trajectories: each UAV's flown positions over time, ``(T, 3)``.
         uav_order: UAV ids in scenario order (fixes their colours).
+        normals: per layer (``merged``, ``uav:<id>``) the unit normal of each point, when stored.
+        source: ``stored`` (the merged map files) or ``scans`` (the live scan clouds).
     """
 
     mission_id: str
@@ -37,6 +41,8 @@ class MissionMap:
     per_uav: dict[str, NDArray[np.floating]] = field(default_factory=dict)
     trajectories: dict[str, NDArray[np.floating]] = field(default_factory=dict)
     uav_order: list[str] = field(default_factory=list)
+    normals: dict[str, NDArray[np.floating]] = field(default_factory=dict)
+    source: str = "scans"
 
     def color_of(self, uav_id: str) -> tuple[int, int, int]:
         order = self.uav_order or sorted({*self.per_uav, *self.trajectories})
@@ -85,7 +91,7 @@ class MapView:
                 precision="float32",
                 position=centre,
                 point_shading="flat",
-                visible=name == "merged",
+                visible=self._default_visible(name, mission),
             )
             self.points_sent += len(local)
         for uav_id, traj in mission.trajectories.items():
@@ -97,11 +103,54 @@ class MapView:
                 f"/inspect/trajectory_{uav_id}", seg, colors=mission.color_of(uav_id), thickness=0.04
             )
 
+    @staticmethod
+    def _default_visible(name: str, mission: MissionMap) -> bool:
+        """Per-UAV clouds are shown (each can be switched off); the merged map, their union, is
+        shown instead only when there are no per-UAV clouds."""
+        return name != "merged" or not mission.per_uav
+
     def _colors(self, name: str) -> NDArray[np.uint8] | tuple[int, int, int]:
         pts = self._raw[name]
-        if self.color_mode == "height" or name == "merged" or self.mission is None:
+        if self.mission is not None and self.color_mode == "normal" and name in self.mission.normals:
+            n = np.asarray(self.mission.normals[name], dtype=np.float32)
+            return (np.clip(np.abs(n), 0.0, 1.0) * 255).astype(np.uint8)  # x red, y green, z blue
+        if self.color_mode != "uav" or name == "merged" or self.mission is None:
             return height_colors(np.asarray(pts)[:, 2])
         return self.mission.color_of(name.split(":", 1)[1])
+
+    def visible_layers(self) -> list[str]:
+        return [k for k, h in self._clouds.items() if h.visible]
+
+    def bounds(self) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+        """Lower and upper corners of the map (1st-99th percentile, so strays do not frame it)."""
+        if self.mission is None or not len(self.mission.merged):
+            parts = [np.asarray(v) for v in self._raw.values() if len(v)]
+            if not parts:
+                return None
+            pts = np.concatenate(parts)
+        else:
+            pts = np.asarray(self.mission.merged, dtype=np.float64)
+        return np.percentile(pts, 1, axis=0), np.percentile(pts, 99, axis=0)
+
+    def pick(
+        self, origin: NDArray[np.floating], direction: NDArray[np.floating], radius: float = 0.15
+    ) -> NDArray[np.float64] | None:
+        """The visible map point nearest the camera among those within ``radius`` of the ray."""
+        o = np.asarray(origin, dtype=np.float64)
+        d = np.asarray(direction, dtype=np.float64)
+        d = d / max(float(np.linalg.norm(d)), 1e-12)
+        best: tuple[float, NDArray[np.float64]] | None = None
+        for name in self.visible_layers():
+            p = np.asarray(self._raw[name], dtype=np.float64) - o
+            t = p @ d
+            perp = np.linalg.norm(p - t[:, None] * d, axis=1)
+            ok = (t > 0) & (perp <= radius)
+            if not ok.any():
+                continue
+            i = int(np.argmin(np.where(ok, t, np.inf)))
+            if best is None or t[i] < best[0]:
+                best = (float(t[i]), p[i] + o)
+        return None if best is None else best[1]
 
     @property
     def layers(self) -> list[str]:
@@ -122,7 +171,8 @@ class MapView:
             h.point_size = self.point_size
 
     def set_color_mode(self, mode: ColorMode) -> None:
-        """Colour by height (all layers) or by UAV (per-UAV layers; the merged map keeps height)."""
+        """Colour by height (all layers), by UAV (per-UAV layers; the merged map keeps height) or
+        by normal (|x| red, |y| green, |z| blue; layers without stored normals keep height)."""
         self.color_mode = mode
         for name, h in self._clouds.items():
             colors = self._colors(name)

@@ -210,32 +210,53 @@ class EditorPanel:
 
 
 class InspectPanel:
-    """Post-flight map inspection for one client: pick a completed mission, toggle layers."""
+    """Post-flight map inspection for one client: the first folder of the panel, open by default.
+
+    Opening a map hides the live clouds (the "Live clouds" box brings them back; the live
+    clouds are one set shared by every client, so this is the scene's switch, not this
+    tab's) and frames the camera on the map. Each UAV's cloud, the merged map and the
+    trajectories switch on and off; colour by height, by UAV or by normal; point size;
+    "Measure" turns clicks into picked map points, and two picks give their distance (a
+    line and a label in the scene, the figure in metres in the panel); downloads send the
+    stored PLY or PCD, merged or of one UAV.
+    """
 
     def __init__(self, client: viser.ClientHandle, owner: SceneServer) -> None:
         self.client = client
         self.owner = owner
         self.view = MapView(client.scene, point_size=owner.config.map_point_size)
         self._layer_boxes: list[viser.GuiCheckboxHandle] = []
+        self.picks: list[np.ndarray] = []
+        self.distance_m: float | None = None
+        self._measure_nodes: list[Any] = []
         gui = client.gui
-        with gui.add_folder("Inspect map", order=20, expand_by_default=False) as self.folder:
+        with gui.add_folder("Inspect map", order=1, expand_by_default=True) as self.folder:
             self.mission = gui.add_dropdown("Completed mission", ("(none)",), initial_value="(none)")
             self.refresh_btn = gui.add_button("Refresh list")
             self.open_btn = gui.add_button("Open map")
+            self.live = gui.add_checkbox("Live clouds", initial_value=True, hint="Every UAV's live LiDAR cloud")
             self.point_size = gui.add_slider(
-                "Point size", min=0.005, max=0.15, step=0.005, initial_value=owner.config.map_point_size
+                "Point size (m)", min=0.005, max=0.15, step=0.005, initial_value=owner.config.map_point_size
             )
-            self.color_mode = gui.add_dropdown("Colour by", ("height", "uav"), initial_value="height")
+            self.color_mode = gui.add_dropdown("Colour by", ("height", "uav", "normal"), initial_value="height")
             self.trajectories = gui.add_checkbox("Trajectories", initial_value=True)
+            self.measure = gui.add_checkbox("Measure", initial_value=False, hint="Click two map points")
+            self.measured = gui.add_markdown("")
+            self.file = gui.add_dropdown("File", ("merged",), initial_value="merged")
             self.download_btn = gui.add_button("Download PLY")
+            self.download_pcd_btn = gui.add_button("Download PCD")
             self.layers_folder = gui.add_folder("Layers")
             self.info = gui.add_markdown("")
         self.refresh_btn.on_click(lambda _: self.refresh())
         self.open_btn.on_click(lambda _: self.open(self.mission.value))
+        self.live.on_update(lambda _: self.owner.set_live_clouds_visible(self.live.value))
         self.point_size.on_update(lambda _: self.view.set_point_size(self.point_size.value))
         self.color_mode.on_update(lambda _: self.view.set_color_mode(self.color_mode.value))  # type: ignore[arg-type]
         self.trajectories.on_update(lambda _: self.view.set_trajectories_visible(self.trajectories.value))
-        self.download_btn.on_click(lambda _: self._download())
+        self.measure.on_update(lambda _: self._reset_measure())
+        self.download_btn.on_click(lambda _: self._download("ply"))
+        self.download_pcd_btn.on_click(lambda _: self._download("pcd"))
+        client.scene.on_click()(self._scene_click)
         self.refresh()
 
     def refresh(self) -> None:
@@ -243,20 +264,24 @@ class InspectPanel:
         options = tuple(ids) if ids else ("(none)",)
         self.mission.options = options
         if self.mission.value not in options:
-            self.mission.value = options[0]
+            self.mission.value = options[-1]
 
     def open(self, mission_id: str) -> bool:
-        """Load a completed mission's map into this client's scene."""
+        """Load a completed mission's map into this client's scene, hide the live clouds, frame it."""
         if mission_id == "(none)":
             self.info.content = "No completed mission yet."
             return False
         try:
             mission_map = self.owner.load_map(mission_id)
-        except (KeyError, LookupError, ValueError) as exc:
+        except (KeyError, LookupError, ValueError, OSError) as exc:
             self.info.content = f"Cannot open {html.escape(mission_id)}: {html.escape(str(exc))}"
             return False
+        self._reset_measure()
         self.view.load(mission_map)
-        self.folder.expand_by_default = True
+        self.view.set_color_mode(self.color_mode.value)  # type: ignore[arg-type]
+        self.live.value = False
+        self.owner.set_live_clouds_visible(False)
+        self._frame()
         for box in self._layer_boxes:
             box.remove()
         self._layer_boxes.clear()
@@ -264,25 +289,102 @@ class InspectPanel:
             for layer in self.view.layers:
                 box = self.client.gui.add_checkbox(
                     "merged map" if layer == "merged" else layer.replace("uav:", "cloud "),
-                    initial_value=layer == "merged",
+                    initial_value=layer in self.view.visible_layers(),
                 )
                 box.on_update(lambda _, layer=layer, box=box: self.view.set_visible(layer, box.value))
                 self._layer_boxes.append(box)
+        self.file.options = ("merged", *mission_map.per_uav)
+        self.file.value = "merged"
         n = len(mission_map.merged)
+        where = "stored merged map" if mission_map.source == "stored" else "live scan clouds (not merged)"
         text = f"{n:,} points, {len(mission_map.per_uav)} UAV clouds, {len(mission_map.trajectories)} trajectories"
-        self.info.content = f"Map of **{html.escape(mission_id)}** open: {text}."
+        self.info.content = f"Map of **{html.escape(mission_id)}** open ({where}): {text}."
         self.client.add_notification(f"Map of {mission_id} open", text, color="blue", auto_close_seconds=20.0)
         return True
 
-    def _download(self) -> None:
+    def _frame(self) -> None:
+        """Point this client's camera at the map from the south, above, far enough to see all of it."""
+        box = self.view.bounds()
+        if box is None:
+            return
+        lo, hi = box
+        centre = (lo + hi) / 2.0
+        span = float(max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2], 1.0))
+        cam = self.client.camera
+        cam.look_at = (float(centre[0]), float(centre[1]), float(centre[2]))
+        cam.position = (float(centre[0]), float(centre[1]) - 0.9 * span, float(centre[2]) + 0.9 * span)
+
+    # -- measuring -------------------------------------------------------------------
+    def _reset_measure(self) -> None:
+        self.picks.clear()
+        self.distance_m = None
+        for node in self._measure_nodes:
+            node.remove()
+        self._measure_nodes.clear()
+        self.measured.content = "Click two map points." if self.measure.value else ""
+
+    def _scene_click(self, event: viser.SceneClickEvent) -> None:
+        if not self.measure.value or self.view.mission is None:
+            return
+        hit = self.view.pick(np.asarray(event.ray_origin), np.asarray(event.ray_direction))
+        if hit is None:
+            self.measured.content = "No map point under the click; click on the cloud."
+            return
+        self.add_pick(hit)
+
+    def add_pick(self, point: np.ndarray) -> float | None:
+        """Add a picked point; the second one gives the distance (a third starts again)."""
+        if len(self.picks) == 2:
+            self._reset_measure()
+        self.picks.append(np.asarray(point, dtype=np.float64))
+        k = len(self.picks)
+        self._measure_nodes.append(
+            self.client.scene.add_icosphere(
+                f"/inspect/measure/p{k}", radius=0.05, color=(233, 30, 99), position=tuple(float(v) for v in point)
+            )
+        )
+        if k == 1:
+            p = self.picks[0]
+            self.measured.content = f"Point 1: ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m. Click a second point."
+            return None
+        a, b = self.picks
+        self.distance_m = float(np.linalg.norm(b - a))
+        seg = np.array([[a, b]], dtype=np.float32)
+        self._measure_nodes.append(
+            self.client.scene.add_line_segments("/inspect/measure/line", seg, colors=(233, 30, 99), thickness=3.0)
+        )
+        self._measure_nodes.append(
+            self.client.scene.add_label(
+                "/inspect/measure/label", f"{self.distance_m:.2f} m", position=tuple((a + b) / 2)
+            )
+        )
+        self.measured.content = f"Distance: **{self.distance_m:.2f} m**"
+        return self.distance_m
+
+    # -- downloads -------------------------------------------------------------------
+    def _download(self, ext: str) -> None:
         m = self.view.mission
         if m is None:
             self.info.content = "Open a map first."
             return
-        pts = np.asarray(m.merged, dtype=np.float32)
+        name = self.file.value
+        stored = self.owner.stored_file(m.mission_id, f"{name}.{ext}")
+        if stored is not None:
+            self.client.send_file_download(f"{m.mission_id}_{name}.{ext}", stored.read_bytes())
+            return
+        if ext != "ply":
+            self.info.content = f"No stored {ext.upper()} for {html.escape(m.mission_id)}: the map is not merged yet."
+            return
+        pts = np.asarray(m.merged if name == "merged" else m.per_uav[name], dtype=np.float32)
         from web.scene.colors import height_colors
 
-        self.client.send_file_download(f"{m.mission_id}_map.ply", ply_bytes(pts, height_colors(pts[:, 2])))
+        self.client.send_file_download(f"{m.mission_id}_{name}.ply", ply_bytes(pts, height_colors(pts[:, 2])))
 
     def describe(self) -> dict[str, Any]:
-        return {"mission": self.view.mission.mission_id if self.view.mission else None, "layers": self.view.layers}
+        return {
+            "mission": self.view.mission.mission_id if self.view.mission else None,
+            "layers": self.view.layers,
+            "visible": self.view.visible_layers(),
+            "live_clouds": self.live.value,
+            "distance_m": self.distance_m,
+        }

@@ -153,6 +153,9 @@ class SceneServer:
         self.list_maps: MapLister = list
         self.save_fn: Callable[[str | None], Path] = self.editor.save
         self.load_map_fn: MapLoader | None = None
+        self.stored_file_fn: Callable[[str, str], Path | None] | None = None
+        """(mission, file name) -> a stored map file (``merged.pcd``, ``uav1.ply``...) or None."""
+        self.live_clouds_visible = True
         self._edit_notices: list[EditNotice] = []
         self._admissions = _Admissions()
         self._lock = threading.RLock()
@@ -166,6 +169,9 @@ class SceneServer:
         server = viser.ViserServer(host=self.config.host, port=self.config.port, label="coopsar", verbose=False)
         self._viser = server
         server.gui.configure_theme(show_logo=False, show_share_button=False, control_width="medium")
+        # Docked, the panel takes its own column beside the canvas instead of floating over
+        # the right third of the 3-D view; the user can still minimise it.
+        server.gui.main_panel.dock_right()
         server.scene.set_up_direction("+z")
         position, look_at = initial_camera(self.editor.scenario)
         server.initial_camera.look_at = look_at
@@ -377,6 +383,16 @@ class SceneServer:
         except Exception:
             log.exception("listing completed missions failed")
             return []
+
+    def set_live_clouds_visible(self, visible: bool) -> None:
+        """Show or hide every UAV's live cloud (one shared set: this is the scene's switch)."""
+        self.live_clouds_visible = bool(visible)
+        for uav in self.editor.scenario.uavs:
+            self.clouds.set_visible(uav.id, self.live_clouds_visible)
+
+    def stored_file(self, mission_id: str, name: str) -> Path | None:
+        """A file of a mission's stored merged map, or None (no store attached, not merged)."""
+        return self.stored_file_fn(mission_id, name) if self.stored_file_fn is not None else None
 
     def load_map(self, mission_id: str) -> MissionMap:
         if self.load_map_fn is None:
