@@ -1,6 +1,7 @@
 // coopsar operator dashboard: missions, UAVs, live events, progress, embedded 3-D scene.
 import { Api, PATHS } from './api.js';
 import { HeightPlot } from './plot.js';
+import { describeEvent } from './events.js';
 
 const PALETTE = ['#1f77b4', '#d62728', '#2ca02c', '#9467bd', '#ff7f0e', '#17becf', '#e377c2', '#8c564b'];
 const $ = (sel) => document.querySelector(sel);
@@ -22,6 +23,7 @@ const S = {
   scenarios: [], allocators: [], events: [], view: null,
   lag: { events: [], telemetry: [] }, wsOpenedAt: 0,
   plot: null, startedAt: new Map(), endedAt: new Map(), lastEventSeq: 0, scenario: null,
+  alerts: [], preflight: null, report: null,
 };
 window.coopsar = S; // for debugging from the console and for tests
 
@@ -42,7 +44,7 @@ async function signIn(token) {
   $('#role').textContent = S.role;
   $('#login').hidden = true; $('#app').hidden = false;
   S.plot = new HeightPlot($('#height-plot'));
-  await Promise.allSettled([loadCatalog(), refreshMissions(), refreshUavs()]);
+  await Promise.allSettled([loadCatalog(), refreshMissions(), refreshUavs(), refreshAlerts()]);
   openScene();
   connectEvents();
 }
@@ -102,15 +104,19 @@ function upsertMission(m) {
 }
 async function refreshMissions() {
   try {
-    const list = normaliseList(await S.api.get(PATHS.missions), 'missions');
-    for (const m of list) upsertMission(m);
-    const ids = new Set(list.map((m) => m.id));
+    // Every mission of the database (history, from the store) and the live ones (in memory).
+    const [past, live] = await Promise.all([S.api.get(PATHS.history), S.api.get(PATHS.missions)]);
+    const liveIds = new Set(live.map((m) => m.id));
+    for (const r of past) upsertMission({ ...r, archived: !liveIds.has(r.id) });
+    for (const m of live) upsertMission({ ...m, archived: false });
+    const ids = new Set([...past.map((m) => m.id), ...liveIds]);
     for (const id of [...S.missions.keys()]) if (!ids.has(id)) S.missions.delete(id);
     renderMissions();
   } catch (e) { if (e.status === 401) showLogin('Session expired: sign in again.'); }
 }
 async function refreshMission(id) {
   try { upsertMission(await S.api.get(PATHS.mission(id))); renderMissions(); } catch { /* next poll retries */ }
+  if (S.report && S.report.id === id) showReport(id, false);
 }
 function focusMission() {
   const all = [...S.missions.values()];
@@ -120,6 +126,7 @@ function focusMission() {
 function actionsFor(m) {
   const st = m.state;
   const a = [];
+  if (m.archived) return a; // an earlier run's mission: read-only
   if (st === 'draft') a.push(['start', 'Start', 'primary']);
   if (st === 'running') a.push(['pause', 'Pause', '']);
   if (st === 'paused') a.push(['resume', 'Resume', 'primary']);
@@ -130,8 +137,10 @@ let missionsSig = '';
 function renderMissions() {
   const body = $('#missions tbody');
   const focus = focusMission();
-  const sig = JSON.stringify([focus?.id, [...S.missions.values()].map((m) => [m.id, m.state, m.done, m.total])]);
+  const sig = JSON.stringify([focus?.id, [...S.missions.values()].map((m) => [m.id, m.state, m.done, m.total, m.has_map, m.archived])]);
   renderProgress();
+  renderReassign();
+  schedulePreflight();
   if (sig === missionsSig) return;
   missionsSig = sig;
   const rows = [...S.missions.values()].reverse().map((m) => {
@@ -143,12 +152,15 @@ function renderMissions() {
         cells.push(el('button', { class: cls, type: 'button', dataset: { action, mission: m.id }, onclick: () => missionAction(m, action) }, label));
       }
     }
-    if (m.state === 'completed' || m.state === 'aborted') {
+    if (m.state !== 'draft') {
+      cells.push(el('button', { type: 'button', dataset: { action: 'report', mission: m.id }, onclick: () => showReport(m.id) }, 'Report'));
+    }
+    if ((m.state === 'completed' || m.state === 'aborted') && m.has_map !== false) {
       cells.push(el('button', { type: 'button', dataset: { action: 'inspect', mission: m.id }, onclick: () => inspectMap(m.id) }, 'Open map'));
       cells.push(el('button', { type: 'button', dataset: { action: 'ply', mission: m.id }, onclick: () => downloadPly(m.id) }, 'PLY'));
     }
     return el('tr', { class: focus && focus.id === m.id ? 'current' : '', dataset: { mission: m.id }, onclick: (ev) => { if (ev.target.tagName !== 'BUTTON') { S.focus = m.id; renderMissions(); } } },
-      el('td', {}, m.name ?? m.id, el('div', { class: 'muted small' }, `${m.kind ?? ''} · ${m.allocator ?? ''}`)),
+      el('td', {}, m.id, el('div', { class: 'muted small' }, `${m.name ?? ''} · ${m.allocator ?? ''}${m.archived ? ' · earlier run' : ''}`)),
       el('td', {}, el('span', { class: `state ${m.state}` }, m.state)),
       el('td', {}, `${done}/${total}`),
       el('td', { class: 'actions-cell' }, cells));
@@ -166,7 +178,10 @@ async function missionAction(m, action) {
     upsertMission(r?.mission ?? r ?? {});
     S.focus = m.id;
     await refreshMission(m.id);
-  } catch (e) { $('#mission-error').textContent = `${action} refused: ${e.message}`; }
+  } catch (e) {
+    $('#mission-error').textContent = `${action} refused: ${e.message}`;
+    if (action === 'start') { S.focus = m.id; refreshPreflight(); }
+  }
 }
 
 function fmtDuration(s) {
@@ -183,8 +198,140 @@ function renderProgress() {
   $('#p-bar').style.width = total ? `${(100 * done) / total}%` : '0';
   const start = S.startedAt.get(m.id);
   const end = S.endedAt.get(m.id) ?? Date.now() / 1000;
-  $('#p-elapsed').textContent = start ? fmtDuration((end ?? Date.now() / 1000) - start) : '0:00';
+  $('#p-elapsed').textContent = `${start ? fmtDuration((end ?? Date.now() / 1000) - start) : '0:00'} (min:s)`;
 }
+
+
+// ---------------------------------------------------------------- pre-start check (draft missions)
+let preflightTimer = null;
+function schedulePreflight() {
+  const m = focusMission();
+  const want = m && m.state === 'draft' && !m.archived;
+  $('#preflight').hidden = !want;
+  if (!want) { clearInterval(preflightTimer); preflightTimer = null; S.preflight = null; return; }
+  if (!preflightTimer) { refreshPreflight(); preflightTimer = setInterval(refreshPreflight, 2000); }
+}
+async function refreshPreflight() {
+  const m = focusMission();
+  if (!m || m.state !== 'draft') return;
+  try { S.preflight = await S.api.get(PATHS.preflight(m.id)); renderPreflight(); } catch { /* next tick */ }
+}
+const fmtPos = (p) => (p ? p.map((v) => Number(v).toFixed(2)).join(', ') : '—');
+function renderPreflight() {
+  const p = S.preflight;
+  if (!p) return;
+  $('#preflight').hidden = false;
+  $('#pf-mission').textContent = p.mission_id;
+  const v = $('#pf-verdict');
+  v.textContent = p.ok ? 'ready to start' : 'cannot start'; v.className = `badge ${p.ok ? 'ok' : 'bad'}`;
+  $('#pf-uavs').replaceChildren(...p.uavs.map((u) => el('tr', { dataset: { uav: u.id } },
+    el('td', {}, u.id),
+    el('td', { class: u.connected ? 'link-ok' : 'link-lost' }, u.connected ? 'connected' : 'not connected'),
+    el('td', {}, fmtPos(u.position)),
+    el('td', {}, u.altitude_m === null ? '—' : Number(u.altitude_m).toFixed(2)),
+    el('td', {}, u.node ?? '—'),
+    el('td', { class: u.implausible ? 'link-lost' : '' }, u.implausible ? `implausible: ${u.implausible}` : (u.position ? 'plausible' : '—')))));
+  $('#pf-problems').replaceChildren(...p.problems.map((t) => el('li', {}, t)));
+}
+
+// ---------------------------------------------------------------- reports (any mission, also of earlier runs)
+const fmtM = (v) => (v === null || v === undefined ? '—' : `${Number(v).toFixed(1)} m`);
+const fmtS = (v) => (v === null || v === undefined ? '—' : `${fmtDuration(v)} (${Number(v).toFixed(1)} s)`);
+async function showReport(id, scroll = true) {
+  let r, map = null;
+  try { r = await S.api.get(PATHS.report(id)); } catch (e) { $('#mission-error').textContent = `No report for ${id}: ${e.message}`; return; }
+  try { map = await S.api.get(PATHS.map(id)); } catch { /* no map */ }
+  S.report = r;
+  $('#report-card').hidden = false;
+  $('#r-mission').textContent = `${r.id} (${r.name}, ${r.state})`;
+  const perUav = Object.entries(r.per_uav).map(([u, x]) => el('tr', {}, el('td', {}, u), el('td', {}, x.tasks_done.length), el('td', {}, fmtM(x.travelled_m)), el('td', {}, x.phase), el('td', {}, x.drop_reason || '')));
+  const files = map ? Object.entries(map.files || {}) : [];
+  $('#report').replaceChildren(el('div', { class: 'report' },
+    el('dl', {},
+      el('dt', {}, 'tasks done'), el('dd', { dataset: { field: 'done' } }, `${r.done} of ${r.total}`),
+      el('dt', {}, 'duration'), el('dd', {}, fmtS(r.duration_s)),
+      el('dt', {}, 'all tasks done after'), el('dd', {}, fmtS(r.tasks_done_s)),
+      el('dt', {}, 'distance flown'), el('dd', {}, `${fmtM(r.total_travelled_m)} in all, longest ${fmtM(r.makespan_m)}`),
+      el('dt', {}, 'conflicts'), el('dd', {}, `${r.conflicts_detected} found, ${r.conflicts_unresolved} unresolved`),
+      el('dt', {}, 'allocator'), el('dd', {}, r.allocator),
+      el('dt', {}, 'map'), el('dd', {}, map ? `${Number(map.points).toLocaleString()} points${map.merged ? ', merged' : ', not merged'}` : 'none')),
+    el('table', { class: 'list small' }, el('thead', {}, el('tr', {}, el('th', {}, 'UAV'), el('th', {}, 'tasks'), el('th', {}, 'flown'), el('th', {}, 'phase'), el('th', {}, 'dropped'))), el('tbody', {}, perUav)),
+    files.length ? el('div', { class: 'files' }, el('span', { class: 'muted small' }, 'Download:'),
+      files.map(([name, url]) => el('button', { type: 'button', class: 'small-btn', dataset: { file: name, mission: id }, onclick: () => downloadFile(url, `${id}_${name}`) }, name))) : null,
+    map ? el('button', { type: 'button', dataset: { action: 'report-inspect', mission: id }, onclick: () => inspectMap(id) }, 'Open map in the 3-D scene') : null));
+  if (scroll) $('#report-card').scrollIntoView({ block: 'nearest' });
+}
+$('#r-close').addEventListener('click', () => { $('#report-card').hidden = true; S.report = null; });
+
+// ---------------------------------------------------------------- reassign a task (running mission)
+function renderReassign() {
+  const m = focusMission();
+  const form = $('#reassign-form');
+  const running = m && m.state === 'running' && !m.archived && S.role === 'operator';
+  form.hidden = !running;
+  if (!running) return;
+  const tasks = (m.tasks || []).filter((t) => t.status !== 'done');
+  const tSel = $('#ra-task'), uSel = $('#ra-uav');
+  const sig = JSON.stringify([m.id, tasks.map((t) => [t.id, t.uav]), (m.uavs || []).map((u) => u.id)]);
+  if (form.dataset.sig === sig) return;
+  form.dataset.sig = sig;
+  const keepT = tSel.value, keepU = uSel.value;
+  tSel.replaceChildren(...tasks.map((t) => el('option', { value: t.id }, `${t.id}${t.uav ? ` (${t.uav})` : ' (free)'}`)));
+  uSel.replaceChildren(...(m.uavs || []).map((u) => el('option', { value: u.id }, u.id)));
+  if ([...tSel.options].some((o) => o.value === keepT)) tSel.value = keepT;
+  if ([...uSel.options].some((o) => o.value === keepU)) uSel.value = keepU;
+}
+$('#reassign-form').addEventListener('submit', async (ev) => {
+  ev.preventDefault();
+  const m = focusMission();
+  $('#reassign-error').textContent = '';
+  try {
+    const r = await S.api.post(PATHS.reassign(m.id, $('#ra-task').value), { uav: $('#ra-uav').value });
+    logLocal(`task ${r.task} reassigned to ${r.uav}${r.previous ? ` from ${r.previous}` : ''}: ${r.path.join(' → ')}`);
+    await refreshMission(m.id);
+  } catch (e) { $('#reassign-error').textContent = `Reassign refused: ${e.message}`; }
+});
+
+// ---------------------------------------------------------------- alerts
+const RANK = { warning: 1, critical: 2 };
+async function refreshAlerts() {
+  try { S.alerts = await S.api.get(`${PATHS.alerts}?limit=200`); renderAlerts(); } catch { /* next poll */ }
+}
+let alertRefresh = null;
+function alertsSoon() { clearTimeout(alertRefresh); alertRefresh = setTimeout(() => { refreshAlerts(); refreshUavs(); }, 150); }
+function worstOpen() {
+  const open = S.alerts.filter((a) => a.open);
+  return open.reduce((best, a) => (!best || RANK[a.severity] > RANK[best.severity] ? a : best), null); // newest first
+}
+function renderAlerts() {
+  const open = S.alerts.filter((a) => a.open);
+  const worst = worstOpen();
+  const banner = $('#alert-banner');
+  banner.hidden = !worst;
+  if (worst) {
+    banner.className = `banner ${worst.severity}`;
+    banner.dataset.seq = worst.seq;
+    $('#alert-severity').textContent = worst.severity;
+    $('#alert-text').textContent = `${new Date(worst.t * 1000).toLocaleTimeString()} ${describeEvent(worst)}`;
+  }
+  $('#alert-count').textContent = open.length;
+  const showAcked = $('#al-acked').checked;
+  const shown = S.alerts.filter((a) => a.open || showAcked);
+  $('#alerts').replaceChildren(...shown.map((a) => el('li', { class: `${a.severity}${a.open ? '' : ' acked'}`, dataset: { seq: a.seq, kind: a.kind } },
+    el('span', { class: 'sev' }, a.severity),
+    el('span', { class: 'what' }, `${new Date(a.t * 1000).toLocaleTimeString()} ${describeEvent(a)}`,
+      a.open ? null : el('span', { class: 'muted small' }, ` (acknowledged by ${a.acked_by}${a.ack_note ? `: ${a.ack_note}` : ''})`)),
+    a.open && S.role === 'operator' ? el('button', { type: 'button', class: 'small-btn', dataset: { ack: a.seq }, onclick: () => ackAlert(a.seq) }, 'Acknowledge') : null)));
+}
+async function ackAlert(seq) {
+  try { await S.api.post(PATHS.ack(seq), { note: 'acknowledged in the dashboard' }); }
+  catch (e) { logLocal(`acknowledging alert #${seq} failed: ${e.message}`, 'fault'); }
+  await refreshAlerts();
+  await refreshUavs();
+}
+$('#alert-ack').addEventListener('click', () => { const w = worstOpen(); if (w) ackAlert(w.seq); });
+$('#alert-show').addEventListener('click', () => { const c = $('#alerts-card'); c.hidden = !c.hidden; if (!c.hidden) c.scrollIntoView({ block: 'nearest' }); });
+$('#al-acked').addEventListener('change', renderAlerts);
 
 // ---------------------------------------------------------------- UAVs
 function uavColor(id) {
@@ -197,6 +344,8 @@ function upsertUav(u) {
   const merged = { ...(S.uavs.get(id) || { id }) };
   const tel = u.telemetry ?? (u.position ? u : null);
   if ('connected' in u) merged.connected = u.connected;
+  if ('held' in u) merged.held = u.held;
+  if ('alert' in u) merged.alert = u.alert;
   if (u.mission) merged.missionState = u.mission;
   if (tel && tel.position) {
     const changed = !merged.position || tel.position.some((v, i) => v !== merged.position[i]);
@@ -230,15 +379,17 @@ function uavCard(u) {
   const field = (name) => el('dd', { dataset: { field: name } }, '—');
   const cmds = S.role === 'operator'
     ? el('div', { class: 'cmds' },
-      [['hold', 'Hold'], ['land', 'Land'], ['return_home', 'Return home']].map(([c, l]) =>
+      [['hold', 'Hold'], ['resume', 'Resume'], ['land', 'Land'], ['return_home', 'Return home']].map(([c, l]) =>
         el('button', { type: 'button', dataset: { command: c, uav: u.id }, onclick: () => uavCommand(u.id, c) }, l)))
     : null;
   return el('div', { class: 'uav', style: `--uav:${uavColor(u.id)}`, dataset: { uav: u.id } },
     el('h3', {}, u.id, el('span', { class: 'small', dataset: { field: 'link' } }, '')),
+    el('p', { class: 'reasons', dataset: { field: 'reasons' } }, ''),
     el('dl', {},
       el('dt', {}, 'state'), field('state'),
       el('dt', {}, 'battery'), el('dd', { dataset: { field: 'battery' } }, el('span', { class: 'battery' }, el('i', {})), el('span', {}, '')),
-      el('dt', {}, 'position'), field('position'),
+      el('dt', {}, 'position (m)'), field('position'),
+      el('dt', {}, 'altitude'), field('altitude'),
       el('dt', {}, 'task'), field('task'),
       el('dt', {}, 'path'), field('path')),
     cmds);
@@ -254,6 +405,17 @@ function renderUavs() {
     set('state', [u.mode, u.missionState?.phase, u.landed ? 'landed' : (u.armed ? 'flying' : null),
       u.missionState && !u.missionState.active ? `dropped: ${u.missionState.drop_reason}` : null].filter(Boolean).join(' · ') || '—');
     set('position', u.position ? u.position.map((v) => Number(v).toFixed(2)).join(', ') : '—');
+    const floor = S.scenario?.arena?.min?.[2] ?? 0;
+    set('altitude', u.position ? `${(Number(u.position[2]) - floor).toFixed(2)} m` : '—');
+    const level = u.alert?.level ?? 'ok';
+    card.classList.toggle('level-warning', level === 'warning');
+    card.classList.toggle('level-critical', level === 'critical');
+    card.dataset.level = level;
+    set('reasons', level === 'ok' ? '' : (u.alert?.reasons ?? []).join(' · '));
+    const resume = card.querySelector('[data-command="resume"]');
+    if (resume) { resume.hidden = !u.held; resume.classList.toggle('primary', !!u.held); }
+    const hold = card.querySelector('[data-command="hold"]');
+    if (hold) hold.textContent = u.held ? 'Held' : 'Hold';
     set('task', u.task ?? '—');
     set('path', u.path && u.path.length ? u.path.join(' → ') : '—');
     const pct = u.battery === undefined || u.battery === null ? null : u.battery * 100;
@@ -263,8 +425,9 @@ function renderUavs() {
   }
 }
 async function uavCommand(id, command) {
-  try { await S.api.post(PATHS.uavCommand(id), { command }); logLocal(`sent ${command} to ${id}`); }
+  try { await S.api.post(PATHS.uavCommand(id), { command }); logLocal(`sent ${command.replace('_', ' ')} to ${id}`); }
   catch (e) { logLocal(`${command} to ${id} refused: ${e.message}`, 'fault'); }
+  refreshUavs();
 }
 
 // ---------------------------------------------------------------- emergency land-all (two deliberate steps)
@@ -296,6 +459,17 @@ $('#land-word').addEventListener('input', () => { $('#land-hold').disabled = $('
   for (const ev of ['pointerup', 'pointerleave', 'pointercancel']) btn.addEventListener(ev, reset);
 })();
 
+// ---------------------------------------------------------------- return all (confirmed)
+$('#return-all').addEventListener('click', async () => {
+  const ok = await confirmDialog('Return every UAV home?', 'Every connected UAV flies back to its home node now, and the running mission is paused so no new task goes out.', 'Return all');
+  if (!ok) return;
+  try {
+    const r = await S.api.post(PATHS.returnAll, { confirm: 'RETURN ALL' });
+    logLocal(`return all: ${r.sent.join(', ') || 'no UAV'} sent home${r.unreachable.length ? `; not reachable: ${r.unreachable.join(', ')}` : ''}`);
+    refreshMissions();
+  } catch (e) { logLocal(`return all refused: ${e.message}`, 'fault'); }
+});
+
 // ---------------------------------------------------------------- confirm dialog
 function confirmDialog(title, text, okLabel = 'Confirm') {
   const d = $('#confirm-dialog');
@@ -308,34 +482,6 @@ function confirmDialog(title, text, okLabel = 'Confirm') {
 
 // ---------------------------------------------------------------- events
 const EVENT_CLASS = (k) => (/conflict/.test(k) ? 'conflict' : /drop|fault|error|lost|low_battery|abort|unresolved/.test(k) ? 'fault' : /sync|ready/.test(k) ? 'sync' : /assign/.test(k) ? 'assign' : '');
-function describeEvent(e) {
-  const d = e.data || {};
-  const who = e.uav_id ?? '';
-  switch (e.kind) {
-    case 'assignment': return `${who} ${d.kind ?? ''} ${d.task ?? ''}: ${(d.path || []).join(' → ')}${d.hold_s ? ` (hold ${Number(d.hold_s).toFixed(1)} s)` : ''}${d.rerouted ? ' rerouted' : ''}`;
-    case 'task_assigned': return `${who} assigned ${d.task} (node ${d.node})`;
-    case 'task_completed': return `${who} completed ${d.task} (${d.done}/${d.total})`;
-    case 'delivery_completed': return `${who} delivered at ${d.node}${d.sync ? ' (synchronised)' : ''}`;
-    case 'conflict_detected': return `conflict found: ${d.conflict} between ${who} and ${d.other} at ${d.where} (t=${d.t}, ${d.distance} m)`;
-    case 'conflict_resolved': return `conflict resolved for ${who}: ${d.how}${d.hold_s ? ` ${Number(d.hold_s).toFixed(1)} s` : ''} (${d.conflicts} found)`;
-    case 'conflict_unresolved': return `conflict UNRESOLVED for ${who}`;
-    case 'uav_ready': return `${who} ready at ${d.node} for the synchronised landing`;
-    case 'sync_land': return `synchronised landing commanded: ${(d.uavs || []).join(' + ')}`;
-    case 'sync_degraded': return `synchronised landing degraded: ${d.reason}`;
-    case 'mission_state': return `mission ${e.mission_id}: ${d.from} → ${d.to}${d.reason ? ` (${d.reason})` : ''}`;
-    case 'mission_created': return `mission ${e.mission_id} created`;
-    case 'uav_dropped': return `${who} dropped: ${d.reason}`;
-    case 'task_released': return `${d.task} released by ${who} (${d.reason})`;
-    case 'link_up': return `${who} link up`;
-    case 'link_down': return `${who} link down (${d.reason ?? ''})`;
-    case 'graph_edited': return `graph edited: ${d.summary}`;
-    case 'scenario_saved': return `scenario saved to ${d.path}`;
-    case 'land_all': return `EMERGENCY LAND ALL (${d.reason})`;
-    case 'operator_command': return `operator: ${d.command} → ${who}`;
-    case 'node_reached': return `${who} reached ${d.node}`;
-    default: return `${e.kind}${who ? ` ${who}` : ''} ${Object.keys(d).length ? JSON.stringify(d) : ''}`;
-  }
-}
 function trackEvent(e) {
   const d = e.data || {};
   if (e.kind === 'assignment' && e.uav_id) {
@@ -353,7 +499,8 @@ function addEvent(e) {
   const t = new Date((e.t ?? Date.now() / 1000) * 1000).toLocaleTimeString();
   // warning and critical events are the server's alerts (watchdogs, fallbacks): shown as such
   const cls = e.severity === 'critical' ? 'alert critical' : e.severity === 'warning' ? 'alert warning' : EVENT_CLASS(e.kind);
-  const li = el('li', { class: cls, dataset: { kind: e.kind, severity: e.severity ?? 'info' } }, `${t}  ${describeEvent(e)}`);
+  const li = el('li', { class: cls, dataset: { kind: e.kind, severity: e.severity ?? 'info' } },
+    el('span', { class: 'text' }, `${t}  ${describeEvent(e)}`), el('code', { class: 'raw' }, JSON.stringify(e)));
   const list = $('#events');
   list.prepend(li);
   while (list.children.length > 300) list.lastChild.remove();
@@ -380,6 +527,7 @@ function handleMessage(msg) {
     if (S.wsOpenedAt && Date.now() / 1000 - S.wsOpenedAt > 1) noteLag(S.lag.events, e.t); // skip the replay
     trackEvent(e);
     addEvent(e);
+    if (e.severity === 'warning' || e.severity === 'critical' || e.kind === 'alert_acknowledged') alertsSoon();
     if (e.mission_id && S.missions.has(e.mission_id) || e.kind === 'mission_created') {
       clearTimeout(missionRefresh);
       missionRefresh = setTimeout(() => (e.kind === 'mission_created' ? refreshMissions() : refreshMission(e.mission_id)), 30);
@@ -432,6 +580,13 @@ async function inspectMap(missionId) {
   try { await S.api.post(PATHS.sceneInspect(S.view), { mission_id: missionId }); logLocal(`opened the map of ${missionId} in the 3-D scene`); }
   catch (e) { logLocal(`cannot open the map of ${missionId}: ${e.message}`, 'fault'); }
 }
+async function downloadFile(url, name) {
+  try {
+    const blob = await S.api.blob(url);
+    const a = el('a', { href: URL.createObjectURL(blob), download: name });
+    document.body.append(a); a.click(); a.remove();
+  } catch (e) { logLocal(`${name} unavailable: ${e.message}`, 'fault'); }
+}
 async function downloadPly(missionId) {
   try {
     const blob = await S.api.blob(PATHS.mapPly(missionId));
@@ -444,6 +599,8 @@ async function downloadPly(missionId) {
 setInterval(() => { if (S.api) { renderProgress(); renderUavs(); } }, 500);
 setInterval(() => { if (S.api) refreshUavs(); }, 1000); // authoritative link ages (telemetry_age_s)
 setInterval(() => { if (S.api) refreshMissions(); }, 3000);
+setInterval(() => { if (S.api) refreshAlerts(); }, 5000);
+$('#ev-raw').addEventListener('change', () => document.body.classList.toggle('raw-events', $('#ev-raw').checked));
 
 // A printed sign-in link carries the token in the fragment (#token=...), which browsers never
 // send to the server; it is read once and wiped from the address bar and history.

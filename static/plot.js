@@ -1,4 +1,12 @@
-// Height-over-time plot of each UAV (like the paper's delivery figure), drawn on a canvas.
+// Altitude-over-time plot of each UAV (like the paper's delivery figure), drawn on a canvas.
+// Axis ticks are chosen so at most about six labels fit each axis, whatever the range
+// (a 55 m implausible estimate used to print 110 piled-up labels).
+export function niceStep(range, maxTicks = 6) {
+  const raw = Math.max(range, 1e-6) / maxTicks;
+  const mag = 10 ** Math.floor(Math.log10(raw));
+  for (const f of [1, 2, 2.5, 5, 10]) if (f * mag >= raw) return f * mag;
+  return 10 * mag;
+}
 export class HeightPlot {
   constructor(canvas, windowS = 300) {
     this.canvas = canvas;
@@ -30,20 +38,34 @@ export class HeightPlot {
     const g = c.getContext('2d');
     g.setTransform(dpr, 0, 0, dpr, 0, 0);
     g.clearRect(0, 0, w, h);
-    const padL = 34, padB = 20, padT = 8, padR = 8;
-    let tMax = -Infinity, zMax = 0.5;
-    for (const s of this.series.values()) for (const [t, z] of s.pts) { tMax = Math.max(tMax, t); zMax = Math.max(zMax, z); }
-    if (!Number.isFinite(tMax)) tMax = 0;
+    const padL = 46, padB = 30, padT = 18, padR = 8;
+    let tMax = -Infinity, zMax = 0.5, zMin = 0;
+    for (const s of this.series.values()) for (const [t, z] of s.pts) { tMax = Math.max(tMax, t); zMax = Math.max(zMax, z); zMin = Math.min(zMin, z); }
+    if (!Number.isFinite(tMax)) tMax = Date.now() / 1000;
     const tMin = tMax - this.windowS;
-    zMax = Math.ceil(zMax * 2) / 2 + 0.25;
+    const zStep = niceStep(zMax - zMin, Math.max(2, Math.floor((h - padB - padT) / 28)));
+    zMin = Math.floor(zMin / zStep) * zStep;
+    zMax = Math.ceil(zMax / zStep) * zStep;
     const X = (t) => padL + (w - padL - padR) * (t - tMin) / this.windowS;
-    const Y = (z) => h - padB - (h - padB - padT) * (z / zMax);
+    const Y = (z) => h - padB - (h - padB - padT) * ((z - zMin) / (zMax - zMin));
     g.strokeStyle = '#dde3e9'; g.fillStyle = '#6b7785'; g.font = '11px system-ui'; g.lineWidth = 1;
-    for (let z = 0; z <= zMax; z += 0.5) {
+    g.textAlign = 'right';
+    for (let z = zMin; z <= zMax + 1e-9; z += zStep) {
       g.beginPath(); g.moveTo(padL, Y(z)); g.lineTo(w - padR, Y(z)); g.stroke();
-      g.fillText(z.toFixed(1), 4, Y(z) + 4);
+      g.fillText(`${Number(z.toFixed(2))}`, padL - 4, Y(z) + 4);
     }
-    g.fillText('height (m) vs time, last ' + Math.round(this.windowS / 60) + ' min', padL + 4, h - 5);
+    g.textAlign = 'center';
+    const tStep = niceStep(this.windowS / 60, Math.max(2, Math.floor((w - padL - padR) / 70))) * 60;
+    for (let back = 0; back <= this.windowS + 1e-9; back += tStep) {
+      const x = X(tMax - back);
+      g.beginPath(); g.moveTo(x, h - padB); g.lineTo(x, h - padB + 4); g.stroke();
+      g.fillText(back === 0 ? 'now' : `−${Number((back / 60).toFixed(1))}`, x, h - padB + 15);
+    }
+    g.textAlign = 'left';
+    g.fillText('altitude (m)', 4, 11);
+    g.textAlign = 'right';
+    g.fillText('time (min ago)', w - padR, h - 2);
+    g.textAlign = 'left';
     let legendX = w - padR - 4;
     for (const [uav, s] of [...this.series.entries()].reverse()) {
       g.strokeStyle = s.color; g.lineWidth = 2; g.beginPath();
@@ -51,8 +73,8 @@ export class HeightPlot {
       g.stroke();
       const tw = g.measureText(uav).width;
       legendX -= tw + 18;
-      g.fillStyle = s.color; g.fillRect(legendX, padT + 2, 10, 10);
-      g.fillStyle = '#1f2933'; g.fillText(uav, legendX + 13, padT + 11);
+      g.fillStyle = s.color; g.fillRect(legendX, 2, 10, 10);
+      g.fillStyle = '#1f2933'; g.fillText(uav, legendX + 13, 11);
     }
   }
 }

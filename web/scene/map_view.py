@@ -49,6 +49,16 @@ class MissionMap:
         return uav_color(order.index(uav_id) if uav_id in order else len(order))
 
 
+def frame_camera(
+    lo: NDArray[np.floating], hi: NDArray[np.floating]
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Camera position and look-at point that frame the box ``lo``-``hi``: from the south, above."""
+    centre = (np.asarray(lo, dtype=np.float64) + np.asarray(hi, dtype=np.float64)) / 2.0
+    span = float(max(*(np.asarray(hi, dtype=np.float64) - np.asarray(lo, dtype=np.float64)), 1.0))
+    look_at = (float(centre[0]), float(centre[1]), float(centre[2]))
+    return (look_at[0], look_at[1] - 0.9 * span, look_at[2] + 0.9 * span), look_at
+
+
 def _recentre(points: NDArray[np.floating]) -> tuple[NDArray[np.float32], tuple[float, float, float]]:
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     centre = pts.mean(axis=0) if len(pts) else np.zeros(3)
@@ -133,7 +143,7 @@ class MapView:
         return np.percentile(pts, 1, axis=0), np.percentile(pts, 99, axis=0)
 
     def pick(
-        self, origin: NDArray[np.floating], direction: NDArray[np.floating], radius: float = 0.15
+        self, origin: NDArray[np.floating], direction: NDArray[np.floating], radius: float = 0.2
     ) -> NDArray[np.float64] | None:
         """The visible map point nearest the camera among those within ``radius`` of the ray."""
         o = np.asarray(origin, dtype=np.float64)

@@ -27,7 +27,7 @@ from web.scene.edits import (
     MoveNode,
     SetKind,
 )
-from web.scene.map_view import MapView
+from web.scene.map_view import MapView, frame_camera
 from web.scene.picking import pick_floor
 from web.scene.ply import ply_bytes
 
@@ -307,12 +307,10 @@ class InspectPanel:
         box = self.view.bounds()
         if box is None:
             return
-        lo, hi = box
-        centre = (lo + hi) / 2.0
-        span = float(max(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2], 1.0))
+        position, look_at = frame_camera(*box)
         cam = self.client.camera
-        cam.look_at = (float(centre[0]), float(centre[1]), float(centre[2]))
-        cam.position = (float(centre[0]), float(centre[1]) - 0.9 * span, float(centre[2]) + 0.9 * span)
+        cam.position = position  # moves look_at along with it (viser), so look_at goes second
+        cam.look_at = look_at
 
     # -- measuring -------------------------------------------------------------------
     def _reset_measure(self) -> None:
@@ -321,7 +319,13 @@ class InspectPanel:
         for node in self._measure_nodes:
             node.remove()
         self._measure_nodes.clear()
-        self.measured.content = "Click two map points." if self.measure.value else ""
+        if not self.measure.value:
+            self.measured.content = ""
+            return
+        cam = self.client.camera
+        pos, at = (", ".join(f"{float(v):.3f}" for v in x) for x in (cam.position, cam.look_at))
+        fov = float(np.degrees(cam.fov))
+        self.measured.content = f"Click two map points. (camera ({pos}) m looking at ({at}) m, fov {fov:.2f}°)"
 
     def _scene_click(self, event: viser.SceneClickEvent) -> None:
         if not self.measure.value or self.view.mission is None:
@@ -351,7 +355,7 @@ class InspectPanel:
         self.distance_m = float(np.linalg.norm(b - a))
         seg = np.array([[a, b]], dtype=np.float32)
         self._measure_nodes.append(
-            self.client.scene.add_line_segments("/inspect/measure/line", seg, colors=(233, 30, 99), thickness=3.0)
+            self.client.scene.add_line_segments("/inspect/measure/line", seg, colors=(233, 30, 99), thickness=0.02)
         )
         self._measure_nodes.append(
             self.client.scene.add_label(

@@ -26,9 +26,19 @@ class Canvas:
     height: float
 
 
-def project(scenario: Scenario, canvas: Canvas, point: tuple[float, float, float]) -> tuple[float, float]:
-    """Page coordinates of ``point`` seen by a freshly connected scene client."""
-    position, look_at = initial_camera(scenario)
+Camera = tuple[tuple[float, float, float], tuple[float, float, float]]
+
+
+def project(
+    scenario: Scenario,
+    canvas: Canvas,
+    point: tuple[float, float, float],
+    camera: Camera | None = None,
+    fov_deg: float = INITIAL_FOV_DEG,
+) -> tuple[float, float]:
+    """Page coordinates of ``point`` seen by a freshly connected scene client (or by ``camera``,
+    a ``(position, look_at)`` pair, e.g. the map inspector's framing)."""
+    position, look_at = camera or initial_camera(scenario)
     eye, target = np.array(position), np.array(look_at)
     forward = (target - eye) / np.linalg.norm(target - eye)
     right = np.cross(forward, (0.0, 0.0, 1.0))
@@ -36,7 +46,7 @@ def project(scenario: Scenario, canvas: Canvas, point: tuple[float, float, float
     up = np.cross(right, forward)
     d = np.asarray(point, dtype=np.float64) - eye
     depth = float(d @ forward)
-    half = math.tan(math.radians(INITIAL_FOV_DEG) / 2.0)
+    half = math.tan(math.radians(fov_deg) / 2.0)
     ndc_x = float(d @ right) / (depth * half * canvas.width / canvas.height)
     ndc_y = float(d @ up) / (depth * half)
     return canvas.x + (ndc_x + 1.0) / 2.0 * canvas.width, canvas.y + (1.0 - ndc_y) / 2.0 * canvas.height

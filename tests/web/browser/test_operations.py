@@ -1,0 +1,446 @@
+"""Operating a mission from the dashboard, in headless Chromium against the real server.
+
+One ``coopsar serve`` process of this module (progress watchdog at 2 s, so a stall is quick to
+fake) and one operator page, in order:
+
+* a start without UAVs is refused and the pre-start check says why;
+* a real drone link that holds its assignment and never reports progress raises the
+  ``no_progress`` alert: the banner shows it, uav1's card turns amber, Acknowledge clears it
+  (on the server: the ack is stored);
+* Hold on a card offers Resume, and Resume reaches the drone;
+* a task is reassigned to the other UAV from the form (the drone gets the assignment), and a
+  refused reassignment shows the server's reason;
+* Return all asks for confirmation and sends both drones home; the land-all gate ignores a
+  short press and lands everyone on a full one;
+* the scripted fleet flies a mapping mission, the server restarts on the same database, and
+  the mission is listed with its report; its map opens with the live clouds hidden, one UAV's
+  cloud is switched off, a distance is measured between two picked points, and the merged PCD
+  is downloaded.
+
+Screenshots go to ``docs/screenshots/`` (linked from the README).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from websockets.sync.client import ClientConnection, connect
+
+from coopsar import protocol as proto
+from coopsar.scenario import Scenario, load_scenario, shipped_scenario
+from tests.web.browser.conftest import OPERATOR, UAV_TOKENS, VIEWER, LiveServer, _wait_port
+from tests.web.browser.fleet import Fleet
+from tests.web.browser.projection import Canvas, project
+from tests.web.browser.test_dashboard import VIEWPORT, click, js, select, wait_until
+
+pytestmark = [pytest.mark.browser, pytest.mark.integration]
+
+ROOT = Path(__file__).resolve().parents[3]
+DOC_SHOTS = ROOT / "docs" / "screenshots"
+
+
+def doc_shot(page: Any, name: str) -> Path:
+    """Save a screenshot for the README: ``docs/screenshots/<name>.png``."""
+    DOC_SHOTS.mkdir(parents=True, exist_ok=True)
+    path = DOC_SHOTS / f"{name}.png"
+    page.screenshot(path=str(path), timeout=90_000)
+    return path
+
+
+class Server:
+    """``coopsar serve`` on a private database; :meth:`restart` keeps the database and data."""
+
+    def __init__(self, work: Path) -> None:
+        self.work = work
+        self.scenario_path = work / "scenarios" / "sapience.json"
+        self.scenario_path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(shipped_scenario("sapience"), self.scenario_path)
+        self.scenario: Scenario = load_scenario(self.scenario_path)
+        self.proc: subprocess.Popen[str] | None = None
+        self.live: LiveServer | None = None
+        self.starts = 0
+
+    def start(self) -> LiveServer:
+        env = {
+            **os.environ,
+            "COOPSAR_OPERATOR_TOKENS": json.dumps([OPERATOR]),
+            "COOPSAR_VIEWER_TOKENS": json.dumps([VIEWER]),
+            "COOPSAR_UAV_TOKENS": json.dumps(UAV_TOKENS),
+            "COOPSAR_DEFAULT_ALLOCATOR": "greedy",
+            "COOPSAR_PROGRESS_TIMEOUT_S": "2.0",
+            "PYTHONUNBUFFERED": "1",
+        }
+        self.starts += 1
+        log = self.work / f"server{self.starts}.log"
+        cmd = [sys.executable, "-m", "coopsar", "serve", "--scenario", str(self.scenario_path), "--port", "0"]
+        cmd += ["--db", str(self.work / "gcs.db"), "--data-dir", str(self.work / "data"), "--no-mavlink"]
+        with log.open("w") as out:
+            self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT, text=True)
+        url = _wait_port(self.proc, log)
+        self.live = LiveServer(url, self.scenario_path, self.scenario, self.proc, log)
+        return self.live
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+
+    def restart(self) -> LiveServer:
+        self.stop()
+        return self.start()
+
+
+class Drone:
+    """A real drone link that says hello, reports its pose at 5 Hz and does nothing else unless
+    told: it holds whatever assignment it gets without progress (a stalled UAV)."""
+
+    def __init__(self, live: LiveServer, uav_id: str) -> None:
+        self.uav_id = uav_id
+        home = live.scenario.uav(uav_id).home
+        self.position = tuple(float(v) for v in home.position)
+        self.ws: ClientConnection = connect(f"{live.ws_url}/ws/uav", open_timeout=10)
+        self.ws.send(
+            json.dumps(
+                {"type": "hello", "uav_id": uav_id, "token": UAV_TOKENS[uav_id], "version": proto.PROTOCOL_VERSION}
+            )
+        )
+        self.received: list[Any] = []
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=f, daemon=True) for f in (self._read, self._report)]
+        for t in self._threads:
+            t.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self.received.append(proto.parse_server_message(self.ws.recv(timeout=0.5)))
+            except TimeoutError:
+                continue
+            except Exception:
+                return
+
+    def _report(self) -> None:
+        t = 0.0
+        while not self._stop.is_set():
+            t += 0.2
+            try:
+                self.ws.send(proto.encode(proto.Telemetry(t=t, position=self.position, landed=True, battery=0.9)))
+            except Exception:
+                return
+            time.sleep(0.2)
+
+    def ask(self) -> None:
+        self.ws.send(proto.encode(proto.TaskRequest(request_id=1)))
+
+    def got(self, kind: type, where: Any = None) -> Any:
+        return next((m for m in reversed(self.received) if isinstance(m, kind) and (where is None or where(m))), None)
+
+    def close(self) -> None:
+        self._stop.set()
+        self.ws.close()
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    s = Server(tmp_path_factory.mktemp("ops"))
+    s.start()
+    try:
+        yield s
+    finally:
+        s.stop()
+
+
+@pytest.fixture(scope="module")
+def drones() -> Iterator[dict[str, Drone]]:
+    held: dict[str, Drone] = {}
+    yield held
+    for d in held.values():
+        d.close()
+
+
+def open_page(browser: Any, live: LiveServer) -> Any:
+    page = browser.new_page(viewport=VIEWPORT, accept_downloads=True)
+    page.goto(f"{live.url}/app/#token={OPERATOR}")
+    page.wait_for_selector('.uav[data-uav="uav2"]', timeout=60_000)
+    return page
+
+
+@pytest.fixture(scope="module")
+def page(browser: Any, server: Server) -> Iterator[Any]:
+    assert server.live is not None
+    p = open_page(browser, server.live)
+    yield p
+    p.close()
+
+
+def api(server: Server) -> Any:
+    assert server.live is not None
+    return server.live.api()
+
+
+def text(page: Any, selector: str) -> str:
+    return js(page, f"() => document.querySelector({json.dumps(selector)})?.textContent ?? ''")
+
+
+def current_mission(page: Any) -> str:
+    return js(page, "() => [...window.coopsar.missions.values()].filter((m) => !m.archived).at(-1)?.id ?? ''")
+
+
+def test_start_without_uavs_is_refused_and_the_check_says_why(page: Any, server: Server) -> None:
+    select(page, "#c-mission", "mapping")
+    select(page, "#c-allocator", "greedy")
+    click(page, "#create-btn")
+    mid = wait_until(lambda: current_mission(page), what="the created mission")
+    wait_until(lambda: js(page, "() => !document.querySelector('#preflight').hidden"), what="the pre-start check")
+    wait_until(lambda: "not connected" in text(page, "#pf-uavs"), what="both UAVs listed as not connected")
+    assert text(page, "#pf-verdict") == "cannot start"
+    click(page, f'button[data-action=start][data-mission="{mid}"]')
+    error = wait_until(lambda: text(page, "#mission-error"), what="the refusal")
+    assert "start refused" in error and "needs 1 connected UAV" in error and "not connected: uav1, uav2" in error
+    with api(server) as c:
+        assert c.get(f"/api/missions/{mid}").json()["state"] == "draft"
+    doc_shot(page, "prestart_refused")
+
+
+def test_a_stalled_uav_raises_an_alert_shown_and_acknowledged(
+    page: Any, server: Server, drones: dict[str, Drone]
+) -> None:
+    assert server.live is not None
+    drones["uav1"] = d1 = Drone(server.live, "uav1")
+    mid = current_mission(page)
+    wait_until(lambda: "ready to start" in text(page, "#pf-verdict"), what="the check to pass with uav1 connected")
+    row = text(page, '#pf-uavs tr[data-uav="uav1"]')
+    assert "connected" in row and f"{d1.position[0]:.2f}" in row and "plausible" in row
+    doc_shot(page, "prestart_ready")
+    click(page, f'button[data-action=start][data-mission="{mid}"]')
+    wait_until(lambda: d1.got(proto.Assignment), what="uav1's assignment")
+    # uav1 holds its assignment and reports no progress: the 2 s watchdog raises no_progress
+    banner = wait_until(lambda: "stalled" in text(page, "#alert-text") and text(page, "#alert-text"), timeout=30)
+    assert "uav1 is stalled: no node reached" in banner
+    seq = int(js(page, "() => document.querySelector('#alert-banner').dataset.seq"))
+    wait_until(lambda: js(page, "() => document.querySelector('.uav[data-uav=uav1]').dataset.level") == "warning")
+    assert "stalled" in text(page, '.uav[data-uav="uav1"] [data-field=reasons]')
+    assert "is stalled" in text(page, "#events")
+    doc_shot(page, "alert_stalled_uav")
+    click(page, "#alert-show")
+    assert js(page, f"() => !!document.querySelector('#alerts li[data-seq=\"{seq}\"] button[data-ack]')")
+    click(page, "#alert-ack")
+    with api(server) as c:
+        acked = wait_until(
+            lambda: next((a for a in c.get("/api/alerts").json() if a["seq"] == seq and not a["open"]), None),
+            what="the acknowledgement on the server",
+        )
+    assert acked["kind"] == "no_progress" and acked["acked_by"] == "operator"
+    wait_until(lambda: js(page, "() => document.querySelector('#alert-banner').dataset.seq") != str(seq))
+    wait_until(lambda: js(page, "() => document.querySelector('.uav[data-uav=uav1]').dataset.level") == "ok")
+    click(page, "#ev-raw")
+    assert '"kind":"no_progress"' in js(
+        page, "() => document.querySelector('#events li[data-kind=no_progress] .raw').textContent"
+    )
+    assert js(page, "() => getComputedStyle(document.querySelector('#events li .raw')).display") == "block"
+    doc_shot(page, "alert_acknowledged")
+    click(page, "#ev-raw")
+
+
+def test_resume_after_hold(page: Any, server: Server, drones: dict[str, Drone]) -> None:
+    d1 = drones["uav1"]
+    resume = '.uav[data-uav="uav1"] button[data-command=resume]'
+    assert js(page, f"() => document.querySelector({json.dumps(resume)}).hidden") is True
+    click(page, '.uav[data-uav="uav1"] button[data-command=hold]')
+    wait_until(lambda: d1.got(proto.Hold), what="the hold at the drone")
+    wait_until(lambda: js(page, f"() => !document.querySelector({json.dumps(resume)}).hidden"), what="Resume offered")
+    doc_shot(page, "hold_offers_resume")
+    click(page, resume)
+    wait_until(lambda: d1.got(proto.Resume), what="the resume at the drone")
+    wait_until(lambda: js(page, f"() => document.querySelector({json.dumps(resume)}).hidden"), what="Resume gone")
+
+
+def test_a_task_is_reassigned_from_the_dashboard(page: Any, server: Server, drones: dict[str, Drone]) -> None:
+    assert server.live is not None
+    d1 = drones["uav1"]
+    drones["uav2"] = d2 = Drone(server.live, "uav2")
+    mid = current_mission(page)
+    task = d1.got(proto.Assignment).task
+    wait_until(lambda: js(page, "() => !document.querySelector('#reassign-form').hidden"), what="the reassign form")
+    wait_until(
+        lambda: (
+            js(page, "() => [...document.querySelector('#ra-uav').options].map((o) => o.value).join()") == "uav1,uav2"
+        ),
+        what="both UAVs offered",
+    )
+    select(page, "#ra-task", task)
+    select(page, "#ra-uav", "uav1")
+    click(page, "#ra-btn")
+    refused = wait_until(lambda: text(page, "#reassign-error"), what="the refusal")
+    assert refused == f"Reassign refused: uav1 already flies task {task}"
+    select(page, "#ra-task", task)
+    select(page, "#ra-uav", "uav2")
+    click(page, "#ra-btn")
+    got = wait_until(lambda: d2.got(proto.Assignment, lambda m: m.task == task), what="uav2's new assignment")
+    assert got.path[-1].node
+    with api(server) as c:
+        tasks = {t["id"]: t for t in c.get(f"/api/missions/{mid}").json()["tasks"]}
+    assert tasks[task]["uav"] == "uav2"
+    wait_until(lambda: f"Task {task} was reassigned to uav2 from uav1" in text(page, "#events"))
+    doc_shot(page, "task_reassigned")
+
+
+def test_return_all_is_confirmed_and_the_land_all_gate_holds(
+    page: Any, server: Server, drones: dict[str, Drone]
+) -> None:
+    mid = current_mission(page)
+    click(page, "#return-all")
+    assert js(page, "() => document.querySelector('#confirm-dialog').open") is True
+    assert "Return every UAV home?" in text(page, "#confirm-title")
+    doc_shot(page, "return_all_confirmation")
+    click(page, "#confirm-ok")
+    for d in drones.values():
+        wait_until(lambda d=d: d.got(proto.ReturnHome), what=f"{d.uav_id}'s return home")
+    with api(server) as c:
+        assert wait_until(lambda: c.get(f"/api/missions/{mid}").json()["state"] == "paused")
+    # The land-all gate: disabled until the words are typed, a short press sends nothing.
+    click(page, "#land-all")
+    assert js(page, "() => document.querySelector('#land-hold').disabled") is True
+    page.fill("#land-word", "LAND ALL")
+    assert js(page, "() => document.querySelector('#land-hold').disabled") is False
+    box = page.locator("#land-hold").bounding_box()
+    page.mouse.move(box["x"] + 10, box["y"] + 10)
+    page.mouse.down()
+    page.wait_for_timeout(400)
+    page.mouse.up()
+    page.wait_for_timeout(800)
+    assert not any(d.got(proto.Land) for d in drones.values()), "a short press must not land"
+    page.mouse.down()
+    page.wait_for_timeout(2200)
+    page.mouse.up()
+    for d in drones.values():
+        wait_until(lambda d=d: d.got(proto.Land, lambda m: m.sync_id == "land-all"), what=f"{d.uav_id}'s landing")
+    with api(server) as c:
+        assert c.get(f"/api/missions/{mid}").json()["state"] == "aborted"
+    for d in list(drones.values()):
+        d.close()
+    drones.clear()
+
+
+def _ply_points(c: Any, mission_id: str, name: str = "merged") -> np.ndarray:
+    """A stored map PLY's points (binary little-endian, as open3d writes them)."""
+    raw = c.get(f"/api/maps/{mission_id}/files/{name}.ply").content
+    head, _, body = raw.partition(b"end_header\n")
+    n = int(re.search(rb"element vertex (\d+)", head).group(1))
+    props = re.findall(rb"property (\w+) (\w+)", head.split(b"element vertex")[1].split(b"element")[0])
+    size = {b"float": 4, b"double": 8, b"uchar": 1, b"uint8": 1, b"int": 4, b"float32": 4}
+    dt = np.dtype([(p[1].decode(), {4: "<f4", 8: "<f8", 1: "u1"}[size[p[0]]]) for p in props])
+    rec = np.frombuffer(body[: n * dt.itemsize], dtype=dt)
+    return np.stack([rec["x"], rec["y"], rec["z"]], axis=1).astype(np.float64)
+
+
+def _front_points(
+    scenario: Scenario, canvas: Canvas, pts: np.ndarray, camera: Any, fov: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Two map points nearest the camera, one in the left and one in the right third of the canvas."""
+    eye = np.array(camera[0])
+    xy = np.array([project(scenario, canvas, tuple(p), camera, fov) for p in pts[:: max(1, len(pts) // 4000)]])
+    sub = pts[:: max(1, len(pts) // 4000)]
+    depth = np.linalg.norm(sub - eye, axis=1)
+    inside = (xy[:, 1] > canvas.y + 0.2 * canvas.height) & (xy[:, 1] < canvas.y + 0.8 * canvas.height)
+    left = inside & (xy[:, 0] > canvas.x + 0.1 * canvas.width) & (xy[:, 0] < canvas.x + 0.35 * canvas.width)
+    right = inside & (xy[:, 0] > canvas.x + 0.65 * canvas.width) & (xy[:, 0] < canvas.x + 0.9 * canvas.width)
+    a = sub[np.where(left)[0][np.argmin(depth[left])]]
+    b = sub[np.where(right)[0][np.argmin(depth[right])]]
+    return a, b
+
+
+def _gui_checkbox(page: Any, label: str) -> Any:
+    frame = page.frame_locator("#scene")
+    return frame.locator(
+        f"xpath=//*[normalize-space(text())={json.dumps(label)}]/ancestor::*[.//input[@type='checkbox']][1]"
+        "//input[@type='checkbox']"
+    ).first
+
+
+def test_a_past_mission_after_a_restart_opens_its_report_and_map(browser: Any, server: Server) -> None:
+    from web.scene.map_view import frame_camera
+
+    assert server.live is not None
+    fleet = Fleet(server.live.ws_url, server.scenario, UAV_TOKENS, speed=6.0).start()
+    try:
+        with api(server) as c:
+            wait_until(lambda: all(u["connected"] for u in c.get("/api/uavs").json()), what="the fleet")
+            mid = c.post("/api/missions", json={"mission": "mapping", "allocator": "greedy"}).json()["id"]
+            assert c.post(f"/api/missions/{mid}/start").json()["state"] == "running"
+            wait_until(lambda: c.get(f"/api/missions/{mid}").json()["state"] == "completed", timeout=120)
+            wait_until(lambda: c.get(f"/api/maps/{mid}").json()["merged"], timeout=90, what="the merged map")
+    finally:
+        fleet.stop()
+    live = server.restart()
+    page = open_page(browser, live)
+    ok = False
+    try:
+        with live.api() as c:
+            assert mid not in [m["id"] for m in c.get("/api/missions").json()]
+            pts = _ply_points(c, mid)
+            seen_by_uav2 = _ply_points(c, mid, "uav2")  # uav1's cloud is switched off below
+        row = f'tr[data-mission="{mid}"]'
+        wait_until(lambda: "earlier run" in text(page, row), what="the past mission listed")
+        click(page, f'button[data-action=report][data-mission="{mid}"]')
+        wait_until(lambda: text(page, "#report [data-field=done]") == "13 of 13", what="its report")
+        assert "completed" in text(page, "#r-mission") and " m in all" in text(page, "#report")
+        doc_shot(page, "history_report_after_restart")
+        page.frame_locator("#scene").get_by_text("Inspect map").first.wait_for(timeout=120_000)
+        click(page, f'button[data-action=inspect][data-mission="{mid}"]')
+        page.frame_locator("#scene").get_by_text(f"Map of {mid} open", exact=True).wait_for(timeout=90_000)
+        live_box = _gui_checkbox(page, "Live clouds")
+        wait_until(lambda: live_box.is_checked() is False, what="the live clouds hidden")
+        cloud = _gui_checkbox(page, "cloud uav1")
+        assert cloud.is_checked()
+        cloud.click(force=True)
+        wait_until(lambda: cloud.is_checked() is False, what="uav1's cloud off")
+        _gui_checkbox(page, "Measure").click(force=True)
+        js(
+            page,
+            "() => { document.querySelector('#scene').scrollIntoView({ block: 'start' }); window.scrollBy(0, -60); }",
+        )
+        page.wait_for_timeout(1000)
+        box = page.frame_locator("#scene").locator("canvas").first.bounding_box(timeout=30_000)
+        canvas = Canvas(box["x"], box["y"], box["width"], box["height"])
+        # The camera the client reports (the inspector framed it on the map when it opened)
+        said = page.frame_locator("#scene").get_by_text(re.compile(r"camera \(")).first.inner_text(timeout=30_000)
+        nums = [float(v) for v in re.findall(r"-?\d+\.\d+", said)]
+        camera, fov = ((nums[0], nums[1], nums[2]), (nums[3], nums[4], nums[5])), nums[6]
+        framed = frame_camera(np.percentile(pts, 1, axis=0), np.percentile(pts, 99, axis=0))
+        assert np.allclose(camera[1], framed[1], atol=0.05), (camera, framed)  # framed on the map
+        a, b = _front_points(server.scenario, canvas, seen_by_uav2, camera, fov)
+        for p in (a, b):
+            page.mouse.click(*project(server.scenario, canvas, tuple(p), camera, fov))
+            page.wait_for_timeout(700)
+        shown = page.frame_locator("#scene").get_by_text(re.compile(r"Distance: [\d.]+ m")).first
+        shown.wait_for(timeout=30_000)
+        measured = float(re.search(r"Distance: ([\d.]+) m", shown.inner_text()).group(1))
+        assert measured == pytest.approx(float(np.linalg.norm(a - b)), abs=0.5), (a, b)
+        page.wait_for_timeout(1000)
+        doc_shot(page, "map_inspector_measure")
+        with page.expect_download(timeout=30_000) as download:
+            click(page, f'#report button[data-file="merged.pcd"][data-mission="{mid}"]')
+        assert download.value.suggested_filename == f"{mid}_merged.pcd"
+        saved = Path(download.value.path()).read_bytes()
+        assert b"POINTS" in saved[:400] and len(saved) > 10_000
+        ok = True
+    finally:
+        if not ok:
+            doc_shot(page, "FAILED_history_map")
+        page.close()
