@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -63,10 +64,13 @@ def _demo(args: argparse.Namespace) -> int:
         demo = Demo(_config(args), out=(lambda s: print(s, file=sys.stderr, flush=True)) if args.json else None)
     except (DemoError, ValueError) as exc:
         return _failed(args, str(exc))
-    report = demo.run()
-    if report.failure:
-        print(f"demo failed: {report.failure}", file=sys.stderr)
-    print(json.dumps(report.to_json(), default=str) if args.json else format_report(report))
+    try:
+        report = demo.run()
+        if report.failure:
+            print(f"demo failed: {report.failure}", file=sys.stderr)
+        print(json.dumps(report.to_json(), default=str) if args.json else format_report(report), flush=True)
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # Demo.run ignores a second Ctrl-C
     return 0 if report.ok else 1
 
 

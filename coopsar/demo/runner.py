@@ -23,6 +23,7 @@ import json
 import math
 import re
 import secrets
+import signal
 import sys
 import time
 import urllib.parse
@@ -630,6 +631,11 @@ class Demo(FaultInjection):
         except KeyboardInterrupt:
             if not missions_over:
                 report.failure = "interrupted (Ctrl-C) before the missions were over"
+            # Stopping takes seconds (agents' exit summaries, the maps, the report); a second
+            # Ctrl-C must not cut that short and leave the operator with no report.
+            with contextlib.suppress(ValueError):  # not the main thread: nothing to shield
+                signal.signal(signal.SIGINT, signal.SIG_IGN)
+            self.say("demo: stopping; writing the report (Ctrl-C again is ignored until it is printed)")
         finally:
             with contextlib.suppress(OSError):
                 self._link_outages_due(end_all=True)

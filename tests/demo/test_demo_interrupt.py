@@ -1,0 +1,60 @@
+"""Ctrl-C on the non-headless demo prints the report (it used to print only "interrupted").
+
+The real ``coopsar demo`` runs as a process without ``--headless`` (its browser is the
+``true`` command, through ``BROWSER``); once its UAVs are connected it gets SIGINT, as from
+Ctrl-C, and a second one half a second later while it stops: the report is still printed.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_ctrl_c_prints_the_report(tmp_path: Path) -> None:
+    env = {**os.environ, "BROWSER": "true", "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "coopsar", "demo", "--scenario", "sapience", "--missions", "mapping"]
+    cmd += ["--run-dir", str(tmp_path / "run")]
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    connected = threading.Event()
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line)
+            if "UAV(s) connected" in line:
+                connected.set()
+
+    reader = threading.Thread(target=pump, daemon=True)
+    reader.start()
+    try:
+        assert connected.wait(180), "".join(lines)[-3000:]
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)  # an impatient second Ctrl-C while it stops
+        proc.wait(timeout=120)
+        reader.join(10)
+        assert proc.stderr is not None
+        text = proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    out = "".join(lines)
+    assert "demo failed: interrupted (Ctrl-C) before the missions were over" in text, text[-3000:]
+    assert "coopsar demo: scenario sapience" in out and "result: FAILED" in out, out
+    assert "failure: interrupted (Ctrl-C) before the missions were over" in out
+    assert "interrupted\n" not in text.replace("(Ctrl-C) before the missions were over", ""), text
+    assert proc.returncode == 1
+    assert (tmp_path / "run" / "report.json").is_file()
