@@ -36,6 +36,8 @@ export function describeEvent(e) {
     case 'link_active': return `${who}'s link carries frames again after ${n1(d.silent_s, ' s')}.`;
     case 'no_progress': return `${who} is stalled: no node reached for ${n1(d.idle_s, ' s')} on task ${d.task ?? '(return)'} (limit ${n1(d.limit_s, ' s')}).`;
     case 'pose_out_of_arena': return `${who}'s position estimate ${pos(d.position)} is implausible: ${d.reason}.`;
+    case 'uav_collision': return `COLLISION: ${d.reason}.`;
+    case 'uav_separated': return `${who} and ${d.other} are apart again (${n2(d.distance_m, ' m')}).`;
     case 'pose_in_arena': return `${who}'s position estimate is back inside the arena.`;
     case 'tick_overrun': return `${who}'s control loop overran ${d.new} more tick(s) (${d.total} in all, worst ${n1(d.tick_max_ms, ' ms')}).`;
     case 'scan_buffer_overflow': return `${who} lost ${d.new} scan(s) (${d.total} in all)${d.where ? `: ${d.where}` : ''}.`;

@@ -156,6 +156,7 @@ def uav_levels(runtime: Runtime, open_alerts: list[Alert] | None = None) -> dict
 _KIND_TEXT = {
     "no_progress": "stalled: no progress",
     "pose_out_of_arena": "implausible position estimate",
+    "uav_collision": "collision: another UAV within its radius",
     "tick_overrun": "control loop overruns",
     "scan_buffer_overflow": "scans lost",
     "link_silent": "link silent",

@@ -18,6 +18,9 @@ matters, once when it ends, so a persisting condition is one alert, not a flood:
 * ``scan_buffer_overflow`` (warning): scans were lost from a bounded buffer. Agents report
   their count in ``health.scans_dropped``; any other part of the server that learns of a
   loss calls :meth:`Watchdogs.scan_overflow` (``runtime.watch.scan_overflow(uav, total)``).
+* ``uav_collision`` (critical): two UAVs' reported positions (both fresh, under a second
+  old) are closer than the sum of their collision radii; one alert per UAV of the pair,
+  ``uav_separated`` (info) once they are half as far again apart.
 * planning fallbacks are raised by the missions themselves (``allocator_fallback``,
   ``allocator_error``, ``conflict_unresolved``, ``task_unreachable``).
 
@@ -52,6 +55,8 @@ class _UavWatch:
     silent: bool = False
     autopilot_losses: int = 0
     autopilot_lost: bool = False
+    touching: frozenset[str] = frozenset()
+    """UAVs this one is within collision distance of (alerted once per pair)."""
 
 
 class Watchdogs:
@@ -101,6 +106,37 @@ class Watchdogs:
         elif not outside and w.out_of_arena:
             w.out_of_arena = False
             self.rt.bus.publish("pose_in_arena", self._mission_id(), uav_id, position=list(p))
+        self._check_separation(uav_id, p)
+
+    def _check_separation(self, uav_id: str, p: tuple[float, float, float]) -> None:
+        """``uav_collision`` for each UAV of a pair closer than their summed radii (see the module docstring)."""
+        radius = {u.id: u.radius for u in self.rt.scenario.uavs}
+        if uav_id not in radius:
+            return
+        now = time.time()
+        for other, live in list(self.rt.live.items()):
+            if other == uav_id or other not in radius or live.telemetry is None or live.received_at is None:
+                continue
+            if now - live.received_at > 1.0:
+                continue
+            limit = radius[uav_id] + radius[other]
+            d = sum((a - b) ** 2 for a, b in zip(p, live.telemetry.position, strict=True)) ** 0.5
+            mine, theirs = self._of(uav_id), self._of(other)
+            if d < limit and other not in mine.touching:
+                mine.touching, theirs.touching = mine.touching | {other}, theirs.touching | {uav_id}
+                for a, b in ((uav_id, other), (other, uav_id)):
+                    self.rt.bus.publish(
+                        "uav_collision",
+                        self._mission_id(),
+                        a,
+                        other=b,
+                        distance_m=round(d, 3),
+                        limit_m=round(limit, 3),
+                        reason=f"{a} and {b} are {d:.2f} m apart, under their {limit:.2f} m collision distance",
+                    )
+            elif d > 1.5 * limit and other in mine.touching:
+                mine.touching, theirs.touching = mine.touching - {other}, theirs.touching - {uav_id}
+                self.rt.bus.publish("uav_separated", self._mission_id(), uav_id, other=other, distance_m=round(d, 3))
 
     # ------------------------------------------------------------------ onboard health
     def on_health(self, uav_id: str, msg: proto.Health) -> None:

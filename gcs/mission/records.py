@@ -39,6 +39,7 @@ SEVERITY: dict[str, Severity] = {
     "scans_unreadable": "warning",
     "no_progress": "warning",
     "pose_out_of_arena": "critical",
+    "uav_collision": "critical",
     # blocked edges
     "edge_blocked": "warning",
     "task_unreachable": "critical",

@@ -200,3 +200,26 @@ def test_hold_marks_the_uav_held_until_resume(srv: BackgroundServer) -> None:
         assert isinstance(next_message(ws, proto.Resume), proto.Resume) and held() is False
     finally:
         ws.close()
+
+
+def test_two_uavs_within_their_radii_are_a_collision_alert_on_both_cards(srv: BackgroundServer) -> None:
+    api = Api(srv)
+    w1, w2 = uav_link(srv, "uav1"), uav_link(srv, "uav2")
+    try:
+        _telemetry(w1, (2.0, 2.0, 1.0))
+        _telemetry(w2, (4.0, 2.0, 1.0))
+        time.sleep(0.3)
+        assert api.get("/api/events", params={"kind": "uav_collision"}).json() == []
+        _telemetry(w2, (2.5, 2.0, 1.0), t=2.0)  # 0.5 m apart, radii 0.4 + 0.4
+        hits = _wait(lambda: (e := api.get("/api/events", params={"kind": "uav_collision"}).json()) and e)
+        assert sorted(e["uav_id"] for e in hits) == ["uav1", "uav2"] and hits[0]["severity"] == "critical"
+        assert "0.50 m apart" in hits[0]["data"]["reason"]
+        levels = api.get("/api/alerts/uavs").json()
+        assert levels["uav1"]["level"] == levels["uav2"]["level"] == "critical"
+        _telemetry(w2, (2.6, 2.0, 1.0), t=3.0)  # still close: no second alert
+        _telemetry(w2, (4.0, 2.0, 1.0), t=4.0)
+        _wait(lambda: api.get("/api/events", params={"kind": "uav_separated"}).json())
+        assert len(api.get("/api/events", params={"kind": "uav_collision"}).json()) == 2
+    finally:
+        w1.close()
+        w2.close()
