@@ -223,3 +223,13 @@ def test_two_uavs_within_their_radii_are_a_collision_alert_on_both_cards(srv: Ba
     finally:
         w1.close()
         w2.close()
+
+
+def test_a_rejected_mavlink_frame_is_the_alert_of_the_uav_of_its_system_id(srv: BackgroundServer) -> None:
+    from gcs.mission.records import Event
+    from web.alerts import uav_of
+
+    rt = srv.app.state.runtime
+    assert uav_of(rt, Event(0.0, "mavlink_rejected", None, None, {"sysid": 2, "reason": "bad signature"})) == "uav2"
+    assert uav_of(rt, Event(0.0, "mavlink_rejected", None, None, {"sysid": 9})) is None
+    assert uav_of(rt, Event(0.0, "no_progress", "m1", "uav1", {})) == "uav1"

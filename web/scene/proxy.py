@@ -172,7 +172,12 @@ def scene_router(
     @router.post(
         "/ui/scene/views/{view_id}/inspect",
         tags=["ui"],
-        responses={401: {"model": ErrorOut}, 404: {"model": ErrorOut}, 409: {"model": ErrorOut}},
+        responses={
+            401: {"model": ErrorOut},
+            404: {"model": ErrorOut, "description": "Unknown or expired view"},
+            409: {"model": ErrorOut},
+            422: {"model": ErrorOut, "description": "The mission named has no completed map"},
+        },
     )
     def inspect(view_id: str, body: InspectIn, request: Request) -> dict[str, object]:
         """Open a completed mission's map in the scene tab owning ``view_id``."""
@@ -182,7 +187,8 @@ def scene_router(
         if not views.known(view_id):
             raise HTTPException(404, "unknown or expired view")
         if body.mission_id not in scene.completed_missions():
-            raise HTTPException(404, f"no completed mission {body.mission_id!r} with a map")
+            # the view exists (not a 404 of it): the body names a mission without a map
+            raise HTTPException(422, f"no completed mission {body.mission_id!r} with a map")
         if not scene.open_map_for_view(view_id, body.mission_id):
             raise HTTPException(409, "the scene tab is not connected yet")
         return {"opened": body.mission_id}
