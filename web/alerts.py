@@ -83,41 +83,82 @@ def uav_of(runtime: Runtime, event: Event) -> str | None:
     return None
 
 
+class AlertBook:
+    """The alerts of this database, kept in memory: loaded from the store once, then each new
+    alert taken from the event bus (after the store gave it its seq), acks written through.
+
+    So the dashboard's polls (``/api/uavs`` every second per tab) never scan the event table.
+
+    Args:
+        runtime: the server's runtime (its store, bus, settings and scenario).
+        keep: how many recent alerts are held (older ones stay in the store).
+    """
+
+    def __init__(self, runtime: Runtime, keep: int = 5000) -> None:
+        self.rt = runtime
+        self.keep = keep
+        self._events: list[Event] = []
+        self._acks: dict[int, tuple[float, str, str]] = runtime.store.alert_acks()
+        since = 0
+        while True:
+            batch = runtime.store.events(None, since, 5000, kinds=ALERT_KINDS)
+            self._events = (self._events + batch)[-keep:]
+            if len(batch) < 5000:
+                break
+            since = batch[-1].seq
+        runtime.bus.subscribe(self._on_event)
+
+    def _on_event(self, event: Event) -> None:
+        if event.severity != "info" and event.seq > 0:
+            self._events.append(event)
+            if len(self._events) > 2 * self.keep:
+                self._events = self._events[-self.keep :]
+
+    def list(self, open_only: bool = False, limit: int = 500) -> list[Alert]:
+        """The most recent alerts, newest first (``open_only``: those not acknowledged)."""
+        out: list[Alert] = []
+        for e in reversed(self._events):
+            if open_only and e.seq in self._acks:
+                continue
+            out.append(Alert(e, uav_of(self.rt, e), self._acks.get(e.seq)))
+            if len(out) >= limit:
+                break
+        return out
+
+    def find(self, seq: int) -> Event | None:
+        for e in reversed(self._events):
+            if e.seq == seq:
+                return e
+        found = self.rt.store.events(None, seq - 1, 1, kinds=ALERT_KINDS) if seq > 0 else []
+        return found[0] if found and found[0].seq == seq else None
+
+    def ack(self, seq: int, by: str, note: str = "") -> Alert:
+        """Acknowledge the alert ``seq`` (idempotent: the first ack stays) and publish ``alert_acknowledged``.
+
+        Raises:
+            AlertNotFound: ``seq`` is not a stored warning or critical event.
+        """
+        event = self.find(seq)
+        if event is None:
+            raise AlertNotFound(f"no alert with seq {seq} (only warning and critical events are alerts)")
+        if seq not in self._acks:
+            t = time.time()
+            self.rt.store.ack_alert(seq, t, by, note)
+            self._acks[seq] = (t, by, note)
+            self.rt.bus.publish(
+                "alert_acknowledged", event.mission_id, event.uav_id, seq=seq, alert=event.kind, by=by, note=note
+            )
+        return Alert(event, uav_of(self.rt, event), self._acks[seq])
+
+
 def alerts(runtime: Runtime, open_only: bool = False, limit: int = 500) -> list[Alert]:
     """The most recent alerts, newest first (``open_only``: those not acknowledged)."""
-    acks = runtime.store.alert_acks()
-    out: list[Alert] = []
-    since = 0
-    while True:  # page through the store (the alert kinds only); keep the last ``limit``
-        batch = runtime.store.events(None, since, 5000, kinds=ALERT_KINDS)
-        for e in batch:
-            if open_only and e.seq in acks:
-                continue
-            out.append(Alert(e, uav_of(runtime, e), acks.get(e.seq)))
-        if len(batch) < 5000:
-            break
-        since = batch[-1].seq
-        out = out[-limit:]
-    return list(reversed(out[-limit:]))
+    return runtime.alert_book.list(open_only, limit)
 
 
 def acknowledge(runtime: Runtime, seq: int, by: str, note: str = "") -> Alert:
-    """Acknowledge the alert ``seq`` (idempotent) and publish ``alert_acknowledged``.
-
-    Raises:
-        AlertNotFound: ``seq`` is not a stored warning or critical event.
-    """
-    found = runtime.store.events(None, seq - 1, 1, kinds=ALERT_KINDS) if seq > 0 else []
-    if not found or found[0].seq != seq:
-        raise AlertNotFound(f"no alert with seq {seq} (only warning and critical events are alerts)")
-    event = found[0]
-    already = runtime.store.alert_acks().get(seq)
-    if already is None:
-        runtime.store.ack_alert(seq, time.time(), by, note)
-        runtime.bus.publish(
-            "alert_acknowledged", event.mission_id, event.uav_id, seq=seq, alert=event.kind, by=by, note=note
-        )
-    return Alert(event, uav_of(runtime, event), runtime.store.alert_acks().get(seq))
+    """Acknowledge the alert ``seq``; see :meth:`AlertBook.ack`."""
+    return runtime.alert_book.ack(seq, by, note)
 
 
 def uav_levels(runtime: Runtime, open_alerts: list[Alert] | None = None) -> dict[str, dict[str, Any]]:

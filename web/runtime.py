@@ -18,7 +18,8 @@ What the UI (``web.ui``) may use, read-only unless noted:
 * ``runtime.store``: the :class:`gcs.store.Store`;
 * ``runtime.settings``: the :class:`web.settings.Settings`;
 * ``runtime.watch``: the :class:`web.watchdogs.Watchdogs` (alerts; ``watch.scan_overflow(uav, total)``
-  reports scans lost from a bounded buffer).
+  reports scans lost from a bounded buffer);
+* ``runtime.alert_book``: the :class:`web.alerts.AlertBook` (alerts and acknowledgements).
 """
 
 from __future__ import annotations
@@ -196,6 +197,10 @@ class Runtime:
         self.held: set[str] = set()
         """UAVs an operator told to hold and has not resumed (the dashboard offers Resume)."""
         self.watch = Watchdogs(self)
+        from web.alerts import AlertBook
+
+        self.alert_book = AlertBook(self)
+        """Alerts and their acknowledgements (``web.alerts``), in memory, backed by the store."""
         self._resume_missions()
         self._restore_scans()
 

@@ -233,3 +233,24 @@ def test_a_rejected_mavlink_frame_is_the_alert_of_the_uav_of_its_system_id(srv: 
     assert uav_of(rt, Event(0.0, "mavlink_rejected", None, None, {"sysid": 2, "reason": "bad signature"})) == "uav2"
     assert uav_of(rt, Event(0.0, "mavlink_rejected", None, None, {"sysid": 9})) is None
     assert uav_of(rt, Event(0.0, "no_progress", "m1", "uav1", {})) == "uav1"
+
+
+def test_alerts_and_their_acks_come_back_after_a_restart(tmp_path: Path) -> None:
+    settings = make_settings(tmp_path)
+    with BackgroundServer(settings) as first:
+        api = Api(first)
+        ws = uav_link(first, "uav1")
+        try:
+            _telemetry(ws, (1.0, 1.0, 40.0))
+            seen = _wait(lambda: api.get("/api/alerts?open=true").json())
+        finally:
+            ws.close()
+        (pose,) = [a for a in seen if a["kind"] == "pose_out_of_arena"]
+        api.post(f"/api/alerts/{pose['seq']}/ack", {"note": "known"})
+        still_open = {a["seq"] for a in api.get("/api/alerts?open=true").json()}
+    with BackgroundServer(settings) as second:
+        api = Api(second)
+        after = {a["seq"]: a for a in api.get("/api/alerts").json()}
+        assert after[pose["seq"]]["open"] is False and after[pose["seq"]]["ack_note"] == "known"
+        assert still_open <= {a["seq"] for a in api.get("/api/alerts?open=true").json()}
+        assert pose["seq"] not in {a["seq"] for a in api.get("/api/alerts?open=true").json()}
