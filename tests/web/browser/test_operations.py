@@ -377,7 +377,7 @@ def test_a_past_mission_after_a_restart_opens_its_report_and_map(browser: Any, s
     from web.scene.map_view import frame_camera
 
     assert server.live is not None
-    fleet = Fleet(server.live.ws_url, server.scenario, UAV_TOKENS, speed=6.0).start()
+    fleet = Fleet(server.live.ws_url, server.scenario, UAV_TOKENS, speed=10.0).start()
     try:
         with api(server) as c:
             wait_until(lambda: all(u["connected"] for u in c.get("/api/uavs").json()), what="the fleet")
