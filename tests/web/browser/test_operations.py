@@ -215,6 +215,12 @@ def test_start_without_uavs_is_refused_and_the_check_says_why(page: Any, server:
     with api(server) as c:
         assert c.get(f"/api/missions/{mid}").json()["state"] == "draft"
     doc_shot(page, "prestart_refused")
+    # The altitude plot's axis steps: a 55 m estimate gets 10 m steps, not 110 labels of 0.5 m.
+    steps = js(
+        page, "async () => { const p = await import('./plot.js'); return [p.niceStep(55, 6), p.niceStep(2.4, 6)]; }"
+    )
+    assert steps == [10, 0.5]
+    assert "altitude" in text(page, "#uavs") and "position (m)" in text(page, "#uavs")
 
 
 def test_a_stalled_uav_raises_an_alert_shown_and_acknowledged(
