@@ -224,6 +224,7 @@ function renderPreflight() {
   $('#pf-mission').textContent = p.mission_id;
   const v = $('#pf-verdict');
   v.textContent = p.ok ? 'ready to start' : 'cannot start'; v.className = `badge ${p.ok ? 'ok' : 'bad'}`;
+  if (p.ok && /^start refused/.test($('#mission-error').textContent)) $('#mission-error').textContent = ''; // it no longer applies
   $('#pf-uavs').replaceChildren(...p.uavs.map((u) => el('tr', { dataset: { uav: u.id } },
     el('td', {}, u.id),
     el('td', { class: u.connected ? 'link-ok' : 'link-lost' }, u.connected ? 'connected' : 'not connected'),
