@@ -43,12 +43,18 @@ from coopsar.scenario import Scenario, load_scenario, shipped_scenario
 from tests.web.browser.conftest import OPERATOR, UAV_TOKENS, VIEWER, LiveServer, _wait_port
 from tests.web.browser.fleet import Fleet
 from tests.web.browser.projection import Canvas, project
-from tests.web.browser.test_dashboard import VIEWPORT, click, js, select, wait_until
+from tests.web.browser.test_dashboard import VIEWPORT, click, js, select
+from tests.web.browser.test_dashboard import wait_until as _wait_until
 
 pytestmark = [pytest.mark.browser, pytest.mark.integration]
 
 ROOT = Path(__file__).resolve().parents[3]
 DOC_SHOTS = ROOT / "docs" / "screenshots"
+
+
+def wait_until(check: Any, timeout: float = 60.0, what: str = "condition") -> Any:
+    """Poll ``check`` (a loaded 2-core box with software WebGL needs the minute)."""
+    return _wait_until(check, timeout=timeout, what=what)
 
 
 def doc_shot(page: Any, name: str) -> Path:
@@ -236,7 +242,7 @@ def test_a_stalled_uav_raises_an_alert_shown_and_acknowledged(
     click(page, f'button[data-action=start][data-mission="{mid}"]')
     wait_until(lambda: d1.got(proto.Assignment), what="uav1's assignment")
     # uav1 holds its assignment and reports no progress: the 2 s watchdog raises no_progress
-    banner = wait_until(lambda: "stalled" in text(page, "#alert-text") and text(page, "#alert-text"), timeout=30)
+    banner = wait_until(lambda: "stalled" in text(page, "#alert-text") and text(page, "#alert-text"), timeout=60)
     assert "uav1 is stalled: no node reached" in banner
     seq = int(js(page, "() => document.querySelector('#alert-banner').dataset.seq"))
     wait_until(lambda: js(page, "() => document.querySelector('.uav[data-uav=uav1]').dataset.level") == "warning")
