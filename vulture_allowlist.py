@@ -30,6 +30,11 @@ _.rmse_m  # gcs/mapping/bench.py
 _.plan_statuses  # web/bench.py: the benchmark's JSON
 _.plan_waited_p50_s  # web/bench.py
 _.first_plan_ms  # web/routes/planner.py: a REST response field
+_.acked_at  # web/schemas.py: REST response fields (alerts, UAVs, return-all)
+_.acked_by  # web/schemas.py
+_.ack_note  # web/schemas.py
+_.altitude_m  # web/schemas.py
+_.mission_paused  # web/schemas.py
 _.correction_tilt_deg  # gcs/mapping/merge.py: merge.json's pair record
 _.source_points  # gcs/mapping/merge.py
 _.target_points  # gcs/mapping/merge.py
