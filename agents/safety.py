@@ -47,7 +47,7 @@ onboard log.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -177,10 +177,38 @@ class Command:
 
 
 class SafetyLayer:
-    """Turns a normalised policy action into a safe physical command (see module docstring)."""
+    """Turns a normalised policy action into a safe physical command (see module docstring).
+
+    Attributes:
+        base_config: the limits as configured.
+        config: the limits in force: ``base_config`` with ``response_s`` raised by the
+            current control lag (:meth:`set_lag`), so every braking rule, the brake range
+            and the depth points it reads account for commands that arrive late.
+        lag_s: that lag, seconds.
+    """
 
     def __init__(self, config: SafetyConfig | None = None) -> None:
-        self.config = config or SafetyConfig()
+        self.base_config = config or SafetyConfig()
+        self.config = self.base_config
+        self.lag_s = 0.0
+
+    def set_lag(self, lag_s: float) -> None:
+        """Brake for commands that may come ``lag_s`` seconds later than the control rate says.
+
+        A command is flown until the next one: when the loop's ticks come late (a starved
+        CPU), the vehicle travels ``v * lag`` more before any correction, which the measured
+        ``response_s`` does not contain. The loop passes its recent tick lateness, capped at
+        the age after which the autopilot stream hovers anyway. 0 restores the base limits.
+
+        Raises:
+            ValueError: a negative or non-finite lag.
+        """
+        if not (math.isfinite(lag_s) and lag_s >= 0.0):
+            raise ValueError(f"lag_s must be finite and >= 0 s, got {lag_s}")
+        if lag_s != self.lag_s:
+            self.lag_s = lag_s
+            base = self.base_config
+            self.config = replace(base, response_s=base.response_s + lag_s) if lag_s > 0.0 else base
 
     def apply(
         self,

@@ -65,6 +65,14 @@ class LoopConfig:
             the UAV (and within its horizontal radius) counts as reached, metres: a UAV that
             may not descend to the planned height must not stall over the node until the
             edge is reported blocked. Each such node raises a ``descent_blocked`` event.
+        max_lag_s: the safety layer brakes for commands up to this much later than the
+            control rate (:meth:`agents.safety.SafetyLayer.set_lag`), seconds: the agent's
+            setpoint stream hovers once a setpoint is 0.4 s old, so a later tick costs no
+            more travel than that.
+        lag_decay: how fast the lag the brakes assume falls back after a late tick, seconds
+            of lag per second of vehicle time (0.2: 2 s after a 0.4 s gap).
+        frame_period_s: the sensor frame interval the loop expects (the SITL's 10 Hz), s; a
+            longer interval between the frames it processes is lag.
     """
 
     uav_id: str
@@ -103,6 +111,9 @@ class LoopConfig:
     health_min_s: float = 1.0
     guided_takeoff_timeout_s: float = 30.0
     ledge_z_tolerance: float = 0.5
+    max_lag_s: float = 0.4
+    lag_decay: float = 0.2
+    frame_period_s: float = 0.1
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 100.0:

@@ -89,6 +89,7 @@ class OnboardLoop:
         self.est: Estimate | None = None
         self.frame: SensorFrame | None = None
         self.frame_wall = 0.0
+        self.lag_s = 0.0  # how late commands may come (see _track_lag), seconds
         self.home: NDArray[np.float64] | None = None
         self.odom_yaw0 = 0.0
         self.breadcrumb: list[Waypoint] = []
@@ -156,6 +157,7 @@ class OnboardLoop:
         """One control tick."""
         frame = self.sensors.read(timeout_s)
         if frame is not None:
+            self._track_lag(frame.t)
             self.frame, self.frame_wall = frame, time.monotonic()
             self._estimate(frame)
             if self._t0 is None:
@@ -218,6 +220,22 @@ class OnboardLoop:
         self._last_xy = pos[:2].copy()
         self.est = Estimate(position=pos, yaw=float(yaw), floor_z=float(floor_z), t=f.t)
         self.ap.send_vision_pose(pos, float(yaw), f.roll, f.pitch)
+
+    def _track_lag(self, t: float) -> None:
+        """How late commands may come: the lateness of this frame, or the last one's decaying.
+
+        The frame interval (vehicle time) beyond the expected one (a control period or a
+        sensor frame period, the longer) is the time the last command flew unrevised; the
+        safety layer brakes for it (capped at ``max_lag_s``).
+        """
+        prev = self.frame.t if self.frame is not None else None
+        if prev is None or not t > prev:
+            return
+        late = max(0.0, t - prev - max(1.0 / self.cfg.rate_hz, self.cfg.frame_period_s))
+        self.lag_s = min(self.cfg.max_lag_s, max(late, self.lag_s - self.cfg.lag_decay * (t - prev)))
+        set_lag = getattr(self.safety, "set_lag", None)
+        if set_lag is not None:
+            set_lag(self.lag_s)
 
     def _watch_vehicle(self, tel: Telemetry) -> None:
         if tel.crashed and not self._crashed:

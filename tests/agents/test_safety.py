@@ -334,3 +334,24 @@ def test_brake_sees_a_low_box_under_the_scan_plane_and_lifts_over_it() -> None:
     wall = np.array([[0.9, y, z] for y in (-0.3, -0.15, 0.0, 0.15, 0.3) for z in (-0.15, 0.0, 0.15)])
     normals, _ = SafetyLayer().obstacles(scan, wall)
     assert normals.tolist() == [[1.0, 0.0, 0.0]]
+
+
+def test_a_control_lag_brakes_earlier_and_zero_restores_the_base_limits() -> None:
+    layer = SafetyLayer(SafetyConfig())
+    scan = np.full(72, np.inf)
+    scan[0] = 1.2  # a wall 1.2 m ahead
+    on_time = layer.apply([1.0, 0.0, 0.0], scan, 5.0)
+    reach = layer.config.brake_range
+    layer.set_lag(0.4)
+    late = layer.apply([1.0, 0.0, 0.0], scan, 5.0)
+    assert late.v_forward < on_time.v_forward - 0.05 and "brake" in late.overrides
+    assert layer.config.response_s == pytest.approx(layer.base_config.response_s + 0.4)
+    assert layer.config.brake_range == pytest.approx(reach + 0.4 * layer.config.max_speed)
+    # the slower command, flown 0.4 s longer, still stops where the on-time one would
+    late_stop = layer.config.braking_distance(late.v_forward)
+    assert late_stop <= 1.2 - layer.config.stop_range + 1e-9
+    layer.set_lag(0.0)
+    assert layer.config is layer.base_config
+    assert layer.apply([1.0, 0.0, 0.0], scan, 5.0).v_forward == pytest.approx(on_time.v_forward)
+    with pytest.raises(ValueError, match="lag_s"):
+        layer.set_lag(-0.1)
