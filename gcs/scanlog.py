@@ -9,7 +9,9 @@ holding the scan frames exactly as they arrived on the wire (:func:`coopsar.prot
 format, self-describing), back to back. The table ``scan_index`` in the server's database
 has one row per stored scan: ``(mission_id, uav_id, seq)`` as the primary key (the
 de-duplication key), the segment offset and length, a CRC-32 of the frame and its point
-count.
+count, and the server clock when it was stored (``received``, nullable: rows written before
+the column existed have none), which places the scan on the mission's timeline in a
+recording (:mod:`gcs.recording`), since the frame's own ``stamp`` is the UAV's clock.
 
 Why segment files and not blobs in SQLite: a mission sends megabytes of points a second,
 and blobs would grow the database (and every WAL checkpoint, which runs inside whichever
@@ -53,7 +55,7 @@ _SCHEMA = """
 CREATE TABLE IF NOT EXISTS scan_index (
     mission_id TEXT NOT NULL, uav_id TEXT NOT NULL, seq INTEGER NOT NULL, segment TEXT NOT NULL,
     offset INTEGER NOT NULL, length INTEGER NOT NULL, crc INTEGER NOT NULL, points INTEGER NOT NULL,
-    PRIMARY KEY (mission_id, uav_id, seq)) WITHOUT ROWID;
+    received REAL, PRIMARY KEY (mission_id, uav_id, seq)) WITHOUT ROWID;
 """
 
 _SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,127}$")
@@ -107,6 +109,9 @@ class ScanLog:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute(f"PRAGMA synchronous={level}")
         self._db.executescript(_SCHEMA)
+        columns = {r[1] for r in self._db.execute("PRAGMA table_info(scan_index)")}
+        if "received" not in columns:  # an index written before the column existed
+            self._db.execute("ALTER TABLE scan_index ADD COLUMN received REAL")
         self._lock = threading.Lock()
         self._files: dict[Path, BinaryIO] = {}
 
@@ -121,13 +126,14 @@ class ScanLog:
             f = self._files[rel] = open(path, "ab")  # noqa: SIM115 - kept open for appends, closed in close()
         return f
 
-    def append(self, mission_id: str, frame: ScanFrame, data: bytes) -> Appended:
+    def append(self, mission_id: str, frame: ScanFrame, data: bytes, received: float | None = None) -> Appended:
         """Store one validated scan frame durably under ``mission_id``.
 
         Args:
             mission_id: the mission the scan belongs to (``"unassigned"`` between missions).
             frame: the decoded frame (gives the UAV, seq and point count).
             data: the frame's bytes exactly as received (what is stored and replayed).
+            received: the server clock at arrival (kept in the index for recordings).
 
         Returns:
             ``Appended(duplicate=True)`` for an identical re-send of a stored scan.
@@ -156,8 +162,18 @@ class ScanLog:
             if self.fsync:
                 os.fsync(f.fileno())
             self._db.execute(
-                "INSERT INTO scan_index VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                (mission_id, frame.uav_id, frame.seq, rel.as_posix(), offset, len(data), crc, len(frame.points)),
+                "INSERT INTO scan_index VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    mission_id,
+                    frame.uav_id,
+                    frame.seq,
+                    rel.as_posix(),
+                    offset,
+                    len(data),
+                    crc,
+                    len(frame.points),
+                    received,
+                ),
             )
         return Appended(duplicate=False)
 
@@ -175,31 +191,45 @@ class ScanLog:
         with self._lock:
             return int(self._db.execute(sql, args).fetchone()[0])
 
+    def uavs(self, mission_id: str) -> list[str]:
+        """UAVs with stored scans in a mission."""
+        with self._lock:
+            sql = "SELECT DISTINCT uav_id FROM scan_index WHERE mission_id=? ORDER BY uav_id"
+            return [r[0] for r in self._db.execute(sql, (mission_id,))]
+
     def replay(self, mission_id: str, stats: list[ReplayStats] | None = None) -> Iterator[ScanFrame]:
         """The stored scans of a mission, per UAV in seq order, decoded from their segments.
 
         A row whose bytes are missing or fail the CRC or decoding (a disk fault) is skipped
         and logged; ``stats`` (when given) gets the counts appended at the end.
         """
+        for frame, _received in self.replay_timed(mission_id, stats):
+            yield frame
+
+    def replay_timed(
+        self, mission_id: str, stats: list[ReplayStats] | None = None, uav_id: str | None = None
+    ) -> Iterator[tuple[ScanFrame, float | None]]:
+        """As :meth:`replay` (of one UAV when ``uav_id`` is given), each scan with its ``received`` time."""
+        sql = "SELECT uav_id, seq, segment, offset, length, crc, received FROM scan_index WHERE mission_id=?"
+        args: list[object] = [mission_id]
+        if uav_id is not None:
+            sql += " AND uav_id=?"
+            args.append(uav_id)
         with self._lock:
             for f in self._files.values():
                 f.flush()
-            rows = self._db.execute(
-                "SELECT uav_id, seq, segment, offset, length, crc FROM scan_index WHERE mission_id=? "
-                "ORDER BY uav_id, seq",
-                (mission_id,),
-            ).fetchall()
+            rows = self._db.execute(sql + " ORDER BY uav_id, seq", args).fetchall()
         good = bad = 0
         handles: dict[str, BinaryIO] = {}
         try:
-            for uav_id, seq, segment, offset, length, crc in rows:
+            for uav, seq, segment, offset, length, crc, received in rows:
                 frame = self._read(handles, segment, offset, length, crc)
-                if frame is None or frame.uav_id != uav_id or frame.seq != seq:
+                if frame is None or frame.uav_id != uav or frame.seq != seq:
                     bad += 1
-                    log.error("scan %s/%s seq %s unreadable in %s at %d", mission_id, uav_id, seq, segment, offset)
+                    log.error("scan %s/%s seq %s unreadable in %s at %d", mission_id, uav, seq, segment, offset)
                     continue
                 good += 1
-                yield frame
+                yield frame, received
         finally:
             for h in handles.values():
                 h.close()

@@ -18,7 +18,7 @@ from fastapi import FastAPI
 
 from coopsar import protocol as proto
 from web import errors, openapi
-from web.routes import alerts, live, maps, missions, planner, scenarios, system, uavs
+from web.routes import alerts, live, maps, missions, planner, recordings, scenarios, system, uavs
 from web.runtime import Runtime
 from web.settings import Settings
 
@@ -66,7 +66,7 @@ def create_app(settings: Settings, runtime: Runtime | None = None, ui: bool = Tr
     app.state.runtime = rt
     errors.install(app)
     openapi.install(app)
-    for r in (system, scenarios, missions, uavs, maps, alerts, live, planner):
+    for r in (system, scenarios, recordings, missions, uavs, maps, alerts, live, planner):
         app.include_router(r.router)
     if ui and importlib.util.find_spec("web.ui") is not None:
         importlib.import_module("web.ui").attach(app, rt)

@@ -735,7 +735,7 @@ class Runtime:
             gcs.scanlog.SeqConflict: a different scan already has this seq.
             OSError, sqlite3.Error: the disk refused (nothing stored, nothing to acknowledge).
         """
-        done = self.scanlog.append(mission_id, frame, data)
+        done = self.scanlog.append(mission_id, frame, data, received=self.clock())
         if not done.duplicate:
             self.maps.builder(mission_id).add_scan(frame.uav_id, frame.seq, frame.pose, frame.points, check_seq=False)
         return done

@@ -23,6 +23,7 @@ PLUGINS: tuple[str, ...] = (
     "gcs.allocation.training.cli",
     "gcs.mapping.cli",
     "gcs.mission.cli",
+    "gcs.recording.cli",
     "web.cli",
     "agents.cli",
     "coopsar.demo.cli",
@@ -36,6 +37,7 @@ GROUPS: dict[str, str] = {
     "eval": "evaluate models and filters against ground truth",
     "bench": "benchmarks that print a table (or JSON with --json)",
     "map": "point-cloud map merging and evaluation",
+    "log": "mission logs and recordings",
 }
 
 Handler = Callable[[argparse.Namespace], int | None]

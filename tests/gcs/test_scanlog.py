@@ -113,3 +113,20 @@ def test_full_sync_still_stores(tmp_path: Path) -> None:
     log.close()
     with sqlite3.connect(tmp_path / "gcs.db") as db:
         assert db.execute("SELECT seq FROM scan_index").fetchall() == [(1,)]
+
+
+def test_received_time_kept_and_an_older_index_gains_the_column(tmp_path: Path) -> None:
+    db = tmp_path / "gcs.db"
+    with sqlite3.connect(db) as old:  # the index as written before ``received`` existed
+        old.execute(
+            "CREATE TABLE scan_index (mission_id TEXT NOT NULL, uav_id TEXT NOT NULL, seq INTEGER NOT NULL, "
+            "segment TEXT NOT NULL, offset INTEGER NOT NULL, length INTEGER NOT NULL, crc INTEGER NOT NULL, "
+            "points INTEGER NOT NULL, PRIMARY KEY (mission_id, uav_id, seq)) WITHOUT ROWID"
+        )
+    log = ScanLog(db, tmp_path / "data")
+    log.append("m0001", *scan(1))
+    log.append("m0001", *scan(2), received=1234.5)
+    log.append("m0001", *scan(1, "uav2"), received=99.0)
+    assert [(f.seq, t) for f, t in log.replay_timed("m0001", uav_id="uav1")] == [(1, None), (2, 1234.5)]
+    assert log.uavs("m0001") == ["uav1", "uav2"]
+    log.close()
