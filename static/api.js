@@ -13,6 +13,7 @@ export const PATHS = {
   landAll: '/api/uavs/land-all',
   history: '/api/missions/history',
   report: (id) => `/api/missions/${encodeURIComponent(id)}/report`,
+  recording: (id) => `/api/missions/${encodeURIComponent(id)}/recording.mcap`,
   preflight: (id) => `/api/missions/${encodeURIComponent(id)}/preflight`,
   reassign: (id, task) => `/api/missions/${encodeURIComponent(id)}/tasks/${encodeURIComponent(task)}/reassign`,
   returnAll: '/api/uavs/return-all',

@@ -159,6 +159,9 @@ function renderMissions() {
       cells.push(el('button', { type: 'button', dataset: { action: 'inspect', mission: m.id }, onclick: () => inspectMap(m.id) }, 'Open map'));
       cells.push(el('button', { type: 'button', dataset: { action: 'ply', mission: m.id }, onclick: () => downloadPly(m.id) }, 'PLY'));
     }
+    if (m.state !== 'draft') {
+      cells.push(el('button', { type: 'button', title: 'MCAP recording (opens in Foxglove)', dataset: { action: 'mcap', mission: m.id }, onclick: () => downloadFile(PATHS.recording(m.id), `coopsar_${m.id}.mcap`) }, 'MCAP'));
+    }
     return el('tr', { class: focus && focus.id === m.id ? 'current' : '', dataset: { mission: m.id }, onclick: (ev) => { if (ev.target.tagName !== 'BUTTON') { S.focus = m.id; renderMissions(); } } },
       el('td', {}, m.id, el('div', { class: 'muted small' }, `${m.name ?? ''} · ${m.allocator ?? ''}${m.archived ? ' · earlier run' : ''}`)),
       el('td', {}, el('span', { class: `state ${m.state}` }, m.state)),

@@ -13,6 +13,7 @@ import json
 import re
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -253,3 +254,7 @@ def test_completed_mission_map_opens(operator_page: Any, live_server: LiveServer
     with page.expect_download(timeout=30_000) as download:
         click(page, f'button[data-action=ply][data-mission="{mission_id}"]')
     assert download.value.suggested_filename == f"{mission_id}_map.ply"
+    with page.expect_download(timeout=60_000) as download:
+        click(page, f'button[data-action=mcap][data-mission="{mission_id}"]')
+    assert download.value.suggested_filename == f"coopsar_{mission_id}.mcap"
+    assert Path(download.value.path()).read_bytes()[:8] == b"\x89MCAP0\r\n"  # the MCAP magic
