@@ -53,6 +53,7 @@ from gcs.recording.schemas import (
     FLOAT32,
     LINE_LIST,
     LOG_LEVEL,
+    UNUSED_PRIMITIVES,
     color,
     pose,
     schema_bytes,
@@ -69,6 +70,7 @@ PROFILE = ""
 
 _EVENT_PAGE = 5000
 _DONE_KINDS = ("task_completed", "delivery_completed")
+_EMPTY: dict[str, list[Any]] = {k: [] for k in UNUSED_PRIMITIVES}
 
 
 class UnknownMission(LookupError):
@@ -157,6 +159,7 @@ def _graph_items(graph: WaypointGraph, t0: float) -> Iterator[_Item]:
         "spheres": spheres,
         "lines": [line],
         "texts": texts,
+        **_EMPTY,
     }
     yield t0, 0, "/graph", "foxglove.SceneUpdate", {"deletions": [], "entities": [entity]}
 
@@ -182,6 +185,7 @@ def _event_items(events: list[Event], graph: WaypointGraph) -> Iterator[_Item]:
                 ],
                 "lines": [],
                 "texts": [],
+                **_EMPTY,
             }
             yield e.t, 2, "/tasks", "foxglove.SceneUpdate", {"deletions": [], "entities": [entity]}
 

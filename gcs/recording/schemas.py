@@ -22,6 +22,9 @@ FLOAT32 = 7
 LINE_LIST = 2
 """``foxglove.LinePrimitive`` type: pairs of points, one segment each."""
 
+UNUSED_PRIMITIVES = ("arrows", "cubes", "cylinders", "triangles", "models")
+"""``foxglove.SceneEntity`` primitive arrays a recording leaves empty."""
+
 
 def _obj(title: str, props: dict[str, Any], required: list[str] | None = None) -> dict[str, Any]:
     return {"title": title, "type": "object", "properties": props, "required": required or list(props)}
@@ -78,6 +81,8 @@ _ENTITY = _obj(
         "spheres": {"type": "array", "items": _SPHERE},
         "lines": {"type": "array", "items": _LINE},
         "texts": {"type": "array", "items": _TEXT},
+        # primitives a recording does not use (always empty; every array is present for viewers)
+        **{k: {"type": "array", "items": {"type": "object"}} for k in UNUSED_PRIMITIVES},
     },
     required=["timestamp", "frame_id", "id"],
 )
@@ -116,7 +121,13 @@ SCHEMAS: dict[str, dict[str, Any]] = {
     "foxglove.SceneUpdate": _obj(
         "foxglove.SceneUpdate",
         {
-            "deletions": {"type": "array", "items": _obj("foxglove.SceneEntityDeletion", {"timestamp": _TIME})},
+            "deletions": {
+                "type": "array",
+                "items": _obj(
+                    "foxglove.SceneEntityDeletion",
+                    {"timestamp": _TIME, "type": {"type": "integer", "minimum": 0, "maximum": 1}, "id": _STR},
+                ),
+            },
             "entities": {"type": "array", "items": _ENTITY},
         },
     ),

@@ -11,7 +11,7 @@ import pytest
 from coopsar import protocol as proto
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario
-from gcs.mission.records import Event
+from gcs.mission.records import Event, TelemetrySummary
 from gcs.scanlog import ScanLog
 from gcs.store import SqliteStore
 from tests.gcs.mission.conftest import Rig
@@ -60,6 +60,9 @@ def fly_with_scans(scenario: Scenario, db: Path, data_dir: Path) -> Recorded:
     rig.bus.publish("no_progress", "m1", "uav1", stalled_s=61.0)  # a warning, for the log level
     fleet.run()
     assert m.state == "completed"
+    for i, u in enumerate(m.uavs):  # what the server's telemetry flush writes
+        summary = TelemetrySummary(u, "m1", 40 + i, 1000.0, rig.clock.t, (1.0, 2.0, 0.1), 0.8, 0.5, 12.5)
+        rig.store.save_telemetry(summary)
     return Recorded(db, data_dir, rig.store, scans, "m1", frames)
 
 

@@ -8,6 +8,7 @@ import sqlite3
 from collections import Counter
 from pathlib import Path
 
+import jsonschema
 import numpy as np
 import pytest
 from mcap.reader import make_reader
@@ -41,7 +42,8 @@ def test_round_trip_channels_schemas_and_counts(recorded: Recorded, tmp_path: Pa
     for u in uavs:
         want |= {f"/uav/{u}/scan": "foxglove.PointCloud", f"/uav/{u}/pose": "foxglove.PoseInFrame"}
         want[f"/uav/{u}/path"] = "foxglove.PosesInFrame"
-    assert {t: s.name for t, s in topics.items() if t != "/telemetry"} == want
+    want["/telemetry"] = "coopsar.TelemetrySummary"
+    assert {t: s.name for t, s in topics.items()} == want
     for s in summary.schemas.values():
         assert json.loads(s.data)["title"] == s.name
 
@@ -58,6 +60,7 @@ def test_round_trip_channels_schemas_and_counts(recorded: Recorded, tmp_path: Pa
         assert counts[f"/uav/{u}/path"] == len(assigned)
     assert counts["/tasks"] == sum(1 for e in events if e.kind == "task_completed")
     assert counts["/tf"] == 2 and counts["/graph"] == 1
+    assert counts["/telemetry"] == len(recorded.store.telemetry("m1")) == 2
 
     times = [m.log_time for _s, _c, m in messages]
     assert times == sorted(times), "messages are written in time order"
@@ -117,3 +120,18 @@ def test_scans_stored_before_the_received_column_use_their_stamp(recorded: Recor
     _summary, messages = read(out)
     t = [m.log_time for _s, c, m in messages if c.topic == "/uav/uav1/scan"]
     assert t[0] == round(recorded.frames[("uav1", 0)].stamp * 1e9)
+
+
+def test_every_message_validates_against_its_channel_schema(recorded: Recorded, tmp_path: Path) -> None:
+    out = tmp_path / "m1.mcap"
+    export_mission(recorded.store, recorded.scans, "m1", out)
+    _summary, messages = read(out)
+    validators = {}
+    for schema, _c, m in messages:
+        v = validators.get(schema.id)
+        if v is None:
+            body = json.loads(schema.data)
+            jsonschema.Draft202012Validator.check_schema(body)
+            v = validators[schema.id] = jsonschema.Draft202012Validator(body)
+        v.validate(json.loads(m.data))
+    assert len(validators) == 7
