@@ -62,6 +62,24 @@ def test_recording_download_and_unknown_mission(api: Api, server) -> None:
         time.sleep(0.05)
     assert not any(folder.glob("*.mcap")), "the per-request file is removed once sent"
 
+    # a corrupt segment row: the file lacks that scan and the operator gets a warning saying so
+    seg = server.settings.data_dir / "scans" / mid / "uav2.seg"
+    with seg.open("r+b") as f:
+        f.seek(60)
+        byte = f.read(1)
+        f.seek(60)
+        f.write(bytes([byte[0] ^ 0xFF]))
+    r = api.get(f"/api/missions/{mid}/recording.mcap", token=VIEWER)
+    assert r.status_code == 200
+    topics = Counter(c.topic for _s, c, _m in make_reader(io.BytesIO(r.content)).iter_messages())
+    assert topics["/uav/uav2/scan"] == 0 and topics["/uav/uav1/scan"] == 3
+    warned = api.get(f"/api/missions/{mid}/events", params={"kind": "scans_unreadable"}).json()
+    assert (
+        len(warned) == 1
+        and warned[0]["severity"] == "warning"
+        and "lacks 1 stored scans" in warned[0]["data"]["message"]
+    )
+
     missing = api.get("/api/missions/m9999/recording.mcap", token=VIEWER)
     assert missing.status_code == 404 and "no mission 'm9999'" in missing.json()["detail"]
     assert api.get(f"/api/missions/{mid}/recording.mcap", token=None).status_code == 401
