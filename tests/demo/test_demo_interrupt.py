@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(480)]
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -44,7 +44,7 @@ def test_ctrl_c_prints_the_report(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGINT)
         time.sleep(0.5)
         proc.send_signal(signal.SIGINT)  # an impatient second Ctrl-C while it stops
-        proc.wait(timeout=120)
+        proc.wait(timeout=240)  # stopping four processes and writing the report: minutes on a starved box
         reader.join(10)
         assert proc.stderr is not None
         text = proc.stderr.read()

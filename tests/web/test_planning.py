@@ -10,6 +10,7 @@ load probe used by ``coopsar bench server --plan-every`` must plan and refuse ba
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import shutil
 import time
 from collections import Counter
@@ -90,7 +91,10 @@ def test_auto_mission_completes_with_the_method_of_each_assignment(server: Serve
         await asyncio.gather(*runs, return_exceptions=True)
         return mid, report
 
-    mid, report = asyncio.run(go())
+    # a thread of its own: the browser suite's session-wide Playwright keeps an event loop
+    # running on the main thread, where asyncio.run() refuses to start another
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        mid, report = pool.submit(asyncio.run, go()).result()
     assert report["state"] == "completed", report
     assert report["cost_model"] == "time"
     n_tasks = report["total"]

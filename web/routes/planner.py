@@ -11,7 +11,7 @@ from __future__ import annotations
 import asyncio
 
 from fastapi import APIRouter
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from web.auth import Operator
 from web.routes.deps import ERRORS
@@ -21,6 +21,9 @@ router = APIRouter(prefix="/api", tags=["system"], responses=ERRORS)
 
 
 class PlanProbeIn(_In):
+    # strict: a JSON ``false`` is not a 0 s wait, nor ``true`` one UAV (schemathesis ST201)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
+
     uavs: int = Field(5, ge=1, le=20, description="UAV rows of the random problem.")
     tasks: int = Field(50, ge=1, le=200, description="Tasks of the random problem.")
     deadline_s: float = Field(1.0, gt=0, le=5, description="Planning deadline, seconds.")
