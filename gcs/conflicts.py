@@ -255,6 +255,37 @@ def _arrays(t: Trajectory) -> _Arrays:
     return arr
 
 
+def _held_arrays(base: _Arrays, holds: Sequence[float]) -> list[_Arrays]:
+    """The arrays of ``traj.delayed(h)`` for each hold, from the arrays of ``traj`` by shifting.
+
+    Exactly the values :meth:`Trajectory.delayed` followed by :func:`_arrays` would give (the
+    same float additions), without building a trajectory per hold: at a mission start every
+    waiting UAV is resolved against all the others at ~25 holds, and building those
+    trajectories was the largest share of the server's event-loop time under
+    ``coopsar bench server``.
+    """
+    out = []
+    dwell_first = bool(base.leave[0] > base.arrive[0])
+    for h in holds:
+        if h <= 0:
+            out.append(base)
+            continue
+        arrive = base.arrive + h
+        arrive[0] = base.arrive[0]
+        leave = base.leave + h
+        if dwell_first:
+            t0 = base.t0 + h
+            t0[0] = base.t0[0]
+            t1, p0, p1 = base.t1 + h, base.p0, base.p1
+        else:
+            t0 = np.concatenate([base.arrive[:1], base.t0 + h])
+            t1 = np.concatenate([leave[:1], base.t1 + h])
+            p0 = np.concatenate([base.pos[:1], base.p0])
+            p1 = np.concatenate([base.pos[:1], base.p1])
+        out.append(_Arrays(base.pos, arrive, leave, t0, t1, p0, p1, base.lo, base.hi, base.edges))
+    return out
+
+
 def _separation(a: _Arrays, b: _Arrays, reach: float | None = None) -> tuple[float, float] | None:
     """Closest approach ``(distance, time)`` of two piecewise-linear motions, over common times.
 
@@ -382,15 +413,20 @@ class _Pack:
 
     def hits(self, cands: Sequence[Trajectory], cfg: ConflictConfig) -> NDArray[np.bool_]:
         """For each candidate (e.g. one path at every hold tried), whether it conflicts: one numpy pass."""
-        out = np.zeros(len(cands), dtype=bool)
         if self.empty or not cands:
+            return np.zeros(len(cands), dtype=bool)
+        return self.hits_arrays([_arrays(c) for c in cands], cfg)
+
+    def hits_arrays(self, arrs: Sequence[_Arrays], cfg: ConflictConfig) -> NDArray[np.bool_]:
+        """:meth:`hits` on the candidates' arrays (see :func:`_held_arrays`)."""
+        out = np.zeros(len(arrs), dtype=bool)
+        if self.empty or not arrs:
             return out
-        arrs = [_arrays(c) for c in cands]
         m = cfg.time_margin_s
         pos = np.concatenate([a.pos for a in arrs])
         arrive = np.concatenate([a.arrive for a in arrs])
         leave = np.concatenate([a.leave for a in arrs])
-        vgroup = np.repeat(np.arange(len(cands)), [len(a.pos) for a in arrs])
+        vgroup = np.repeat(np.arange(len(arrs)), [len(a.pos) for a in arrs])
         near = np.einsum("ijk,ijk->ij", d := pos[:, None, :] - self.pos[None, :, :], d) <= cfg.vertex_radius**2
         if near.any():
             together = (
@@ -398,8 +434,8 @@ class _Pack:
                 <= np.minimum(leave[:, None], self.leave[None, :]) + m
             )
             out[vgroup[(near & together).any(axis=1)]] = True
-        for g, (cand, a) in enumerate(zip(cands, arrs, strict=True)):
-            if not out[g] and self._edge_hit(cand, a, cfg):
+        for g, a in enumerate(arrs):
+            if not out[g] and self._edge_hit(a, cfg):
                 out[g] = True
         todo = np.flatnonzero(~out)
         if len(todo) == 0:
@@ -413,10 +449,14 @@ class _Pack:
         out[pgroup[ia[d < cfg.min_separation]]] = True
         return out
 
-    def _edge_hit(self, cand: Trajectory, a: _Arrays, cfg: ConflictConfig) -> bool:
+    def _edge_hit(self, a: _Arrays, cfg: ConflictConfig) -> bool:
+        if not self.edges:
+            return False
         for (u, w), idx in a.edges.items():
+            if (w, u) not in self.edges and (u, w) not in self.edges:
+                continue
             for i in idx:
-                leave, arrive = cand.visits[i].leave, cand.visits[i + 1].arrive
+                leave, arrive = float(a.leave[i]), float(a.arrive[i + 1])
                 for ol, oa in self.edges.get((w, u), ()):
                     if _overlap(leave, arrive, ol, oa) is not None:
                         return True
@@ -588,7 +628,7 @@ def resolve(
         tried = [h for h in holds if best is None or traj.arrival + h + penalty < best[0]]
         if not tried:
             continue
-        hit = pack.hits([traj.delayed(h) for h in tried], cfg)
+        hit = pack.hits_arrays(_held_arrays(_arrays(traj), tried), cfg)
         free = np.flatnonzero(~hit)
         if len(free):
             hold = tried[int(free[0])]

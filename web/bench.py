@@ -64,6 +64,11 @@ class RunResult:
     server_handling_ms: dict[str, Any] = field(default_factory=dict)
     error: str | None = None
     latencies_ms: list[float] = field(default_factory=list, repr=False)
+    # --dashboards K (web/bench_dashboards.py): frames the K events websockets and the scene read.
+    dashboards: int = 0
+    dashboard_events_msg_s: float = 0.0
+    scene_msg_s: float = 0.0
+    dashboard_errors: list[str] = field(default_factory=list)
 
 
 class _Server:
@@ -201,7 +206,11 @@ def _received(server: _Server) -> int:
     return sum((u.get("link") or {}).get("received", 0) for u in server.http.get("/api/uavs").json())
 
 
-async def _drive(server: _Server, uavs: list[_Uav], duration: float, warmup: float) -> tuple[float, int, int]:
+async def _drive(
+    server: _Server, uavs: list[_Uav], duration: float, warmup: float, dashboards: Any = None
+) -> tuple[float, int, int]:
+    if dashboards is not None:
+        await dashboards.open()
     stop = asyncio.Event()
     for u in uavs:
         u.stop = stop
@@ -221,6 +230,8 @@ async def _drive(server: _Server, uavs: list[_Uav], duration: float, warmup: flo
     await asyncio.sleep(warmup)
     for u in uavs:
         u.measuring = True
+    if dashboards is not None:
+        dashboards.measuring = True
     r0 = await asyncio.to_thread(_received, server)
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < duration:
@@ -231,6 +242,8 @@ async def _drive(server: _Server, uavs: list[_Uav], duration: float, warmup: flo
             mid = await asyncio.to_thread(new_mission)
     for u in uavs:
         u.measuring = False
+    if dashboards is not None:
+        dashboards.measuring = False
     elapsed = time.perf_counter() - t0
     r1 = await asyncio.to_thread(_received, server)
     server.stats = (await asyncio.to_thread(server.http.get, "/api/stats")).json()
@@ -238,11 +251,15 @@ async def _drive(server: _Server, uavs: list[_Uav], duration: float, warmup: flo
     for t in runs:
         t.cancel()
     await asyncio.gather(*runs, return_exceptions=True)
+    if dashboards is not None:
+        await dashboards.close()
     return elapsed, r1 - r0, missions
 
 
-def run_fleet(n: int, duration: float, rate: float, period: float, workdir: Path, log: Any = None) -> RunResult:
-    """Benchmark one fleet size (see the module docstring)."""
+def run_fleet(
+    n: int, duration: float, rate: float, period: float, workdir: Path, log: Any = None, dashboards: int = 0
+) -> RunResult:
+    """Benchmark one fleet size (see the module docstring); ``dashboards``: see web/bench_dashboards.py."""
     if log:
         log(f"generating a scenario with {n} UAVs and {2 * n} tasks")
     scenario = generate_scenario(7, GeneratorConfig(n_uavs=n, n_tasks=2 * n, n_walls=2, n_obstacles=4))
@@ -266,11 +283,14 @@ def run_fleet(n: int, duration: float, rate: float, period: float, workdir: Path
         log(f"starting the server for {n} UAVs")
     server = _Server(cfg_path)
     uavs = [_Uav(u.id, tokens[u.id], rate, period, asyncio.Event()) for u in scenario.uavs]
+    from web.bench_dashboards import Dashboards
+
+    boards = Dashboards(dashboards, f"http://127.0.0.1:{server.port}", OPERATOR) if dashboards else None
     error = None
     try:
         if log:
             log(f"driving {n} links for {duration:.0f} s")
-        elapsed, received, missions = asyncio.run(_drive(server, uavs, duration, warmup=2.0))
+        elapsed, received, missions = asyncio.run(_drive(server, uavs, duration, warmup=2.0, dashboards=boards))
     except Exception as exc:
         error = f"{type(exc).__name__}: {exc}"
         elapsed, received, missions = duration, 0, 0
@@ -302,22 +322,34 @@ def run_fleet(n: int, duration: float, rate: float, period: float, workdir: Path
         server_handling_ms=server.stats.get("handling_ms", {}),
         error=error,
         latencies_ms=lat,
+        dashboards=dashboards,
+        dashboard_events_msg_s=round(sum(boards.counts.events_frames) / elapsed, 1) if boards else 0.0,
+        scene_msg_s=round(boards.counts.scene_frames / elapsed, 1) if boards else 0.0,
+        dashboard_errors=list(boards.counts.errors) if boards else [],
     )
 
 
 def main(args: argparse.Namespace) -> int:
     sizes = [int(s) for s in str(args.uavs).split(",") if s.strip()]
+    if getattr(args, "dashboards", 0) < 0:
+        print(f"--dashboards must be 0 or more, got {args.dashboards}", file=sys.stderr)
+        return 2
     say = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
     results = []
     with tempfile.TemporaryDirectory(prefix="coopsar-bench-") as tmp:
         for n in sizes:
-            results.append(run_fleet(n, args.duration, args.rate, args.request_period, Path(tmp), say))
+            results.append(
+                run_fleet(
+                    n, args.duration, args.rate, args.request_period, Path(tmp), say, getattr(args, "dashboards", 0)
+                )
+            )
     rows = [{k: v for k, v in asdict(r).items() if k != "latencies_ms"} for r in results]
     at20 = next((r for r in results if r.uavs == 20), None)
     out = {
         "benchmark": "server",
         "rate_hz": args.rate,
         "request_period_s": args.request_period,
+        "dashboards": getattr(args, "dashboards", 0),
         "target_p99_ms_at_20": TARGET_P99_MS,
         "target_met": None if at20 is None else bool(at20.p99_ms <= TARGET_P99_MS),
         "runs": rows,
@@ -348,6 +380,8 @@ def main(args: argparse.Namespace) -> int:
         "unanswered",
         "srv_request_ms",
     ]
+    if getattr(args, "dashboards", 0):
+        cols += ["dashboards", "dashboard_events_msg_s", "scene_msg_s"]
     for r in rows:
         r["srv_request_ms"] = r["server_handling_ms"].get("task_request", {}).get("mean")
     print(" ".join(f"{c:>15}" for c in cols))

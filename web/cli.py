@@ -83,3 +83,10 @@ def register(cli: CommandLine) -> None:
     b.add_argument("--rate", type=float, default=20.0, help="telemetry Hz per UAV (default 20)")
     b.add_argument("--request-period", type=float, default=1.0, help="seconds between task requests per UAV")
     b.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    b.add_argument(
+        "--dashboards",
+        type=int,
+        default=0,
+        metavar="K",
+        help="also keep K operator dashboards open (K /ws/events websockets and a scene) during the load",
+    )

@@ -414,6 +414,52 @@ class Runtime:
         Raises:
             NotFound, Conflict: unknown mission, or another mission live / a forbidden move.
         """
+        m = self._action_target(mission_id, action)
+        from gcs.mission import TransitionError
+
+        try:
+            commands = getattr(m, action)()
+        except TransitionError as exc:
+            raise Conflict(str(exc)) from None
+        self._track_active(m)
+        self.send(commands)
+        return m
+
+    async def mission_action_async(self, mission_id: str, action: str) -> Mission:
+        """:meth:`mission_action` for the event loop: start and resume go one UAV at a time.
+
+        The mission's ``start_steps``/``resume_steps`` plan one UAV per step; each step's
+        commands are sent and the loop runs the links before the next one, so a fleet's first
+        assignments no longer hold every link for the whole planning (the p99 of
+        ``coopsar bench server`` was the mission starts). The mission is live, and its
+        messages routed to it, from the first step. Pause and abort are single steps.
+
+        Raises:
+            NotFound, Conflict: as :meth:`mission_action`.
+        """
+        if action not in ("start", "resume"):
+            return self.mission_action(mission_id, action)
+        m = self._action_target(mission_id, action)
+        from gcs.mission import TransitionError
+
+        steps = m.start_steps() if action == "start" else m.resume_steps()
+        try:
+            first = next(steps)
+        except TransitionError as exc:
+            raise Conflict(str(exc)) from None
+        self._track_active(m)
+        self.send(first)
+        while True:
+            await asyncio.sleep(0)
+            commands = next(steps, None)
+            if commands is None:
+                break
+            self.send(commands)
+        self._track_active(m)
+        return m
+
+    def _action_target(self, mission_id: str, action: str) -> Mission:
+        """The mission an action applies to, checked and brought up to date for a start."""
         m = self.mission(mission_id)
         if action == "start":
             if self.active is not None and self.active is not m:
@@ -424,18 +470,13 @@ class Runtime:
             if m.state == MissionState.DRAFT:  # UAVs may have moved since it was created
                 for uid, node in self.current_nodes().items():
                     m.place(uid, node)
-        from gcs.mission import TransitionError
+        return m
 
-        try:
-            commands = getattr(m, action)()
-        except TransitionError as exc:
-            raise Conflict(str(exc)) from None
+    def _track_active(self, m: Mission) -> None:
         if m.state in LIVE:
             self.active = m
         elif self.active is m:
             self.active = None
-        self.send(commands)
-        return m
 
     def after_mission_message(self, m: Mission) -> None:
         if self.active is m and m.state not in LIVE:

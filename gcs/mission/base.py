@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -247,9 +247,20 @@ class Mission(Replanning):
 
     def start(self) -> list[Command]:
         """Draft -> running; hands first tasks to every UAV already online."""
+        return [c for step in self.start_steps() for c in step]
+
+    def start_steps(self) -> Iterator[list[Command]]:
+        """:meth:`start` one UAV at a time: the transition and then each UAV's commands.
+
+        The server sends each step and lets the event loop run between them: planning and
+        conflict checks for a whole fleet at once held every link for hundreds of
+        milliseconds (``coopsar bench server``). Link messages handled between steps are
+        taken into account (see :meth:`_dispatch_steps`).
+        """
         self._transition(MissionState.RUNNING, "started by operator")
         self.allocator.reset()
-        return self._dispatch(self._waiting_online())
+        yield []
+        yield from self._dispatch_steps(self._waiting_online())
 
     def pause(self) -> list[Command]:
         """Running -> paused; every online UAV with an assignment is told to hold."""
@@ -262,6 +273,10 @@ class Mission(Replanning):
 
     def resume(self) -> list[Command]:
         """Paused -> running; held UAVs resume and waiting UAVs get tasks."""
+        return [c for step in self.resume_steps() for c in step]
+
+    def resume_steps(self) -> Iterator[list[Command]]:
+        """:meth:`resume` in steps, as :meth:`start_steps`: the resumes, then each waiting UAV."""
         self._transition(MissionState.RUNNING, "resumed by operator")
         out: list[Command] = []
         for u in sorted(self.online):
@@ -270,7 +285,8 @@ class Mission(Replanning):
                 if self.uavs[u].phase == "ready":
                     continue
                 out.append((u, proto.Resume(assignment_id=a.id, reason="mission resumed")))
-        return out + self._dispatch(self._waiting_online())
+        yield out
+        yield from self._dispatch_steps(self._waiting_online())
 
     def abort(self, reason: str = "aborted by operator") -> list[Command]:
         """Any live state -> aborted; every online UAV gets ``abort`` and open assignments close."""
@@ -600,25 +616,42 @@ class Mission(Replanning):
 
     def _dispatch(self, uav_ids: list[str], request_ids: dict[str, int] | None = None) -> list[Command]:
         """Allocate tasks to the listed UAVs (those without an open assignment)."""
+        return [c for step in self._dispatch_steps(uav_ids, request_ids) for c in step]
+
+    def _plan_marker(self) -> tuple[object, ...]:
+        """What a joint allocation depends on that link messages can change between steps."""
+        return (len(self.assignments), self.state, *((t.status, t.uav) for t in self.tasks.values()))
+
+    def _dispatch_steps(self, uav_ids: list[str], request_ids: dict[str, int] | None = None) -> Iterator[list[Command]]:
+        """:meth:`_dispatch`, yielding each UAV's commands as they are decided.
+
+        Consumed at once (as :meth:`_dispatch` does) nothing changes between steps. When the
+        caller lets other messages be handled between steps and one of them changed the tasks
+        or assignments, the joint allocation is stale: the UAVs not yet served are
+        allocated afresh, and a UAV that got an assignment meanwhile is skipped.
+        """
         if self.state != MissionState.RUNNING:
-            return []
+            return
         rid = request_ids or {}
         want = [u for u in uav_ids if self.uavs[u].active and self.current(u) is None]
         if not want:
-            return []
+            return
         state, rows, tasks = self._allocation_state(want)
         choice = self._allocate(state) if state.available().any() else np.full(len(rows), IDLE, dtype=np.int64)
         choice = self._reachable_choice(state, rows, tasks, choice)
-        out: list[Command] = []
-        for i, u in enumerate(rows):
-            if u not in want:
-                continue
+        order = [(i, u) for i, u in enumerate(rows) if u in want]
+        for n, (i, u) in enumerate(order):
             k = int(choice[i])
             if k == IDLE:
-                out += self._no_task(u, rid.get(u), bool(state.available().any()))
+                step = self._no_task(u, rid.get(u), bool(state.available().any()))
             else:
-                out += self._assign(u, tasks[k], rid.get(u))
-        return out
+                step = self._assign(u, tasks[k], rid.get(u))
+            marker = self._plan_marker()
+            yield step
+            if self._plan_marker() != marker:
+                rest = [v for _, v in order[n + 1 :]]
+                yield from self._dispatch_steps(rest, rid)
+                return
 
     def _no_task(self, uav_id: str, request_id: int | None, available: bool) -> list[Command]:
         u = self.uavs[uav_id]

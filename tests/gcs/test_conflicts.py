@@ -149,3 +149,39 @@ def test_delayed_shifts_everything_but_the_start(open_graph: WaypointGraph) -> N
     d = t.delayed(4.0)
     assert d.start == t.start and d.visits[0].leave == t.visits[0].leave + 4.0
     assert d.arrival == pytest.approx(t.arrival + 4.0)
+
+
+@pytest.mark.parametrize("start_dwell", [0.0, 2.5])
+def test_held_arrays_equal_the_arrays_of_the_delayed_trajectory(open_graph: WaypointGraph, start_dwell: float) -> None:
+    # resolve() shifts the candidate's arrays per hold instead of building traj.delayed(h):
+    # the two must be the same numbers, with and without a dwell at the start node.
+    from gcs.conflicts import _arrays, _held_arrays
+
+    traj = timed_path("uav2", ["A", "D", "B"], open_graph, 1.5, 3.0, start_dwell=start_dwell, goal_dwell=4.0)
+    holds = [0.0, 1.0, 7.0, 42.5]
+    for h, got in zip(holds, _held_arrays(_arrays(traj), holds), strict=True):
+        want = _arrays(traj.delayed(h))
+        for name in ("pos", "arrive", "leave", "t0", "t1", "p0", "p1", "lo", "hi"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=f"{name} at hold {h}")
+        assert got.edges == want.edges
+
+
+def test_packed_hits_on_held_arrays_match_delayed_trajectories() -> None:
+    # The fast path gives the same verdict per hold as checking each delayed trajectory.
+    from gcs.conflicts import _arrays, _held_arrays, _Pack, hold_schedule
+
+    nodes = {f"N{i}": (-4.0 + 3.0 * (i % 5), -4.0 + 3.0 * (i // 5), 1.0) for i in range(15)}
+    g = WaypointGraph(_scenario(nodes))
+    ids = list(nodes)
+    cfg = ConflictConfig()
+    others = [timed_path(f"o{k}", g.path(ids[k], ids[-1 - k]), g, 1.0, 0.0, goal_dwell=3.0) for k in range(5)]
+    holds = hold_schedule(cfg)
+    verdicts = set()
+    for a, b in [(ids[6], ids[1]), (ids[2], ids[9]), (ids[-1], ids[0])]:
+        traj = timed_path("me", g.path(a, b), g, 1.0, 0.0)
+        pack = _Pack(others, cfg, _arrays(traj).lo - 50, _arrays(traj).hi + 50, 0.0)
+        slow = pack.hits([traj.delayed(h) for h in holds], cfg)
+        fast = pack.hits_arrays(_held_arrays(_arrays(traj), holds), cfg)
+        np.testing.assert_array_equal(fast, slow)
+        verdicts.update(slow.tolist())
+    assert verdicts == {True, False}  # both outcomes were exercised

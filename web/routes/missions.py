@@ -78,7 +78,7 @@ async def act(
     mission_id: str, action: Literal["start", "pause", "resume", "abort"], rt: RuntimeDep, _: Operator
 ) -> MissionOut:
     """Move a mission through its lifecycle (every move is an event)."""
-    m = rt.mission_action(mission_id, action)
+    m = await rt.mission_action_async(mission_id, action)
     return MissionOut(**m.snapshot())
 
 

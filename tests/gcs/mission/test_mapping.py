@@ -205,3 +205,35 @@ def test_a_uav_that_never_connected_is_not_planned_for(rig, allocator: str) -> N
     assert [e for e in rig.kinds("uav_waiting") if e.uav_id == "uav1"] == []
     state, rows, _ = m._allocation_state(["uav1"])
     assert rows == ["uav1"] and state.n_uavs == 1
+
+
+def test_staged_start_skips_a_uav_served_between_steps(rig) -> None:
+    # The server sends a start one UAV per step and handles link messages in between: a UAV
+    # that asked and got a task meanwhile must not get a second one from the stale plan.
+    m = rig.mission("mapping")
+    fleet = rig.fleet(m)
+    fleet.connect_all()
+    steps = m.start_steps()
+    assert next(steps) == []
+    assert m.state == MissionState.RUNNING
+    ((first, msg),) = next(steps)
+    assert isinstance(msg, proto.Assignment)
+    other = next(u for u in m.uavs if u != first)
+    got = m.handle_request(other, proto.TaskRequest(request_id=7))
+    assert isinstance(got[0][1], proto.Assignment)
+    assert [c for step in steps for c in step] == []
+    tasks = [a.task for a in m.assignments.values()]
+    assert len(tasks) == len(set(tasks)) == 2
+    assert {a.uav for a in m.assignments.values()} == {first, other}
+
+
+def test_staged_start_gives_what_the_one_step_start_gives(rig) -> None:
+    a = rig.mission("mapping", mission_id="m1")
+    rig.fleet(a).connect_all()
+    b = rig.mission("mapping", mission_id="m2")
+    rig.fleet(b).connect_all()
+    eager = a.start()
+    staged = [c for step in b.start_steps() for c in step]
+    assert len(eager) == len(staged) == 2
+    for (ua, ma), (ub, mb) in zip(eager, staged, strict=True):
+        assert ua == ub and ma.model_dump(exclude={"mission_id"}) == mb.model_dump(exclude={"mission_id"})
