@@ -627,8 +627,9 @@ class Mission(Replanning):
 
         Consumed at once (as :meth:`_dispatch` does) nothing changes between steps. When the
         caller lets other messages be handled between steps and one of them changed the tasks
-        or assignments, the joint allocation is stale: the UAVs not yet served are
-        allocated afresh, and a UAV that got an assignment meanwhile is skipped.
+        or assignments, the joint allocation is stale: each UAV not yet served is allocated
+        on its own (one UAV, not the whole rest again: at 50 UAVs re-planning the rest after
+        every message was quadratic), and a UAV that got an assignment meanwhile is skipped.
         """
         if self.state != MissionState.RUNNING:
             return
@@ -639,8 +640,18 @@ class Mission(Replanning):
         state, rows, tasks = self._allocation_state(want)
         choice = self._allocate(state) if state.available().any() else np.full(len(rows), IDLE, dtype=np.int64)
         choice = self._reachable_choice(state, rows, tasks, choice)
-        order = [(i, u) for i, u in enumerate(rows) if u in want]
-        for n, (i, u) in enumerate(order):
+        marker = None
+        for i, u in enumerate(rows):
+            if u not in want:
+                continue
+            if marker is not None and self._plan_marker() != marker:
+                # Something moved between steps: this UAV's share of the joint plan may be
+                # gone; it is allocated on its own, as if it had just asked.
+                if self.state != MissionState.RUNNING:
+                    return
+                yield from self._dispatch_steps([u], rid)
+                marker = self._plan_marker()
+                continue
             k = int(choice[i])
             if k == IDLE:
                 step = self._no_task(u, rid.get(u), bool(state.available().any()))
@@ -648,10 +659,6 @@ class Mission(Replanning):
                 step = self._assign(u, tasks[k], rid.get(u))
             marker = self._plan_marker()
             yield step
-            if self._plan_marker() != marker:
-                rest = [v for _, v in order[n + 1 :]]
-                yield from self._dispatch_steps(rest, rid)
-                return
 
     def _no_task(self, uav_id: str, request_id: int | None, available: bool) -> list[Command]:
         u = self.uavs[uav_id]
