@@ -26,6 +26,7 @@ PLUGINS: tuple[str, ...] = (
     "web.cli",
     "agents.cli",
     "coopsar.demo.cli",
+    "coopsar.cli.bench",
 )
 
 #: Command groups shared by several packages (``coopsar bench sim``, ``coopsar bench map``...).

@@ -316,8 +316,21 @@ def structure_score(level: _Level, t: F64, distance: float, max_normal_z: float 
 
 
 def _evaluate(level: _Level, t: F64, distance: float) -> tuple[float, float]:
-    r = _o3d().pipelines.registration.evaluate_registration(level.source, level.target, distance, t)
-    return float(r.fitness), float(r.inlier_rmse)
+    """Fitness and inlier RMSE of ``t`` at a level, as open3d's ``evaluate_registration`` gives them.
+
+    On the level's cached k-d tree of the target: open3d builds a new one on every call, and
+    a merge evaluates eight to a dozen hypotheses (issue 27: reuse the trees).
+    """
+    src, _, _, tree = level.arrays()
+    if len(src) == 0:
+        return 0.0, 0.0
+    p = src @ t[:3, :3].T + t[:3, 3]
+    d, _ = tree.query(p, distance_upper_bound=distance, workers=-1)
+    ok = np.isfinite(d)
+    n = int(ok.sum())
+    if n == 0:
+        return 0.0, 0.0
+    return n / len(src), float(np.sqrt(np.mean(d[ok] ** 2)))
 
 
 def correction(prior: F64, estimate: F64) -> tuple[float, float, float]:

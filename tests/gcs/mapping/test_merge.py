@@ -187,3 +187,20 @@ def test_near_symmetric_building_is_accepted_right_and_its_copy_refused(demo_sce
     r = register(sim.clouds["uav2"], sim.clouds["uav1"], copy, None, *views)
     rot, trans = transform_error(r.transformation, truth)
     assert not r.accepted or (rot < 0.5 and trans < 0.05), "the turned copy was accepted"
+
+
+def test_evaluate_on_the_cached_tree_matches_open3d(sapience_pair: CloudPair) -> None:
+    # _evaluate reuses the level's k-d tree instead of open3d's evaluate_registration (which
+    # builds one per call): same fitness and inlier RMSE, at the truth and off it.
+    import open3d as o3d
+
+    from gcs.mapping.merge import _evaluate, _levels
+
+    levels = _levels(sapience_pair.source, sapience_pair.target, MergeConfig())
+    for t in (sapience_pair.truth, _off(sapience_pair.truth, 0.3, -0.2, 0.05, 4.0)):
+        for lv in (levels[0], levels[-1]):
+            want = o3d.pipelines.registration.evaluate_registration(lv.source, lv.target, lv.voxel, t)
+            fit, rmse = _evaluate(lv, t, lv.voxel)
+            assert fit == pytest.approx(want.fitness, abs=1e-3)
+            assert rmse == pytest.approx(want.inlier_rmse, rel=1e-3)
+            assert 0.0 < fit <= 1.0
