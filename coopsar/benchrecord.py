@@ -14,6 +14,7 @@ The summary (``SCHEMA_VERSION``)::
      "machine": {"cpu_count": int, "load_start": [1, 5, 15 min], "load_end": [...], "python": str},
      "wall_s": float,
      "benches": {NAME: {"ok": bool, "wall_s": float, "command": [...], "error": str|null,
+                        "exit_code": int, "note": str (a target missed),
                         "figures": {FIGURE: {"value": float, "better": "lower"|"higher"}}}}}
 """
 
@@ -171,17 +172,19 @@ def run_one(bench: Bench, quick: bool, python: str = sys.executable, env: dict[s
         entry["wall_s"] = round(time.perf_counter() - t0, 2)
         return entry
     entry["wall_s"] = round(time.perf_counter() - t0, 2)
-    if proc.returncode != 0:
-        tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
-        entry["error"] = f"exit {proc.returncode}: " + " | ".join(tail)
-        return entry
+    entry["exit_code"] = proc.returncode
     try:
         data = parse_json_output(proc.stdout)
     except ValueError as exc:
-        entry["error"] = str(exc)
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
+        entry["error"] = f"exit {proc.returncode}: " + " | ".join(tail) if proc.returncode else str(exc)
         return entry
+    # A benchmark that printed its JSON ran: a non-zero exit then means a missed target
+    # (``bench map`` exits 1 so), which the figures show; it is recorded, not an error.
     entry["figures"] = bench.figures(data)
     entry["ok"] = True
+    if proc.returncode:
+        entry["note"] = f"exit {proc.returncode} after printing its figures (a target missed)"
     return entry
 
 

@@ -135,3 +135,27 @@ def test_bench_all_runs_a_real_benchmark_and_writes_the_schema() -> None:
     json.dumps(s)  # serialisable as written by --json
     with pytest.raises(ValueError, match="unknown benchmark"):
         run_all(True, only=["nope"], benches=tiny)
+
+
+def test_json_output_is_found_after_log_lines() -> None:
+    from coopsar.benchrecord import parse_json_output
+
+    assert parse_json_output('{"a": 1}') == {"a": 1}
+    assert parse_json_output('loading...\nwarming up\n{"summary": {"wall_s_max": 1.5}}\n') == {
+        "summary": {"wall_s_max": 1.5}
+    }
+    with pytest.raises(ValueError, match="no JSON"):
+        parse_json_output("Traceback (most recent call last):\n  boom")
+
+
+def test_map_figures_keep_time_accuracy_and_wrong_merges() -> None:
+    from coopsar.benchrecord import map_figures
+
+    f = map_figures(
+        {"summary": {"wall_s_max": 2.4, "rot_err_deg_max": 0.09, "trans_err_m_max": 0.023, "accepted": 3,
+                     "hall_accepted_wrong": 0, "seeds": 3, "pass": False}}
+    )  # fmt: skip
+    assert f["wall_s_max"]["better"] == "lower" and f["rot_err_deg_max"]["better"] == "lower"
+    assert f["trans_err_m_max"]["better"] == "lower" and f["hall_accepted_wrong"]["better"] == "lower"
+    assert f["accepted"]["better"] == "higher"
+    assert "seeds" not in f and "pass" not in f
