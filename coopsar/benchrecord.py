@@ -64,17 +64,22 @@ def _dig(data: Any, *path: str | int) -> Any:
 
 def _lower(key: str) -> bool:
     k = key.lower()
-    return any(s in k for s in ("_ms", "ms_", "_s", "err", "rmse", "latency", "cost", "time", "ratio_to_reference"))
+    if k.startswith("target"):
+        return False  # a benchmark's target is a constant, not a figure
+    ends = ("_ms", "_s", "_seconds", "_m", "_cm", "_deg", "_frames")
+    has = ("err", "rmse", "latency", "cost", "ratio_to_reference", "cpu_ms", "us_per_sample")
+    return k.endswith(ends) or k.startswith(("p50", "p95", "p99")) or any(h in k for h in has)
 
 
 def _higher(key: str) -> bool:
     k = key.lower()
-    return any(s in k for s in ("per_s", "steps_s", "_hz", "throughput", "speedup", "fitness"))
+    return any(s in k for s in ("per_s", "steps_s", "per_cpu_s", "throughput", "speedup"))
 
 
 def generic_figures(data: Any, prefix: str = "", limit: int = 40) -> Figures:
-    """Numeric leaves whose name says which way is better (``*_ms``, ``*_s``, ``*err*``: lower;
-    ``*per_s``, ``*steps_s``, ``*speedup*``: higher), as ``a.b.c`` paths; the first ``limit``.
+    """Numeric leaves whose name says which way is better (``*_ms``, ``*_s``, ``*err*``,
+    ``latency``: lower; ``*per_s*``, ``*steps_s``, ``*speedup*``: higher), as ``a.b.c`` paths;
+    the first ``limit``.
 
     Used for benchmarks without a hand-written extractor; names that say neither are left out
     (a count is not better or worse).

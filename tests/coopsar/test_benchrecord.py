@@ -159,3 +159,16 @@ def test_map_figures_keep_time_accuracy_and_wrong_merges() -> None:
     assert f["trans_err_m_max"]["better"] == "lower" and f["hall_accepted_wrong"]["better"] == "lower"
     assert f["accepted"]["better"] == "higher"
     assert "seeds" not in f and "pass" not in f
+
+
+def test_generic_figures_know_which_way_is_better() -> None:
+    from coopsar.benchrecord import generic_figures
+
+    f = generic_figures(
+        {"target_ms": 5.0, "rows": [{"median_ms": 0.4, "name": "x"}], "a": {"env_steps_per_s": 900.0},
+         "levels": {"true_steps": 3, "latency_mean_frames": 1.2}, "count": 7}
+    )  # fmt: skip
+    assert f["rows.0.median_ms"]["better"] == "lower"
+    assert f["a.env_steps_per_s"]["better"] == "higher"
+    assert f["levels.latency_mean_frames"]["better"] == "lower"
+    assert "target_ms" not in f and "levels.true_steps" not in f and "count" not in f
