@@ -60,6 +60,15 @@ async def ws_events(ws: WebSocket) -> None:
             done, _ = await asyncio.wait({getter, reader}, return_when=asyncio.FIRST_COMPLETED)
             if getter in done:
                 await ws.send_text(getter.result())
+                # Send what queued meanwhile without a task and a wait per frame: at 20 UAVs
+                # three dashboards get ~800 frames a second, and the per-frame task was the
+                # fan-out's main cost on the event loop (bench server --dashboards).
+                for _ in range(client.queue.qsize()):
+                    try:
+                        text = client.queue.get_nowait()
+                    except asyncio.QueueEmpty:
+                        break
+                    await ws.send_text(text)
             else:
                 getter.cancel()
     except (WebSocketDisconnect, RuntimeError):
