@@ -73,7 +73,7 @@ def _lower(key: str) -> bool:
 
 def _higher(key: str) -> bool:
     k = key.lower()
-    return any(s in k for s in ("per_s", "steps_s", "per_cpu_s", "throughput", "speedup"))
+    return k.endswith(("per_s", "steps_s", "per_cpu_s")) or "throughput" in k or "speedup" in k
 
 
 def generic_figures(data: Any, prefix: str = "", limit: int = 40) -> Figures:
@@ -322,7 +322,9 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> tuple[list[Change], list[st
             if vb is None:
                 notes.append(f"{name}.{fig}: only in the first summary")
                 continue
-            changes.append(Change(name, fig, float(va["value"]), float(vb["value"]), va.get("better", "lower")))
+            # The newer summary's direction wins: its extractor is the one that knows better.
+            better = vb.get("better") or va.get("better", "lower")
+            changes.append(Change(name, fig, float(va["value"]), float(vb["value"]), better))
     for name in b["benches"]:
         if name not in a["benches"]:
             notes.append(f"{name}: only in the second summary")

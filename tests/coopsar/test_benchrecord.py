@@ -166,9 +166,10 @@ def test_generic_figures_know_which_way_is_better() -> None:
 
     f = generic_figures(
         {"target_ms": 5.0, "rows": [{"median_ms": 0.4, "name": "x"}], "a": {"env_steps_per_s": 900.0},
-         "levels": {"true_steps": 3, "latency_mean_frames": 1.2}, "count": 7}
+         "levels": {"true_steps": 3, "latency_mean_frames": 1.2}, "count": 7, "us_per_sample_wall": 90.0}
     )  # fmt: skip
     assert f["rows.0.median_ms"]["better"] == "lower"
     assert f["a.env_steps_per_s"]["better"] == "higher"
     assert f["levels.latency_mean_frames"]["better"] == "lower"
+    assert f["us_per_sample_wall"]["better"] == "lower"  # "per_sample" is not a rate
     assert "target_ms" not in f and "levels.true_steps" not in f and "count" not in f
