@@ -29,6 +29,7 @@ _.prior_trans_err_m  # gcs/mapping/bench.py
 _.rmse_m  # gcs/mapping/bench.py
 _.plan_statuses  # web/bench.py: the benchmark's JSON
 _.plan_waited_p50_s  # web/bench.py
+_.scene_msg_s  # web/bench.py
 _.first_plan_ms  # web/routes/planner.py: a REST response field
 _.acked_at  # web/schemas.py: REST response fields (alerts, UAVs, return-all)
 _.acked_by  # web/schemas.py

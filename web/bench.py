@@ -74,6 +74,11 @@ class RunResult:
     plan_waited_p50_s: float | None = None
     error: str | None = None
     latencies_ms: list[float] = field(default_factory=list, repr=False)
+    # --dashboards K (web/bench_dashboards.py): frames the K events websockets and the scene read.
+    dashboards: int = 0
+    dashboard_events_msg_s: float = 0.0
+    scene_msg_s: float = 0.0
+    dashboard_errors: list[str] = field(default_factory=list)
 
 
 class _Server:
@@ -262,8 +267,15 @@ async def _plan_loop(server: _Server, load: PlanLoad, stop: asyncio.Event, out: 
 
 
 async def _drive(
-    server: _Server, uavs: list[_Uav], duration: float, warmup: float, load: PlanLoad | None = None
+    server: _Server,
+    uavs: list[_Uav],
+    duration: float,
+    warmup: float,
+    load: PlanLoad | None = None,
+    dashboards: Any = None,
 ) -> tuple[float, int, int, list[dict[str, Any]]]:
+    if dashboards is not None:
+        await dashboards.open()
     stop = asyncio.Event()
     for u in uavs:
         u.stop = stop
@@ -291,6 +303,8 @@ async def _drive(
         u.measuring = True
     if load is not None:
         planning = asyncio.create_task(_plan_loop(server, load, stop, plans))
+    if dashboards is not None:
+        dashboards.measuring = True
     r0 = await asyncio.to_thread(_received, server)
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < duration:
@@ -301,6 +315,8 @@ async def _drive(
             mid = await asyncio.to_thread(new_mission)
     for u in uavs:
         u.measuring = False
+    if dashboards is not None:
+        dashboards.measuring = False
     elapsed = time.perf_counter() - t0
     r1 = await asyncio.to_thread(_received, server)
     server.stats = (await asyncio.to_thread(server.http.get, "/api/stats")).json()
@@ -311,13 +327,23 @@ async def _drive(
     for t in runs:
         t.cancel()
     await asyncio.gather(*runs, return_exceptions=True)
+    if dashboards is not None:
+        await dashboards.close()
     return elapsed, r1 - r0, missions, plans
 
 
 def run_fleet(
-    n: int, duration: float, rate: float, period: float, workdir: Path, log: Any = None, load: PlanLoad | None = None
+    n: int,
+    duration: float,
+    rate: float,
+    period: float,
+    workdir: Path,
+    log: Any = None,
+    load: PlanLoad | None = None,
+    dashboards: int = 0,
 ) -> RunResult:
-    """Benchmark one fleet size (see the module docstring); ``load`` adds planning requests."""
+    """Benchmark one fleet size (see the module docstring); ``load`` adds planning requests,
+    ``dashboards`` open event feeds and a scene (web/bench_dashboards.py)."""
     if log:
         log(f"generating a scenario with {n} UAVs and {2 * n} tasks")
     scenario = generate_scenario(7, GeneratorConfig(n_uavs=n, n_tasks=2 * n, n_walls=2, n_obstacles=4))
@@ -341,12 +367,15 @@ def run_fleet(
         log(f"starting the server for {n} UAVs")
     server = _Server(cfg_path)
     uavs = [_Uav(u.id, tokens[u.id], rate, period, asyncio.Event()) for u in scenario.uavs]
+    from web.bench_dashboards import Dashboards
+
+    boards = Dashboards(dashboards, f"http://127.0.0.1:{server.port}", OPERATOR) if dashboards else None
     error = None
     plans: list[dict[str, Any]] = []
     try:
         if log:
             log(f"driving {n} links for {duration:.0f} s" + (f", planning {load.label}" if load else ""))
-        elapsed, received, missions, plans = asyncio.run(_drive(server, uavs, duration, 2.0, load))
+        elapsed, received, missions, plans = asyncio.run(_drive(server, uavs, duration, 2.0, load, dashboards=boards))
     except Exception as exc:
         error = f"{type(exc).__name__}: {exc}"
         elapsed, received, missions = duration, 0, 0
@@ -386,11 +415,18 @@ def run_fleet(
         plan_waited_p50_s=round(_percentile(waited, 50), 3) if waited else None,
         error=error,
         latencies_ms=lat,
+        dashboards=dashboards,
+        dashboard_events_msg_s=round(sum(boards.counts.events_frames) / elapsed, 1) if boards else 0.0,
+        scene_msg_s=round(boards.counts.scene_frames / elapsed, 1) if boards else 0.0,
+        dashboard_errors=list(boards.counts.errors) if boards else [],
     )
 
 
 def main(args: argparse.Namespace) -> int:
     sizes = [int(s) for s in str(args.uavs).split(",") if s.strip()]
+    if getattr(args, "dashboards", 0) < 0:
+        print(f"--dashboards must be 0 or more, got {args.dashboards}", file=sys.stderr)
+        return 2
     say = None if args.json else (lambda s: print(s, file=sys.stderr, flush=True))
     load = PlanLoad.parse(getattr(args, "plan_every", 0.0), getattr(args, "plan_size", "5x50"), args.plan_deadline)
     results = []
@@ -399,13 +435,18 @@ def main(args: argparse.Namespace) -> int:
             for lo in (None, load) if load is not None else (None,):
                 work = Path(tmp) / f"{n}-{'plan' if lo else 'base'}"
                 work.mkdir()
-                results.append(run_fleet(n, args.duration, args.rate, args.request_period, work, say, lo))
+                results.append(
+                    run_fleet(
+                        n, args.duration, args.rate, args.request_period, work, say, lo, getattr(args, "dashboards", 0)
+                    )
+                )
     rows = [{k: v for k, v in asdict(r).items() if k != "latencies_ms"} for r in results]
     at20 = next((r for r in reversed(results) if r.uavs == 20), None)
     out = {
         "benchmark": "server",
         "rate_hz": args.rate,
         "request_period_s": args.request_period,
+        "dashboards": getattr(args, "dashboards", 0),
         "target_p99_ms_at_20": TARGET_P99_MS,
         "target_met": None if at20 is None else bool(at20.p99_ms <= TARGET_P99_MS),
         "plan_load": load.label if load is not None else None,
@@ -440,6 +481,8 @@ def main(args: argparse.Namespace) -> int:
     ]
     if load is not None:
         cols += ["plans", "plan_waited_p50_s"]
+    if getattr(args, "dashboards", 0):
+        cols += ["dashboards", "dashboard_events_msg_s", "scene_msg_s"]
     for r in rows:
         r["srv_request_ms"] = r["server_handling_ms"].get("task_request", {}).get("mean")
     for r in rows:

@@ -91,3 +91,10 @@ def register(cli: CommandLine) -> None:
     b.add_argument("--plan-size", default="5x50", help="UAVSxTASKS of the random planning problem (default 5x50)")
     b.add_argument("--plan-deadline", type=float, default=1.0, help="planning deadline, seconds (default 1)")
     b.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    b.add_argument(
+        "--dashboards",
+        type=int,
+        default=0,
+        metavar="K",
+        help="also keep K operator dashboards open (K /ws/events websockets and a scene) during the load",
+    )
