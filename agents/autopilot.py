@@ -324,6 +324,8 @@ class Autopilot:
         self._setpoint_wall = time.monotonic()
         self._stale = False
         self.offboard_retries = 0  # offboard switches refused and asked again (see start_offboard)
+        self._last_stream_send: float | None = None
+        self._stream_gap_max = 0.0  # longest interval between streamed setpoints since last asked, wall s
         self.stale_setpoints = 0  # times the stream fell back to a hover (see setpoint_max_age_s)
         self._streaming = False
         self._stop = threading.Event()
@@ -791,7 +793,25 @@ class Autopilot:
             if self._streaming and self._heartbeat_event.is_set() and not self.link_lost:
                 with contextlib.suppress(OSError):
                     self._send_setpoint(self._fresh_setpoint(now))
+                if self._last_stream_send is not None:
+                    self._stream_gap_max = max(self._stream_gap_max, now - self._last_stream_send)
+                self._last_stream_send = now
+            else:
+                self._last_stream_send = None
             self._stop.wait(1.0 / (self.config.setpoint_rate_hz * self.config.time_scale))
+
+    def take_stream_gap(self) -> float:
+        """The longest interval between two streamed setpoints since the last call, vehicle seconds.
+
+        A gap longer than the autopilot's offboard-loss timeout (PX4's COM_OF_LOSS_T) is what
+        sends it into its failsafe: the onboard loop reads this to tell that apart from a mode
+        change somebody else made.
+        """
+        gap, self._stream_gap_max = self._stream_gap_max, 0.0
+        last = self._last_stream_send
+        if last is not None:  # a gap still open (the stream thread not yet back) counts too
+            gap = max(gap, time.monotonic() - last)
+        return gap * self.config.time_scale
 
     def _fresh_setpoint(self, now: float) -> VelocitySetpoint:
         """The setpoint to stream: the caller's, or a hover once it is older than ``setpoint_max_age_s``."""

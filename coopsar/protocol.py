@@ -242,6 +242,12 @@ class Health(_Msg):
         False, description="The autopilot's heartbeat is missing now (the agent stopped commanding)."
     )
     autopilot_losses: int = Field(0, ge=0, description="Times the autopilot's heartbeat was lost (cumulative).")
+    offboard_losses: int = Field(
+        0,
+        ge=0,
+        description="Times the autopilot left offboard control while the agent flew it (cumulative): its "
+        "offboard-loss failsafe after a setpoint-stream gap, or a mode change made by somebody else.",
+    )
 
 
 UavMessage = Annotated[

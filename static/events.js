@@ -43,6 +43,7 @@ export function describeEvent(e) {
     case 'scan_buffer_overflow': return `${who} lost ${d.new} scan(s) (${d.total} in all)${d.where ? `: ${d.where}` : ''}.`;
     case 'scan_refused': return `A scan of ${who} was refused: ${d.reason ?? d.message ?? d.code ?? ''}.`;
     case 'autopilot_lost': return `${who} lost its autopilot: ${d.message ?? ''}.`;
+    case 'offboard_lost': return `${who}: ${d.message ?? 'its autopilot left offboard control'}.`;
     case 'autopilot_restored': return `${who}'s autopilot is back.`;
     case 'edge_blocked': return `${who} reported edge ${d.a}–${d.b} blocked after ${n1(d.stalled_s, ' s')} without progress.`;
     case 'task_unreachable': return `${d.task ?? d.node ?? 'A task'} is unreachable: ${d.reason}.`;

@@ -205,6 +205,7 @@ _KIND_TEXT = {
     "uav_dropped": "dropped from the mission",
     "conflict_unresolved": "unresolved conflict",
     "autopilot_lost": "autopilot lost",
+    "offboard_lost": "autopilot left offboard",
     "mavlink_rejected": "MAVLink frames rejected",
     "edge_blocked": "reported a blocked edge",
     "task_unreachable": "task unreachable",

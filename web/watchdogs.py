@@ -55,6 +55,7 @@ class _UavWatch:
     silent: bool = False
     autopilot_losses: int = 0
     autopilot_lost: bool = False
+    offboard_losses: int = 0
     touching: frozenset[str] = frozenset()
     """UAVs this one is within collision distance of (alerted once per pair)."""
 
@@ -173,6 +174,18 @@ class Watchdogs:
         elif w.autopilot_lost and not msg.autopilot_lost:
             self.rt.bus.publish("autopilot_restored", self._mission_id(), uav_id, total=msg.autopilot_losses)
         w.autopilot_losses, w.autopilot_lost = msg.autopilot_losses, msg.autopilot_lost
+        if msg.offboard_losses < w.offboard_losses:
+            w.offboard_losses = 0  # a restarted agent
+        if msg.offboard_losses > w.offboard_losses:
+            self.rt.bus.publish(
+                "offboard_lost",
+                self._mission_id(),
+                uav_id,
+                new=msg.offboard_losses - w.offboard_losses,
+                total=msg.offboard_losses,
+                message=f"{uav_id}: its autopilot left offboard control (a setpoint-stream gap or a mode change)",
+            )
+        w.offboard_losses = msg.offboard_losses
 
     def scan_overflow(self, uav_id: str, total: int, where: str = "", **details: Any) -> None:
         """Report scans lost from a bounded buffer: ``total`` is the cumulative count for that UAV.

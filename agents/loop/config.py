@@ -71,6 +71,11 @@ class LoopConfig:
             more travel than that.
         lag_decay: how fast the lag the brakes assume falls back after a late tick, seconds
             of lag per second of vehicle time (0.2: 2 s after a 0.4 s gap).
+        offboard_gap_s: the autopilot leaving offboard after a setpoint-stream gap longer
+            than this is its offboard-loss failsafe, which the loop undoes (re-enters offboard);
+            without such a gap the mode change is somebody else's (see
+            :meth:`agents.loop.failsafe.Failsafe.watch_mode`), seconds (PX4's COM_OF_LOSS_T is
+            0.5 s on our SITL, 1 s by default).
         frame_period_s: the sensor frame interval the loop expects (the SITL's 10 Hz), s; a
             longer interval between the frames it processes is lag.
     """
@@ -114,6 +119,7 @@ class LoopConfig:
     max_lag_s: float = 0.4
     lag_decay: float = 0.2
     frame_period_s: float = 0.1
+    offboard_gap_s: float = 0.4
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 100.0:

@@ -7,6 +7,14 @@ came through and lands at home (``link_loss_action="rtl"``) or lands where it is
 
 Autopilot loss: the autopilot's heartbeat stopped (``Autopilot.link_lost``): hover on
 recorded setpoints, tell the server at once, re-enter offboard when it is back.
+
+Offboard loss: the autopilot left offboard while the loop flies it (:meth:`Failsafe.watch_mode`).
+After a gap in the setpoint stream longer than ``offboard_gap_s`` (a starved companion
+computer; PX4's COM_OF_LOSS_T failsafe holds, then lands) the loop takes the vehicle back:
+it re-enters offboard and flies on. Without such a gap somebody else changed the mode (a
+pilot, QGroundControl, the ground station's MAVLink override): the loop does not fight it,
+it holds its own job until the mode is offboard again. Both are counted in ``health``
+(``offboard_losses``), an operator alert.
 """
 
 from __future__ import annotations
@@ -21,6 +29,11 @@ from agents.path import PathFollower, Waypoint
 if TYPE_CHECKING:
     from agents.loop.onboard import OnboardLoop
 
+#: Modes in which the autopilot follows the loop's setpoints (PX4, ArduPilot).
+OFFBOARD_MODES = ("OFFBOARD", "GUIDED")
+#: The hover reason while somebody else's mode change holds the loop's job.
+HELD_BY_MODE = "autopilot left offboard"
+
 
 class Failsafe:
     """Watches the ground link and the autopilot link once per tick; takes over when one is lost.
@@ -29,6 +42,7 @@ class Failsafe:
         action: the failsafe that fired (``rtl`` or ``land``), ``None`` while none has.
         autopilot_lost: the autopilot's heartbeat is missing now.
         autopilot_losses: how often it went missing.
+        offboard_losses: how often the autopilot left offboard while the loop flew it.
     """
 
     def __init__(self, loop: OnboardLoop) -> None:
@@ -37,6 +51,8 @@ class Failsafe:
         self.link_down_since: float | None = None
         self.autopilot_lost = False
         self.autopilot_losses = 0
+        self.offboard_losses = 0
+        self._offboard_left: str | None = None  # the mode the autopilot went to, while it is out of offboard
         self._ever_connected = False
 
     def watch_link(self) -> None:
@@ -98,6 +114,38 @@ class Failsafe:
                 if lp.hold_reason == "autopilot lost":
                     lp.phases.hover.resume()
         lp.reports.maybe_health(t, force=True)
+
+    def watch_mode(self, tel: Telemetry) -> None:
+        """The autopilot left offboard (or came back to it) while the loop flies the vehicle."""
+        lp = self.loop
+        gap = lp.ap.take_stream_gap() if hasattr(lp.ap, "take_stream_gap") else 0.0
+        offboard = tel.mode in OFFBOARD_MODES
+        flying = lp.phase in (Phase.FLY, Phase.HOVER) and not tel.landed and not self.autopilot_lost
+        if self._offboard_left is not None:
+            if offboard:
+                lp.events("offboard_restored", lp.now, was=self._offboard_left)
+                self._offboard_left = None
+                if lp.hold_reason == HELD_BY_MODE:
+                    lp.phases.hover.resume()
+            return
+        if offboard or not flying:
+            return
+        self._offboard_left = tel.mode
+        self.offboard_losses += 1
+        ours = gap > lp.cfg.offboard_gap_s
+        lp.events("offboard_lost", lp.now, mode=tel.mode, stream_gap_s=round(gap, 3), failsafe=ours)
+        lp.reports.maybe_health(lp.now, force=True)
+        if not ours:
+            lp.phases.hover.enter(HELD_BY_MODE)  # somebody else's mode: hold the job, do not fight
+            return
+        began = time.monotonic()
+        try:
+            lp.ap.start_offboard()
+        except AutopilotError as exc:
+            lp.events("autopilot_error", lp.now, error=str(exc))
+            lp.phases.hover.enter(HELD_BY_MODE)
+        finally:
+            lp.command_wait_s += time.monotonic() - began
 
     def trigger(self, action: str) -> None:
         """``land`` here, or ``rtl``: fly back along the nodes flown and land at home."""

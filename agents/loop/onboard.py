@@ -168,6 +168,7 @@ class OnboardLoop:
         tel = self.ap.telemetry()
         self._watch_vehicle(tel)
         self.failsafe.watch_autopilot(tel)
+        self.failsafe.watch_mode(tel)
         for msg in self.link.poll():
             self.messages.handle(msg)
         self.failsafe.watch_link()

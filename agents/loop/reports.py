@@ -66,6 +66,7 @@ class Reports:
             int(getattr(lp.link.stats, "scans_dropped", 0)),
             lp.failsafe.autopilot_losses,
             lp.failsafe.autopilot_lost,
+            lp.failsafe.offboard_losses,
         )
         if counts == self._health_sent or (t < self._next_health_t and not force):
             return
@@ -78,6 +79,7 @@ class Reports:
                 scans_dropped=counts[1],
                 autopilot_losses=counts[2],
                 autopilot_lost=counts[3],
+                offboard_losses=counts[4],
             )
         )
 

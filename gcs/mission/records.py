@@ -31,6 +31,7 @@ SEVERITY: dict[str, Severity] = {
     "link_silent": "warning",
     "tick_overrun": "warning",
     "autopilot_lost": "critical",
+    "offboard_lost": "warning",
     "scan_buffer_overflow": "warning",
     "link_outbox_overflow": "warning",
     "link_overflow": "warning",

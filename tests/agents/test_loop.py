@@ -26,7 +26,7 @@ from agents.safety import SafetyConfig, SafetyLayer
 from agents.sensors import SensorFrame
 from coopsar import protocol as P
 from coopsar.frames import ned_to_enu, yaw_ned_to_enu
-from tests.agents.mavlink_peer import MavlinkPeer
+from tests.agents.mavlink_peer import HOLD, OFFBOARD, MavlinkPeer
 from tests.agents.ws_server import ScriptedServer
 
 pytestmark = pytest.mark.integration
@@ -439,5 +439,53 @@ def test_a_take_off_decided_in_the_first_tick_starts_from_the_floor() -> None:
         assert abs(airborne["z"] - 1.0) < 0.15
         assert wait(lambda: "arrived" in rig.kinds(), 30), rig.events.events[-5:]
         assert abs(-rig.peer.ned[2] - 1.0) < 0.2, "the vehicle really flies at 1 m"
+    finally:
+        rig.close()
+
+
+def _flying(rig: Rig, far: float = 6.0) -> None:
+    """Give the UAV a long leg and wait until it flies it in offboard."""
+    leg = P.Assignment(
+        assignment_id=1, mission_id="m", task="T", path=[pp("H1", 0, 0, 1), pp("T", far, 0, 1)], speed=0.3
+    )
+    rig.server.reply = lambda msg: (
+        [leg.model_copy(update={"request_id": msg.request_id})] if isinstance(msg, P.TaskRequest) else []
+    )
+    assert wait(lambda: rig.loop.phase.value == "fly" and rig.peer.mode == OFFBOARD, 40), rig.kinds()
+
+
+def test_an_offboard_loss_after_a_stream_gap_is_undone_and_reported() -> None:
+    """A starved stream thread (no setpoint for > COM_OF_LOSS_T): the autopilot holds; the loop takes it back."""
+    rig = Rig()
+    try:
+        _flying(rig)
+        # the gap a starved companion computer leaves: nothing goes out on the MAVLink link
+        with rig.ap._send_lock:
+            assert wait(lambda: rig.peer.mode == HOLD, 10)
+            time.sleep(0.2)
+        assert wait(lambda: "offboard_restored" in rig.kinds(), 20), rig.kinds()
+        (lost,) = [e for e in rig.events.events if e["event"] == "offboard_lost"]
+        assert lost["failsafe"] is True and lost["stream_gap_s"] > rig.loop.cfg.offboard_gap_s
+        assert rig.peer.mode == OFFBOARD and rig.loop.failsafe.offboard_losses == 1
+        assert wait(lambda: any(isinstance(m, P.Health) and m.offboard_losses == 1 for m in rig.server.messages), 10)
+        assert wait(lambda: rig.loop.phase.value == "fly", 10)
+    finally:
+        rig.close()
+
+
+def test_somebody_elses_mode_change_is_held_not_fought() -> None:
+    """A pilot or the ground station switches to Hold: the loop holds its job until offboard is back."""
+    rig = Rig()
+    try:
+        _flying(rig)
+        rig.peer.mode = HOLD  # not after a stream gap: someone else's command
+        assert wait(lambda: "offboard_lost" in rig.kinds(), 10), rig.kinds()
+        (lost,) = [e for e in rig.events.events if e["event"] == "offboard_lost"]
+        assert lost["failsafe"] is False and lost["mode"] == "HOLD"
+        assert wait(lambda: rig.loop.phase.value == "hover", 5)
+        time.sleep(1.5 / SCALE * 3)
+        assert rig.peer.mode == HOLD  # not taken back
+        rig.peer.mode = OFFBOARD
+        assert wait(lambda: "offboard_restored" in rig.kinds() and rig.loop.phase.value == "fly", 10), rig.kinds()
     finally:
         rig.close()

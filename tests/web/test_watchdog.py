@@ -159,6 +159,20 @@ def test_a_silent_autopilot_is_a_critical_alert_then_restored(fast) -> None:
         ws.close()
 
 
+def test_an_autopilot_leaving_offboard_is_one_warning_per_loss(fast) -> None:
+    api = Api(fast)
+    ws = _link(fast, "uav2")
+    try:
+        ws.send(proto.encode(proto.Health(t=1.0, offboard_losses=1)))
+        ws.send(proto.encode(proto.Health(t=1.5, offboard_losses=1)))  # a repeat: nothing new
+        ws.send(proto.encode(proto.Health(t=2.0, offboard_losses=3)))
+        first, second = _alerts(api, "offboard_lost", "uav2", count=2)
+        assert first["severity"] == "warning" and first["data"]["new"] == 1 and first["data"]["total"] == 1
+        assert second["data"]["new"] == 2 and second["data"]["total"] == 3
+    finally:
+        ws.close()
+
+
 def test_link_up_but_silent_is_an_alert(fast) -> None:
     api = Api(fast)
     ws = _link(fast, "uav1")
