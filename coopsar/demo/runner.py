@@ -616,6 +616,8 @@ class Demo(FaultInjection):
         report = self.report
         t_start = time.time()
         missions_over = False
+        with contextlib.suppress(ValueError):  # not the main thread: nothing to shield
+            signal.signal(signal.SIGINT, _interrupt_once)
         try:
             self._start_all()
             self._fly()
@@ -801,3 +803,14 @@ class Demo(FaultInjection):
 
 def finite(x: float | None) -> bool:
     return x is not None and math.isfinite(x)
+
+
+def _interrupt_once(_signum: int, _frame: object) -> None:
+    """The first Ctrl-C stops the demo; any later one is ignored from that instant.
+
+    Ignoring it only in the ``except KeyboardInterrupt`` clause left a window: a second
+    Ctrl-C that landed before it (or inside the clean-up) cut the clean-up short, and the
+    children and threads left behind kept the process from exiting.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
