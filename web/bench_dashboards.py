@@ -34,7 +34,7 @@ class DashboardCounts:
     errors: list[str] = field(default_factory=list)
 
 
-def _camera_message() -> bytes:
+def camera_message() -> bytes:
     """The viewer-camera message viser's browser client sends first (it registers the client)."""
     import msgspec
     from viser import _messages
@@ -128,7 +128,7 @@ class Dashboards:
             max_size=None,
             open_timeout=60,
         ) as ws:
-            await ws.send(_camera_message())
+            await ws.send(camera_message())
             await ws.recv()
             ready.set()
             async for _raw in ws:

@@ -161,9 +161,7 @@ class Watchdogs:
 
     def _autopilot(self, uav_id: str, w: _UavWatch, msg: proto.Health) -> None:
         """``autopilot_lost`` (critical) for each new loss, ``autopilot_restored`` when it is back."""
-        if msg.autopilot_losses < w.autopilot_losses:
-            w.autopilot_losses = 0  # a restarted agent
-        if msg.autopilot_losses > w.autopilot_losses:
+        if _grew(w, "autopilot_losses", msg.autopilot_losses):
             self.rt.bus.publish(
                 "autopilot_lost",
                 self._mission_id(),
@@ -174,14 +172,12 @@ class Watchdogs:
         elif w.autopilot_lost and not msg.autopilot_lost:
             self.rt.bus.publish("autopilot_restored", self._mission_id(), uav_id, total=msg.autopilot_losses)
         w.autopilot_losses, w.autopilot_lost = msg.autopilot_losses, msg.autopilot_lost
-        if msg.offboard_losses < w.offboard_losses:
-            w.offboard_losses = 0  # a restarted agent
-        if msg.offboard_losses > w.offboard_losses:
+        if new := _grew(w, "offboard_losses", msg.offboard_losses):
             self.rt.bus.publish(
                 "offboard_lost",
                 self._mission_id(),
                 uav_id,
-                new=msg.offboard_losses - w.offboard_losses,
+                new=new,
                 total=msg.offboard_losses,
                 message=f"{uav_id}: its autopilot left offboard control (a setpoint-stream gap or a mode change)",
             )
@@ -269,3 +265,12 @@ class Watchdogs:
                 idle_s=round(now - since, 2),
                 limit_s=limit,
             )
+
+
+def _grew(w: _UavWatch, name: str, total: int) -> int:
+    """How much an agent's cumulative counter grew since the watch last saw it (0: not at all).
+
+    A smaller total than seen means the agent restarted: its counters began again at 0.
+    """
+    seen = getattr(w, name)
+    return total - seen if total >= seen else total

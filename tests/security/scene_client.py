@@ -4,29 +4,13 @@ from __future__ import annotations
 
 import contextlib
 
-import msgspec
 import viser
-from viser import _messages
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import ClientConnection, connect
 
+from web.bench_dashboards import camera_message
+
 SUBPROTOCOL = f"viser-v{viser.__version__}"
-
-
-def camera_message() -> bytes:
-    """A viewer-camera message, the first thing viser's browser client sends (it registers the client)."""
-    msg = _messages.ViewerCameraMessage(
-        wxyz=(1.0, 0.0, 0.0, 0.0),
-        position=(0.0, -5.0, 5.0),
-        fov=1.3,
-        near=0.01,
-        far=1000.0,
-        image_height=600,
-        image_width=800,
-        look_at=(0.0, 0.0, 0.0),
-        up_direction=(0.0, 0.0, 1.0),
-    )
-    return msgspec.msgpack.encode(msg.as_serializable_dict())
 
 
 def open_viser(url: str, headers: dict[str, str] | None = None) -> ClientConnection:

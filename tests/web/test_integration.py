@@ -5,8 +5,10 @@ from __future__ import annotations
 import asyncio
 import time
 from collections import Counter
+from collections.abc import Coroutine
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any, TypeVar
 
 import pytest
 
@@ -18,10 +20,17 @@ from web.fleet import ScriptedUav, UavScript, land_messages
 pytestmark = pytest.mark.integration
 
 
-def run_async(coro) -> None:
-    """Run a coroutine on a fresh loop in its own thread (another test may hold this thread's loop)."""
+T = TypeVar("T")
+
+
+def run_async(coro: Coroutine[Any, Any, T]) -> T:
+    """Run a coroutine on a fresh loop in its own thread and return its result.
+
+    Another test may hold this thread's loop: the browser suite's session-wide Playwright
+    keeps one running on the main thread, where ``asyncio.run()`` refuses to start another.
+    """
     with ThreadPoolExecutor(1) as pool:
-        pool.submit(asyncio.run, coro).result()
+        return pool.submit(asyncio.run, coro).result()
 
 
 SCALE = 80.0

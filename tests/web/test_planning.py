@@ -10,7 +10,6 @@ load probe used by ``coopsar bench server --plan-every`` must plan and refuse ba
 from __future__ import annotations
 
 import asyncio
-import concurrent.futures
 import shutil
 import time
 from collections import Counter
@@ -21,6 +20,7 @@ import pytest
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import load_scenario, shipped_scenario
 from tests.web.server_proc import OPERATOR, UAV_TOKENS, ServerProcess, write_config
+from tests.web.test_integration import run_async
 from web.fleet import ScriptedUav, UavScript
 
 pytestmark = pytest.mark.integration
@@ -91,10 +91,7 @@ def test_auto_mission_completes_with_the_method_of_each_assignment(server: Serve
         await asyncio.gather(*runs, return_exceptions=True)
         return mid, report
 
-    # a thread of its own: the browser suite's session-wide Playwright keeps an event loop
-    # running on the main thread, where asyncio.run() refuses to start another
-    with concurrent.futures.ThreadPoolExecutor(1) as pool:
-        mid, report = pool.submit(asyncio.run, go()).result()
+    mid, report = run_async(go())
     assert report["state"] == "completed", report
     assert report["cost_model"] == "time"
     n_tasks = report["total"]

@@ -4,7 +4,6 @@ merge, and a finished mission's clouds read back after a restart."""
 from __future__ import annotations
 
 import asyncio
-import concurrent.futures
 import dataclasses
 import time
 from pathlib import Path
@@ -15,6 +14,7 @@ from coopsar import protocol as proto
 from coopsar.scenario import Scenario
 from gcs.mission.records import MissionState
 from tests.web.conftest import make_settings
+from tests.web.test_integration import run_async
 from tests.web.test_maps import scan
 from web.runtime import Runtime
 
@@ -49,10 +49,7 @@ def test_merged_map_rebuilt_when_the_crash_came_before_the_merge(tmp_path: Path,
             await asyncio.sleep(0.1)
         await rt.stop()
 
-    # a thread of its own: the browser suite's session-wide Playwright keeps an event loop
-    # running on the main thread, where asyncio.run() refuses to start another
-    with concurrent.futures.ThreadPoolExecutor(1) as pool:
-        pool.submit(asyncio.run, serve()).result()
+    run_async(serve())
     mm = rt.stored_map(mid)
     assert mm is not None, rt.map_errors
     assert {u: mm.record["points"][u] for u in points} == points
