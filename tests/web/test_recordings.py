@@ -41,6 +41,9 @@ def test_recording_download_and_unknown_mission(api: Api, server) -> None:
     for _, ws in links:
         ws.close()
 
+    # the links' own closing events may land at any moment around the download, so the file's
+    # event log must hold every event stored before it and be a prefix of those stored after
+    before = api.get(f"/api/missions/{mid}/events", params={"limit": 10000}).json()
     r = api.get(f"/api/missions/{mid}/recording.mcap", token=VIEWER)
     assert r.status_code == 200, r.text
     assert f'filename="coopsar_{mid}.mcap"' in r.headers["content-disposition"]
@@ -49,7 +52,9 @@ def test_recording_download_and_unknown_mission(api: Api, server) -> None:
     counts = Counter(c.topic for _s, c, _m in messages)
     assert counts["/uav/uav1/scan"] == 3 and counts["/uav/uav2/scan"] == 1
     events = api.get(f"/api/missions/{mid}/events", params={"limit": 10000}).json()
-    assert counts["/events"] == len(events) > 0
+    logged = [json.loads(m.data)["name"] for _s, c, m in messages if c.topic == "/events"]
+    assert len(before) > 0 and len(before) <= len(logged) <= len(events)
+    assert logged == [e["kind"] for e in events[: len(logged)]]
     clouds = [json.loads(m.data) for _s, c, m in messages if c.topic == "/uav/uav1/scan"]
     assert [len(c["data"]) * 3 // 4 // 12 for c in clouds] == sizes["uav1"]
     assert {s.name for s, _c, _m in messages} >= {"foxglove.Log", "foxglove.PointCloud", "foxglove.PoseInFrame"}
