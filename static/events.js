@@ -37,6 +37,9 @@ export function describeEvent(e) {
     case 'no_progress': return `${who} is stalled: no node reached for ${n1(d.idle_s, ' s')} on task ${d.task ?? '(return)'} (limit ${n1(d.limit_s, ' s')}).`;
     case 'pose_out_of_arena': return `${who}'s position estimate ${pos(d.position)} is implausible: ${d.reason}.`;
     case 'uav_collision': return `COLLISION: ${d.reason}.`;
+    case 'separation_hold': return `${who} holds: ${d.other} ahead (${n2(d.distance_m, ' m')} apart, ${n2(d.predicted_m, ' m')} predicted in ${n2(d.in_s, ' s')}).`;
+    case 'separation_resume': return `${who} goes on: clear of the other UAVs after ${n2(d.held_s, ' s')}.`;
+    case 'separation_standoff': return `STAND-OFF: ${d.reason}; re-plan or move one by hand.`;
     case 'uav_separated': return `${who} and ${d.other} are apart again (${n2(d.distance_m, ' m')}).`;
     case 'pose_in_arena': return `${who}'s position estimate is back inside the arena.`;
     case 'tick_overrun': return `${who}'s control loop overran ${d.new} more tick(s) (${d.total} in all, worst ${n1(d.tick_max_ms, ' ms')}).`;

@@ -198,6 +198,7 @@ _KIND_TEXT = {
     "no_progress": "stalled: no progress",
     "pose_out_of_arena": "implausible position estimate",
     "uav_collision": "collision: another UAV within its radius",
+    "separation_standoff": "stand-off: two UAVs hold each other",
     "tick_overrun": "control loop overruns",
     "scan_buffer_overflow": "scans lost",
     "link_silent": "link silent",

@@ -49,9 +49,11 @@ from gcs.mission.base import Command, MissionConfig
 from gcs.mission.planning import PlanHooks, loop_spawn
 from gcs.mission.records import Event, MissionRecord, TelemetrySummary
 from gcs.scanlog import Appended, ScanLog
+from gcs.separation import SeparationConfig
 from gcs.store import SqliteStore, Store
 from web.scene.editor import GraphEditor
 from web.scene.edits import AddNode, DeleteNode, Disconnect, EditRefused, EditResult, GraphEdit, MoveNode
+from web.separation import SeparationGuard
 from web.settings import Settings
 from web.watchdogs import Watchdogs
 
@@ -199,6 +201,12 @@ class Runtime:
         self.held: set[str] = set()
         """UAVs an operator told to hold and has not resumed (the dashboard offers Resume)."""
         self.watch = Watchdogs(self)
+        self.guard = SeparationGuard(
+            self,
+            SeparationConfig(margin_m=settings.separation_margin_m, horizon_s=settings.separation_horizon_s),
+            enabled=settings.separation_guard,
+        )
+        """Holds a UAV about to meet another (``web.separation``)."""
         from web.alerts import AlertBook
 
         self.alert_book = AlertBook(self)
@@ -720,6 +728,7 @@ class Runtime:
         s.max_speed = max(s.max_speed, math.hypot(*msg.velocity))
         live.telemetry, live.received_at = msg, now
         self.watch.on_telemetry(uav_id, msg)
+        self.guard.evaluate(focus=uav_id)
 
     def scan_key(self) -> str:
         """The mission a scan arriving now belongs to (``unassigned`` between missions)."""
@@ -1125,6 +1134,7 @@ class Runtime:
             try:
                 self.send(self.check_links())
                 self.watch.tick()
+                self.guard.evaluate()
             except Exception:
                 log.exception("watchdog failed")
 

@@ -58,6 +58,16 @@ class Settings(BaseSettings):
     arena_margin_m: float = Field(
         0.5, ge=0, description="A reported position this far outside the arena's bounds (m) is an alert."
     )
+    separation_guard: bool = Field(
+        True,
+        description="Hold a UAV that is about to come within its separation distance of another (web.separation).",
+    )
+    separation_margin_m: float = Field(
+        0.45, ge=0, description="Horizontal room (m) added to two UAVs' radii before the guard holds one of them."
+    )
+    separation_horizon_s: float = Field(
+        2.0, gt=0, description="How far ahead (s) the guard predicts each pair's closest approach."
+    )
     max_text_bytes: int = Field(protocol.MAX_TEXT_BYTES, gt=0, description="Largest JSON message accepted.")
     max_scan_bytes: int = Field(8 * 1024 * 1024, gt=0, description="Largest binary scan frame accepted.")
     arena_refuse_margin_m: float = Field(

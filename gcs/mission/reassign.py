@@ -82,7 +82,7 @@ def _dry_run(mission: Mission, task_id: str, uav_id: str) -> None:
         raise ReassignRefused(f"{uav_id} to {task_id}: conflict detection found no conflict-free path ({left})")
 
 
-def _cancel(mission: Mission, uav_id: str, reason: str) -> list[str]:
+def cancel_assignment(mission: Mission, uav_id: str, reason: str) -> list[str]:
     """Cancel ``uav_id``'s open assignment; release the task it held. Returns the released task ids."""
     u = mission.uavs[uav_id]
     a: AssignmentRecord | None = mission.current(uav_id)
@@ -118,8 +118,8 @@ def reassign(mission: Mission, task_id: str, uav_id: str, by: str = "operator") 
     previous = t.uav if t.status == "assigned" else None
     reason = f"reassigned to {uav_id} by {by}"
     if previous is not None:
-        _cancel(mission, previous, reason)
-    _cancel(mission, uav_id, f"{uav_id} given {task_id} by {by}")
+        cancel_assignment(mission, previous, reason)
+    cancel_assignment(mission, uav_id, f"{uav_id} given {task_id} by {by}")
     out = mission._assign(uav_id, t, None)
     assignment_id = mission.uavs[uav_id].assignment_id or 0
     mission._refresh_views()

@@ -41,6 +41,7 @@ SEVERITY: dict[str, Severity] = {
     "no_progress": "warning",
     "pose_out_of_arena": "critical",
     "uav_collision": "critical",
+    "separation_standoff": "critical",
     # blocked edges
     "edge_blocked": "warning",
     "task_unreachable": "critical",

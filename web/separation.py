@@ -1,0 +1,171 @@
+"""The separation guard on the live fleet: holds a UAV that is about to meet another.
+
+:mod:`gcs.separation` decides from poses and velocities alone; this module feeds it the
+runtime's live telemetry (each report carried forward to the same instant along its
+velocity, for at most ``_EXTRAPOLATE_S``; a UAV silent for the link timeout left out: a
+quiet link does not make the way clear before the mission drops it), sends the drone
+link's ``hold`` and ``resume`` and tells the operator:
+
+* ``separation_hold`` (info): the UAV hovers until the other is clear, with the other's
+  id, the distance now and the predicted least distance;
+* ``separation_resume`` (info): it goes on;
+* a stand-off (two held UAVs each want the other's place: hovering will not solve it):
+  the lower-priority one makes way (:mod:`gcs.mission.makeway`, event ``make_way``), or
+  the other if it cannot; when neither has a node to go to, ``separation_standoff``
+  (critical, once per pair and hold) asks the operator to act.
+
+A UAV an operator holds is never resumed by the guard, and a hold the guard sent is
+resumed only by the guard (or by the operator's own resume). The guard acts only in a
+running mission, on UAVs flying an open assignment.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import TYPE_CHECKING
+
+from coopsar import protocol as proto
+from gcs.mission import MissionState
+from gcs.mission.makeway import make_way
+from gcs.separation import Decision, SeparationConfig, Track, decide
+
+if TYPE_CHECKING:
+    from web.runtime import Runtime
+
+_EXTRAPOLATE_S = 0.5
+"""A report is carried forward along its velocity for at most this long (then held in place)."""
+
+
+class SeparationGuard:
+    """Holds and resumes UAVs on the runtime's behalf (see the module docstring)."""
+
+    def __init__(self, runtime: Runtime, cfg: SeparationConfig, enabled: bool = True) -> None:
+        self.rt = runtime
+        self.cfg = cfg
+        self.enabled = enabled
+        self.held: dict[str, tuple[float, int | None]] = {}
+        """UAVs the guard holds: the wall time each hold began and the assignment it paused."""
+        self._standoffs: set[tuple[str, str]] = set()
+
+    def evaluate(self, focus: str | None = None) -> Decision | None:
+        """Decide on the live fleet now and act on it.
+
+        Args:
+            focus: the UAV whose report just came (only its pairs are checked for new
+                holds); None, from the watchdog's tick, checks every pair.
+        """
+        m = self.rt.active
+        if not self.enabled or m is None or m.state != MissionState.RUNNING:
+            self.held.clear()
+            self._standoffs.clear()
+            return None
+        now = time.time()
+        for uid in [u for u, (_t, aid) in self.held.items() if u in self.rt.held or self._aid(u) != aid]:
+            # the operator took over, or the assignment ended: no longer the guard's hold
+            del self.held[uid]
+        tracks = self._tracks(now)
+        decision = decide(tracks, {u: t for u, (t, _a) in self.held.items()}, now, self.cfg, focus)
+        for uid, enc in decision.hold.items():
+            other = enc.b if enc.a == uid else enc.a
+            self._send(uid, proto.Hold(reason=f"separation: {other} ahead", assignment_id=self._aid(uid)))
+            self.held[uid] = (now, self._aid(uid))
+            self.rt.bus.publish(
+                "separation_hold",
+                m.id,
+                uid,
+                other=other,
+                distance_m=round(enc.distance_m, 3),
+                predicted_m=round(enc.min_distance_m, 3),
+                in_s=round(enc.in_s, 2),
+                limit_m=round(enc.limit_m, 3),
+            )
+        for uid in decision.release:
+            self._send(uid, proto.Resume(reason="separation: clear", assignment_id=self._aid(uid)))
+            held_s = now - self.held.pop(uid)[0]
+            self.rt.bus.publish("separation_resume", m.id, uid, held_s=round(held_s, 2))
+        self._standoffs &= {(a, b) for a in self.held for b in self.held}
+        for a, b in decision.standoffs:
+            if (a, b) not in self._standoffs:
+                self._standoffs.add((a, b))
+                self._untangle(a, b, {t.uav_id: t for t in tracks})
+        return decision
+
+    def _untangle(self, a: str, b: str, tracks: dict[str, Track]) -> None:
+        """A stand-off: the lower-priority UAV makes way if it can; otherwise the operator must act."""
+        m = self.rt.active
+        assert m is not None
+        order = sorted((a, b), key=lambda u: m.priority.get(u, 0))
+        clearance = 2 * max(tracks[a].radius, tracks[b].radius) + self.cfg.margin_m + self.cfg.release_m
+        for yielder in order:
+            other = b if yielder == a else a
+            with self.rt.store.transaction():
+                commands = make_way(m, yielder, other, tracks[other].position, clearance)
+            if commands:
+                self.held.pop(yielder, None)
+                self.rt.send(commands)
+                self.rt.after_mission_message(m)
+                return
+        reason = f"{a} and {b} hold each other, each needs the other's place, and neither has a node to make way at"
+        for x, y in ((a, b), (b, a)):
+            self.rt.bus.publish("separation_standoff", m.id, x, other=y, reason=reason)
+
+    def _aid(self, uav_id: str) -> int | None:
+        m = self.rt.active
+        a = m.current(uav_id) if m is not None else None
+        return a.id if a is not None else None
+
+    def _send(self, uav_id: str, msg: proto.Hold | proto.Resume) -> None:
+        link = self.rt.links.get(uav_id)
+        if link is not None:
+            self.rt.send_text(link, proto.encode(msg))
+
+    def _tracks(self, now: float) -> list[Track]:
+        m = self.rt.active
+        assert m is not None
+        out = []
+        for u in self.rt.scenario.uavs:
+            live = self.rt.live.get(u.id)
+            if live is None or live.telemetry is None or live.received_at is None:
+                continue
+            age = now - live.received_at
+            if age > self.rt.settings.link_timeout_s:
+                continue  # gone: the mission drops it (a stale pose must not hold others for ever)
+            tel = live.telemetry
+            ahead = min(age, _EXTRAPOLATE_S)
+            pos = tuple(p + v * ahead for p, v in zip(tel.position, tel.velocity, strict=True))
+            out.append(
+                Track(
+                    uav_id=u.id,
+                    position=pos,  # type: ignore[arg-type]
+                    velocity=tel.velocity,
+                    radius=u.radius,
+                    airborne=not tel.landed,
+                    can_hold=self._can_hold(u.id, tel),
+                    heading=self._heading(u.id, pos),  # type: ignore[arg-type]
+                )
+            )
+        return out
+
+    def _can_hold(self, uav_id: str, tel: proto.Telemetry) -> bool:
+        m = self.rt.active
+        if m is None or uav_id not in m.uavs or uav_id in self.rt.held or uav_id not in self.rt.links:
+            return False
+        if tel.mode.upper() in ("LAND", "AUTO.LAND", "RTL", "AUTO.RTL"):
+            return False
+        return m.current(uav_id) is not None and m.uavs[uav_id].phase in ("assigned", "returning")
+
+    def _heading(self, uav_id: str, pos: tuple[float, float, float]) -> tuple[float, float, float] | None:
+        """Unit vector from the UAV toward the first node of its path it has not reached."""
+        m = self.rt.active
+        a = m.current(uav_id) if m is not None else None
+        if a is None:
+            return None
+        ahead = [n for n in a.nodes[1:] if n not in a.reached and n in m.graph.index]
+        for node in ahead:
+            target = m.graph.position(node)
+            d = (target[0] - pos[0], target[1] - pos[1], 0.0)
+            n = math.hypot(d[0], d[1])
+            if n > 0.2:
+                return (d[0] / n, d[1] / n, 0.0)
+        return None
