@@ -254,8 +254,8 @@ def decide(
         held: UAVs the guard holds now, each with the time its hold began.
         now: the instant (same clock as ``held``).
         cfg: the distances and times.
-        focus: only the pairs of this UAV are checked for new holds (a report from it
-            changed nothing else); None checks every pair.
+        focus: only this UAV's pairs are checked, for holds, its own release and
+            stand-offs (a report from it changed nothing else); None checks everything.
     """
     out = Decision()
     holding = set(held)
@@ -273,14 +273,14 @@ def decide(
                 holding.add(who)
     for uid, since in held.items():
         me = by_id.get(uid)
-        if me is None or now - since < cfg.min_hold_s:
+        if me is None or now - since < cfg.min_hold_s or (focus is not None and uid != focus):
             continue
         others = [t for t in tracks if t.uav_id != uid]
         if all(_clear(me, o, o.uav_id in held, cfg) for o in others):
             out.release.add(uid)
     for uid in sorted(held):
         for other in sorted(held):
-            if uid < other and uid in by_id and other in by_id:
+            if uid < other and uid in by_id and other in by_id and focus in (None, uid, other):
                 a, b = by_id[uid], by_id[other]
                 both_held = uid not in out.release and other not in out.release
                 meet = encounter(intended(a, cfg), intended(b, cfg), cfg) is not None

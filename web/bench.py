@@ -23,6 +23,7 @@ import argparse
 import asyncio
 import contextlib
 import json
+import math
 import os
 import re
 import signal
@@ -123,9 +124,26 @@ class _Server:
                 self.proc.kill()
 
 
+def _spot(index: int, count: int, lo: tuple[float, ...], hi: tuple[float, ...]) -> tuple[float, float, float]:
+    """Where a simulated UAV reports itself: spread on a grid over the arena, as a real fleet is
+    (all at one point, the separation guard would hold every one of them)."""
+    cols = max(1, math.ceil(math.sqrt(count)))
+    dx, dy = (hi[0] - lo[0]) / (cols + 1), (hi[1] - lo[1]) / (cols + 1)
+    return (lo[0] + dx * (1 + index % cols), lo[1] + dy * (1 + index // cols), 1.0)
+
+
 class _Uav:
-    def __init__(self, uav_id: str, token: str, rate: float, period: float, stop: asyncio.Event) -> None:
+    def __init__(
+        self,
+        uav_id: str,
+        token: str,
+        rate: float,
+        period: float,
+        stop: asyncio.Event,
+        position: tuple[float, float, float],
+    ) -> None:
         self.uav_id, self.token, self.rate, self.period, self.stop = uav_id, token, rate, period, stop
+        self.position = position
         self.sent = 0
         self.latencies: list[tuple[float, str]] = []
         self.errors = 0
@@ -162,7 +180,7 @@ class _Uav:
         msg_t = 0.0
         while not self.stop.is_set():
             msg_t += period
-            await ws.send(proto.encode(proto.Telemetry(t=msg_t, position=(0.0, 0.0, 1.0), battery=0.9, landed=False)))
+            await ws.send(proto.encode(proto.Telemetry(t=msg_t, position=self.position, battery=0.9, landed=False)))
             if self.measuring:
                 self.sent += 1
             nxt += period
@@ -366,7 +384,11 @@ def run_fleet(
     if log:
         log(f"starting the server for {n} UAVs")
     server = _Server(cfg_path)
-    uavs = [_Uav(u.id, tokens[u.id], rate, period, asyncio.Event()) for u in scenario.uavs]
+    arena = scenario.arena
+    uavs = [
+        _Uav(u.id, tokens[u.id], rate, period, asyncio.Event(), _spot(i, n, arena.min, arena.max))
+        for i, u in enumerate(scenario.uavs)
+    ]
     from web.bench_dashboards import Dashboards
 
     boards = Dashboards(dashboards, f"http://127.0.0.1:{server.port}", OPERATOR) if dashboards else None
