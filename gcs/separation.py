@@ -18,10 +18,10 @@ it predicts each pair's closest approach over a short horizon and decides who ho
   one climbing through it is.
 * **Prediction.** Constant velocity over ``horizon_s``, sampled; the poses are first
   brought to the same instant (reports arrive at 5 Hz).
-* **Who yields.** The airborne UAV flying *into* the other (the larger closing speed);
-  a UAV on the ground is never asked to hold (it is not moving, and holding its start
-  would undo its planned delay). If the one that yields is already held and the other
-  would still touch it, that one is held too.
+* **Who yields.** The airborne, moving UAV flying *into* the other (the larger closing
+  speed). A UAV on the ground or hovering still is never asked to hold (it is going
+  nowhere, and a hold would replace its planned start delay). If the other cannot be
+  held (still, held already, landing), the mover holds only if it would really touch it.
 * **Release.** A held UAV resumes when, going on toward its next waypoint, it would stay
   ``release_m`` beyond the conflict distance of every other UAV over the horizon, or its
   next waypoint leads away from the other and the other is not closing: the hysteresis
@@ -54,6 +54,7 @@ class SeparationConfig:
         min_hold_s: a hold lasts at least this long (no flapping at 5 Hz reports).
         resume_speed: the speed (m/s) a held UAV is assumed to go on at, toward its next
             waypoint, when the guard asks whether letting it go is safe.
+        moving_mps: under this speed a UAV counts as still (it is not asked to hold).
         samples: time samples over the horizon.
     """
 
@@ -63,6 +64,7 @@ class SeparationConfig:
     release_m: float = 0.3
     min_hold_s: float = 1.0
     resume_speed: float = 0.6
+    moving_mps: float = 0.1
     samples: int = 11
 
     def __post_init__(self) -> None:
@@ -216,32 +218,37 @@ def _clear(a: Track, b: Track, b_held: bool, cfg: SeparationConfig) -> bool:
     return not wants_toward(a, b) and closing_speed(b, a) <= 0.05
 
 
+def _speed(t: Track) -> float:
+    return math.sqrt(sum(v * v for v in t.velocity))
+
+
 def _yielder(a: Track, b: Track, enc: Encounter, held: set[str], cfg: SeparationConfig) -> str | None:
     """Which of an encounter's pair holds: the airborne one flying into the other.
 
-    When only one of them can still be held (the other is held already, on the ground, or
-    not holdable), that one holds only if it would really touch the other: it may pass a
-    hovering UAV at the margin (two parallel corridors), or two held UAVs would stand off
-    for good.
+    Only a moving UAV is asked to hold: one that is still (hovering out a planned start
+    delay, dwelling at its goal) is not going anywhere, and a hold would replace the
+    reason it waits. When only one of them can be held (the other is still, held already,
+    on the ground, or not holdable), that one holds only if it would really touch the
+    other: it may pass a hovering UAV at the margin (two parallel corridors).
     """
-    options = [t for t in (a, b) if t.airborne and t.can_hold and t.uav_id not in held]
+    options = [t for t in (a, b) if t.airborne and t.can_hold and t.uav_id not in held and _speed(t) > cfg.moving_mps]
     if not options:
         return None
     if len(options) == 1:
-        (only,) = options
-        other = b if only is a else a
-        if other.uav_id in held or not (other.airborne and other.can_hold):
-            touching = enc.min_distance_m < a.radius + b.radius + cfg.margin_m / 3
-            return only.uav_id if touching else None
-        return only.uav_id
+        touching = enc.min_distance_m < a.radius + b.radius + cfg.margin_m / 3
+        return options[0].uav_id if touching else None
     ca, cb = closing_speed(a, b), closing_speed(b, a)
-    if abs(ca - cb) < 0.05:
-        # equal speeds: the one whose waypoint leads into the other, then the id, decide
-        ta, tb = wants_toward(a, b), wants_toward(b, a)
-        if ta != tb:
-            return a.uav_id if ta else b.uav_id
-        return min(a.uav_id, b.uav_id)
-    return a.uav_id if ca > cb else b.uav_id
+    if abs(ca - cb) >= 0.05:
+        return a.uav_id if ca > cb else b.uav_id
+    # as fast into each other (both climbing, or crossing): the faster, then the one whose
+    # waypoint leads into the other, then the id, decide
+    sa, sb = _speed(a), _speed(b)
+    if abs(sa - sb) >= 0.05:
+        return a.uav_id if sa > sb else b.uav_id
+    ta, tb = wants_toward(a, b), wants_toward(b, a)
+    if ta != tb:
+        return a.uav_id if ta else b.uav_id
+    return min(a.uav_id, b.uav_id)
 
 
 def decide(

@@ -123,10 +123,15 @@ def test_random_pairs_obey_the_geometry(ax, ay, az, avx, avy, bx, by, bz, bvx, b
     enc = encounter(a, b, CFG)
     assert (enc is not None) == (dmin < 2 * R + CFG.margin_m)
     d = decide([a, b], {}, 0.0, CFG)
-    assert len(d.hold) == (1 if enc is not None else 0)
-    if enc is not None and abs(closing_speed(a, b) - closing_speed(b, a)) >= 0.05:
-        # the one that holds is the one flying faster into the other
+    moving = [t for t in (a, b) if math.hypot(*t.velocity) > CFG.moving_mps]
+    if enc is None or not moving:
+        assert not d.hold
+    elif len(moving) == 1:
+        touching = enc.min_distance_m < 2 * R + CFG.margin_m / 3
+        assert list(d.hold) == ([moving[0].uav_id] if touching else [])
+    else:
         (who,) = d.hold
-        other = b if who == "a" else a
-        me = a if who == "a" else b
-        assert closing_speed(me, other) > closing_speed(other, me)
+        me, other = (a, b) if who == "a" else (b, a)
+        if abs(closing_speed(a, b) - closing_speed(b, a)) >= 0.05:
+            # the one that holds is the one flying faster into the other
+            assert closing_speed(me, other) > closing_speed(other, me)
