@@ -55,6 +55,8 @@ class SeparationConfig:
         resume_speed: the speed (m/s) a held UAV is assumed to go on at, toward its next
             waypoint, when the guard asks whether letting it go is safe.
         moving_mps: under this speed a UAV counts as still (it is not asked to hold).
+        pass_m: room beyond the two radii at which a UAV may pass one that cannot be held
+            (hovering at a refuge, landing), metres.
         samples: time samples over the horizon.
     """
 
@@ -65,10 +67,11 @@ class SeparationConfig:
     min_hold_s: float = 1.0
     resume_speed: float = 0.6
     moving_mps: float = 0.1
+    pass_m: float = 0.1
     samples: int = 11
 
     def __post_init__(self) -> None:
-        for name in ("margin_m", "vertical_m", "horizon_s", "release_m", "min_hold_s", "resume_speed"):
+        for name in ("margin_m", "vertical_m", "horizon_s", "release_m", "min_hold_s", "resume_speed", "pass_m"):
             if getattr(self, name) < 0:
                 raise ValueError(f"SeparationConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.samples < 2:
@@ -235,7 +238,7 @@ def _yielder(a: Track, b: Track, enc: Encounter, held: set[str], cfg: Separation
     if not options:
         return None
     if len(options) == 1:
-        touching = enc.min_distance_m < a.radius + b.radius + cfg.margin_m / 3
+        touching = enc.min_distance_m < a.radius + b.radius + cfg.pass_m
         return options[0].uav_id if touching else None
     ca, cb = closing_speed(a, b), closing_speed(b, a)
     if abs(ca - cb) >= 0.05:

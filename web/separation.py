@@ -96,11 +96,11 @@ class SeparationGuard:
         m = self.rt.active
         assert m is not None
         order = sorted((a, b), key=lambda u: m.priority.get(u, 0))
-        clearance = 2 * max(tracks[a].radius, tracks[b].radius) + self.cfg.margin_m + self.cfg.release_m
+        clearance = tracks[a].radius + tracks[b].radius + self.cfg.pass_m
         for yielder in order:
             other = b if yielder == a else a
             with self.rt.store.transaction():
-                commands = make_way(m, yielder, other, tracks[other].position, clearance)
+                commands = make_way(m, yielder, tracks[yielder].position, other, tracks[other].position, clearance)
             if commands:
                 self.held.pop(yielder, None)
                 self.rt.send(commands)

@@ -3,7 +3,9 @@
 Two UAVs that meet head-on in a corridor too narrow to pass cannot be untangled by
 hovering (:mod:`gcs.separation` reports that as a stand-off). One of them must back out.
 :func:`make_way` sends the one that yields to the nearest node, by its own planning graph,
-that is clear of the other's remaining route and reached without flying at the other:
+whose legs (from where it is) keep ``clearance`` from the other and which keeps it from
+every leg of the other's remaining route (the guard's passing distance: the two radii and
+``pass_m``, so the other may pass the refuge without being held):
 
 * its open assignment is cancelled and its task, if any, goes back to the pool;
 * it gets a ``return``-kind assignment to that node (flown at once: it is airborne and
@@ -23,6 +25,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from coopsar import protocol as proto
+from gcs.conflicts import resolve
 from gcs.mission.reassign import cancel_assignment
 
 if TYPE_CHECKING:
@@ -58,12 +61,19 @@ def _clear_of(p: np.ndarray, route: list[np.ndarray], clearance: float) -> bool:
     return all(_segment_distance(p, a, b) >= clearance for a, b in itertools.pairwise(route))
 
 
-def refuge(mission: Mission, uav_id: str, other: str, other_position: np.ndarray, clearance: float) -> list[str] | None:
+def refuge(
+    mission: Mission,
+    uav_id: str,
+    position: np.ndarray,
+    other: str,
+    other_position: np.ndarray,
+    clearance: float,
+) -> list[str] | None:
     """The path from ``uav_id``'s last node to the nearest node clear of ``other``'s route.
 
-    Every node of the path after its start keeps ``clearance`` from where the other is
-    now, so the way out does not fly at it; the last node also keeps it from every leg of
-    the other's remaining route. None when no such node exists.
+    The way out, from where the UAV is through every leg of the path, keeps ``clearance``
+    from where the other is now, so it does not fly at it; the last node also keeps it from
+    every leg of the other's remaining route. None when no such node exists.
     """
     g = mission.graph_for(uav_id)
     start = mission.uavs[uav_id].node
@@ -76,23 +86,44 @@ def refuge(mission: Mission, uav_id: str, other: str, other_position: np.ndarray
         if not _clear_of(g.position(node), route, clearance):
             continue
         path = g.path(start, node)
-        here = [other_position]
-        if all(_clear_of(g.position(n), here, clearance) for n in path[1:]):
+        legs = [position, *(g.position(n) for n in path)]
+        if all(_segment_distance(other_position, a, b) >= clearance for a, b in itertools.pairwise(legs)):
             return path
     return None
 
 
 def make_way(
-    mission: Mission, uav_id: str, other: str, other_position: tuple[float, float, float], clearance: float
+    mission: Mission,
+    uav_id: str,
+    position: tuple[float, float, float],
+    other: str,
+    other_position: tuple[float, float, float],
+    clearance: float,
 ) -> list[Command]:
-    """Send ``uav_id`` out of ``other``'s way (see the module docstring); [] when it cannot."""
+    """Send ``uav_id`` (at ``position``) out of ``other``'s way (see the module docstring); [] when it cannot."""
+    here = np.asarray(position, dtype=np.float64)
     pos = np.asarray(other_position, dtype=np.float64)
-    path = refuge(mission, uav_id, other, pos, clearance)
+    path = refuge(mission, uav_id, here, other, pos, clearance)
     if path is None:
         return []
     u = mission.uavs[uav_id]
     released = cancel_assignment(mission, uav_id, f"{uav_id} makes way for {other}")
-    res = mission._resolve(uav_id, path[-1], 0.0)
+    # timed for the others' conflict checks, not checked against them: the guard keeps this
+    # leg apart from the fleet, and a time conflict here would only be a false alarm
+    res = resolve(
+        uav_id,
+        path[0],
+        path[-1],
+        mission.graph_for(uav_id),
+        mission.speeds[uav_id],
+        mission.clock(),
+        [],
+        mission.config.conflicts,
+        goal_dwell=0.0,
+        priority=mission.priority[uav_id],
+        costs=mission.costs,
+        preferred=path,
+    )
     a = mission._record(uav_id, None, "return", res)
     a.method = "make-way"
     msg = proto.Assignment(

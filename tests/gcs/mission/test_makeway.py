@@ -14,7 +14,7 @@ from coopsar.scenario import Scenario
 from gcs.mission.makeway import make_way
 from tests.gcs.mission.conftest import Rig
 
-CLEAR = 1.55
+CLEAR = 0.9
 
 
 @pytest.fixture
@@ -39,11 +39,12 @@ def test_the_yielder_backs_out_to_a_node_clear_of_the_others_route_and_its_task_
     m, _first = _started(sap_rig)
     a1, a2 = m.current("uav1"), m.current("uav2")
     assert a1 is not None and a2 is not None and a1.task is not None
-    # uav2 hangs in the way, on uav1's first leg
+    # uav1 is a third of the way along its first leg and uav2 hangs at the leg's end, head-on
     g = m.graph
-    there = 0.5 * (g.position(a1.nodes[0]) + g.position(a1.nodes[1]))
-    there[2] = 1.0
-    out = make_way(m, "uav1", "uav2", tuple(there), CLEAR)
+    start, end = g.position(a1.nodes[0]), g.position(a1.nodes[1])
+    here = tuple(start + (end - start) / 3)
+    there = end.copy()
+    out = make_way(m, "uav1", here, "uav2", tuple(there), CLEAR)
     ((uid, msg),) = out
     assert uid == "uav1" and isinstance(msg, proto.Assignment) and msg.kind == "return"
     path = [p.node for p in msg.path]
@@ -51,7 +52,9 @@ def test_the_yielder_backs_out_to_a_node_clear_of_the_others_route_and_its_task_
     goal = g.position(path[-1])
     route = [there] + [g.position(n) for n in a2.nodes[1:] if n not in a2.reached]
     assert all(_seg_dist(goal, a, b) >= CLEAR for a, b in itertools.pairwise(route))
-    assert all(np.linalg.norm(g.position(n)[:2] - there[:2]) >= CLEAR for n in path[1:])
+    legs = [here, *(g.position(n) for n in path)]
+    assert all(_seg_dist(there, a, b) >= CLEAR for a, b in itertools.pairwise(legs))
+    assert path == [n for n in (p.node for p in msg.path)] and sap_rig.kinds("conflict_unresolved") == []
     assert a1.status == "cancelled" and m.tasks[a1.task].status == "pending"
     assert m.current("uav1").method == "make-way" and m.uavs["uav1"].phase == "returning"
     (ev,) = sap_rig.kinds("make_way")
@@ -62,5 +65,5 @@ def test_the_yielder_backs_out_to_a_node_clear_of_the_others_route_and_its_task_
 def test_no_refuge_changes_nothing(sap_rig: Rig) -> None:
     m, _ = _started(sap_rig)
     a1 = m.current("uav1")
-    assert make_way(m, "uav1", "uav2", (0.0, 0.0, 1.0), clearance=1000.0) == []
+    assert make_way(m, "uav1", (1.0, 1.0, 1.0), "uav2", (0.0, 0.0, 1.0), clearance=1000.0) == []
     assert m.current("uav1") is a1 and a1.status == "open" and sap_rig.kinds("make_way") == []
