@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydantic import BaseModel
 
+from agents.loop.failsafe import HELD_BY_MODE
 from agents.loop.state import Job, Phase
 from agents.path import PathFollower, Waypoint
 from coopsar import protocol as P
@@ -171,6 +172,10 @@ class GroundMessages:
         )
         if lp.cruise_z is None or a.path:
             lp.cruise_z = float(a.path[min(start_index, len(a.path) - 1)].position[2])
+        if lp.phase == Phase.HOVER and lp.hold_reason == HELD_BY_MODE:
+            # somebody else holds the autopilot (a pilot, its own link-loss failsafe): the new
+            # job waits for offboard like the old one did, it does not fly against the mode
+            return
         lp.hold_reason = None
         if lp.phase in (Phase.FLY, Phase.HOVER):
             lp.phase = Phase.FLY if a.start_delay_s <= 0 else Phase.HOVER

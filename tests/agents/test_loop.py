@@ -489,3 +489,27 @@ def test_somebody_elses_mode_change_is_held_not_fought() -> None:
         assert wait(lambda: "offboard_restored" in rig.kinds() and rig.loop.phase.value == "fly", 10), rig.kinds()
     finally:
         rig.close()
+
+
+def test_a_new_assignment_waits_out_somebody_elses_mode_too() -> None:
+    """The autopilot is held by another (its own GCS-link-loss failsafe, a pilot) when the server,
+    back after a restart, sends a new leg: the loop keeps holding, it does not fly against the
+    mode (and so reports no edge blocked); offboard back, it flies the new leg."""
+    rig = Rig(blocked_after_s=2.0)
+    try:
+        _flying(rig)
+        rig.peer.mode = HOLD
+        assert wait(lambda: rig.loop.phase.value == "hover" and "offboard_lost" in rig.kinds(), 10), rig.kinds()
+        rig.server.push(
+            P.Assignment(
+                assignment_id=2, mission_id="m", task="U", path=[pp("T", 6, 0, 1), pp("U", 6, 2, 1)], speed=0.3
+            )
+        )
+        assert wait(lambda: rig.loop.job is not None and rig.loop.job.assignment_id == 2, 10)
+        time.sleep(3.0 / SCALE * 3)
+        assert rig.loop.phase.value == "hover" and rig.peer.mode == HOLD
+        assert not any(isinstance(m, P.Blocked) for m in rig.server.messages)
+        rig.peer.mode = OFFBOARD
+        assert wait(lambda: rig.loop.phase.value == "fly" and rig.loop.job.assignment_id == 2, 10), rig.kinds()
+    finally:
+        rig.close()
