@@ -13,6 +13,7 @@ World frame: right-handed ENU, z up, metres, radians; yaw counter-clockwise from
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from typing import Annotated, Literal
 
@@ -155,12 +156,64 @@ class GeoOrigin(_Model):
     alt: float = Field(488.0, ge=-500.0, le=9000.0)
 
 
-class Target(_Model):
-    """Something to find or serve: a mannequin or a box."""
+TargetKind = Literal["mannequin", "box"]
+TargetPose = Literal["lying", "standing"]
+ClutterKind = Literal["debris", "table", "chair", "cabinet"]
+
+
+def _quarter_turn(yaw: float) -> float:
+    """Refuse a yaw that is not a multiple of 90 degrees (the simulator's solids are axis-aligned)."""
+    k = round(yaw / (math.pi / 2))
+    if abs(yaw - k * math.pi / 2) > 1e-3:
+        raise ValueError(
+            f"yaw={yaw} is not a multiple of pi/2 (0, 1.5708, 3.1416, -1.5708): objects are axis-aligned solids"
+        )
+    return yaw
+
+
+class _WorldObject(_Model):
+    """A solid thing in the building that is not structure: the map prior and the graph do not know it.
+
+    ``position`` is the centre of its footprint on the surface it rests on (the floor, a
+    platform top or an obstacle top); ``yaw`` turns its length axis from +x in quarter turns;
+    ``size`` is its envelope ``(length, width, height)`` in metres (default per kind).
+    """
 
     id: str
-    kind: Literal["mannequin", "box"]
     position: Vec3
+    yaw: float = 0.0
+    size: Vec3 | None = Field(None, description="Envelope (length, width, height), m; default per kind.")
+
+    @field_validator("yaw")
+    @classmethod
+    def _axis_aligned(cls, v: float) -> float:
+        return _quarter_turn(v)
+
+    @field_validator("size")
+    @classmethod
+    def _positive(cls, v: Vec3 | None) -> Vec3 | None:
+        if v is not None and min(v) <= 0.0:
+            raise ValueError(f"size={list(v)}: every dimension must be positive")
+        return v
+
+
+class Target(_WorldObject):
+    """Something to find or serve: a mannequin (lying or standing) or a box."""
+
+    kind: TargetKind
+    pose: TargetPose | None = Field(None, description="Mannequins only: lying (default) or standing.")
+
+    @model_validator(mode="after")
+    def _pose_for_mannequins(self) -> Target:
+        if self.kind != "mannequin" and self.pose is not None:
+            raise ValueError(f"pose={self.pose!r} applies to mannequins only, not to a {self.kind}")
+        return self
+
+
+class Clutter(_WorldObject):
+    """Something that is neither structure nor a target (debris, furniture): what detection may get wrong."""
+
+    kind: ClutterKind
 
 
 class Scenario(_Model):
@@ -174,6 +227,7 @@ class Scenario(_Model):
     graph: Graph
     missions: list[Mission] = Field(default_factory=list)
     targets: list[Target] = Field(default_factory=list)
+    clutter: list[Clutter] = Field(default_factory=list)
     origin: GeoOrigin | None = Field(None, description="Geodetic point of the world origin; default GeoOrigin().")
 
     @field_validator("name")

@@ -25,7 +25,8 @@ from coopsar.geometry import (
     segment_box_distance,
     segment_clear,
 )
-from coopsar.schema import DeliveryMission, MappingMission, Scenario
+from coopsar.objects import object_envelope, object_parts
+from coopsar.schema import Clutter, DeliveryMission, MappingMission, Scenario, Target
 
 Problem = tuple[str, str]
 
@@ -109,6 +110,8 @@ def semantic_problems(s: Scenario) -> list[Problem]:
     problems += _missions(s)
     if not problems:
         problems += _connectivity(s)
+    if not problems:
+        problems += _objects(s, boxes)
     return problems
 
 
@@ -232,3 +235,120 @@ def _connectivity(s: Scenario) -> list[Problem]:
     main = max(groups, key=len)
     stray = sorted(n for g in groups if g is not main for n in g)
     return [("$.graph", f"graph is disconnected: {', '.join(stray)} cannot reach {sorted(main)[0]!r}")]
+
+
+_REST_TOLERANCE = 0.02  # m: how far an object's base may sit from the surface under it
+
+
+@dataclass
+class ObjectCheck:
+    """What a target or clutter object is checked against (built once per scenario).
+
+    The graph's edges here are those :class:`coopsar.graph.WaypointGraph` flies (explicit or
+    line of sight against the structure), so the check is the fleet's real corridors.
+    """
+
+    boxes: Boxes
+    arena_lo: np.ndarray
+    arena_hi: np.ndarray
+    ground: float
+    node_ids: list[str]
+    node_pos: np.ndarray
+    edges: list[tuple[str, str]]
+    p0: np.ndarray
+    p1: np.ndarray
+    clearance: float
+    placed: list[tuple[np.ndarray, np.ndarray, str]] = field(default_factory=list)
+
+    @classmethod
+    def of(cls, s: Scenario, boxes: Boxes | None = None) -> ObjectCheck:
+        from coopsar.graph import WaypointGraph
+
+        graph = WaypointGraph(s)
+        return cls(
+            boxes=boxes if boxes is not None else Boxes.from_scenario(s),
+            arena_lo=np.array(s.arena.min),
+            arena_hi=np.array(s.arena.max),
+            ground=float(s.arena.min[2]),
+            node_ids=[n.id for n in s.graph.nodes],
+            node_pos=np.array([n.position for n in s.graph.nodes], dtype=np.float64).reshape(-1, 3),
+            edges=[(e.a, e.b) for e in graph.edges],
+            p0=np.array([graph.position(e.a) for e in graph.edges]).reshape(-1, 3),
+            p1=np.array([graph.position(e.b) for e in graph.edges]).reshape(-1, 3),
+            clearance=s.clearance,
+        )
+
+    def support(self, lo: np.ndarray, hi: np.ndarray) -> float:
+        """Height of the highest structure top under the footprint ``lo..hi`` not above its base."""
+        return _support(lo, hi, self.boxes, self.ground)
+
+    def problem(self, obj: Target | Clutter) -> str | None:
+        """Why ``obj`` cannot be where it is (checked against the structure, the graph and the
+        objects already :meth:`add`-ed), or ``None``."""
+        what = f"{obj.kind} {obj.id!r}"
+        lo, hi = object_envelope(obj)
+        if np.any(lo < self.arena_lo - 1e-9) or np.any(hi > self.arena_hi + 1e-9):
+            return f"{what} extends outside the arena bounds ({_fmt(lo)}..{_fmt(hi)})"
+        b = self.boxes
+        if len(b):
+            hit = np.flatnonzero(np.all(np.minimum(hi, b.hi) - np.maximum(lo, b.lo) > 1e-6, axis=1))
+            if hit.size:
+                return f"{what} intersects box {b.ids[hit[0]]!r}"
+        support = self.support(lo, hi)
+        if abs(lo[2] - support) > _REST_TOLERANCE:
+            return f"{what} does not rest on a surface: base z={lo[2]:.3f}, surface below {support:.3f}"
+        for o_lo, o_hi, label in self.placed:
+            if np.all(np.minimum(hi, o_hi) - np.maximum(lo, o_lo) > 1e-6):
+                return f"{what} intersects {label}"
+        part_lo, part_hi = object_parts(obj)
+        parts = Boxes(part_lo, part_hi, np.zeros(part_lo.shape[0], bool))
+        if self.node_pos.shape[0]:
+            near = np.flatnonzero(clearance(self.node_pos, parts) <= self.clearance)
+            if near.size:
+                return f"{what} is within the {self.clearance:.2f} m clearance of node {self.node_ids[near[0]]!r}"
+        if self.p0.shape[0]:
+            gap = segment_box_distance(self.p0, self.p1, parts).min(axis=-1)
+            bad = np.flatnonzero(gap <= self.clearance)
+            if bad.size:
+                a, e = self.edges[bad[0]]
+                return (
+                    f"{what} blocks the flight corridor of edge {a!r}-{e!r} "
+                    f"({gap[bad[0]]:.2f} m from it, clearance {self.clearance:.2f} m)"
+                )
+        return None
+
+    def add(self, obj: Target | Clutter) -> None:
+        """Count ``obj`` as placed: later objects must not intersect it."""
+        lo, hi = object_envelope(obj)
+        self.placed.append((lo, hi, f"{obj.kind} {obj.id!r}"))
+
+
+def _objects(s: Scenario, boxes: Boxes) -> list[Problem]:
+    """Targets and clutter: inside the arena, clear of structure and of each other, resting on a
+    surface, and clear of the fleet's nodes and edges by the graph clearance (the graph does not
+    know them, so an object on a corridor would be flown into)."""
+    items: list[tuple[str, Target | Clutter]] = [(f"$.targets[{i}]", t) for i, t in enumerate(s.targets)]
+    items += [(f"$.clutter[{i}]", c) for i, c in enumerate(s.clutter)]
+    if not items:
+        return []
+    check = ObjectCheck.of(s, boxes)
+    out: list[Problem] = []
+    for path, obj in items:
+        why = check.problem(obj)
+        if why is not None:
+            out.append((f"{path}.position", why))
+        check.add(obj)
+    return out
+
+
+def _support(lo: np.ndarray, hi: np.ndarray, boxes: Boxes, ground: float) -> float:
+    """Height of the highest structure top under the footprint ``lo..hi`` not above its base."""
+    if not len(boxes):
+        return ground
+    over = np.all((np.minimum(hi[:2], boxes.hi[:, :2]) - np.maximum(lo[:2], boxes.lo[:, :2])) > 1e-6, axis=1)
+    tops = boxes.hi[over & (boxes.hi[:, 2] <= lo[2] + _REST_TOLERANCE), 2]
+    return float(max(ground, *tops)) if tops.size else ground
+
+
+def _fmt(v: np.ndarray) -> str:
+    return "(" + ", ".join(f"{x:.2f}" for x in v) + ")"

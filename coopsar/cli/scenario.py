@@ -32,6 +32,8 @@ def register(cli: CommandLine) -> None:
         help="a building family instead of the open hall: rooms, aisles, pillars, clutter, mezzanine, deadends "
         "(--uavs applies; the layout, tasks and split follow from the family and seed)",
     )
+    p.add_argument("--targets", type=int, default=0, help="random targets (mannequins, boxes) to add")
+    p.add_argument("--clutter", type=int, default=0, help="random clutter objects (debris, furniture) to add")
     p.add_argument("-o", "--output", help="file to write (default: stdout)")
 
 
@@ -92,6 +94,15 @@ def _generate(args: argparse.Namespace) -> int:
             n_uavs=args.uavs, n_tasks=args.tasks, n_walls=args.walls, n_obstacles=args.obstacles, platform=args.platform
         )
         s = generate_scenario(args.seed, cfg)
+    if args.targets or args.clutter:
+        from coopsar.placement import place_objects
+        from coopsar.scenario import ScenarioError
+
+        try:
+            s = place_objects(s, args.seed, args.targets, args.clutter)
+        except (ScenarioError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
     text = json.dumps(s.model_dump(mode="json", exclude_none=True), indent=2)
     if args.output:
         with open(args.output, "w") as f:
