@@ -259,6 +259,7 @@ class ObjectCheck:
     p1: np.ndarray
     clearance: float
     placed: list[tuple[np.ndarray, np.ndarray, str]] = field(default_factory=list)
+    spacing: float = 0.0
 
     @classmethod
     def of(cls, s: Scenario, boxes: Boxes | None = None) -> ObjectCheck:
@@ -298,8 +299,8 @@ class ObjectCheck:
         if abs(lo[2] - support) > _REST_TOLERANCE:
             return f"{what} does not rest on a surface: base z={lo[2]:.3f}, surface below {support:.3f}"
         for o_lo, o_hi, label in self.placed:
-            if np.all(np.minimum(hi, o_hi) - np.maximum(lo, o_lo) > 1e-6):
-                return f"{what} intersects {label}"
+            if np.all(np.minimum(hi, o_hi) - np.maximum(lo, o_lo) > 1e-6 - self.spacing):
+                return f"{what} intersects {label}" if self.spacing == 0.0 else f"{what} is near {label}"
         part_lo, part_hi = object_parts(obj)
         parts = Boxes(part_lo, part_hi, np.zeros(part_lo.shape[0], bool))
         if self.node_pos.shape[0]:

@@ -22,6 +22,7 @@ PLUGINS: tuple[str, ...] = (
     "agents.guidance.training.cli",
     "gcs.allocation.training.cli",
     "gcs.mapping.cli",
+    "gcs.search.cli",
     "gcs.mission.cli",
     "gcs.recording.cli",
     "web.cli",

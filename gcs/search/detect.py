@@ -1,0 +1,247 @@
+"""One detection pass over a world-frame cloud: subtract, cluster, classify, localise.
+
+1. **Subtract** the known structure (:func:`gcs.search.structure.residual`).
+2. **Cluster** the rest with open3d's DBSCAN (density-based: no cluster count to guess,
+   and the sparse leftovers of misregistered walls fall out as noise).
+3. **Classify** each cluster by its oriented box: the rectangle of least area round its
+   footprint (searched over yaw; a half-seen L-shaped footprint still gives the object's
+   axes) and its height above the surface it rests on, against the known target models
+   (:data:`coopsar.objects.DEFAULT_SIZES`: the competition's targets are known objects).
+   Sizes are checked with tolerances that allow for a side the sensors did not see; a
+   cluster that fits no model (furniture, rubble) is not reported.
+4. **Localise** at the footprint centre on the support surface (the scenario's targets
+   are given that way). When an axis is seen shorter than the model, only the near face
+   was seen: the centre is put half the model's size behind that face, on the side away
+   from the sensors (the mean view direction of the cluster's points says which).
+
+The confidence of one detection grows with how well the box fits the model and with the
+number of points; :mod:`gcs.search.fusion` combines detections.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coopsar.geometry import Boxes
+from coopsar.objects import DEFAULT_SIZES
+from coopsar.scenario import Scenario
+from gcs.search.structure import residual, support_height
+
+F64 = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Detection settings.
+
+    Attributes:
+        margin: points within this of the known structure are structure, m (LiDAR noise
+            1.5 cm, altitude residual 2 cm, merge error a few cm).
+        eps: DBSCAN neighbourhood radius, m (a few map voxels: 5 cm voxels).
+        min_points: DBSCAN core-point count.
+        min_cluster: clusters with fewer points are ignored.
+        max_gap: a resting target's lowest points are at most this far above its support, m.
+        min_confidence: detections below this are dropped.
+    """
+
+    margin: float = 0.07
+    eps: float = 0.12
+    min_points: int = 6
+    min_cluster: int = 25
+    max_gap: float = 0.2
+    min_confidence: float = 0.3
+
+
+@dataclass(frozen=True)
+class Model:
+    """A target model: envelope (length >= width, height) and per-axis acceptance ranges."""
+
+    kind: str
+    pose: str | None
+    size: tuple[float, float, float]
+    length: tuple[float, float]
+    width: tuple[float, float]
+    height: tuple[float, float]
+
+
+def _models() -> tuple[Model, ...]:
+    box = DEFAULT_SIZES["box"]
+    lying = DEFAULT_SIZES["mannequin/lying"]
+    standing = DEFAULT_SIZES["mannequin/standing"]
+    return (
+        Model("box", None, box, (0.15, box[0] + 0.12), (0.05, box[1] + 0.12), (box[2] - 0.12, box[2] + 0.1)),
+        Model(
+            "mannequin",
+            "lying",
+            lying,
+            (lying[0] - 0.5, lying[0] + 0.3),
+            (0.1, lying[1] + 0.2),
+            (0.12, lying[2] + 0.15),
+        ),
+        Model(
+            "mannequin",
+            "standing",
+            standing,
+            (0.15, standing[0] + 0.25),
+            (0.05, standing[1] + 0.25),
+            (standing[2] - 0.4, standing[2] + 0.25),
+        ),
+    )
+
+
+MODELS = _models()
+
+
+@dataclass
+class Detection:
+    """One classified cluster.
+
+    Attributes:
+        kind: ``mannequin`` or ``box``.
+        pose: ``lying``/``standing`` for a mannequin, else ``None``.
+        position: footprint centre on its support surface, world frame.
+        yaw: the footprint rectangle's length axis, radians in ``[0, pi)``.
+        extent: seen ``(length, width, height)``, m.
+        points: cluster size.
+        confidence: in ``(0, 1)``.
+    """
+
+    kind: str
+    pose: str | None
+    position: tuple[float, float, float]
+    yaw: float
+    extent: tuple[float, float, float]
+    points: int
+    confidence: float
+
+
+def min_area_rectangle(xy: F64, step_deg: float = 3.0) -> tuple[float, F64, F64]:
+    """Yaw in ``[0, pi/2)`` of the least-area rectangle round ``xy`` and its ``lo``/``hi`` in that frame."""
+    best: tuple[float, float, F64, F64] | None = None
+    for deg in np.arange(0.0, 90.0, step_deg):
+        a = math.radians(deg)
+        r = xy @ np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+        lo, hi = r.min(axis=0), r.max(axis=0)
+        area = float(np.prod(hi - lo))
+        if best is None or area < best[0] - 1e-9:
+            best = (area, a, lo, hi)
+    assert best is not None
+    return best[1], best[2], best[3]
+
+
+def _fit(model: Model, seen: tuple[float, float, float]) -> float:
+    """How well a seen ``(length, width, height)`` matches ``model`` (1 perfect, 0 outside)."""
+    ranges = (model.length, model.width, model.height)
+    if not all(lo <= v <= hi for v, (lo, hi) in zip(seen, ranges, strict=True)):
+        return 0.0
+    # Height is always seen whole; length and width may be half-seen: weigh height most.
+    err = [(seen[2] - model.size[2]) / max(model.size[2], 0.1)]
+    err += [0.5 * max(0.0, seen[i] - model.size[i]) / model.size[i] for i in (0, 1)]
+    err += [0.25 * max(0.0, model.size[i] - seen[i]) / model.size[i] for i in (0, 1)]
+    return float(math.exp(-4.0 * sum(e * e for e in err)))
+
+
+def classify(seen: tuple[float, float, float]) -> tuple[Model | None, float]:
+    """The model that ``seen`` fits best, and the fit (``None, 0`` when none)."""
+    scored = [(m, _fit(m, seen)) for m in MODELS]
+    m, f = max(scored, key=lambda t: t[1])
+    return (m, f) if f > 0.0 else (None, 0.0)
+
+
+def _complete(lo: float, hi: float, size: float, view: float) -> float:
+    """Centre along one axis of an object of ``size`` seen over ``[lo, hi]`` from the ``view`` side."""
+    if hi - lo >= size - 0.02 or abs(view) < 0.05:
+        return 0.5 * (lo + hi)
+    return hi - size / 2 if view > 0 else lo + size / 2
+
+
+def describe(cluster: F64, views: F64 | None, boxes: Boxes, ground_z: float, cfg: DetectorConfig) -> Detection | None:
+    """Classify and place one cluster (``None``: it fits no target model)."""
+    zmin, zmax = float(cluster[:, 2].min()), float(cluster[:, 2].max())
+    centre = cluster[:, :2].mean(axis=0)
+    support = support_height(centre, zmin + 0.02, boxes, ground_z)
+    if zmin - support > cfg.max_gap:
+        return None  # floating: a table top, a shelf, an overhang
+    yaw, lo, hi = min_area_rectangle(cluster[:, :2] - centre)
+    ext = hi - lo
+    swap = ext[1] > ext[0]
+    if swap:
+        yaw += math.pi / 2
+        lo, hi, ext = lo[::-1] * np.array([1.0, -1.0]), hi[::-1] * np.array([1.0, -1.0]), ext[::-1]
+        lo, hi = np.minimum(lo, hi), np.maximum(lo, hi)
+    seen = (float(ext[0]), float(ext[1]), zmax - support)
+    model, fit = classify(seen)
+    if model is None:
+        return None
+    c, s = math.cos(yaw), math.sin(yaw)
+    axes = np.array([[c, s], [-s, c]])  # rows: the length axis, the width axis
+    seen_from = views is not None and views.shape[0] == cluster.shape[0]
+    v = views[:, :2].mean(axis=0) @ axes.T if seen_from else np.zeros(2)  # type: ignore[index]
+    local = np.array([_complete(lo[i], hi[i], model.size[i], float(v[i])) for i in (0, 1)])
+    xy = centre + local @ axes
+    confidence = fit * (1.0 - math.exp(-cluster.shape[0] / 60.0))
+    if confidence < cfg.min_confidence:
+        return None
+    return Detection(
+        kind=model.kind,
+        pose=model.pose,
+        position=(float(xy[0]), float(xy[1]), support),
+        yaw=float(yaw % math.pi),
+        extent=seen,
+        points=int(cluster.shape[0]),
+        confidence=float(confidence),
+    )
+
+
+def cluster_labels(points: F64, eps: float, min_points: int) -> NDArray[np.int64]:
+    """open3d DBSCAN labels (``-1``: noise)."""
+    import open3d as o3d
+
+    if points.shape[0] == 0:
+        return np.zeros(0, np.int64)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
+    return np.asarray(pcd.cluster_dbscan(eps=eps, min_points=min_points, print_progress=False), dtype=np.int64)
+
+
+def detect(
+    points: F64, scenario: Scenario, views: F64 | None = None, config: DetectorConfig | None = None
+) -> list[Detection]:
+    """Targets in a world-frame cloud ``(N, 3)`` of ``scenario``'s building.
+
+    Args:
+        points: the cloud (merged map, or one UAV's cloud placed by its prior).
+        scenario: the building: only its structure (boxes, ground, bounds) is used, never
+            its ``targets`` or ``clutter``.
+        views: ``(N, 3)`` unit directions from each point towards the sensor that saw it
+            (the merged map's normals); without them, half-seen objects are placed at the
+            middle of what was seen.
+        config: settings.
+
+    Raises:
+        ValueError: ``points`` or ``views`` of the wrong shape.
+    """
+    cfg = config or DetectorConfig()
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got shape {p.shape}")
+    if views is not None and np.shape(views) != p.shape:
+        raise ValueError(f"views must match points {p.shape}, got shape {np.shape(views)}")
+    keep = residual(p, scenario, cfg.margin)
+    rest = p[keep]
+    rest_views = None if views is None else np.asarray(views, dtype=np.float64)[keep]
+    labels = cluster_labels(rest, cfg.eps, cfg.min_points)
+    boxes = Boxes.from_scenario(scenario)
+    ground = float(scenario.arena.min[2])
+    out: list[Detection] = []
+    for lab in range(int(labels.max(initial=-1)) + 1):
+        idx = np.flatnonzero(labels == lab)
+        if idx.size < cfg.min_cluster:
+            continue
+        d = describe(rest[idx], None if rest_views is None else rest_views[idx], boxes, ground, cfg)
+        if d is not None:
+            out.append(d)
+    return out
