@@ -17,7 +17,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from coopsar import protocol as proto
-from web import errors, openapi
+from web import errors, openapi, search
 from web.routes import alerts, live, maps, missions, planner, recordings, scenarios, system, uavs
 from web.runtime import Runtime
 from web.settings import Settings
@@ -68,6 +68,7 @@ def create_app(settings: Settings, runtime: Runtime | None = None, ui: bool = Tr
     openapi.install(app)
     for r in (system, scenarios, recordings, missions, uavs, maps, alerts, live, planner):
         app.include_router(r.router)
+    search.attach(app, rt)
     if ui and importlib.util.find_spec("web.ui") is not None:
         importlib.import_module("web.ui").attach(app, rt)
     return app
