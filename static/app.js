@@ -2,6 +2,7 @@
 import { Api, PATHS } from './api.js';
 import { HeightPlot } from './plot.js';
 import { describeEvent } from './events.js';
+import { TargetList } from './targets.js';
 
 const PALETTE = ['#1f77b4', '#d62728', '#2ca02c', '#9467bd', '#ff7f0e', '#17becf', '#e377c2', '#8c564b'];
 const $ = (sel) => document.querySelector(sel);
@@ -44,6 +45,7 @@ async function signIn(token) {
   $('#role').textContent = S.role;
   $('#login').hidden = true; $('#app').hidden = false;
   S.plot = new HeightPlot($('#height-plot'));
+  if (!S.targets) S.targets = new TargetList(S, $('#progress-card'));
   await Promise.allSettled([loadCatalog(), refreshMissions(), refreshUavs(), refreshAlerts()]);
   openScene();
   connectEvents();
@@ -533,6 +535,7 @@ function handleMessage(msg) {
     if (S.wsOpenedAt && Date.now() / 1000 - S.wsOpenedAt > 1) noteLag(S.lag.events, e.t); // skip the replay
     trackEvent(e);
     addEvent(e);
+    S.targets?.onEvent(e);
     if (e.severity === 'warning' || e.severity === 'critical' || e.kind === 'alert_acknowledged') alertsSoon();
     if (e.mission_id && S.missions.has(e.mission_id) || e.kind === 'mission_created') {
       clearTimeout(missionRefresh);

@@ -31,6 +31,7 @@ from gcs.mapping.mission import home_priors
 from gcs.mission.events import Event
 from gcs.search.fusion import FINAL, Track
 from gcs.search.live import LiveSearch
+from web.scene.targets import TargetMarkers
 
 log = logging.getLogger(__name__)
 
@@ -45,9 +46,12 @@ LANDING_ABOVE_M = 0.2
 class SearchService:
     """Per-mission live searches and the published targets."""
 
-    def __init__(self, runtime: Any) -> None:
+    def __init__(self, runtime: Any, app: Any = None) -> None:
         self.rt = runtime
+        self.app = app
         self.searches: dict[str, LiveSearch] = {}
+        self.markers: TargetMarkers | None = None
+        self._marked: str | None = None
         self._live: asyncio.Task[None] | None = None
 
     # ------------------------------------------------------------------ searching
@@ -62,6 +66,19 @@ class SearchService:
         for kind, tr in events:
             who = None if tr.first_by == FINAL else tr.first_by
             self.rt.bus.publish(kind, mission_id, who, target=tr.to_json())
+            self.mark(mission_id, tr.to_json())
+
+    def mark(self, mission_id: str, target: dict[str, Any]) -> None:
+        """Show a target in the 3-D scene when the scene runs (markers of the latest mission only)."""
+        ui = getattr(getattr(self.app, "state", None), "ui", None)
+        if ui is None or not ui.started:
+            return
+        if self.markers is None:
+            self.markers = TargetMarkers(ui.scene().viser.scene)
+        if self._marked != mission_id:
+            self.markers.clear()
+            self._marked = mission_id
+        self.markers.show(target)
 
     async def search_cloud(
         self, mission_id: str, source: str, points: np.ndarray, views: np.ndarray | None, t: float
@@ -157,7 +174,9 @@ class SearchService:
                 if tr.id == target_id:
                     tr.status = status
         self.rt.bus.publish("target_reviewed", mission_id, None, target_id=target_id, status=status, by=by, note=note)
-        return next(t for t in self.targets(mission_id) if t["id"] == target_id)
+        out = next(t for t in self.targets(mission_id) if t["id"] == target_id)
+        self.mark(mission_id, out)
+        return out
 
     def delivery_point(self, target: dict[str, Any]) -> dict[str, Any] | None:
         """Where a delivery to this target would land: the nearest graph node in sight of the
@@ -193,7 +212,7 @@ def attach(app: Any, runtime: Any) -> SearchService:
     """Create the service, subscribe it to the bus and mount its routes."""
     from web.routes import targets
 
-    svc = SearchService(runtime)
+    svc = SearchService(runtime, app)
     runtime.search = svc
     runtime.bus.subscribe(svc.on_event)
     app.include_router(targets.router)
