@@ -8,8 +8,9 @@ its routes (:mod:`web.routes.targets`) and subscribes it to the runtime's event 
   are searched (:class:`gcs.search.live.LiveSearch`, in a worker thread: the drone links'
   event loop never waits on it);
 * on ``map_built`` the merged map is searched once more (the final pass);
-* every new or changed target is published as ``target_found`` / ``target_updated`` (the
-  bus persists events in the SQLite store and fans them out to the dashboards), and an
+* every new or changed target is published as ``target_found`` / ``target_updated``, one
+  the final map contradicts as ``target_withdrawn`` (the bus persists events in the SQLite
+  store and fans them out to the dashboards), and an
   operator's confirm/reject as ``target_reviewed``; a failed search as ``search_failed``
   (warning) so the operator knows the list is stale.
 
@@ -36,7 +37,7 @@ from web.scene.targets import TargetMarkers
 log = logging.getLogger(__name__)
 
 LIVE_PERIOD_S = 5.0
-TARGET_EVENTS = ("target_found", "target_updated", "target_reviewed")
+TARGET_EVENTS = ("target_found", "target_updated", "target_withdrawn", "target_reviewed")
 #: A confirmed target is offered as a delivery point at the nearest node within this
 #: horizontal distance that has a clear line to the point above the target.
 DELIVERY_WITHIN_M = 2.5
@@ -65,8 +66,9 @@ class SearchService:
     def publish(self, mission_id: str, events: list[tuple[str, Track]]) -> None:
         for kind, tr in events:
             who = None if tr.first_by == FINAL else tr.first_by
-            self.rt.bus.publish(kind, mission_id, who, target=tr.to_json())
-            self.mark(mission_id, tr.to_json())
+            body = tr.to_json()
+            self.rt.bus.publish(kind, mission_id, who, target=body)
+            self.mark(mission_id, {**body, "status": "withdrawn"} if kind == "target_withdrawn" else body)
 
     def mark(self, mission_id: str, target: dict[str, Any]) -> None:
         """Show a target in the 3-D scene when the scene runs (markers of the latest mission only)."""
@@ -81,11 +83,21 @@ class SearchService:
         self.markers.show(target)
 
     async def search_cloud(
-        self, mission_id: str, source: str, points: np.ndarray, views: np.ndarray | None, t: float
+        self,
+        mission_id: str,
+        source: str,
+        points: np.ndarray,
+        views: np.ndarray | None,
+        t: float,
+        covered: list[str] | None = None,
     ) -> list[tuple[str, Track]]:
-        """Search one world-frame cloud as ``source`` (a UAV or the final map), off the loop, and publish."""
+        """Search one world-frame cloud as ``source`` (a UAV, or :data:`FINAL` holding the
+        ``covered`` UAVs' clouds), off the loop, and publish."""
         live = self.search_for(mission_id)
-        events = await asyncio.to_thread(live.search_cloud, source, points, views, t)
+        if source == FINAL:
+            events = await asyncio.to_thread(live.final, points, views, t, covered)
+        else:
+            events = await asyncio.to_thread(live.search_cloud, source, points, views, t)
         self.publish(mission_id, events)
         return events
 
@@ -116,7 +128,9 @@ class SearchService:
             return
         try:
             points, views = await asyncio.to_thread(_read_with_normals, str(mm.merged_ply))
-            await self.search_cloud(mission_id, FINAL, points, views, self.rt.clock())
+            frames = mm.record.get("frames", {})
+            covered = [u for u, f in frames.items() if isinstance(f, dict) and f.get("registered")]
+            await self.search_cloud(mission_id, FINAL, points, views, self.rt.clock(), covered)
         except Exception as exc:
             log.exception("final search of %s failed", mission_id)
             self._failed(mission_id, exc)
@@ -149,6 +163,9 @@ class SearchService:
                 continue
             tr = dict(e.data.get("target", {}))
             if not tr.get("id"):
+                continue
+            if e.kind == "target_withdrawn":
+                out.pop(tr["id"], None)
                 continue
             prev = out.get(tr["id"], {})
             for keep in ("status", "reviewed_by", "note"):

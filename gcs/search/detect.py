@@ -10,9 +10,11 @@
    Sizes are checked with tolerances that allow for a side the sensors did not see; a
    cluster that fits no model (furniture, rubble) is not reported.
 4. **Localise** at the footprint centre on the support surface (the scenario's targets
-   are given that way). When an axis is seen shorter than the model, only the near face
-   was seen: the centre is put half the model's size behind that face, on the side away
-   from the sensors (the mean view direction of the cluster's points says which).
+   are given that way). When the axis the sensors mostly looked along (the larger
+   component of the cluster's mean view direction) is seen shorter than the model, only
+   the near face was seen: the centre is put half the model's size behind that face. A
+   short extent across the line of sight was cut by an occluder at an unknown end: the
+   middle of what was seen is kept.
 
 The confidence of one detection grows with how well the box fits the model and with the
 number of points; :mod:`gcs.search.fusion` combines detections.
@@ -46,6 +48,8 @@ class DetectorConfig:
         min_cluster: clusters with fewer points are ignored.
         max_gap: a resting target's lowest points are at most this far above its support, m.
         min_confidence: detections below this are dropped.
+        link: unclassified clusters this close (bounding-box gap, m) are tried together
+            (:func:`fragments`); below the placement gap between objects.
     """
 
     margin: float = 0.07
@@ -54,6 +58,7 @@ class DetectorConfig:
     min_cluster: int = 25
     max_gap: float = 0.2
     min_confidence: float = 0.3
+    link: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -181,7 +186,10 @@ def describe(cluster: F64, views: F64 | None, boxes: Boxes, ground_z: float, cfg
     axes = np.array([[c, s], [-s, c]])  # rows: the length axis, the width axis
     seen_from = views is not None and views.shape[0] == cluster.shape[0]
     v = views[:, :2].mean(axis=0) @ axes.T if seen_from else np.zeros(2)  # type: ignore[index]
-    local = np.array([_complete(lo[i], hi[i], model.size[i], float(v[i])) for i in (0, 1)])
+    # Only the axis the sensors looked along hides the far side (self-occlusion); a short
+    # extent across the line of sight was cut by something else, at an unknown end.
+    along = 0 if abs(v[0]) >= abs(v[1]) else 1
+    local = np.array([_complete(lo[i], hi[i], model.size[i], float(v[i]) if i == along else 0.0) for i in (0, 1)])
     xy = centre + local @ axes
     confidence = fit * (1.0 - math.exp(-cluster.shape[0] / 60.0))
     if confidence < cfg.min_confidence:
@@ -236,12 +244,50 @@ def detect(
     labels = cluster_labels(rest, cfg.eps, cfg.min_points)
     boxes = Boxes.from_scenario(scenario)
     ground = float(scenario.arena.min[2])
+
+    def look(idx: NDArray[np.int64]) -> Detection | None:
+        return describe(rest[idx], None if rest_views is None else rest_views[idx], boxes, ground, cfg)
+
     out: list[Detection] = []
+    left: list[NDArray[np.int64]] = []
     for lab in range(int(labels.max(initial=-1)) + 1):
         idx = np.flatnonzero(labels == lab)
-        if idx.size < cfg.min_cluster:
-            continue
-        d = describe(rest[idx], None if rest_views is None else rest_views[idx], boxes, ground, cfg)
+        d = look(idx) if idx.size >= cfg.min_cluster else None
+        if d is not None:
+            out.append(d)
+        else:
+            left.append(idx)
+    for group in fragments(rest, left, cfg.link):
+        d = look(np.concatenate(group)) if sum(g.size for g in group) >= cfg.min_cluster else None
         if d is not None:
             out.append(d)
     return out
+
+
+def fragments(points: F64, clusters: list[NDArray[np.int64]], link: float) -> list[list[NDArray[np.int64]]]:
+    """Groups of two or more unclassified clusters whose bounding boxes are within ``link`` m.
+
+    A half-occluded person is often seen as pieces (legs, torso, head apart where the
+    occluded strip between them left no returns); each piece fits no model, their union
+    does. Objects placed apart by more than ``link`` are never joined.
+    """
+    if len(clusters) < 2:
+        return []
+    lo = np.array([points[c].min(axis=0) for c in clusters])
+    hi = np.array([points[c].max(axis=0) for c in clusters])
+    gap = np.maximum(np.maximum(lo[:, None] - hi[None], lo[None] - hi[:, None]), 0.0)
+    near = np.sqrt((gap * gap).sum(axis=-1)) <= link
+    parent = list(range(len(clusters)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for i, j in zip(*np.nonzero(np.triu(near, 1)), strict=True):
+        parent[root(int(i))] = root(int(j))
+    groups: dict[int, list[NDArray[np.int64]]] = {}
+    for i, c in enumerate(clusters):
+        groups.setdefault(root(i), []).append(c)
+    return [g for g in groups.values() if len(g) > 1]

@@ -65,7 +65,7 @@ def fly_and_search(scenario: Scenario, seed: int = 0, period: float = 5.0, scan_
     pts = np.concatenate([apply(fleet.frames[u].pose, both[u][0]) for u in reg])
     views = np.concatenate([both[u][1] @ fleet.frames[u].pose[:3, :3].T for u in reg])
     t0 = time.perf_counter()
-    live.final(pts, views, t)
+    live.final(pts, views, t, covered=reg)
     final_s = time.perf_counter() - t0
     return {
         "tracks": live.tracker.current(),

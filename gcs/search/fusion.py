@@ -10,7 +10,8 @@ confidence-weighted vote. Its confidence is ``1 - prod(1 - c_i)`` over the sourc
 UAVs that independently see the same thing make it surer than either alone.
 
 :meth:`TargetTracker.update` returns what changed as ``("target_found" | "target_updated",
-track)`` pairs, the events the server publishes.
+track)`` pairs, the events the server publishes; :meth:`TargetTracker.supersede` (after the
+final map) ``("target_withdrawn", track)`` for live-only tracks the final map contradicts.
 """
 
 from __future__ import annotations
@@ -155,6 +156,24 @@ class TargetTracker:
             p = np.array([d.position for d in dets])
             tr.position = tuple(float(v) for v in (w @ p) / w.sum())  # type: ignore[assignment]
         tr.confidence = float(1.0 - np.prod([1.0 - min(d.confidence, 0.99) for d in dets]))
+
+    def supersede(self, sources: list[str]) -> list[tuple[str, Track]]:
+        """The final map holds ``sources``' clouds (registered): their live detections of what the
+        final map did not find are withdrawn (``target_withdrawn`` once a track has no source
+        left). Live clouds are placed by the prior, the final map by the registration: where
+        they disagree, the final map is right. Tracks the final map found keep their sources
+        (who saw it, and when)."""
+        events: list[tuple[str, Track]] = []
+        for tr in self.tracks:
+            if FINAL in tr.sources or not tr.sources:
+                continue
+            for src in sources:
+                tr.sources.pop(src, None)
+            if tr.sources:
+                self._refresh(tr)
+            else:
+                events.append(("target_withdrawn", tr))
+        return events
 
     def current(self, final_only: bool = False) -> list[Track]:
         """Tracks with any source (``final_only``: those the final merged map holds), not rejected."""

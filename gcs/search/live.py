@@ -115,10 +115,8 @@ class LiveSearch:
         finally:
             self._busy = False
 
-    def final(self, points: F64, views: F64 | None, t: float) -> list[Event]:
-        """Search the final merged (world-frame) map."""
-        return self.search_cloud(FINAL, points, views, t)
-
-    async def final_async(self, points: F64, views: F64 | None, t: float) -> list[Event]:
-        """:meth:`final` in a worker thread."""
-        return await asyncio.to_thread(self.final, points, views, t)
+    def final(self, points: F64, views: F64 | None, t: float, covered: list[str] | None = None) -> list[Event]:
+        """Search the final merged (world-frame) map that holds the clouds of ``covered`` UAVs
+        (default: every UAV searched live); their live-only tracks are then superseded."""
+        events = self.search_cloud(FINAL, points, views, t)
+        return events + self.tracker.supersede(list(self._searched) if covered is None else covered)

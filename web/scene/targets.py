@@ -1,6 +1,7 @@
 """Target markers in the 3-D scene: a box the size of the kind at each detected target, a label
 with kind, id and confidence, coloured by the operator's review (detected magenta, a colour
-nothing else in the scene uses; confirmed green; a rejected target's marker is removed)."""
+nothing else in the scene uses; confirmed green; the marker of a rejected or withdrawn target
+is removed)."""
 
 from __future__ import annotations
 
@@ -41,7 +42,7 @@ class TargetMarkers:
             if old is not None:
                 old[0].remove()  # the label is its child: removed with it
             status = target.get("status", "detected")
-            if status == "rejected":
+            if status in ("rejected", "withdrawn"):
                 return
             length, width, height = _size(target)
             x, y, z = (float(v) for v in target["position"])

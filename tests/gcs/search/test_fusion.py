@@ -77,3 +77,15 @@ def test_the_live_search_finds_targets_in_a_streamed_cloud_without_blocking_the_
     clutter = [o for o in objs if isinstance(o, Clutter)]
     assert not any(math.dist(o.position, tr.position) < 0.3 for o in clutter for _, tr in events)
     assert live.due(builder) == []  # nothing new since
+
+
+def test_the_final_map_withdraws_what_only_a_prior_placed_cloud_showed() -> None:
+    tr = TargetTracker()
+    tr.update("uav1", [_det(2.0, 2.0), _det(5.0, 1.0)], 5.0)  # 5.0 is a misplaced wall strip
+    tr.update("uav3", [_det(8.0, 4.0)], 6.0)  # uav3 was not registered: not in the final map
+    tr.update(FINAL, [_det(2.02, 2.0, conf=0.9)], 30.0)
+    events = tr.supersede(["uav1"])
+    assert [(e, t.position[0]) for e, t in events] == [("target_withdrawn", 5.0)]
+    kept = sorted(t.position[0] for t in tr.current())
+    assert kept == [2.02, 8.0]
+    assert next(t for t in tr.current() if t.position[0] == 2.02).seen_by == ["uav1"]  # who saw it is kept
