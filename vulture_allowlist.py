@@ -108,6 +108,9 @@ _.scipy  # gcs/mapping/bench.py
 _.decide_async  # gcs/allocation/auto.py: the awaitable decision docs/ARCHITECTURE.md names
 _.add_to_viser  # gcs/mapping/export.py: documented placement of a map cloud in viser
 _.from_nodes  # sim/envs/config.py: GoalSequence from node ids, beside RandomGoals and GraphWalk
+_.extent  # gcs/search/detect.py: the seen size of a detection, for diagnosis (docs: Search)
+_.on_final_map  # web/routes/targets.py: a response field of TargetOut
+_.reviewed_by  # web/routes/targets.py: a response field of TargetOut
 
 # Not reviewed here: in modules that concurrent work (issue 26's onboard-loop split, the
 # scene UI) is rewriting; to be deleted or kept by that work.
