@@ -6,10 +6,11 @@ best the ground station has; SLAM drift over one flight is centimetres) and sear
 (:func:`gcs.search.detect.detect`). The detections go to one :class:`TargetTracker`. At
 mission end the merged map is searched as the :data:`gcs.search.fusion.FINAL` source.
 
-Detection takes around a second on a full cloud, so :meth:`LiveSearch.update` snapshots
-the clouds on the caller's thread (the builder is not thread-safe) and runs the search in a
-worker thread (``asyncio.to_thread``): the event loop that carries the drone links never
-waits on it. One update runs at a time; a call while one is running returns no events.
+Detection takes up to a second on a full cloud, so :meth:`LiveSearch.update` copies the
+clouds and searches them in a worker thread (``asyncio.to_thread``; the builder holds its
+own lock, so the copy is safe beside the threads that add scans): the event loop that
+carries the drone links never waits on it. One update runs at a time; a call while one is
+running returns no events.
 """
 
 from __future__ import annotations
@@ -107,11 +108,7 @@ class LiveSearch:
             return []
         self._busy = True
         try:
-            events: list[Event] = []
-            for u in self.due(builder):
-                pts, views = self.snapshot(builder, u)
-                events += await asyncio.to_thread(self.search_uav, u, pts, views, t)
-            return events
+            return await asyncio.to_thread(self.step, builder, t)
         finally:
             self._busy = False
 
