@@ -98,10 +98,10 @@ class TargetTracker:
         replace the ones it gave before (its cloud has only grown since).
         """
         events: list[tuple[str, Track]] = []
+        before = {tr.id: (tr.kind, tr.position, tr.confidence, set(tr.sources)) for tr in self.tracks}
         for tr in self.tracks:
             tr.sources.pop(source, None)
         touched: dict[str, Track] = {}
-        before = {tr.id: (tr.kind, tr.position, tr.confidence) for tr in self.tracks}
         for d in sorted(detections, key=lambda d: -d.confidence):
             tr = self._nearest(d, exclude=touched)
             if tr is None:
@@ -126,9 +126,10 @@ class TargetTracker:
             if tr.id not in before:
                 events.append(("target_found", tr))
             else:
-                kind, pos, conf = before[tr.id]
+                kind, pos, conf, sources = before[tr.id]
                 moved = math.dist(pos, tr.position) > self.config.move
-                if moved or kind != tr.kind or abs(conf - tr.confidence) > 0.02:
+                new_source = source not in sources  # a new UAV, or the final map, has seen it
+                if moved or new_source or kind != tr.kind or abs(conf - tr.confidence) > 0.02:
                     events.append(("target_updated", tr))
         return events
 

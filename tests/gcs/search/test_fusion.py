@@ -89,3 +89,12 @@ def test_the_final_map_withdraws_what_only_a_prior_placed_cloud_showed() -> None
     kept = sorted(t.position[0] for t in tr.current())
     assert kept == [2.02, 8.0]
     assert next(t for t in tr.current() if t.position[0] == 2.02).seen_by == ["uav1"]  # who saw it is kept
+
+
+def test_a_new_source_is_an_update_even_when_nothing_moved() -> None:
+    tr = TargetTracker()
+    tr.update("uav1", [_det(2.0, 2.0, conf=0.99)], 1.0)
+    tr.update("uav2", [_det(2.0, 2.0, conf=0.99)], 2.0)
+    ev = tr.update(FINAL, [_det(2.0, 2.0, conf=0.99)], 3.0)  # confidence ~1 already: only the source is new
+    assert [e for e, _ in ev] == ["target_updated"] and ev[0][1].to_json()["on_final_map"]
+    assert tr.update(FINAL, [_det(2.0, 2.0, conf=0.99)], 4.0) == []  # the same again: nothing new
