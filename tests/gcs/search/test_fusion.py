@@ -14,6 +14,7 @@ from gcs.search.fusion import FINAL, TargetTracker
 from gcs.search.live import LiveSearch
 from tests.gcs.search.synthetic import scene_cloud
 from tests.sim.sensors.test_targets import hall
+from tests.web.test_integration import run_async
 
 
 def _det(x: float, y: float, kind: str = "box", conf: float = 0.6) -> Detection:
@@ -67,7 +68,7 @@ def test_the_live_search_finds_targets_in_a_streamed_cloud_without_blocking_the_
         await task
         return events, ticks
 
-    events, ticks = asyncio.run(run())
+    events, ticks = run_async(run())
     assert ticks > 1  # the loop kept running while the search ran in its worker thread
     kinds = sorted((t.kind, t.pose) for e, t in events if e == "target_found")
     assert kinds == [("box", None), ("mannequin", "lying"), ("mannequin", "standing")]
