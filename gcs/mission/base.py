@@ -486,10 +486,19 @@ class Mission(Replanning, PlannedDispatch):
         self.emit("task_completed", uav_id, task=t.id, node=t.node, done=done, total=len(self.tasks))
 
     def _finish(self, u: UavRecord, request_id: int | None = None) -> list[Command]:
+        """Park ``u`` at its final node and tell it the mission is over for it.
+
+        A finished UAV keeps asking for work (each request is answered again with
+        ``mission_complete``), so ``uav_finished`` is emitted only on the way into the
+        phase: once per UAV per mission (the phase is stored, so also across a restart),
+        not once per repeated request.
+        """
+        first = u.phase != "finished"
         u.phase = "finished"
-        self._save_uav(u)
         self.trajectories[u.id] = self._plan(u.id, [u.node], self.clock(), PARKED_S)
-        self.emit("uav_finished", u.id, node=u.node, travelled=round(u.travelled, 3))
+        if first:
+            self._save_uav(u)
+            self.emit("uav_finished", u.id, node=u.node, travelled=round(u.travelled, 3))
         self._check_complete()
         done = proto.MissionComplete(mission_id=self.id, reason="no tasks left; land and stay", request_id=request_id)
         return [(u.id, done)]

@@ -205,3 +205,25 @@ def test_a_uav_that_never_connected_is_not_planned_for(rig, allocator: str) -> N
     assert [e for e in rig.kinds("uav_waiting") if e.uav_id == "uav1"] == []
     state, rows, _ = m._allocation_state(["uav1"])
     assert rows == ["uav1"] and state.n_uavs == 1
+
+
+def test_uav_finished_is_logged_once_per_uav_however_often_a_finished_uav_asks(rig) -> None:
+    m = rig.mission("mapping")
+    fleet = rig.fleet(m)
+    fleet.connect_all()
+    fleet.deliver(m.start())
+    for u in m.uavs:
+        fleet.request(u)
+    while not rig.kinds("uav_finished") and m.state == MissionState.RUNNING:
+        assert fleet.step(), "the fleet settled before any UAV finished"
+    assert m.state == MissionState.RUNNING, "the first UAV to finish must leave the other one flying"
+    first = rig.kinds("uav_finished")[0].uav_id
+    for rid in range(3):  # parked, it keeps asking and is told mission_complete each time...
+        answer = m.handle_request(first, proto.TaskRequest(request_id=100 + rid))
+        assert isinstance(answer[0][1], proto.MissionComplete)
+    fleet.run()
+    assert m.state == MissionState.COMPLETED
+    finished = Counter(e.uav_id for e in rig.kinds("uav_finished"))
+    assert finished == dict.fromkeys(m.uavs, 1)  # ...but the event is logged once per UAV
+    stored = Counter(e.uav_id for e in rig.store.events(m.id) if e.kind == "uav_finished")
+    assert stored == finished
