@@ -24,8 +24,9 @@ from fastapi.responses import RedirectResponse
 from fastapi.staticfiles import StaticFiles
 
 from web.scene.config import SceneConfig
-from web.scene.map_source import completed_with_maps, mission_map, odom_to_world
+from web.scene.map_source import FINAL_STATES, completed_with_maps, mission_map, odom_to_world
 from web.scene.proxy import ViewRegistry, scene_router
+from web.scene.replay import MissionReplay
 from web.scene.server import SceneServer
 
 log = logging.getLogger(__name__)
@@ -85,6 +86,8 @@ class OperatorUi:
                 scene.list_maps = lambda: completed_with_maps(self.runtime)
                 scene.load_map_fn = lambda mid: mission_map(self.runtime, mid)
                 scene.stored_file_fn = self._stored_file
+                scene.list_replays = self._replayable
+                scene.load_replay_fn = self._load_replay
                 scene.start()
                 self._scene = scene
                 loop = getattr(rt, "loop", None)
@@ -95,6 +98,26 @@ class OperatorUi:
     def _stored_file(self, mission_id: str, name: str) -> Path | None:
         mm = self.runtime.stored_map(mission_id)
         return None if mm is None else mm.files.get(name)
+
+    def _replayable(self) -> list[str]:
+        """Every ended mission of the database (earlier runs included), oldest first."""
+        return [r.id for r in self.runtime.store.missions() if str(getattr(r.state, "value", r.state)) in FINAL_STATES]
+
+    def _load_replay(self, mission_id: str) -> MissionReplay:
+        """A mission's timeline from the store and the scan log; unreadable scans are announced."""
+        replay = MissionReplay.load(self.runtime.store, self.runtime.scanlog, mission_id)
+        if replay.unreadable_scans:
+            n = replay.unreadable_scans
+            self._call_in_app(
+                lambda: self.runtime.bus.publish(
+                    "scans_unreadable",
+                    mission_id,
+                    None,
+                    scans=n,
+                    message=f"the replay of {mission_id} lacks {n} stored scans that could not be read",
+                )
+            )
+        return replay
 
     def _call_in_app(self, fn: Any) -> Any:
         """Run ``fn`` on the app's event loop (where the runtime's state lives) and wait."""

@@ -47,8 +47,9 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from coopsar.graph import WaypointGraph
-from coopsar.scenario import ScenarioError, parse_scenario
-from gcs.mission.records import Event
+from coopsar.protocol import ScanFrame
+from coopsar.scenario import Scenario, ScenarioError, parse_scenario
+from gcs.mission.records import Event, MissionRecord
 from gcs.recording.schemas import (
     FLOAT32,
     LINE_LIST,
@@ -107,6 +108,27 @@ def mission_events(store: Store, mission_id: str) -> list[Event]:
         if len(page) < _EVENT_PAGE:
             return out
         since = page[-1].seq
+
+
+def stored_mission(store: Store, mission_id: str) -> tuple[MissionRecord, Scenario]:
+    """The stored record of a mission and the scenario it ran (as stored with it).
+
+    Raises:
+        UnknownMission: the store has no such mission.
+        ValueError: its stored scenario is missing or no longer parses.
+    """
+    try:
+        record = store.mission(mission_id)
+    except KeyError:
+        have = ", ".join(m.id for m in store.missions()) or "none"
+        raise UnknownMission(f"no mission {mission_id!r} in the store; it has: {have}") from None
+    try:
+        scenario = parse_scenario(store.scenario(record.scenario_id), f"mission {mission_id}")
+    except KeyError:
+        raise ValueError(f"mission {mission_id}: its scenario {record.scenario_id} is not in the store") from None
+    except ScenarioError as exc:
+        raise ValueError(f"mission {mission_id}: its stored scenario does not parse: {exc}") from None
+    return record, scenario
 
 
 def _log(e: Event) -> dict[str, Any]:
@@ -190,11 +212,24 @@ def _event_items(events: list[Event], graph: WaypointGraph) -> Iterator[_Item]:
             yield e.t, 2, "/tasks", "foxglove.SceneUpdate", {"deletions": [], "entities": [entity]}
 
 
-def _scan_items(scans: ScanLog, mission_id: str, uav_id: str, unreadable: list[int]) -> Iterator[_Item]:
+def timed_scans(
+    scans: ScanLog, mission_id: str, uav_id: str, unreadable: list[int]
+) -> Iterator[tuple[float, ScanFrame]]:
+    """One UAV's stored scans in order, each with its time on the mission's timeline.
+
+    The time is the server clock when the scan was stored (``received``), else the frame's
+    own stamp (scans indexed before that column existed). Unreadable index rows are skipped;
+    their count is appended to ``unreadable`` once the scans are exhausted.
+    """
     stats: list[ReplayStats] = []
-    frame_id = f"{uav_id}/odom"
     for f, received in scans.replay_timed(mission_id, stats, uav_id=uav_id):
-        t = received if received is not None else f.stamp
+        yield (received if received is not None else f.stamp), f
+    unreadable.append(stats[0].unreadable if stats else 0)
+
+
+def _scan_items(scans: ScanLog, mission_id: str, uav_id: str, unreadable: list[int]) -> Iterator[_Item]:
+    frame_id = f"{uav_id}/odom"
+    for t, f in timed_scans(scans, mission_id, uav_id, unreadable):
         x, y, z, yaw = f.pose
         p = pose(x, y, z, yaw)
         yield (
@@ -214,7 +249,6 @@ def _scan_items(scans: ScanLog, mission_id: str, uav_id: str, unreadable: list[i
             "data": base64.b64encode(data).decode("ascii"),
         }
         yield t, 1, f"/uav/{uav_id}/scan", "foxglove.PointCloud", cloud
-    unreadable.append(stats[0].unreadable if stats else 0)
 
 
 def export_mission(store: Store, scans: ScanLog, mission_id: str, path: str | Path) -> RecordingStats:
@@ -225,17 +259,7 @@ def export_mission(store: Store, scans: ScanLog, mission_id: str, path: str | Pa
         ValueError: its stored scenario is missing or no longer parses.
         OSError: ``path`` cannot be written.
     """
-    try:
-        record = store.mission(mission_id)
-    except KeyError:
-        have = ", ".join(m.id for m in store.missions()) or "none"
-        raise UnknownMission(f"no mission {mission_id!r} in the store; it has: {have}") from None
-    try:
-        scenario = parse_scenario(store.scenario(record.scenario_id), f"mission {mission_id}")
-    except KeyError:
-        raise ValueError(f"mission {mission_id}: its scenario {record.scenario_id} is not in the store") from None
-    except ScenarioError as exc:
-        raise ValueError(f"mission {mission_id}: its stored scenario does not parse: {exc}") from None
+    record, scenario = stored_mission(store, mission_id)
     graph = WaypointGraph(scenario)
     events = mission_events(store, mission_id)
     t0 = events[0].t if events else record.created

@@ -29,9 +29,10 @@ import httpx
 import websockets
 from fastapi import APIRouter, HTTPException, Request, WebSocket, WebSocketDisconnect
 from fastapi.responses import Response
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 from websockets.asyncio.client import ClientConnection
 
+from web.scene.replay_view import ReplayPanel
 from web.scene.server import TICKET_HEADER, SceneServer
 from web.schemas import ErrorOut
 
@@ -116,6 +117,29 @@ class InspectIn(BaseModel):
     mission_id: str
 
 
+class ReplayOut(BaseModel):
+    """What a scene tab's replay shows now (``mission_id`` None: no replay open).
+
+    ``markers`` are the positions of the drawn UAV markers (world frame, m) and ``points``
+    the cloud points drawn, both read from the scene the server holds for that tab.
+    """
+
+    mission_id: str | None = None
+    t: float | None = Field(None, description="time on the timeline, s since the mission's first event")
+    duration: float | None = Field(None, description="length of the timeline, s")
+    points: int = Field(0, description="cloud points drawn now (scans stored up to t)")
+    total_points: int = Field(0, description="cloud points at the end of the timeline")
+    scans: dict[str, int] = Field(default_factory=dict, description="scans stored up to t, per UAV")
+    markers: dict[str, list[float]] = Field(default_factory=dict, description="UAV marker positions, m")
+    yaw: dict[str, float] = Field(default_factory=dict, description="UAV headings, rad")
+    paths: dict[str, list[str]] = Field(default_factory=dict, description="planned nodes not yet reached")
+    nodes: dict[str, str] = Field(default_factory=dict, description="node -> assigned or visited")
+    done: int = 0
+    tasks: int = 0
+    playing: bool = False
+    speed: str = "1x"
+
+
 def _bearer(request: Request) -> str:
     header = request.headers.get("authorization", "")
     scheme, _, token = header.partition(" ")
@@ -192,6 +216,46 @@ def scene_router(
         if not scene.open_map_for_view(view_id, body.mission_id):
             raise HTTPException(409, "the scene tab is not connected yet")
         return {"opened": body.mission_id}
+
+    def _replay_panel(view_id: str, request: Request) -> ReplayPanel:
+        if authorise(_bearer(request)) is None:
+            raise HTTPException(401, "invalid token", headers={"WWW-Authenticate": "Bearer"})
+        if not views.known(view_id):
+            raise HTTPException(404, "unknown or expired view")
+        panel = get_scene().replay_panel_for_view(view_id)
+        if panel is None:
+            raise HTTPException(409, "the scene tab is not connected yet")
+        return panel
+
+    @router.post(
+        "/ui/scene/views/{view_id}/replay",
+        response_model=ReplayOut,
+        tags=["ui"],
+        responses={
+            401: {"model": ErrorOut},
+            404: {"model": ErrorOut, "description": "Unknown or expired view"},
+            409: {"model": ErrorOut},
+            422: {"model": ErrorOut, "description": "The mission named has not ended or cannot be replayed"},
+        },
+    )
+    def open_replay(view_id: str, body: InspectIn, request: Request) -> ReplayOut:
+        """Open a past mission's flight replay (timeline at 0 s) in the scene tab owning ``view_id``."""
+        panel = _replay_panel(view_id, request)
+        if body.mission_id not in get_scene().replayable_missions():
+            raise HTTPException(422, f"no ended mission {body.mission_id!r} in this database")
+        if not panel.open(body.mission_id):
+            raise HTTPException(422, f"the flight of {body.mission_id!r} cannot be replayed: {panel.status.content}")
+        return ReplayOut(**panel.describe())
+
+    @router.get(
+        "/ui/scene/views/{view_id}/replay",
+        response_model=ReplayOut,
+        tags=["ui"],
+        responses={401: {"model": ErrorOut}, 404: {"model": ErrorOut}, 409: {"model": ErrorOut}},
+    )
+    def replay_state(view_id: str, request: Request) -> ReplayOut:
+        """What the replay of the scene tab owning ``view_id`` shows now (time, points, UAV markers)."""
+        return ReplayOut(**_replay_panel(view_id, request).describe())
 
     @router.get("/viser/{view_id}/", include_in_schema=False)
     async def viser_page(request: Request, view_id: str) -> Response:

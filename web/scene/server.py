@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import viser
@@ -41,13 +41,18 @@ from web.scene.edits import EditRefused, EditResult, GraphEdit
 from web.scene.graph_view import GraphView
 from web.scene.map_view import MissionMap
 from web.scene.panels import EditorPanel, InspectPanel
+from web.scene.replay_view import ReplayPanel
 from web.scene.uav_view import UavView
+
+if TYPE_CHECKING:
+    from web.scene.replay import MissionReplay
 
 log = logging.getLogger(__name__)
 
 Role = str
 MapLister = Callable[[], list[str]]
 MapLoader = Callable[[str], MissionMap]
+ReplayLoader = Callable[[str], "MissionReplay"]
 EditNotice = Callable[[EditResult | None, str], None]
 CallInApp = Callable[[Callable[[], Any]], Any]
 """Runs a function where the app's state lives (its event loop) and returns the result."""
@@ -61,6 +66,7 @@ class ClientInfo:
     view_id: str | None
     editor: EditorPanel | None = None
     inspect: InspectPanel | None = None
+    replay: ReplayPanel | None = None
     connected_at: float = field(default_factory=time.time)
 
 
@@ -155,7 +161,11 @@ class SceneServer:
         self.load_map_fn: MapLoader | None = None
         self.stored_file_fn: Callable[[str, str], Path | None] | None = None
         """(mission, file name) -> a stored map file (``merged.pcd``, ``uav1.ply``...) or None."""
+        self.list_replays: MapLister = list
+        """Missions of the history that can be replayed (ended ones), oldest first."""
+        self.load_replay_fn: ReplayLoader | None = None
         self.live_clouds_visible = True
+        self._replaying: set[int] = set()
         self._edit_notices: list[EditNotice] = []
         self._admissions = _Admissions()
         self._lock = threading.RLock()
@@ -268,13 +278,17 @@ class SceneServer:
             if role == "operator":
                 info.editor = EditorPanel(client, self)
             info.inspect = InspectPanel(client, self)
+            info.replay = ReplayPanel(client, self)
         except Exception:
             log.exception("building panels for client %s failed", client.client_id)
 
     def _client_disconnected(self, client: viser.ClientHandle) -> None:
         self._admissions.forget(client.client_id)
         with self._lock:
-            self.clients.pop(client.client_id, None)
+            info = self.clients.pop(client.client_id, None)
+        if info is not None and info.replay is not None:
+            info.replay.stop()
+        self.replay_ended(client.client_id)
 
     def role_of(self, client_id: int) -> Role | None:
         """The role of a connected client; None for a connection that was never admitted."""
@@ -385,10 +399,72 @@ class SceneServer:
             return []
 
     def set_live_clouds_visible(self, visible: bool) -> None:
-        """Show or hide every UAV's live cloud (one shared set: this is the scene's switch)."""
+        """Show or hide every UAV's live cloud (one shared set: this is the scene's switch).
+
+        While any client replays a past mission the live clouds stay hidden; the switch's
+        setting applies again once the last replay is closed.
+        """
         self.live_clouds_visible = bool(visible)
+        self._apply_live_clouds()
+
+    def _apply_live_clouds(self) -> None:
+        with self._lock:
+            shown = self.live_clouds_visible and not self._replaying
         for uav in self.editor.scenario.uavs:
-            self.clouds.set_visible(uav.id, self.live_clouds_visible)
+            self.clouds.set_visible(uav.id, shown)
+
+    @property
+    def live_clouds_shown(self) -> bool:
+        """Whether the live clouds are drawn now (the switch on and no replay open)."""
+        with self._lock:
+            return self.live_clouds_visible and not self._replaying
+
+    # -- replays ---------------------------------------------------------------------
+    def replayable_missions(self) -> list[str]:
+        try:
+            return list(self.list_replays())
+        except Exception:
+            log.exception("listing replayable missions failed")
+            return []
+
+    def load_replay(self, mission_id: str) -> MissionReplay:
+        """A past mission's timeline (:class:`web.scene.replay.MissionReplay`).
+
+        Raises:
+            LookupError: no history is attached, or it has no such mission.
+            ValueError: the mission's stored scenario does not parse.
+        """
+        if self.load_replay_fn is None:
+            raise LookupError("no mission history is attached")
+        return self.load_replay_fn(mission_id)
+
+    def replay_started(self, client_id: int) -> None:
+        """A client opened a replay: the live clouds hide until every replay is closed."""
+        with self._lock:
+            self._replaying.add(client_id)
+        self._apply_live_clouds()
+
+    def replay_ended(self, client_id: int) -> None:
+        with self._lock:
+            if client_id not in self._replaying:
+                return
+            self._replaying.discard(client_id)
+        self._apply_live_clouds()
+
+    def replay_panel_for_view(self, view_id: str) -> ReplayPanel | None:
+        """The replay timeline of the browser tab that owns ``view_id`` (None: not connected)."""
+        found = self.client_for_view(view_id)
+        return None if found is None else found[1].replay
+
+    def open_replay_for_view(self, view_id: str, mission_id: str) -> bool:
+        """Open a past mission's replay in the browser tab that owns ``view_id``."""
+        panel = self.replay_panel_for_view(view_id)
+        if panel is None:
+            return False
+        panel.refresh()
+        if mission_id in panel.mission.options:
+            panel.mission.value = mission_id
+        return panel.open(mission_id)
 
     def stored_file(self, mission_id: str, name: str) -> Path | None:
         """A file of a mission's stored merged map, or None (no store attached, not merged)."""
