@@ -28,6 +28,8 @@ _.prior_rot_err_deg  # gcs/mapping/bench.py: the benchmark's JSON
 _.prior_trans_err_m  # gcs/mapping/bench.py
 _.rmse_m  # gcs/mapping/bench.py
 _.plan_statuses  # web/bench.py: the benchmark's JSON
+_.total_points  # web/scene/proxy.py: ReplayOut, a REST response
+_.markers  # web/scene/proxy.py: ReplayOut
 _.plan_waited_p50_s  # web/bench.py
 _.scene_msg_s  # web/bench.py
 _.first_plan_ms  # web/routes/planner.py: a REST response field
@@ -88,6 +90,7 @@ _.install_signal_handlers  # web/server.py: uvicorn's server hook
 _.should_exit  # web/server.py: uvicorn's server flag
 _.expand_by_default  # web/scene/panels.py: viser GUI folder option
 _.wxyz  # web/scene/uav_view.py: viser scene node pose
+_.disabled  # web/scene/replay_view.py: a viser GUI control's state, sent to the client
 _.websocket_path  # web/scene/proxy.py: a route's path parameter
 _.daemon_threads  # tests/demo/test_relay.py: socketserver option
 _.__getattr__  # agents/altitude/__init__.py: module-level lazy attribute hook (PEP 562)

@@ -25,6 +25,7 @@ export const PATHS = {
   mapPly: (id) => `/api/maps/${encodeURIComponent(id)}/map.ply`,
   sceneViews: '/ui/scene/views',
   sceneInspect: (view) => `/ui/scene/views/${encodeURIComponent(view)}/inspect`,
+  sceneReplay: (view) => `/ui/scene/views/${encodeURIComponent(view)}/replay`,
   events: '/ws/events',
 };
 

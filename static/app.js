@@ -159,6 +159,9 @@ function renderMissions() {
       cells.push(el('button', { type: 'button', dataset: { action: 'inspect', mission: m.id }, onclick: () => inspectMap(m.id) }, 'Open map'));
       cells.push(el('button', { type: 'button', dataset: { action: 'ply', mission: m.id }, onclick: () => downloadPly(m.id) }, 'PLY'));
     }
+    if (m.state === 'completed' || m.state === 'aborted') {
+      cells.push(el('button', { type: 'button', title: 'Replay the flight in the 3-D scene (timeline in the panel)', dataset: { action: 'replay', mission: m.id }, onclick: () => replayFlight(m.id) }, 'Replay'));
+    }
     if (m.state !== 'draft') {
       cells.push(el('button', { type: 'button', title: 'MCAP recording (opens in Foxglove)', dataset: { action: 'mcap', mission: m.id }, onclick: () => downloadFile(PATHS.recording(m.id), `coopsar_${m.id}.mcap`) }, 'MCAP'));
     }
@@ -585,6 +588,13 @@ async function inspectMap(missionId) {
   if (!S.view) return;
   try { await S.api.post(PATHS.sceneInspect(S.view), { mission_id: missionId }); logLocal(`opened the map of ${missionId} in the 3-D scene`); }
   catch (e) { logLocal(`cannot open the map of ${missionId}: ${e.message}`, 'fault'); }
+}
+async function replayFlight(missionId) {
+  if (!S.view) return;
+  try {
+    const r = await S.api.post(PATHS.sceneReplay(S.view), { mission_id: missionId });
+    logLocal(`replaying ${missionId} in the 3-D scene (${r.duration.toFixed(1)} s of flight): Play, the time slider and the speed are in the panel's Replay folder`);
+  } catch (e) { logLocal(`cannot replay ${missionId}: ${e.message}`, 'fault'); }
 }
 async function downloadFile(url, name) {
   try {

@@ -25,10 +25,14 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_ctrl_c_prints_the_report(tmp_path: Path) -> None:
-    env = {**os.environ, "BROWSER": "true", "PYTHONUNBUFFERED": "1"}
+    # faulthandler: if the demo does not exit, SIGABRT makes it print where each thread is stuck.
+    env = {**os.environ, "BROWSER": "true", "PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"}
     cmd = [sys.executable, "-m", "coopsar", "demo", "--scenario", "sapience", "--missions", "mapping"]
     cmd += ["--run-dir", str(tmp_path / "run")]
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # stderr to a file, not a pipe read only at the end: a full pipe would block the demo's writes.
+    err_path = tmp_path / "demo.stderr"
+    err = err_path.open("w")
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=err, text=True)
     lines: list[str] = []
     connected = threading.Event()
 
@@ -46,11 +50,18 @@ def test_ctrl_c_prints_the_report(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGINT)
         time.sleep(0.5)
         proc.send_signal(signal.SIGINT)  # an impatient second Ctrl-C while it stops
-        proc.wait(timeout=240)  # stopping four processes and writing the report: minutes on a starved box
+        try:
+            proc.wait(timeout=240)  # stopping four processes and writing the report: minutes on a starved box
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)  # faulthandler dumps every thread's stack to stderr
+            proc.wait(timeout=30)
+            stacks = err_path.read_text()[-6000:]
+            raise AssertionError(f"the demo did not exit 240 s after Ctrl-C; its stacks:\n{stacks}") from None
         reader.join(10)
-        assert proc.stderr is not None
-        text = proc.stderr.read()
+        err.close()
+        text = err_path.read_text()
     finally:
+        err.close()
         if proc.poll() is None:
             proc.kill()
     out = "".join(lines)

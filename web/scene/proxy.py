@@ -138,6 +138,7 @@ class ReplayOut(BaseModel):
     tasks: int = 0
     playing: bool = False
     speed: str = "1x"
+    live_clouds_shown: bool = Field(True, description="the scene's live clouds are drawn (hidden during a replay)")
 
 
 def _bearer(request: Request) -> str:
@@ -243,6 +244,8 @@ def scene_router(
         panel = _replay_panel(view_id, request)
         if body.mission_id not in get_scene().replayable_missions():
             raise HTTPException(422, f"no ended mission {body.mission_id!r} in this database")
+        panel.refresh()
+        panel.mission.value = body.mission_id  # the panel names what it replays
         if not panel.open(body.mission_id):
             raise HTTPException(422, f"the flight of {body.mission_id!r} cannot be replayed: {panel.status.content}")
         return ReplayOut(**panel.describe())

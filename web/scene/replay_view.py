@@ -255,6 +255,9 @@ class ReplayOwner(Protocol):
 
     config: SceneConfig
 
+    @property
+    def live_clouds_shown(self) -> bool: ...
+
     def replayable_missions(self) -> list[str]: ...
 
     def load_replay(self, mission_id: str) -> MissionReplay: ...
@@ -409,4 +412,9 @@ class ReplayPanel:
         self._playing.clear()
 
     def describe(self) -> dict[str, Any]:
-        return {**self.view.describe(), "playing": self.playing, "speed": self.speed.value}
+        return {
+            **self.view.describe(),
+            "playing": self.playing,
+            "speed": self.speed.value,
+            "live_clouds_shown": self.owner.live_clouds_shown,
+        }

@@ -456,16 +456,6 @@ class SceneServer:
         found = self.client_for_view(view_id)
         return None if found is None else found[1].replay
 
-    def open_replay_for_view(self, view_id: str, mission_id: str) -> bool:
-        """Open a past mission's replay in the browser tab that owns ``view_id``."""
-        panel = self.replay_panel_for_view(view_id)
-        if panel is None:
-            return False
-        panel.refresh()
-        if mission_id in panel.mission.options:
-            panel.mission.value = mission_id
-        return panel.open(mission_id)
-
     def stored_file(self, mission_id: str, name: str) -> Path | None:
         """A file of a mission's stored merged map, or None (no store attached, not merged)."""
         return self.stored_file_fn(mission_id, name) if self.stored_file_fn is not None else None

@@ -23,6 +23,8 @@ Screenshots go to ``docs/screenshots/`` (linked from the README) with
 
 from __future__ import annotations
 
+import base64
+import io
 import json
 import os
 import re
@@ -246,17 +248,29 @@ def test_a_stalled_uav_raises_an_alert_shown_and_acknowledged(
     doc_shot(page, "prestart_ready")
     click(page, f'button[data-action=start][data-mission="{mid}"]')
     wait_until(lambda: d1.got(proto.Assignment), what="uav1's assignment")
-    # uav1 holds its assignment and reports no progress: the 2 s watchdog raises no_progress
-    banner = wait_until(lambda: "stalled" in text(page, "#alert-text") and text(page, "#alert-text"), timeout=60)
-    assert "uav1 is stalled: no node reached" in banner
-    seq = int(js(page, "() => document.querySelector('#alert-banner').dataset.seq"))
-    wait_until(lambda: js(page, "() => document.querySelector('.uav[data-uav=uav1]').dataset.level") == "warning")
-    assert "stalled" in text(page, '.uav[data-uav="uav1"] [data-field=reasons]')
+    # uav1 holds its assignment and reports no progress: the 2 s watchdog raises no_progress.
+    # The banner shows the worst open alert, the newest among equals: on a loaded box another
+    # warning (a link silent for a second, say) can come after the stall and take the banner,
+    # so the stall is found by its own seq, in the list, and acknowledged there.
+    with api(server) as c:
+        stall = wait_until(
+            lambda: next((a for a in c.get("/api/alerts").json() if a["kind"] == "no_progress" and a["open"]), None),
+            what="the no_progress alert on the server",
+        )
+    seq = stall["seq"]
+    assert stall["uav_id"] == "uav1"
+    wait_until(lambda: not js(page, "() => document.querySelector('#alert-banner').hidden"), what="the alert banner")
+    assert js(page, "() => document.querySelector('#alert-banner').className") in ("banner warning", "banner critical")
+    if js(page, "() => document.querySelector('#alert-banner').dataset.seq") == str(seq):
+        assert "uav1 is stalled: no node reached" in text(page, "#alert-text")
+    wait_until(lambda: "stalled" in text(page, '.uav[data-uav="uav1"] [data-field=reasons]'), what="uav1's card")
+    assert js(page, "() => document.querySelector('.uav[data-uav=uav1]').dataset.level") in ("warning", "critical")
     assert "is stalled" in text(page, "#events")
     doc_shot(page, "alert_stalled_uav")
     click(page, "#alert-show")
-    assert js(page, f"() => !!document.querySelector('#alerts li[data-seq=\"{seq}\"] button[data-ack]')")
-    click(page, "#alert-ack")
+    item = f'#alerts li[data-seq="{seq}"]'
+    wait_until(lambda: "uav1 is stalled: no node reached" in text(page, item), what="the stall in the alert list")
+    click(page, f"{item} button[data-ack]")
     with api(server) as c:
         acked = wait_until(
             lambda: next((a for a in c.get("/api/alerts").json() if a["seq"] == seq and not a["open"]), None),
@@ -264,7 +278,7 @@ def test_a_stalled_uav_raises_an_alert_shown_and_acknowledged(
         )
     assert acked["kind"] == "no_progress" and acked["acked_by"] == "operator"
     wait_until(lambda: js(page, "() => document.querySelector('#alert-banner').dataset.seq") != str(seq))
-    wait_until(lambda: js(page, "() => document.querySelector('.uav[data-uav=uav1]').dataset.level") == "ok")
+    wait_until(lambda: "stalled" not in text(page, '.uav[data-uav="uav1"] [data-field=reasons]'), what="card clear")
     click(page, "#ev-raw")
     assert '"kind":"no_progress"' in js(
         page, "() => document.querySelector('#events li[data-kind=no_progress] .raw').textContent"
@@ -342,11 +356,12 @@ def test_return_all_is_confirmed_and_the_land_all_gate_holds(
     page.mouse.up()
     page.wait_for_timeout(800)
     assert not any(d.got(proto.Land) for d in drones.values()), "a short press must not land"
+    # A full press: held down until the gate fires (1.5 s of the page's own clock). Not a fixed
+    # 2.2 s: with software WebGL on a loaded box the page's timer can run late, after a release.
     page.mouse.down()
-    page.wait_for_timeout(2200)
-    page.mouse.up()
     for d in drones.values():
         wait_until(lambda d=d: d.got(proto.Land, lambda m: m.sync_id == "land-all"), what=f"{d.uav_id}'s landing")
+    page.mouse.up()
     with api(server) as c:
         assert c.get(f"/api/missions/{mid}").json()["state"] == "aborted"
     for d in list(drones.values()):
@@ -390,21 +405,46 @@ def _gui_checkbox(page: Any, label: str) -> Any:
     ).first
 
 
-def test_a_past_mission_after_a_restart_opens_its_report_and_map(browser: Any, server: Server) -> None:
-    from web.scene.map_view import frame_camera
+def _no_active_mission(server: Server, drones: dict[str, Drone]) -> None:
+    """Leave no drone link and no unfinished mission behind (an earlier test may have failed midway)."""
+    for d in list(drones.values()):
+        d.close()
+    drones.clear()
+    with api(server) as c:
+        for m in c.get("/api/missions").json():
+            if m["state"] in ("draft", "running", "paused"):
+                c.post(f"/api/missions/{m['id']}/abort")
 
+
+@pytest.fixture(scope="module")
+def past_mission(server: Server, drones: dict[str, Drone]) -> str:
+    """A mapping mission flown by the scripted fleet to the end, its map merged, then a server
+    restart on the same database: the mission is of an earlier run (the module's last tests)."""
     assert server.live is not None
+    _no_active_mission(server, drones)
     fleet = Fleet(server.live.ws_url, server.scenario, UAV_TOKENS, speed=10.0).start()
     try:
         with api(server) as c:
             wait_until(lambda: all(u["connected"] for u in c.get("/api/uavs").json()), what="the fleet")
             mid = c.post("/api/missions", json={"mission": "mapping", "allocator": "greedy"}).json()["id"]
-            assert c.post(f"/api/missions/{mid}/start").json()["state"] == "running"
+            started = c.post(f"/api/missions/{mid}/start").json()
+            assert started.get("state") == "running", started
             wait_until(lambda: c.get(f"/api/missions/{mid}").json()["state"] == "completed", timeout=120)
             wait_until(lambda: c.get(f"/api/maps/{mid}").json()["merged"], timeout=90, what="the merged map")
     finally:
         fleet.stop()
-    live = server.restart()
+    server.restart()
+    return mid
+
+
+def test_a_past_mission_after_a_restart_opens_its_report_and_map(
+    browser: Any, server: Server, past_mission: str
+) -> None:
+    from web.scene.map_view import frame_camera
+
+    mid = past_mission
+    live = server.live
+    assert live is not None
     page = open_page(browser, live)
     ok = False
     try:
@@ -460,4 +500,103 @@ def test_a_past_mission_after_a_restart_opens_its_report_and_map(browser: Any, s
     finally:
         if not ok:
             doc_shot(page, "FAILED_history_map")
+        page.close()
+
+
+def _recorded_state(c: Any, mission_id: str, t: float) -> tuple[int, int, dict[str, np.ndarray]]:
+    """From the mission's MCAP recording (read with mcap's reader, not the replay's code): the cloud
+    points of the scans stored up to ``t`` s, those of all scans, and each UAV's world position at ``t``
+    (its last scan pose then, placed by its ``/tf`` home transform)."""
+    from mcap.reader import make_reader
+
+    data = c.get(f"/api/missions/{mission_id}/recording.mcap").content
+    reader = make_reader(io.BytesIO(data))
+    homes: dict[str, tuple[np.ndarray, float]] = {}
+    poses: dict[str, list[tuple[int, np.ndarray]]] = {}
+    scans: list[tuple[int, int]] = []
+    t0: int | None = None
+    for _schema, channel, message in reader.iter_messages(log_time_order=True):
+        msg = json.loads(message.data)
+        if channel.topic == "/tf":
+            t0 = message.log_time if t0 is None else t0
+            q = msg["rotation"]
+            yaw = 2.0 * np.arctan2(q["z"], q["w"])
+            tr = msg["translation"]
+            homes[msg["child_frame_id"].split("/")[0]] = (np.array([tr["x"], tr["y"], tr["z"]]), float(yaw))
+        elif channel.topic.endswith("/pose"):
+            p = msg["pose"]["position"]
+            poses.setdefault(channel.topic.split("/")[2], []).append(
+                (message.log_time, np.array([p["x"], p["y"], p["z"]]))
+            )
+        elif channel.topic.endswith("/scan"):
+            scans.append((message.log_time, len(base64.b64decode(msg["data"])) // msg["point_stride"]))
+    assert t0 is not None
+    cut = t0 + round(t * 1e9)
+    where: dict[str, np.ndarray] = {}
+    for uav, (home, yaw) in homes.items():
+        seen = [p for lt, p in poses.get(uav, []) if lt <= cut]
+        if not seen:
+            where[uav] = home
+            continue
+        c_, s_ = np.cos(yaw), np.sin(yaw)
+        x, y, z = seen[-1]
+        where[uav] = np.array([c_ * x - s_ * y, s_ * x + c_ * y, z]) + home
+    return sum(n for lt, n in scans if lt <= cut), sum(n for _, n in scans), where
+
+
+def test_a_past_mission_is_replayed_after_a_restart(browser: Any, server: Server, past_mission: str) -> None:
+    mid = past_mission
+    live = server.live
+    assert live is not None
+    page = open_page(browser, live)
+    ok = False
+    try:
+        frame = page.frame_locator("#scene")
+        frame.get_by_text("Open replay").first.wait_for(timeout=120_000)
+        wait_until(
+            lambda: js(page, f"() => !!document.querySelector('button[data-action=replay][data-mission=\"{mid}\"]')"),
+            what="the Replay button",
+        )
+        click(page, f'button[data-action=replay][data-mission="{mid}"]')
+        frame.get_by_text(f"Replay of {mid} open", exact=True).wait_for(timeout=90_000)
+        view = js(page, "() => window.coopsar.view")
+        with live.api() as c:
+            state = c.get(f"/ui/scene/views/{view}/replay").json()
+            assert state["mission_id"] == mid and state["t"] == 0.0 and not state["live_clouds_shown"]
+            duration, total = state["duration"], state["total_points"]
+            assert duration > 1.0 and total > 1000
+            # Scrub: click the middle of the "Time (s)" slider's track in the panel.
+            slider = frame.locator(
+                "xpath=//*[normalize-space(text())='Time (s)']/ancestor::*[.//*[@role='slider']][1]//*[@role='slider']"
+            ).first
+            slider.scroll_into_view_if_needed(timeout=30_000)  # the Replay folder sits below the inspector
+            page.wait_for_timeout(500)
+            track = slider.locator("xpath=ancestor::*[contains(@class, 'Slider-root')][1]")
+            box = track.bounding_box(timeout=30_000)
+            page.mouse.click(box["x"] + box["width"] * 0.5, box["y"] + box["height"] / 2)
+            state = wait_until(
+                lambda: (s := c.get(f"/ui/scene/views/{view}/replay").json())["t"] > 0 and s,
+                what="the replay at the scrubbed time",
+            )
+            t = state["t"]
+            assert 0.2 * duration < t < 0.8 * duration, (t, duration)
+            points, all_points, where = _recorded_state(c, mid, t)
+            assert all_points == total  # every stored point is in the replay (no thinning at this size)
+            assert 0 < state["points"] == points < total  # the cloud grown up to t, fewer than at the end
+            for uav, at in where.items():
+                assert np.allclose(state["markers"][uav], at, atol=1e-3), (uav, state["markers"][uav], at)
+            said = frame.get_by_text(re.compile(rf"t = {t:.1f} s of")).first.inner_text(timeout=30_000)
+            assert f"{points:,} points" in said and "uav1 at (" in said
+            page.wait_for_timeout(1500)
+            doc_shot(page, "replay_timeline")
+            frame.get_by_text("Close replay").first.click(force=True)
+            closed = wait_until(
+                lambda: (s := c.get(f"/ui/scene/views/{view}/replay").json())["mission_id"] is None and s,
+                what="the replay closed",
+            )
+            assert closed["live_clouds_shown"]  # the live clouds are back
+        ok = True
+    finally:
+        if not ok:
+            doc_shot(page, "FAILED_replay")
         page.close()
