@@ -381,18 +381,25 @@ class ReplayPanel:
         self.play_btn.label = "Play"
 
     def _play_loop(self) -> None:
+        # The time is kept here at full precision (the slider holds it rounded to its 0.1 s
+        # step, which would make slow speeds stall or jump); a drag while playing moves it.
+        t = float(self.time.value)
+        shown = round(t, 1)
         last = time.monotonic()
         while self._playing.is_set() and not self._closed.is_set():
             time.sleep(PLAY_PERIOD_S)
             now = time.monotonic()
-            step, last = (now - last) * float(self.speed.value.rstrip("x")), now
             try:
+                if float(self.time.value) != shown:  # the operator moved the slider meanwhile
+                    t = float(self.time.value)
                 end = float(self.time.max)
-                t = min(float(self.time.value) + step, end)
-                self.time.value = round(t, 1)  # redraws through seek
+                t = min(t + (now - last) * float(self.speed.value.rstrip("x")), end)
+                shown = round(t, 1)
+                self.time.value = shown  # redraws through seek
             except Exception:
                 log.exception("replay playback failed")
                 break
+            last = now
             if t >= end:
                 break
         self.pause()

@@ -177,3 +177,40 @@ def test_live_clouds_hide_while_a_replay_is_open_and_come_back_after(scene: Scen
     scene.replay_ended(9)
     assert not scene.live_clouds_shown  # the switch's own setting is kept
     scene.set_live_clouds_visible(True)
+
+
+@pytest.mark.integration
+def test_the_panel_opens_plays_to_the_end_and_closes(scene: SceneServer, recorded: Recorded) -> None:
+    """A real viser client (admitted with a ticket, as the proxy does) gets the Replay panel."""
+    import time
+
+    from tests.security.scene_client import open_viser
+    from web.scene.server import TICKET_HEADER
+
+    scene.list_replays = lambda: ["m1"]
+    scene.load_replay_fn = lambda mid: MissionReplay.load(recorded.store, recorded.scans, mid)
+    ws = open_viser(f"ws://127.0.0.1:{scene.port}", {TICKET_HEADER: scene.admit("viewer", "v-replay")})
+    try:
+        deadline = time.monotonic() + 20
+        while (panel := scene.replay_panel_for_view("v-replay")) is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert panel is not None
+        assert panel.mission.options == ("m1",)
+        assert panel.open("m1") and not scene.live_clouds_shown
+        duration = panel.view.replay.duration
+        assert panel.time.max == pytest.approx(round(duration, 1))
+        panel.time.value = round(duration / 2, 1)  # as a drag does: the scene follows the slider
+        assert panel.describe()["t"] == pytest.approx(round(duration / 2, 1))
+        panel.speed.value = "20x"
+        panel.play()
+        deadline = time.monotonic() + 60
+        while panel.playing and time.monotonic() < deadline:
+            time.sleep(0.05)
+        state = panel.describe()
+        assert not state["playing"] and state["t"] == pytest.approx(min(round(duration, 1), duration))
+        assert state["done"] == state["tasks"] and panel.play_btn.label == "Play"
+        panel.close()
+        assert panel.describe()["mission_id"] is None and scene.live_clouds_shown
+        assert panel.open("m9") is False and "Cannot replay m9" in panel.status.content
+    finally:
+        ws.close()
