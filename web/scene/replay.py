@@ -43,6 +43,7 @@ DEFAULT_MAX_POINTS = 2_000_000
 """Points a replay keeps in all; denser recordings keep every k-th point of each scan."""
 
 _DONE_KINDS = ("task_completed", "delivery_completed")
+_FINAL = ("completed", "aborted")
 
 
 @dataclass
@@ -106,7 +107,8 @@ class MissionReplay:
         mission_id: the mission replayed.
         scenario: the scenario it ran (as stored with it).
         start: the timeline's zero, server clock (s since the epoch).
-        duration: seconds from the zero to the last event or scan.
+        duration: seconds from the zero to the mission's end (its last ``mission_state`` event to
+            ``completed`` or ``aborted``; its last event if it has none) or its last scan, if later.
         tracks: per UAV of the scenario, its scans on the timeline.
         tasks: how many tasks the mission has (for "k of n done").
         unreadable_scans: stored scans that could not be read (skipped).
@@ -133,7 +135,15 @@ class MissionReplay:
         self.stride = stride
         self._events = events
         self._times = [e.t - start for e in events]
-        ends = [self._times[-1] if events else 0.0, *(float(tr.times[-1]) for tr in tracks.values() if len(tr.times))]
+        # The flight ends when the mission does (later events of the mission, such as links
+        # closing while the map is merged, are not flight), or at its last scan if later.
+        ended = [
+            t
+            for e, t in zip(events, self._times, strict=True)
+            if e.kind == "mission_state" and e.data.get("to") in _FINAL
+        ]
+        last = ended[-1] if ended else (self._times[-1] if events else 0.0)
+        ends = [last, *(float(tr.times[-1]) for tr in tracks.values() if len(tr.times))]
         self.duration = max(0.0, *ends)
         self.tasks = tasks
 

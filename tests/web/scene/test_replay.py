@@ -68,7 +68,9 @@ def _expected(recorded: Recorded, scenario: Scenario, start: float, t: float) ->
 def test_the_state_at_t_is_what_was_stored_up_to_t(recorded: Recorded, replay: MissionReplay, sapience: Scenario):
     events = recorded.store.events("m1")
     assert replay.start == events[0].t
-    assert replay.duration == pytest.approx(events[-1].t - events[0].t)
+    ended = next(e.t for e in events if e.kind == "mission_state" and e.data["to"] == "completed")
+    last_scan = max(r for _, r in recorded.scans.replay_timed("m1"))
+    assert replay.duration == pytest.approx(max(ended, last_scan) - events[0].t)
     assert replay.tasks == len(sapience.mission("mapping").tasks) and replay.stride == 1
     for t in (0.0, replay.duration * 0.3, replay.duration * 0.6, replay.duration):
         frame = replay.at(t)
