@@ -15,7 +15,11 @@ fake) and one operator page, in order:
 * the scripted fleet flies a mapping mission, the server restarts on the same database, and
   the mission is listed with its report; its map opens with the live clouds hidden, one UAV's
   cloud is switched off, a distance is measured between two picked points, and the merged PCD
-  is downloaded.
+  is downloaded;
+* that past mission's flight is replayed: the slider is clicked at its middle, and the scene the
+  server holds for the tab has fewer cloud points than at the end (exactly those of the scans
+  recorded up to that time) and each UAV marker at its recorded pose of that time, both read
+  from the mission's MCAP recording; closing the replay brings the live clouds back.
 
 Screenshots go to ``docs/screenshots/`` (linked from the README) with
 ``COOPSAR_UPDATE_SCREENSHOTS=1``, else to ``artifacts/screenshots/``.
