@@ -117,6 +117,12 @@ class InspectIn(BaseModel):
     mission_id: str
 
 
+class ReplayIn(BaseModel):
+    """Which past (ended) mission's flight to replay."""
+
+    mission_id: str
+
+
 class ReplayOut(BaseModel):
     """What a scene tab's replay shows now (``mission_id`` None: no replay open).
 
@@ -239,7 +245,7 @@ def scene_router(
             422: {"model": ErrorOut, "description": "The mission named has not ended or cannot be replayed"},
         },
     )
-    def open_replay(view_id: str, body: InspectIn, request: Request) -> ReplayOut:
+    def open_replay(view_id: str, body: ReplayIn, request: Request) -> ReplayOut:
         """Open a past mission's flight replay (timeline at 0 s) in the scene tab owning ``view_id``."""
         panel = _replay_panel(view_id, request)
         if body.mission_id not in get_scene().replayable_missions():
