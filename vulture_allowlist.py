@@ -30,6 +30,7 @@ _.rmse_m  # gcs/mapping/bench.py
 _.plan_statuses  # web/bench.py: the benchmark's JSON
 _.total_points  # web/scene/proxy.py: ReplayOut, a REST response
 _.markers  # web/scene/proxy.py: ReplayOut
+_.live_clouds_switch  # web/scene/proxy.py: ReplayOut
 _.plan_waited_p50_s  # web/bench.py
 _.scene_msg_s  # web/bench.py
 _.first_plan_ms  # web/routes/planner.py: a REST response field

@@ -145,6 +145,7 @@ class ReplayOut(BaseModel):
     playing: bool = False
     speed: str = "1x"
     live_clouds_shown: bool = Field(True, description="the scene's live clouds are drawn (hidden during a replay)")
+    live_clouds_switch: bool = Field(True, description="the live clouds' own switch, applied once no replay is open")
 
 
 def _bearer(request: Request) -> str:

@@ -254,6 +254,7 @@ class ReplayOwner(Protocol):
     """What the replay panel needs of the scene server (:class:`web.scene.server.SceneServer`)."""
 
     config: SceneConfig
+    live_clouds_visible: bool
 
     @property
     def live_clouds_shown(self) -> bool: ...
@@ -424,4 +425,5 @@ class ReplayPanel:
             "playing": self.playing,
             "speed": self.speed.value,
             "live_clouds_shown": self.owner.live_clouds_shown,
+            "live_clouds_switch": self.owner.live_clouds_visible,
         }

@@ -566,6 +566,8 @@ def test_a_past_mission_is_replayed_after_a_restart(browser: Any, server: Server
         view = js(page, "() => window.coopsar.view")
         with live.api() as c:
             state = c.get(f"/ui/scene/views/{view}/replay").json()
+            # the live clouds' own switch (the map test before may have turned it off): back after
+            live_before = state["live_clouds_switch"]
             assert state["mission_id"] == mid and state["t"] == 0.0 and not state["live_clouds_shown"]
             duration, total = state["duration"], state["total_points"]
             assert duration > 1.0 and total > 1000
@@ -598,7 +600,7 @@ def test_a_past_mission_is_replayed_after_a_restart(browser: Any, server: Server
                 lambda: (s := c.get(f"/ui/scene/views/{view}/replay").json())["mission_id"] is None and s,
                 what="the replay closed",
             )
-            assert closed["live_clouds_shown"]  # the live clouds are back
+            assert closed["live_clouds_shown"] == live_before  # the live clouds are back as they were
         ok = True
     finally:
         if not ok:

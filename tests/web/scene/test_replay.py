@@ -213,6 +213,7 @@ def test_the_panel_opens_plays_to_the_end_and_closes(scene: SceneServer, recorde
         assert state["done"] == state["tasks"] and panel.play_btn.label == "Play"
         panel.close()
         assert panel.describe()["mission_id"] is None and scene.live_clouds_shown
+        assert panel.describe()["live_clouds_switch"] is True
         assert panel.open("m9") is False and "Cannot replay m9" in panel.status.content
     finally:
         ws.close()
