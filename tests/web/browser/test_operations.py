@@ -53,9 +53,12 @@ from tests.web.browser.projection import Canvas, project
 from tests.web.browser.test_dashboard import VIEWPORT, click, js, select
 from tests.web.browser.test_dashboard import wait_until as _wait_until
 
-# slow: in a loaded fresh-clone run 5 of these 6 failed together (they pass alone and passed in
-# the run before); kept out of `make test` until that is understood: run them with `-m slow`.
-pytestmark = [pytest.mark.browser, pytest.mark.integration, pytest.mark.slow]
+# Not slow any more: on a loaded box (3 busy-loop processes beside the run on 2 cores) these
+# failed in a cascade: another warning (a link dropped and back) took the banner from the stall,
+# a fixed 2.2 s press met a page timer running late, and the history test inherited the
+# unfinished mission and drone links of a failed test before it. Each is waited for by what it
+# is now (the stall by its seq, the press until the gate fires, a clean slate per fixture).
+pytestmark = [pytest.mark.browser, pytest.mark.integration]
 
 ROOT = Path(__file__).resolve().parents[3]
 #: The README's screenshots are rewritten only on request (``COOPSAR_UPDATE_SCREENSHOTS=1``),
