@@ -54,9 +54,10 @@ from tests.web.browser.test_dashboard import VIEWPORT, click, js, select
 from tests.web.browser.test_dashboard import wait_until as _wait_until
 
 # Not slow any more: on a loaded box (3 busy-loop processes beside the run on 2 cores) these
-# failed in a cascade: another warning (a link dropped and back) took the banner from the stall,
-# a fixed 2.2 s press met a page timer running late, and the history test inherited the
-# unfinished mission and drone links of a failed test before it. Each is waited for by what it
+# failed in a cascade: the stall was looked for in the banner, which shows the newest of the
+# worst open alerts (so any later warning takes it); a fixed 2.2 s press of the 1.5 s gate
+# never landed (the page's timer runs late beside software WebGL); and the history test
+# inherited the unfinished mission and drone links of the failed test before it. Each is waited for by what it
 # is now (the stall by its seq, the press until the gate fires, a clean slate per fixture).
 pytestmark = [pytest.mark.browser, pytest.mark.integration]
 
