@@ -17,9 +17,11 @@ from pathlib import Path
 
 import pytest
 
-# slow: in two full-suite runs on a loaded box the demo did not exit within 240 s of the Ctrl-C
-# (alone it exits in seconds; the cause is not found yet): run it with `-m slow`.
-pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(480)]
+# Not slow any more: since the SIGINT handler (a second Ctrl-C ignored from the instant of the
+# first) it passed 3 runs in a row beside 3 busy-loop processes on 2 cores (22-29 s each). Two
+# full-suite runs before that handler saw the demo not exit within 240 s; should it hang again,
+# the test dumps the demo's thread stacks (faulthandler, SIGABRT) into the failure.
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(480)]
 
 ROOT = Path(__file__).resolve().parents[2]
 
