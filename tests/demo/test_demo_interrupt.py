@@ -17,18 +17,24 @@ from pathlib import Path
 
 import pytest
 
-# slow: in two full-suite runs on a loaded box the demo did not exit within 240 s of the Ctrl-C
-# (alone it exits in seconds; the cause is not found yet): run it with `-m slow`.
-pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(480)]
+# Not slow any more: since the SIGINT handler (a second Ctrl-C ignored from the instant of the
+# first) it passed 3 runs in a row beside 3 busy-loop processes on 2 cores (22-29 s each). Two
+# full-suite runs before that handler saw the demo not exit within 240 s; should it hang again,
+# the test dumps the demo's thread stacks (faulthandler, SIGABRT) into the failure.
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(480)]
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_ctrl_c_prints_the_report(tmp_path: Path) -> None:
-    env = {**os.environ, "BROWSER": "true", "PYTHONUNBUFFERED": "1"}
+    # faulthandler: if the demo does not exit, SIGABRT makes it print where each thread is stuck.
+    env = {**os.environ, "BROWSER": "true", "PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"}
     cmd = [sys.executable, "-m", "coopsar", "demo", "--scenario", "sapience", "--missions", "mapping"]
     cmd += ["--run-dir", str(tmp_path / "run")]
-    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # stderr to a file, not a pipe read only at the end: a full pipe would block the demo's writes.
+    err_path = tmp_path / "demo.stderr"
+    err = err_path.open("w")
+    proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=err, text=True)
     lines: list[str] = []
     connected = threading.Event()
 
@@ -46,11 +52,18 @@ def test_ctrl_c_prints_the_report(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGINT)
         time.sleep(0.5)
         proc.send_signal(signal.SIGINT)  # an impatient second Ctrl-C while it stops
-        proc.wait(timeout=240)  # stopping four processes and writing the report: minutes on a starved box
+        try:
+            proc.wait(timeout=240)  # stopping four processes and writing the report: minutes on a starved box
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGABRT)  # faulthandler dumps every thread's stack to stderr
+            proc.wait(timeout=30)
+            stacks = err_path.read_text()[-6000:]
+            raise AssertionError(f"the demo did not exit 240 s after Ctrl-C; its stacks:\n{stacks}") from None
         reader.join(10)
-        assert proc.stderr is not None
-        text = proc.stderr.read()
+        err.close()
+        text = err_path.read_text()
     finally:
+        err.close()
         if proc.poll() is None:
             proc.kill()
     out = "".join(lines)
