@@ -7,6 +7,12 @@ decoding as training, :func:`gcs.allocation.training.batch_env.run_batch`).
 
 The distance unit (the mean start-to-task distance) is fixed at the first decision after
 :meth:`GATAllocator.reset`, so features keep one scale for a whole mission.
+
+With ``multi_start`` set (``gat-ms``, ``gat-ms-aug`` in the registry) the allocator plans
+instead: at the first decision (and whenever the free tasks stop matching its plan) it
+decodes one greedy mission per start, batched (:func:`gcs.allocation.decoding.multi_start`),
+keeps the best one's routes, and then hands each asking UAV the next task of its route.
+In the simulator the followed plan is the decoded mission, so its makespan is the plan's.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import torch
 
 from coopsar.threads import use_threads
 from gcs.allocation.base import IDLE, AllocationState, Assignment
+from gcs.allocation.decoding import multi_start
 from gcs.allocation.features import from_state, instance_scale
 from gcs.allocation.model import NEG, GATAllocatorNet, idle_blocked
 from gcs.allocation.solo import SoloRoute
@@ -33,16 +40,33 @@ class GATAllocator:
         sample: sample from the policy instead of taking the most likely task.
         seed: random seed for sampling.
         temperature: softmax temperature when sampling (best-of-k decoding).
+        multi_start: ``None`` for one greedy decision per epoch (the paper's decoding);
+            ``"tasks"`` or ``"pairs"`` for multi-start planning
+            (:func:`gcs.allocation.decoding.starts`).
+        augment: UAV orders decoded per start with ``multi_start`` (1: none).
     """
 
     name = "gat"
 
     def __init__(
-        self, net: GATAllocatorNet, sample: bool = False, seed: int | None = None, temperature: float = 1.0
+        self,
+        net: GATAllocatorNet,
+        sample: bool = False,
+        seed: int | None = None,
+        temperature: float = 1.0,
+        multi_start: str | None = None,
+        augment: int = 1,
     ) -> None:
         self.net = net.eval()
         self.sample = sample
         self.temperature = temperature
+        self.multi_start = multi_start
+        self.augment = augment
+        self._queues: list[list[int]] | None = None
+        self.plans_s: list[float] = []
+        """Wall time of every multi-start decoding (one per plan)."""
+        self.plan_steps_s: list[float] = []
+        """Wall time of every batched decision step of those decodings."""
         self._gen = torch.Generator()
         if seed is not None:
             self._gen.manual_seed(seed)
@@ -51,9 +75,16 @@ class GATAllocator:
 
     @classmethod
     def load(
-        cls, weights: str | Path | None = None, sample: bool = False, seed: int | None = None, threads: int = 1
+        cls,
+        weights: str | Path | None = None,
+        sample: bool = False,
+        seed: int | None = None,
+        threads: int = 1,
+        multi_start: str | None = None,
+        augment: int = 1,
     ) -> GATAllocator:
-        """The allocator with weights from ``weights`` (default: the shipped file).
+        """The allocator with weights from ``weights`` (default: the shipped file), decoding
+        as ``multi_start`` and ``augment`` say (see the class).
 
         Raises:
             FileNotFoundError: when the weights file does not exist.
@@ -73,10 +104,12 @@ class GATAllocator:
         except ValueError as exc:
             raise ValueError(f"{path}: {exc}") from None
         net.load_state_dict(blob["net"])
-        return cls(net, sample=sample, seed=seed, temperature=float(blob.get("sample_temperature", 1.0)))
+        temperature = float(blob.get("sample_temperature", 1.0))
+        return cls(net, sample=sample, seed=seed, temperature=temperature, multi_start=multi_start, augment=augment)
 
     def reset(self) -> None:
         self._scale = None
+        self._queues = None
         self._solo.reset()
 
     @torch.no_grad()
@@ -96,6 +129,8 @@ class GATAllocator:
             return self._solo.allocate(state)  # an order to choose, not an allocation (see solo.py)
         if self._scale is None:
             self._scale = instance_scale(state.dist, state.n_uavs)
+        if self.multi_start is not None:
+            return self._follow(state)
         logits = self.net.logits(from_state(state, self._scale))[0]
         taken = torch.zeros(state.n_tasks + 1, dtype=torch.bool)
         needs = torch.as_tensor(state.needs)[None]
@@ -115,4 +150,36 @@ class GATAllocator:
                 taken[choice] = True
                 assigned[0] = True
             out[u] = choice - 1
+        return out
+
+    def _plan(self, state: AllocationState) -> None:
+        """Multi-start decode the free tasks from ``state``; keep the best routes as queues."""
+        free = np.flatnonzero(state.available())
+        n = state.n_uavs
+        idx = np.concatenate([np.arange(n), n + free])
+        assert self._scale is not None
+        plan = multi_start(
+            self.net,
+            state.dist[np.ix_(idx, idx)],
+            n,
+            self._scale,
+            offsets=state.travelled,
+            augment=self.augment,
+            mode=self.multi_start or "tasks",
+        )
+        self.plans_s.append(plan.wall_s)
+        self.plan_steps_s.extend(plan.step_s)
+        self._queues = [[int(free[k]) for k in r] for r in plan.routes]
+
+    def _follow(self, state: AllocationState) -> Assignment:
+        """Each asker's next planned task; a new plan first when the free tasks are not the
+        plan's remaining ones (first call, tasks added or taken elsewhere)."""
+        free = set(np.flatnonzero(state.available()).tolist())
+        if self._queues is None or free != {k for q in self._queues for k in q}:
+            self._plan(state)
+        assert self._queues is not None
+        out = np.full(state.n_uavs, IDLE, dtype=np.int64)
+        for u in np.flatnonzero(state.needs):
+            if self._queues[u]:
+                out[u] = self._queues[u].pop(0)
         return out

@@ -45,6 +45,22 @@ def _gat(**kwargs: Any) -> Allocator:
     return GATAllocator.load(**kwargs)
 
 
+def _gat_ms(**kwargs: Any) -> Allocator:
+    """Multi-start greedy decoding (one rollout per first task, the best kept)."""
+    from gcs.allocation.gat_allocator import GATAllocator
+
+    return GATAllocator.load(**({"multi_start": "tasks"} | kwargs))
+
+
+def _gat_ms_aug(**kwargs: Any) -> Allocator:
+    """Multi-start greedy decoding over :data:`AUGMENT` UAV orders too."""
+    return _gat_ms(**({"augment": AUGMENT} | kwargs))
+
+
+AUGMENT = 8
+"""UAV orders of ``gat-ms-aug`` (every one of them up to 3 UAVs: 2! = 2, 3! = 6)."""
+
+
 def _auto(**kwargs: Any) -> Allocator:
     from gcs.allocation.auto import AutoAllocator
 
@@ -54,6 +70,8 @@ def _auto(**kwargs: Any) -> Allocator:
 FACTORIES: dict[str, Callable[..., Allocator]] = {
     "auto": _auto,
     "gat": _gat,
+    "gat-ms": _gat_ms,
+    "gat-ms-aug": _gat_ms_aug,
     "greedy": _greedy,
     "auction": _auction,
     "matching": _matching,
@@ -71,10 +89,10 @@ def make_allocator(name: str = DEFAULT, **kwargs: Any) -> Allocator:
     """A fresh allocator of method ``name``.
 
     Args:
-        name: one of :func:`names` ("auto", "gat", "greedy", "auction", "matching",
-            "reference"), or ``auto@SECONDS``.
-        **kwargs: options of that method (for "gat": ``weights=PATH``, ``device``,
-            ``sample=False``; for "auto": ``deadline_s``).
+        name: one of :func:`names` ("auto", "gat", "gat-ms", "gat-ms-aug", "greedy",
+            "auction", "matching", "reference"), or ``auto@SECONDS``.
+        **kwargs: options of that method (for the "gat" family: ``weights=PATH``,
+            ``sample=False``, ``multi_start``, ``augment``; for "auto": ``deadline_s``).
 
     Raises:
         ValueError: for an unknown name or a bad ``auto@`` deadline.

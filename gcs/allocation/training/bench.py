@@ -5,10 +5,15 @@ Columns per method: total distance, makespan (largest distance flown by one UAV,
 paths), steps (moves of the busiest UAV) and decision latency (wall time of one
 ``allocate`` call). On the random groups: mean, median and p95 of the makespan gap to the
 cached reference (:mod:`gcs.allocation.training.groups`) and the share of instances where the GAT
-beats each baseline. ``gat`` is greedy decoding; ``gat16`` the best of 16 sampled
-rollouts (its latency is that of one sampled mission, not a single decision), sampled at
-the softmax temperature stored with the weights (``sample_temperature``, chosen on the
-training validation set; 1 when absent).
+beats each baseline. ``gat`` is one greedy rollout (the paper's decoding); ``gat-ms``
+multi-start greedy decoding (one rollout per first task, batched, the best kept,
+:func:`gcs.allocation.decoding.multi_start`); ``gat-ms-aug`` the same over 8 UAV orders
+(every order of 2 or 3 UAVs); ``gat16`` the best of 16 sampled rollouts, sampled at the
+softmax temperature stored with the weights (``sample_temperature``, chosen on the
+training validation set; 1 when absent). The latency of these batched rows is per
+decision step, i.e. one forward pass over all their rollouts and its decoding (for
+``gat16`` before: one sampled mission); ``mission_p50_ms`` / ``mission_p95_ms`` is the
+wall time of the whole batched decoding of a mission.
 
 ``auto@0.05`` and ``auto@1`` are the anytime planner (:mod:`gcs.allocation.auto`) at 50 ms
 and 1 s deadlines, served by one planner worker process; their latency is the caller's wait
@@ -39,6 +44,10 @@ AUTO = "auto@1"
 FIRST_PLAN_TARGET_MS = 50.0
 TARGETS = {"2x10": 5.0, "3x20": 8.0, "5x50": 10.0}
 """Greedy-decoding mean gap targets (percent) per group."""
+MULTI_START_TARGETS = {"2x10": 3.0, "3x20": 5.0, "5x50": 6.0}
+"""Multi-start (deterministic) mean gap targets (percent) per group, issue 24."""
+MULTI_START_LATENCY_MS = 50.0
+"""Multi-start at 5x50: p95 per decision step."""
 SAMPLED_TARGET = 5.0
 
 
@@ -51,6 +60,7 @@ class MethodRuns:
     steps: list[int] = field(default_factory=list)
     latencies_s: list[float] = field(default_factory=list)
     first_plan_s: list[float] = field(default_factory=list)
+    mission_s: list[float] = field(default_factory=list)
     plan_methods: dict[str, int] = field(default_factory=dict)
 
     def add_auto(self, allocator) -> None:
@@ -68,13 +78,23 @@ class MethodRuns:
 
     def summary(self) -> dict[str, float]:
         lat = np.array(self.latencies_s) * 1000 if self.latencies_s else np.array([np.nan])
-        return {
-            "total_distance": float(np.mean(self.total)),
-            "makespan": float(np.mean(self.makespan)),
-            "steps": float(np.mean(self.steps)),
-            "latency_p50_ms": float(np.percentile(lat, 50)),
-            "latency_p95_ms": float(np.percentile(lat, 95)),
-        } | self._auto_summary()
+        return (
+            {
+                "total_distance": float(np.mean(self.total)),
+                "makespan": float(np.mean(self.makespan)),
+                "steps": float(np.mean(self.steps)),
+                "latency_p50_ms": float(np.percentile(lat, 50)),
+                "latency_p95_ms": float(np.percentile(lat, 95)),
+            }
+            | self._auto_summary()
+            | self._mission_summary()
+        )
+
+    def _mission_summary(self) -> dict[str, float]:
+        if not self.mission_s:
+            return {}
+        ms = np.array(self.mission_s) * 1000
+        return {"mission_p50_ms": float(np.percentile(ms, 50)), "mission_p95_ms": float(np.percentile(ms, 95))}
 
     def _auto_summary(self) -> dict[str, object]:
         if not self.plan_methods:
@@ -90,12 +110,12 @@ class MethodRuns:
 def best_of_samples(weights: str | None, instance: AllocationInstance, samples: int, seed: int):
     """Best (by makespan, then total) of ``samples`` sampled GAT missions, run as one batch.
 
-    Returns ``(makespan, total, steps, seconds)`` in metres.
+    Returns ``(makespan, total, steps, seconds, step seconds)`` in metres.
     """
     import torch
 
+    from gcs.allocation.decoding import run_batch
     from gcs.allocation.features import instance_scale
-    from gcs.allocation.training.batch_env import run_batch
 
     gat = _gat(weights)
     net = gat.net
@@ -109,7 +129,7 @@ def best_of_samples(weights: str | None, instance: AllocationInstance, samples: 
     mk = res.makespan.numpy() * s
     tot = res.total.numpy() * s
     i = int(np.lexsort((tot, np.round(mk, 9)))[0])
-    return float(mk[i]), float(tot[i]), int(res.steps[i]), dt
+    return float(mk[i]), float(tot[i]), int(res.steps[i]), dt, res.step_s
 
 
 @functools.lru_cache(maxsize=4)
@@ -135,15 +155,28 @@ def _make(name: str, weights: str | None):
 
     if name.startswith("auto"):
         return make_allocator(name, planner=_planner(weights))
+    if name.startswith("gat-ms"):
+        return make_allocator(name, weights=weights)
     return _gat(weights) if name == "gat" else make_allocator(name)
 
 
 def _fly(runs: MethodRuns, method: str, weights: str | None, inst: AllocationInstance) -> None:
     alloc = _make(method, weights)
     r = rollout(alloc, inst)
-    runs.add(r.makespan, r.total_distance, r.steps, r.latencies_s)
+    if method.startswith("gat-ms"):
+        # one plan per mission here: its batched decision steps are the decisions
+        runs.add(r.makespan, r.total_distance, r.steps, alloc.plan_steps_s)
+        runs.mission_s.extend(alloc.plans_s)
+    else:
+        runs.add(r.makespan, r.total_distance, r.steps, r.latencies_s)
     if method.startswith("auto"):
         runs.add_auto(alloc)
+
+
+def _sampled(runs: MethodRuns, weights: str | None, inst: AllocationInstance, samples: int, seed: int) -> None:
+    mk, tot, st, dt, step_s = best_of_samples(weights, inst, samples, seed)
+    runs.add(mk, tot, st, step_s)
+    runs.mission_s.append(dt)
 
 
 def run_scenarios(
@@ -159,8 +192,7 @@ def run_scenarios(
         for method in methods:
             runs = MethodRuns()
             if method == "gat16":
-                mk, tot, st, dt = best_of_samples(weights, inst, 16, 0)
-                runs.add(mk, tot, st, [dt])
+                _sampled(runs, weights, inst, 16, 0)
             elif method == "reference":
                 entry, dt = solve_reference(inst, 10.0)
                 runs.add(entry.makespan, entry.total_distance, max(len(r) for r in entry.routes), [dt])
@@ -198,8 +230,7 @@ def run_group(
         ref_runs.add(entry.makespan, entry.total_distance, max(len(r) for r in entry.routes), [entry.solve_s])
         for method in methods:
             if method == "gat16":
-                mk, tot, st, dt = best_of_samples(weights, inst, samples, int(inst.seed or 0))
-                runs[method].add(mk, tot, st, [dt])
+                _sampled(runs[method], weights, inst, samples, int(inst.seed or 0))
             else:
                 _fly(runs[method], method, weights, inst)
     ref = np.array(refs)
@@ -215,7 +246,7 @@ def run_group(
         table[method] = row
     table["reference"] = ref_runs.summary() | {"gap_mean_pct": 0.0, "gap_median_pct": 0.0, "gap_p95_pct": 0.0}
     beats: dict[str, dict[str, float]] = {}
-    for gat in ("gat", "gat16"):
+    for gat in ("gat", "gat-ms", "gat-ms-aug", "gat16"):
         if gat not in runs:
             continue
         g = np.array(runs[gat].makespan)
@@ -236,6 +267,15 @@ def check_targets(groups: dict[str, dict]) -> list[dict[str, object]]:
                     "met": t["gat"]["gap_mean_pct"] <= TARGETS[label],
                 }
             )
+        for ms in ("gat-ms", "gat-ms-aug"):
+            if ms in t and label in MULTI_START_TARGETS:
+                gap = t[ms]["gap_mean_pct"]
+                limit = MULTI_START_TARGETS[label]
+                out.append({"target": f"{label}: {ms} mean gap <= {limit}%", "value": gap, "met": gap <= limit})
+            if ms in t and label == "5x50":
+                v = t[ms]["latency_p95_ms"]
+                lim = MULTI_START_LATENCY_MS
+                out.append({"target": f"5x50: {ms} p95 per decision step <= {lim:g} ms", "value": v, "met": v <= lim})
         if "gat16" in t:
             out.append(
                 {
@@ -279,10 +319,12 @@ def check_targets(groups: dict[str, dict]) -> list[dict[str, object]]:
 
 
 def check_scenarios(scenarios: dict[str, dict[str, dict[str, float]]]) -> list[dict[str, object]]:
-    """``auto`` no worse than every classical baseline on each shipped layout."""
+    """``auto`` and the GAT's deterministic decodings (the paper's claim on its demo layout)
+    no worse than every classical baseline on each shipped layout."""
     out = []
+    checked = ("gat", "gat-ms", "gat-ms-aug")
     for name, rows in scenarios.items():
-        for auto in (m for m in rows if m.startswith("auto")):
+        for auto in (m for m in rows if m.startswith("auto") or m in checked):
             best = min(rows[b]["makespan"] for b in BASELINES if b in rows)
             v = rows[auto]["makespan"] - best
             out.append({"target": f"{name}: {auto} <= best of {', '.join(BASELINES)}", "value": v, "met": v <= 1e-9})

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from coopsar.cli.main import CommandLine
 
-METHODS = ("gat", "gat16", "greedy", "auction", "matching", "auto@0.05", "auto@1")
+METHODS = ("gat", "gat-ms", "gat-ms-aug", "gat16", "greedy", "auction", "matching", "auto@0.05", "auto@1")
 _RECIPE_OPTIONS = ("minutes", "imitation_minutes", "seed", "first_extra", "min_tasks")
 """Training options that default to :class:`gcs.allocation.training.train.TrainConfig`'s values."""
 
