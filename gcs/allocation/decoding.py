@@ -52,6 +52,7 @@ class BatchResult:
         owner: ``(B, M)`` the UAV it was given to (-1 never).
         step_s: wall time of every decision step (one forward pass and its decoding).
         complete: ``(B,)`` every task was visited within the horizon.
+        epochs: ``(B,)`` decision epochs of each mission (the environment steps it took).
     """
 
     makespan: torch.Tensor
@@ -63,6 +64,7 @@ class BatchResult:
     owner: torch.Tensor
     step_s: list[float] = field(default_factory=list)
     complete: torch.Tensor | None = None
+    epochs: torch.Tensor | None = None
 
 
 def routes_of(order: np.ndarray, owner: np.ndarray, n_uavs: int) -> list[list[int]]:
@@ -129,6 +131,7 @@ def run_batch(
     live = torch.ones(b, dtype=torch.bool)
     task_idx = torch.arange(n, p)
     step_s: list[float] = []
+    epochs = torch.zeros(b, dtype=torch.long)
     count = 0
     for epoch in range(4 * p):
         if not live.any():
@@ -141,6 +144,7 @@ def run_batch(
         d_ep = torch.gather(dist, 1, idx[:, :, None].expand(-1, -1, p))
         d_ep = torch.gather(d_ep, 2, idx[:, None, :].expand(-1, p, -1))
         ask = needs & live[:, None]
+        epochs += live.long()
         ep = EpochBatch(d_ep, visited.clone(), held.clone(), ask, travelled.clone())
         logits = net.logits(ep, asking_only=True)
         if temperature != 1.0:
@@ -168,13 +172,15 @@ def run_batch(
                 choice = torch.multinomial(logp.exp().detach(), 1, generator=generator).squeeze(1)
             else:
                 choice = logp.argmax(dim=-1)
+            policy = rows_u
             if force_u is not None:
                 mine = (force_u == u) & (force_k >= 0) & rows_u
                 choice = torch.where(mine, force_k + 1, choice)
+                policy = rows_u & ~mine  # a forced start is not the policy's choice: no log-prob
             lp = logp[ar, choice]
-            log_prob = log_prob + torch.where(rows_u, lp, torch.zeros(()))
+            log_prob = log_prob + torch.where(policy, lp, torch.zeros(()))
             ent = -(logp.exp() * logp.clamp(min=-30)).sum(dim=-1)
-            entropy = entropy + torch.where(rows_u, ent, torch.zeros(()))
+            entropy = entropy + torch.where(policy, ent, torch.zeros(()))
             pick = rows_u & (choice > 0)
             assigned = assigned | pick
             k = (choice - 1).clamp(min=0)
@@ -211,6 +217,7 @@ def run_batch(
         owner,
         step_s,
         visited.all(dim=1),
+        epochs,
     )
 
 

@@ -12,7 +12,16 @@ from pathlib import Path
 from coopsar.cli.main import CommandLine
 
 METHODS = ("gat", "gat-ms", "gat-ms-aug", "gat16", "greedy", "auction", "matching", "auto@0.05", "auto@1")
-_RECIPE_OPTIONS = ("minutes", "imitation_minutes", "seed", "first_extra", "min_tasks")
+_RECIPE_OPTIONS = (
+    "minutes",
+    "imitation_minutes",
+    "seed",
+    "first_extra",
+    "min_tasks",
+    "ray_workers",
+    "ray_address",
+    "rl_baseline",
+)
 """Training options that default to :class:`gcs.allocation.training.train.TrainConfig`'s values."""
 
 
@@ -20,7 +29,19 @@ def _train(args: argparse.Namespace) -> int:
     from gcs.allocation.training.train import TrainConfig, export, train
 
     given = {k: v for k in _RECIPE_OPTIONS if (v := getattr(args, k)) is not None}
+    if args.ray_workers is not None and args.ray_workers < 0:
+        print(f"--ray-workers must be 0 (every core) or more, got {args.ray_workers}")
+        return 2
+    if args.rl_baseline not in (None, "starts", "samples"):
+        print(f"--rl-baseline must be 'starts' or 'samples', got {args.rl_baseline!r}")
+        return 2
     cfg = TrainConfig(run_dir=args.run_dir or TrainConfig.run_dir, **given)
+    if args.bench_throughput:
+        from gcs.allocation.training import throughput
+
+        result = throughput.run(cfg, args.updates, cfg.ray_workers or 2)
+        print(json.dumps(result, indent=1) if args.json else throughput.render(result))
+        return 0
     cfg.imitation_minutes = min(cfg.imitation_minutes, cfg.minutes)
     best = train(cfg)
     if args.export:
@@ -82,6 +103,20 @@ def register(cli: CommandLine) -> None:
         "--first-extra", type=int, default=None, help="extra first decision epochs labelled per round (default 5)"
     )
     p.add_argument("--min-tasks", type=int, default=None, help="smallest task count drawn for training (default 6)")
+    p.add_argument(
+        "--ray-workers", type=int, default=None, help="REINFORCE rollout workers (default 0: every core; 1: no Ray)"
+    )
+    p.add_argument(
+        "--ray-address", default=None, help="join this Ray cluster (e.g. 10.0.0.5:6379) instead of a local one"
+    )
+    p.add_argument("--rl-baseline", default=None, help="starts (POMO multi-start, default) or samples")
+    p.add_argument(
+        "--bench-throughput",
+        action="store_true",
+        help="measure REINFORCE env steps/s, one process vs Ray workers (2 unless --ray-workers), and exit",
+    )
+    p.add_argument("--updates", type=int, default=6, help="updates per side of --bench-throughput")
+    p.add_argument("--json", action="store_true", help="--bench-throughput: one JSON object instead of a table")
     p.add_argument("--export", default=None, help="copy the best weights here (e.g. gcs/allocation/weights/gat.pt)")
     p.add_argument(
         "--temperatures",

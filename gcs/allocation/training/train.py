@@ -15,13 +15,30 @@ file the server loads. Two phases, by wall clock, in one loop:
    cross-entropy of each asking UAV's softmax to the teacher's task. Adam, learning rate
    cosine from ``lr_imitation`` to ``lr_min``.
 2. **REINFORCE** (the rest), from the best imitation weights, with a shared per-instance
-   baseline (POMO style): ``samples`` rollouts per instance in the batched simulator
-   :func:`~gcs.allocation.training.batch_env.run_batch`, advantage = cost minus the mean
-   cost of the same instance's rollouts, cost = makespan + ``total_weight`` x total
-   distance. The missions fly with BatchNorm in eval mode: in training mode each decision
-   epoch would be its own BatchNorm batch and drift the running statistics toward
-   end-of-mission graphs, so the greedy policy that is scored would not be the one the
-   gradient saw.
+   baseline (POMO): ``samples`` rollouts per instance in the batched simulator
+   :func:`~gcs.allocation.decoding.run_batch`, advantage = cost minus the mean cost of
+   the same instance's rollouts, cost = makespan + ``total_weight`` x total distance.
+   With ``rl_baseline = "starts"`` (the default since issue 24) the rollouts of an instance
+   are POMO's multi-start ones: each starts from another forced first task of UAV 0 (the
+   starts of :func:`~gcs.allocation.decoding.multi_start`, the decoding the benchmark's
+   ``gat-ms`` row uses) and samples the rest; ``"samples"`` is the earlier recipe (all
+   rollouts from the same state). The missions fly with BatchNorm in eval mode: in
+   training mode each decision epoch would be its own BatchNorm batch and drift the
+   running statistics toward end-of-mission graphs, so the greedy policy that is scored
+   would not be the one the gradient saw.
+
+   **Rollouts on Ray.** The REINFORCE rollouts are flown by ``ray_workers`` Ray actors
+   (:class:`RolloutWorker`; default one per core of the local machine, which
+   ``ray.init`` starts; ``ray_address`` joins a running cluster instead). At each update
+   the learner, one process holding the network and the Adam state, sends the weights;
+   every worker flies its own batch of instances, computes the POMO loss and its gradient
+   there, and returns it; the learner averages the gradients and steps (so an update sees
+   ``ray_workers`` batches). The workers return gradients, not trajectories, because the
+   policy-gradient loss needs the log-probabilities of the decoded actions: recomputing
+   them on a CPU-only learner would repeat the rollouts' forward passes in one process.
+   The learner therefore runs on the CPU (its work is an average and an Adam step); a
+   GPU learner would have to recompute those log-probabilities, which is not built.
+   ``ray_workers = 1`` flies in the learner's process, without Ray.
 
 Every ``eval_every_s`` the network is scored on a fixed validation set (greedy makespan
 over the bundle auction's) and the best weights are kept; checkpoints every minute make a
@@ -38,6 +55,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -47,10 +65,10 @@ import torch
 
 from coopsar.threads import use_threads
 from gcs.allocation.auction import AuctionAllocator
+from gcs.allocation.decoding import BatchResult, run_batch
 from gcs.allocation.features import FEATURE_SET, instance_scale
 from gcs.allocation.instance import AllocationInstance, generated
 from gcs.allocation.model import GATAllocatorNet
-from gcs.allocation.training.batch_env import BatchResult, run_batch
 from gcs.allocation.training.groups import TRAIN_SEED_BASE
 from gcs.allocation.training.imitation import Sample, collect, first_epoch, imitation_loss, stack, student_of
 from gcs.allocation.training.rollout import rollout
@@ -103,6 +121,14 @@ class TrainConfig:
         val_spec: (UAVs, tasks, count) of the validation instances.
         threads: torch intra-op threads.
         seed: random seed.
+        rl_baseline: ``"starts"`` (POMO multi-start rollouts, a forced first task each)
+            or ``"samples"`` (all rollouts from the same first state).
+        ray_workers: REINFORCE rollout workers (Ray actors, one core each); 0: every core
+            of this machine (or of the cluster at ``ray_address``); 1: in this process,
+            without Ray.
+        ray_address: a running Ray cluster to join (``ray start --head`` prints it);
+            ``None`` starts a local one.
+        max_updates: stop after this many updates in all (``None``: the time budget only).
     """
 
     run_dir: str = "runs/allocation/gat"
@@ -136,6 +162,10 @@ class TrainConfig:
     val_spec: tuple[tuple[int, int, int], ...] = ((2, 10, 20), (3, 20, 20), (5, 50, 12))
     threads: int = 1
     seed: int = 0
+    rl_baseline: str = "starts"
+    ray_workers: int = 0
+    ray_address: str | None = None
+    max_updates: int | None = None
 
 
 # ------------------------------------------------------------------------------- data
@@ -269,21 +299,43 @@ def _cost(res: BatchResult, cfg: TrainConfig) -> torch.Tensor:
     return res.makespan + cfg.total_weight * res.total
 
 
-def reinforce_loss(net: GATAllocatorNet, dist: np.ndarray, n: int, cfg: TrainConfig):
-    """POMO-style policy gradient: ``cfg.samples`` rollouts per instance, advantage =
-    cost minus the mean cost of the same instance's rollouts (scaled by its makespan).
-    The missions fly with BatchNorm in eval mode (training mode is restored)."""
+def pomo_starts(count: int, m: int, samples: int, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Forced first moves for ``count`` instances x ``samples`` rollouts: UAV 0 takes a
+    different task in each rollout of an instance (drawn without replacement while there
+    are enough tasks)."""
+    tasks = [rng.choice(m, size=samples, replace=samples > m) for _ in range(count)]
+    k = torch.as_tensor(np.concatenate(tasks), dtype=torch.long)
+    return torch.zeros_like(k), k
+
+
+def reinforce_loss(net: GATAllocatorNet, dist: np.ndarray, n: int, cfg: TrainConfig, rng: np.random.Generator):
+    """POMO policy gradient: ``cfg.samples`` rollouts per instance (from distinct forced
+    first tasks with ``rl_baseline = "starts"``), advantage = cost minus the mean cost of
+    the same instance's rollouts (scaled by its makespan). The missions fly with BatchNorm
+    in eval mode (training mode is restored).
+
+    Raises:
+        ValueError: for an unknown ``cfg.rl_baseline``.
+    """
     m = dist.shape[1] - n
     d = torch.as_tensor(dist).repeat_interleave(cfg.samples, dim=0)
+    if cfg.rl_baseline == "starts":
+        forced = pomo_starts(dist.shape[0], m, cfg.samples, rng)
+    elif cfg.rl_baseline == "samples":
+        forced = None
+    else:
+        raise ValueError(f"rl_baseline {cfg.rl_baseline!r}: choose 'starts' or 'samples'")
     net.eval()
-    res = run_batch(net, d, n, sample=True)
+    res = run_batch(net, d, n, sample=True, forced=forced)
     net.train()
     cost = _cost(res, cfg).reshape(-1, cfg.samples)
     mk = res.makespan.reshape(-1, cfg.samples)
     adv = (cost - cost.mean(dim=1, keepdim=True)) / mk.mean(dim=1, keepdim=True).clamp(min=1e-6)
     lp = res.log_prob.reshape(-1, cfg.samples)
     loss = (adv.detach() * lp).mean() - cfg.entropy_weight * res.entropy.mean() / m
-    return loss, {"makespan": float(mk.mean()), "entropy": float(res.entropy.detach().mean() / m)}
+    assert res.epochs is not None
+    info = {"makespan": float(mk.mean()), "entropy": float(res.entropy.detach().mean() / m)}
+    return loss, info | {"env_steps": int(res.epochs.sum())}
 
 
 def _collect_round(
@@ -319,6 +371,107 @@ def _imitation_step(cfg: TrainConfig, net: GATAllocatorNet, rng: np.random.Gener
     return loss, {"imitation": float(loss.detach()), "agree": agree}, key
 
 
+# -------------------------------------------------------------------- rollout workers
+
+
+class RolloutWorker:
+    """Flies REINFORCE batches and returns the POMO loss's gradient (a Ray actor, or in process).
+
+    Args:
+        cfg: the run's config (its sampling options).
+        pool: the instance pool (:func:`build_pool`), sent once.
+    """
+
+    def __init__(self, cfg: TrainConfig, pool) -> None:
+        use_threads(cfg.threads, numba=False)
+        self.cfg, self.pool = cfg, pool
+        self.net = GATAllocatorNet(**ARCH)
+
+    def grads(self, weights: dict, seed: int) -> tuple[list[np.ndarray], dict, tuple[int, int]]:
+        """Gradient of one batch's loss at ``weights``, its info and its (UAVs, tasks)."""
+        self.net.load_state_dict(weights)
+        rng = np.random.default_rng(seed)
+        dist, n, m = sample_batch(self.pool, rng, self.cfg)
+        loss, info = reinforce_loss(self.net, dist, n, self.cfg, rng)
+        self.net.zero_grad()
+        loss.backward()
+        grads = [
+            p.grad.numpy().copy() if p.grad is not None else np.zeros(p.shape, np.float32)
+            for p in self.net.parameters()
+        ]
+        return grads, info, (n, m)
+
+
+class Rollouts:
+    """The learner's handle on its rollout workers: Ray actors, or one in-process worker.
+
+    Args:
+        cfg: ``ray_workers`` and ``ray_address`` pick the workers.
+        pool: the instance pool.
+
+    Raises:
+        RuntimeError: when the Ray cluster has no CPU for a worker.
+    """
+
+    def __init__(self, cfg: TrainConfig, pool) -> None:
+        self.started_ray = False
+        workers = cfg.ray_workers
+        if workers == 1:
+            self.local: RolloutWorker | None = RolloutWorker(cfg, pool)
+            self.actors: list = []
+            self.workers = 1
+            return
+        import ray
+
+        self.local = None
+        if not ray.is_initialized():
+            if cfg.ray_address:
+                ray.init(address=cfg.ray_address, include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False, log_to_driver=False)
+            self.started_ray = True
+        cpus = int(ray.cluster_resources().get("CPU", 0))
+        self.workers = workers or cpus
+        if cpus < 1:
+            raise RuntimeError(f"Ray cluster at {cfg.ray_address or 'local'} has no CPU for a rollout worker")
+        actor = ray.remote(num_cpus=1)(RolloutWorker)
+        pool_ref = ray.put(pool)
+        self.actors = [actor.remote(cfg, pool_ref) for _ in range(self.workers)]
+
+    def grads(self, weights: dict, seed: int) -> list[tuple[list[np.ndarray], dict, tuple[int, int]]]:
+        """Every worker's gradient at ``weights`` (worker ``i`` draws with ``seed * 1000 + i``)."""
+        if self.local is not None:
+            return [self.local.grads(weights, seed)]
+        import ray
+
+        ref = ray.put(weights)
+        return ray.get([a.grads.remote(ref, seed * 1000 + i) for i, a in enumerate(self.actors)])
+
+    def close(self) -> None:
+        """Stop the actors, and the local Ray instance when this handle started it."""
+        if self.local is not None:
+            return
+        import ray
+
+        for a in self.actors:
+            ray.kill(a)
+        if self.started_ray:
+            ray.shutdown()
+
+
+def rl_update(net: GATAllocatorNet, opt: torch.optim.Optimizer, rollouts: Rollouts, seed: int) -> tuple[dict, tuple]:
+    """One REINFORCE update from the workers' averaged gradients; returns the mean info."""
+    weights = {k: v.detach().cpu() for k, v in net.state_dict().items()}
+    results = rollouts.grads(weights, seed)
+    for i, p in enumerate(net.parameters()):
+        p.grad = torch.as_tensor(np.mean([r[0][i] for r in results], axis=0))
+    torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+    opt.step()
+    info = {k: float(np.mean([r[1][k] for r in results])) for k in results[0][1]}
+    info["env_steps"] = int(sum(r[1]["env_steps"] for r in results))
+    return info, results[0][2]
+
+
 # ------------------------------------------------------------------------ checkpoints
 
 
@@ -352,7 +505,7 @@ def train(cfg: TrainConfig) -> Path:
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr_imitation)
     state = {"elapsed": 0.0, "it": 0, "best": float("inf"), "phase": "imitation"}
     if ckpt_path.exists():
-        ck = torch.load(ckpt_path, weights_only=False)
+        ck = torch.load(ckpt_path, weights_only=False, map_location="cpu")
         net.load_state_dict(ck["net"])
         opt.load_state_dict(ck["opt"])
         state = ck["state"]
@@ -365,6 +518,7 @@ def train(cfg: TrainConfig) -> Path:
     teacher = PlanTeacher()
     student = student_of(net)
     data: dict[tuple[int, int], list[Sample]] = {}
+    rollouts: Rollouts | None = None
 
     start = time.time() - state["elapsed"]
     cpu_base, cpu0 = state.get("cpu_s", 0.0), time.process_time()
@@ -372,9 +526,9 @@ def train(cfg: TrainConfig) -> Path:
     if state["it"] == 0:
         last_eval = 0.0
     net.train()
-    while time.time() - start < cfg.minutes * 60:
+    while time.time() - start < cfg.minutes * 60 and (cfg.max_updates is None or state["it"] < cfg.max_updates):
         elapsed = time.time() - start
-        if state["phase"] == "imitation" and elapsed > cfg.imitation_minutes * 60:
+        if state["phase"] == "imitation" and elapsed >= cfg.imitation_minutes * 60:
             # phase 2 starts from the best imitation weights, with a fresh optimiser
             state["phase"] = "rl"
             if best_path.exists():
@@ -390,14 +544,17 @@ def train(cfg: TrainConfig) -> Path:
                 _collect_round(cfg, pool, rng, teacher, student, dagger, data)
             loss, info, (n, m) = _imitation_step(cfg, net, rng, data)
             info |= {"samples": sum(len(v) for v in data.values()), "lr": opt.param_groups[0]["lr"]}
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            opt.step()
         else:
-            dist, n, m = sample_batch(pool, rng, cfg)
-            loss, info = reinforce_loss(net, dist, n, cfg)
-
-        opt.zero_grad()
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-        opt.step()
+            # the rollouts fly in the workers (Ray), the learner averages their gradients
+            if rollouts is None:
+                rollouts = Rollouts(cfg, pool)
+            opt.zero_grad()
+            info, (n, m) = rl_update(net, opt, rollouts, cfg.seed * 1_000_003 + state["it"])
+            state["env_steps"] = state.get("env_steps", 0) + info["env_steps"]
         state["it"] += 1
 
         now = time.time()
@@ -419,6 +576,8 @@ def train(cfg: TrainConfig) -> Path:
             log.write(json.dumps({"t": now - start, "it": state["it"], "n": n, "m": m, **info}) + "\n")
             log.flush()
 
+    if rollouts is not None:
+        rollouts.close()
     state["elapsed"] = time.time() - start
     state["cpu_s"] = cpu_base + time.process_time() - cpu0
     _validate_and_keep(net, val, state, best_path, cfg)

@@ -47,7 +47,7 @@ def test_idle_only_when_nothing_is_free() -> None:
 class _LovesIdle(GATAllocatorNet):
     """A network that would always rather wait."""
 
-    def logits(self, ep, h=None):
+    def logits(self, ep, h=None, asking_only=False):
         out = super().logits(ep, h)
         out[..., 0] = torch.where(out[..., 0] > -1e8, out[..., 0] + 50.0, out[..., 0])
         return out
@@ -77,7 +77,7 @@ def test_idle_never_stalls_the_mission() -> None:
 class _SameFavourite(GATAllocatorNet):
     """A network whose logits make every UAV want task 0 most."""
 
-    def logits(self, ep, h=None):
+    def logits(self, ep, h=None, asking_only=False):
         out = super().logits(ep, h)
         bonus = torch.zeros_like(out)
         bonus[..., 1] = 50.0

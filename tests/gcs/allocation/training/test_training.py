@@ -97,6 +97,7 @@ def test_training_resumes_from_its_checkpoint(tmp_path) -> None:
         small_max_tasks=10,
         val_spec=((2, 10, 2),),
         eval_every_s=2.0,
+        ray_workers=1,  # the single-process path (Ray: test_ray_training.py)
     )
     best = train(cfg)
     ck = torch.load(tmp_path / "run" / "ckpt.pt", weights_only=False)
@@ -150,11 +151,29 @@ def test_second_phase_keeps_batchnorm_statistics_frozen() -> None:
     torch.manual_seed(5)
     net = GATAllocatorNet().train()
     before = net.bn.running_mean.clone()
-    loss, _ = reinforce_loss(net, dist, 3, TrainConfig(samples=4))
+    loss, info = reinforce_loss(net, dist, 3, TrainConfig(samples=4), np.random.default_rng(0))
     loss.backward()
+    assert info["env_steps"] >= 2 * 4 * 3  # 8 missions of 7 tasks, at least 3 epochs each
     assert net.training
     assert torch.equal(net.bn.running_mean, before)
     assert net.pre.weight.grad is not None and torch.isfinite(net.pre.weight.grad).all()
+
+
+def test_pomo_starts_force_distinct_first_tasks_without_their_log_probability() -> None:
+    from gcs.allocation.decoding import run_batch
+    from gcs.allocation.training.train import pomo_starts
+
+    inst = random_instance(44, 2, 6)
+    d = torch.as_tensor(inst.dist / instance_scale(inst.dist, 2), dtype=torch.float32)[None].repeat(6, 1, 1)
+    forced = pomo_starts(1, 6, 6, np.random.default_rng(3))
+    assert sorted(forced[1].tolist()) == list(range(6)) and (forced[0] == 0).all()
+    torch.manual_seed(6)
+    net = GATAllocatorNet().eval()
+    with torch.no_grad():
+        res = run_batch(net, d, 2, sample=True, generator=torch.Generator().manual_seed(0), forced=forced)
+    assert [int(res.owner[b, forced[1][b]]) for b in range(6)] == [0] * 6  # UAV 0 took its forced task
+    assert (res.order[torch.arange(6), forced[1]] == 0).all()  # first
+    assert torch.isfinite(res.log_prob).all() and (res.log_prob > -1e6).all()  # the forced move adds no -1e9
 
 
 def test_training_batches_draw_task_counts_from_the_configured_range() -> None:
