@@ -232,19 +232,23 @@ def uav_permutations(n_uavs: int, count: int) -> list[tuple[int, ...]]:
     return (rots + rest)[: max(1, count)]
 
 
-def starts(n_uavs: int, n_tasks: int, mode: str = "tasks") -> tuple[torch.Tensor, torch.Tensor]:
+def starts(
+    n_uavs: int, n_tasks: int, mode: str = "tasks", uavs: list[int] | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Forced first moves ``(uav, task)``, one per start.
 
-    ``tasks``: UAV 0 (the first decoded) takes each task in turn (``M`` starts, POMO's one
-    start per first node); ``pairs``: every (UAV, task) pair (``N x M`` starts).
+    ``tasks``: the first of ``uavs`` (default UAV 0, the first decoded) takes each task in
+    turn (``M`` starts, POMO's one start per first node); ``pairs``: every (UAV of
+    ``uavs``, task) pair (``len(uavs) x M`` starts; default every UAV).
 
     Raises:
         ValueError: for another mode.
     """
+    uavs = list(range(n_uavs)) if uavs is None else list(uavs)
     if mode == "tasks":
-        return torch.zeros(n_tasks, dtype=torch.long), torch.arange(n_tasks)
+        return torch.full((n_tasks,), uavs[0], dtype=torch.long), torch.arange(n_tasks)
     if mode == "pairs":
-        uu, kk = torch.meshgrid(torch.arange(n_uavs), torch.arange(n_tasks), indexing="ij")
+        uu, kk = torch.meshgrid(torch.as_tensor(uavs), torch.arange(n_tasks), indexing="ij")
         return uu.reshape(-1), kk.reshape(-1)
     raise ValueError(f"multi-start mode {mode!r}: choose 'tasks' or 'pairs'")
 
@@ -280,6 +284,7 @@ def multi_start(
     offsets: np.ndarray | None = None,
     augment: int = 1,
     mode: str = "tasks",
+    askers: np.ndarray | None = None,
     deadline: float | None = None,
 ) -> MultiStartPlan:
     """Greedy rollouts from every start (and ``augment`` UAV orders), one batch; the best.
@@ -292,6 +297,8 @@ def multi_start(
         offsets: ``(N,)`` cost each UAV has already flown (counted in the makespan).
         augment: UAV orders (1: none; at most ``N!``).
         mode: starts, see :func:`starts`.
+        askers: ``(N,)`` the UAVs asking now (default all): only they get forced first
+            moves, as only their decisions are taken from the plan at once.
         deadline: ``time.perf_counter()`` instant; :class:`DeadlineError` when it passes.
 
     Raises:
@@ -303,17 +310,22 @@ def multi_start(
     t0 = time.perf_counter()
     n = n_uavs
     m = dist.shape[0] - n
-    su, sk = starts(n, m, mode)
-    perms = uav_permutations(n, augment)
     off = np.zeros(n) if offsets is None else np.asarray(offsets, dtype=np.float64)
+    if m == 0:
+        return MultiStartPlan([[] for _ in range(n)], float(off.max()), float(off.sum()), 0, [], 0.0)
+    perms = uav_permutations(n, augment)
+    asking = list(range(n)) if askers is None else [int(u) for u in np.flatnonzero(askers)] or list(range(n))
     ds, os_, fu, fk = [], [], [], []
     for perm in perms:
+        # the forced UAVs, renamed into this order (row j of the permuted matrix is UAV perm[j])
+        where = {u: j for j, u in enumerate(perm)}
+        su, sk = starts(n, m, mode, sorted(where[u] for u in asking))
         idx = np.concatenate([np.asarray(perm), np.arange(n, n + m)])
         ds.append(torch.as_tensor(dist[np.ix_(idx, idx)] / scale, dtype=torch.float32))
         os_.append(torch.as_tensor(off[list(perm)] / scale, dtype=torch.float32))
         fu.append(su)
         fk.append(sk)
-    k = len(su)
+    k = len(fu[0])
     d = torch.stack(ds).repeat_interleave(k, dim=0)
     o = torch.stack(os_).repeat_interleave(k, dim=0)
     res = run_batch(net, d, n, sample=False, offsets=o, forced=(torch.cat(fu), torch.cat(fk)), deadline=deadline)

@@ -105,7 +105,14 @@ class GATAllocator:
             raise ValueError(f"{path}: {exc}") from None
         net.load_state_dict(blob["net"])
         temperature = float(blob.get("sample_temperature", 1.0))
-        return cls(net, sample=sample, seed=seed, temperature=temperature, multi_start=multi_start, augment=augment)
+        return cls(
+            net,
+            sample=sample,
+            seed=seed,
+            temperature=temperature,
+            multi_start=multi_start,
+            augment=augment,
+        )
 
     def reset(self) -> None:
         self._scale = None
@@ -166,6 +173,7 @@ class GATAllocator:
             offsets=state.travelled,
             augment=self.augment,
             mode=self.multi_start or "tasks",
+            askers=state.needs,
         )
         self.plans_s.append(plan.wall_s)
         self.plan_steps_s.extend(plan.step_s)

@@ -82,6 +82,8 @@ def test_pairs_and_uav_orders_map_back_to_the_callers_uavs() -> None:
     assert costs.max() == pytest.approx(plan.makespan, rel=1e-5)
     base = multi_start(gat.net, inst.dist, 3, s, offsets=offsets, mode="pairs")
     assert plan.makespan <= base.makespan + 1e-6  # the identity order is one of the six
+    only = multi_start(gat.net, inst.dist, 3, s, offsets=offsets, mode="pairs", askers=np.array([0, 1, 0], bool))
+    assert only.rollouts == 8  # one asker: its 8 first moves
     assert uav_permutations(3, 8) == [(0, 1, 2), (1, 2, 0), (2, 0, 1), (0, 2, 1), (1, 0, 2), (2, 1, 0)]
 
 
