@@ -90,6 +90,7 @@ def run_batch(
     temperature: float = 1.0,
     offsets: torch.Tensor | None = None,
     forced: tuple[torch.Tensor, torch.Tensor] | None = None,
+    in_flight: tuple[torch.Tensor, torch.Tensor] | None = None,
     deadline: float | None = None,
 ) -> BatchResult:
     """Fly ``B`` missions with the policy.
@@ -107,6 +108,10 @@ def run_batch(
         forced: ``(uav, task)`` index tensors of shape ``(B,)``: at the first epoch UAV
             ``uav[b]`` takes task ``task[b]`` (-1: no forced move in that episode); the
             multi-start decoding's starts.
+        in_flight: ``(held, busy)``: ``(B, M)`` the UAV flying to each task (-1 none) and
+            ``(B, N)`` the scaled time until each UAV is free: a mission that starts
+            mid-way, with those UAVs arriving at their tasks later (their legs already
+            in ``offsets``) and only the others asking at the first epoch.
         deadline: a ``time.perf_counter()`` instant checked before every decision step.
 
     Raises:
@@ -130,6 +135,12 @@ def run_batch(
     now = torch.zeros(b)
     live = torch.ones(b, dtype=torch.bool)
     task_idx = torch.arange(n, p)
+    if in_flight is not None:
+        held = in_flight[0].clone().long()
+        hb, hk = (held >= 0).nonzero(as_tuple=True)
+        target[hb, held[hb, hk]] = hk
+        clock = torch.where(target >= 0, in_flight[1].float(), clock)
+        needs = target < 0
     step_s: list[float] = []
     epochs = torch.zeros(b, dtype=torch.long)
     count = 0
@@ -239,17 +250,21 @@ def starts(
 
     ``tasks``: the first of ``uavs`` (default UAV 0, the first decoded) takes each task in
     turn (``M`` starts, POMO's one start per first node); ``pairs``: every (UAV of
-    ``uavs``, task) pair (``len(uavs) x M`` starts; default every UAV).
+    ``uavs``, task) pair (``len(uavs) x M`` starts; default every UAV). Both end with one
+    unforced start (task -1): the plain greedy rollout, in which an asker may also wait,
+    so the best start is never worse than one greedy rollout.
 
     Raises:
         ValueError: for another mode.
     """
     uavs = list(range(n_uavs)) if uavs is None else list(uavs)
+    none = (torch.tensor([uavs[0]]), torch.tensor([-1]))
     if mode == "tasks":
-        return torch.full((n_tasks,), uavs[0], dtype=torch.long), torch.arange(n_tasks)
+        su, sk = torch.full((n_tasks,), uavs[0], dtype=torch.long), torch.arange(n_tasks)
+        return torch.cat([su, none[0]]), torch.cat([sk, none[1]])
     if mode == "pairs":
         uu, kk = torch.meshgrid(torch.as_tensor(uavs), torch.arange(n_tasks), indexing="ij")
-        return uu.reshape(-1), kk.reshape(-1)
+        return torch.cat([uu.reshape(-1), none[0]]), torch.cat([kk.reshape(-1), none[1]])
     raise ValueError(f"multi-start mode {mode!r}: choose 'tasks' or 'pairs'")
 
 
@@ -285,6 +300,8 @@ def multi_start(
     augment: int = 1,
     mode: str = "tasks",
     askers: np.ndarray | None = None,
+    held: np.ndarray | None = None,
+    busy: np.ndarray | None = None,
     deadline: float | None = None,
 ) -> MultiStartPlan:
     """Greedy rollouts from every start (and ``augment`` UAV orders), one batch; the best.
@@ -299,6 +316,9 @@ def multi_start(
         mode: starts, see :func:`starts`.
         askers: ``(N,)`` the UAVs asking now (default all): only they get forced first
             moves, as only their decisions are taken from the plan at once.
+        held: ``(M,)`` the UAV flying to each task (-1: free), for a plan made mid-mission;
+            those tasks are not in the routes.
+        busy: ``(N,)`` time until each UAV flying to a ``held`` task arrives (caller's units).
         deadline: ``time.perf_counter()`` instant; :class:`DeadlineError` when it passes.
 
     Raises:
@@ -311,24 +331,34 @@ def multi_start(
     n = n_uavs
     m = dist.shape[0] - n
     off = np.zeros(n) if offsets is None else np.asarray(offsets, dtype=np.float64)
-    if m == 0:
+    h_in = np.full(m, -1) if held is None else np.asarray(held, dtype=np.int64)
+    if not (h_in < 0).any():  # nothing free to give out
         return MultiStartPlan([[] for _ in range(n)], float(off.max()), float(off.sum()), 0, [], 0.0)
     perms = uav_permutations(n, augment)
     asking = list(range(n)) if askers is None else [int(u) for u in np.flatnonzero(askers)] or list(range(n))
-    ds, os_, fu, fk = [], [], [], []
+    ds, os_, fu, fk, hs, bs = [], [], [], [], [], []
+    b_in = np.zeros(n) if busy is None else np.asarray(busy, dtype=np.float64)
     for perm in perms:
         # the forced UAVs, renamed into this order (row j of the permuted matrix is UAV perm[j])
         where = {u: j for j, u in enumerate(perm)}
         su, sk = starts(n, m, mode, sorted(where[u] for u in asking))
+        open_ = (sk < 0) | torch.as_tensor(h_in < 0)[sk.clamp(min=0)]  # a task a UAV flies to is no start
+        su, sk = su[open_], sk[open_]
         idx = np.concatenate([np.asarray(perm), np.arange(n, n + m)])
         ds.append(torch.as_tensor(dist[np.ix_(idx, idx)] / scale, dtype=torch.float32))
         os_.append(torch.as_tensor(off[list(perm)] / scale, dtype=torch.float32))
+        hs.append(torch.as_tensor([where[int(u)] if u >= 0 else -1 for u in h_in], dtype=torch.long))
+        bs.append(torch.as_tensor(b_in[list(perm)] / scale, dtype=torch.float32))
         fu.append(su)
         fk.append(sk)
     k = len(fu[0])
     d = torch.stack(ds).repeat_interleave(k, dim=0)
     o = torch.stack(os_).repeat_interleave(k, dim=0)
-    res = run_batch(net, d, n, sample=False, offsets=o, forced=(torch.cat(fu), torch.cat(fk)), deadline=deadline)
+    flight = None
+    if held is not None:
+        flight = (torch.stack(hs).repeat_interleave(k, dim=0), torch.stack(bs).repeat_interleave(k, dim=0))
+    forced = (torch.cat(fu), torch.cat(fk))
+    res = run_batch(net, d, n, sample=False, offsets=o, forced=forced, in_flight=flight, deadline=deadline)
     mk = res.makespan.numpy().astype(np.float64)
     tot = res.total.numpy().astype(np.float64)
     mk = np.where(res.complete.numpy(), mk, np.inf)

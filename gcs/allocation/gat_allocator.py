@@ -17,6 +17,7 @@ In the simulator the followed plan is the decoded mission, so its makespan is th
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +45,9 @@ class GATAllocator:
             ``"tasks"`` or ``"pairs"`` for multi-start planning
             (:func:`gcs.allocation.decoding.starts`).
         augment: UAV orders decoded per start with ``multi_start`` (1: none).
+        replan: with ``multi_start``, decode anew at every decision epoch (receding
+            horizon: the askers' moves are the starts, the UAVs in flight arrive when
+            they will) instead of following the first plan.
     """
 
     name = "gat"
@@ -56,8 +60,10 @@ class GATAllocator:
         temperature: float = 1.0,
         multi_start: str | None = None,
         augment: int = 1,
+        replan: bool = False,
     ) -> None:
         self.net = net.eval()
+        self.replan = replan
         self.sample = sample
         self.temperature = temperature
         self.multi_start = multi_start
@@ -82,6 +88,7 @@ class GATAllocator:
         threads: int = 1,
         multi_start: str | None = None,
         augment: int = 1,
+        replan: bool = False,
     ) -> GATAllocator:
         """The allocator with weights from ``weights`` (default: the shipped file), decoding
         as ``multi_start`` and ``augment`` say (see the class).
@@ -112,6 +119,7 @@ class GATAllocator:
             temperature=temperature,
             multi_start=multi_start,
             augment=augment,
+            replan=replan,
         )
 
     def reset(self) -> None:
@@ -160,10 +168,19 @@ class GATAllocator:
         return out
 
     def _plan(self, state: AllocationState) -> None:
-        """Multi-start decode the free tasks from ``state``; keep the best routes as queues."""
-        free = np.flatnonzero(state.available())
+        """Multi-start decode the free tasks from ``state``; keep the best routes as queues.
+
+        The UAVs in flight fly to their held tasks first; they are free after the
+        difference between their distance flown (that leg included) and the askers'
+        (equal speeds; exact while nobody has waited idle).
+        """
+        left = np.flatnonzero(~state.visited)
+        free = state.available()[left]
         n = state.n_uavs
-        idx = np.concatenate([np.arange(n), n + free])
+        idx = np.concatenate([np.arange(n), n + left])
+        held = np.where(state.held[left] == IDLE, -1, state.held[left])
+        now = float(state.travelled[state.needs].max()) if state.needs.any() else 0.0
+        busy = np.maximum(state.travelled - now, 0.0)
         assert self._scale is not None
         plan = multi_start(
             self.net,
@@ -174,16 +191,25 @@ class GATAllocator:
             augment=self.augment,
             mode=self.multi_start or "tasks",
             askers=state.needs,
+            held=held,
+            busy=busy,
         )
         self.plans_s.append(plan.wall_s)
         self.plan_steps_s.extend(plan.step_s)
-        self._queues = [[int(free[k]) for k in r] for r in plan.routes]
+        assert all(free[k] for r in plan.routes for k in r)
+        queues = [[int(left[k]) for k in r] for r in plan.routes]
+        if self._queues is not None and _costs(state, self._queues).max() <= plan.makespan + 1e-9:
+            return  # the plan being followed is no worse (route costs do not depend on timing)
+        self._queues = queues
 
     def _follow(self, state: AllocationState) -> Assignment:
         """Each asker's next planned task; a new plan first when the free tasks are not the
-        plan's remaining ones (first call, tasks added or taken elsewhere)."""
+        plan's remaining ones (first call, tasks added or taken elsewhere), or at every
+        epoch with ``replan`` (kept only when cheaper than the rest of the current plan)."""
         free = set(np.flatnonzero(state.available()).tolist())
-        if self._queues is None or free != {k for q in self._queues for k in q}:
+        if self._queues is not None and free != {k for q in self._queues for k in q}:
+            self._queues = None
+        if self._queues is None or self.replan:
             self._plan(state)
         assert self._queues is not None
         out = np.full(state.n_uavs, IDLE, dtype=np.int64)
@@ -191,3 +217,13 @@ class GATAllocator:
             if self._queues[u]:
                 out[u] = self._queues[u].pop(0)
         return out
+
+
+def _costs(state: AllocationState, queues: list[list[int]]) -> np.ndarray:
+    """``(N,)`` distance each UAV will have flown after its queue (from its row's node)."""
+    n = state.n_uavs
+    out = state.travelled.astype(np.float64).copy()
+    for u, q in enumerate(queues):
+        nodes = [u] + [n + k for k in q]
+        out[u] += float(sum(state.dist[a, b] for a, b in itertools.pairwise(nodes)))
+    return out

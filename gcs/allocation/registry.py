@@ -57,6 +57,12 @@ def _gat_ms_aug(**kwargs: Any) -> Allocator:
     return _gat_ms(**({"augment": AUGMENT} | kwargs))
 
 
+def _gat_ms_replan(**kwargs: Any) -> Allocator:
+    """Multi-start decoding anew at every decision epoch: every (asker, task) start, every
+    UAV order up to :data:`AUGMENT` (costly: meant for small teams and task counts)."""
+    return _gat_ms(**({"multi_start": "pairs", "augment": AUGMENT, "replan": True} | kwargs))
+
+
 AUGMENT = 8
 """UAV orders of ``gat-ms-aug`` (every one of them up to 3 UAVs: 2! = 2, 3! = 6)."""
 
@@ -72,6 +78,7 @@ FACTORIES: dict[str, Callable[..., Allocator]] = {
     "gat": _gat,
     "gat-ms": _gat_ms,
     "gat-ms-aug": _gat_ms_aug,
+    "gat-ms-replan": _gat_ms_replan,
     "greedy": _greedy,
     "auction": _auction,
     "matching": _matching,
@@ -89,7 +96,7 @@ def make_allocator(name: str = DEFAULT, **kwargs: Any) -> Allocator:
     """A fresh allocator of method ``name``.
 
     Args:
-        name: one of :func:`names` ("auto", "gat", "gat-ms", "gat-ms-aug", "greedy",
+        name: one of :func:`names` ("auto", "gat", "gat-ms", "gat-ms-aug", "gat-ms-replan", "greedy",
             "auction", "matching", "reference"), or ``auto@SECONDS``.
         **kwargs: options of that method (for the "gat" family: ``weights=PATH``,
             ``sample=False``, ``multi_start``, ``augment``; for "auto": ``deadline_s``).

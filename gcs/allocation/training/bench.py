@@ -8,8 +8,10 @@ cached reference (:mod:`gcs.allocation.training.groups`) and the share of instan
 beats each baseline. ``gat`` is one greedy rollout (the paper's decoding); ``gat-ms``
 multi-start greedy decoding (one rollout per first task, batched, the best kept,
 :func:`gcs.allocation.decoding.multi_start`); ``gat-ms-aug`` the same over 8 UAV orders
-(every order of 2 or 3 UAVs); ``gat16`` the best of 16 sampled rollouts, sampled at the
-softmax temperature stored with the weights (``sample_temperature``, chosen on the
+(every order of 2 or 3 UAVs); ``gat-ms-replan`` multi-start anew at every decision
+epoch from every (asker, task) start and 8 UAV orders, keeping the current plan unless the
+new one is cheaper (by name only: hundreds of missions per epoch); ``gat16`` the best of
+16 sampled rollouts, sampled at the softmax temperature stored with the weights (``sample_temperature``, chosen on the
 training validation set; 1 when absent). The latency of these batched rows is per
 decision step, i.e. one forward pass over all their rollouts and its decoding (for
 ``gat16`` before: one sampled mission); ``mission_p50_ms`` / ``mission_p95_ms`` is the
@@ -164,9 +166,10 @@ def _fly(runs: MethodRuns, method: str, weights: str | None, inst: AllocationIns
     alloc = _make(method, weights)
     r = rollout(alloc, inst)
     if method.startswith("gat-ms"):
-        # one plan per mission here: its batched decision steps are the decisions
+        # its batched decision steps are the decisions (one plan per mission, or one per
+        # epoch with gat-ms-replan); the mission's decoding time is all its plans'
         runs.add(r.makespan, r.total_distance, r.steps, alloc.plan_steps_s)
-        runs.mission_s.extend(alloc.plans_s)
+        runs.mission_s.append(sum(alloc.plans_s))
     else:
         runs.add(r.makespan, r.total_distance, r.steps, r.latencies_s)
     if method.startswith("auto"):
@@ -246,7 +249,7 @@ def run_group(
         table[method] = row
     table["reference"] = ref_runs.summary() | {"gap_mean_pct": 0.0, "gap_median_pct": 0.0, "gap_p95_pct": 0.0}
     beats: dict[str, dict[str, float]] = {}
-    for gat in ("gat", "gat-ms", "gat-ms-aug", "gat16"):
+    for gat in ("gat", "gat-ms", "gat-ms-aug", "gat-ms-replan", "gat16"):
         if gat not in runs:
             continue
         g = np.array(runs[gat].makespan)
@@ -267,7 +270,7 @@ def check_targets(groups: dict[str, dict]) -> list[dict[str, object]]:
                     "met": t["gat"]["gap_mean_pct"] <= TARGETS[label],
                 }
             )
-        for ms in ("gat-ms", "gat-ms-aug"):
+        for ms in ("gat-ms", "gat-ms-aug", "gat-ms-replan"):
             if ms in t and label in MULTI_START_TARGETS:
                 gap = t[ms]["gap_mean_pct"]
                 limit = MULTI_START_TARGETS[label]
@@ -322,7 +325,7 @@ def check_scenarios(scenarios: dict[str, dict[str, dict[str, float]]]) -> list[d
     """``auto`` and the GAT's deterministic decodings (the paper's claim on its demo layout)
     no worse than every classical baseline on each shipped layout."""
     out = []
-    checked = ("gat", "gat-ms", "gat-ms-aug")
+    checked = ("gat", "gat-ms", "gat-ms-aug", "gat-ms-replan")
     for name, rows in scenarios.items():
         for auto in (m for m in rows if m.startswith("auto") or m in checked):
             best = min(rows[b]["makespan"] for b in BASELINES if b in rows)

@@ -11,7 +11,20 @@ from pathlib import Path
 
 from coopsar.cli.main import CommandLine
 
-METHODS = ("gat", "gat-ms", "gat-ms-aug", "gat16", "greedy", "auction", "matching", "auto@0.05", "auto@1")
+METHODS = (
+    "gat",
+    "gat-ms",
+    "gat-ms-aug",
+    "gat-ms-replan",
+    "gat16",
+    "greedy",
+    "auction",
+    "matching",
+    "auto@0.05",
+    "auto@1",
+)
+DEFAULT_METHODS = tuple(m for m in METHODS if m != "gat-ms-replan")
+"""``gat-ms-replan`` decodes hundreds of missions at every epoch: asked for by name only."""
 _RECIPE_OPTIONS = (
     "minutes",
     "imitation_minutes",
@@ -62,7 +75,7 @@ def _bench(args: argparse.Namespace) -> int:
     if unknown:
         print(f"unknown group(s) {', '.join(sorted(unknown))}; choose from {', '.join(g.label for g in GROUPS)}")
         return 2
-    methods = tuple(args.methods.split(",")) if args.methods else METHODS
+    methods = tuple(args.methods.split(",")) if args.methods else DEFAULT_METHODS
     bad = set(methods) - set(METHODS)
     if bad:
         print(f"unknown method(s) {', '.join(sorted(bad))}; choose from {', '.join(METHODS)}")

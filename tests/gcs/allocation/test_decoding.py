@@ -56,7 +56,7 @@ def test_multi_start_plan_is_the_best_forced_rollout() -> None:
     inst = _instance(3, 9, 31)
     s = instance_scale(inst.dist, 3)
     plan = multi_start(gat.net, inst.dist, 3, s)
-    assert plan.rollouts == 9
+    assert plan.rollouts == 10  # 9 first tasks and the unforced greedy rollout
     assert sorted(k for r in plan.routes for k in r) == list(range(9))
     costs = route_costs(inst, plan.routes)
     assert costs.max() == pytest.approx(plan.makespan, rel=1e-5)
@@ -68,6 +68,8 @@ def test_multi_start_plan_is_the_best_forced_rollout() -> None:
         res = run_batch(gat.net, d, 3, sample=False, forced=forced)
         single.append(float(res.makespan[0]) * s)
         assert int(res.owner[0, k]) == 0 and int(res.order[0, k]) == 0  # UAV 0 took task k first
+    greedy = run_batch(gat.net, d, 3, sample=False)
+    single.append(float(greedy.makespan[0]) * s)
     assert plan.makespan == pytest.approx(min(single), rel=1e-5)
 
 
@@ -77,13 +79,13 @@ def test_pairs_and_uav_orders_map_back_to_the_callers_uavs() -> None:
     s = instance_scale(inst.dist, 3)
     offsets = np.array([0.0, 2.0, 5.0])
     plan = multi_start(gat.net, inst.dist, 3, s, offsets=offsets, augment=6, mode="pairs")
-    assert plan.rollouts == 6 * 3 * 8
+    assert plan.rollouts == 6 * (3 * 8 + 1)
     costs = route_costs(inst, plan.routes) + offsets
     assert costs.max() == pytest.approx(plan.makespan, rel=1e-5)
     base = multi_start(gat.net, inst.dist, 3, s, offsets=offsets, mode="pairs")
     assert plan.makespan <= base.makespan + 1e-6  # the identity order is one of the six
     only = multi_start(gat.net, inst.dist, 3, s, offsets=offsets, mode="pairs", askers=np.array([0, 1, 0], bool))
-    assert only.rollouts == 8  # one asker: its 8 first moves
+    assert only.rollouts == 8 + 1  # one asker: its 8 first moves, and no forced move
     assert uav_permutations(3, 8) == [(0, 1, 2), (1, 2, 0), (2, 0, 1), (0, 2, 1), (1, 0, 2), (2, 1, 0)]
 
 
@@ -133,3 +135,32 @@ def test_multi_start_allocator_replans_when_the_tasks_change() -> None:
     second = alloc.allocate(again)
     assert len(alloc.plans_s) == 2
     assert all(k == IDLE or not visited[k] for k in second)
+
+
+def test_a_mid_mission_plan_lets_the_uavs_in_flight_arrive_first() -> None:
+    gat = GATAllocator.load()
+    inst = _instance(2, 6, 35)
+    # UAV 1 flies to task 0: its row is that task's node and the leg is in its offset
+    idx = np.array([0, 2, 2, 3, 4, 5, 6, 7])
+    dist = inst.dist[np.ix_(idx, idx)]
+    offsets = np.array([0.0, inst.dist[1, 2]])
+    held = np.array([1, -1, -1, -1, -1, -1])
+    s = instance_scale(inst.dist, 2)
+    plan = multi_start(
+        gat.net, dist, 2, s, offsets=offsets, askers=np.array([True, False]), held=held, busy=np.array([0.0, 2.0])
+    )
+    assert sorted(k for r in plan.routes for k in r) == [1, 2, 3, 4, 5]  # task 0 is UAV 1's already
+    assert plan.rollouts == 5 + 1  # UAV 0's five free first moves and the unforced rollout
+    costs = route_costs(AllocationInstance(dist, 2), plan.routes) + offsets
+    assert costs.max() == pytest.approx(plan.makespan, rel=1e-5)
+
+
+def test_replanning_at_every_epoch_keeps_the_paper_claim_on_the_demo_layout() -> None:
+    from coopsar.scenario import load_scenario, shipped_scenario
+    from gcs.allocation.instance import from_scenario
+
+    inst = from_scenario(load_scenario(shipped_scenario("demo")))
+    classical = min(rollout(make_allocator(b), inst).makespan for b in ("greedy", "auction", "matching"))
+    replan = rollout(make_allocator("gat-ms-replan"), inst)
+    assert replan.makespan <= classical + 1e-6
+    assert replan.makespan <= rollout(make_allocator("gat-ms"), inst).makespan + 1e-6
