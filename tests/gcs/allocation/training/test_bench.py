@@ -80,6 +80,21 @@ def test_cli_json_and_errors(capsys: pytest.CaptureFixture[str]) -> None:
     assert "unknown group" in capsys.readouterr().out
     assert main(["bench", "allocation", "--methods", "magic"]) == 2
     assert "unknown method" in capsys.readouterr().out
+    assert main(["train", "allocation", "--ray-workers", "-1"]) == 2
+    assert "--ray-workers must be 0 (every core) or more, got -1" in capsys.readouterr().out
+    assert main(["train", "allocation", "--rl-baseline", "mean"]) == 2
+    assert "--rl-baseline must be 'starts' or 'samples', got 'mean'" in capsys.readouterr().out
+
+
+def test_multi_start_rows_report_their_steps_and_mission_time(weights: Path) -> None:
+    group = Group(2, 6, 2, 434_343, 0.0)
+    out = run(("gat", "gat-ms", "gat-ms-aug", "greedy"), (group,), str(weights), scenarios=False)
+    rows = out["groups"]["2x6"]["methods"]
+    for name in ("gat-ms", "gat-ms-aug"):
+        assert rows[name]["makespan"] <= rows["gat"]["makespan"] + 1e-6  # the greedy rollout is one start
+        assert rows[name]["mission_p95_ms"] >= rows[name]["latency_p95_ms"] > 0
+    targets = {t["target"] for t in check_targets(out["groups"])}
+    assert "2x6: gat-ms mean gap <= 3.0%" not in targets  # group labels without a target get none
 
 
 @pytest.mark.integration
