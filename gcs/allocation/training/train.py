@@ -188,15 +188,24 @@ def build_pool(cfg: TrainConfig, cache: Path) -> list[tuple[np.ndarray, int]]:
     return pool
 
 
-def sample_batch(pool, rng: np.random.Generator, cfg: TrainConfig) -> tuple[np.ndarray, int, int]:
-    """``(I, P, P)`` scaled distances of ``I`` random sub-instances of one size.
+def draw_size(rng: np.random.Generator, cfg: TrainConfig) -> tuple[int, int]:
+    """(UAVs, tasks) of a batch: most batches small (cost grows ~M^3), ``large_share`` up to
+    ``max_tasks``."""
+    n = int(rng.integers(cfg.min_uavs, cfg.max_uavs + 1))
+    hi = cfg.max_tasks if rng.random() < cfg.large_share else min(cfg.small_max_tasks, cfg.max_tasks)
+    return n, int(rng.integers(cfg.min_tasks, hi + 1))
+
+
+def sample_batch(
+    pool, rng: np.random.Generator, cfg: TrainConfig, size: tuple[int, int] | None = None
+) -> tuple[np.ndarray, int, int]:
+    """``(I, P, P)`` scaled distances of ``I`` random sub-instances of one size (``size``,
+    else drawn with :func:`draw_size`).
 
     A subset of the homes and tasks of a larger generated hall keeps the shortest-path
     costs valid.
     """
-    n = int(rng.integers(cfg.min_uavs, cfg.max_uavs + 1))
-    hi = cfg.max_tasks if rng.random() < cfg.large_share else min(cfg.small_max_tasks, cfg.max_tasks)
-    m = int(rng.integers(cfg.min_tasks, hi + 1))
+    n, m = size if size is not None else draw_size(rng, cfg)
     fits = [i for i, (d, nu) in enumerate(pool) if nu >= n and d.shape[0] - nu >= m]
     smallest = min(pool[i][0].shape[0] for i in fits)
     fits = [i for i in fits if pool[i][0].shape[0] <= smallest + 12] or fits
@@ -387,11 +396,13 @@ class RolloutWorker:
         self.cfg, self.pool = cfg, pool
         self.net = GATAllocatorNet(**ARCH)
 
-    def grads(self, weights: dict, seed: int) -> tuple[list[np.ndarray], dict, tuple[int, int]]:
+    def grads(
+        self, weights: dict, seed: int, size: tuple[int, int] | None = None
+    ) -> tuple[list[np.ndarray], dict, tuple[int, int]]:
         """Gradient of one batch's loss at ``weights``, its info and its (UAVs, tasks)."""
         self.net.load_state_dict(weights)
         rng = np.random.default_rng(seed)
-        dist, n, m = sample_batch(self.pool, rng, self.cfg)
+        dist, n, m = sample_batch(self.pool, rng, self.cfg, size)
         loss, info = reinforce_loss(self.net, dist, n, self.cfg, rng)
         self.net.zero_grad()
         loss.backward()
@@ -414,7 +425,7 @@ class Rollouts:
     """
 
     def __init__(self, cfg: TrainConfig, pool) -> None:
-        self.started_ray = False
+        self.started_ray, self.cfg = False, cfg
         workers = cfg.ray_workers
         if workers == 1:
             self.local: RolloutWorker | None = RolloutWorker(cfg, pool)
@@ -439,13 +450,16 @@ class Rollouts:
         self.actors = [actor.remote(cfg, pool_ref) for _ in range(self.workers)]
 
     def grads(self, weights: dict, seed: int) -> list[tuple[list[np.ndarray], dict, tuple[int, int]]]:
-        """Every worker's gradient at ``weights`` (worker ``i`` draws with ``seed * 1000 + i``)."""
+        """Every worker's gradient at ``weights``: one batch size for all (drawn from
+        ``seed``, so that no worker waits on a larger batch), each worker its own
+        instances (drawn with ``seed * 1000 + i``)."""
         if self.local is not None:
             return [self.local.grads(weights, seed)]
         import ray
 
+        size = draw_size(np.random.default_rng(seed), self.cfg)
         ref = ray.put(weights)
-        return ray.get([a.grads.remote(ref, seed * 1000 + i) for i, a in enumerate(self.actors)])
+        return ray.get([a.grads.remote(ref, seed * 1000 + i, size) for i, a in enumerate(self.actors)])
 
     def close(self) -> None:
         """Stop the actors, and the local Ray instance when this handle started it."""
