@@ -36,6 +36,7 @@ server; :mod:`web.separation` feeds it the live telemetry and sends the holds.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -297,3 +298,36 @@ def decide(
                 if both_held and meet and wants_toward(a, b) and wants_toward(b, a):
                     out.standoffs.append((uid, other))
     return out
+
+
+def _cross(o: Vec3, a: Vec3, b: Vec3) -> float:
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+def _point_segment(p: Vec3, a: Vec3, b: Vec3) -> float:
+    ab = (b[0] - a[0], b[1] - a[1])
+    n = ab[0] ** 2 + ab[1] ** 2
+    s = 0.0 if n < 1e-12 else min(1.0, max(0.0, ((p[0] - a[0]) * ab[0] + (p[1] - a[1]) * ab[1]) / n))
+    return math.hypot(p[0] - a[0] - s * ab[0], p[1] - a[1] - s * ab[1])
+
+
+def segment_distance(a: Vec3, b: Vec3, c: Vec3, d: Vec3) -> float:
+    """Horizontal distance between segments ``a``-``b`` and ``c``-``d`` (0 when they cross)."""
+    d1, d2 = _cross(c, d, a), _cross(c, d, b)
+    d3, d4 = _cross(a, b, c), _cross(a, b, d)
+    if ((d1 > 0) != (d2 > 0)) and ((d3 > 0) != (d4 > 0)) and d1 * d2 != 0 and d3 * d4 != 0:
+        return 0.0
+    return min(_point_segment(a, c, d), _point_segment(b, c, d), _point_segment(c, a, b), _point_segment(d, a, b))
+
+
+def routes_apart(mine: list[Vec3], theirs: list[Vec3], clearance: float) -> bool:
+    """Whether two routes (polylines, horizontal) keep ``clearance`` everywhere.
+
+    A single point is a route too (a UAV with no leg left). Used after a stand-off: the UAV
+    that made way waits until the other's remaining route no longer comes near its own.
+    """
+    a = mine if len(mine) > 1 else mine * 2
+    b = theirs if len(theirs) > 1 else theirs * 2
+    return all(
+        segment_distance(p, q, r, s) >= clearance for p, q in itertools.pairwise(a) for r, s in itertools.pairwise(b)
+    )

@@ -11,8 +11,10 @@ link's ``hold`` and ``resume`` and tells the operator:
 * ``separation_resume`` (info): it goes on;
 * a stand-off (two held UAVs each want the other's place: hovering will not solve it):
   the lower-priority one makes way (:mod:`gcs.mission.makeway`, event ``make_way``), or
-  the other if it cannot; when neither has a node to go to, ``separation_standoff``
-  (critical, once per pair and hold) asks the operator to act.
+  the other if it cannot; planned again at its refuge, it waits there while its new route
+  comes near the other's remaining one (else both meet at the same place again); when
+  neither has a node to go to, ``separation_standoff`` (critical, once per pair and hold)
+  asks the operator to act.
 
 A UAV an operator holds is never resumed by the guard, and a hold the guard sent is
 resumed only by the guard (or by the operator's own resume). The guard acts only in a
@@ -28,10 +30,13 @@ from typing import TYPE_CHECKING
 from coopsar import protocol as proto
 from gcs.mission import MissionState
 from gcs.mission.makeway import make_way
-from gcs.separation import Decision, SeparationConfig, Track, decide
+from gcs.separation import Decision, SeparationConfig, Track, decide, routes_apart
 
 if TYPE_CHECKING:
     from web.runtime import Runtime
+
+_YIELD_MAX_S = 60.0
+"""A UAV that made way waits at most this long for the other's route to part from its own."""
 
 _EXTRAPOLATE_S = 0.5
 """A report is carried forward along its velocity for at most this long (then held in place)."""
@@ -47,6 +52,8 @@ class SeparationGuard:
         self.held: dict[str, tuple[float, int | None]] = {}
         """UAVs the guard holds: the wall time each hold began and the assignment it paused."""
         self._standoffs: set[tuple[str, str]] = set()
+        self._yields: dict[str, tuple[str, float]] = {}
+        """UAVs that made way in a stand-off: the other UAV and when, until their routes part."""
 
     def evaluate(self, focus: str | None = None) -> Decision | None:
         """Decide on the live fleet now and act on it.
@@ -59,13 +66,16 @@ class SeparationGuard:
         if not self.enabled or m is None or m.state != MissionState.RUNNING:
             self.held.clear()
             self._standoffs.clear()
+            self._yields.clear()
             return None
         now = time.time()
         for uid in [u for u, (_t, aid) in self.held.items() if u in self.rt.held or self._aid(u) != aid]:
             # the operator took over, or the assignment ended: no longer the guard's hold
             del self.held[uid]
         tracks = self._tracks(now)
+        self._sequence(now, {t.uav_id: t for t in tracks})
         decision = decide(tracks, {u: t for u, (t, _a) in self.held.items()}, now, self.cfg, focus)
+        decision.release -= set(self._yields)  # a UAV that made way waits for the routes to part
         for uid, enc in decision.hold.items():
             other = enc.b if enc.a == uid else enc.a
             self._send(uid, proto.Hold(reason=f"separation: {other} ahead", assignment_id=self._aid(uid)))
@@ -103,12 +113,49 @@ class SeparationGuard:
                 commands = make_way(m, yielder, tracks[yielder].position, other, tracks[other].position, clearance)
             if commands:
                 self.held.pop(yielder, None)
+                self._yields[yielder] = (other, time.time())
                 self.rt.send(commands)
                 self.rt.after_mission_message(m)
                 return
         reason = f"{a} and {b} hold each other, each needs the other's place, and neither has a node to make way at"
         for x, y in ((a, b), (b, a)):
             self.rt.bus.publish("separation_standoff", m.id, x, other=y, reason=reason)
+
+    def _sequence(self, now: float, tracks: dict[str, Track]) -> None:
+        """After a stand-off: the UAV that made way, once planned again, waits at its refuge
+        while its new route comes near the other's remaining one (they would meet again at
+        the same place), and goes on once they part, the other is done, or after
+        ``_YIELD_MAX_S`` (then the ordinary rules apply)."""
+        m = self.rt.active
+        assert m is not None
+        for uid, (other, since) in list(self._yields.items()):
+            a = m.current(uid)
+            if a is not None and a.method == "make-way":
+                continue  # still on its way out
+            mine, theirs = tracks.get(uid), tracks.get(other)
+            clear = mine is None or theirs is None or a is None or m.current(other) is None
+            if not clear:
+                limit = mine.radius + theirs.radius + self.cfg.pass_m
+                clear = routes_apart(self._route(uid, mine), self._route(other, theirs), limit)
+            if clear or now - since > _YIELD_MAX_S:
+                del self._yields[uid]
+                if uid in self.held:
+                    self._send(uid, proto.Resume(reason=f"separation: {other} passed", assignment_id=self._aid(uid)))
+                    held_s = now - self.held.pop(uid)[0]
+                    self.rt.bus.publish("separation_resume", m.id, uid, held_s=round(held_s, 2), after=other)
+            elif uid not in self.held and mine is not None and mine.can_hold:
+                self._send(uid, proto.Hold(reason=f"separation: waiting for {other} to pass", assignment_id=a.id))
+                self.held[uid] = (now, a.id)
+                self.rt.bus.publish("separation_hold", m.id, uid, other=other, waiting_for_pass=True)
+
+    def _route(self, uav_id: str, track: Track) -> list[tuple[float, float, float]]:
+        """Where the UAV is, then the nodes of its open assignment it has yet to reach."""
+        m = self.rt.active
+        a = m.current(uav_id) if m is not None else None
+        pts = [track.position]
+        if a is not None and m is not None:
+            pts += [tuple(m.graph.position(n)) for n in a.nodes[1:] if n not in a.reached and n in m.graph.index]
+        return pts  # type: ignore[return-value]
 
     def _aid(self, uav_id: str) -> int | None:
         m = self.rt.active

@@ -135,3 +135,15 @@ def test_random_pairs_obey_the_geometry(ax, ay, az, avx, avy, bx, by, bz, bvx, b
         if abs(closing_speed(a, b) - closing_speed(b, a)) >= 0.05:
             # the one that holds is the one flying faster into the other
             assert closing_speed(me, other) > closing_speed(other, me)
+
+
+def test_routes_apart_sees_crossings_near_passes_and_single_points() -> None:
+    from gcs.separation import routes_apart, segment_distance
+
+    assert segment_distance((0, 0, 1), (2, 0, 1), (1, -1, 1), (1, 1, 1)) == 0.0  # crossing
+    assert segment_distance((0, 0, 1), (2, 0, 1), (3, 0.5, 1), (3, 2, 1)) == pytest.approx(math.hypot(1, 0.5))
+    mine = [(0.0, 0.0, 1.0), (4.0, 0.0, 1.0)]
+    assert not routes_apart(mine, [(2.0, 3.0, 1.0), (2.0, -3.0, 1.0)], 0.9)
+    assert not routes_apart(mine, [(2.0, 0.5, 1.0)], 0.9)  # a UAV hovering beside the route
+    assert routes_apart(mine, [(2.0, 1.0, 1.0), (6.0, 1.0, 1.0)], 0.9)
+    assert routes_apart([(0.0, 5.0, 1.0)], mine, 0.9)
