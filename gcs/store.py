@@ -5,14 +5,22 @@ it with an embedded SQLite file in WAL mode (readers never block the writer, a c
 loses at most the last transaction). A server database (PostgreSQL...) can fill the same
 interface: every method takes and returns the plain records of :mod:`gcs.mission.records`.
 
-Writes are synchronous and each is its own transaction, because a restart must find every
-completed task that was acknowledged: a mission marks a task done in the store before it
-tells anyone. Telemetry is not stored per message (20 Hz x N UAVs would dominate the disk);
-the server keeps a :class:`~gcs.mission.records.TelemetrySummary` per UAV and flushes it.
+Writes leave the caller at once: :class:`SqliteStore` queues them to its writer thread
+(:class:`gcs.store_writer.BatchWriter`), which commits what has queued up as one transaction,
+so no commit, ``fsync`` or checkpoint runs on the server's event loop. A restart must still
+find every completed task that was acknowledged: whoever acknowledges something that
+depends on a write waits for it first (:meth:`Store.when_written`, :meth:`Store.written`;
+the server sends every drone-link command and every operator answer that way), and reads
+wait for the writes before them (read-your-writes). Event sequence numbers are given out
+in memory when an event is added (the writer inserts them as they are), so an event has its
+``seq`` before it is committed. Telemetry is not stored per message (20 Hz x N UAVs would
+dominate the disk); the server keeps a :class:`~gcs.mission.records.TelemetrySummary` per
+UAV and flushes it without waiting (nothing is acknowledged on it).
 """
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import hashlib
 import json
@@ -20,7 +28,7 @@ import sqlite3
 import threading
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -34,6 +42,7 @@ from gcs.mission.records import (
     TelemetrySummary,
     UavRecord,
 )
+from gcs.store_writer import BatchWriter, Op
 
 SCHEMA_VERSION = 2
 """1: the first schema; 2: ``assignments.method`` (what chose each task), added in place."""
@@ -138,6 +147,17 @@ class Store(ABC):
         """Group the writes of one handled message into one commit (default: each write commits)."""
         yield
 
+    def when_written(self, done: Callable[[], None], failed: Callable[[BaseException], None] | None = None) -> None:
+        """Run ``done`` once every write made so far is durable (default: writes are synchronous, now)."""
+        done()
+
+    async def written(self) -> None:  # noqa: B027 - synchronous stores have nothing to wait for
+        """Wait until every write made so far is durable (default: already)."""
+
+    def pending(self) -> bool:
+        """Whether a write made so far is not yet durable (default: never)."""
+        return False
+
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -176,22 +196,32 @@ CREATE TABLE IF NOT EXISTS alert_acks (
 
 
 class SqliteStore(Store):
-    """The embedded store: one SQLite file in WAL mode.
+    """The embedded store: one SQLite file in WAL mode, written by its own thread.
 
     Args:
         path: database file (created with its folder if missing); ``":memory:"`` for tests.
         synchronous: SQLite ``synchronous`` pragma; ``NORMAL`` is durable across process
             crashes in WAL mode (only a power cut can lose the last commits); ``FULL`` also
             survives power loss at some write cost.
+
+    Writes are queued to a :class:`~gcs.store_writer.BatchWriter` (see the module
+    docstring); one process writes a database at a time (the event sequence numbers are
+    given out in memory). :attr:`on_error` (``message -> None``) hears of writes that failed.
     """
 
     def __init__(self, path: str | Path, synchronous: str = "NORMAL") -> None:
         self.path = str(path)
         if self.path != ":memory:":
             Path(self.path).parent.mkdir(parents=True, exist_ok=True)
-        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None, timeout=30.0)
         self._lock = threading.RLock()
+        """Guards the open unit, the depth and the event counter (never held while SQLite works)."""
+        self._db_lock = threading.RLock()
+        """Guards the connection (the writer holds it while it commits; reads take it)."""
         self._depth = 0
+        self._unit: list[Op] = []
+        self._after_unit: list[tuple[Callable[[], None], Callable[[BaseException], None] | None]] = []
+        """when_written callbacks made inside the open transaction: they wait for its unit too."""
         mode = self._db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
         self.journal_mode = str(mode).lower()
         if synchronous.upper() not in {"OFF", "NORMAL", "FULL", "EXTRA"}:
@@ -204,6 +234,17 @@ class SqliteStore(Store):
             self._db.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
         else:
             self._migrate(int(row[0]))
+        last = self._db.execute(
+            "SELECT MAX(n) FROM (SELECT MAX(seq) AS n FROM events UNION ALL "
+            "SELECT seq FROM sqlite_sequence WHERE name='events')"
+        ).fetchone()[0]
+        self._seq = int(last or 0)
+        self._writer = BatchWriter(self._db, self._db_lock, self._write_failed)
+        self.on_error: Callable[[str], None] | None = None
+
+    def _write_failed(self, message: str) -> None:
+        if self.on_error is not None:
+            self.on_error(message)
 
     def _migrate(self, version: int) -> None:
         """Bring a database of an older schema up to :data:`SCHEMA_VERSION` (newer ones are refused)."""
@@ -216,32 +257,77 @@ class SqliteStore(Store):
             self._db.execute("UPDATE meta SET value=? WHERE key='schema'", (str(version),))
             self._db.execute("COMMIT")
 
-    def _exec(self, sql: str, args: tuple = ()) -> sqlite3.Cursor:
+    def _exec(self, sql: str, args: tuple = ()) -> None:
+        """Queue one write: into the open transaction's unit, else as a unit of its own."""
         with self._lock:
-            return self._db.execute(sql, args)
+            if self._depth:
+                self._unit.append((sql, args))
+                return
+            self._writer.submit([(sql, args)])
 
     @contextlib.contextmanager
     def transaction(self) -> Iterator[None]:
-        """One commit for every write inside (nested calls join the outer one).
+        """One unit (one atomic commit) for every write inside (nested calls join the outer one).
 
-        The writes are committed even when the block raises: the in-memory mission has made
+        The writes are kept even when the block raises: the in-memory mission has made
         those changes (a refusal can follow a legitimate update), and the file must match it.
         """
         with self._lock:
-            outer = self._depth == 0
             self._depth += 1
-            if outer:
-                self._db.execute("BEGIN")
         try:
             yield
         finally:
             with self._lock:
                 self._depth -= 1
-                if outer:
-                    self._db.execute("COMMIT")
+                after: list[tuple[Callable[[], None], Callable[[BaseException], None] | None]] = []
+                if self._depth == 0:
+                    if self._unit:
+                        unit, self._unit = self._unit, []
+                        self._writer.submit(unit)
+                    after, self._after_unit = self._after_unit, []
+            for done, failed in after:
+                self._writer.when_written(done, failed)
+
+    def when_written(self, done: Callable[[], None], failed: Callable[[BaseException], None] | None = None) -> None:
+        """Run ``done`` once every write made so far is committed (:meth:`BatchWriter.when_written`);
+        inside a transaction, once the transaction's writes are too."""
+        with self._lock:
+            if self._depth:
+                self._after_unit.append((done, failed))
+                return
+        self._writer.when_written(done, failed)
+
+    async def written(self) -> None:
+        """Wait until every write queued so far is committed (raises the error of a failed last write)."""
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+
+        def failed(exc: BaseException) -> None:
+            if not fut.done():
+                fut.set_exception(exc)
+
+        self.when_written(lambda: None if fut.done() else fut.set_result(None), failed)
+        await fut
+
+    def pending(self) -> bool:
+        return self._writer.pending()
+
+    def flush(self) -> None:
+        """Block until every write queued so far is committed."""
+        self._writer.flush()
+
+    @property
+    def writer(self) -> BatchWriter:
+        """The writer thread (its ``batches`` and ``units`` counters show the batching)."""
+        return self._writer
 
     def _all(self, sql: str, args: tuple = ()) -> list[tuple]:
-        with self._lock:
+        """A read, after every write queued before it has committed (read-your-writes).
+
+        The writes of a transaction still open are not queued yet, so a read inside one
+        sees what was there before it (no caller reads its own writes inside one).
+        """
+        self._writer.flush()
+        with self._db_lock:
             return self._db.execute(sql, args).fetchall()
 
     # scenarios
@@ -388,11 +474,14 @@ class SqliteStore(Store):
 
     # events
     def add_event(self, event: Event) -> int:
-        cur = self._exec(
-            "INSERT INTO events (t, kind, mission_id, uav_id, data) VALUES (?, ?, ?, ?, ?)",
-            (event.t, event.kind, event.mission_id, event.uav_id, json.dumps(event.data, default=str)),
-        )
-        event.seq = int(cur.lastrowid or 0)
+        data = json.dumps(event.data, default=str)
+        with self._lock:
+            self._seq += 1
+            event.seq = self._seq
+            self._exec(
+                "INSERT INTO events (seq, t, kind, mission_id, uav_id, data) VALUES (?, ?, ?, ?, ?, ?)",
+                (event.seq, event.t, event.kind, event.mission_id, event.uav_id, data),
+            )
         return event.seq
 
     def events(
@@ -455,7 +544,13 @@ class SqliteStore(Store):
         return {seq: (t, by, note) for seq, t, by, note in self._all("SELECT seq, t, by, note FROM alert_acks")}
 
     def close(self) -> None:
+        """Commit what is queued (an open transaction's writes too), stop the writer, close the file."""
         with self._lock:
+            if self._unit:
+                unit, self._unit = self._unit, []
+                self._writer.submit(unit)
+        self._writer.close()
+        with self._db_lock:
             self._db.close()
 
     def dump(self, mission_id: str) -> dict[str, Any]:

@@ -18,6 +18,7 @@ from fastapi import FastAPI
 
 from coopsar import protocol as proto
 from web import errors, openapi
+from web.durable import DurableAnswers
 from web.routes import alerts, live, maps, missions, planner, recordings, scenarios, system, uavs
 from web.runtime import Runtime
 from web.settings import Settings
@@ -64,6 +65,7 @@ def create_app(settings: Settings, runtime: Runtime | None = None, ui: bool = Tr
 
     app = FastAPI(title="coopsar ground station", version="1", description=DESCRIPTION, lifespan=lifespan)
     app.state.runtime = rt
+    app.add_middleware(DurableAnswers, store=rt.store)  # answers to commands wait for their writes
     errors.install(app)
     openapi.install(app)
     for r in (system, scenarios, recordings, missions, uavs, maps, alerts, live, planner):

@@ -103,18 +103,18 @@ def _dispatch_text(runtime: Runtime, link: Link, text: str) -> str:
         msg = proto.parse_uav_message(text)
     except proto.ProtocolError as exc:
         link.errors += 1
-        runtime.send_text(link, _error(exc.code, exc.message, exc.ref))
+        runtime.reply_text(link, _error(exc.code, exc.message, exc.ref))
         return "invalid"
     try:
         out = runtime.handle_uav_message(link.uav_id, msg)
     except MissionInputError as exc:
         link.errors += 1
-        runtime.send_text(link, _error(exc.code, str(exc), msg.type))
+        runtime.reply_text(link, _error(exc.code, str(exc), msg.type))
         return msg.type
     except Exception as exc:  # the link and the mission must survive a server bug
         log.exception("handling %s from %s failed", msg.type, link.uav_id)
         link.errors += 1
-        runtime.send_text(link, _error("internal", f"server error handling {msg.type!r}: {exc}", msg.type))
+        runtime.reply_text(link, _error("internal", f"server error handling {msg.type!r}: {exc}", msg.type))
         return msg.type
     runtime.send(out)
     return msg.type
@@ -225,6 +225,8 @@ async def uav_link(ws: WebSocket) -> None:
     remote = f"{ws.client.host}:{ws.client.port}" if ws.client else ""
     link = Link(hello.uav_id, asyncio.Queue(), time.time(), remote)
     runtime.send(runtime.link_opened(link))
+    with contextlib.suppress(Exception):  # a lost write is reported (store_write_failed) by the store
+        await runtime.store.written()  # the welcome states the mission as stored (a rejoin included)
     await ws.send_text(proto.encode(runtime.welcome(hello.uav_id)))
     writer = asyncio.create_task(_writer(ws, link))
     reason = "closed by UAV"

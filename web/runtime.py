@@ -166,6 +166,9 @@ class Runtime:
         self.editor.on_edit(self._on_edit)
         self.graph = WaypointGraph(scenario)
         self.store = store or SqliteStore(settings.db)
+        self._store_failed_at = -math.inf
+        if isinstance(self.store, SqliteStore):
+            self.store.on_error = self._store_failed
         self.bus = EventBus(history=5000, clock=self.clock)
         self.bus.subscribe(self._persist_event)
         self.bus.subscribe(self._fan_out)
@@ -393,7 +396,7 @@ class Runtime:
             self.after_mission_message(m)
             self.send(out)
 
-        return PlanHooks(spawn=lambda coro: loop_spawn(coro, self._plan_tasks), deliver=deliver)
+        return PlanHooks(spawn=lambda coro: loop_spawn(coro, self._plan_tasks), deliver=deliver, stage=True)
 
     def current_nodes(self) -> dict[str, str]:
         """Where each UAV is now, as a graph node: what a new mission plans from.
@@ -547,7 +550,21 @@ class Runtime:
 
     # ------------------------------------------------------------------ UAV link
     def send(self, commands: list[Command]) -> None:
-        """Queue protocol messages to their UAVs (dropped for UAVs that are not connected)."""
+        """Queue protocol messages to their UAVs once the writes before them are durable.
+
+        Every command follows a mission change the store is writing (an assignment, a task
+        done...), so it waits for those writes (:meth:`gcs.store.Store.when_written`): a
+        crash never leaves a UAV flying an assignment the restarted server does not know.
+        Commands for UAVs that are not connected (by then) are dropped.
+        """
+        if commands:
+            self.store.when_written(lambda: self._send_now(commands))
+
+    def reply_text(self, link: Link, text: str) -> None:
+        """Queue one frame to a UAV behind the commands still waiting for the store (keeps their order)."""
+        self.store.when_written(lambda: self.send_text(link, text))
+
+    def _send_now(self, commands: list[Command]) -> None:
         for uav_id, msg in commands:
             link = self.links.get(uav_id)
             if link is None or link.closing:
@@ -919,6 +936,12 @@ class Runtime:
         self.store.add_event(event)
 
     def _fan_out(self, event: Event) -> None:
+        """Send an event to the dashboards once it is stored (a dashboard's ``since`` cursor
+        then never points past what a restarted server has)."""
+        if self.dashboards:
+            self.store.when_written(lambda: self._fan_out_now(event))
+
+    def _fan_out_now(self, event: Event) -> None:
         if not self.dashboards:
             return
         import json
@@ -926,6 +949,16 @@ class Runtime:
         text = json.dumps({"type": "event", "event": event.to_dict()}, default=str)
         for c in list(self.dashboards):
             c.put(text)
+
+    def _store_failed(self, message: str) -> None:
+        """The store lost writes (disk full, a constraint): a critical event, at most one per 5 s."""
+        log.error("store: %s", message)
+        now = time.monotonic()
+        if now - self._store_failed_at < 5.0:
+            return
+        self._store_failed_at = now
+        m = self.active
+        self.bus.publish("store_write_failed", m.id if m else None, None, message=message)
 
     # ------------------------------------------------------------------ maps
     def _on_mission_end(self, event: Event) -> None:

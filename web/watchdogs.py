@@ -31,6 +31,7 @@ runtime's watchdog task.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -66,6 +67,16 @@ class Watchdogs:
     def __init__(self, runtime: Runtime) -> None:
         self.rt = runtime
         self.state: dict[str, _UavWatch] = {}
+        self._radius: dict[str, float] = {}
+        self._radii_of: object = None
+
+    def _radii(self) -> dict[str, float]:
+        """Collision radius per UAV of the current scenario (cached: this runs per telemetry message)."""
+        scenario = self.rt.scenario
+        if self._radii_of is not scenario:
+            self._radius = {u.id: u.radius for u in scenario.uavs}
+            self._radii_of = scenario
+        return self._radius
 
     def _of(self, uav_id: str) -> _UavWatch:
         return self.state.setdefault(uav_id, _UavWatch())
@@ -111,19 +122,20 @@ class Watchdogs:
 
     def _check_separation(self, uav_id: str, p: tuple[float, float, float]) -> None:
         """``uav_collision`` for each UAV of a pair closer than their summed radii (see the module docstring)."""
-        radius = {u.id: u.radius for u in self.rt.scenario.uavs}
+        radius = self._radii()
         if uav_id not in radius:
             return
         now = time.time()
+        mine = self._of(uav_id)
         for other, live in list(self.rt.live.items()):
             if other == uav_id or other not in radius or live.telemetry is None or live.received_at is None:
                 continue
             if now - live.received_at > 1.0:
                 continue
             limit = radius[uav_id] + radius[other]
-            d = sum((a - b) ** 2 for a, b in zip(p, live.telemetry.position, strict=True)) ** 0.5
-            mine, theirs = self._of(uav_id), self._of(other)
+            d = math.dist(p, live.telemetry.position)
             if d < limit and other not in mine.touching:
+                theirs = self._of(other)
                 mine.touching, theirs.touching = mine.touching | {other}, theirs.touching | {uav_id}
                 for a, b in ((uav_id, other), (other, uav_id)):
                     self.rt.bus.publish(
@@ -136,6 +148,7 @@ class Watchdogs:
                         reason=f"{a} and {b} are {d:.2f} m apart, under their {limit:.2f} m collision distance",
                     )
             elif d > 1.5 * limit and other in mine.touching:
+                theirs = self._of(other)
                 mine.touching, theirs.touching = mine.touching - {other}, theirs.touching - {uav_id}
                 self.rt.bus.publish("uav_separated", self._mission_id(), uav_id, other=other, distance_m=round(d, 3))
 

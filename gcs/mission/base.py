@@ -713,6 +713,7 @@ class Mission(Replanning, PlannedDispatch):
         before = choice.copy()
         choice = self._reachable_choice(state, rows, tasks, choice)
         out: list[Command] = []
+        assigns: list[tuple[str, TaskRecord, int | None, str | None]] = []
         for i, u in enumerate(rows):
             if u not in want:
                 continue
@@ -721,7 +722,11 @@ class Mission(Replanning, PlannedDispatch):
                 out += self._no_task(u, rid.get(u), bool(state.available().any()))
             else:
                 method = methods[i] if k == int(before[i]) else "override:nearest"
-                out += self._assign(u, tasks[k], rid.get(u), method or self.record.allocator)
+                assigns.append((u, tasks[k], rid.get(u), method or self.record.allocator))
+        if self._stage_assignments(assigns):  # the server: the rest follow one per loop step
+            assigns = assigns[:1]
+        for u, t, r, method in assigns:
+            out += self._assign(u, t, r, method)
         return out
 
     def _no_task(self, uav_id: str, request_id: int | None, available: bool) -> list[Command]:

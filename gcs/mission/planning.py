@@ -43,6 +43,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections import deque
 from collections.abc import Callable, Coroutine
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
@@ -51,7 +52,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from gcs.allocation.base import IDLE, AllocationState
-from gcs.mission.records import MissionState
+from gcs.mission.records import MissionState, TaskRecord
 
 if TYPE_CHECKING:
     from gcs.allocation.auto import AllocationResult
@@ -91,6 +92,8 @@ class PlanHooks:
 
     spawn: Callable[[Coroutine[Any, Any, None]], bool]
     deliver: Callable[[Callable[[], list[Command]]], None]
+    stage: bool = False
+    """Hand out a batch of assignments one per loop step (:meth:`PlannedDispatch._stage_assignments`)."""
 
 
 def loop_spawn(coro: Coroutine[Any, Any, None], keep: set[asyncio.Task[None]]) -> bool:
@@ -119,6 +122,9 @@ class PlannedDispatch:
     """Plan rounds off the event loop (mixed into :class:`~gcs.mission.base.Mission`; see the module docstring)."""
 
     plan_hooks: PlanHooks | None
+    staged: deque[tuple[str, str, int | None, str | None]]
+    """Assignments decided but not yet handed out (staged): (UAV, task, request id, method)."""
+    _stage_done: asyncio.Event | None
     parked: dict[str, int | None]
     """UAVs waiting for the plan round -> the request id to answer."""
     plan_round: PlanRound | None
@@ -126,6 +132,8 @@ class PlannedDispatch:
 
     def _init_planning(self) -> None:
         self.plan_hooks = None
+        self.staged = deque()
+        self._stage_done = None
         self.parked = {}
         self.plan_round = None
         self.rounds = 0
@@ -133,6 +141,63 @@ class PlannedDispatch:
     def attach_planning(self, hooks: PlanHooks | None) -> None:
         """Plan off the event loop through ``hooks`` from now on (None: synchronously)."""
         self.plan_hooks = hooks
+
+    def _stage_assignments(self: Mission, assigns: list[tuple[str, TaskRecord, int | None, str | None]]) -> bool:
+        """Hand out all but the first of ``assigns`` later, one per event-loop step.
+
+        Why: each assignment resolves conflicts against every trajectory flying (a few ms
+        at 20 UAVs), so a mission start (or a plan round's answer) handing out 20 at once
+        held the loop for 100 ms and more, and every drone link waited. Staged, the links'
+        frames are handled between two hand-outs. Each staged UAV is checked again when its
+        turn comes: one that got a task meanwhile (it asked), went offline or was dropped
+        is skipped; a task taken meanwhile sends it through :meth:`Mission._dispatch` again.
+
+        Returns:
+            True when the rest were staged (the caller hands out only the first), False
+            when not (no hooks with ``stage``, one assignment, or no running loop).
+        """
+        hooks = self.plan_hooks
+        if hooks is None or not hooks.stage or len(assigns) < 2:
+            return False
+        if self._stage_done is None or self._stage_done.is_set():
+            done = asyncio.Event()
+            if not hooks.spawn(self._run_staged(done)):
+                return False
+            self._stage_done = done
+        self.staged.extend((u, t.id, r, m) for u, t, r, m in assigns[1:])
+        return True
+
+    async def _run_staged(self: Mission, done: asyncio.Event) -> None:
+        try:
+            while self.staged:
+                await asyncio.sleep(0)
+                hooks = self.plan_hooks
+                if hooks is None or not self.staged:
+                    break
+                item = self.staged.popleft()
+                hooks.deliver(lambda item=item: self._hand_out_staged(*item))  # type: ignore[misc]
+        finally:
+            self.staged.clear()
+            done.set()
+
+    def _hand_out_staged(
+        self: Mission, uav_id: str, task_id: str, rid: int | None, method: str | None
+    ) -> list[Command]:
+        u = self.uavs.get(uav_id)
+        if self.state != MissionState.RUNNING or u is None or not u.active or uav_id not in self.online:
+            return []
+        if self.current(uav_id) is not None:
+            return []
+        t = self.tasks.get(task_id)
+        if t is None or t.status != "pending" or not self.eligible(t):
+            return self._dispatch([uav_id], {uav_id: rid} if rid is not None else None)
+        return self._assign(uav_id, t, rid, method)
+
+    async def staging_settled(self) -> None:
+        """Wait until every staged assignment is handed out (an operator's start answers after it)."""
+        done = self._stage_done
+        if done is not None:
+            await done.wait()
 
     def _planning_allocator(self: Mission) -> AnytimeAllocator | None:
         if self.plan_hooks is None or not isinstance(self.allocator, AnytimeAllocator):

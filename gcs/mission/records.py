@@ -46,6 +46,7 @@ SEVERITY: dict[str, Severity] = {
     "task_unreachable": "critical",
     # the ground station itself (a mission restored means the server restarted under it)
     "mission_restored": "warning",
+    "store_write_failed": "critical",
     "map_failed": "warning",
     "mavlink_unavailable": "warning",
     "mavlink_rejected": "warning",
