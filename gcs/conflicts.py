@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
@@ -543,12 +544,34 @@ class Resolution:
         return not self.remaining
 
 
+_ALTERNATIVES: weakref.WeakKeyDictionary[WaypointGraph, dict[tuple[str, str, int, float], list[list[str]]]] = (
+    weakref.WeakKeyDictionary()
+)
+"""alternative_paths per graph object (a graph is never changed once built; a copy with
+edges removed, ``gcs.mission.blocked.without_edges``, is another object with its own)."""
+
+_ALTERNATIVES_PER_GRAPH = 4096
+
+
 def alternative_paths(graph: WaypointGraph, a: str, b: str, count: int, max_ratio: float) -> list[list[str]]:
     """The shortest path from ``a`` to ``b`` followed by up to ``count`` alternatives.
 
     Each alternative is the shortest path once one edge of the shortest path is removed
     (the first step of Yen's algorithm), kept when no longer than ``max_ratio`` times it.
+    Cached per graph: a conflicting request asks for the same pairs again and again, and
+    each alternative is a Dijkstra on a copy of the adjacency (on the server's event loop).
     """
+    cache = _ALTERNATIVES.setdefault(graph, {})
+    key = (a, b, count, max_ratio)
+    hit = cache.get(key)
+    if hit is None:
+        if len(cache) >= _ALTERNATIVES_PER_GRAPH:
+            cache.clear()
+        hit = cache[key] = _alternative_paths(graph, a, b, count, max_ratio)
+    return [list(p) for p in hit]
+
+
+def _alternative_paths(graph: WaypointGraph, a: str, b: str, count: int, max_ratio: float) -> list[list[str]]:
     best = graph.path(a, b)
     out = [best]
     if len(best) < 2 or count <= 0:

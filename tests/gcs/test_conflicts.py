@@ -155,6 +155,21 @@ def test_alternatives_avoid_walls() -> None:
     assert all(len(p) == 3 and p[1] in {"N", "S"} for p in paths)
 
 
+def test_cached_alternatives_are_per_graph_object() -> None:
+    """A copy of a graph with an edge removed (a blocked edge) must not get the original's cached paths."""
+    from gcs.mission.blocked import without_edges
+
+    nodes = {"A": (0.0, 0.0, 1.0), "B": (8.0, 0.0, 1.0), "N": (4.0, 4.0, 1.0), "S": (4.0, -4.0, 1.0)}
+    wall = {"id": "w", "kind": "wall", "min": [3.9, -1.0, 0.0], "max": [4.1, 1.0, 3.0]}
+    g = WaypointGraph(_scenario(nodes, [wall]))
+    both = alternative_paths(g, "A", "B", count=3, max_ratio=3.0)
+    assert {p[1] for p in both} == {"N", "S"}
+    both[0].append("mutated")  # callers get copies: the cache is not changed through them
+    assert alternative_paths(g, "A", "B", count=3, max_ratio=3.0)[0][-1] == "B"
+    cut = without_edges(g, frozenset({("A", "N")}))
+    assert [p[1] for p in alternative_paths(cut, "A", "B", count=3, max_ratio=3.0)] == ["S"]
+
+
 def test_delayed_shifts_everything_but_the_start(open_graph: WaypointGraph) -> None:
     t = timed_path("uav1", ["A", "D", "B"], open_graph, 1.0, 0.0)
     d = t.delayed(4.0)
