@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import logging
+import operator
 import sqlite3
 import threading
 from collections import deque
@@ -102,11 +104,6 @@ class BatchWriter:
             self._queue.append(_Unit(self._submitted, ops))
             self._cv.notify()
             return self._submitted
-
-    @property
-    def submitted(self) -> int:
-        """The ticket of the last unit submitted."""
-        return self._submitted
 
     def pending(self) -> bool:
         """Whether a unit submitted so far is not yet committed and acknowledged on the loop."""
@@ -198,9 +195,11 @@ class BatchWriter:
         db = self._db
         db.execute("BEGIN IMMEDIATE")
         try:
-            for unit in units:
-                for sql, args in unit.ops:
-                    db.execute(sql, args)
+            # runs of one statement (events, mostly) in one executemany: the thread holds
+            # the GIL between statements, and the event loop needs it
+            ops = (op for unit in units for op in unit.ops)
+            for sql, run in itertools.groupby(ops, key=operator.itemgetter(0)):
+                db.executemany(sql, [args for _sql, args in run])
             db.execute("COMMIT")
         except BaseException:
             with contextlib.suppress(sqlite3.Error):

@@ -939,15 +939,18 @@ class Runtime:
         """Send an event to the dashboards once it is stored (a dashboard's ``since`` cursor
         then never points past what a restarted server has)."""
         if self.dashboards:
-            self.store.when_written(lambda: self._fan_out_now(event))
+            # the dashboards open now: one that connects meanwhile gets it from bus.recent()
+            targets = list(self.dashboards)
+            self.store.when_written(lambda: self._fan_out_now(event, targets))
 
-    def _fan_out_now(self, event: Event) -> None:
-        if not self.dashboards:
+    def _fan_out_now(self, event: Event, targets: list[DashboardClient]) -> None:
+        live = [c for c in targets if c in self.dashboards]
+        if not live:
             return
         import json
 
         text = json.dumps({"type": "event", "event": event.to_dict()}, default=str)
-        for c in list(self.dashboards):
+        for c in live:
             c.put(text)
 
     def _store_failed(self, message: str) -> None:
