@@ -79,6 +79,13 @@ class AnytimeAllocator(Protocol):
     def drain_events(self) -> list[dict[str, object]]: ...
 
 
+STAGE_STEP_S = 0.005
+"""Staged hand-out: the loop time one step may take (it hands out at least one assignment)."""
+
+STAGE_MAX_S = 1.0
+"""Staged hand-out: after this long, the rest go out in one step (see ``_run_staged``)."""
+
+
 @dataclass(frozen=True)
 class PlanHooks:
     """How a mission reaches the event loop (the server's :class:`~web.runtime.Runtime` provides them).
@@ -143,7 +150,7 @@ class PlannedDispatch:
         self.plan_hooks = hooks
 
     def _stage_assignments(self: Mission, assigns: list[tuple[str, TaskRecord, int | None, str | None]]) -> bool:
-        """Hand out all but the first of ``assigns`` later, one per event-loop step.
+        """Hand out all but the first of ``assigns`` later, over event-loop steps (:meth:`_run_staged`).
 
         Why: each assignment resolves conflicts against every trajectory flying (a few ms
         at 20 UAVs), so a mission start (or a plan round's answer) handing out 20 at once
@@ -168,14 +175,26 @@ class PlannedDispatch:
         return True
 
     async def _run_staged(self: Mission, done: asyncio.Event) -> None:
+        """Hand out the staged assignments: per loop step, as many as fit :data:`STAGE_STEP_S`
+        (at least one); once staging has taken :data:`STAGE_MAX_S`, all that are left.
+
+        The cap matters on a saturated loop: a step then waits behind a long loop turn, and
+        50 steps one UAV each would take the start tens of seconds (its HTTP answer too).
+        """
+        began = time.monotonic()
         try:
             while self.staged:
                 await asyncio.sleep(0)
                 hooks = self.plan_hooks
-                if hooks is None or not self.staged:
+                if hooks is None:
                     break
-                item = self.staged.popleft()
-                hooks.deliver(lambda item=item: self._hand_out_staged(*item))  # type: ignore[misc]
+                late = time.monotonic() - began > STAGE_MAX_S
+                step_end = time.perf_counter() + STAGE_STEP_S
+                while self.staged:
+                    item = self.staged.popleft()
+                    hooks.deliver(lambda item=item: self._hand_out_staged(*item))  # type: ignore[misc]
+                    if not late and time.perf_counter() >= step_end:
+                        break
         finally:
             self.staged.clear()
             done.set()

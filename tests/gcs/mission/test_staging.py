@@ -1,7 +1,8 @@
-"""Staged hand-out (``PlanHooks.stage``): a batch of assignments goes out one per event-loop step.
+"""Staged hand-out (``PlanHooks.stage``): a batch of assignments goes out over event-loop steps.
 
 A mission start with the server's hooks hands the first UAV its task at once and the
-others on the following loop steps, each checked again at its turn.
+others on the following loop steps (as many per step as fit ``STAGE_STEP_S``; all that
+are left once staging took ``STAGE_MAX_S``), each checked again at its turn.
 """
 
 from __future__ import annotations
@@ -10,8 +11,12 @@ import asyncio
 from collections.abc import Callable
 
 from coopsar import protocol as proto
+from coopsar.generate import GeneratorConfig, generate_scenario
+from coopsar.graph import WaypointGraph
+from gcs.mission import planning
 from gcs.mission.base import Command, Mission
 from gcs.mission.planning import PlanHooks, loop_spawn
+from tests.gcs.mission.conftest import Rig
 
 
 class Staged:
@@ -88,3 +93,42 @@ def test_a_mission_paused_before_a_staged_turn_hands_nothing_out_and_resume_disp
     assert not [x for out in later for x in _assignments(out)]
     assert all(s.m.current(u) is not None for u in s.m.uavs), "resume hands the skipped UAV a task"
     assert _assignments(resumed)
+
+
+def _steps_of_staged_deliveries(rig, monkeypatch, step_s: float, max_s: float) -> list[int]:
+    """Start a mission with staging constants patched; the loop step of each staged delivery."""
+    monkeypatch.setattr(planning, "STAGE_STEP_S", step_s)
+    monkeypatch.setattr(planning, "STAGE_MAX_S", max_s)
+
+    async def main() -> list[int]:
+        step = [0]
+
+        async def ticker() -> None:
+            while True:
+                step[0] += 1
+                await asyncio.sleep(0)
+
+        tick = asyncio.create_task(ticker())
+        s = Staged(rig)
+        at: list[int] = []
+        deliver = s._deliver
+        s._deliver = lambda fn: (at.append(step[0]), deliver(fn))  # type: ignore[method-assign]
+        s.m.attach_planning(PlanHooks(spawn=lambda c: loop_spawn(c, s.tasks), deliver=s._deliver, stage=True))
+        s.fleet.connect_all()
+        first = s.m.start()
+        assert len(_assignments(first)) == 1
+        await s.m.staging_settled()
+        tick.cancel()
+        assert sum(len(_assignments(out)) for out in s.delivered) == len(s.m.uavs) - 1
+        return at
+
+    return asyncio.run(main())
+
+
+def test_staging_spreads_over_loop_steps_and_hands_out_the_rest_at_once_past_its_cap(tmp_path, monkeypatch) -> None:
+    scenario = generate_scenario(7, GeneratorConfig(n_uavs=6, n_tasks=12, n_walls=2, n_obstacles=4))
+    graph = WaypointGraph(scenario)
+    one_each = _steps_of_staged_deliveries(Rig(scenario, graph, tmp_path / "a.db"), monkeypatch, 0.0, 1e9)
+    assert len(one_each) == 5 and len(set(one_each)) == 5, "one assignment per loop step"
+    capped = _steps_of_staged_deliveries(Rig(scenario, graph, tmp_path / "b.db"), monkeypatch, 0.0, -1.0)
+    assert len(capped) == 5 and len(set(capped)) == 1, "past the cap, the rest in one step"
