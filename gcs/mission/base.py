@@ -723,7 +723,7 @@ class Mission(Replanning, PlannedDispatch):
             else:
                 method = methods[i] if k == int(before[i]) else "override:nearest"
                 assigns.append((u, tasks[k], rid.get(u), method or self.record.allocator))
-        if self._stage_assignments(assigns):  # the server: the rest follow one per loop step
+        if self._stage_assignments(assigns):  # the server: the rest follow over later loop steps
             assigns = assigns[:1]
         for u, t, r, method in assigns:
             out += self._assign(u, t, r, method)

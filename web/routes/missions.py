@@ -74,7 +74,7 @@ async def act(
 ) -> MissionOut:
     """Move a mission through its lifecycle (every move is an event)."""
     m = rt.mission_action(mission_id, action)
-    await m.staging_settled()  # a start hands its assignments out one per loop step: answer after them
+    await m.staging_settled()  # a start hands its assignments out over loop steps: answer after them
     return MissionOut(**m.snapshot())
 
 
