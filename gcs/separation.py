@@ -256,7 +256,12 @@ def _yielder(a: Track, b: Track, enc: Encounter, held: set[str], cfg: Separation
 
 
 def decide(
-    tracks: list[Track], held: dict[str, float], now: float, cfg: SeparationConfig, focus: str | None = None
+    tracks: list[Track],
+    held: dict[str, float],
+    now: float,
+    cfg: SeparationConfig,
+    focus: str | None = None,
+    passing: frozenset[frozenset[str]] = frozenset(),
 ) -> Decision:
     """The holds and releases for this instant.
 
@@ -267,18 +272,22 @@ def decide(
         cfg: the distances and times.
         focus: only this UAV's pairs are checked, for holds, its own release and
             stand-offs (a report from it changed nothing else); None checks everything.
+        passing: pairs let past each other at the collision distance itself (the radii,
+            no margin): a stand-off that hovering and making way did not untangle.
     """
     out = Decision()
+    contact = replace(cfg, margin_m=0.0, pass_m=0.0)
     holding = set(held)
     by_id = {t.uav_id: t for t in tracks}
     for i, a in enumerate(tracks):
         for b in tracks[i + 1 :]:
             if focus is not None and focus not in (a.uav_id, b.uav_id):
                 continue
-            enc = encounter(a, b, cfg)
+            rules = contact if frozenset((a.uav_id, b.uav_id)) in passing else cfg
+            enc = encounter(a, b, rules)
             if enc is None:
                 continue
-            who = _yielder(a, b, enc, holding, cfg)
+            who = _yielder(a, b, enc, holding, rules)
             if who is not None:
                 out.hold[who] = enc
                 holding.add(who)
@@ -294,6 +303,7 @@ def decide(
             if uid < other and uid in by_id and other in by_id and focus in (None, uid, other):
                 a, b = by_id[uid], by_id[other]
                 both_held = uid not in out.release and other not in out.release
+                both_held = both_held and frozenset((uid, other)) not in passing
                 meet = encounter(intended(a, cfg), intended(b, cfg), cfg) is not None
                 if both_held and meet and wants_toward(a, b) and wants_toward(b, a):
                     out.standoffs.append((uid, other))

@@ -39,6 +39,7 @@ export function describeEvent(e) {
     case 'uav_collision': return `COLLISION: ${d.reason}.`;
     case 'separation_hold': return `${who} holds: ${d.other} ahead (${n2(d.distance_m, ' m')} apart, ${n2(d.predicted_m, ' m')} predicted in ${n2(d.in_s, ' s')}).`;
     case 'separation_resume': return `${who} goes on: clear of the other UAVs after ${n2(d.held_s, ' s')}.`;
+    case 'separation_override': return `${who}: ${d.reason}.`;
     case 'separation_standoff': return `STAND-OFF: ${d.reason}; re-plan or move one by hand.`;
     case 'uav_separated': return `${who} and ${d.other} are apart again (${n2(d.distance_m, ' m')}).`;
     case 'pose_in_arena': return `${who}'s position estimate is back inside the arena.`;

@@ -199,6 +199,7 @@ _KIND_TEXT = {
     "pose_out_of_arena": "implausible position estimate",
     "uav_collision": "collision: another UAV within its radius",
     "separation_standoff": "stand-off: two UAVs hold each other",
+    "separation_override": "passed another UAV at the collision distance",
     "tick_overrun": "control loop overruns",
     "scan_buffer_overflow": "scans lost",
     "link_silent": "link silent",

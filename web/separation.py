@@ -14,7 +14,10 @@ link's ``hold`` and ``resume`` and tells the operator:
   the other if it cannot; planned again at its refuge, it waits there while its new route
   comes near the other's remaining one (else both meet at the same place again); when
   neither has a node to go to, ``separation_standoff`` (critical, once per pair and hold)
-  asks the operator to act.
+  asks the operator to act;
+* ``separation_override`` (warning): two UAVs held each other for ``_DEADLOCK_S``: the
+  higher-priority one goes, allowed past the other at the collision distance itself (the
+  two radii) instead of the margin, the other held until it is clear.
 
 A UAV an operator holds is never resumed by the guard, and a hold the guard sent is
 resumed only by the guard (or by the operator's own resume). The guard acts only in a
@@ -35,6 +38,9 @@ from gcs.separation import Decision, SeparationConfig, Track, decide, routes_apa
 if TYPE_CHECKING:
     from web.runtime import Runtime
 
+_DEADLOCK_S = 8.0
+"""Two UAVs holding each other this long are a deadlock the guard breaks (one passes)."""
+
 _YIELD_MAX_S = 60.0
 """A UAV that made way waits at most this long for the other's route to part from its own."""
 
@@ -52,6 +58,10 @@ class SeparationGuard:
         self.held: dict[str, tuple[float, int | None]] = {}
         """UAVs the guard holds: the wall time each hold began and the assignment it paused."""
         self._standoffs: set[tuple[str, str]] = set()
+        self._held_for: dict[str, str] = {}
+        """Which UAV each guard hold is for."""
+        self._passing: set[frozenset[str]] = set()
+        """Pairs let past each other at the collision distance (a stand-off nothing else untangled)."""
         self._yields: dict[str, tuple[str, float]] = {}
         """UAVs that made way in a stand-off: the other UAV and when, until their routes part."""
 
@@ -67,6 +77,7 @@ class SeparationGuard:
             self.held.clear()
             self._standoffs.clear()
             self._yields.clear()
+            self._passing.clear()
             return None
         now = time.time()
         for uid in [u for u, (_t, aid) in self.held.items() if u in self.rt.held or self._aid(u) != aid]:
@@ -74,12 +85,15 @@ class SeparationGuard:
             del self.held[uid]
         tracks = self._tracks(now)
         self._sequence(now, {t.uav_id: t for t in tracks})
-        decision = decide(tracks, {u: t for u, (t, _a) in self.held.items()}, now, self.cfg, focus)
+        self._passing = {p for p in self._passing if p & set(self.held)}
+        held_since = {u: t for u, (t, _a) in self.held.items()}
+        decision = decide(tracks, held_since, now, self.cfg, focus, frozenset(self._passing))
         decision.release -= set(self._yields)  # a UAV that made way waits for the routes to part
         for uid, enc in decision.hold.items():
             other = enc.b if enc.a == uid else enc.a
             self._send(uid, proto.Hold(reason=f"separation: {other} ahead", assignment_id=self._aid(uid)))
             self.held[uid] = (now, self._aid(uid))
+            self._held_for[uid] = other
             self.rt.bus.publish(
                 "separation_hold",
                 m.id,
@@ -94,6 +108,7 @@ class SeparationGuard:
             self._send(uid, proto.Resume(reason="separation: clear", assignment_id=self._aid(uid)))
             held_s = now - self.held.pop(uid)[0]
             self.rt.bus.publish("separation_resume", m.id, uid, held_s=round(held_s, 2))
+        self._break_deadlocks(now)
         self._standoffs &= {(a, b) for a in self.held for b in self.held}
         for a, b in decision.standoffs:
             if (a, b) not in self._standoffs:
@@ -106,8 +121,10 @@ class SeparationGuard:
         m = self.rt.active
         assert m is not None
         order = sorted((a, b), key=lambda u: m.priority.get(u, 0))
-        clearance = tracks[a].radius + tracks[b].radius + self.cfg.pass_m
-        for yielder in order:
+        base = tracks[a].radius + tracks[b].radius + self.cfg.pass_m
+        # a refuge with room to spare first: the other's path is flown, not drawn, and passing
+        # a refuge at exactly the passing distance would hold it again at every corner it cuts
+        for yielder, clearance in ((y, base + extra) for extra in (0.5, 0.25, 0.0) for y in order):
             other = b if yielder == a else a
             with self.rt.store.transaction():
                 commands = make_way(m, yielder, tracks[yielder].position, other, tracks[other].position, clearance)
@@ -120,6 +137,31 @@ class SeparationGuard:
         reason = f"{a} and {b} hold each other, each needs the other's place, and neither has a node to make way at"
         for x, y in ((a, b), (b, a)):
             self.rt.bus.publish("separation_standoff", m.id, x, other=y, reason=reason)
+
+    def _break_deadlocks(self, now: float) -> None:
+        """Two UAVs holding each other longer than ``_DEADLOCK_S``: the higher-priority one goes,
+        allowed past the other at the collision distance itself (warning ``separation_override``)."""
+        m = self.rt.active
+        assert m is not None
+        for uid, (since, _aid) in list(self.held.items()):
+            other = self._held_for.get(uid)
+            if other is None or other not in self.held or now - since < _DEADLOCK_S:
+                continue
+            pair = frozenset((uid, other))
+            if pair in self._passing:
+                continue
+            first = max(pair, key=lambda u: (m.priority.get(u, 0), u))
+            self._passing.add(pair)
+            self._yields.pop(first, None)
+            self._send(first, proto.Resume(reason="separation: passing", assignment_id=self._aid(first)))
+            held_s = now - self.held.pop(first)[0]
+            behind = next(iter(pair - {first}))
+            reason = (
+                f"{first} and {behind} held each other for {held_s:.0f} s; {first} passes at the collision distance"
+            )
+            self.rt.bus.publish(
+                "separation_override", m.id, first, other=behind, held_s=round(held_s, 2), reason=reason
+            )
 
     def _sequence(self, now: float, tracks: dict[str, Track]) -> None:
         """After a stand-off: the UAV that made way, once planned again, waits at its refuge
@@ -146,6 +188,7 @@ class SeparationGuard:
             elif uid not in self.held and mine is not None and mine.can_hold:
                 self._send(uid, proto.Hold(reason=f"separation: waiting for {other} to pass", assignment_id=a.id))
                 self.held[uid] = (now, a.id)
+                self._held_for[uid] = other
                 self.rt.bus.publish("separation_hold", m.id, uid, other=other, waiting_for_pass=True)
 
     def _route(self, uav_id: str, track: Track) -> list[tuple[float, float, float]]:

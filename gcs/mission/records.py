@@ -42,6 +42,7 @@ SEVERITY: dict[str, Severity] = {
     "pose_out_of_arena": "critical",
     "uav_collision": "critical",
     "separation_standoff": "critical",
+    "separation_override": "warning",
     # blocked edges
     "edge_blocked": "warning",
     "task_unreachable": "critical",

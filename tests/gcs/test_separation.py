@@ -147,3 +147,23 @@ def test_routes_apart_sees_crossings_near_passes_and_single_points() -> None:
     assert not routes_apart(mine, [(2.0, 0.5, 1.0)], 0.9)  # a UAV hovering beside the route
     assert routes_apart(mine, [(2.0, 1.0, 1.0), (6.0, 1.0, 1.0)], 0.9)
     assert routes_apart([(0.0, 5.0, 1.0)], mine, 0.9)
+
+
+def test_a_passing_pair_is_held_only_short_of_contact() -> None:
+    # a hovers; b would go by 0.85 m from it: inside the margin, clear of the two radii
+    a = track("a", (0.0, 0.0, 1.0))
+    b = track("b", (1.5, 0.85, 1.0), (-0.8, 0.0, 0.0), heading=(-1.0, 0.0, 0.0))
+    assert set(decide([a, b], {"a": 0.0}, 5.0, CFG).hold) == {"b"}
+    passing = frozenset({frozenset({"a", "b"})})
+    assert not decide([a, b], {"a": 0.0}, 5.0, CFG, passing=passing).hold
+    into = track("b", (1.5, 0.5, 1.0), (-0.8, 0.0, 0.0), heading=(-1.0, 0.0, 0.0))
+    assert set(decide([a, into], {"a": 0.0}, 5.0, CFG, passing=passing).hold) == {"b"}
+    # a passing pair held both ways is no stand-off any more (the deadlock breaker let one go)
+    both = decide(
+        [track("a", (0.0, 0.0, 1.0), heading=(1.0, 0.0, 0.0)), track("b", (1.0, 0.0, 1.0), heading=(-1.0, 0.0, 0.0))],
+        {"a": 0.0, "b": 0.0},
+        5.0,
+        CFG,
+        passing=passing,
+    )
+    assert not both.standoffs
