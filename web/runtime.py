@@ -207,7 +207,7 @@ class Runtime:
         self.guard = SeparationGuard(
             self,
             SeparationConfig(margin_m=settings.separation_margin_m, horizon_s=settings.separation_horizon_s),
-            enabled=settings.separation_guard,
+            mode=settings.separation_guard,
         )
         """Holds a UAV about to meet another (``web.separation``)."""
         from web.alerts import AlertBook

@@ -19,9 +19,10 @@ link's ``hold`` and ``resume`` and tells the operator:
   higher-priority one goes, allowed past the other at the collision distance itself (the
   two radii) instead of the margin, the other held until it is clear.
 
-A UAV an operator holds is never resumed by the guard, and a hold the guard sent is
-resumed only by the guard (or by the operator's own resume). The guard acts only in a
-running mission, on UAVs flying an open assignment.
+It guards fleets of three or more by default (``Settings.separation_guard``, see
+:attr:`SeparationGuard.enabled` for why). A UAV an operator holds is never resumed by
+the guard, and a hold the guard sent is resumed only by the guard (or by the operator's
+own resume). The guard acts only in a running mission, on UAVs flying an open assignment.
 """
 
 from __future__ import annotations
@@ -38,6 +39,9 @@ from gcs.separation import Decision, SeparationConfig, Track, decide, routes_apa
 if TYPE_CHECKING:
     from web.runtime import Runtime
 
+_AUTO_FLEET = 3
+"""``separation_guard="auto"`` guards fleets of at least this many UAVs."""
+
 _DEADLOCK_S = 8.0
 """Two UAVs holding each other this long are a deadlock the guard breaks (one passes)."""
 
@@ -51,10 +55,10 @@ _EXTRAPOLATE_S = 0.5
 class SeparationGuard:
     """Holds and resumes UAVs on the runtime's behalf (see the module docstring)."""
 
-    def __init__(self, runtime: Runtime, cfg: SeparationConfig, enabled: bool = True) -> None:
+    def __init__(self, runtime: Runtime, cfg: SeparationConfig, mode: str = "auto") -> None:
         self.rt = runtime
         self.cfg = cfg
-        self.enabled = enabled
+        self.mode = mode
         self.held: dict[str, tuple[float, int | None]] = {}
         """UAVs the guard holds: the wall time each hold began and the assignment it paused."""
         self._standoffs: set[tuple[str, str]] = set()
@@ -115,6 +119,16 @@ class SeparationGuard:
                 self._standoffs.add((a, b))
                 self._untangle(a, b, {t.uav_id: t for t in tracks})
         return decision
+
+    @property
+    def enabled(self) -> bool:
+        """``on``; or ``auto`` with 3 or more UAVs in the scenario.
+
+        Measured: with two UAVs the timed conflict plan kept them apart on the shipped
+        buildings and in the soaks, and the guard's holds only slowed them (in a loaded
+        run, a hover it ordered beside a wall ended in contact); with three and four the
+        plan alone let UAVs meet (issue 18's generated buildings)."""
+        return self.mode == "on" or (self.mode == "auto" and len(self.rt.scenario.uavs) >= _AUTO_FLEET)
 
     def _untangle(self, a: str, b: str, tracks: dict[str, Track]) -> None:
         """A stand-off: the lower-priority UAV makes way if it can; otherwise the operator must act."""
@@ -224,15 +238,23 @@ class SeparationGuard:
             tel = live.telemetry
             ahead = min(age, _EXTRAPOLATE_S)
             pos = tuple(p + v * ahead for p, v in zip(tel.position, tel.velocity, strict=True))
+            heading = self._heading(u.id, pos)  # type: ignore[arg-type]
+            velocity = tel.velocity
+            a = m.current(u.id)
+            if a is not None and a.method == "make-way" and heading is not None:
+                # its way out was checked clear of the other; it is turning onto it, and its
+                # momentary velocity (still at the other) would only hold it where it stands
+                sp = max(math.hypot(velocity[0], velocity[1]), self.cfg.resume_speed)
+                velocity = (heading[0] * sp, heading[1] * sp, velocity[2])
             out.append(
                 Track(
                     uav_id=u.id,
                     position=pos,  # type: ignore[arg-type]
-                    velocity=tel.velocity,
+                    velocity=velocity,
                     radius=u.radius,
                     airborne=not tel.landed,
                     can_hold=self._can_hold(u.id, tel),
-                    heading=self._heading(u.id, pos),  # type: ignore[arg-type]
+                    heading=heading,
                 )
             )
         return out
@@ -251,11 +273,13 @@ class SeparationGuard:
         a = m.current(uav_id) if m is not None else None
         if a is None:
             return None
-        ahead = [n for n in a.nodes[1:] if n not in a.reached and n in m.graph.index]
+        # a make-way leg is flown from its first node back (the agent returns to it first)
+        first = 0 if a.method == "make-way" else 1
+        ahead = [n for n in a.nodes[first:] if n not in a.reached and n in m.graph.index]
         for node in ahead:
             target = m.graph.position(node)
             d = (target[0] - pos[0], target[1] - pos[1], 0.0)
             n = math.hypot(d[0], d[1])
-            if n > 0.2:
+            if n > (0.5 if first == 0 and node == a.nodes[0] else 0.2):
                 return (d[0] / n, d[1] / n, 0.0)
         return None

@@ -58,9 +58,11 @@ class Settings(BaseSettings):
     arena_margin_m: float = Field(
         0.5, ge=0, description="A reported position this far outside the arena's bounds (m) is an alert."
     )
-    separation_guard: bool = Field(
-        True,
-        description="Hold a UAV that is about to come within its separation distance of another (web.separation).",
+    separation_guard: Literal["auto", "on", "off"] = Field(
+        "auto",
+        description="Hold a UAV that is about to come within its separation distance of another (web.separation):"
+        " 'auto' guards fleets of 3 or more UAVs (where the timed conflict plan alone let UAVs meet), 'on' any"
+        " fleet, 'off' none.",
     )
     separation_margin_m: float = Field(
         0.45, ge=0, description="Horizontal room (m) added to two UAVs' radii before the guard holds one of them."

@@ -19,7 +19,7 @@ pytestmark = pytest.mark.integration
 
 @pytest.fixture
 def srv(tmp_path: Path) -> Iterator[BackgroundServer]:
-    with BackgroundServer(make_settings(tmp_path)) as s:
+    with BackgroundServer(make_settings(tmp_path, separation_guard="on")) as s:
         yield s
 
 
@@ -105,3 +105,26 @@ def test_the_guard_never_holds_or_resumes_a_uav_the_operator_holds(srv: Backgrou
     finally:
         w1.close()
         w2.close()
+
+
+def test_by_default_a_two_uav_fleet_is_not_guarded(tmp_path: Path) -> None:
+    """``separation_guard="auto"``: the guard acts on fleets of three or more (sapience has two)."""
+    with BackgroundServer(make_settings(tmp_path)) as srv:
+        api = Api(srv)
+        w1, w2 = uav_link(srv, "uav1"), uav_link(srv, "uav2")
+        try:
+            mid = api.post("/api/missions", {"mission": "mapping", "allocator": "greedy"}).json()["id"]
+            assert api.post(f"/api/missions/{mid}/start").status_code == 200
+            a1 = next_message(w1, proto.Assignment)
+            next_message(w2, proto.Assignment)
+            start, ahead = a1.path[0].position, a1.path[1].position
+            d = math.dist(start[:2], ahead[:2])
+            ux, uy = (ahead[0] - start[0]) / d, (ahead[1] - start[1]) / d
+            _fly(w2, 1.0, (start[0] + 1.6 * ux, start[1] + 1.6 * uy, 1.0))
+            _fly(w1, 1.0, (start[0], start[1], 1.0), (0.8 * ux, 0.8 * uy, 0.0))
+            with pytest.raises(TimeoutError):
+                next_message(w1, proto.Hold, timeout=1.5)
+            assert _events(api, "separation_hold") == []
+        finally:
+            w1.close()
+            w2.close()
