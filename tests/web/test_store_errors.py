@@ -6,6 +6,7 @@ import asyncio
 from pathlib import Path
 
 from tests.web.conftest import make_settings
+from tests.web.test_integration import run_async
 from web.runtime import Runtime
 
 
@@ -26,7 +27,7 @@ def test_a_lost_store_write_raises_a_critical_event_once_per_burst(tmp_path: Pat
         return rt.bus.recent(kind="store_write_failed"), rt.store.alert_acks()
 
     try:
-        events, acks = asyncio.run(main())
+        events, acks = run_async(main())
     finally:
         rt.store.close()
         rt.scanlog.close()
