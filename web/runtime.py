@@ -314,7 +314,11 @@ class Runtime:
         path = folder / Path(name).name
         if path.suffix != ".json":
             path = path.with_suffix(".json")
-        if not path.exists():
+        try:
+            found = path.exists()
+        except OSError as exc:  # e.g. a name the file system cannot hold
+            raise NotFound(f"no scenario file {path.name[:80]!r} in {folder} ({exc.strerror})") from None
+        if not found:
             raise NotFound(f"no scenario file {path.name} in {folder}")
         scenario = load_scenario(path)
         self.editor.replace(scenario, path)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, Strict
+from pydantic import BaseModel, ConfigDict, Field, Strict, field_validator
 
 Coord = Annotated[float, Strict()]
 """A coordinate: a JSON number, never a coerced ``false`` or ``"1"`` (the schema says number)."""
@@ -111,8 +111,20 @@ class EditOut(BaseModel):
     graph: GraphOut
 
 
+_FILE_NAME_BYTES = 200
+"""Longest scenario file name accepted, in UTF-8 bytes (file systems stop at 255)."""
+
+
+def _file_name(v: str | None) -> str | None:
+    if v is not None and len(v.encode("utf-8")) > _FILE_NAME_BYTES:
+        raise ValueError(f"file name is {len(v.encode('utf-8'))} bytes in UTF-8; at most {_FILE_NAME_BYTES}")
+    return v
+
+
 class SaveIn(_In):
     name: str | None = Field(None, description="File name beside the current one; omit to overwrite it.")
+
+    _name = field_validator("name")(_file_name)
 
 
 class SaveOut(BaseModel):
@@ -121,6 +133,8 @@ class SaveOut(BaseModel):
 
 class LoadIn(_In):
     name: str = Field(description="Scenario file name in the scenario folder.")
+
+    _name = field_validator("name")(_file_name)
 
 
 class AllocatorsOut(BaseModel):
