@@ -40,17 +40,22 @@ def _wait(check, timeout: float = 8.0):
     raise AssertionError("timed out")
 
 
+def _first_leg(api: Api, w1, w2) -> tuple[proto.Assignment, tuple[float, float, float], float, float]:
+    """Start a mapping mission; uav1's assignment, where its first leg starts, and the leg's direction."""
+    mid = api.post("/api/missions", {"mission": "mapping", "allocator": "greedy"}).json()["id"]
+    assert api.post(f"/api/missions/{mid}/start").status_code == 200
+    a1 = next_message(w1, proto.Assignment)
+    next_message(w2, proto.Assignment)
+    start, ahead = a1.path[0].position, a1.path[1].position
+    d = math.dist(start[:2], ahead[:2])
+    return a1, start, (ahead[0] - start[0]) / d, (ahead[1] - start[1]) / d
+
+
 def test_a_uav_flying_into_another_is_held_and_resumed_once_clear(srv: BackgroundServer) -> None:
     api = Api(srv)
     w1, w2 = uav_link(srv, "uav1"), uav_link(srv, "uav2")
     try:
-        mid = api.post("/api/missions", {"mission": "mapping", "allocator": "greedy"}).json()["id"]
-        assert api.post(f"/api/missions/{mid}/start").status_code == 200
-        a1 = next_message(w1, proto.Assignment)
-        next_message(w2, proto.Assignment)
-        start, ahead = a1.path[0].position, a1.path[1].position
-        d = math.dist(start[:2], ahead[:2])
-        ux, uy = (ahead[0] - start[0]) / d, (ahead[1] - start[1]) / d
+        a1, start, ux, uy = _first_leg(api, w1, w2)
         z = 1.0
         p1 = (start[0], start[1], z)
         # uav2 hovers 1.6 m ahead on uav1's first leg; uav1 flies at it at 0.8 m/s
@@ -113,13 +118,7 @@ def test_by_default_a_two_uav_fleet_is_not_guarded(tmp_path: Path) -> None:
         api = Api(srv)
         w1, w2 = uav_link(srv, "uav1"), uav_link(srv, "uav2")
         try:
-            mid = api.post("/api/missions", {"mission": "mapping", "allocator": "greedy"}).json()["id"]
-            assert api.post(f"/api/missions/{mid}/start").status_code == 200
-            a1 = next_message(w1, proto.Assignment)
-            next_message(w2, proto.Assignment)
-            start, ahead = a1.path[0].position, a1.path[1].position
-            d = math.dist(start[:2], ahead[:2])
-            ux, uy = (ahead[0] - start[0]) / d, (ahead[1] - start[1]) / d
+            _a1, start, ux, uy = _first_leg(api, w1, w2)
             _fly(w2, 1.0, (start[0] + 1.6 * ux, start[1] + 1.6 * uy, 1.0))
             _fly(w1, 1.0, (start[0], start[1], 1.0), (0.8 * ux, 0.8 * uy, 0.0))
             with pytest.raises(TimeoutError):
