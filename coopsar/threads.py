@@ -33,7 +33,9 @@ def use_threads(threads: int = 1, *, torch: bool = True, numba: bool = True) -> 
         threads: threads per library, >= 1. numba is capped at its pool size.
         torch: set torch's intra-op thread count (imports torch).
         numba: set numba's thread count for the calling thread (imports numba and starts
-            its pool, whose size never changes afterwards).
+            its pool, whose size never changes afterwards). Starting the pool resets the
+            calling thread's OpenMP count, torch's included; so a process that runs numba's
+            parallel kernels and torch passes True here, and the pool starts before torch is set.
 
     Returns:
         The numba thread count in effect (``threads`` unless the pool is smaller), or
@@ -46,15 +48,19 @@ def use_threads(threads: int = 1, *, torch: bool = True, numba: bool = True) -> 
         raise ValueError(f"threads must be >= 1, got {threads}")
     for var in RUNTIME_VARIABLES:
         os.environ.setdefault(var, str(threads))
+    effective = threads
+    if numba:
+        # First: starting numba's pool (its OpenMP layer shares torch's libgomp) sets the
+        # OpenMP thread count of the calling thread to the pool size, which is torch's
+        # intra-op count. Set after it, torch kept 2 threads in every agent, whose policy
+        # then took 250 ms a tick instead of 3 ms on a shared 2-core machine.
+        import numba as _numba
+
+        effective = min(threads, _numba.config.NUMBA_NUM_THREADS)
+        _numba.set_num_threads(effective)
     if torch:
         import torch as _torch
 
         if _torch.get_num_threads() != threads:
             _torch.set_num_threads(threads)
-    if not numba:
-        return threads
-    import numba as _numba
-
-    effective = min(threads, _numba.config.NUMBA_NUM_THREADS)
-    _numba.set_num_threads(effective)
     return effective

@@ -19,7 +19,6 @@ it holds its own job until the mode is offboard again. Both are counted in ``hea
 
 from __future__ import annotations
 
-import time
 from typing import TYPE_CHECKING
 
 from agents.autopilot import AutopilotError, Telemetry
@@ -103,14 +102,12 @@ class Failsafe:
         else:
             lp.events("autopilot_restored", t, phase=lp.phase.value, landed=bool(tel.landed))
             if not tel.landed and lp.phase in (Phase.FLY, Phase.TAKEOFF, Phase.HOVER):
-                began = time.monotonic()
                 try:
-                    lp.ap.start_offboard()
+                    with lp.off_budget():
+                        lp.ap.start_offboard()
                 except AutopilotError as exc:
                     lp.events("autopilot_error", t, error=str(exc))
                     return
-                finally:
-                    lp.command_wait_s += time.monotonic() - began
                 if lp.hold_reason == "autopilot lost":
                     lp.phases.hover.resume()
         lp.reports.maybe_health(t, force=True)
@@ -138,14 +135,12 @@ class Failsafe:
         if not ours:
             lp.phases.hover.enter(HELD_BY_MODE)  # somebody else's mode: hold the job, do not fight
             return
-        began = time.monotonic()
         try:
-            lp.ap.start_offboard()
+            with lp.off_budget():
+                lp.ap.start_offboard()
         except AutopilotError as exc:
             lp.events("autopilot_error", lp.now, error=str(exc))
             lp.phases.hover.enter(HELD_BY_MODE)
-        finally:
-            lp.command_wait_s += time.monotonic() - began
 
     def trigger(self, action: str) -> None:
         """``land`` here, or ``rtl``: fly back along the nodes flown and land at home."""

@@ -15,6 +15,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -106,8 +107,8 @@ class OnboardLoop:
         self._crashed = False
         self._stop = threading.Event()
         self._t0: float | None = None
-        self.ticks = TickStats(budget_s=1.0 / config.rate_hz)
-        self.command_wait_s = 0.0  # this tick's deliberate waits on autopilot commands
+        self.ticks = TickStats(budget_s=1.0 / (config.rate_hz * config.time_scale))  # wall seconds
+        self.command_wait_s = 0.0  # this tick's time off budget (:meth:`off_budget`)
         self._altitude_warm = False
         self.edges = EdgeWatch(config.blocked)
         self.blocked_reports = 0
@@ -117,6 +118,20 @@ class OnboardLoop:
         self.reports = Reports(self)
 
     # ------------------------------------------------------------------ running
+    @contextlib.contextmanager
+    def off_budget(self) -> Iterator[None]:
+        """Time what a tick does on purpose outside its compute budget, so that it is not an overrun.
+
+        Waits on autopilot commands (arm, disarm, the offboard lead), the wait for the next
+        sensor frame (the loop's pacing), and the altitude filter's one-off compile at start-up
+        (:class:`agents.loop.ticks.TickStats` subtracts them).
+        """
+        began = time.monotonic()
+        try:
+            yield
+        finally:
+            self.command_wait_s += time.monotonic() - began
+
     def stop(self) -> None:
         self._stop.set()
 
@@ -155,7 +170,8 @@ class OnboardLoop:
 
     def step(self, timeout_s: float = 0.05) -> None:
         """One control tick."""
-        frame = self.sensors.read(timeout_s)
+        with self.off_budget():
+            frame = self.sensors.read(timeout_s)
         if frame is not None:
             self._track_lag(frame.t)
             self.frame, self.frame_wall = frame, time.monotonic()
@@ -201,7 +217,8 @@ class OnboardLoop:
         ):
             alt = rest(f.t)
         else:
-            alt = self.altitude.update(f.down_depth, f.imu_vz, f.t, attitude=(f.roll, f.pitch), imu_dz=f.imu_dz)
+            with self.off_budget() if not self._altitude_warm else contextlib.nullcontext():
+                alt = self.altitude.update(f.down_depth, f.imu_vz, f.t, attitude=(f.roll, f.pitch), imu_dz=f.imu_dz)
             self._altitude_warm = True
         z = _as_float(alt)
         if hasattr(alt, "floor_z"):

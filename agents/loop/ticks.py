@@ -15,10 +15,12 @@ class TickStats:
 
     ``record`` returns True for a tick over ``alarm`` budgets (reported as an ``overrun``
     event, at most once a second), so a starved CPU shows up in the onboard log instead of
-    as an unexplained crash. The time a tick deliberately waited on autopilot commands (arm,
-    the 1.2 s setpoint lead before offboard) is not an overrun: the vehicle is on the ground
-    or streaming the loop's own setpoint meanwhile, and counting it made every take-off an
-    operator alert.
+    as an unexplained crash. The time a tick deliberately spent off budget is not counted
+    (:meth:`agents.loop.onboard.OnboardLoop.off_budget`): waits on autopilot commands (arm,
+    the 1.2 s setpoint lead before offboard: the vehicle is on the ground or streaming the
+    loop's own setpoint meanwhile, and counting them made every take-off an operator alert),
+    and the wait for the next sensor frame, which is the loop's pacing (counted, it put the
+    median tick at the budget and a third of all ticks "over" it).
     """
 
     budget_s: float

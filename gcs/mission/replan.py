@@ -25,6 +25,9 @@ if TYPE_CHECKING:
 
 Command = tuple[str, BaseModel]
 
+#: A busy UAV this far past its predicted arrival may be stuck: an idle UAV does not wait for it.
+OVERDUE_S = 10.0
+
 
 class Replanning:
     """Blocked-edge bookkeeping and re-planning (mixed into :class:`~gcs.mission.base.Mission`)."""
@@ -159,7 +162,11 @@ class Replanning:
         UAV's class is replaced by the nearest free task that UAV can reach. An allocator may
         also keep an asking UAV idle while free tasks wait (planning them for a UAV that is
         busy or stuck): the UAV then gets the nearest free task it can reach instead, with an
-        ``allocator_override`` event, so nobody hovers with work left.
+        ``allocator_override`` event, so nobody hovers with work left. Unless another UAV
+        would be there sooner, after the task it was just given or the leg it is flying
+        (:meth:`_sooner_elsewhere`): then the plan stands and the asking UAV waits and asks
+        again. Flying across the building for a task that a UAV finishing next door would
+        reach first made the demo's mapping 35% slower.
         """
         avail = state.available()
         used = {int(k) for k in choice if k != IDLE}
@@ -179,8 +186,43 @@ class Replanning:
                 choice[i] = IDLE
                 continue
             j = min(free, key=lambda j: dist[j])
+            if k == IDLE and self._sooner_elsewhere(state, rows, choice, i, j):
+                continue
             why = f"task {tasks[k].id} is unreachable (blocked edges)" if k != IDLE else "idle with free tasks left"
             self.emit("allocator_override", u, task=tasks[j].id, reason=why)
             choice[i] = j
             used.add(j)
         return choice
+
+    def _sooner_elsewhere(
+        self: Mission, state: AllocationState, rows: list[str], choice: np.ndarray, i: int, j: int
+    ) -> bool:
+        """Whether another UAV reaches task ``j`` before asking row ``i`` would, going straight there.
+
+        Arrival times in seconds, from the state's costs (seconds under the ``time`` model,
+        metres over each UAV's speed under ``distance``): a UAV given task ``k`` in this
+        round flies there and then on to ``j``; a busy UAV on a leg first finishes it (the rest
+        of its predicted trajectory and its dwell, :meth:`_busy_for`). A UAV overdue on its
+        leg by more than :data:`OVERDUE_S` may be stuck, so it is not waited for.
+        """
+        cost, between = state.uav_to_task(), state.task_to_task()
+        now = self.clock()
+
+        def seconds(c: float, uav: str) -> float:
+            return float(c) if self.costs.kind == "time" else float(c) / self.speeds[uav]
+
+        mine = seconds(cost[i, j], rows[i])
+        for r, v in enumerate(rows):
+            if r == i or not self.uavs[v].active:
+                continue
+            k = int(choice[r])
+            if state.needs[r]:
+                theirs = seconds(cost[r, k], v) + seconds(between[k, j], v) if k != IDLE else np.inf
+            else:
+                traj = self.trajectories.get(v)
+                if self.current(v) is None or traj is None or now > traj.arrival + OVERDUE_S:
+                    continue
+                theirs = self._busy_for(v) + seconds(cost[r, j], v)
+            if theirs < mine:
+                return True
+        return False

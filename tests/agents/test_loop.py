@@ -67,6 +67,14 @@ class PeerSensors:
         pass
 
 
+class PacedSensors(PeerSensors):
+    """A camera at the loop's rate: every read waits out the whole period for its frame."""
+
+    def read(self, timeout_s: float) -> SensorFrame | None:
+        time.sleep(timeout_s)
+        return super().read(0.0)
+
+
 class RangeAltitude:
     """Stand-in altitude source for the empty room: height above the floor at z = 0."""
 
@@ -116,6 +124,7 @@ class Rig:
         safety: SafetyLayer | None = None,
         altitude: object | None = None,
         welcome_assignment: P.Assignment | None = None,
+        sensors: type[PeerSensors] | None = None,
     ) -> None:
         self.server = ScriptedServer()
         # set before the link starts: its first hello may be answered at once
@@ -136,7 +145,7 @@ class Rig:
             cfg,
             self.ap,
             self.link,
-            PeerSensors(self.peer, (60, 106)) if safety is not None else PeerSensors(self.peer),
+            (sensors or PeerSensors)(self.peer, (60, 106) if safety is not None else (4, 4)),
             ApfPolicy(),
             safety or SafetyLayer(),
             altitude or RangeAltitude(),
@@ -513,3 +522,16 @@ def test_a_new_assignment_waits_out_somebody_elses_mode_too() -> None:
         assert wait(lambda: rig.loop.phase.value == "fly" and rig.loop.job.assignment_id == 2, 10), rig.kinds()
     finally:
         rig.close()
+
+
+def test_waiting_for_the_next_sensor_frame_is_not_an_overrun() -> None:
+    """The wait for a frame is the loop's pacing: counted, every tick of a camera at the loop's
+    rate was "over budget" and the onboard summary's median tick sat at the budget."""
+    r = Rig(sensors=PacedSensors)
+    try:
+        assert wait(lambda: r.loop.ticks.count >= 30)
+        stats = r.loop.ticks
+        assert stats.over_budget <= stats.count // 2, stats.summary()
+        assert stats.alarms == 0, stats.summary()
+    finally:
+        r.close()

@@ -61,6 +61,34 @@ def test_after_the_pool_has_started() -> None:
     assert proc.stdout.split() == ["1", "1", "1", "[]"]
 
 
+def test_torch_keeps_one_thread_in_a_fresh_process() -> None:
+    """The agent's order: nothing started, then one thread, then a parallel kernel and torch.
+
+    numba's pool start sets the OpenMP count of the thread to the pool size; torch shares that
+    count, so a torch set before the pool started came back as 2 (every agent's policy ran
+    on two spinning threads, 250 ms ticks on a shared 2-core machine).
+    """
+    proc = _run(
+        """
+        from coopsar.threads import use_threads
+        n = use_threads(1)
+        import numba, numpy as np, torch
+
+        @numba.njit(parallel=True)
+        def total(a):
+            s = 0.0
+            for i in numba.prange(a.shape[0]):
+                s += a[i]
+            return s
+
+        assert total(np.ones(64)) == 64
+        print(n, numba.get_num_threads(), torch.get_num_threads())
+        """
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["1", "1", "1"]
+
+
 def test_more_threads_than_the_pool_are_capped() -> None:
     proc = _run(
         """

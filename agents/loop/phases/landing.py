@@ -78,7 +78,8 @@ class LandingPhase(PhaseBase):
         lg.touchdown_t = t
         lp.ap.stream(False)
         try:
-            lp.ap.disarm()
+            with lp.off_budget():
+                lp.ap.disarm()
         except AutopilotError as exc:
             lp.events("disarm_failed", t, error=str(exc))
         lp.events("landed", t, node=lg.node, assignment=lg.assignment_id)

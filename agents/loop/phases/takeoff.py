@@ -8,7 +8,6 @@ frames and the vehicle its vision pose (:meth:`TakeoffPhase._guided_climb`).
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -38,21 +37,19 @@ class TakeoffPhase(PhaseBase):
     def begin(self, z: float, then: Callable[[], None]) -> None:
         """Arm, enter offboard and climb to world altitude ``z``; then call ``then``."""
         lp = self.loop
-        began = time.monotonic()
         try:
-            if not lp.ap.telemetry().armed:
-                lp.ap.arm()
-            if self._ardupilot:
-                lp.ap.start_offboard(takeoff=False)  # the take-off is flown across ticks (_guided_climb)
-            else:
-                lp.ap.start_offboard()
+            with lp.off_budget():
+                if not lp.ap.telemetry().armed:
+                    lp.ap.arm()
+                if self._ardupilot:
+                    lp.ap.start_offboard(takeoff=False)  # the take-off is flown across ticks (_guided_climb)
+                else:
+                    lp.ap.start_offboard()
         except AutopilotError as exc:
-            lp.command_wait_s += time.monotonic() - began
             lp.events("takeoff_failed", lp.now, error=str(exc))
             if lp.job is not None:
                 lp.job.start_at = lp.now + 2.0
             return
-        lp.command_wait_s += time.monotonic() - began
         self.target_z = z
         self.after = then
         self._guided_due = self._ardupilot and lp.ap.telemetry().landed

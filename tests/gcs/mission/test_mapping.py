@@ -227,3 +227,55 @@ def test_uav_finished_is_logged_once_per_uav_however_often_a_finished_uav_asks(r
     assert finished == dict.fromkeys(m.uavs, 1)  # ...but the event is logged once per UAV
     stored = Counter(e.uav_id for e in rig.store.events(m.id) if e.kind == "uav_finished")
     assert stored == finished
+
+
+class OnlyFor:
+    """An allocator that plans every task for one UAV and keeps the others idle."""
+
+    name = "only-for"
+
+    def __init__(self, uav: str) -> None:
+        self.uav = uav
+
+    def reset(self) -> None: ...
+
+    def allocate(self, state):
+        out = np.full(state.n_uavs, IDLE)
+        free = np.flatnonzero(state.available())
+        i = state.uav_ids.index(self.uav)
+        if state.needs[i] and free.size:
+            out[i] = free[0]
+        return out
+
+
+def test_an_idle_uav_waits_when_a_busy_one_reaches_the_free_task_first(sapience, sapience_graph, tmp_path) -> None:
+    """The override gives way to the plan while another UAV would reach the task first.
+
+    uav2 is given T12 beside T13; uav1 at H1 is 10 m from T13. Taking it over (the old
+    rule) made the demo's mapping 35% slower, uav1 crossing the building for a task that
+    uav2 reached 1 s later. Once uav2 is overdue by more than
+    OVERDUE_S (it may be stuck), uav1 is given T13 after all.
+    """
+    from gcs.mission.replan import OVERDUE_S
+    from tests.gcs.mission.conftest import Rig
+
+    mapping = sapience.mission("mapping").model_copy(update={"tasks": ["T12", "T13"]})
+    scenario = sapience.model_copy(update={"missions": [mapping]})
+    rig = Rig(scenario, sapience_graph, tmp_path / "gcs.db")
+    m = rig.mission("mapping")
+    m.allocator = OnlyFor("uav2")
+    for u in ("uav1", "uav2"):
+        m.set_online(u, True)
+    by_uav = dict(m.start())
+    assert isinstance(by_uav["uav2"], proto.Assignment) and by_uav["uav2"].task == "T12"
+    assert isinstance(by_uav["uav1"], proto.Idle), by_uav["uav1"]
+    assert not rig.kinds("allocator_override")
+
+    (_, wait), *_ = m.handle_request("uav1", proto.TaskRequest(request_id=2))  # uav2 is on its way
+    assert isinstance(wait, proto.Idle), wait
+
+    rig.clock.t = m.trajectories["uav2"].arrival + OVERDUE_S + 1.0
+    (_, late), *_ = m.handle_request("uav1", proto.TaskRequest(request_id=3))
+    assert isinstance(late, proto.Assignment) and late.task == "T13"
+    (override,) = rig.kinds("allocator_override")
+    assert override.data["task"] == "T13" and "idle with free tasks" in override.data["reason"]
