@@ -24,6 +24,7 @@ Conversation of one task (UAV -> server, server -> UAV)::
     ready (on_arrival=ready)  <- hold ... then land (both synchronised UAVs, same instant)
     action_done (after land) ->
     blocked (no progress on an edge) ->   <- assignment (another route) | idle
+    abandoned (own failsafe gave it up) ->  <- assignment (from where it is now) | idle
     health (onboard counters grew) ->
                               <- hold | resume | land | return_home | abort (any time)
     scan (binary, any time) ->  <- scan_ack (once stored) | error with its seq (refused)
@@ -50,11 +51,12 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 """Version the UAV states in its hello; the server refuses any other.
 
-2: scan ``seq`` widened to u64 (scan format 2), ``scan_ack.duplicate``, ``error.seq`` and
-the ``link_report`` message. 1: the first version (u32 ``seq``)."""
+3: the ``abandoned`` message (a UAV's own failsafe gave up its assignment). 2: scan ``seq``
+widened to u64 (scan format 2), ``scan_ack.duplicate``, ``error.seq`` and the
+``link_report`` message. 1: the first version (u32 ``seq``)."""
 
 MAX_TEXT_BYTES = 64 * 1024
 """Largest JSON message accepted (bytes of UTF-8)."""
@@ -226,6 +228,26 @@ class Blocked(_Msg):
     stalled_s: float = Field(ge=0.0, description="Flying time without progress, seconds.")
 
 
+class Abandoned(_Msg):
+    """The UAV gave up an assignment on its own: its link-loss failsafe flew it home or landed it.
+
+    Sent when the link is back after the failsafe fired (the ground station restarted, or
+    the link was down longer than the agent's ``link_loss_timeout_s``). The server cancels
+    the assignment, puts its task back in the pool and plans the UAV again from ``node``,
+    with an operator alert; without it the server would send the old leg again, from a
+    place the UAV no longer is.
+    """
+
+    type: Literal["abandoned"] = "abandoned"
+    assignment_id: int = Field(ge=0)
+    reason: str = Field(min_length=1, max_length=200, description="What gave it up (e.g. the failsafe's action).")
+    node: str | None = Field(
+        None, max_length=64, description="The graph node the UAV is at or last passed (default: nearest by position)."
+    )
+    position: Vec3 = Field(description="Where the UAV is, world frame.")
+    landed: bool = Field(description="On the ground now (the next assignment starts with a take-off).")
+
+
 class Health(_Msg):
     """Onboard health counters, sent when one of them grows (at most about once a second).
 
@@ -251,7 +273,7 @@ class Health(_Msg):
 
 
 UavMessage = Annotated[
-    Hello | Telemetry | TaskRequest | Reached | Ready | ActionDone | LinkReport | Blocked | Health,
+    Hello | Telemetry | TaskRequest | Reached | Ready | ActionDone | LinkReport | Blocked | Abandoned | Health,
     Field(discriminator="type"),
 ]
 

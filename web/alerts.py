@@ -211,6 +211,7 @@ _KIND_TEXT = {
     "mavlink_rejected": "MAVLink frames rejected",
     "edge_blocked": "reported a blocked edge",
     "task_unreachable": "task unreachable",
+    "uav_failsafe": "its failsafe gave up the task",
     "planner_fallback": "planner fell back",
     "allocator_fallback": "allocator fell back",
     "allocator_error": "allocator error",

@@ -727,6 +727,7 @@ class Runtime:
             proto.Ready: m.handle_ready,
             proto.ActionDone: m.handle_action_done,
             proto.Blocked: m.handle_blocked,
+            proto.Abandoned: m.handle_abandoned,
         }
         with self.store.transaction():
             out = handler[type(msg)](uav_id, msg)

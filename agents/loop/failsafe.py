@@ -3,7 +3,11 @@
 Link-loss failsafe (like PX4's data-link loss): when the ground link drops the UAV hovers
 where it is; if the link stays down ``link_loss_timeout_s`` it flies back along the nodes it
 came through and lands at home (``link_loss_action="rtl"``) or lands where it is
-(``"land"``). A link that returns before the timeout resumes the interrupted phase.
+(``"land"``). A link that returns before the timeout resumes the interrupted phase. A
+link that returns after it (a ground-station restart that took longer) does not resume the
+old leg, which starts where the UAV no longer is: the agent hands the assignment back
+(:class:`coopsar.protocol.Abandoned`, :meth:`Failsafe.recover`) and flies whatever the
+server plans from where it is now.
 
 Autopilot loss: the autopilot's heartbeat stopped (``Autopilot.link_lost``): hover on
 recorded setpoints, tell the server at once, re-enter offboard when it is back.
@@ -24,6 +28,7 @@ from typing import TYPE_CHECKING
 from agents.autopilot import AutopilotError, Telemetry
 from agents.loop.state import Job, Phase
 from agents.path import PathFollower, Waypoint
+from coopsar import protocol as P
 
 if TYPE_CHECKING:
     from agents.loop.onboard import OnboardLoop
@@ -38,7 +43,9 @@ class Failsafe:
     """Watches the ground link and the autopilot link once per tick; takes over when one is lost.
 
     Attributes:
-        action: the failsafe that fired (``rtl`` or ``land``), ``None`` while none has.
+        action: the failsafe that fired (``rtl`` or ``land``), ``None`` while none has
+            (or since the link came back, :meth:`recover`).
+        given_up: the server's assignment the failsafe dropped, until it is handed back.
         autopilot_lost: the autopilot's heartbeat is missing now.
         autopilot_losses: how often it went missing.
         offboard_losses: how often the autopilot left offboard while the loop flew it.
@@ -47,6 +54,7 @@ class Failsafe:
     def __init__(self, loop: OnboardLoop) -> None:
         self.loop = loop
         self.action: str | None = None
+        self.given_up: int | None = None
         self.link_down_since: float | None = None
         self.autopilot_lost = False
         self.autopilot_losses = 0
@@ -146,7 +154,9 @@ class Failsafe:
         """``land`` here, or ``rtl``: fly back along the nodes flown and land at home."""
         lp = self.loop
         self.action = action
-        lp.events("failsafe", lp.now, action=action)
+        if lp.job is not None and lp.job.assignment_id >= 0:
+            self.given_up = lp.job.assignment_id
+        lp.events("failsafe", lp.now, action=action, assignment=self.given_up)
         lp.job = None
         if action == "land" or len(lp.breadcrumb) < 1:
             lp.phases.landing.begin(None, None, None, lp.node, finish=True)
@@ -157,3 +167,36 @@ class Failsafe:
         lp.job = Job(-1, "return", None, follower, "finish", start_at=lp.now)
         lp.phase = Phase.FLY
         lp.hold_reason = None
+
+    def recover(self) -> int | None:
+        """The link is back after the failsafe fired: hand its assignment back, fly for the mission again.
+
+        Sends :class:`~coopsar.protocol.Abandoned` (the server re-plans the task and this UAV
+        from the node it is at or last passed), stops a failsafe return still under way
+        (hovering for the new plan; a landing finishes, and the next assignment takes off
+        from there), and re-arms the failsafe for the next loss.
+
+        Returns:
+            The assignment handed back (the welcome offers it again: it is not resumed), or None.
+        """
+        lp = self.loop
+        action, self.action = self.action, None
+        given_up, self.given_up = self.given_up, None
+        landed = lp.phase in (Phase.GROUND, Phase.LANDED)
+        if given_up is not None and lp.est is not None:
+            position = tuple(float(v) for v in lp.est.position)
+            lp.link.send(
+                P.Abandoned(
+                    assignment_id=given_up,
+                    reason=f"link-loss failsafe ({action})",
+                    node=lp.node,
+                    position=position,
+                    landed=landed,
+                )
+            )
+        lp.events("failsafe_recovered", lp.now, action=action, assignment=given_up, node=lp.node, landed=landed)
+        if lp.job is not None and lp.job.assignment_id < 0 and lp.phase in (Phase.FLY, Phase.HOVER):
+            lp.job = None  # the failsafe's own return: the server plans the way on
+            lp.phases.hover.enter("awaiting task")
+        lp.next_request_t = lp.now
+        return given_up

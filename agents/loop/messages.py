@@ -37,14 +37,20 @@ class GroundMessages:
         t = lp.now
         if isinstance(msg, P.Welcome):
             lp.events("connected", t, mission=msg.mission_id, state=msg.mission_state)
+            handed_back = lp.failsafe.recover() if lp.failsafe.action is not None else None
             if lp.failsafe.action is None and lp.hold_reason == "link lost":
                 hover.resume()
             self.outstanding_request = None
             lp.next_request_t = t
             if msg.node and lp.node is None:
                 lp.node = msg.node
-            if msg.assignment is not None and (lp.job is None or lp.job.assignment_id != msg.assignment.assignment_id):
-                self.accept_assignment(msg.assignment, resume=True)
+            offered = msg.assignment
+            if (
+                offered is not None
+                and offered.assignment_id != handed_back
+                and (lp.job is None or lp.job.assignment_id != offered.assignment_id)
+            ):
+                self.accept_assignment(offered, resume=True)
         elif isinstance(msg, P.Assignment):
             self.outstanding_request = None
             if lp.job is not None and lp.job.assignment_id == msg.assignment_id:
@@ -137,10 +143,10 @@ class GroundMessages:
         if resume and lp.est is not None and len(points) > 1:
             d = [np.linalg.norm(np.array(p.position[:2]) - lp.est.position[:2]) for p in points]
             start_index = max(1, int(np.argmin(d)))
-        elif lp.est is not None and len(points) > 1 and lp.phase not in (Phase.GROUND, Phase.LANDED):
+        elif lp.est is not None and len(points) > 1:
             # Away from path[0] (a re-plan after a blocked edge: the UAV is part-way along
-            # it): fly back to path[0] first, along the edge it came by, not a new straight
-            # line to path[1] that the graph never checked.
+            # it; or landed there by its failsafe): fly back to path[0] first, along the edge
+            # it came by, not a new straight line to path[1] that the graph never checked.
             off = float(np.linalg.norm(np.array(points[0].position[:2]) - lp.est.position[:2]))
             if off > 2.5 * lp.cfg.follow.pass_radius:
                 start_index = 0

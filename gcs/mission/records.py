@@ -46,6 +46,7 @@ SEVERITY: dict[str, Severity] = {
     # blocked edges
     "edge_blocked": "warning",
     "task_unreachable": "critical",
+    "uav_failsafe": "warning",
     # the ground station itself (a mission restored means the server restarted under it)
     "mission_restored": "warning",
     "store_write_failed": "critical",

@@ -3,7 +3,8 @@
 A mixin of :class:`~gcs.mission.base.Mission` (it uses the mission's tasks, UAV standings,
 dispatch and events): per-class planning graphs (:meth:`Replanning.graph_for`), the
 ``blocked`` report (:meth:`Replanning.handle_blocked`), the operator's clear
-(:meth:`Replanning.clear_blocked`), the ``task_unreachable`` alert, and the rule that an
+(:meth:`Replanning.clear_blocked`), a UAV's own failsafe giving up its assignment
+(:meth:`Replanning.handle_abandoned`), the ``task_unreachable`` alert, and the rule that an
 asking UAV with a free task it can reach always gets one (:meth:`Replanning._reachable_choice`).
 """
 
@@ -18,7 +19,7 @@ from coopsar import protocol as proto
 from coopsar.graph import WaypointGraph
 from gcs.allocation.base import IDLE, AllocationState
 from gcs.mission.blocked import BlockedEdges, BlockedMark, without_edges
-from gcs.mission.records import MissionState, TaskRecord
+from gcs.mission.records import AssignmentRecord, MissionState, TaskRecord
 
 if TYPE_CHECKING:
     from gcs.mission.base import Mission
@@ -67,7 +68,7 @@ class Replanning:
         """
         from gcs.mission.base import MissionInputError
 
-        u = self._check_uav(uav_id)
+        self._check_uav(uav_id)
         a = self._assignment_for(uav_id, msg.assignment_id, "blocked")
         pairs = set(zip(a.nodes[:-1], a.nodes[1:], strict=True))
         if (msg.from_node, msg.to_node) not in pairs:
@@ -90,8 +91,43 @@ class Replanning:
         )
         if a.status != "open" or self.current(uav_id) is not a:
             return []  # a repeat after a reconnect: the re-plan already happened
-        now = self.clock()
-        a.status, a.finished = "cancelled", now
+        return self._replan_from(uav_id, a, msg.from_node, f"edge {mark.a}-{mark.b} blocked")
+
+    def handle_abandoned(self: Mission, uav_id: str, msg: proto.Abandoned) -> list[Command]:
+        """The UAV's own failsafe gave up its assignment (the link was down too long): plan it from where it is.
+
+        ``uav_failsafe`` (a warning) tells the operator what happened and where the UAV is;
+        the assignment is cancelled, its task released and the UAV (and every waiting UAV)
+        dispatched again, from ``msg.node`` (or the node nearest its position).
+
+        Raises:
+            MissionInputError: the assignment is not the UAV's, or the node is unknown.
+        """
+        from gcs.mission.base import MissionInputError
+
+        self._check_uav(uav_id)
+        a = self._assignment_for(uav_id, msg.assignment_id, "abandoned")
+        if msg.node is not None and msg.node not in self.graph.index:
+            raise MissionInputError("invalid_message", f"abandoned: unknown node {msg.node!r}")
+        node = msg.node if msg.node is not None else self.graph.nearest(np.asarray(msg.position))
+        if a.status != "open" or self.current(uav_id) is not a:
+            return []  # a repeat after a reconnect, or the server already moved on
+        self.emit(
+            "uav_failsafe",
+            uav_id,
+            assignment_id=a.id,
+            task=a.task,
+            reason=msg.reason,
+            node=node,
+            position=list(msg.position),
+            landed=msg.landed,
+        )
+        return self._replan_from(uav_id, a, node, f"{uav_id}'s failsafe: {msg.reason}")
+
+    def _replan_from(self: Mission, uav_id: str, a: AssignmentRecord, node: str, why: str) -> list[Command]:
+        """Cancel ``a``, put its task back in the pool, and dispatch the UAV from ``node`` (and the waiting UAVs)."""
+        u = self.uavs[uav_id]
+        a.status, a.finished = "cancelled", self.clock()
         self._save_assignment(a)
         released = []
         if a.task is not None and self.tasks[a.task].status == "assigned":
@@ -99,14 +135,14 @@ class Replanning:
             t.status, t.uav, t.assignment_id = "pending", None, None
             self._save_task(t)
             released.append(t.id)
-        u.node = msg.from_node
+        u.node = node
         u.assignment_id = None
         u.phase = "idle"
         self._save_uav(u)
         self.trajectories.pop(uav_id, None)
         self._refresh_views()
         for tid in released:
-            self.emit("task_released", uav_id, task=tid, reason=f"edge {mark.a}-{mark.b} blocked")
+            self.emit("task_released", uav_id, task=tid, reason=why)
         if self.state != MissionState.RUNNING:
             return []
         others = [w for w in self._waiting_online(include_finished=bool(released)) if w != uav_id]

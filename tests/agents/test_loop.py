@@ -535,3 +535,47 @@ def test_waiting_for_the_next_sensor_frame_is_not_an_overrun() -> None:
         assert stats.alarms == 0, stats.summary()
     finally:
         r.close()
+
+
+def test_after_a_failsafe_return_the_link_back_hands_the_assignment_back_and_flies_the_new_plan() -> None:
+    """Issue 19: the ground station came back after the link-loss failsafe flew the UAV home.
+
+    The restored mission offers the old leg in its welcome; the agent does not resume it
+    (it starts where the UAV no longer is): it sends ``abandoned`` with the node it landed
+    at, then takes off for the assignment the server plans from there.
+    """
+    rig = Rig(link_loss_timeout_s=4.0)
+    first = P.Assignment(
+        assignment_id=1,
+        mission_id="m",
+        task="T",
+        request_id=1,
+        path=[pp("H1", 0, 0, 1), pp("A", 1.5, 0, 1), pp("T", 1.5, 3, 1)],
+        speed=0.6,
+    )
+    port = rig.server.port
+    try:
+        rig.server.reply = lambda msg: [first] if isinstance(msg, P.TaskRequest) and msg.request_id == 1 else []
+        assert wait(lambda: "A" in [e.get("node") for e in rig.events.events if e["event"] == "reached"], 30)
+        rig.server.close()
+        assert wait(lambda: "failsafe_done" in rig.kinds(), 40), rig.kinds()[-8:]
+
+        second = P.Assignment(
+            assignment_id=2, mission_id="m", task="T2", path=[pp("H1", 0, 0, 1), pp("B", 0, 1.5, 1)], speed=0.6
+        )
+        back = ScriptedServer(port=port)
+        rig.server = back
+        back.welcome_assignment = first.model_copy(update={"request_id": None})  # the restored mission's open leg
+        back.reply = lambda msg: [second] if isinstance(msg, P.Abandoned) else []
+        assert wait(lambda: any(isinstance(m, P.Abandoned) for m in back.messages), 20)
+        (handed,) = [m for m in back.messages if isinstance(m, P.Abandoned)]
+        assert handed.assignment_id == 1 and handed.node == "H1" and handed.landed, handed
+        assert "rtl" in handed.reason
+        assert wait(lambda: "B" in [e.get("node") for e in rig.events.events if e["event"] == "reached"], 40)
+        flown = [e["assignment"] for e in rig.events.events if e["event"] == "assignment"]
+        assert flown == [1, 2], flown  # the welcome's leg 1 was not taken up again
+        recovered = [e for e in rig.events.events if e["event"] == "failsafe_recovered"]
+        assert len(recovered) == 1 and recovered[0]["action"] == "rtl"
+        assert rig.loop.failsafe.action is None  # armed again for the next loss
+    finally:
+        rig.close()

@@ -101,7 +101,8 @@ def _oversized(r: random.Random) -> str:
 
 
 def _second_hello(r: random.Random) -> str:
-    return json.dumps({"type": "hello", "uav_id": "uav1", "token": UAV_TOKENS["uav1"], "version": 2})
+    hello = {"type": "hello", "uav_id": "uav1", "token": UAV_TOKENS["uav1"], "version": proto.PROTOCOL_VERSION}
+    return json.dumps(hello)
 
 
 def _no_mission(r: random.Random) -> str:

@@ -8,6 +8,7 @@ frames and the vehicle its vision pose (:meth:`TakeoffPhase._guided_climb`).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
@@ -58,8 +59,21 @@ class TakeoffPhase(PhaseBase):
         lp.hover_at = lp.est.position.copy()
         lp.hover_at[2] = z
         if not lp.breadcrumb:
-            lp.breadcrumb = [Waypoint(None, (float(lp.est.position[0]), float(lp.est.position[1]), z))]
+            lp.breadcrumb = [Waypoint(self._standing_on(), (float(lp.est.position[0]), float(lp.est.position[1]), z))]
         lp.events("takeoff", lp.now, target_z=round(z, 3))
+
+    def _standing_on(self) -> str | None:
+        """The node the take-off starts from: the job's first, when the UAV stands under it.
+
+        The first crumb of a failsafe return: landing there the UAV is at that node again,
+        which it tells the server when it hands its assignment back (``abandoned``).
+        """
+        lp = self.loop
+        if lp.job is None or not lp.job.follower.points:
+            return None
+        first = lp.job.follower.points[0]
+        off = math.hypot(first.position[0] - lp.est.position[0], first.position[1] - lp.est.position[1])
+        return first.node if off <= 2.5 * lp.cfg.follow.pass_radius else None
 
     def tick(self, tel: Telemetry, t: float) -> None:
         lp = self.loop
