@@ -19,7 +19,8 @@ link's ``hold`` and ``resume`` and tells the operator:
   higher-priority one goes, allowed past the other at the collision distance itself (the
   two radii) instead of the margin, the other held until it is clear.
 
-It guards fleets of three or more by default (``Settings.separation_guard``, see
+It guards fleets of three or more by default, and a fleet of two while a UAV flies a leg
+whose conflicts the planner could not resolve (``Settings.separation_guard``, see
 :attr:`SeparationGuard.enabled` for why). A UAV an operator holds is never resumed by
 the guard, and a hold the guard sent is resumed only by the guard (or by the operator's
 own resume). The guard acts only in a running mission, on UAVs flying an open assignment.
@@ -34,6 +35,7 @@ from typing import TYPE_CHECKING
 from coopsar import protocol as proto
 from gcs.mission import MissionState
 from gcs.mission.makeway import make_way
+from gcs.mission.records import Event
 from gcs.separation import Decision, SeparationConfig, Track, decide, routes_apart
 
 if TYPE_CHECKING:
@@ -68,6 +70,13 @@ class SeparationGuard:
         """Pairs let past each other at the collision distance (a stand-off nothing else untangled)."""
         self._yields: dict[str, tuple[str, float]] = {}
         """UAVs that made way in a stand-off: the other UAV and when, until their routes part."""
+        self._unresolved: dict[str, tuple[str, ...]] = {}
+        """The last path planned for each UAV with a conflict left unresolved (``conflict_unresolved``)."""
+        runtime.bus.subscribe(self._on_event)
+
+    def _on_event(self, ev: Event) -> None:
+        if ev.kind == "conflict_unresolved" and ev.uav_id is not None:
+            self._unresolved[ev.uav_id] = tuple(str(n) for n in ev.data.get("path", ()))
 
     def evaluate(self, focus: str | None = None) -> Decision | None:
         """Decide on the live fleet now and act on it.
@@ -77,6 +86,10 @@ class SeparationGuard:
                 holds); None, from the watchdog's tick, checks every pair.
         """
         m = self.rt.active
+        if m is not None and m.state == MissionState.RUNNING and not self.enabled and self.held:
+            for uid in list(self.held):  # guarding ended (the unresolved leg is done): let them go
+                self._send(uid, proto.Resume(reason="separation: guard off", assignment_id=self._aid(uid)))
+                self.rt.bus.publish("separation_resume", m.id, uid, held_s=round(time.time() - self.held[uid][0], 2))
         if not self.enabled or m is None or m.state != MissionState.RUNNING:
             self.held.clear()
             self._standoffs.clear()
@@ -122,13 +135,32 @@ class SeparationGuard:
 
     @property
     def enabled(self) -> bool:
-        """``on``; or ``auto`` with 3 or more UAVs in the scenario.
+        """``on``; or ``auto`` with 3 or more UAVs in the scenario, or while a UAV flies a leg
+        planned with a conflict left unresolved.
 
         Measured: with two UAVs the timed conflict plan kept them apart on the shipped
         buildings and in the soaks, and the guard's holds only slowed them (in a loaded
         run, a hover it ordered beside a wall ended in contact); with three and four the
-        plan alone let UAVs meet (issue 18's generated buildings)."""
-        return self.mode == "on" or (self.mode == "auto" and len(self.rt.scenario.uavs) >= _AUTO_FLEET)
+        plan alone let UAVs meet (issue 18's generated buildings). With two, after a
+        ground-station restart the fallback plan sent both UAVs down one corridor with a
+        conflict it could not resolve, and they came within 0.69 m five times (issue 19)."""
+        if self.mode == "on":
+            return True
+        if self.mode != "auto":
+            return False
+        return len(self.rt.scenario.uavs) >= _AUTO_FLEET or self._flying_unresolved()
+
+    def _flying_unresolved(self) -> bool:
+        m = self.rt.active
+        if m is None or not self._unresolved:
+            return False
+        for uid, path in list(self._unresolved.items()):
+            a = m.current(uid) if uid in m.uavs else None
+            if a is not None and tuple(a.nodes) == path:
+                return True
+            if a is not None:
+                del self._unresolved[uid]  # that leg is over: its UAV flies a newer one
+        return False
 
     def _untangle(self, a: str, b: str, tracks: dict[str, Track]) -> None:
         """A stand-off: the lower-priority UAV makes way if it can; otherwise the operator must act."""
