@@ -200,6 +200,7 @@ _KIND_TEXT = {
     "uav_collision": "collision: another UAV within its radius",
     "separation_standoff": "stand-off: two UAVs hold each other",
     "separation_override": "passed another UAV at the collision distance",
+    "separation_stuck": "held for another UAV too long",
     "tick_overrun": "control loop overruns",
     "scan_buffer_overflow": "scans lost",
     "link_silent": "link silent",

@@ -50,6 +50,9 @@ _DEADLOCK_S = 8.0
 _YIELD_MAX_S = 60.0
 """A UAV that made way waits at most this long for the other's route to part from its own."""
 
+_STUCK_S = 30.0
+"""A guard hold this long is reported to the operator (``separation_stuck``)."""
+
 _EXTRAPOLATE_S = 0.5
 """A report is carried forward along its velocity for at most this long (then held in place)."""
 
@@ -70,6 +73,8 @@ class SeparationGuard:
         """Pairs let past each other at the collision distance (a stand-off nothing else untangled)."""
         self._yields: dict[str, tuple[str, float]] = {}
         """UAVs that made way in a stand-off: the other UAV and when, until their routes part."""
+        self._reported: set[tuple[str, int | None]] = set()
+        """Holds already reported as ``separation_stuck`` (UAV, assignment)."""
         self._unresolved: dict[str, tuple[str, ...]] = {}
         """The last path planned for each UAV with a conflict left unresolved (``conflict_unresolved``)."""
         runtime.bus.subscribe(self._on_event)
@@ -126,12 +131,36 @@ class SeparationGuard:
             held_s = now - self.held.pop(uid)[0]
             self.rt.bus.publish("separation_resume", m.id, uid, held_s=round(held_s, 2))
         self._break_deadlocks(now)
+        self._report_long_holds(now)
         self._standoffs &= {(a, b) for a in self.held for b in self.held}
         for a, b in decision.standoffs:
             if (a, b) not in self._standoffs:
                 self._standoffs.add((a, b))
                 self._untangle(a, b, {t.uav_id: t for t in tracks})
         return decision
+
+    def _report_long_holds(self, now: float) -> None:
+        """A guard hold past :data:`_STUCK_S` is an operator alert (``separation_stuck``, critical), once per hold.
+
+        Make-way and the deadlock breaker resolve most holds within seconds; one that
+        outlasts them (two UAVs head-on in a corridor neither can leave) would otherwise
+        hover silently until the mission's time limit.
+        """
+        m = self.rt.active
+        self._reported &= {(u, aid) for u, (_t, aid) in self.held.items()}
+        for uid, (since, aid) in self.held.items():
+            if now - since < _STUCK_S or (uid, aid) in self._reported:
+                continue
+            self._reported.add((uid, aid))
+            other = self._held_for.get(uid)
+            self.rt.bus.publish(
+                "separation_stuck",
+                m.id,
+                uid,
+                other=other,
+                held_s=round(now - since, 1),
+                reason=f"{uid} has been held for {other} for {now - since:.0f} s; move one of them or abort",
+            )
 
     @property
     def enabled(self) -> bool:

@@ -43,6 +43,7 @@ SEVERITY: dict[str, Severity] = {
     "uav_collision": "critical",
     "separation_standoff": "critical",
     "separation_override": "warning",
+    "separation_stuck": "critical",
     # blocked edges
     "edge_blocked": "warning",
     "task_unreachable": "critical",

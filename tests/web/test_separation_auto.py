@@ -65,3 +65,27 @@ def test_a_hold_is_let_go_when_guarding_ends(sapience: Scenario, tmp_path: Path)
     assert [proto.parse_server_message(text).type for link, text in sent if link == "link1"] == ["resume"]
     assert guard.held == {}
     assert [e.uav_id for e in rig.kinds("separation_resume")] == ["uav1"]
+
+
+def test_a_hold_that_lasts_is_a_critical_alert_once(sapience: Scenario, tmp_path: Path) -> None:
+    """Two UAVs head-on in a corridor neither can leave: the guard's hold must not hover silently."""
+    import time
+
+    from web.separation import _STUCK_S
+
+    rig = Rig(sapience, WaypointGraph(sapience), tmp_path / "gcs.db")
+    m = rig.mission("mapping")
+    runtime = SimpleNamespace(
+        bus=rig.bus, active=m, scenario=sapience, held=set(), live={}, links={}, send_text=lambda *_: None
+    )
+    guard = SeparationGuard(runtime, SeparationConfig(), mode="on")  # type: ignore[arg-type]
+    for u in ("uav1", "uav2"):
+        m.set_online(u, True)
+    m.start()
+    guard.held["uav1"] = (time.time() - _STUCK_S - 1.0, m.current("uav1").id)  # held that long for uav2
+    guard._held_for["uav1"] = "uav2"
+    guard.evaluate()
+    guard.evaluate()
+    (stuck,) = rig.kinds("separation_stuck")
+    assert stuck.severity == "critical" and stuck.uav_id == "uav1" and stuck.data["other"] == "uav2"
+    assert stuck.data["held_s"] >= _STUCK_S and "abort" in stuck.data["reason"]
