@@ -425,7 +425,11 @@ def test_a_new_mission_resets_the_onboard_mission_state(rig: Rig) -> None:
         return []
 
     rig.server.reply = reply
-    assert wait(lambda: [e.get("mission") for e in rig.events.events if e["event"] == "new_mission"] == ["m1", "m2"])
+
+    def missions() -> list[str | None]:
+        return [e.get("mission") for e in rig.events.events if e["event"] == "new_mission"]
+
+    assert wait(lambda: missions() == ["m1", "m2"], 60), (missions(), rig.kinds()[-12:])
     assert wait(lambda: sum(isinstance(m, P.Reached) for m in rig.server.messages) >= 2, 30)
     assert rig.loop.job_mission == "m2"
     reached = [(m.assignment_id, m.node) for m in rig.server.messages if isinstance(m, P.Reached)]

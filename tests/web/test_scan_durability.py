@@ -182,7 +182,11 @@ def test_agent_outage_overflow_is_reported_and_buffer_flushed(tmp_path: Path) ->
 
 
 def test_old_protocol_version_refused(srv: ServerProcess) -> None:
+    """An agent of an older version (here 2: no ``abandoned``) is refused with the versions named."""
     ws = connect(srv.ws, open_timeout=10)
-    ws.send(json.dumps({"type": "hello", "uav_id": "uav1", "token": UAV_TOKENS["uav1"], "version": 1}))
+    old = proto.PROTOCOL_VERSION - 1
+    ws.send(json.dumps({"type": "hello", "uav_id": "uav1", "token": UAV_TOKENS["uav1"], "version": old}))
     err = reply(ws)
-    assert isinstance(err, proto.Error) and err.code == "bad_version" and "speaks 2" in err.message
+    assert isinstance(err, proto.Error) and err.code == "bad_version"
+    assert f"protocol version {old} is not supported" in err.message
+    assert f"speaks {proto.PROTOCOL_VERSION}" in err.message
