@@ -91,11 +91,11 @@ class SeparationGuard:
                 holds); None, from the watchdog's tick, checks every pair.
         """
         m = self.rt.active
-        if m is not None and m.state == MissionState.RUNNING and not self.enabled and self.held:
+        enabled = self.enabled
+        if m is not None and m.state == MissionState.RUNNING and not enabled:
             for uid in list(self.held):  # guarding ended (the unresolved leg is done): let them go
-                self._send(uid, proto.Resume(reason="separation: guard off", assignment_id=self._aid(uid)))
-                self.rt.bus.publish("separation_resume", m.id, uid, held_s=round(time.time() - self.held[uid][0], 2))
-        if not self.enabled or m is None or m.state != MissionState.RUNNING:
+                self._release(uid, "separation: guard off", time.time())
+        if not enabled or m is None or m.state != MissionState.RUNNING:
             self.held.clear()
             self._standoffs.clear()
             self._yields.clear()
@@ -127,9 +127,7 @@ class SeparationGuard:
                 limit_m=round(enc.limit_m, 3),
             )
         for uid in decision.release:
-            self._send(uid, proto.Resume(reason="separation: clear", assignment_id=self._aid(uid)))
-            held_s = now - self.held.pop(uid)[0]
-            self.rt.bus.publish("separation_resume", m.id, uid, held_s=round(held_s, 2))
+            self._release(uid, "separation: clear", now)
         self._break_deadlocks(now)
         self._report_long_holds(now)
         self._standoffs &= {(a, b) for a in self.held for b in self.held}
@@ -138,6 +136,12 @@ class SeparationGuard:
                 self._standoffs.add((a, b))
                 self._untangle(a, b, {t.uav_id: t for t in tracks})
         return decision
+
+    def _release(self, uid: str, reason: str, now: float, **extra: str) -> None:
+        """Resume a UAV the guard holds, with ``separation_resume`` (``extra`` goes into its data)."""
+        self._send(uid, proto.Resume(reason=reason, assignment_id=self._aid(uid)))
+        held_s = now - self.held.pop(uid)[0]
+        self.rt.bus.publish("separation_resume", self.rt.active.id, uid, held_s=round(held_s, 2), **extra)
 
     def _report_long_holds(self, now: float) -> None:
         """A guard hold past :data:`_STUCK_S` is an operator alert (``separation_stuck``, critical), once per hold.
@@ -257,9 +261,7 @@ class SeparationGuard:
             if clear or now - since > _YIELD_MAX_S:
                 del self._yields[uid]
                 if uid in self.held:
-                    self._send(uid, proto.Resume(reason=f"separation: {other} passed", assignment_id=self._aid(uid)))
-                    held_s = now - self.held.pop(uid)[0]
-                    self.rt.bus.publish("separation_resume", m.id, uid, held_s=round(held_s, 2), after=other)
+                    self._release(uid, f"separation: {other} passed", now, after=other)
             elif uid not in self.held and mine is not None and mine.can_hold:
                 self._send(uid, proto.Hold(reason=f"separation: waiting for {other} to pass", assignment_id=a.id))
                 self.held[uid] = (now, a.id)

@@ -19,6 +19,7 @@ from coopsar import protocol as proto
 from coopsar.graph import WaypointGraph
 from gcs.allocation.base import IDLE, AllocationState
 from gcs.mission.blocked import BlockedEdges, BlockedMark, without_edges
+from gcs.mission.reassign import cancel_assignment
 from gcs.mission.records import AssignmentRecord, MissionState, TaskRecord
 
 if TYPE_CHECKING:
@@ -125,24 +126,11 @@ class Replanning:
         return self._replan_from(uav_id, a, node, f"{uav_id}'s failsafe: {msg.reason}")
 
     def _replan_from(self: Mission, uav_id: str, a: AssignmentRecord, node: str, why: str) -> list[Command]:
-        """Cancel ``a``, put its task back in the pool, and dispatch the UAV from ``node`` (and the waiting UAVs)."""
-        u = self.uavs[uav_id]
-        a.status, a.finished = "cancelled", self.clock()
-        self._save_assignment(a)
-        released = []
-        if a.task is not None and self.tasks[a.task].status == "assigned":
-            t = self.tasks[a.task]
-            t.status, t.uav, t.assignment_id = "pending", None, None
-            self._save_task(t)
-            released.append(t.id)
-        u.node = node
-        u.assignment_id = None
-        u.phase = "idle"
-        self._save_uav(u)
-        self.trajectories.pop(uav_id, None)
+        """Cancel ``a`` (the UAV's open assignment), put its task back in the pool, and dispatch
+        the UAV from ``node`` (and the waiting UAVs)."""
+        self.uavs[uav_id].node = node
+        released = cancel_assignment(self, uav_id, why)
         self._refresh_views()
-        for tid in released:
-            self.emit("task_released", uav_id, task=tid, reason=why)
         if self.state != MissionState.RUNNING:
             return []
         others = [w for w in self._waiting_online(include_finished=bool(released)) if w != uav_id]
