@@ -279,27 +279,28 @@ def test_hold_resume_and_commands_in_order(rig: Rig) -> None:
     assert rig.loop.est.position[0] < 2.9  # the land came before it reached T
 
 
+OUT_LEG = P.Assignment(
+    assignment_id=1,
+    mission_id="m",
+    task="T",
+    request_id=1,
+    path=[pp("H1", 0, 0, 1), pp("A", 1.5, 0, 1), pp("T", 1.5, 3, 1)],
+    speed=0.6,
+)
+"""The leg flown out before the ground station disappears (the link-loss tests)."""
+
+
+def _fly_out_then_lose_the_server(rig: Rig) -> None:
+    """Fly OUT_LEG past A, then close the ground station."""
+    rig.server.reply = lambda msg: [OUT_LEG] if isinstance(msg, P.TaskRequest) and msg.request_id == 1 else []
+    assert wait(lambda: "A" in [e.get("node") for e in rig.events.events if e["event"] == "reached"], 30)
+    rig.server.close()
+
+
 def test_link_loss_hovers_then_returns_home() -> None:
     rig = Rig(link_loss_timeout_s=4.0)
     try:
-
-        def reply(msg: BaseModel) -> list[BaseModel]:
-            if isinstance(msg, P.TaskRequest) and msg.request_id == 1:
-                return [
-                    P.Assignment(
-                        assignment_id=1,
-                        mission_id="m",
-                        task="T",
-                        request_id=1,
-                        path=[pp("H1", 0, 0, 1), pp("A", 1.5, 0, 1), pp("T", 1.5, 3, 1)],
-                        speed=0.6,
-                    )
-                ]
-            return []
-
-        rig.server.reply = reply
-        assert wait(lambda: "A" in [e.get("node") for e in rig.events.events if e["event"] == "reached"], 30)
-        rig.server.close()  # the ground station disappears
+        _fly_out_then_lose_the_server(rig)  # the ground station disappears
         assert wait(lambda: "link_lost" in rig.kinds(), 10)
         assert rig.loop.phase == Phase.HOVER, rig.events.events[-6:]
         assert wait(lambda: "failsafe_done" in rig.kinds(), 40)
@@ -549,19 +550,9 @@ def test_after_a_failsafe_return_the_link_back_hands_the_assignment_back_and_fli
     at, then takes off for the assignment the server plans from there.
     """
     rig = Rig(link_loss_timeout_s=4.0)
-    first = P.Assignment(
-        assignment_id=1,
-        mission_id="m",
-        task="T",
-        request_id=1,
-        path=[pp("H1", 0, 0, 1), pp("A", 1.5, 0, 1), pp("T", 1.5, 3, 1)],
-        speed=0.6,
-    )
     port = rig.server.port
     try:
-        rig.server.reply = lambda msg: [first] if isinstance(msg, P.TaskRequest) and msg.request_id == 1 else []
-        assert wait(lambda: "A" in [e.get("node") for e in rig.events.events if e["event"] == "reached"], 30)
-        rig.server.close()
+        _fly_out_then_lose_the_server(rig)
         assert wait(lambda: "failsafe_done" in rig.kinds(), 40), rig.kinds()[-8:]
 
         second = P.Assignment(
@@ -569,7 +560,7 @@ def test_after_a_failsafe_return_the_link_back_hands_the_assignment_back_and_fli
         )
         back = ScriptedServer(port=port)
         rig.server = back
-        back.welcome_assignment = first.model_copy(update={"request_id": None})  # the restored mission's open leg
+        back.welcome_assignment = OUT_LEG.model_copy(update={"request_id": None})  # the restored mission's open leg
         back.reply = lambda msg: [second] if isinstance(msg, P.Abandoned) else []
         assert wait(lambda: any(isinstance(m, P.Abandoned) for m in back.messages), 20)
         (handed,) = [m for m in back.messages if isinstance(m, P.Abandoned)]

@@ -20,10 +20,21 @@ def test_rejects_fewer_than_one_thread() -> None:
         use_threads(0)
 
 
-def _run(script: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-c", textwrap.dedent(script)], capture_output=True, text=True, timeout=300, cwd=ROOT
-    )
+#: A numba parallel kernel (running it starts numba's pool), for the scripts below.
+TOTAL = """
+@numba.njit(parallel=True)
+def total(a):
+    s = 0.0
+    for i in numba.prange(a.shape[0]):
+        s += a[i]
+    return s
+"""
+
+
+def _run(*parts: str) -> subprocess.CompletedProcess[str]:
+    """Run the script made of ``parts`` (each dedented on its own) in a fresh interpreter."""
+    script = "\n".join(textwrap.dedent(p) for p in parts)
+    return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, cwd=ROOT)
 
 
 def test_after_the_pool_has_started() -> None:
@@ -32,14 +43,9 @@ def test_after_the_pool_has_started() -> None:
         """
         import os
         import numba, numpy as np
-
-        @numba.njit(parallel=True)
-        def total(a):
-            s = 0.0
-            for i in numba.prange(a.shape[0]):
-                s += a[i]
-            return s
-
+        """,
+        TOTAL,
+        """
         total(np.ones(64))                       # starts the pool
         from coopsar.threads import use_threads
         n = use_threads(1)
@@ -55,7 +61,7 @@ def test_after_the_pool_has_started() -> None:
         import torch
         print(n, numba.get_num_threads(), torch.get_num_threads(),
               sorted(k for k in os.environ if k.startswith("NUMBA_")))
-        """
+        """,
     )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["1", "1", "1", "[]"]
@@ -73,17 +79,12 @@ def test_torch_keeps_one_thread_in_a_fresh_process() -> None:
         from coopsar.threads import use_threads
         n = use_threads(1)
         import numba, numpy as np, torch
-
-        @numba.njit(parallel=True)
-        def total(a):
-            s = 0.0
-            for i in numba.prange(a.shape[0]):
-                s += a[i]
-            return s
-
+        """,
+        TOTAL,
+        """
         assert total(np.ones(64)) == 64
         print(n, numba.get_num_threads(), torch.get_num_threads())
-        """
+        """,
     )
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["1", "1", "1"]
