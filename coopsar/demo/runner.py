@@ -522,14 +522,18 @@ class Demo(FaultInjection):
         )
 
     def _wait_landed(self, skip: set[str], t_timeout: float) -> None:
-        """Wait until every flying agent reports it is on the ground (after the mission ends)."""
+        """Wait until every flying agent reports it is on the ground (after the mission ends).
+
+        An agent that is no longer running (killed, or dead unexpectedly) is not waited for:
+        it can never report its landing, and its vehicle's own failsafe brings it down.
+        """
         deadline = time.monotonic() + t_timeout / min(self.cfg.speed, 1.0)
         while time.monotonic() < deadline:
             self._read_events()
             self._link_outages_due()
             pending = []
             for u in self.uavs:
-                if u.id in skip:
+                if u.id in skip or u.agent is None or not u.agent.alive():
                     continue
                 kinds = [e["event"] for e in u.events]
                 last_land = max((i for i, k in enumerate(kinds) if k == "landed"), default=-1)
