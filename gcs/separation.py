@@ -201,6 +201,34 @@ def encounter(a: Track, b: Track, cfg: SeparationConfig, extra_m: float = 0.0) -
     return Encounter(a.uav_id, b.uav_id, now, dmin, t, limit)
 
 
+def extent_m(radius: float, velocity: Vec3, cfg: SeparationConfig) -> float:
+    """How far from where it is a UAV can reach another within the horizon: its radius plus
+    the distance it covers at its speed or at ``resume_speed``, whichever is more (a held
+    UAV is judged as if it went on at ``resume_speed``, a make-way leg at least as fast)."""
+    return radius + cfg.horizon_s * max(_horizontal(velocity), cfg.resume_speed)
+
+
+def within_reach(pa: Vec3, extent_a: float, pb: Vec3, extent_b: float, cfg: SeparationConfig) -> bool:
+    """Whether two UAVs (positions and :func:`extent_m`) are near enough for any rule here.
+
+    Farther apart, every :func:`encounter` of theirs, at any speed a rule assumes and with
+    the release hysteresis, is None: such a pair is never held, never blocks a release and
+    is never a stand-off, so a guard may leave it out without changing a decision.
+    """
+    return _horizontal(_sub(pa, pb)) < extent_a + extent_b + cfg.margin_m + cfg.release_m
+
+
+def _pairs(tracks: list[Track], focus: str | None) -> list[tuple[Track, Track]]:
+    """Every pair in list order, or only the pairs with ``focus`` (in the same order)."""
+    if focus is None:
+        return list(itertools.combinations(tracks, 2))
+    at = next((i for i, t in enumerate(tracks) if t.uav_id == focus), None)
+    if at is None:
+        return []
+    f = tracks[at]
+    return [(t, f) for t in tracks[:at]] + [(f, t) for t in tracks[at + 1 :]]
+
+
 def intended(t: Track, cfg: SeparationConfig) -> Track:
     """``t`` as it would move if it went on now: at ``resume_speed`` toward its next waypoint."""
     if t.heading is None:
@@ -279,18 +307,15 @@ def decide(
     contact = replace(cfg, margin_m=0.0, pass_m=0.0)
     holding = set(held)
     by_id = {t.uav_id: t for t in tracks}
-    for i, a in enumerate(tracks):
-        for b in tracks[i + 1 :]:
-            if focus is not None and focus not in (a.uav_id, b.uav_id):
-                continue
-            rules = contact if frozenset((a.uav_id, b.uav_id)) in passing else cfg
-            enc = encounter(a, b, rules)
-            if enc is None:
-                continue
-            who = _yielder(a, b, enc, holding, rules)
-            if who is not None:
-                out.hold[who] = enc
-                holding.add(who)
+    for a, b in _pairs(tracks, focus):
+        rules = contact if frozenset((a.uav_id, b.uav_id)) in passing else cfg
+        enc = encounter(a, b, rules)
+        if enc is None:
+            continue
+        who = _yielder(a, b, enc, holding, rules)
+        if who is not None:
+            out.hold[who] = enc
+            holding.add(who)
     for uid, since in held.items():
         me = by_id.get(uid)
         if me is None or now - since < cfg.min_hold_s or (focus is not None and uid != focus):

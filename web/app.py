@@ -16,6 +16,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
+from coopsar import heap
 from coopsar import protocol as proto
 from web import errors, openapi, search
 from web.durable import DurableAnswers
@@ -35,20 +36,27 @@ operator tokens also command. Websockets: `/ws/events` (live events; send
 """
 
 
-def _warm_mapping() -> None:
+def _warm_mapping(settle_heap: bool) -> None:
     try:
         importlib.import_module("open3d")
     except Exception:  # the merge reports its own import error when it runs
         log.warning("could not preload the map merge (open3d)", exc_info=True)
+    if settle_heap:
+        log.info("start-up heap settled: %d objects frozen out of the collector", heap.settle())
 
 
-def create_app(settings: Settings, runtime: Runtime | None = None, ui: bool = True) -> FastAPI:
+def create_app(
+    settings: Settings, runtime: Runtime | None = None, ui: bool = True, settle_heap: bool = False
+) -> FastAPI:
     """Build the app.
 
     Args:
         settings: configuration (tokens must be set: nothing is served unauthenticated).
         runtime: an existing runtime (tests); default one built from ``settings``.
         ui: mount ``web.ui`` when it exists.
+        settle_heap: once started, freeze the start-up heap out of the garbage collector
+            (:func:`coopsar.heap.settle`). For the server's own process: it affects the
+            whole process, so a test running a server in a thread leaves it off.
     """
     rt = runtime or Runtime(settings)
 
@@ -57,7 +65,7 @@ def create_app(settings: Settings, runtime: Runtime | None = None, ui: bool = Tr
         await rt.start()
         # open3d takes over a second to import; load it now, off the event loop, rather
         # than inside the first mission-end map merge.
-        threading.Thread(target=_warm_mapping, name="warm-open3d", daemon=True).start()
+        threading.Thread(target=_warm_mapping, args=(settle_heap,), name="warm-open3d", daemon=True).start()
         try:
             yield
         finally:

@@ -36,9 +36,11 @@ from coopsar import protocol as proto
 from gcs.mission import MissionState
 from gcs.mission.makeway import make_way
 from gcs.mission.records import Event
-from gcs.separation import Decision, SeparationConfig, Track, decide, routes_apart
+from gcs.separation import Decision, SeparationConfig, Track, Vec3, decide, routes_apart
+from web.poses import PoseTable
 
 if TYPE_CHECKING:
+    from coopsar.schema import UAV
     from web.runtime import Runtime
 
 _AUTO_FLEET = 3
@@ -77,6 +79,7 @@ class SeparationGuard:
         """Holds already reported as ``separation_stuck`` (UAV, assignment)."""
         self._unresolved: dict[str, tuple[str, ...]] = {}
         """The last path planned for each UAV with a conflict left unresolved (``conflict_unresolved``)."""
+        self._pose_table: PoseTable | None = None
         runtime.bus.subscribe(self._on_event)
 
     def _on_event(self, ev: Event) -> None:
@@ -90,6 +93,10 @@ class SeparationGuard:
             focus: the UAV whose report just came (only its pairs are checked for new
                 holds); None, from the watchdog's tick, checks every pair.
         """
+        if focus is None:
+            self._table().refresh(self.rt.live)
+        else:
+            self._table().update(focus, self.rt.live.get(focus))
         m = self.rt.active
         enabled = self.enabled
         if m is not None and m.state == MissionState.RUNNING and not enabled:
@@ -105,7 +112,7 @@ class SeparationGuard:
         for uid in [u for u, (_t, aid) in self.held.items() if u in self.rt.held or self._aid(u) != aid]:
             # the operator took over, or the assignment ended: no longer the guard's hold
             del self.held[uid]
-        tracks = self._tracks(now)
+        tracks = self._tracks(now, focus)
         self._sequence(now, {t.uav_id: t for t in tracks})
         self._passing = {p for p in self._passing if p & set(self.held)}
         held_since = {u: t for u, (t, _a) in self.held.items()}
@@ -287,21 +294,52 @@ class SeparationGuard:
         if link is not None:
             self.rt.send_text(link, proto.encode(msg))
 
-    def _tracks(self, now: float) -> list[Track]:
+    def _pose(self, u: UAV, now: float) -> tuple[UAV, proto.Telemetry, Vec3] | None:
+        """The UAV, its report and its position brought to ``now``; None without a fresh report."""
+        live = self.rt.live.get(u.id)
+        if live is None or live.telemetry is None or live.received_at is None:
+            return None
+        age = now - live.received_at
+        if age > self.rt.settings.link_timeout_s:
+            return None  # gone: the mission drops it (a stale pose must not hold others for ever)
+        tel = live.telemetry
+        ahead = min(age, _EXTRAPOLATE_S)
+        p, v = tel.position, tel.velocity
+        return u, tel, (p[0] + v[0] * ahead, p[1] + v[1] * ahead, p[2] + v[2] * ahead)
+
+    def _table(self) -> PoseTable:
+        """The pose table of the scenario's UAVs (made again, from the live state, after an edit)."""
+        uavs = self.rt.scenario.uavs
+        if self._pose_table is None or self._pose_table.uavs is not uavs:
+            self._pose_table = PoseTable(uavs)
+            self._pose_table.refresh(self.rt.live)
+        return self._pose_table
+
+    def _rows(self, now: float, focus: str | None) -> list[int]:
+        """Which UAVs (scenario rows) to build tracks for: all, or with ``focus`` those within
+        its reach and those in a make-way sequence (:meth:`_sequence` judges their waits).
+        A decision on ``focus`` is the same without the rest (see :mod:`web.poses`)."""
+        table = self._table()
+        near = (
+            None if focus is None else table.near(focus, now, self.rt.settings.link_timeout_s, _EXTRAPOLATE_S, self.cfg)
+        )
+        if near is None:
+            return list(range(len(table.uavs)))
+        waiting = set(self._yields) | {other for other, _ in self._yields.values()}
+        return sorted(set(near) | {table.index[u] for u in waiting if u in table.index})
+
+    def _tracks(self, now: float, focus: str | None = None) -> list[Track]:
+        """The guard's view of the fleet at ``now``; with ``focus``, only the UAVs near it."""
         m = self.rt.active
         assert m is not None
+        uavs = self._table().uavs
         out = []
-        for u in self.rt.scenario.uavs:
-            live = self.rt.live.get(u.id)
-            if live is None or live.telemetry is None or live.received_at is None:
+        for row in self._rows(now, focus):
+            pose = self._pose(uavs[row], now)
+            if pose is None:
                 continue
-            age = now - live.received_at
-            if age > self.rt.settings.link_timeout_s:
-                continue  # gone: the mission drops it (a stale pose must not hold others for ever)
-            tel = live.telemetry
-            ahead = min(age, _EXTRAPOLATE_S)
-            pos = tuple(p + v * ahead for p, v in zip(tel.position, tel.velocity, strict=True))
-            heading = self._heading(u.id, pos)  # type: ignore[arg-type]
+            u, tel, pos = pose
+            heading = self._heading(u.id, pos)
             velocity = tel.velocity
             a = m.current(u.id)
             if a is not None and a.method == "make-way" and heading is not None:

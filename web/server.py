@@ -64,7 +64,7 @@ def serve(settings: Settings, log_level: str = "info") -> int:
     """Run the server until interrupted; prints the URL it listens on (with the real port)."""
     sock = bind(settings.host, settings.port)
     host, port = sock.getsockname()[:2]
-    app = create_app(settings)
+    app = create_app(settings, settle_heap=True)
     server = uvicorn.Server(uvicorn_config(settings, app, log_level))
     warning = transport_warning(settings)
     if warning:

@@ -5,10 +5,19 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gcs.separation import SeparationConfig, Track, closest_approach, closing_speed, decide, encounter
+from gcs.separation import (
+    SeparationConfig,
+    Track,
+    closest_approach,
+    closing_speed,
+    decide,
+    encounter,
+    extent_m,
+    within_reach,
+)
 
 CFG = SeparationConfig()
 R = 0.4
@@ -167,3 +176,37 @@ def test_a_passing_pair_is_held_only_short_of_contact() -> None:
         passing=passing,
     )
     assert not both.standoffs
+
+
+@st.composite
+def fleets(draw: st.DrawFn) -> tuple[list[Track], dict[str, float]]:
+    """Up to 8 UAVs about one level in a 5 m square (so that pairs meet), some held."""
+    n = draw(st.integers(2, 8))
+    tracks = []
+    for i in range(n):
+        p = (draw(st.floats(0, 5)), draw(st.floats(0, 5)), draw(st.floats(0.8, 1.3)))
+        v = (draw(speed), draw(speed), draw(st.floats(-0.3, 0.3)))
+        heading = draw(st.one_of(st.none(), st.sampled_from([(1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.6, 0.8, 0.0)])))
+        airborne, can_hold = (
+            draw(st.sampled_from([True, True, True, False])),
+            draw(st.sampled_from([True, True, False])),
+        )
+        tracks.append(Track(f"u{i}", p, v, R, airborne, can_hold, heading))
+    held = {t.uav_id: draw(st.floats(-3.0, 0.0)) for t in tracks if draw(st.booleans())}
+    return tracks, held
+
+
+@settings(max_examples=300)
+@given(st.data())
+def test_a_focused_decision_needs_only_the_uavs_within_reach(data: st.DataObject) -> None:
+    """The guard builds tracks only near the reporting UAV (web.separation); that must not
+    change a decision. And a focused decision is the unfocused one's part about the focus."""
+    tracks, held = data.draw(fleets())
+    focus = data.draw(st.sampled_from([t.uav_id for t in tracks]))
+    me = next(t for t in tracks if t.uav_id == focus)
+    ext = extent_m(me.radius, me.velocity, CFG)
+    near = [t for t in tracks if within_reach(me.position, ext, t.position, extent_m(t.radius, t.velocity, CFG), CFG)]
+    full = decide(tracks, held, 0.0, CFG, focus=focus)
+    assert decide(near, held, 0.0, CFG, focus=focus) == full
+    assert all(focus in (enc.a, enc.b) for enc in full.hold.values())
+    assert full.release <= {focus} and all(focus in pair for pair in full.standoffs)
