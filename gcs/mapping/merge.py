@@ -41,6 +41,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from gcs.mapping.freespace import FreeSpace, crossing_share, free_space, occupied_share, refutes
 from gcs.mapping.icp4 import icp_4dof
 from gcs.mapping.transforms import matrix_to_pose, rotation_angle_deg, tilt_deg, yaw_matrix
 
@@ -87,6 +88,16 @@ class MergeConfig:
         fine_anneal: extra, tighter Tukey widths (m) run after each 4-DOF level's own.
         icp_tolerance: a 4-DOF level stops when a step is below this (m and rad; 1e-5 is
             0.01 mm and 0.0006 degrees, far below the noise).
+        free_space_check: with view directions, an alternative that puts surfaces where the
+            other cloud's rays passed (:mod:`gcs.mapping.freespace`, on the 10 cm level) does
+            not compete, and a chosen alignment that does so next to a clean alternative is refused.
+        free_space_depths: depths (m) along each view at which free space is sampled (physical
+            clearances of the sensor from what it saw; not scaled by :meth:`for_voxel`).
+        free_space_ratio, free_space_margin: an alignment is contradicted by free space when its
+            conflict share is this many times the other's and this much (share) higher.
+        free_space_max_conflict: an alignment whose own conflict exceeds this is refused
+            whatever the alternatives (right merges of the generated buildings and of sapience
+            measure at most 0.001; a wrong one that no alternative exposed, 0.017).
     """
 
     voxel_sizes: tuple[float, ...] = (0.25, 0.1, 0.05)
@@ -116,6 +127,11 @@ class MergeConfig:
     fine_anneal: tuple[float, ...] = ()
     icp_tolerance: float = 1e-5
     symmetry_fan_deg: tuple[float, ...] = (0.0,)
+    free_space_check: bool = True
+    free_space_depths: tuple[float, ...] = (0.2, 0.35, 0.5)
+    free_space_ratio: float = 3.0
+    free_space_margin: float = 0.0015
+    free_space_max_conflict: float = 0.005
 
     def __post_init__(self) -> None:
         n = len(self.voxel_sizes)
@@ -154,15 +170,19 @@ class Candidate:
     fitness: float
     rmse: float
     origin: str
+    free_space_conflict: float | None = None
 
     def summary(self) -> dict[str, Any]:
         x, y, z, yaw = matrix_to_pose(self.transformation)
-        return {
+        out: dict[str, Any] = {
             "origin": self.origin,
             "pose": [round(x, 4), round(y, 4), round(z, 4), round(math.degrees(yaw), 3)],
             "fitness": round(self.fitness, 4),
             "rmse": round(self.rmse, 5),
         }
+        if self.free_space_conflict is not None:
+            out["free_space_conflict"] = round(self.free_space_conflict, 5)
+        return out
 
 
 @dataclass
@@ -182,6 +202,8 @@ class MergeResult:
             moved from the prior (yaw and origin position of the source frame, and tilt).
         alternatives: symmetric or global hypotheses examined, best first.
         timings: seconds per stage.
+        free_space_conflict: the transform's free-space conflict (:mod:`gcs.mapping.freespace`;
+            None without view directions or before any estimate).
     """
 
     transformation: F64
@@ -199,6 +221,7 @@ class MergeResult:
     target_points: int
     alternatives: list[dict[str, Any]] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
+    free_space_conflict: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -224,6 +247,25 @@ def to_pcd(points: F64):
 
 
 @dataclass
+class _FreeState:
+    """What the free-space test of one level needs, built once (:meth:`_Level.free_state`).
+
+    Attributes:
+        source: ``(n, 3)`` source points (the level's whole source cloud, thinned evenly to a
+            cap) and ``source_normals`` their normals, estimated on the whole cloud.
+        source_free: the source's free space, in the source frame.
+        target_free: the target's free space, and ``target_tree`` a k-d tree of its samples
+            (None when it has none).
+    """
+
+    source: F64
+    source_normals: F64
+    source_free: FreeSpace
+    target_free: FreeSpace
+    target_tree: Any
+
+
+@dataclass
 class _Level:
     voxel: float
     corr: float
@@ -232,7 +274,10 @@ class _Level:
     source: Any
     target: Any
     oriented: bool = False
+    source_full: Any = None
+    target_views: F64 | None = None
     _arrays: tuple[F64, F64, F64, Any] | None = None
+    _free: _FreeState | None = None
 
     def arrays(self) -> tuple[F64, F64, F64, Any]:
         """Source points, target points, target normals and a k-d tree of the target."""
@@ -246,6 +291,58 @@ class _Level:
     @property
     def source_normals(self) -> F64:
         return np.asarray(self.source.normals)
+
+    def free_state(self, depths: tuple[float, ...], cap: int) -> _FreeState:
+        """Both clouds' free space at this level (cached; needs the views: ``oriented``).
+
+        Samples near a cloud's own points (within 1.5 voxels) are dropped. The source side is
+        the level's whole source cloud (``source_full``, before the thinning to
+        ``max_source_points``): a thinned cloud has gaps, samples in them next to its own
+        surfaces would survive, and normals estimated on it are poor. Source points and
+        source free samples are then thinned evenly to ``cap``.
+        """
+        if self._free is None:
+            from scipy.spatial import cKDTree
+
+            if self.source_full is None or self.target_views is None:
+                raise ValueError("free space needs the view directions of both clouds")
+            _, tgt, _, tgt_tree = self.arrays()
+            full = self.source_full
+            views = np.asarray(full.normals).copy()
+            full.estimate_normals(_o3d().geometry.KDTreeSearchParamHybrid(radius=2.5 * self.voxel, max_nn=15))
+            pts, nrm = np.asarray(full.points), np.asarray(full.normals)
+            clear = 1.5 * self.voxel
+            s_free = free_space(pts, views, cKDTree(pts), clear, depths)
+            t_free = free_space(tgt, self.target_views, tgt_tree, clear, depths)
+            keep = _even(len(pts), cap)
+            f_keep = _even(len(s_free.samples), cap)
+            self._free = _FreeState(
+                pts[keep], nrm[keep], FreeSpace(s_free.samples[f_keep], s_free.rays[f_keep]), t_free,
+                cKDTree(t_free.samples) if len(t_free.samples) else None,
+            )  # fmt: skip
+        return self._free
+
+    def conflict(self, t: F64, depths: tuple[float, ...], cap: int) -> float:
+        """Free-space conflict of alignment ``t`` (:mod:`gcs.mapping.freespace`): mean of both directions' shares.
+
+        Source points (moved by ``t``) lying where the target's rays passed, and the source's
+        free space (moved) occupied by target points; each counts only where the ray crosses
+        the surface steeply.
+        """
+        fs = self.free_state(depths, cap)
+        _, _, tgt_n, tgt_tree = self.arrays()
+        r = t[:3, :3]
+        into_target = 0.0
+        if fs.target_tree is not None:
+            moved = fs.source @ r.T + t[:3, 3]
+            into_target = crossing_share(moved, fs.source_normals @ r.T, fs.target_free, fs.target_tree, self.voxel)
+        into_source = occupied_share(fs.source_free.moved(t), tgt_tree, tgt_n, self.voxel)
+        return 0.5 * (into_target + into_source)
+
+
+def _even(n: int, cap: int) -> slice:
+    """An even stride through ``n`` items keeping at most ``cap``."""
+    return slice(None, None, max(1, math.ceil(n / max(cap, 1))))
 
 
 def _with_views(points: F64, views: F64 | None):
@@ -273,12 +370,16 @@ def _levels(
     for v, f, it, lf in zip(cfg.voxel_sizes, cfg.correspondence_factors, cfg.iterations, cfg.loss_factors, strict=True):
         search = o3d.geometry.KDTreeSearchParamHybrid(radius=2.5 * v, max_nn=cfg.normal_max_nn)
         s = src.voxel_down_sample(v)
+        # The free-space test samples the source before thinning, and both clouds' voxel-
+        # averaged view directions (before estimate_normals turns them into normals).
+        s_full = o3d.geometry.PointCloud(s) if oriented else None
         if cfg.max_source_points and len(s.points) > cfg.max_source_points:
             s = s.uniform_down_sample(math.ceil(len(s.points) / cfg.max_source_points))
         t = tgt.voxel_down_sample(v)
+        t_views = np.asarray(t.normals).copy() if oriented else None
         t.estimate_normals(search)
         s.estimate_normals(search)
-        out.append(_Level(v, f * v, it, lf * v, s, t, oriented))
+        out.append(_Level(v, f * v, it, lf * v, s, t, oriented, s_full, t_views))
     return out
 
 
@@ -460,9 +561,11 @@ def register(
         yaw, trans, tilt = correction(prior, t)
         timings["total"] = time.perf_counter() - t0
         alts = sorted(alts, key=lambda a: -a.fitness)
+        conflict = None if method == "none" else _conflict(levels, t, cfg)
+        timings["total"] = time.perf_counter() - t0
         return MergeResult(
             t, prior, accepted, reason, fit, rmse, cfg.fine_inlier_distance, method, yaw, trans, tilt,
-            n_src, n_tgt, [a.summary() for a in alts], dict(timings),
+            n_src, n_tgt, [a.summary() for a in alts], dict(timings), conflict,
         )  # fmt: skip
 
     if len(coarse.source.points) < 10 or len(coarse.target.points) < 10:
@@ -505,6 +608,13 @@ def register(
             )
         return result(chosen, False, reason, method, alternatives)
 
+    own = _conflict(levels, chosen, cfg)
+    if own is not None and own > cfg.free_space_max_conflict:
+        reason = (
+            f"inconsistent with the free space: the alignment puts surfaces where the other UAV's rays passed "
+            f"(conflict {own:.4f}, at most {cfg.free_space_max_conflict:.4f}); the prior is likely wrong"
+        )
+        return result(chosen, False, reason, method, alternatives)
     for cand in alternatives:
         verdict = _competes(levels, prior, chosen, cand, cfg)
         if verdict:
@@ -582,20 +692,55 @@ def _competes(levels: list[_Level], prior: F64, chosen: F64, cand: Candidate, cf
     )
     if not distinct:
         return ""
+    _, _, _, yaw = matrix_to_pose(np.linalg.inv(prior) @ cand.transformation)
+    away = f"{cand.origin}, {abs(math.degrees(yaw)):.0f} deg from the prior"
+    free = _free_space_conflicts(levels, chosen, cand, cfg)
+    if free is not None:
+        mine_c, theirs_c = free
+        if refutes(theirs_c, mine_c, cfg.free_space_ratio, cfg.free_space_margin):
+            return ""
+        if refutes(mine_c, theirs_c, cfg.free_space_ratio, cfg.free_space_margin):
+            return (
+                f"inconsistent with the free space: the chosen alignment puts surfaces where the other UAV's rays "
+                f"passed (conflict {mine_c:.4f}) and another alignment ({away}) does not ({theirs_c:.4f}); "
+                "the prior is likely wrong"
+            )
     r = cfg.ambiguity_ratio
     mine, theirs = hypothesis_score(levels, chosen), hypothesis_score(levels, cand.transformation)
     mine_d, theirs_d = detail_score(levels, chosen), detail_score(levels, cand.transformation)
     better = theirs > mine / r or theirs_d > mine_d / r
     if not better and (theirs < r * mine or theirs_d < r * mine_d):
         return ""
-    _, _, _, yaw = matrix_to_pose(np.linalg.inv(prior) @ cand.transformation)
     kind = "inconsistent with the prior" if better else "ambiguous"
+    free_txt = "" if free is None else f", free-space conflict {free[1]:.4f} vs {free[0]:.4f}"
     return (
-        f"{kind}: another alignment ({cand.origin}, {abs(math.degrees(yaw)):.0f} deg from the prior) explains "
+        f"{kind}: another alignment ({away}) explains "
         f"the clouds {'better' if better else 'as well'} (structure score {theirs:.3f} vs {mine:.3f}, in detail "
-        f"{theirs_d:.3f} vs {mine_d:.3f}, fitness {cand.fitness:.3f} vs the chosen one's); the geometry (a symmetric "
-        "space?) cannot confirm the prior"
+        f"{theirs_d:.3f} vs {mine_d:.3f}, fitness {cand.fitness:.3f} vs the chosen one's{free_txt}); the geometry "
+        "(a symmetric space?) cannot confirm the prior"
     )
+
+
+def _conflict(levels: list[_Level], t: F64, cfg: MergeConfig) -> float | None:
+    """Free-space conflict of ``t`` on the 10 cm level, or None without views (or with the check off)."""
+    lv = levels[min(1, len(levels) - 1)]
+    if not (cfg.free_space_check and lv.oriented):
+        return None
+    return lv.conflict(t, cfg.free_space_depths, 3 * (cfg.max_source_points or 8_000))
+
+
+def _free_space_conflicts(
+    levels: list[_Level], chosen: F64, cand: Candidate, cfg: MergeConfig
+) -> tuple[float, float] | None:
+    """Free-space conflicts of the chosen alignment and of ``cand`` (None without views).
+
+    The candidate's is kept on it (``free_space_conflict``), so the merge record shows it.
+    """
+    mine = _conflict(levels, chosen, cfg)
+    if mine is None:
+        return None
+    cand.free_space_conflict = _conflict(levels, cand.transformation, cfg)
+    return mine, cand.free_space_conflict or 0.0
 
 
 def _symmetry(levels: list[_Level], prior: F64, chosen: F64, fit: float, cfg: MergeConfig, out: list[Candidate]) -> str:

@@ -8,7 +8,7 @@ different frames. That makes registration tests exact about the truth and fast.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
@@ -66,6 +66,7 @@ class StoredMission:
     data_dir: object
     result: object
     builder: object
+    scans: list = field(default_factory=list)
 
 
 @pytest.fixture(scope="session")
@@ -76,10 +77,11 @@ def demo_mission(demo_scenario: Scenario, tmp_path_factory: pytest.TempPathFacto
     from sim.sensors.lidar3d import Lidar3DParams
 
     builder = MapBuilder(voxel_size=0.05)
-    for scan in fly(demo_scenario, 3, scan_spacing=0.6, lidar_params=Lidar3DParams(h_resolution_deg=0.8)):
+    scans = list(fly(demo_scenario, 3, scan_spacing=0.6, lidar_params=Lidar3DParams(h_resolution_deg=0.8)))
+    for scan in scans:
         assert builder.add_scan(scan.uav_id, scan.seq, scan.pose, scan.points)
         # The link retransmits unacknowledged scans: a second copy must change nothing.
         assert not builder.add_scan(scan.uav_id, scan.seq, scan.pose, scan.points)
     data_dir = tmp_path_factory.mktemp("gcsdata")
     result = build_mission_map(builder, demo_scenario, "mapping", data_dir)
-    return StoredMission(demo_scenario, data_dir, result, builder)
+    return StoredMission(demo_scenario, data_dir, result, builder, scans)

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from gcs.mapping.ingest import MapBuilder
@@ -46,14 +45,19 @@ def test_stored_map_reads_back_and_rescoring_agrees(demo_mission: StoredMission)
 
 
 def test_world_frame_poses_give_identity_priors(demo_mission: StoredMission, tmp_path: Path) -> None:
-    """Clouds already in the world frame merge with identity priors to the same map."""
-    from gcs.mapping.transforms import apply, pose_to_matrix
+    """Scans with world-frame poses merge with identity priors to the same map.
 
+    The same scans as the odometry-frame mission, each with its pose composed with its UAV's
+    home pose: the points stay in the body frame, so the view directions (and the free space
+    the merge checks) are the real ones.
+    """
+    from gcs.mapping.transforms import matrix_to_pose, pose_to_matrix
+
+    homes = {u.id: pose_to_matrix((*u.home.position, u.home.yaw)) for u in demo_mission.scenario.uavs}
+    assert len(homes) == 2
     b = MapBuilder(voxel_size=0.05)
-    for i, u in enumerate(demo_mission.scenario.uavs):
-        pts = apply(pose_to_matrix((*u.home.position, u.home.yaw)), demo_mission.builder.cloud(u.id))
-        b.add_scan(u.id, 0, (0.0, 0.0, 0.0, 0.0), pts.astype(np.float32))
-        assert i < 2
+    for s in demo_mission.scans:
+        assert b.add_scan(s.uav_id, s.seq, matrix_to_pose(homes[s.uav_id] @ pose_to_matrix(s.pose)), s.points)
     mm = build_mission_map(b, demo_mission.scenario, "world-poses", tmp_path, pose_frame="world")
     assert mm.record["frames"]["uav2"]["registered"]
     assert mm.record["accuracy"]["merge_error"]["uav2"]["translation_m"] < 0.05
