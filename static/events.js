@@ -68,6 +68,7 @@ export function describeEvent(e) {
     case 'map_building': return `The map of ${m} is being merged.`;
     case 'map_built': return `The map of ${m} is merged (${Object.entries(d.points || {}).map(([k, v]) => `${k} ${Number(v).toLocaleString()} points`).join(', ')}).`;
     case 'map_failed': return `Merging the map of ${m} failed: ${d.error}.`;
+    case 'map_uav_unregistered': return `${who}'s cloud was left out of the merged map of ${m}: ${d.reason}.`;
     case 'scans_restored': return `${d.scans} stored scans of ${m} were replayed (${Number(d.points).toLocaleString()} points, ${n1(d.seconds, ' s')}).`;
     default: {
       const text = e.kind.replaceAll('_', ' ');

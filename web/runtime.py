@@ -1020,6 +1020,12 @@ class Runtime:
             directory=str(mm.directory),
             registered={u: f.get("registered") for u, f in frames.items() if isinstance(f, dict)},
         )
+        # A UAV the merge could not place is left out of the merged map: the operator loses
+        # its part of the building and must know why (no overlap, an ambiguous building, a
+        # prior the geometry contradicts).
+        for u, f in frames.items():
+            if isinstance(f, dict) and not f.get("registered"):
+                self.bus.publish("map_uav_unregistered", mission_id, u, reason=f.get("reason", ""))
         return mm
 
     def stored_map(self, mission_id: str) -> MissionMap | None:

@@ -52,6 +52,7 @@ SEVERITY: dict[str, Severity] = {
     "mission_restored": "warning",
     "store_write_failed": "critical",
     "map_failed": "warning",
+    "map_uav_unregistered": "warning",
     "mavlink_unavailable": "warning",
     "mavlink_rejected": "warning",
     "mavlink_unsigned": "warning",
