@@ -78,7 +78,11 @@ def _models() -> tuple[Model, ...]:
     lying = DEFAULT_SIZES["mannequin/lying"]
     standing = DEFAULT_SIZES["mannequin/standing"]
     return (
-        Model("box", None, box, (0.15, box[0] + 0.12), (0.05, box[1] + 0.12), (box[2] - 0.12, box[2] + 0.1)),
+        # A box's top is what the sensors see first (they fly above it), so its seen height
+        # is its height give or take the noise: 0.27-0.37 m over 77 box detections on the
+        # issue-25 development buildings. A lying person's head seen alone (0.21 m) read
+        # 0.22 m and was called a box under the old 0.18 m floor (rooms 613's one FP).
+        Model("box", None, box, (0.15, box[0] + 0.12), (0.05, box[1] + 0.12), (box[2] - 0.06, box[2] + 0.1)),
         Model(
             "mannequin",
             "lying",

@@ -9,10 +9,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from coopsar.objects import object_parts
 from coopsar.scenario import Clutter, Target, parse_scenario
 from gcs.search.detect import detect, min_area_rectangle
 from gcs.search.structure import residual
-from tests.gcs.search.synthetic import scene_cloud, structure_cloud
+from tests.gcs.search.synthetic import box_surface, scene_cloud, structure_cloud
 from tests.sim.sensors.test_targets import hall
 
 HALL = parse_scenario(hall(objects=False))
@@ -52,6 +53,25 @@ def test_clutter_is_not_a_target(kind: str) -> None:
     c = Clutter(id="c", kind=kind, position=(4.0, 3.0, 0.0))
     pts, views = scene_cloud(HALL, [c], 0.01, 1)
     assert detect(pts, HALL, views) == []
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.008])
+def test_a_lying_persons_head_seen_alone_is_not_called_a_box(noise: float) -> None:
+    """Only the head of a lying person was seen (rooms 613 of issue 25): 0.25 x 0.2 m and 0.21 m tall.
+
+    A box's top is always seen, so a box reads 0.27-0.37 m tall; the head is too low for one,
+    and too short for a person: nothing is reported rather than a wrong box. The margin is
+    thin: the tallest point of a cluster rises with the noise (the real head read 0.22 m;
+    with this test's per-point 1.5 cm noise, no voxel averaging, it reads 0.25 m and would
+    pass for a box), so the noise here is kept to what the voxel map's points carry.
+    """
+    t = Target(id="m", kind="mannequin", pose="lying", position=(4.0, 3.0, 0.0), yaw=math.pi / 2)
+    lo, hi = object_parts(t)
+    head, head_views = box_surface(lo[2], hi[2], 0.04)
+    floor, floor_views = structure_cloud(HALL)
+    pts = np.concatenate([floor, head])
+    pts = pts + np.random.default_rng(3).normal(0.0, noise, pts.shape)
+    assert detect(pts, HALL, np.concatenate([floor_views, head_views])) == []
 
 
 def test_half_seen_targets_are_completed_from_the_view_side() -> None:
