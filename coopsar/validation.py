@@ -245,7 +245,10 @@ class ObjectCheck:
     """What a target or clutter object is checked against (built once per scenario).
 
     The graph's edges here are those :class:`coopsar.graph.WaypointGraph` flies (explicit or
-    line of sight against the structure), so the check is the fleet's real corridors.
+    line of sight against the structure), so the check is the fleet's real corridors. Each
+    UAV's take-off column (its home on the ground up to its home node) is a corridor too:
+    an object there would stand on the take-off pad (issue 25's generated rooms 1201 put
+    debris under uav1).
     """
 
     boxes: Boxes
@@ -258,6 +261,9 @@ class ObjectCheck:
     p0: np.ndarray
     p1: np.ndarray
     clearance: float
+    columns: list[tuple[str, str]] = field(default_factory=list)
+    c0: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    c1: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     placed: list[tuple[np.ndarray, np.ndarray, str]] = field(default_factory=list)
     spacing: float = 0.0
 
@@ -266,6 +272,7 @@ class ObjectCheck:
         from coopsar.graph import WaypointGraph
 
         graph = WaypointGraph(s)
+        columns = [(u.id, graph.home_node(u.id)) for u in s.uavs]
         return cls(
             boxes=boxes if boxes is not None else Boxes.from_scenario(s),
             arena_lo=np.array(s.arena.min),
@@ -277,6 +284,9 @@ class ObjectCheck:
             p0=np.array([graph.position(e.a) for e in graph.edges]).reshape(-1, 3),
             p1=np.array([graph.position(e.b) for e in graph.edges]).reshape(-1, 3),
             clearance=s.clearance,
+            columns=columns,
+            c0=np.array([u.home.position for u in s.uavs], dtype=np.float64).reshape(-1, 3),
+            c1=np.array([graph.position(n) for _, n in columns], dtype=np.float64).reshape(-1, 3),
         )
 
     def support(self, lo: np.ndarray, hi: np.ndarray) -> float:
@@ -315,6 +325,15 @@ class ObjectCheck:
                 return (
                     f"{what} blocks the flight corridor of edge {a!r}-{e!r} "
                     f"({gap[bad[0]]:.2f} m from it, clearance {self.clearance:.2f} m)"
+                )
+        if self.c0.shape[0]:
+            gap = segment_box_distance(self.c0, self.c1, parts).min(axis=-1)
+            bad = np.flatnonzero(gap <= self.clearance)
+            if bad.size:
+                uav, node = self.columns[bad[0]]
+                return (
+                    f"{what} blocks the take-off column of {uav!r} (its home up to node {node!r}; "
+                    f"{gap[bad[0]]:.2f} m from it, clearance {self.clearance:.2f} m)"
                 )
         return None
 

@@ -94,3 +94,14 @@ def test_placement_refuses_what_does_not_fit() -> None:
         place_objects(s, 1, 400, 0, tries=50)
     with pytest.raises(ValueError, match="--targets"):
         place_objects(s, 1, -1, 0)
+
+
+def test_an_object_on_a_take_off_pad_is_refused() -> None:
+    """A box on uav1's home, under its home node: clear of the node (0.7 m below it, clearance
+    0.4 m) and of every edge, but in the column the UAV takes off and lands through."""
+    data = hall(objects=False)
+    data["targets"] = [{"id": "b", "kind": "box", "position": [1.0, 1.0, 0.0]}]
+    with pytest.raises(ScenarioError, match=r"\$\.targets\[0\]\.position.*take-off column of 'uav1'"):
+        parse_scenario(data)
+    data["targets"] = [{"id": "b", "kind": "box", "position": [1.0, 1.8, 0.0]}]  # 0.65 m aside: fine
+    assert parse_scenario(data).targets[0].position[1] == 1.8
