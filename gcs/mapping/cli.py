@@ -1,4 +1,4 @@
-"""``coopsar map merge|eval|simulate`` and ``coopsar bench map``.
+"""``coopsar map merge|eval|simulate``, ``coopsar bench map`` and ``coopsar bench priors``.
 
 Handlers import numpy, open3d and the mapping modules inside themselves, so registering
 them keeps ``coopsar --help`` fast.
@@ -63,6 +63,17 @@ def register(cli: CommandLine) -> None:
     p.add_argument("--seeds", type=int, default=10, help="sapience seeds (default 10)")
     p.add_argument("--hall-seeds", type=int, default=3, help="symmetric-hall seeds with a 90-degree-off prior")
     p.add_argument("--points", type=int, default=100_000, help="points per UAV cloud")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+
+    p = cli.subcommand(
+        "bench",
+        "priors",
+        "register uav2 onto uav1 of each building from right and wrong priors: never accept a wrong merge",
+        _priors,
+    )
+    p.add_argument("--scenario", action="append", help="shipped scenario name or JSON path (repeat; default: sapience)")
+    p.add_argument("--seed", type=int, default=0, help="seeds the sensor noise and SLAM errors")
+    p.add_argument("--points", type=int, default=None, help="thin each UAV cloud to this many points (default: all)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
 
 
@@ -219,4 +230,20 @@ def _bench(args: argparse.Namespace) -> int:
         print(json.dumps(report))
     else:
         print(format_table(report))
+    return 0 if report["summary"]["pass"] else 1
+
+
+def _priors(args: argparse.Namespace) -> int:
+    from coopsar.scenario import ScenarioError, load_scenario, shipped_scenario
+    from gcs.mapping.bench_priors import format_priors, run_priors
+
+    try:
+        scenarios = [
+            load_scenario(n if n.endswith(".json") else shipped_scenario(n)) for n in args.scenario or ["sapience"]
+        ]
+        report = run_priors(scenarios, args.seed, args.points)
+    except (ScenarioError, ValueError) as exc:
+        print(f"coopsar bench priors: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(report) if args.json else format_priors(report))
     return 0 if report["summary"]["pass"] else 1

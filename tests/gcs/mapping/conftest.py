@@ -48,6 +48,16 @@ def make_pair(
     return CloudPair(scenario, a, apply(np.linalg.inv(t_wb), b), t_wb)
 
 
+def generated_building(kind: str, seed: int, targets: int = 6, clutter: int = 4) -> Scenario:
+    """``coopsar scenario generate --family KIND --seed SEED --targets 6 --clutter 4`` (``hall``: no family)."""
+    from coopsar.families import generate_building
+    from coopsar.generate import generate_scenario
+    from coopsar.placement import place_objects
+
+    base = generate_scenario(seed) if kind == "hall" else generate_building(kind, seed).scenario
+    return place_objects(base, seed, targets, clutter)
+
+
 @pytest.fixture(scope="session")
 def sapience_pair(sapience: Scenario) -> CloudPair:
     return make_pair(sapience, (3.0, 7.5), (10.5, 3.2, 1.0, math.pi))

@@ -15,11 +15,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
-from coopsar.scenario import Scenario
 from gcs.mapping.freespace import FreeSpace, crossing_share, free_space, occupied_share, refutes
 from gcs.mapping.merge import MergeConfig, register
 from gcs.mapping.simulate import SimulatedMap, simulate_map, symmetric_hall
 from gcs.mapping.transforms import pose_to_matrix, transform_error
+from tests.gcs.mapping.conftest import generated_building
 
 
 def _plane(axis: int, at: float, step: float = 0.05, span: float = 2.0) -> np.ndarray:
@@ -107,21 +107,12 @@ def test_refutes_needs_both_the_ratio_and_the_margin() -> None:
 
 
 # ---------------------------------------------------------------- on simulated flights
-def _generated(kind: str, seed: int) -> Scenario:
-    from coopsar.families import generate_building
-    from coopsar.generate import generate_scenario
-    from coopsar.placement import place_objects
-
-    base = generate_scenario(seed) if kind == "hall" else generate_building(kind, seed).scenario
-    return place_objects(base, seed, 6, 4)
-
-
 _FLIGHTS: dict[tuple[str, int], SimulatedMap] = {}
 
 
 def _flight(kind: str, seed: int) -> SimulatedMap:
     if (kind, seed) not in _FLIGHTS:
-        _FLIGHTS[(kind, seed)] = simulate_map(_generated(kind, seed), 0, points_per_uav=30_000)
+        _FLIGHTS[(kind, seed)] = simulate_map(generated_building(kind, seed), 0, points_per_uav=30_000)
     return _FLIGHTS[(kind, seed)]
 
 
