@@ -10,6 +10,7 @@ import sys
 import time
 from typing import TYPE_CHECKING
 
+from coopsar import heap
 from coopsar.threads import use_threads
 
 if TYPE_CHECKING:
@@ -112,6 +113,7 @@ def _run(args: argparse.Namespace) -> int:
 
         signal.signal(signal.SIGTERM, _stop)
         signal.signal(signal.SIGINT, _stop)
+        heap.settle()  # torch and the policy stay for the flight: keep them out of the collector's passes
         loop.run()
         _drain(link, args.drain_timeout)
         events("summary", loop.now, **loop.summary())
