@@ -232,7 +232,7 @@ def test_edge_through_a_wall_is_refused_with_a_visible_message(operator_page: An
 
 def test_completed_mission_map_opens(operator_page: Any, live_server: LiveServer, fleet: Fleet) -> None:
     page = operator_page
-    fleet.set_speed(3.0)
+    fleet.set_speed(6.0)
     with live_server.api() as api:
         mission_id = api.post("/api/missions", json={"mission": "mapping", "allocator": "greedy"}).json()["id"]
         assert api.post(f"/api/missions/{mission_id}/start").json()["state"] == "running"
