@@ -200,7 +200,7 @@ def fleets(draw: st.DrawFn) -> tuple[list[Track], dict[str, float]]:
 @given(st.data())
 def test_a_focused_decision_needs_only_the_uavs_within_reach(data: st.DataObject) -> None:
     """The guard builds tracks only near the reporting UAV (web.separation); that must not
-    change a decision. And a focused decision is the unfocused one's part about the focus."""
+    change a decision, and a focused decision concerns only the pairs of the focus."""
     tracks, held = data.draw(fleets())
     focus = data.draw(st.sampled_from([t.uav_id for t in tracks]))
     me = next(t for t in tracks if t.uav_id == focus)
