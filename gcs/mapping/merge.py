@@ -278,6 +278,7 @@ class _Level:
     target_views: F64 | None = None
     _arrays: tuple[F64, F64, F64, Any] | None = None
     _free: _FreeState | None = None
+    _conflicts: dict[tuple[bytes, tuple[float, ...], int], float] = field(default_factory=dict)
 
     def arrays(self) -> tuple[F64, F64, F64, Any]:
         """Source points, target points, target normals and a k-d tree of the target."""
@@ -327,8 +328,15 @@ class _Level:
 
         Source points (moved by ``t``) lying where the target's rays passed, and the source's
         free space (moved) occupied by target points; each counts only where the ray crosses
-        the surface steeply.
+        the surface steeply. Kept per transform: the chosen alignment is asked for by the
+        acceptance check, by each alternative it is compared with and by the result.
         """
+        key = (np.ascontiguousarray(t, dtype=np.float64).tobytes(), depths, cap)
+        if key not in self._conflicts:
+            self._conflicts[key] = self._conflict(t, depths, cap)
+        return self._conflicts[key]
+
+    def _conflict(self, t: F64, depths: tuple[float, ...], cap: int) -> float:
         fs = self.free_state(depths, cap)
         _, _, tgt_n, tgt_tree = self.arrays()
         r = t[:3, :3]
@@ -559,7 +567,6 @@ def register(
     def result(t: F64, accepted: bool, reason: str, method: str, alts: list[Candidate]) -> MergeResult:
         fit, rmse = _evaluate(fine, t, cfg.fine_inlier_distance)
         yaw, trans, tilt = correction(prior, t)
-        timings["total"] = time.perf_counter() - t0
         alts = sorted(alts, key=lambda a: -a.fitness)
         conflict = None if method == "none" else _conflict(levels, t, cfg)
         timings["total"] = time.perf_counter() - t0
