@@ -317,25 +317,27 @@ class ObjectCheck:
             near = np.flatnonzero(clearance(self.node_pos, parts) <= self.clearance)
             if near.size:
                 return f"{what} is within the {self.clearance:.2f} m clearance of node {self.node_ids[near[0]]!r}"
-        if self.p0.shape[0]:
-            gap = segment_box_distance(self.p0, self.p1, parts).min(axis=-1)
-            bad = np.flatnonzero(gap <= self.clearance)
-            if bad.size:
-                a, e = self.edges[bad[0]]
-                return (
-                    f"{what} blocks the flight corridor of edge {a!r}-{e!r} "
-                    f"({gap[bad[0]]:.2f} m from it, clearance {self.clearance:.2f} m)"
-                )
-        if self.c0.shape[0]:
-            gap = segment_box_distance(self.c0, self.c1, parts).min(axis=-1)
-            bad = np.flatnonzero(gap <= self.clearance)
-            if bad.size:
-                uav, node = self.columns[bad[0]]
-                return (
-                    f"{what} blocks the take-off column of {uav!r} (its home up to node {node!r}; "
-                    f"{gap[bad[0]]:.2f} m from it, clearance {self.clearance:.2f} m)"
-                )
+        if (hit := self._first_blocked(self.p0, self.p1, parts)) is not None:
+            (a, e), gap = self.edges[hit[0]], hit[1]
+            return (
+                f"{what} blocks the flight corridor of edge {a!r}-{e!r} "
+                f"({gap:.2f} m from it, clearance {self.clearance:.2f} m)"
+            )
+        if (hit := self._first_blocked(self.c0, self.c1, parts)) is not None:
+            (uav, node), gap = self.columns[hit[0]], hit[1]
+            return (
+                f"{what} blocks the take-off column of {uav!r} (its home up to node {node!r}; "
+                f"{gap:.2f} m from it, clearance {self.clearance:.2f} m)"
+            )
         return None
+
+    def _first_blocked(self, p0: np.ndarray, p1: np.ndarray, parts: Boxes) -> tuple[int, float] | None:
+        """The first segment ``p0[i]-p1[i]`` within the clearance of ``parts``, and its distance."""
+        if not p0.shape[0]:
+            return None
+        gap = segment_box_distance(p0, p1, parts).min(axis=-1)
+        bad = np.flatnonzero(gap <= self.clearance)
+        return (int(bad[0]), float(gap[bad[0]])) if bad.size else None
 
     def add(self, obj: Target | Clutter) -> None:
         """Count ``obj`` as placed: later objects must not intersect it."""
