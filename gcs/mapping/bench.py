@@ -58,6 +58,25 @@ def perturbed_prior(truth: F64, rng: np.random.Generator, max_yaw_deg: float, ma
     return pose_to_matrix((x + d[0], y + d[1], z + d[2], yaw + dy))
 
 
+def merge_verdict(accepted: bool, rot_err_deg: float, trans_err_m: float) -> str:
+    """``refused``; ``accepted`` when within 2 degrees and 10 cm of the truth; else ``ACCEPTED WRONG``."""
+    if not accepted:
+        return "refused"
+    return "accepted" if rot_err_deg <= 2.0 and trans_err_m <= 0.1 else "ACCEPTED WRONG"
+
+
+def turned_about_centre(truth: F64, scenario: Scenario, angle_deg: float) -> F64:
+    """The truth turned ``angle_deg`` about the arena's centre: where a self-similar copy of
+    the building would put uav2 (a perfect, wrong fit in a symmetric hall)."""
+    lo, hi = np.asarray(scenario.arena.min, float), np.asarray(scenario.arena.max, float)
+    centre = np.array([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, 0.0])
+    turn = pose_to_matrix((0.0, 0.0, 0.0, math.radians(angle_deg)))
+    turn[:3, 3] = centre - turn[:3, :3] @ centre
+    # The truth maps uav2's frame into uav1's; uav1's frame is the world frame turned by its home.
+    home1 = pose_to_matrix((*scenario.uavs[0].home.position, scenario.uavs[0].home.yaw))
+    return np.linalg.inv(home1) @ turn @ home1 @ truth
+
+
 def _run(case: str, scenario: Scenario, seed: int, prior_fn, cfg: MergeConfig, points: int) -> BenchRow:
     sim = simulate_map(scenario, seed, points_per_uav=points)
     truth = sim.true_relative("uav1", "uav2")
@@ -69,8 +88,7 @@ def _run(case: str, scenario: Scenario, seed: int, prior_fn, cfg: MergeConfig, p
     wall, cpu = time.perf_counter() - w, time.process_time() - c
     rot, trans = transform_error(res.transformation, truth)
     p_rot, p_trans = transform_error(prior, truth)
-    right = rot <= 2.0 and trans <= 0.1
-    verdict = ("accepted" if right else "ACCEPTED WRONG") if res.accepted else "refused"
+    verdict = merge_verdict(res.accepted, rot, trans)
     return BenchRow(
         case, seed, (len(src), len(tgt)), p_rot, p_trans, res.accepted, rot, trans, res.fitness, res.inlier_rmse,
         wall, cpu, verdict, res.reason,
@@ -136,13 +154,7 @@ def run_bench(seeds: int = 10, points: int = 100_000, hall_seeds: int = 3, progr
 
 def _turn_about_centre(truth: F64, rng: np.random.Generator, hall: Scenario) -> F64:
     """The truth turned +-90 degrees about the hall's centre: a perfect, wrong fit at the prior."""
-    lo, hi = np.asarray(hall.arena.min, float), np.asarray(hall.arena.max, float)
-    centre = np.array([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, 0.0])
-    turn = pose_to_matrix((0.0, 0.0, 0.0, math.radians(float(rng.choice([90.0, -90.0])))))
-    turn[:3, 3] = centre - turn[:3, :3] @ centre
-    # The truth maps uav2's frame into uav1's; uav1's frame is the hall's world frame turned by its home.
-    home1 = pose_to_matrix((*hall.uavs[0].home.position, hall.uavs[0].home.yaw))
-    return np.linalg.inv(home1) @ turn @ home1 @ truth
+    return turned_about_centre(truth, hall, float(rng.choice([90.0, -90.0])))
 
 
 def _yaw90(rng: np.random.Generator) -> F64:

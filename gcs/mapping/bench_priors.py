@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from coopsar.scenario import Scenario
-from gcs.mapping.bench import perturbed_prior
+from gcs.mapping.bench import merge_verdict, perturbed_prior, turned_about_centre
 from gcs.mapping.transforms import F64, pose_to_matrix, transform_error
 
 
@@ -42,17 +42,10 @@ class PriorRow:
 
 def prior_cases(scenario: Scenario, truth: F64, seed: int = 5) -> list[tuple[str, bool, F64]]:
     """``(name, is_right, prior)`` for the nine priors (uav2's odometry frame into uav1's)."""
-    lo, hi = np.asarray(scenario.arena.min, float), np.asarray(scenario.arena.max, float)
-    centre = np.array([(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, 0.0])
-    u1 = scenario.uavs[0]
-    home1 = pose_to_matrix((*u1.home.position, u1.home.yaw))
     rng = np.random.default_rng(seed)
     out: list[tuple[str, bool, F64]] = [("truth", True, truth)]
     out += [(f"perturbed{k}", True, perturbed_prior(truth, rng, 15.0, 1.0)) for k in range(3)]
-    for angle in (90, 180, 270):
-        turn = pose_to_matrix((0.0, 0.0, 0.0, math.radians(angle)))
-        turn[:3, 3] = centre - turn[:3, :3] @ centre
-        out.append((f"copy{angle}", False, np.linalg.inv(home1) @ turn @ home1 @ truth))
+    out += [(f"copy{a}", False, turned_about_centre(truth, scenario, a)) for a in (90, 180, 270)]
     out += [(f"spin{a}", False, truth @ pose_to_matrix((0.0, 0.0, 0.0, math.radians(a)))) for a in (90, 180)]
     return out
 
@@ -97,8 +90,7 @@ def run_priors(scenarios: list[Scenario], seed: int = 0, points: int | None = No
             r = register(src, tgt, prior, None, sv, tv)
             wall = time.perf_counter() - t0
             rot, trans = transform_error(r.transformation, truth)
-            ok = rot <= 2.0 and trans <= 0.1
-            verdict = ("accepted" if ok else "ACCEPTED WRONG") if r.accepted else "refused"
+            verdict = merge_verdict(r.accepted, rot, trans)
             rows.append(PriorRow(sc.name, name, right, verdict, rot, trans, r.free_space_conflict, wall, r.reason))
     right = [r for r in rows if r.right_prior]
     wrong = [r for r in rows if not r.right_prior]
