@@ -30,7 +30,7 @@ test: $(TEST_STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/lint-imports
 	$(BIN)/vulture
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 --dist loadgroup
 
 # The installed versions are exactly the locked ones (CI runs this on its fresh install).
 check-lock: $(TEST_STAMP)

@@ -119,8 +119,14 @@ def fleet(live_server: LiveServer) -> Iterator[Fleet]:
     f.stop()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser() -> Iterator[object]:
+    """One Chromium for this package's tests.
+
+    Package scope, not session: Playwright's sync API keeps its event loop marked as running
+    in the main thread while it is open, and any later test of the same process that calls
+    ``asyncio.run`` would fail (under ``pytest -n``, a worker goes on to other files).
+    """
     if not Path(CHROMIUM).exists():
         pytest.skip(f"no Chromium at {CHROMIUM}")
     from playwright.sync_api import sync_playwright

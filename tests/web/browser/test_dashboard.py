@@ -160,6 +160,37 @@ def _gui_input(page: Any, label: str) -> Any:
     ).first
 
 
+def _server_position(live_server: LiveServer, node_id: str) -> list[float]:
+    with live_server.api() as api:
+        nodes = api.get("/api/scenario").json()["scenario"]["graph"]["nodes"]
+    return next(n for n in nodes if n["id"] == node_id)["position"]
+
+
+def _drag_east(page: Any, live_server: LiveServer, canvas: Canvas, node_id: str, at: list[float]) -> list[float]:
+    """Drag the gizmo's x arrow about 0.6 m east; the node's position once the server has it.
+
+    The gizmo is drawn a frame or more after the selection shows in the panel; on a loaded
+    machine the first drag can come before it exists and move nothing, so a drag that the
+    server does not see within 10 s is made again (3 tries in all).
+    """
+    grab = project(live_server.scenario, canvas, (at[0] + 0.6, at[1], at[2]))
+    drop = project(live_server.scenario, canvas, (at[0] + 1.2, at[1], at[2]))
+    for _ in range(3):
+        page.mouse.move(*grab)
+        page.mouse.down()
+        for i in range(1, 11):
+            page.mouse.move(grab[0] + (drop[0] - grab[0]) * i / 10, grab[1] + (drop[1] - grab[1]) * i / 10)
+            time.sleep(0.05)
+        page.mouse.up()
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            position = _server_position(live_server, node_id)
+            if position[0] - at[0] > 0.2:
+                return position
+            time.sleep(0.25)
+    raise AssertionError(f"three drags of the gizmo did not move {node_id} east on the server")
+
+
 def test_node_added_by_clicking_the_floor_and_dragged_is_saved(operator_page: Any, live_server: LiveServer) -> None:
     page = operator_page
     frame = page.frame_locator("#scene")
@@ -182,24 +213,7 @@ def test_node_added_by_clicking_the_floor_and_dragged_is_saved(operator_page: An
     assert added[2] == pytest.approx(1.0)  # one node height above the ground it was clicked on
     wait_until(lambda: _gui_input(page, "Selected node").input_value() == node["id"], what="the new node selected")
     shot(page, "editor_node_added")
-    # Drag the gizmo's x arrow about 0.6 m east.
-    grab = project(scenario, canvas, (added[0] + 0.6, added[1], added[2]))
-    drop = project(scenario, canvas, (added[0] + 1.2, added[1], added[2]))
-    page.mouse.move(*grab)
-    page.mouse.down()
-    for i in range(1, 11):
-        page.mouse.move(grab[0] + (drop[0] - grab[0]) * i / 10, grab[1] + (drop[1] - grab[1]) * i / 10)
-        time.sleep(0.05)
-    page.mouse.up()
-    with live_server.api() as api:
-        moved = wait_until(
-            lambda: (lambda p: p if p[0] - added[0] > 0.2 else None)(
-                next(n for n in api.get("/api/scenario").json()["scenario"]["graph"]["nodes"] if n["id"] == node["id"])[
-                    "position"
-                ]
-            ),
-            what="the dragged node to move east",
-        )
+    moved = _drag_east(page, live_server, canvas, node["id"], added)
     assert moved[1] == pytest.approx(added[1], abs=0.05) and moved[2] == pytest.approx(added[2], abs=0.05)
     frame.get_by_role("button", name="Save scenario").click(force=True)
     saved = wait_until(
