@@ -48,6 +48,25 @@ class FollowConfig:
     carry_through: float = 0.5
 
 
+@dataclass(frozen=True)
+class EdgeHeight:
+    """The current edge at the UAV's horizontal projection onto it (:meth:`PathFollower.edge_at`).
+
+    The graph checks each straight edge against every box with the airframe's radius, and no
+    onboard sensor looks up (the scan is planar, the depth cameras look forward and down):
+    the edge's height is as high as the UAV knows to be clear of a ceiling.
+
+    Attributes:
+        z: the edge's height at the projection, metres.
+        grade: the edge's climb per horizontal metre toward the target (negative: a descent).
+        direction: unit horizontal direction of the edge toward the target (zero for none).
+    """
+
+    z: float
+    grade: float
+    direction: NDArray[np.float64]
+
+
 class PathFollower:
     """Progress along one path.
 
@@ -132,21 +151,51 @@ class PathFollower:
         drifted off the edge (momentum, avoidance) back onto it, and the graph's edges are
         the segments known to keep clear of every box.
         """
-        p = np.asarray(position, dtype=np.float64)
+        ends = self._edge(start)
         b = self._pos[self.index]
+        if ends is None:
+            return b.copy()
+        a, length = ends[0], ends[2]
+        s = min(1.0, self._along(position, ends) + lookahead / length)
+        return a + s * (b - a)
+
+    def edge_at(self, position: ArrayLike, start: ArrayLike | None = None) -> EdgeHeight:
+        """The current edge where the UAV projects onto it horizontally (see :class:`EdgeHeight`).
+
+        Without a known edge start (the first point, no ``start``), or for a vertical edge,
+        the whole column up to the higher end counts as the edge: its top is the height and
+        the grade is 0.
+        """
+        ends = self._edge(start)
+        b = self._pos[self.index]
+        if ends is None:
+            a = self._edge_start(start)
+            return EdgeHeight(max(float(a[2]), float(b[2])), 0.0, np.zeros(2))
+        a, ab, length = ends
+        u = self._along(position, ends)
+        return EdgeHeight(float(a[2] + u * ab[2]), float(ab[2]) / length, ab[:2] / length)
+
+    def _edge_start(self, start: ArrayLike | None) -> NDArray[np.float64]:
+        """The current edge's first end: the previous path point, else ``start``, else the target itself."""
         if self.index > 0:
-            a = self._pos[self.index - 1]
-        elif start is not None:
-            a = np.asarray(start, dtype=np.float64)
-        else:
-            return b.copy()
-        ab = b - a
+            return self._pos[self.index - 1]
+        if start is not None:
+            return np.asarray(start, dtype=np.float64)
+        return self._pos[self.index]
+
+    def _edge(self, start: ArrayLike | None) -> tuple[NDArray[np.float64], NDArray[np.float64], float] | None:
+        """``(first end, end - first end, horizontal length)`` of the current edge; None when it has no length."""
+        a = self._edge_start(start)
+        ab = self._pos[self.index] - a
         length = float(np.linalg.norm(ab[:2]))
-        if length < 1e-6:
-            return b.copy()
-        u = float(np.clip(np.dot(p[:2] - a[:2], ab[:2]) / (length * length), 0.0, 1.0))
-        s = min(1.0, u + lookahead / length)
-        return a + s * ab
+        return None if length < 1e-6 else (a, ab, length)
+
+    @staticmethod
+    def _along(position: ArrayLike, ends: tuple[NDArray[np.float64], NDArray[np.float64], float]) -> float:
+        """Fraction of the edge at the UAV's horizontal projection onto it, clipped to [0, 1]."""
+        a, ab, length = ends
+        p = np.asarray(position, dtype=np.float64)
+        return float(np.clip(np.dot(p[:2] - a[:2], ab[:2]) / (length * length), 0.0, 1.0))
 
     def stop_distance(self, position: ArrayLike) -> float:
         """Horizontal distance the UAV may still cover before it must be at rest, metres."""

@@ -43,7 +43,21 @@ class LoopConfig:
         stall_s: the policy getting no ``stall_progress_m`` closer to the node for this long
             hands over to straight tracking until the node is reached, seconds.
         stall_progress_m: progress that counts, metres.
-        climb_first_dz: a node more than this above is approached by tracking, climbing first, metres.
+        track_climb_dz: a node more than this above is approached by the tracker, which climbs
+            along the edge (the policy, limited to 0.3 m/s vertically, would fall below a steep
+            edge and into the step it climbs), metres.
+        edge_climb_margin: the UAV never climbs more than this above the current edge's height
+            at its projection (:class:`agents.path.EdgeHeight`): no onboard sensor looks up, so
+            a ceiling over the edge is known only as far as the graph's check of the straight
+            edge goes; a few centimetres of tracking error, inside the 0.075 m beyond the
+            radius that scenario validation warns an edge to keep
+            (:func:`coopsar.validation.passable_clearance`), metres. A UAV above that height
+            (lagging on a descent, held by the ledge rule) is not pushed down, only not raised.
+        slow_speed: the policy closing on the node slower than this over ``stall_s`` while it
+            faces its aim (within 45 degrees) hands the edge over to straight tracking: the
+            learned policy creeps at about 0.25 m/s between parallel walls (its teacher weighs
+            a wall beside it as one ahead), which the safety layer's brake, acting only along
+            each obstacle's normal, does not need; m/s (half of ``track_speed``).
         track_speed: cruise speed while tracking, m/s.
         track_gain: tracking speed per metre of remaining stop distance, 1/s.
         lookahead: the policy and the tracker aim this far along the current graph edge
@@ -102,7 +116,9 @@ class LoopConfig:
     approach_radius: float = 0.8
     stall_s: float = 4.0
     stall_progress_m: float = 0.3
-    climb_first_dz: float = 0.5
+    track_climb_dz: float = 0.5
+    edge_climb_margin: float = 0.05
+    slow_speed: float = 0.3
     track_speed: float = 0.6
     track_gain: float = 0.8
     lookahead: float = 1.0

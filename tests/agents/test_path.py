@@ -82,3 +82,20 @@ def test_carrot_lies_on_the_current_edge(px: float, py: float, look: float, bx: 
 def test_empty_path_is_refused() -> None:
     with pytest.raises(ValueError, match="at least one point"):
         PathFollower([])
+
+
+def test_edge_height_is_the_edge_at_the_uavs_projection() -> None:
+    f = PathFollower([wp("A", 0, 0, 1.0), wp("B", 4, 0, 2.0)])
+    e = f.edge_at((1.0, 0.7, 1.9))  # a quarter along, off the edge sideways and above it
+    assert e.z == pytest.approx(1.25) and e.grade == pytest.approx(0.25)
+    assert np.allclose(e.direction, [1.0, 0.0])
+    assert f.edge_at((-2.0, 0.0, 1.0)).z == pytest.approx(1.0)  # before the edge: its start
+    assert f.edge_at((9.0, 0.0, 1.0)).z == pytest.approx(2.0)  # past it: its end
+
+
+def test_a_vertical_edge_is_its_whole_column() -> None:
+    f = PathFollower([wp("A", 1, 1, 1.0), wp("B", 1, 1, 3.0)])
+    e = f.edge_at((1.0, 1.0, 1.2))
+    assert e.z == pytest.approx(3.0) and e.grade == 0.0 and not np.any(e.direction)
+    first = PathFollower([wp("B", 2, 0, 1.5)], start_index=0).edge_at((0.0, 0.0, 1.0))
+    assert first.z == pytest.approx(1.5)  # no edge start known: the target's column

@@ -2,9 +2,11 @@
 
 The policy and the tracker aim at a pursuit point on the current edge (``lookahead``), so a
 UAV pushed off the edge is pulled back onto the segment the graph checked. Near a node
-(``approach_radius``), for climbs over ``climb_first_dz`` and after ``stall_s`` without
-progress the loop flies straight at the node instead of the policy (:meth:`FlyPhase._track`);
-the safety layer's braking, emergency back-off and ledge rule apply either way. Nodes are
+(``approach_radius``), for climbs over ``track_climb_dz``, after ``stall_s`` without
+progress and after ``stall_s`` of progress slower than ``slow_speed`` the loop flies
+straight along the edge instead of the policy (:meth:`FlyPhase._track`); the safety layer's
+braking, emergency back-off and ledge rule apply either way, and neither climbs above the
+edge's height (:func:`edge_climb_cap`: nothing onboard sees a ceiling). Nodes are
 reported ``reached`` one by one; at the goal the assignment's ``on_arrival`` runs. An edge
 flown without progress for ``blocked.after_s`` is reported blocked (:mod:`agents.blocked`).
 """
@@ -12,6 +14,7 @@ flown without progress for ``blocked.after_s`` is reported blocked (:mod:`agents
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -20,14 +23,36 @@ from numpy.typing import NDArray
 from agents.autopilot import Telemetry
 from agents.loop.phases.base import PhaseBase
 from agents.loop.state import Job, Phase
-from agents.path import Waypoint
-from agents.safety import depth_obstacle_points, floor_footprint
+from agents.path import EdgeHeight, Waypoint
+from agents.safety import Command, depth_obstacle_points, floor_footprint
 from agents.sensors import resize_depth
 from coopsar import protocol as P
 from coopsar.guidance_io import normalise_depth, normalise_scan, state_vector
 
 if TYPE_CHECKING:
     from agents.loop.onboard import OnboardLoop
+
+#: The tracker flies a climbing edge no faster than lets the edge's climb take this share of
+#: the vertical limit; the rest closes a lag below the edge.
+CLIMB_HEADROOM = 0.8
+#: The policy counts as facing its aim (the slow rule measures it) within this heading error, radians.
+FACING = math.radians(45.0)
+
+ProgressKey = tuple[int, int]
+
+
+def edge_climb_cap(z: float, v_xy: NDArray[np.float64], edge: EdgeHeight, margin: float, gain: float) -> float:
+    """The fastest climb (m/s, >= 0) that keeps the UAV at most ``margin`` above ``edge``.
+
+    The graph guarantees the straight edge clear by the airframe's radius and nothing more,
+    and no onboard sensor looks up: climbing above the edge (climbing first under a slab,
+    or a policy that climbs ahead of a gently rising edge) can touch a ceiling no sensor
+    sees. The cap follows the edge's climb at the horizontal speed ``v_xy`` (world, m/s)
+    along it, plus a ``gain`` pull up to ``margin`` above it; it is never negative, so a
+    UAV already higher (lagging on a descent, held by the ledge rule) is not pushed down.
+    """
+    along = max(0.0, float(np.dot(v_xy, edge.direction)))
+    return max(0.0, edge.grade * along + gain * (edge.z + margin - z))
 
 
 class FlyPhase(PhaseBase):
@@ -41,10 +66,11 @@ class FlyPhase(PhaseBase):
         self.policy_ticks = 0
         self.track_ticks = 0
         self._next_trace = 0.0
-        self._progress_key: tuple[int, int] | None = None
+        self._progress_key: ProgressKey | None = None
         self._best_dist = math.inf
         self._best_t = 0.0
-        self._stalled_key: tuple[int, int] | None = None
+        self._window: tuple[ProgressKey, float, float] | None = None  # key, t, distance at its start
+        self._handover: tuple[ProgressKey, str] | None = None  # the edge handed to the tracker, and why
 
     @property
     def policy_share(self) -> float:
@@ -53,7 +79,7 @@ class FlyPhase(PhaseBase):
 
     def reset_progress(self) -> None:
         """Forget the stall bookkeeping (keyed on assignment ids, which every mission restarts)."""
-        self._progress_key, self._stalled_key, self._best_dist = None, None, math.inf
+        self._progress_key, self._handover, self._window, self._best_dist = None, None, None, math.inf
 
     def tick(self, tel: Telemetry, t: float) -> None:
         lp = self.loop
@@ -82,18 +108,49 @@ class FlyPhase(PhaseBase):
         target = job.follower.target_position()
         key = (job.assignment_id, job.follower.index)
         dist = float(np.linalg.norm(target[:2] - pos[:2]))
-        if self._progress_key != key or dist < self._best_dist - lp.cfg.stall_progress_m:
-            self._progress_key, self._best_dist, self._best_t = key, dist, t
-        if t - self._best_t > lp.cfg.stall_s:
-            self._stalled_key = key
+        aim = job.follower.carrot(pos, lp.cfg.lookahead, start=job.start_position)
+        climb = target[2] - pos[2] > lp.cfg.track_climb_dz
+        tracked = "approach" if dist < lp.cfg.approach_radius else "climb" if climb else None
+        why = self._watch_progress(key, dist, t, tracked is None and self._facing(aim)) or tracked
         if self._watch_edge(job, pos, target, t):
             return
-        stalled = self._stalled_key == key
-        aim = job.follower.carrot(pos, lp.cfg.lookahead, start=job.start_position)
-        if dist < lp.cfg.approach_radius or stalled or target[2] - pos[2] > lp.cfg.climb_first_dz:
-            self._track(aim, job.follower.stop_distance(pos), "stalled" if stalled else "approach")
+        edge = job.follower.edge_at(pos, start=job.start_position)
+        if why is not None:
+            self._track(aim, job.follower.stop_distance(pos), edge, why)
         else:
-            self._steer(aim if lp.cfg.policy_goal == "carrot" else target, job.follower.stop_distance(pos))
+            self._steer(aim if lp.cfg.policy_goal == "carrot" else target, job.follower.stop_distance(pos), edge)
+
+    def _watch_progress(self, key: ProgressKey, dist: float, t: float, facing: bool) -> str | None:
+        """Why the edge ``key`` is handed to the tracker (``stalled``, ``slow``), or None.
+
+        Stalled: no ``stall_progress_m`` closer to the node for ``stall_s`` (the APF-style
+        repulsion can balance the attraction to a goal near a wall). Slow: less than
+        ``slow_speed`` of progress over a ``stall_s`` window the policy spent facing its aim
+        (turning toward a new edge is not slowness). Either holds until the node is reached.
+        """
+        cfg = self.loop.cfg
+        if self._handover is not None and self._handover[0] != key:
+            self._handover = None
+        if self._progress_key != key or dist < self._best_dist - cfg.stall_progress_m:
+            self._progress_key, self._best_dist, self._best_t = key, dist, t
+        if t - self._best_t > cfg.stall_s:
+            self._handover = (key, "stalled")
+        if self._window is None or self._window[0] != key or not facing:
+            self._window = (key, t, dist)
+        elif t - self._window[1] >= cfg.stall_s:
+            if self._window[2] - dist < cfg.slow_speed * (t - self._window[1]) and self._handover is None:
+                self._handover = (key, "slow")
+            self._window = (key, t, dist)
+        return None if self._handover is None else self._handover[1]
+
+    def _facing(self, aim: NDArray[np.float64]) -> bool:
+        """The UAV heads within :data:`FACING` of ``aim`` (or is on it)."""
+        e = self.loop.est
+        d = aim[:2] - e.position[:2]
+        if float(np.hypot(d[0], d[1])) < 1e-6:
+            return True
+        err = math.atan2(d[1], d[0]) - e.yaw
+        return abs(math.atan2(math.sin(err), math.cos(err))) <= FACING
 
     def _watch_edge(self, job: Job, pos: NDArray[np.float64], target: NDArray[np.float64], t: float) -> bool:
         """Report the current edge blocked after ``blocked.after_s`` without progress; True when it was."""
@@ -124,23 +181,31 @@ class FlyPhase(PhaseBase):
         lp.next_request_t = t + 2.0
         return True
 
-    def _track(self, target: NDArray[np.float64], stop_distance: float, why: str) -> None:
-        """Fly straight at ``target`` (a graph node: free space, edges clear by construction).
+    def _track(self, target: NDArray[np.float64], stop_distance: float, edge: EdgeHeight, why: str) -> None:
+        """Fly straight at ``target`` (the pursuit point on the edge: edges clear by construction).
 
-        Used for the last metre to a node, for big climbs (climbing first: the policy,
-        limited to 0.3 m/s vertically, would fly into the step), and when the policy has made no progress for
-        ``stall_s`` (the APF-style repulsion can balance the attraction to a goal near a
-        wall). The safety layer's brake, emergency back-off and ledge rule still apply.
+        Used for the last metre to a node, for big climbs (the policy, limited to 0.3 m/s
+        vertically, would fall below a steep edge into the step it climbs), and when the
+        policy stalls or is slow (:meth:`_watch_progress`). A climbing edge is flown along,
+        not climbed first: the horizontal speed leaves the edge's climb within the vertical
+        limit (:data:`CLIMB_HEADROOM`) and the climb stops at the edge's height
+        (:func:`edge_climb_cap`); a slab overhead is no wall the scan or the depth camera sees.
+        The safety layer's brake, emergency back-off and ledge rule still apply; descents go
+        first (the ledge rule holds z).
         """
         lp = self.loop
         e, f = lp.est, lp.frame
+        vz_max = lp.safety.config.vz_max
         d = target - e.position
         horiz = float(np.linalg.norm(d[:2]))
         speed = min(lp.cfg.track_speed, lp.cfg.track_gain * max(stop_distance, horiz))
+        if edge.grade > 0.0:
+            speed = min(speed, CLIMB_HEADROOM * vz_max / edge.grade)
         v_xy = d[:2] / horiz * speed if horiz > 1e-6 else np.zeros(2)
-        vz = float(np.clip(lp.cfg.hover_gain * d[2], -lp.safety.config.vz_max, lp.safety.config.vz_max))
-        if d[2] > lp.cfg.climb_first_dz:
-            v_xy = v_xy * 0.25  # climb first, then go; descents go first (the ledge rule holds z)
+        vz = float(np.clip(lp.cfg.hover_gain * d[2], -vz_max, vz_max))
+        cap = edge_climb_cap(float(e.position[2]), v_xy, edge, lp.cfg.edge_climb_margin, lp.cfg.hover_gain)
+        capped = vz > cap
+        vz = min(vz, cap)
         heading = math.atan2(d[1], d[0]) if horiz > 0.3 else e.yaw
         err = math.atan2(math.sin(heading - e.yaw), math.cos(heading - e.yaw))
         yaw_rate = float(np.clip(1.5 * err, -lp.safety.config.yaw_rate_max, lp.safety.config.yaw_rate_max))
@@ -152,7 +217,7 @@ class FlyPhase(PhaseBase):
         fwd, left, vz = (float(v) for v in body)  # the limiter keeps |v_z| <= vz_max
         if "emergency" in avoided:
             yaw_rate = 0.0
-        overrides = list(avoided)
+        overrides = [*(["edge_climb"] if capped else []), *avoided]
         lp.ledge_hold = vz < 0.0 and (floor := self._footprint()) is not None and lp.safety.descent_blocked(floor)
         if lp.ledge_hold:
             vz = 0.0
@@ -189,7 +254,10 @@ class FlyPhase(PhaseBase):
             scans_acked=lp.link.stats.scans_acked,
         )
 
-    def _steer(self, target: NDArray[np.float64], stop_distance: float) -> None:
+    def _steer(self, target: NDArray[np.float64], stop_distance: float, edge: EdgeHeight) -> None:
+        """The policy's action through the safety layer; its climb is capped at the edge's height
+        (:func:`edge_climb_cap`: the learned policy climbs toward a pursuit point metres ahead,
+        faster than a gently rising edge, and under a slab nothing sees the ceiling)."""
         lp = self.loop
         f, e = lp.frame, lp.est
         depth = f.depth if lp.depth_shape is None else resize_depth(f.depth, lp.depth_shape)
@@ -199,10 +267,21 @@ class FlyPhase(PhaseBase):
         action = np.asarray(lp.policy.act(depth_n, scan_n, state), dtype=np.float64)
         self.prev_action = np.clip(action, -1.0, 1.0)
         cmd = lp.safety.apply(action, f.scan, stop_distance, self._footprint(), self._obstacle_points())
+        cmd = self._cap_climb(cmd, edge)
         lp.ledge_hold = "ledge" in cmd.overrides
         lp.command_body(cmd.v_forward, cmd.v_left, cmd.v_z, cmd.yaw_rate)
         self.policy_ticks += 1
         self._maybe_trace(target, action, (cmd.v_forward, cmd.v_left, cmd.v_z, cmd.yaw_rate), list(cmd.overrides))
+
+    def _cap_climb(self, cmd: Command, edge: EdgeHeight) -> Command:
+        """``cmd`` with its climb capped by :func:`edge_climb_cap` (override ``edge_climb``)."""
+        lp = self.loop
+        c, s = math.cos(lp.est.yaw), math.sin(lp.est.yaw)
+        v_xy = np.array([c * cmd.v_forward - s * cmd.v_left, s * cmd.v_forward + c * cmd.v_left])
+        cap = edge_climb_cap(float(lp.est.position[2]), v_xy, edge, lp.cfg.edge_climb_margin, lp.cfg.hover_gain)
+        if cmd.v_z <= cap:
+            return cmd
+        return replace(cmd, v_z=cap, overrides=(*cmd.overrides, "edge_climb"))
 
     def _obstacle_points(self) -> NDArray[np.float64] | None:
         """Forward depth-camera surface points (body frame) for the safety layer's braking rule."""
