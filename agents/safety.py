@@ -217,6 +217,7 @@ class SafetyLayer:
         goal_distance_m: float,
         floor_ranges_m: ArrayLike | None = None,
         obstacle_points: ArrayLike | None = None,
+        climb_cap: float | None = None,
     ) -> Command:
         """Apply every rule to one action.
 
@@ -231,6 +232,7 @@ class SafetyLayer:
                 depth camera (:func:`depth_obstacle_points`), for the braking rule: they
                 cover what the planar scan cannot see, such as a low box under the scan
                 plane. ``None``: the scan alone.
+            climb_cap: the fastest climb allowed, m/s (>= 0; see :meth:`avoid`); ``None``: ``vz_max``.
 
         Raises:
             ValueError: on a wrongly shaped action or scan, or a negative goal distance.
@@ -264,7 +266,7 @@ class SafetyLayer:
                 vx = math.copysign(cap, vx)
                 overrides.append("slow_down")
 
-        v, avoided = self.avoid(np.array([vx, vy, vz]), scan, obstacle_points)
+        v, avoided = self.avoid(np.array([vx, vy, vz]), scan, obstacle_points, climb_cap)
         vx, vy, vz = (float(c) for c in v)
         overrides += avoided
         if "emergency" in avoided:
@@ -277,21 +279,29 @@ class SafetyLayer:
         return Command(float(vx), float(vy), float(vz), float(yaw_rate), tuple(overrides))
 
     def avoid(
-        self, velocity: ArrayLike, scan_m: ArrayLike, points: ArrayLike | None = None
+        self, velocity: ArrayLike, scan_m: ArrayLike, points: ArrayLike | None = None, climb_cap: float | None = None
     ) -> tuple[np.ndarray, list[str]]:
         """Rules 4 and 6 on a body-frame (FLU) ``(3,)`` velocity: brake, then the emergency back-off.
 
         Used by :meth:`apply` and by the loop's node tracker, so both fly the same rules.
+        ``climb_cap`` (m/s, >= 0) is a ceiling the caller knows of and no sensor sees (the
+        loop's: the graph edge's height, :func:`agents.loop.phases.fly.edge_climb_cap`): the
+        climb is cut to it first, and the brake's projections, which lift the velocity off a
+        low box ahead, keep to it too, so they slow the UAV instead of climbing past it.
 
         Returns:
             ``(velocity, overrides)``, ``overrides`` naming the rules that changed it
-            (``"brake"``, ``"emergency"``). The caller zeroes the yaw rate on ``"emergency"``.
+            (``"edge_climb"``, ``"brake"``, ``"emergency"``). The caller zeroes the yaw rate
+            on ``"emergency"``.
         """
         cfg = self.config
         v = np.asarray(velocity, dtype=np.float64).copy()
         units, ranges = self.obstacles(np.asarray(scan_m, dtype=np.float64), points)
         out: list[str] = []
-        v, braked = self._limit(v, units, ranges)
+        if climb_cap is not None and v[2] > climb_cap:
+            v[2] = max(0.0, climb_cap)
+            out.append("edge_climb")
+        v, braked = self._limit(v, units, ranges, climb_cap)
         if braked:
             out.append("brake")
         close = ranges < cfg.emergency_range
@@ -310,16 +320,19 @@ class SafetyLayer:
     ) -> tuple[np.ndarray, bool]:
         """Rule 4 alone on a body-frame ``(3,)`` velocity: ``(velocity, braked)`` (see :meth:`avoid`)."""
         units, ranges = self.obstacles(np.asarray(scan_m, dtype=np.float64), points)
-        return self._limit(np.asarray(velocity, dtype=np.float64).copy(), units, ranges)
+        return self._limit(np.asarray(velocity, dtype=np.float64).copy(), units, ranges, None)
 
-    def _limit(self, v: np.ndarray, units: np.ndarray, ranges: np.ndarray) -> tuple[np.ndarray, bool]:
+    def _limit(
+        self, v: np.ndarray, units: np.ndarray, ranges: np.ndarray, climb_cap: float | None
+    ) -> tuple[np.ndarray, bool]:
         """Cap the closing speed toward every obstacle at :meth:`SafetyConfig.stopping_speed`.
 
         Each obstacle inside ``brake_range`` is a half-space constraint on the velocity;
         alternating projections onto them, nearest first, remove only the closing components
         (``|v_z| <= vz_max`` is one more pair of half-spaces, so sliding over a low box
-        stays within it), and a final uniform shrink covers the cases where a few passes do
-        not converge. An obstacle inside ``emergency_range`` allows no closing at all.
+        stays within it, and ``v_z <= climb_cap`` tightens the upper one), and a final
+        uniform shrink covers the cases where a few passes do not converge. An obstacle
+        inside ``emergency_range`` allows no closing at all.
         """
         cfg = self.config
         if not cfg.braking:
@@ -328,7 +341,8 @@ class SafetyLayer:
             return v, False
         caps = np.where(ranges < cfg.emergency_range, 0.0, cfg.stopping_speed(ranges - cfg.stop_range))
         units = np.vstack([units, [[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]]])
-        caps = np.concatenate([caps, [max(cfg.vz_max, v[2]), max(cfg.vz_max, -v[2])]])
+        up = max(cfg.vz_max, v[2]) if climb_cap is None else min(max(cfg.vz_max, v[2]), max(0.0, climb_cap))
+        caps = np.concatenate([caps, [up, max(cfg.vz_max, -v[2])]])
         braked = False
         for _ in range(30):
             changed = False

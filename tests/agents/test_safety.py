@@ -355,3 +355,19 @@ def test_a_control_lag_brakes_earlier_and_zero_restores_the_base_limits() -> Non
     assert layer.apply([1.0, 0.0, 0.0], scan, 5.0).v_forward == pytest.approx(on_time.v_forward)
     with pytest.raises(ValueError, match="lag_s"):
         layer.set_lag(-0.1)
+
+
+def test_a_climb_cap_cuts_the_climb_and_the_brake_keeps_to_it_over_a_low_box() -> None:
+    """A ceiling no sensor sees (the loop's edge height) caps the climb: in the open it cuts
+    the command, and where the brake lifts the velocity off a low box ahead it slows instead."""
+    layer = SafetyLayer()
+    v, overrides = layer.avoid([0.5, 0.0, 0.3], OPEN, climb_cap=0.1)
+    assert v[2] == pytest.approx(0.1) and overrides == ["edge_climb"]
+    box_top = np.array([[0.9, 0.0, -0.45]])  # a depth point ahead, below the nose
+    lifted, _ = layer.avoid([1.0, 0.0, 0.0], OPEN, box_top)
+    assert lifted[2] > 0.05  # the brake alone climbs over the box
+    capped, overrides = layer.avoid([1.0, 0.0, 0.0], OPEN, box_top, climb_cap=0.0)
+    assert capped[2] <= 1e-9 and "brake" in overrides
+    unit = box_top[0] / np.linalg.norm(box_top[0])
+    assert capped[0] < lifted[0]  # slower instead
+    assert float(capped @ unit) <= float(layer.config.stopping_speed(np.linalg.norm(box_top) - CFG.stop_range)) + 1e-6

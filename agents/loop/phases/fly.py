@@ -14,7 +14,6 @@ flown without progress for ``blocked.after_s`` is reported blocked (:mod:`agents
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -24,7 +23,7 @@ from agents.autopilot import Telemetry
 from agents.loop.phases.base import PhaseBase
 from agents.loop.state import Job, Phase
 from agents.path import EdgeHeight, Waypoint
-from agents.safety import Command, depth_obstacle_points, floor_footprint
+from agents.safety import depth_obstacle_points, floor_footprint
 from agents.sensors import resize_depth
 from coopsar import protocol as P
 from coopsar.guidance_io import normalise_depth, normalise_scan, state_vector
@@ -47,9 +46,11 @@ def edge_climb_cap(z: float, v_xy: NDArray[np.float64], edge: EdgeHeight, margin
     The graph guarantees the straight edge clear by the airframe's radius and nothing more,
     and no onboard sensor looks up: climbing above the edge (climbing first under a slab,
     or a policy that climbs ahead of a gently rising edge) can touch a ceiling no sensor
-    sees. The cap follows the edge's climb at the horizontal speed ``v_xy`` (world, m/s)
-    along it, plus a ``gain`` pull up to ``margin`` above it; it is never negative, so a
+    sees. The cap follows the edge's climb at the UAV's horizontal velocity ``v_xy`` (world,
+    m/s) along it, plus a ``gain`` pull up to ``margin`` above it; it is never negative, so a
     UAV already higher (lagging on a descent, held by the ledge rule) is not pushed down.
+    The safety layer applies it (:meth:`agents.safety.SafetyLayer.avoid`), so its brake
+    keeps to it as well.
     """
     along = max(0.0, float(np.dot(v_xy, edge.direction)))
     return max(0.0, edge.grade * along + gain * (edge.z + margin - z))
@@ -115,10 +116,12 @@ class FlyPhase(PhaseBase):
         if self._watch_edge(job, pos, target, t):
             return
         edge = job.follower.edge_at(pos, start=job.start_position)
+        v_xy = np.nan_to_num(np.asarray(tel.velocity[:2], dtype=np.float64))  # none yet: no feed-forward
+        cap = edge_climb_cap(float(pos[2]), v_xy, edge, lp.cfg.edge_climb_margin, lp.cfg.hover_gain)
         if why is not None:
-            self._track(aim, job.follower.stop_distance(pos), edge, why)
+            self._track(aim, job.follower.stop_distance(pos), edge.grade, cap, why)
         else:
-            self._steer(aim if lp.cfg.policy_goal == "carrot" else target, job.follower.stop_distance(pos), edge)
+            self._steer(aim if lp.cfg.policy_goal == "carrot" else target, job.follower.stop_distance(pos), cap)
 
     def _watch_progress(self, key: ProgressKey, dist: float, t: float, facing: bool) -> str | None:
         """Why the edge ``key`` is handed to the tracker (``stalled``, ``slow``), or None.
@@ -181,15 +184,18 @@ class FlyPhase(PhaseBase):
         lp.next_request_t = t + 2.0
         return True
 
-    def _track(self, target: NDArray[np.float64], stop_distance: float, edge: EdgeHeight, why: str) -> None:
+    def _track(
+        self, target: NDArray[np.float64], stop_distance: float, grade: float, climb_cap: float, why: str
+    ) -> None:
         """Fly straight at ``target`` (the pursuit point on the edge: edges clear by construction).
 
         Used for the last metre to a node, for big climbs (the policy, limited to 0.3 m/s
         vertically, would fall below a steep edge into the step it climbs), and when the
-        policy stalls or is slow (:meth:`_watch_progress`). A climbing edge is flown along,
-        not climbed first: the horizontal speed leaves the edge's climb within the vertical
-        limit (:data:`CLIMB_HEADROOM`) and the climb stops at the edge's height
-        (:func:`edge_climb_cap`); a slab overhead is no wall the scan or the depth camera sees.
+        policy stalls or is slow (:meth:`_watch_progress`). A climbing edge (``grade``, rise per
+        horizontal metre) is flown along, not climbed first: the horizontal speed leaves the
+        edge's climb within the vertical limit (:data:`CLIMB_HEADROOM`) and the climb stops
+        at ``climb_cap`` (:func:`edge_climb_cap`); a slab overhead is no wall the scan or the
+        depth camera sees.
         The safety layer's brake, emergency back-off and ledge rule still apply; descents go
         first (the ledge rule holds z).
         """
@@ -199,13 +205,10 @@ class FlyPhase(PhaseBase):
         d = target - e.position
         horiz = float(np.linalg.norm(d[:2]))
         speed = min(lp.cfg.track_speed, lp.cfg.track_gain * max(stop_distance, horiz))
-        if edge.grade > 0.0:
-            speed = min(speed, CLIMB_HEADROOM * vz_max / edge.grade)
+        if grade > 0.0:
+            speed = min(speed, CLIMB_HEADROOM * vz_max / grade)
         v_xy = d[:2] / horiz * speed if horiz > 1e-6 else np.zeros(2)
         vz = float(np.clip(lp.cfg.hover_gain * d[2], -vz_max, vz_max))
-        cap = edge_climb_cap(float(e.position[2]), v_xy, edge, lp.cfg.edge_climb_margin, lp.cfg.hover_gain)
-        capped = vz > cap
-        vz = min(vz, cap)
         heading = math.atan2(d[1], d[0]) if horiz > 0.3 else e.yaw
         err = math.atan2(math.sin(heading - e.yaw), math.cos(heading - e.yaw))
         yaw_rate = float(np.clip(1.5 * err, -lp.safety.config.yaw_rate_max, lp.safety.config.yaw_rate_max))
@@ -213,11 +216,11 @@ class FlyPhase(PhaseBase):
         body = np.array([c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1], vz])
         # The same brake and emergency back-off as the policy's commands: the closing parts
         # go, the line along the edge stays (a doorway is flown through, not backed out of).
-        body, avoided = lp.safety.avoid(body, f.scan, self._obstacle_points())
+        body, avoided = lp.safety.avoid(body, f.scan, self._obstacle_points(), climb_cap)
         fwd, left, vz = (float(v) for v in body)  # the limiter keeps |v_z| <= vz_max
         if "emergency" in avoided:
             yaw_rate = 0.0
-        overrides = [*(["edge_climb"] if capped else []), *avoided]
+        overrides = list(avoided)
         lp.ledge_hold = vz < 0.0 and (floor := self._footprint()) is not None and lp.safety.descent_blocked(floor)
         if lp.ledge_hold:
             vz = 0.0
@@ -254,8 +257,8 @@ class FlyPhase(PhaseBase):
             scans_acked=lp.link.stats.scans_acked,
         )
 
-    def _steer(self, target: NDArray[np.float64], stop_distance: float, edge: EdgeHeight) -> None:
-        """The policy's action through the safety layer; its climb is capped at the edge's height
+    def _steer(self, target: NDArray[np.float64], stop_distance: float, climb_cap: float) -> None:
+        """The policy's action through the safety layer, its climb capped at ``climb_cap``
         (:func:`edge_climb_cap`: the learned policy climbs toward a pursuit point metres ahead,
         faster than a gently rising edge, and under a slab nothing sees the ceiling)."""
         lp = self.loop
@@ -266,22 +269,11 @@ class FlyPhase(PhaseBase):
         state = state_vector(e.position, e.yaw, target, e.floor_z, self.prev_action)
         action = np.asarray(lp.policy.act(depth_n, scan_n, state), dtype=np.float64)
         self.prev_action = np.clip(action, -1.0, 1.0)
-        cmd = lp.safety.apply(action, f.scan, stop_distance, self._footprint(), self._obstacle_points())
-        cmd = self._cap_climb(cmd, edge)
+        cmd = lp.safety.apply(action, f.scan, stop_distance, self._footprint(), self._obstacle_points(), climb_cap)
         lp.ledge_hold = "ledge" in cmd.overrides
         lp.command_body(cmd.v_forward, cmd.v_left, cmd.v_z, cmd.yaw_rate)
         self.policy_ticks += 1
         self._maybe_trace(target, action, (cmd.v_forward, cmd.v_left, cmd.v_z, cmd.yaw_rate), list(cmd.overrides))
-
-    def _cap_climb(self, cmd: Command, edge: EdgeHeight) -> Command:
-        """``cmd`` with its climb capped by :func:`edge_climb_cap` (override ``edge_climb``)."""
-        lp = self.loop
-        c, s = math.cos(lp.est.yaw), math.sin(lp.est.yaw)
-        v_xy = np.array([c * cmd.v_forward - s * cmd.v_left, s * cmd.v_forward + c * cmd.v_left])
-        cap = edge_climb_cap(float(lp.est.position[2]), v_xy, edge, lp.cfg.edge_climb_margin, lp.cfg.hover_gain)
-        if cmd.v_z <= cap:
-            return cmd
-        return replace(cmd, v_z=cap, overrides=(*cmd.overrides, "edge_climb"))
 
     def _obstacle_points(self) -> NDArray[np.float64] | None:
         """Forward depth-camera surface points (body frame) for the safety layer's braking rule."""
