@@ -37,6 +37,7 @@ the solvers handle (local search prices segment reversals from both directions).
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -185,6 +186,7 @@ class CostTable:
             self._pred: NDArray[np.int32] | None = None
         else:
             self.cost, self._pred = self._dijkstra()
+            self.cost.flags.writeable = False  # shared by every mission on the graph (:func:`shared_table`)
 
     def _dijkstra(self) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
         g = self.graph
@@ -245,3 +247,20 @@ class CostTable:
         out[:, n:] += w[None, :]
         np.fill_diagonal(out, 0.0)
         return out
+
+
+_TABLES: weakref.WeakKeyDictionary[WaypointGraph, dict[CostModel, CostTable]] = weakref.WeakKeyDictionary()
+
+
+def shared_table(graph: WaypointGraph, model: CostModel) -> CostTable:
+    """The :class:`CostTable` of ``graph`` under ``model``, built once and then shared.
+
+    Every mission on the server's graph plans with the same table; building it (Dijkstra
+    over the whole graph under the ``time`` model) in each new mission's first allocation
+    held the event loop for milliseconds at every mission start.
+    """
+    tables = _TABLES.setdefault(graph, {})
+    table = tables.get(model)
+    if table is None:
+        table = tables[model] = CostTable(graph, model)
+    return table

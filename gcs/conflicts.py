@@ -28,6 +28,7 @@ import math
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
@@ -106,6 +107,16 @@ class Trajectory:
     def arrival(self) -> float:
         """Time the goal (last node) is reached."""
         return self.visits[-1].arrive
+
+    @cached_property
+    def _packed(self) -> _Arrays:
+        """The numpy form the checks use (:func:`_arrays`), built once per trajectory.
+
+        Kept on the (immutable) trajectory itself: a module-wide cache keyed by ``id`` had to
+        be cleared when full, and a mission start, which plans every parked UAV's stay anew
+        for each of 50 resolutions, filled it every few dozen of them.
+        """
+        return _build_arrays(self)
 
     def pieces(self) -> list[tuple[float, float, NDArray[np.float64], NDArray[np.float64]]]:
         """``(t0, t1, p0, p1)`` linear pieces covering the whole trajectory (dwells included)."""
@@ -192,7 +203,9 @@ def timed_path(
         return (float(p[0]), float(p[1]), float(p[2]))
 
     points = [pos(n) for n in nodes]
-    if timed:
+    if len(points) == 1:
+        legs: list[float] = []  # a UAV staying put (every parked UAV at a mission start)
+    elif timed:
         legs = [float(x) for x in costs.flight_times(points, speed)]  # type: ignore[union-attr]
     else:
         legs = [math.dist(a, b) / speed for a, b in itertools.pairwise(points)]
@@ -228,13 +241,13 @@ class _Arrays:
     edges: dict[tuple[str, str], list[int]]
 
 
-_ARRAYS: dict[int, tuple[Trajectory, _Arrays]] = {}
-
-
 def _arrays(t: Trajectory) -> _Arrays:
-    hit = _ARRAYS.get(id(t))
-    if hit is not None and hit[0] is t:
-        return hit[1]
+    return t._packed
+
+
+def _build_arrays(t: Trajectory) -> _Arrays:
+    if len(t.visits) == 1:
+        return _parked_arrays(t.visits[0])
     pos = np.array([v.position for v in t.visits], dtype=np.float64)
     pieces = t.pieces()
     t0 = np.array([p[0] for p in pieces])
@@ -246,7 +259,7 @@ def _arrays(t: Trajectory) -> _Arrays:
         u, w = t.visits[i].node, t.visits[i + 1].node
         if u != w:
             edges.setdefault((u, w), []).append(i)
-    arr = _Arrays(
+    return _Arrays(
         pos,
         np.array([v.arrive for v in t.visits]),
         np.array([v.leave for v in t.visits]),
@@ -258,10 +271,18 @@ def _arrays(t: Trajectory) -> _Arrays:
         pos.max(axis=0),
         edges,
     )
-    if len(_ARRAYS) > 4096:
-        _ARRAYS.clear()
-    _ARRAYS[id(t)] = (t, arr)
-    return arr
+
+
+def _parked_arrays(v: Visit) -> _Arrays:
+    """:func:`_build_arrays` of a one-visit trajectory (a UAV staying at its node), directly:
+    the same values, without the per-piece lists (a mission start builds thousands)."""
+    pos = np.array([v.position], dtype=np.float64)
+    arrive, leave = np.array([v.arrive]), np.array([v.leave])
+    if v.leave > v.arrive:
+        t0, t1, p0 = arrive, leave, pos
+    else:
+        t0, t1, p0 = np.empty(0), np.empty(0), np.empty((0, 3))
+    return _Arrays(pos, arrive, leave, t0, t1, p0, p0, pos[0], pos[0], {})
 
 
 def _held_arrays(base: _Arrays, holds: Sequence[float]) -> list[_Arrays]:
@@ -385,21 +406,31 @@ def detect(a: Trajectory, b: Trajectory, cfg: ConflictConfig | None = None, firs
     return out
 
 
+def _near(
+    others: Sequence[Trajectory], cfg: ConflictConfig, near_lo: NDArray, near_hi: NDArray, t0: float
+) -> list[tuple[Trajectory, _Arrays]]:
+    """The trajectories (with their arrays) that can conflict with a motion inside the box
+    ``near_lo..near_hi`` from ``t0``: not over before it, and their own box within reach.
+    One numpy pass over all of them (a 50-UAV mission start runs this 2,500 times)."""
+    if not others:
+        return []
+    arrs = [_arrays(o) for o in others]
+    ends = np.array([o.end for o in others])
+    lo, hi = np.array([a.lo for a in arrs]), np.array([a.hi for a in arrs])
+    gap = np.maximum(np.maximum(lo - near_hi, near_lo - hi), 0.0)
+    reach = max(cfg.vertex_radius, cfg.min_separation)
+    live = ends + cfg.time_margin_s + cfg.following_headway_s >= t0
+    close = np.sqrt(np.einsum("ij,ij->i", gap, gap)) <= reach
+    return [(others[i], arrs[i]) for i in np.flatnonzero(live & close)]
+
+
 class _Pack:
     """Every committed trajectory's arrays stacked, so one candidate is checked against all at once."""
 
     def __init__(
         self, others: Sequence[Trajectory], cfg: ConflictConfig, near_lo: NDArray, near_hi: NDArray, t0: float
     ):
-        reach = max(cfg.vertex_radius, cfg.min_separation)
-        keep = []
-        for o in others:
-            a = _arrays(o)
-            if o.end + cfg.time_margin_s + cfg.following_headway_s < t0:
-                continue
-            gap = np.maximum(np.maximum(a.lo - near_hi, near_lo - a.hi), 0.0)
-            if float(np.linalg.norm(gap)) <= reach:
-                keep.append((o, a))
+        keep = _near(others, cfg, near_lo, near_hi, t0)
         self.empty = not keep
         self.trajectories = [o for o, _ in keep]
         if self.empty:

@@ -42,6 +42,9 @@ Op = tuple[str, tuple]
 MAX_BATCH_UNITS = 500
 """At most this many units per commit (a larger backlog commits in several batches)."""
 
+IDLE_WAKE_S = 0.05
+"""The writer looks at its queue at least this often, even when nobody woke it."""
+
 
 @dataclass
 class _Unit:
@@ -89,6 +92,7 @@ class BatchWriter:
         # loop side (touched only on the event loop's thread)
         self._acked = 0
         self._waiters: deque[_Waiter] = deque()
+        self._wake_pending = False  # a :meth:`_wake` is scheduled on the loop
         self.batches = 0
         self.units = 0
         self._thread = threading.Thread(target=self._run, name="store-writer", daemon=True)
@@ -96,14 +100,32 @@ class BatchWriter:
 
     # ------------------------------------------------------------------ submitting
     def submit(self, ops: list[Op]) -> int:
-        """Queue one unit (applied atomically); returns its ticket."""
+        """Queue one unit (applied atomically); returns its ticket.
+
+        On the event loop the writer is woken once per loop step, after every unit that
+        step submits (:meth:`_wake`): waking it hands it the GIL, and at 50 UAVs, one
+        wake-up per handled message took 7 % of the loop's time in that hand-over alone.
+        """
         with self._cv:
             if self._closing:
                 raise RuntimeError("the store is closed")
             self._submitted += 1
-            self._queue.append(_Unit(self._submitted, ops))
+            ticket = self._submitted
+            self._queue.append(_Unit(ticket, ops))
+            if self._wake_pending:
+                return ticket
+            loop = _running_loop()
+            if loop is None:
+                self._cv.notify()
+                return ticket
+            self._wake_pending = True
+        loop.call_soon(self._wake)
+        return ticket
+
+    def _wake(self) -> None:
+        with self._cv:
+            self._wake_pending = False
             self._cv.notify()
-            return self._submitted
 
     def pending(self) -> bool:
         """Whether a unit submitted so far is not yet committed and acknowledged on the loop."""
@@ -117,6 +139,7 @@ class BatchWriter:
         """
         with self._cv:
             target = self._submitted
+            self._cv.notify()  # a wake-up still due on the loop (see :meth:`submit`)
             if not self._cv.wait_for(lambda: self._committed >= target, timeout):
                 raise TimeoutError(f"store writer did not commit ticket {target} within {timeout} s")
 
@@ -165,7 +188,7 @@ class BatchWriter:
         while True:
             with self._cv:
                 while not self._queue and not self._closing:
-                    self._cv.wait()
+                    self._cv.wait(IDLE_WAKE_S)
                 if not self._queue:
                     return
                 batch = [self._queue.popleft() for _ in range(min(len(self._queue), MAX_BATCH_UNITS))]
@@ -225,6 +248,13 @@ class BatchWriter:
             self._closing = True
             self._cv.notify_all()
         self._thread.join()
+
+
+def _running_loop() -> asyncio.AbstractEventLoop | None:
+    try:
+        return asyncio.get_running_loop()
+    except RuntimeError:
+        return None
 
 
 def _message(outcome: _Outcome) -> str:

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from pydantic import BaseModel
 
 from coopsar import mavsign
@@ -85,9 +86,10 @@ def locate_node(graph: WaypointGraph, position: tuple[float, float, float], hint
             return hint
     pos = graph.positions
     dh = ((pos[:, 0] - p[0]) ** 2 + (pos[:, 1] - p[1]) ** 2) ** 0.5
-    near = [i for i in range(len(graph.ids)) if dh[i] <= float(dh.min()) + 0.5]
-    best = min(near, key=lambda i: (abs(float(pos[i, 2]) - p[2]), float(dh[i])))
-    return graph.ids[best]
+    near = np.flatnonzero(dh <= float(dh.min()) + 0.5)
+    dz = np.abs(pos[near, 2] - p[2])
+    best = near[np.lexsort((dh[near], dz))[0]]  # stable: the first node among equals, as min() would
+    return graph.ids[int(best)]
 
 
 class MissionClock:
@@ -417,21 +419,29 @@ class Runtime:
         when it is that close); without telemetry, the UAV's node at the end of the last
         mission it flew. A UAV known to neither starts at its home node.
         """
-        last: dict[str, str] = {}
-        for m in sorted(self.missions.values(), key=lambda m: m.record.created):
-            for uid, rec in m.uavs.items():
-                if m.state != MissionState.DRAFT:
-                    last[uid] = rec.node
+        last: dict[str, str] | None = None  # built only for a UAV whose telemetry names no node
         out: dict[str, str] = {}
         for u in self.scenario.uavs:
             live = self.live.get(u.id)
             tel = live.telemetry if live is not None else None
-            hint = tel.node if tel is not None and tel.node else last.get(u.id)
+            if tel is not None and tel.node:
+                hint: str | None = tel.node
+            else:
+                last = self._last_nodes() if last is None else last
+                hint = last.get(u.id)
             if tel is not None:
                 out[u.id] = locate_node(self.graph, tel.position, hint)
             elif hint is not None and hint in self.graph.index:
                 out[u.id] = hint
         return out
+
+    def _last_nodes(self) -> dict[str, str]:
+        """Each UAV's node at the end of the last mission (not a draft) it was part of."""
+        last: dict[str, str] = {}
+        for m in sorted(self.missions.values(), key=lambda m: m.record.created):
+            if m.state != MissionState.DRAFT:
+                last.update((uid, rec.node) for uid, rec in m.uavs.items())
+        return last
 
     def mission(self, mission_id: str) -> Mission:
         m = self.missions.get(mission_id)

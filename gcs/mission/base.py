@@ -23,7 +23,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from coopsar import protocol as proto
-from coopsar.costs import CostKind, CostModel, CostTable
+from coopsar.costs import CostKind, CostModel, CostTable, shared_table
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario
 from gcs.allocation.base import IDLE, AllocationState, Allocator
@@ -143,7 +143,6 @@ class Mission(Replanning, PlannedDispatch):
         self.speeds = {u.id: self.config.speed or u.cruise_speed for u in scenario.uavs}
         c = self.config.costs
         self.costs = c if isinstance(c, CostModel) else CostModel.for_scenario(scenario, c)
-        self._cost_table: CostTable | None = None
         self.priority = {u.id: len(scenario.uavs) - i for i, u in enumerate(scenario.uavs)}
         self.trajectories: dict[str, Trajectory] = {}
         self.online: set[str] = set()
@@ -515,10 +514,8 @@ class Mission(Replanning, PlannedDispatch):
 
     @property
     def cost_table(self) -> CostTable:
-        """All-pairs costs of the mission's graph under its cost model (built on first use)."""
-        if self._cost_table is None or self._cost_table.graph is not self.graph:
-            self._cost_table = CostTable(self.graph, self.costs)
-        return self._cost_table
+        """All-pairs costs of the mission's graph under its cost model (one table for every mission on it)."""
+        return shared_table(self.graph, self.costs)
 
     def _task_cost_dwell(self, t: TaskRecord) -> float:
         """Dwell the cost model charges on arrival at ``t`` (0 under ``distance``)."""

@@ -9,11 +9,15 @@ exactly once, and no reported pose may leave the arena.
 from __future__ import annotations
 
 import asyncio
+import functools
+import math
 import shutil
 import time
 from collections import Counter
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from coopsar import protocol as proto
 from coopsar.graph import WaypointGraph
@@ -107,3 +111,27 @@ def test_locate_node_prefers_the_reported_node_then_the_nearest() -> None:
     assert locate_node(g, (9.1, 3.1, 0.02), hint="HB") == "HB"
     assert locate_node(g, (2.0, 1.1, 1.0), hint="HB") == "T1"  # the hint is metres away: the position wins
     assert locate_node(g, (3.5, 2.7, 1.0)) == "T7"
+
+
+@functools.cache
+def _sapience_graph() -> WaypointGraph:
+    return WaypointGraph(load_scenario(shipped_scenario("sapience")))
+
+
+def _nearest_by_rule(g: WaypointGraph, p: tuple[float, float, float]) -> str:
+    """locate_node's rule written out node by node: horizontally nearest within 0.5 m, then
+    the vertically nearest, then the horizontally nearest, then the first in the graph."""
+    dh = [math.hypot(q[0] - p[0], q[1] - p[1]) for q in (g.position(n) for n in g.ids)]
+    near = [i for i, d in enumerate(dh) if d <= min(dh) + 0.5]
+    return g.ids[min(near, key=lambda i: (abs(float(g.position(g.ids[i])[2]) - p[2]), dh[i]))]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    x=st.floats(-1.0, 12.0),
+    y=st.floats(-1.0, 8.0),
+    z=st.sampled_from([0.0, 0.5, 1.0, 1.5, 2.2]),  # node heights and between them: ties in z
+)
+def test_locate_node_is_its_rule_written_node_by_node(x: float, y: float, z: float) -> None:
+    g = _sapience_graph()
+    assert locate_node(g, (x, y, z)) == _nearest_by_rule(g, (x, y, z))
