@@ -15,7 +15,18 @@ but mixes them by proximity instead of switching::
 and considers only returns in the forward half-plane for the repulsion's strength (a wall
 behind cannot be hit by a forward-flying UAV; ``a_repulsive`` for one is already "go
 forward, no turn"). At 1 m it is the attractive action, at ``d_safe`` the paper's repulsive
-one. Returns closer than ``d_safe - 0.1`` anywhere keep the paper's full repulsion.
+one. Returns closer than ``d_safe - 0.1`` anywhere keep the paper's full repulsion (in this
+half-plane mode).
+
+Swept path (``half_width``, issue 18; :data:`SWEPT_HALF_WIDTH` = UAV radius + 0.05 m): the
+half-plane rule counts the side walls of a strip at +-85 degrees as obstacles ahead, so
+between walls 0.82 m away it asks for 0.59 of full speed and its clone creeps, and in a
+lined-up 1.0 m doorway it stops at the jambs. With ``half_width`` only the returns the UAV's
+body would sweep flying straight on (ahead and laterally within ``half_width``) set the
+repulsion's strength and direction, and the back-off is capped by the same rule applied
+to the strip behind the UAV (:func:`_reverse_cap`), since that is where a back-off flies.
+Nothing laterally clear of the swept path is an obstacle for an action space with no
+lateral velocity.
 
 Near the goal the forward speed is capped at ``range / 1 m`` (at least 0.15): the paper's
 ``v_x* = cos(theta)`` with a saturated yaw rate has a limit cycle, an orbit of radius
@@ -40,6 +51,12 @@ V_MIN = 0.15
 """Lowest forward-speed cap near the goal (normalised)."""
 D_SAFE = 0.55
 """Centre-to-surface range at which the blend is fully repulsive, metres (radius 0.4 + 0.15)."""
+UAV_RADIUS = 0.4
+"""The shipped UAV's collision radius, metres (``coopsar.families.RADIUS``)."""
+PATH_MARGIN = 0.05
+"""Lateral margin of the swept path beyond the UAV's radius, metres."""
+SWEPT_HALF_WIDTH = UAV_RADIUS + PATH_MARGIN
+"""Half width of the swept path the blend's ``half_width`` takes in the issue-18 recipe, metres."""
 
 
 def _decode(scan: NDArray, state: NDArray) -> tuple[NDArray, NDArray, NDArray]:
@@ -55,22 +72,69 @@ def apf_teacher(obs: dict[str, NDArray]) -> NDArray[np.float64]:
     return reference_action(theta, np.zeros_like(dz), dz, scan_m)
 
 
-def blend_teacher(obs: dict[str, NDArray], influence: float = INFLUENCE, d_safe: float = D_SAFE) -> NDArray[np.float64]:
-    """Proximity-blended APF (see module docstring) on batched normalised observations."""
+REVERSE = (np.arange(72) + 36) % 72
+"""Sector order seen from the tail: sector ``i`` of a reversed scan is sector ``i + 36``."""
+
+
+def swept_path(scan_m: NDArray, half_width: float) -> NDArray[np.bool_]:
+    """Which returns of ``(..., 72)`` ranges lie in the strip the UAV sweeps flying straight on.
+
+    A return at bearing ``b`` and range ``d`` is in the path when it is ahead (``|b| < pi/2``)
+    and its lateral offset ``|d sin b|`` is under ``half_width``: a wall beside the UAV, or a
+    door jamb it is lined up to pass, is not an obstacle ahead however near it is.
+    """
+    b = sector_bearings()
+    front = np.abs(b) < math.pi / 2
+    lateral = np.abs(np.asarray(scan_m, np.float64) * np.sin(b))
+    return front & (lateral < half_width)
+
+
+def _reverse_cap(scan_m: NDArray, half_width: float, influence: float, d_safe: float) -> NDArray[np.float64]:
+    """Most backward speed (normalised, >= 0) the swept path behind allows: the repulsion's
+    back-off flies into the strip behind the UAV, so it is blended out by the nearest return
+    there as the forward speed is by the one ahead (full at ``influence``, none at ``d_safe``)."""
+    behind = swept_path(scan_m[..., REVERSE], half_width)[..., REVERSE]
+    d_back = np.where(behind, scan_m, np.inf).min(axis=-1)
+    return np.clip((d_back - d_safe) / (influence - d_safe), 0.0, 1.0)
+
+
+def blend_teacher(
+    obs: dict[str, NDArray],
+    influence: float = INFLUENCE,
+    d_safe: float = D_SAFE,
+    half_width: float | None = None,
+) -> NDArray[np.float64]:
+    """Proximity-blended APF (see module docstring) on batched normalised observations.
+
+    ``half_width``: the swept path's half width (for example :data:`SWEPT_HALF_WIDTH`); only
+    returns in it count as obstacles ahead (:func:`swept_path`), and the paper's full
+    repulsion for any return nearer than ``d_safe - 0.1`` is dropped (such a return is either
+    in the path, where the blend is already fully repulsive, or beside or behind the UAV,
+    where flying on does not close on it) and replaced by the back-off's cap
+    (:func:`_reverse_cap`). ``None`` or ``<= 0``: the whole forward half-plane counts.
+    """
     theta, dz, scan_m = _decode(obs["scan"], obs["state"])
     z0 = np.zeros_like(dz)
     far = np.full_like(scan_m, np.inf)
     attractive = reference_action(theta, z0, dz, far, influence)
     bearings = sector_bearings()
-    front = np.abs(bearings) < math.pi / 2
-    fwd_scan = np.where(front[None, :], scan_m, np.inf)
+    if half_width is not None and half_width <= 0.0:
+        half_width = None
+    if half_width is None:
+        ahead = np.broadcast_to(np.abs(bearings) < math.pi / 2, scan_m.shape)
+    else:
+        ahead = swept_path(scan_m, half_width)
+    fwd_scan = np.where(ahead, scan_m, np.inf)
     repulsive_fwd = reference_action(theta, z0, dz, np.minimum(fwd_scan, influence * 0.999), influence)
     d_front = fwd_scan.min(axis=1)
     w = np.clip((influence - d_front) / (influence - d_safe), 0.0, 1.0)[:, None]
     a = (1.0 - w) * attractive + w * repulsive_fwd
-    full = reference_action(theta, z0, dz, scan_m, influence)
-    close = scan_m.min(axis=1) < d_safe - 0.1
-    a = np.where(close[:, None], full, a)
+    if half_width is None:
+        full = reference_action(theta, z0, dz, scan_m, influence)
+        close = scan_m.min(axis=1) < d_safe - 0.1
+        a = np.where(close[:, None], full, a)
+    else:
+        a[:, 0] = np.maximum(a[:, 0], -_reverse_cap(scan_m, half_width, influence, d_safe))
     a[:, 2] = attractive[:, 2]
     goal_range = np.asarray(obs["state"], np.float64)[:, 0] * GOAL_RANGE_SCALE
     a[:, 0] = np.minimum(a[:, 0], np.maximum(goal_range / SLOW_RADIUS, V_MIN))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from agents.guidance.training.teacher import apf_teacher, blend_teacher
 from coopsar.apf import reference_action
@@ -44,3 +45,72 @@ def test_blend_keeps_going_in_a_corridor_where_the_paper_apf_stops() -> None:
 def test_blend_slows_down_near_the_goal() -> None:
     open_scan = np.full(72, 3.0)
     assert blend_teacher(_obs(open_scan, theta=0.0, rng=0.4))[0][0] <= 0.4 + 1e-6
+
+
+def _strip(half_gap: float) -> np.ndarray:
+    """A straight strip: walls ``half_gap`` m to either side, parallel to the heading."""
+    from coopsar.guidance_io import sector_bearings
+
+    b = sector_bearings()
+    with np.errstate(divide="ignore"):
+        side = np.abs(half_gap / np.sin(b))
+    return np.minimum(np.where(np.isfinite(side), side, 6.0), 6.0)
+
+
+def test_swept_path_keeps_returns_ahead_and_within_the_half_width() -> None:
+    from agents.guidance.training.teacher import swept_path
+
+    scan = np.full(72, 5.0)
+    scan[0] = 2.0  # dead ahead
+    scan[17] = 0.6  # 85 deg left, lateral 0.598
+    scan[6] = 1.0  # 30 deg left, lateral 0.5
+    scan[36] = 0.3  # behind
+    inside = swept_path(scan, 0.55)
+    assert inside[0] and inside[6] and not inside[17] and not inside[36]
+    assert not swept_path(scan, 0.45)[6]
+
+
+def test_swept_blend_flies_a_164_strip_at_full_speed_where_the_half_plane_blend_creeps() -> None:
+    from agents.guidance.training.teacher import SWEPT_HALF_WIDTH
+
+    strip = _strip(0.82)  # the 1.64 m strip of aisles:23
+    old = blend_teacher(_obs(strip, theta=0.0))[0]
+    new = blend_teacher(_obs(strip, theta=0.0), half_width=SWEPT_HALF_WIDTH)[0]
+    assert old[0] < 0.7  # the side walls at +-85 deg count as obstacles ahead
+    assert new[0] == pytest.approx(1.0) and abs(new[1]) < 1e-9
+
+
+def test_swept_blend_passes_a_lined_up_doorway_but_brakes_for_a_jamb_in_its_path() -> None:
+    from agents.guidance.training.teacher import SWEPT_HALF_WIDTH
+
+    door = _strip(0.5)  # 1.0 m doorway, centred: the jambs 0.5 m either side
+    assert blend_teacher(_obs(door, theta=0.0), half_width=SWEPT_HALF_WIDTH)[0][0] == pytest.approx(1.0)
+    # the same jambs are nearer than d_safe - 0.1 on neither side, yet the half-plane blend slows
+    assert blend_teacher(_obs(door, theta=0.0))[0][0] < 0.2
+    off = door.copy()
+    off[3] = 0.6  # a jamb 15 deg left of ahead, lateral 0.16 m: in the path
+    swept = blend_teacher(_obs(off, theta=0.0), half_width=SWEPT_HALF_WIDTH)[0]
+    assert swept[0] < 0.1 and swept[1] < 0.0  # slows and turns right, away from it
+
+
+def test_swept_blend_off_is_the_half_plane_blend() -> None:
+    scan = _strip(0.7)
+    scan[5] = 0.9
+    assert np.array_equal(blend_teacher(_obs(scan), half_width=0.0), blend_teacher(_obs(scan)))
+
+
+def test_swept_blend_backs_off_only_as_far_as_the_path_behind_allows() -> None:
+    from agents.guidance.training.teacher import SWEPT_HALF_WIDTH
+
+    ahead = np.full(72, 5.0)
+    ahead[0] = 0.5  # a wall dead ahead, inside d_safe: the repulsion backs off
+    free = blend_teacher(_obs(ahead, theta=0.0), half_width=SWEPT_HALF_WIDTH)[0]
+    assert free[0] == pytest.approx(-0.5)
+    boxed = ahead.copy()
+    boxed[34] = 0.5  # and one 10 deg off the tail, 0.5 m away: in the strip the back-off flies into
+    assert blend_teacher(_obs(boxed, theta=0.0), half_width=SWEPT_HALF_WIDTH)[0][0] == pytest.approx(0.0)
+    near = ahead.copy()
+    near[36] = 0.775  # half-way between d_safe and the influence range, dead astern
+    assert blend_teacher(_obs(near, theta=0.0), half_width=SWEPT_HALF_WIDTH)[0][0] == pytest.approx(-0.5)
+    near[36] = 0.6
+    assert blend_teacher(_obs(near, theta=0.0), half_width=SWEPT_HALF_WIDTH)[0][0] == pytest.approx(-0.05 / 0.45)
