@@ -17,7 +17,7 @@ _TRAIN_OPTIONS: tuple[tuple[str, str, type, str], ...] = (
     ("--steps", "steps", int, "TD3 env steps after the warm start"),
     ("--seed", "seed", int, "seed of torch, numpy and the envs"),
     ("--bc-weight", "bc_weight", float, "TD3+BC pull towards the teacher during TD3 (0 = plain TD3)"),
-    ("--envs-per-group", "envs_per_group", int, "copies per env group (5 groups)"),
+    ("--envs-per-group", "envs_per_group", int, "copies per course env group (5 groups; family buildings 1 each)"),
     ("--eval-every", "eval_every", int, "TD3 env steps between snapshot evaluations"),
     ("--threads", "threads", int, "torch threads"),
     ("--dagger-rounds", "dagger_rounds", int, "behaviour-cloning DAgger rounds"),
@@ -26,6 +26,8 @@ _TRAIN_OPTIONS: tuple[tuple[str, str, type, str], ...] = (
     ("--bc-batch", "bc_batch", int, "BC minibatch size"),
     ("--critic-updates", "critic_updates", int, "critic pre-training updates after BC"),
     ("--eval-runs", "eval_runs_val", int, "validation runs per snapshot evaluation"),
+    ("--family-buildings", "family_buildings", int, "train-split buildings per generator family in the env mix"),
+    ("--teacher-half-width", "teacher_half_width", float, "blend teacher's swept-path half width, m (0: half-plane)"),
 )
 """``coopsar train guidance`` options: flag, :class:`TrainConfig` field, type, help. Defaults are the dataclass's."""
 
@@ -128,7 +130,7 @@ def _eval(args: argparse.Namespace) -> int:
     from agents.guidance.policy import GuidancePolicy
     from agents.guidance.training.courses import load_course, scenario_course
     from agents.guidance.training.evaluate import apf_act, evaluate_course, format_results, policy_act
-    from agents.guidance.training.teacher import blend_teacher
+    from agents.guidance.training.train import TrainConfig
 
     if args.runs < 1 or args.goals < 1:
         print("error: --runs and --goals must be >= 1", file=sys.stderr)
@@ -164,7 +166,7 @@ def _eval(args: argparse.Namespace) -> int:
         if not args.no_reference:
             rows["APF (paper a*)"] = evaluate_course(apf_act, course, args.runs, args.seed, policy.depth_shape)
             rows["APF blend (teacher)"] = evaluate_course(
-                blend_teacher, course, args.runs, args.seed, policy.depth_shape
+                TrainConfig().teacher, course, args.runs, args.seed, policy.depth_shape
             )
     if args.json:
         print(

@@ -5,9 +5,11 @@ Groups (``num_envs`` copies each, one numba call per sensor per group):
 * ``path-A``, ``path-B``: the training course's two goal sequences (alternated in the
   paper; here flown side by side, so every update sees both);
 * ``random``: random reachable start/goal pairs in the training course's arena;
-* ``gen-K``: random start/goal pairs in procedurally generated halls (generalisation).
+* ``gen-K``: random start/goal pairs in procedurally generated halls (generalisation);
+* ``FAMILY:SEED``: graph walks (:class:`sim.envs.GraphWalk`) in generated buildings of the
+  families (:mod:`coopsar.families`), one copy each; only *train*-split seeds are accepted.
 
-The validation course's geometry is never trained on.
+The validation course's geometry and the families' validation seeds are never trained on.
 """
 
 from __future__ import annotations
@@ -20,6 +22,11 @@ from numpy.typing import NDArray
 from agents.guidance.training.courses import Course, generated_course, load_course
 
 Obs = dict[str, NDArray[np.float32]]
+
+FAMILY_WALK_GOALS = 4
+"""Graph-walk goals per episode in a family building."""
+FAMILY_LEG_STEPS = 200
+"""Steps (0.1 s) allowed per walk goal in a family building (legs reach about 12 m)."""
 
 
 @dataclass
@@ -50,9 +57,14 @@ class EnvMix:
         depth_shape: tuple[int, int] = (24, 32),
         generated_seeds: tuple[int, ...] = (101, 102),
         course: Course | None = None,
+        family_buildings: tuple[tuple[str, int], ...] = (),
     ) -> None:
-        from sim.envs import BatchedGuidanceEnv, GoalSequence, GuidanceEnvConfig, RandomGoals
+        from coopsar.families import generate_building, split_of
+        from sim.envs import BatchedGuidanceEnv, GoalSequence, GraphWalk, GuidanceEnvConfig, RandomGoals
 
+        for family, seed in family_buildings:
+            if split_of(family, seed) != "train":
+                raise ValueError(f"{family}:{seed} is a validation building; the training mix takes train seeds only")
         course = course or load_course("training")
         groups: list[tuple[str, object]] = []
         for name, legs in course.paths.items():
@@ -73,6 +85,16 @@ class EnvMix:
                 scenario=gc.scenario, depth_shape=depth_shape, horizon=150, reward=reward, goals=rnd
             )
             groups.append((f"gen-{s}", BatchedGuidanceEnv(per_gen, cfg)))
+        walk = GraphWalk(n_goals=FAMILY_WALK_GOALS)
+        for family, seed in family_buildings:
+            cfg = GuidanceEnvConfig(
+                scenario=generate_building(family, seed).scenario,
+                depth_shape=depth_shape,
+                horizon=FAMILY_LEG_STEPS * FAMILY_WALK_GOALS,
+                reward=reward,
+                goals=walk,
+            )
+            groups.append((f"{family}:{seed}", BatchedGuidanceEnv(1, cfg)))
         self.groups = groups
         self.sizes = [env.num_envs for _, env in groups]  # type: ignore[attr-defined]
         self.num_envs = int(sum(self.sizes))

@@ -1,6 +1,8 @@
 """``coopsar train guidance``: the shipped recipe, top to bottom.
 
-1. ``bc``: DAgger behaviour cloning of the blend teacher (:func:`.teacher.blend_teacher`).
+1. ``bc``: DAgger behaviour cloning of the blend teacher (:func:`.teacher.blend_teacher`,
+   with the swept path of ``teacher_half_width``) over the env mix, which includes
+   ``family_buildings`` train-split buildings of every generator family (issue 18).
    Round 0 flies the teacher; later rounds fly a mixture of teacher and the cloned policy
    (teacher share 0.5, 0.25, ..., 0 in the last round), always labelled with the teacher's
    action at the visited observation, so the policy learns to recover from its own mistakes.
@@ -36,7 +38,7 @@ import torch
 from agents.guidance.networks import NetworkConfig
 from agents.guidance.training.replay import ReplayBuffer, obs_to_tensors
 from agents.guidance.training.td3 import TD3, TD3Config, export_actor
-from agents.guidance.training.teacher import blend_teacher
+from agents.guidance.training.teacher import SWEPT_HALF_WIDTH, blend_teacher
 from coopsar.threads import use_threads
 
 CSV_FIELDS = (
@@ -74,7 +76,8 @@ class TrainConfig:
     Attributes:
         steps: TD3 env steps after the warm start.
         seed: seeds torch, numpy and the envs.
-        envs_per_group: copies per env group (5 groups: about 4.6x this many envs).
+        envs_per_group: copies per env group of the course groups (5 groups: about 4.6x this many
+            envs), besides one env per family building.
         dagger_rounds: behaviour-cloning rounds; bc_round_steps: env steps collected per round.
         bc_updates: BC minibatch updates per round; bc_batch: their batch size.
         critic_updates: critic pre-training updates after BC.
@@ -91,15 +94,19 @@ class TrainConfig:
         eval_every: TD3 env steps between snapshots/evaluations.
         eval_runs_val: validation-course runs per evaluation; eval_runs_train: training-course runs.
         threads: torch threads.
+        family_buildings: train-split seeds per generator family in the env mix (one env of
+            graph walks each, :mod:`.envs`; 0 = none).
+        teacher_half_width: the blend teacher's swept-path half width, metres
+            (:func:`.teacher.blend_teacher`; 0 = the whole forward half-plane).
         net: network sizes (:class:`agents.guidance.networks.NetworkConfig`).
     """
 
-    steps: int = 8_000
+    steps: int = 14_000
     seed: int = 0
     envs_per_group: int = 4
-    dagger_rounds: int = 3
-    bc_round_steps: int = 3_000
-    bc_updates: int = 200
+    dagger_rounds: int = 4
+    bc_round_steps: int = 10_000
+    bc_updates: int = 2_000
     bc_batch: int = 64
     critic_updates: int = 100
     updates_per_iter: int = 1
@@ -118,12 +125,24 @@ class TrainConfig:
     eval_runs_val: int = 2
     eval_runs_train: int = 1
     threads: int = 1
+    family_buildings: int = 6
+    teacher_half_width: float = SWEPT_HALF_WIDTH
     net: NetworkConfig = field(default_factory=NetworkConfig)
 
     def td3(self) -> TD3Config:
         """The TD3 learner's settings (encoder not frozen yet: it is frozen after BC)."""
         names = {f.name for f in fields(TD3Config)} - {"freeze_encoder"}
         return TD3Config(**{n: getattr(self, n) for n in names})
+
+    def family_mix(self) -> tuple[tuple[str, int], ...]:
+        """The family buildings of the env mix: the first ``family_buildings`` train seeds of each family."""
+        from coopsar.families import FAMILIES, seeds_of
+
+        return tuple((f, s) for f in FAMILIES for s in seeds_of(f, "train", self.family_buildings))
+
+    def teacher(self, obs: dict) -> np.ndarray:
+        """The blend teacher's labels for a batch of observations, with this run's swept path."""
+        return blend_teacher(obs, half_width=self.teacher_half_width)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -144,6 +163,8 @@ class TrainConfig:
                 "see agents/guidance/weights/README.md, 'Tried and removed'"
             )
         d.pop("warmup_steps", None)
+        d.setdefault("family_buildings", 0)  # runs saved before issue 18's recipe
+        d.setdefault("teacher_half_width", 0.0)
         old_td3 = d.pop("td3", None)  # runs saved before the settings were one dataclass
         if old_td3 is not None:
             d.update({k: v for k, v in old_td3.items() if k != "freeze_encoder"})
@@ -185,6 +206,7 @@ class Trainer:
             cfg.envs_per_group,
             tuple(cfg.net.depth_shape),
             generated_seeds=(100 + cfg.seed * 2, 101 + cfg.seed * 2),
+            family_buildings=cfg.family_mix(),
         )
         use_threads(cfg.threads, numba=False)
         obs, _ = env.reset(seed=cfg.seed * 7919 + self.state["env_steps"])
@@ -257,7 +279,7 @@ class Trainer:
         teacher), storing every transition labelled with the teacher's action."""
         n = env.num_envs
         for _ in range(n_iters):
-            label = blend_teacher(obs).astype(np.float32)
+            label = self.cfg.teacher(obs).astype(np.float32)
             a = self.agent.act(obs_to_tensors(obs)).numpy().astype(np.float64)
             if teacher_share > 0.0:
                 use_t = self.rng.random(n) < teacher_share

@@ -42,18 +42,20 @@ def test_the_config_defaults_are_the_shipped_weights_command() -> None:
     """``coopsar train guidance`` with no options reproduces the weights README's command."""
     cfg = TrainConfig()
     shipped = {
-        "steps": 8000,
+        "steps": 14000,
         "seed": 0,
         "eval_every": 4000,
         "envs_per_group": 4,
-        "dagger_rounds": 3,
-        "bc_round_steps": 3000,
-        "bc_updates": 200,
+        "dagger_rounds": 4,
+        "bc_round_steps": 10000,
+        "bc_updates": 2000,
         "bc_batch": 64,
         "critic_updates": 100,
         "eval_runs_val": 2,
         "eval_runs_train": 1,
         "bc_weight": 1.0,
+        "family_buildings": 6,
+        "teacher_half_width": 0.45,
     }
     assert {k: getattr(cfg, k) for k in shipped} == shipped
     td3 = cfg.td3()
@@ -76,3 +78,20 @@ def test_a_run_made_with_a_removed_option_is_refused_by_name(removed: dict) -> N
     d = {**TrainConfig().to_dict(), **removed}
     with pytest.raises(ValueError, match="removed option"):
         TrainConfig.from_dict(d)
+
+
+def test_the_family_mix_takes_train_seeds_of_every_family_only() -> None:
+    from coopsar.families import FAMILIES, split_of
+
+    mix = TrainConfig(family_buildings=2).family_mix()
+    assert len(mix) == 2 * len(FAMILIES) and {f for f, _ in mix} == set(FAMILIES)
+    assert all(split_of(f, s) == "train" for f, s in mix)
+
+
+def test_a_config_saved_before_the_family_mix_resumes_as_it_was_run() -> None:
+    """A run made before issue 18's recipe had neither field; it must not pick up the new defaults."""
+    old = TrainConfig().to_dict()
+    old.pop("family_buildings")
+    old.pop("teacher_half_width")
+    cfg = TrainConfig.from_dict(old)
+    assert cfg.family_mix() == () and cfg.teacher_half_width == 0.0
