@@ -186,7 +186,7 @@ class CostTable:
             self._pred: NDArray[np.int32] | None = None
         else:
             self.cost, self._pred = self._dijkstra()
-            self.cost.flags.writeable = False  # shared by every mission on the graph (:func:`shared_table`)
+            self.cost.setflags(write=False)  # shared by every mission on the graph (:func:`shared_table`)
 
     def _dijkstra(self) -> tuple[NDArray[np.float64], NDArray[np.int32]]:
         g = self.graph
