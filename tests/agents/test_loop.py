@@ -166,6 +166,25 @@ class Rig:
         return [e["event"] for e in self.events.events]
 
 
+class FirstRequest:
+    """Answers the agent's first task request, whatever its id, with ``answer`` (then nothing).
+
+    The rig's loop runs from its constructor, before a test sets its reply: on a loaded
+    machine the first request can go out before that and stay unanswered, and a reply keyed
+    on ``request_id == 1`` would then never answer the retry (seen in the parallel suite).
+    """
+
+    def __init__(self, *answer: BaseModel) -> None:
+        self.answer = answer
+        self.sent = False
+
+    def __call__(self, msg: BaseModel) -> list[BaseModel]:
+        if not isinstance(msg, P.TaskRequest) or self.sent:
+            return []
+        self.sent = True
+        return [m.model_copy(update={"request_id": msg.request_id}) for m in self.answer]
+
+
 def wait(cond, timeout: float = 30.0) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -292,7 +311,7 @@ OUT_LEG = P.Assignment(
 
 def _fly_out_then_lose_the_server(rig: Rig) -> None:
     """Fly OUT_LEG past A, then close the ground station."""
-    rig.server.reply = lambda msg: [OUT_LEG] if isinstance(msg, P.TaskRequest) and msg.request_id == 1 else []
+    rig.server.reply = FirstRequest(OUT_LEG)
     assert wait(lambda: "A" in [e.get("node") for e in rig.events.events if e["event"] == "reached"], 30)
     rig.server.close()
 
@@ -316,11 +335,8 @@ def test_a_silent_autopilot_stops_commanding_is_reported_and_recovered(rig: Rig)
     """Issue 21: the autopilot's heartbeat stops mid-flight -> hover on recorded setpoints only,
     ``health`` with ``autopilot_lost`` at once; heartbeats back -> offboard again, the task goes on."""
 
-    def reply(msg: BaseModel) -> list[BaseModel]:
-        if isinstance(msg, P.TaskRequest) and msg.request_id == 1:
-            path = [pp("H1", 0, 0, 1), pp("A", 1.0, 0, 1), pp("T", 8.0, 0, 1)]
-            return [P.Assignment(assignment_id=1, mission_id="m", task="T", request_id=1, path=path, speed=0.6)]
-        return []
+    path = [pp("H1", 0, 0, 1), pp("A", 1.0, 0, 1), pp("T", 8.0, 0, 1)]
+    reply = FirstRequest(P.Assignment(assignment_id=1, mission_id="m", task="T", path=path, speed=0.6))
 
     def health() -> list[P.Health]:
         return [m for m in rig.server.messages if isinstance(m, P.Health)]
@@ -363,9 +379,11 @@ def test_a_blocked_edge_is_reported_and_the_replan_flown_from_the_edge_start() -
             speed=0.6,
         )
 
+        first_request = FirstRequest(first)
+
         def reply(msg: BaseModel) -> list[BaseModel]:
-            if isinstance(msg, P.TaskRequest) and msg.request_id == 1:
-                return [first.model_copy(update={"request_id": 1})]
+            if isinstance(msg, P.TaskRequest):
+                return first_request(msg)
             if isinstance(msg, P.Blocked):
                 rig.peer.east_limit = None
                 return [around]
@@ -394,12 +412,7 @@ def test_a_node_below_a_uav_the_floor_clearance_holds_up_is_reached_and_reported
             assignment_id=1, mission_id="m", task="T", path=[pp("H1", 0, 0, 1.2), pp("T", 1.5, 0, 0.85)], speed=0.6
         )
 
-        def reply(msg: BaseModel) -> list[BaseModel]:
-            if isinstance(msg, P.TaskRequest) and msg.request_id == 1:
-                return [task.model_copy(update={"request_id": 1})]
-            return []
-
-        rig.server.reply = reply
+        rig.server.reply = FirstRequest(task)
         assert wait(lambda: any(isinstance(m, P.Reached) and m.node == "T" for m in rig.server.messages), 40)
         (ev,) = [e for e in rig.events.events if e["event"] == "descent_blocked"]
         assert ev["node"] == "T" and 0.25 < ev["dz"] <= 0.5 and ev["floor_m"] < 1.15
