@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from coopsar.costs import CostModel
 from coopsar.graph import WaypointGraph
@@ -211,3 +213,72 @@ def test_packed_hits_on_held_arrays_match_delayed_trajectories() -> None:
         np.testing.assert_array_equal(fast, slow)
         verdicts.update(slow.tolist())
     assert verdicts == {True, False}  # both outcomes were exercised
+
+
+def _arrays_from_pieces(t: Trajectory) -> dict[str, np.ndarray]:
+    """The conflict arrays written out from the trajectory's own pieces and visits."""
+    pieces = t.pieces()
+    pos = np.array([v.position for v in t.visits], dtype=np.float64)
+    return {
+        "pos": pos,
+        "arrive": np.array([v.arrive for v in t.visits]),
+        "leave": np.array([v.leave for v in t.visits]),
+        "t0": np.array([p[0] for p in pieces], dtype=np.float64),
+        "t1": np.array([p[1] for p in pieces], dtype=np.float64),
+        "p0": np.array([p[2] for p in pieces], dtype=np.float64).reshape(-1, 3),
+        "p1": np.array([p[3] for p in pieces], dtype=np.float64).reshape(-1, 3),
+        "lo": pos.min(axis=0),
+        "hi": pos.max(axis=0),
+    }
+
+
+_coord = st.floats(-20.0, 20.0, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    p=st.tuples(_coord, _coord, st.floats(0.0, 3.0)), arrive=st.floats(0.0, 1e5), dwell=st.sampled_from([0.0, 0.5, 2.0])
+)
+def test_a_parked_stay_gets_the_arrays_of_its_pieces(
+    p: tuple[float, float, float], arrive: float, dwell: float
+) -> None:
+    # A one-visit trajectory's arrays are built directly (thousands at a mission start):
+    # the same values as from its pieces, with and without a dwell.
+    from gcs.conflicts import Visit, _arrays
+
+    t = Trajectory("parked", (Visit("N", p, arrive, arrive + dwell),))
+    got, want = _arrays(t), _arrays_from_pieces(t)
+    for name, value in want.items():
+        np.testing.assert_array_equal(getattr(got, name), value, err_msg=name)
+        assert getattr(got, name).shape == value.shape, name
+    assert got.edges == {}
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    stays=st.lists(st.tuples(_coord, _coord, st.floats(0.0, 40.0), st.booleans()), min_size=0, max_size=12),
+    box=st.tuples(_coord, _coord, st.floats(0.0, 6.0), st.floats(0.0, 6.0)),
+    t0=st.floats(0.0, 50.0),
+)
+def test_the_pack_keeps_exactly_the_trajectories_within_reach(
+    stays: list[tuple[float, float, float, bool]], box: tuple[float, float, float, float], t0: float
+) -> None:
+    # _near picks the others in one numpy pass; the rule, one trajectory at a time: not over
+    # before t0 (with the margins) and its bounding box within reach of the candidate's box.
+    from gcs.conflicts import _arrays, _near
+
+    cfg = ConflictConfig()
+    others = []
+    for k, (x, y, start, moving) in enumerate(stays):
+        nodes = {"a": (x, y, 1.0), "b": (x + 3.0, y - 1.0, 1.5)}
+        others.append(timed_path(f"o{k}", ["a", "b"] if moving else ["a"], nodes, 1.0, start, goal_dwell=2.0))
+    lo = np.array([box[0], box[1], 1.0])
+    hi = lo + np.array([box[2], box[3], 0.5])
+    reach = max(cfg.vertex_radius, cfg.min_separation)
+
+    def kept(o: Trajectory) -> bool:
+        a = _arrays(o)
+        gap = np.maximum(np.maximum(a.lo - hi, lo - a.hi), 0.0)
+        return o.end + cfg.time_margin_s + cfg.following_headway_s >= t0 and float(np.linalg.norm(gap)) <= reach
+
+    assert [o.uav_id for o, _ in _near(others, cfg, lo, hi, t0)] == [o.uav_id for o in others if kept(o)]
