@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from gcs.separation import (
@@ -120,6 +120,7 @@ height = st.floats(0.0, 3.0, allow_nan=False)
 
 
 @given(coord, coord, height, speed, speed, coord, coord, height, speed, speed)
+@example(0.0, 0.9375, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0)  # 0.9375 m: inside the margin, not touching
 def test_random_pairs_obey_the_geometry(ax, ay, az, avx, avy, bx, by, bz, bvx, bvy) -> None:
     a = track("a", (ax, ay, az), (avx, avy, 0.0))
     b = track("b", (bx, by, bz), (bvx, bvy, 0.0))
@@ -136,7 +137,7 @@ def test_random_pairs_obey_the_geometry(ax, ay, az, avx, avy, bx, by, bz, bvx, b
     if enc is None or not moving:
         assert not d.hold
     elif len(moving) == 1:
-        touching = enc.min_distance_m < 2 * R + CFG.margin_m / 3
+        touching = enc.min_distance_m < 2 * R + CFG.pass_m  # the room to pass one that cannot be held
         assert list(d.hold) == ([moving[0].uav_id] if touching else [])
     else:
         (who,) = d.hold
