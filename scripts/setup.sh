@@ -52,4 +52,8 @@ pip_quiet -c constraints.txt "torch==2.13.0"
 echo "setup: coopsar and its locked dependencies (constraints.txt)"
 pip_quiet -c constraints.txt -e ".[dev]"
 .venv/bin/python -m pip check -q >/dev/null || { .venv/bin/python -m pip check; exit 1; }
+# The planner's numba kernels compile once per machine into their disk cache (about 10 s),
+# here rather than inside the first mission's first plan.
+echo "setup: compiling the planner's kernels"
+.venv/bin/python -c "from gcs.allocation.ruin_recreate import warm_up; warm_up()"
 echo "setup: ready (.venv)"

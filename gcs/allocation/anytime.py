@@ -10,17 +10,19 @@ each skipped once the deadline has passed:
 2. ``auction-bundles``: the bundle auction's routes for the whole problem (milliseconds).
 3. Whole missions simulated with each classical baseline (``greedy``, ``matching``,
    ``auction``); each mission's routes are a plan, so the result is never worse than the
-   best baseline run from the same state. Then ``+ls``: local search (relocate, swap
-   between UAVs, 2-opt) on the best of them, for at most :data:`QUICK_LS_SHARE` of the
-   time left (a third of that for deadlines over :data:`SHORT_DEADLINE_S`).
-4. ``gat``: a whole mission with the GAT's greedy decoding; ``gat-sample``: sampled GAT
-   missions at the weights' temperature (at most :data:`SAMPLE_SHARE` of the budget).
-5. ``+ls`` on the best plan not polished yet (at most :data:`LOCAL_SEARCH_SHARE`): a GAT
-   plan worse than the polished baseline often polishes to a better one.
-6. On small problems (up to :func:`reference.exact_limit` tasks) the ``exact`` Held-Karp
-   DP runs right after stage 3 with :data:`EXACT_SHARE` of the time left and ends the
-   search with the optimum when it finishes in time; on larger ones ``ortools`` gets the
-   time left at the end, warm-started from the best plan.
+   best baseline run from the same state.
+4. On small problems (up to :func:`reference.exact_limit` tasks) the ``exact`` Held-Karp
+   DP with :data:`EXACT_SHARE` of the time left; it ends the search with the optimum when
+   it finishes in time.
+5. ``gat``: a whole mission with the GAT's greedy decoding, one more start.
+6. ``+rr``: ruin and recreate (:mod:`gcs.allocation.ruin_recreate`) from the best plan so
+   far for the rest of the deadline, each improvement emitted as it is found (at most every
+   :data:`EMIT_EVERY_S`).
+
+Why no OR-Tools and no sampled GAT missions (the stages before 2026-12-18): on 8 unseen
+5 x 50 instances, ruin and recreate for 0.5 s from the auction's bundles came out 4.0 %
+below OR-Tools' guided local search given 5 s per setting (never above it), and on 3 x 20
+and 2 x 10 within 0.3 % of it; with one second it leaves neither anything to add.
 
 Plans are compared by makespan, then total cost, in the units of the matrix (metres or
 seconds, :mod:`coopsar.costs`).
@@ -41,23 +43,11 @@ from gcs.allocation.instance import AllocationInstance
 
 EXACT_SHARE = 0.6
 """Share of the time left given to the exact DP on small problems, tried right after the
-classical plans: when it finishes the optimum is returned at once, else the learned stages
-get the rest."""
+classical plans: when it finishes the optimum is returned at once, else ruin and recreate
+gets the rest."""
 
-SAMPLE_SHARE = 0.15
-"""Largest share of the budget spent on sampled GAT missions."""
-
-SAMPLES = 16
-"""Most sampled GAT missions per request."""
-
-QUICK_LS_SHARE = 0.3
-"""Largest share of the remaining budget for polishing the best classical plan (before the GAT);
-a third of it for deadlines over :data:`SHORT_DEADLINE_S`, which leave the GAT time to run."""
-
-SHORT_DEADLINE_S = 0.2
-
-LOCAL_SEARCH_SHARE = 0.5
-"""Largest share of the remaining budget spent on local search before the exact stage."""
+EMIT_EVERY_S = 0.02
+"""Least time between two improvements emitted by the ruin-and-recreate stage."""
 
 _EPS = 1e-9
 
@@ -217,7 +207,6 @@ def search(
     deadline_s: float,
     emit: Callable[[PlanResult], None],
     gat: Any | None = None,
-    samples: int = SAMPLES,
 ) -> PlanResult:
     """Run the stages of the module docstring until ``deadline_s`` seconds have passed.
 
@@ -227,14 +216,12 @@ def search(
         emit: called with the first decision and with every better complete plan.
         gat: a loaded :class:`~gcs.allocation.gat_allocator.GATAllocator`, or None to skip
             the learned stages.
-        samples: most sampled GAT missions.
 
     Returns:
         The best complete plan (the auction's bundles at least: that stage always runs).
     """
     from gcs.allocation.auction import AuctionAllocator
-    from gcs.allocation.local_search import improve
-    from gcs.allocation.reference import SolveTimeout, exact_limit, solve_exact, solve_ortools
+    from gcs.allocation.reference import SolveTimeout, exact_limit, solve_exact
     from gcs.allocation.registry import make_allocator
 
     t0 = time.perf_counter()
@@ -249,17 +236,6 @@ def search(
     def left() -> float:
         return end - time.perf_counter()
 
-    def polish(share: float) -> None:
-        """Local search, for at most ``share`` of the time left, on the best plan not yet polished."""
-        fresh = [c for c in best.seen if not c.method.endswith("+ls")]
-        if left() <= 0 or not fresh:
-            return
-        start = min(fresh, key=PlanResult.key)
-        best.seen.remove(start)
-        stop = time.perf_counter() + share * left()
-        routes = improve(problem.dist, n, start.routes, problem.offsets, deadline=stop)
-        best.offer(make_result(problem, routes, f"{start.method}+ls", t0))
-
     decision = first_decision(problem, gat)
     if decision is not None:
         emit(PlanResult(decision, float("inf"), float("inf"), "gat", time.perf_counter() - t0, complete=False))
@@ -270,10 +246,8 @@ def search(
         routes = fly(make_allocator(name), problem, end)
         if routes is not None:
             best.offer(make_result(problem, routes, name, t0))
-    polish(QUICK_LS_SHARE if deadline_s <= SHORT_DEADLINE_S else QUICK_LS_SHARE / 3)
-    st, tt = problem.dist[:n, n:], problem.dist[n:, n:]
-    small = m <= exact_limit(n)
-    if small and left() > 0:
+    if m <= exact_limit(n) and left() > 0:
+        st, tt = problem.dist[:n, n:], problem.dist[n:, n:]
         try:
             plan = solve_exact(st, tt, problem.offsets, deadline=time.perf_counter() + EXACT_SHARE * left())
             best.offer(make_result(problem, plan.routes, "exact", t0))
@@ -285,24 +259,27 @@ def search(
         routes = fly(gat, problem, end)
         if routes is not None:
             best.offer(make_result(problem, routes, "gat", t0))
-    if gat is not None and n > 1:
-        from gcs.allocation.gat_allocator import GATAllocator
-
-        sampler = GATAllocator(gat.net, sample=True, seed=0, temperature=gat.temperature)
-        stop = min(end, time.perf_counter() + SAMPLE_SHARE * max(left(), 0.0))
-        for _ in range(samples):
-            if time.perf_counter() >= stop:
-                break
-            routes = fly(sampler, problem, stop)
-            if routes is not None:
-                best.offer(make_result(problem, routes, "gat-sample", t0))
-    polish(LOCAL_SEARCH_SHARE)
-    if not small and left() > 0.2:
-        assert best.plan is not None
-        settings = ((1, 1.0),) if left() < 1.0 else ((1, 1.0), (10, 1.0))
-        per = (left() - 0.1) / len(settings)
-        plan = solve_ortools(st, tt, problem.offsets, per, settings, initial=best.plan.routes)
-        if plan.method != "warm-start":
-            best.offer(make_result(problem, plan.routes, plan.method, t0))
+    if left() > 0:
+        _ruin_and_recreate(problem, best, end, t0)
     assert best.plan is not None
     return best.plan
+
+
+def _ruin_and_recreate(problem: PlanProblem, best: _Best, end: float, t0: float) -> None:
+    """Stage 6: improve the incumbent until ``end``, offering each better plan on the way."""
+    from gcs.allocation import ruin_recreate
+
+    assert best.plan is not None
+    method = f"{best.plan.method}+rr"
+    last = [0.0]
+
+    def better(routes: list[list[int]]) -> None:
+        now = time.perf_counter()
+        if now - last[0] >= EMIT_EVERY_S:
+            last[0] = now
+            best.offer(make_result(problem, routes, method, t0))
+
+    routes = ruin_recreate.search(
+        problem.dist, problem.n_uavs, best.plan.routes, problem.offsets, end, on_better=better
+    )
+    best.offer(make_result(problem, routes, method, t0))

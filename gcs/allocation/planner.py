@@ -96,7 +96,7 @@ def _worker_main(conn: Connection, weights: str | None, use_gat: bool, nice: int
     import os
 
     from coopsar.threads import use_threads
-    from gcs.allocation import anytime
+    from gcs.allocation import anytime, ruin_recreate
 
     if nice > 0:
         with contextlib.suppress(OSError, AttributeError):  # not every platform has nice
@@ -112,6 +112,7 @@ def _worker_main(conn: Connection, weights: str | None, use_gat: bool, nice: int
             error = f"{type(exc).__name__}: {exc}"
     warm = PlanProblem(np.array([[0.0, 1.0, 2.0], [1.0, 0.0, 1.0], [2.0, 1.0, 0.0]]), 1, np.zeros(1), np.ones(1, bool))
     anytime.search(warm, 0.5, lambda _r: None, gat)
+    ruin_recreate.warm_up()
     conn.send(("ready", 0, {"gat": gat is not None, "error": error}))
     while True:
         try:
