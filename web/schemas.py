@@ -200,7 +200,7 @@ class MissionReport(MissionOut):
     makespan_m: float
     methods: dict[str, int] = Field(
         default_factory=dict,
-        description="Completed task assignments per method that chose them (exact, gat+ls, greedy, override...).",
+        description="Completed task assignments per method that chose them (exact, gat+rr, greedy, override...).",
     )
     cost_model: str = Field("distance", description="The mission's cost model: distance (metres) or time (seconds).")
 

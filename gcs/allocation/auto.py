@@ -47,7 +47,7 @@ class AllocationResult:
     Attributes:
         assignment: the task of each UAV row (``IDLE`` for none), as ``allocate`` returns.
         methods: per UAV row, the method whose plan gave its task (None: no task given),
-            e.g. ``exact``, ``gat+ls``, ``ortools(c=1,lambda=1.0)``, ``fallback:last-plan``.
+            e.g. ``exact``, ``auction+rr``, ``gat+rr``, ``fallback:last-plan``.
         planned: True when this decision asked the planner for a new plan.
         fallback: the reason when the planner could not deliver a plan (None otherwise).
     """

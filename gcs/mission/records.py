@@ -165,7 +165,7 @@ class AssignmentRecord:
         hold_s: take-off delay added by conflict resolution.
         rerouted: True when conflict resolution picked a longer path.
         method: what chose the task: the allocator's name (``greedy``, ``gat``...) or, for
-            ``auto``, the planner stage whose plan it came from (``exact``, ``gat+ls``,
+            ``auto``, the planner stage whose plan it came from (``exact``, ``gat+rr``,
             ``ortools(...)``, ``fallback:last-plan``...); ``override:nearest`` when the
             mission replaced the allocator's choice; None for returns.
     """
