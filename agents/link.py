@@ -46,6 +46,7 @@ from coopsar.protocol import (
     MAX_SCAN_SEQ,
     PROTOCOL_VERSION,
     SCAN_RETRY_CODES,
+    SENSOR_LIDAR,
     Error,
     Hello,
     LinkReport,
@@ -233,8 +234,14 @@ class GcsLink:
             self._telemetry = message
         self._kick()
 
-    def send_scan(self, points: ArrayLike, pose: tuple[float, float, float, float], stamp: float) -> int:
+    def send_scan(
+        self, points: ArrayLike, pose: tuple[float, float, float, float], stamp: float, sensor: int = SENSOR_LIDAR
+    ) -> int:
         """Buffer a body-frame point cloud for sending until acknowledged. Returns its ``seq``.
+
+        ``sensor`` marks the frame (:data:`~coopsar.protocol.SENSOR_LIDAR` sweeps, or
+        :data:`~coopsar.protocol.SENSOR_DEPTH` camera points): both share this link's one
+        ``seq`` space, buffer and acknowledgement, so nothing acknowledged is lost either way.
 
         Raises:
             ProtocolError: when the points do not fit a scan frame (shape or count), or
@@ -243,7 +250,7 @@ class GcsLink:
         pts = np.asarray(points, dtype=np.float32)
         with self._lock:
             seq = self._next_seq()
-            data = encode_scan(ScanFrame(self.config.uav_id, seq, float(stamp), tuple(map(float, pose)), pts))
+            data = encode_scan(ScanFrame(self.config.uav_id, seq, float(stamp), tuple(map(float, pose)), pts, sensor))
             self._seq = seq + 1
             self._pending[seq] = _PendingScan(data)
             self._pending_bytes += len(data)
@@ -426,7 +433,7 @@ class GcsLink:
         f = decode_scan(p.data, max_bytes=len(p.data))
         seq = self._next_seq()
         self._seq = seq + 1
-        data = encode_scan(ScanFrame(f.uav_id, seq, f.stamp, f.pose, f.points))
+        data = encode_scan(ScanFrame(f.uav_id, seq, f.stamp, f.pose, f.points, f.sensor))
         self._pending[seq] = _PendingScan(data, renumbered=p.renumbered + 1)
         self._pending_bytes += len(data)
         self.stats.scans_renumbered += 1

@@ -5,10 +5,13 @@ One websocket per UAV carries two kinds of frame:
 * **text frames**: one JSON object each, a typed message with a ``type`` field. The UAV
   opens with :class:`Hello` (its id, its link token and :data:`PROTOCOL_VERSION`); the
   server answers :class:`Welcome` or an :class:`Error` with ``fatal=True`` and closes.
-* **binary frames**: LiDAR scans in the format of :func:`encode_scan` / :func:`decode_scan`
+* **binary frames**: scans in the format of :func:`encode_scan` / :func:`decode_scan`
   (a 44-byte little-endian header, the UAV id, then ``count * 3`` float32 body-frame
-  points). The server acknowledges each with :class:`ScanAck` carrying its ``seq`` once the
-  scan is durably stored (``duplicate=True`` when an identical copy already was), or
+  points), each marked by the sensor that took it (:data:`SENSOR_LIDAR`: a 3-D LiDAR
+  sweep, the map's input; :data:`SENSOR_DEPTH`: forward depth-camera points, for the
+  search only). Both sensors share the UAV's one ``seq`` space and its acknowledgement.
+  The server acknowledges each with :class:`ScanAck` carrying its ``seq`` once the scan is
+  durably stored (``duplicate=True`` when an identical copy already was), or
   refuses it with an :class:`Error` whose ``seq`` names the scan (never both).
 
 Scan sequence numbers are 64-bit and never wrap: :data:`MAX_SCAN_SEQ` (2^63-1, what an
@@ -51,9 +54,10 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
-PROTOCOL_VERSION = 3
+PROTOCOL_VERSION = 4
 """Version the UAV states in its hello; the server refuses any other.
 
+4: scan format 3, the header's sensor byte (depth-camera points besides LiDAR sweeps).
 3: the ``abandoned`` message (a UAV's own failsafe gave up its assignment). 2: scan ``seq``
 widened to u64 (scan format 2), ``scan_ack.duplicate``, ``error.seq`` and the
 ``link_report`` message. 1: the first version (u32 ``seq``)."""
@@ -74,10 +78,19 @@ MAX_SCAN_POINTS = 200_000
 """Largest point count one scan frame may carry."""
 
 SCAN_MAGIC = b"CSCN"
-SCAN_VERSION = 2
-_SCAN_HEADER = struct.Struct("<4sBBHQdffffI")
+SCAN_VERSION = 3
+"""Scan format. 3: the first reserved byte is the sensor (:data:`SENSORS`). 2: u64 ``seq``."""
+_SCAN_HEADER = struct.Struct("<4sBBBBQdffffI")
 SCAN_HEADER_BYTES = _SCAN_HEADER.size
-"""Header: magic, version, id length, reserved, seq (u64), stamp (f64 s), x, y, z, yaw (f32), count (u32)."""
+"""Header: magic, version, id length, sensor (u8), reserved (u8, 0), seq (u64), stamp (f64 s),
+x, y, z, yaw (f32), count (u32)."""
+
+SENSOR_LIDAR = 0
+"""A 3-D LiDAR sweep: the map's input (merged) and the search's."""
+SENSOR_DEPTH = 1
+"""Forward depth-camera points (back-projected, thinned): the search's input only, never merged."""
+SENSORS = {SENSOR_LIDAR: "lidar", SENSOR_DEPTH: "depth"}
+"""Sensor byte -> name."""
 
 MAX_SCAN_SEQ = 2**63 - 1
 """Largest scan sequence number (fits a signed 64-bit integer, as SQLite stores it)."""
@@ -526,7 +539,7 @@ def path_points(nodes: list[str], position: Callable[[str], Sequence[float]]) ->
 
 @dataclass(frozen=True)
 class ScanFrame:
-    """One LiDAR scan: body-frame points and the pose they were taken at.
+    """One scan: body-frame points, the pose they were taken at and the sensor that took them.
 
     Attributes:
         uav_id: the sending UAV.
@@ -535,6 +548,7 @@ class ScanFrame:
         stamp: UAV clock when the scan was taken, seconds.
         pose: ``(x, y, z, yaw)`` of the body in the world frame.
         points: ``(K, 3)`` float32 points in the body frame (x forward, y left, z up).
+        sensor: :data:`SENSOR_LIDAR` (default) or :data:`SENSOR_DEPTH`.
     """
 
     uav_id: str
@@ -542,6 +556,7 @@ class ScanFrame:
     stamp: float
     pose: tuple[float, float, float, float]
     points: NDArray[np.float32]
+    sensor: int = SENSOR_LIDAR
 
 
 def encode_scan(frame: ScanFrame) -> bytes:
@@ -560,8 +575,12 @@ def encode_scan(frame: ScanFrame) -> bytes:
         raise ProtocolError("bad_frame", f"points must be (K, 3), got {pts.shape}")
     if len(pts) > MAX_SCAN_POINTS:
         raise ProtocolError("oversized", f"{len(pts)} points exceed the {MAX_SCAN_POINTS}-point limit")
+    if frame.sensor not in SENSORS:
+        raise ProtocolError("bad_frame", f"unknown sensor {frame.sensor!r}; known: {_sensor_list()}")
     x, y, z, yaw = (float(v) for v in frame.pose)
-    header = _SCAN_HEADER.pack(SCAN_MAGIC, SCAN_VERSION, len(uid), 0, frame.seq, frame.stamp, x, y, z, yaw, len(pts))
+    header = _SCAN_HEADER.pack(
+        SCAN_MAGIC, SCAN_VERSION, len(uid), frame.sensor, 0, frame.seq, frame.stamp, x, y, z, yaw, len(pts)
+    )
     return header + uid + pts.tobytes()
 
 
@@ -576,7 +595,7 @@ def decode_scan(data: bytes, max_bytes: int = MAX_SCAN_BYTES) -> ScanFrame:
         if len(data) > max_bytes:
             raise ProtocolError("oversized", f"scan frame of {len(data)} bytes exceeds the {max_bytes}-byte limit")
         raise ProtocolError("bad_frame", f"scan frame of {len(data)} bytes is shorter than its header")
-    magic, version, id_len, _reserved, seq, stamp, x, y, z, yaw, count = _SCAN_HEADER.unpack_from(data)
+    magic, version, id_len, sensor, _reserved, seq, stamp, x, y, z, yaw, count = _SCAN_HEADER.unpack_from(data)
     known = seq if magic == SCAN_MAGIC and version == SCAN_VERSION else None
 
     def refuse(code: str, message: str) -> ProtocolError:
@@ -587,7 +606,13 @@ def decode_scan(data: bytes, max_bytes: int = MAX_SCAN_BYTES) -> ScanFrame:
     if magic != SCAN_MAGIC:
         raise refuse("bad_frame", f"bad magic {magic!r}, expected {SCAN_MAGIC!r}")
     if version != SCAN_VERSION:
-        raise refuse("bad_frame", f"scan format version {version}, expected {SCAN_VERSION}")
+        raise refuse(
+            "bad_frame",
+            f"scan format version {version}, expected {SCAN_VERSION} (protocol {PROTOCOL_VERSION}: format 3 "
+            "carries the sensor byte; update the agent)",
+        )
+    if sensor not in SENSORS:
+        raise refuse("bad_frame", f"unknown sensor {sensor} in scan header; known: {_sensor_list()}")
     if seq > MAX_SCAN_SEQ:
         raise refuse("bad_frame", f"seq {seq} exceeds the largest scan sequence number 2^63-1 (seq never wraps)")
     if id_len == 0:
@@ -607,4 +632,8 @@ def decode_scan(data: bytes, max_bytes: int = MAX_SCAN_BYTES) -> ScanFrame:
     points = np.frombuffer(data, dtype="<f4", count=count * 3, offset=SCAN_HEADER_BYTES + id_len).reshape(count, 3)
     if not np.isfinite(points).all():
         raise refuse("bad_frame", "points contain NaN or infinity")
-    return ScanFrame(uav_id=uav_id, seq=seq, stamp=stamp, pose=pose, points=points.astype(np.float32))
+    return ScanFrame(uav_id=uav_id, seq=seq, stamp=stamp, pose=pose, points=points.astype(np.float32), sensor=sensor)
+
+
+def _sensor_list() -> str:
+    return ", ".join(f"{k} {v}" for k, v in SENSORS.items())

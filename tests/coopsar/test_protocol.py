@@ -126,13 +126,14 @@ points_strategy = st.integers(0, 64).flatmap(
     stamp=finite,
     pose=st.tuples(finite, finite, finite, finite),
     pts=points_strategy,
+    sensor=st.sampled_from(sorted(p.SENSORS)),
 )
-def test_scan_round_trip(uav: str, seq: int, stamp: float, pose: tuple, pts: np.ndarray) -> None:
-    frame = p.ScanFrame(uav_id=uav, seq=seq, stamp=stamp, pose=pose, points=pts)
+def test_scan_round_trip(uav: str, seq: int, stamp: float, pose: tuple, pts: np.ndarray, sensor: int) -> None:
+    frame = p.ScanFrame(uav_id=uav, seq=seq, stamp=stamp, pose=pose, points=pts, sensor=sensor)
     data = p.encode_scan(frame)
     assert len(data) == p.SCAN_HEADER_BYTES + len(uav.encode()) + 12 * len(pts)
     back = p.decode_scan(data)
-    assert (back.uav_id, back.seq, back.stamp) == (uav, seq, stamp)
+    assert (back.uav_id, back.seq, back.stamp, back.sensor) == (uav, seq, stamp, sensor)
     np.testing.assert_allclose(back.pose, np.float32(pose))
     assert back.points.dtype == np.float32
     np.testing.assert_array_equal(back.points, pts)
@@ -145,10 +146,43 @@ def _frame(n: int = 4) -> bytes:
 
 def test_scan_header_layout() -> None:
     data = _frame()
-    magic, version, id_len, _r, seq, stamp, x, y, z, yaw, count = struct.unpack_from("<4sBBHQdffffI", data)
-    assert (magic, version, id_len, seq, stamp, count) == (b"CSCN", 2, 4, 7, 1.5, 4)
+    magic, version, id_len, sensor, _r, seq, stamp, x, y, z, yaw, count = struct.unpack_from("<4sBBBBQdffffI", data)
+    assert (magic, version, id_len, sensor, seq, stamp, count) == (b"CSCN", 3, 4, p.SENSOR_LIDAR, 7, 1.5, 4)
     assert (x, y, z, yaw) == (1.0, 2.0, 3.0, 0.5)
     assert p.SCAN_HEADER_BYTES == 44
+    depth = p.encode_scan(p.ScanFrame("uav1", 8, 1.5, (1.0, 2.0, 3.0, 0.5), np.zeros((2, 3), np.float32), 1))
+    assert depth[6] == p.SENSOR_DEPTH == 1 and depth[7] == 0  # the sensor byte, then the reserved one
+
+
+def test_scan_version_step() -> None:
+    """Protocol 4 speaks scan format 3 (the sensor byte); a format-2 frame (protocol 3's, whose
+    byte 6 was reserved) is refused by name, with its seq, and so is an unknown sensor."""
+    assert (p.PROTOCOL_VERSION, p.SCAN_VERSION) == (4, 3)
+    old = bytearray(_frame())
+    old[4] = 2
+    with pytest.raises(p.ProtocolError) as exc:
+        p.decode_scan(bytes(old))
+    assert exc.value.code == "bad_frame" and exc.value.seq is None
+    assert "scan format version 2, expected 3" in exc.value.message and "sensor" in exc.value.message
+    bad = bytearray(_frame())
+    bad[6] = 7
+    with pytest.raises(p.ProtocolError) as exc:
+        p.decode_scan(bytes(bad))
+    assert exc.value.code == "bad_frame" and exc.value.seq == 7 and "unknown sensor 7" in exc.value.message
+    with pytest.raises(p.ProtocolError, match="unknown sensor 2"):
+        p.encode_scan(p.ScanFrame("uav1", 1, 0.0, (0, 0, 0, 0), np.zeros((1, 3), np.float32), 2))
+
+
+@given(sensor=st.integers(0, 255), reserved=st.integers(0, 255))
+def test_sensor_byte_decides_acceptance(sensor: int, reserved: int) -> None:
+    """Any header byte pair decodes iff the sensor is known (the reserved byte is not read)."""
+    data = bytearray(_frame())
+    data[6], data[7] = sensor, reserved
+    if sensor in p.SENSORS:
+        assert p.decode_scan(bytes(data)).sensor == sensor
+    else:
+        with pytest.raises(p.ProtocolError, match=f"unknown sensor {sensor}"):
+            p.decode_scan(bytes(data))
 
 
 @pytest.mark.parametrize(

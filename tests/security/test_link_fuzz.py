@@ -115,7 +115,7 @@ def _scan_garbage(r: random.Random) -> bytes:
 
 def _scan_bad_header(r: random.Random) -> bytes:
     count = r.choice([0xFFFFFFFF, 10, proto.MAX_SCAN_POINTS + 1])
-    head = struct.pack("<4sBBHQdffffI", proto.SCAN_MAGIC, proto.SCAN_VERSION, 4, 0, r.randrange(2**63), 0.0,
+    head = struct.pack("<4sBBBBQdffffI", proto.SCAN_MAGIC, proto.SCAN_VERSION, 4, 0, 0, r.randrange(2**63), 0.0,
                        0, 0, 0, 0, count)  # fmt: skip
     return head + b"uav1" + b"\x00" * r.randrange(0, 64)
 
