@@ -7,6 +7,7 @@ from typing import Literal
 
 from agents.blocked import BlockedConfig
 from agents.path import FollowConfig
+from coopsar.depthcloud import DepthPointsConfig
 
 
 @dataclass(frozen=True)
@@ -70,7 +71,10 @@ class LoopConfig:
         footprint_radius: radius of the floor patch under the airframe the ledge rule looks at, metres.
         down_hfov_deg, down_vfov_deg: the downward camera's field of view (D455: 87 x 58 degrees).
         depth_hfov_deg, depth_vfov_deg: the forward depth camera's field of view, for the
-            braking rule's obstacle points (D455: 87 x 58 degrees).
+            braking rule's obstacle points and the depth stream (D455: 87 x 58 degrees).
+        depth_stream: the depth-camera points sent to the ground station for the search
+            (:mod:`coopsar.depthcloud`: range, thinning, mount offset, ``rate_hz``; 0 Hz:
+            off); its field of view is ``depth_hfov_deg`` / ``depth_vfov_deg``.
         blocked: when an edge without progress is reported blocked (:mod:`agents.blocked`).
         health_min_s: at most one ``health`` message this often, seconds (vehicle time).
         guided_takeoff_timeout_s: ArduPilot: vehicle seconds the NAV_TAKEOFF may take
@@ -128,6 +132,7 @@ class LoopConfig:
     down_vfov_deg: float = 58.0
     depth_hfov_deg: float = 87.0
     depth_vfov_deg: float = 58.0
+    depth_stream: DepthPointsConfig = field(default_factory=DepthPointsConfig)
     blocked: BlockedConfig = field(default_factory=BlockedConfig)
     health_min_s: float = 1.0
     guided_takeoff_timeout_s: float = 30.0

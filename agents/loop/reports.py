@@ -1,7 +1,9 @@
-"""What the onboard loop sends up besides the phases' own messages: telemetry, health, LiDAR sweeps."""
+"""What the onboard loop sends up besides the phases' own messages: telemetry, health, LiDAR
+sweeps (the map's and the search's input) and depth-camera points (the search's only)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import TYPE_CHECKING
 
@@ -10,6 +12,7 @@ import numpy as np
 from agents.autopilot import Telemetry
 from agents.loop.state import Phase
 from coopsar import protocol as P
+from coopsar.depthcloud import depth_points
 
 if TYPE_CHECKING:
     from agents.loop.onboard import OnboardLoop
@@ -22,11 +25,15 @@ class Reports:
         self.loop = loop
         self._next_telemetry_t = 0.0
         self._next_scan_t = 0.0
+        self._next_depth_t = 0.0
+        c = loop.cfg
+        self._depth = dataclasses.replace(c.depth_stream, hfov_deg=c.depth_hfov_deg, vfov_deg=c.depth_vfov_deg)
         self._health_sent: tuple[int, int, int, bool] = (0, 0, 0, False)
         self._next_health_t = 0.0
 
     def send(self, tel: Telemetry) -> None:
-        """Telemetry at ``telemetry_hz``, health when a counter grew, a LiDAR sweep at ``scan_hz``."""
+        """Telemetry at ``telemetry_hz``, health when a counter grew, a LiDAR sweep at ``scan_hz``,
+        depth-camera points at ``depth_stream.rate_hz``."""
         lp = self.loop
         t = lp.now
         e = lp.est
@@ -57,6 +64,24 @@ class Reports:
                 pts = pts[::step]
             pts = np.asarray(pts, dtype=np.float32) + np.asarray(lp.cfg.lidar_offset, dtype=np.float32)
             lp.link.send_scan(pts, self.odometry_pose(), f.t)
+        self.maybe_depth(t)
+
+    def maybe_depth(self, t: float) -> None:
+        """Send the forward depth image's points (:func:`coopsar.depthcloud.depth_points`) when due.
+
+        They go as :data:`~coopsar.protocol.SENSOR_DEPTH` frames through the same buffer,
+        ``seq`` space and acknowledgement as the LiDAR sweeps. Not on the ground (the pad
+        and the floor under it are all the camera sees there), and an image with nothing
+        within range sends nothing.
+        """
+        lp = self.loop
+        rate = self._depth.rate_hz
+        if rate <= 0.0 or t < self._next_depth_t or lp.phase == Phase.GROUND:
+            return
+        self._next_depth_t = t + 1.0 / rate
+        pts = depth_points(lp.frame.depth, self._depth)
+        if len(pts):
+            lp.link.send_scan(pts, self.odometry_pose(), lp.frame.t, P.SENSOR_DEPTH)
 
     def maybe_health(self, t: float, force: bool = False) -> None:
         """Send the health counters when one grew (at most every ``health_min_s``, unless ``force``)."""
