@@ -5,6 +5,11 @@ plain dict the server used to keep, but every mission with scans in the
 :class:`gcs.scanlog.ScanLog` is in it, also after a restart: its builder is rebuilt by
 replaying the stored scans, eagerly (:meth:`restore`, at start-up, for the missions that
 are live) or on first access (a finished mission someone looks at).
+
+That builder holds the LiDAR sweeps only: it is what the map merge, the map routes and the
+3-D scene read. A mission's depth-camera points (frames marked
+:data:`coopsar.protocol.SENSOR_DEPTH`) go to its :meth:`MissionClouds.depth` builder, for
+the search; :meth:`MissionClouds.add` routes a frame by its sensor, live and on replay alike.
 """
 
 from __future__ import annotations
@@ -15,7 +20,8 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-from gcs.mapping.ingest import MapBuilder
+from coopsar.protocol import ScanFrame
+from gcs.mapping.ingest import DepthBuilder, MapBuilder, SensorClouds
 from gcs.scanlog import ReplayStats, ScanLog
 
 log = logging.getLogger(__name__)
@@ -23,13 +29,15 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Restored:
-    """What replaying one mission's scans gave: scans applied, unreadable rows, points, seconds."""
+    """What replaying one mission's scans gave: scans applied, unreadable rows, LiDAR points,
+    seconds, and the depth-camera points (the search's, not the map's)."""
 
     mission_id: str
     scans: int
     unreadable: int
     points: int
     seconds: float
+    depth_points: int = 0
 
 
 class MissionClouds:
@@ -42,6 +50,7 @@ class MissionClouds:
     def __init__(self, scans: ScanLog) -> None:
         self.scans = scans
         self._builders: dict[str, MapBuilder] = {}
+        self._depth: dict[str, DepthBuilder] = {}
         self._on_disk: set[str] = set(scans.missions())
         self._lock = threading.RLock()
         self.restored: dict[str, Restored] = {}
@@ -49,17 +58,40 @@ class MissionClouds:
     def restore(self, mission_id: str) -> Restored:
         """Rebuild a mission's clouds from disk (replacing what memory holds)."""
         t0 = time.perf_counter()
-        b = MapBuilder()
+        c = SensorClouds()
         stats: list[ReplayStats] = []
         for f in self.scans.replay(mission_id, stats):
-            b.add_scan(f.uav_id, f.seq, f.pose, f.points, check_seq=False)
-        points = sum(b.point_count(u) for u in b.uav_ids())
-        r = Restored(mission_id, stats[0].scans, stats[0].unreadable, points, time.perf_counter() - t0)
+            c.add_scan(f.sensor, f.uav_id, f.seq, f.pose, f.points, check_seq=False)
+        points = sum(c.lidar.point_count(u) for u in c.lidar.uav_ids())
+        depth = sum(c.depth.point_count(u) for u in c.depth.uav_ids())
+        r = Restored(mission_id, stats[0].scans, stats[0].unreadable, points, time.perf_counter() - t0, depth)
         with self._lock:
-            self._builders[mission_id] = b
+            self._builders[mission_id] = c.lidar
+            self._depth[mission_id] = c.depth
             self.restored[mission_id] = r
-        log.info("scans of %s restored: %d scans, %d points in %.2f s", mission_id, r.scans, r.points, r.seconds)
+        log.info(
+            "scans of %s restored: %d scans, %d points (%d depth) in %.2f s",
+            mission_id,
+            r.scans,
+            r.points,
+            r.depth_points,
+            r.seconds,
+        )
         return r
+
+    def add(self, mission_id: str, frame: ScanFrame) -> None:
+        """Apply one stored scan frame to the mission's clouds of its sensor (thread-safe)."""
+        c = SensorClouds(self.builder(mission_id), self.depth(mission_id))
+        c.add_scan(frame.sensor, frame.uav_id, frame.seq, frame.pose, frame.points, check_seq=False)
+
+    def depth(self, mission_id: str) -> DepthBuilder:
+        """The mission's depth-camera clouds (loaded from disk with the LiDAR's, or created empty)."""
+        with self._lock:
+            self.get(mission_id)  # a mission only on disk is restored whole
+            d = self._depth.get(mission_id)
+            if d is None:
+                d = self._depth[mission_id] = DepthBuilder()
+            return d
 
     def builder(self, mission_id: str) -> MapBuilder:
         """The mission's builder, loaded from disk or created empty (thread-safe)."""

@@ -770,7 +770,7 @@ class Runtime:
         return self.maps.builder(self.scan_key())
 
     def store_scan(self, mission_id: str, frame: proto.ScanFrame, data: bytes) -> Appended:
-        """Store a scan durably, then add it to the mission's live clouds (runs in a worker thread).
+        """Store a scan durably, then add it to the mission's live clouds of its sensor (runs in a worker thread).
 
         Raises:
             gcs.scanlog.SeqConflict: a different scan already has this seq.
@@ -778,7 +778,7 @@ class Runtime:
         """
         done = self.scanlog.append(mission_id, frame, data, received=self.clock())
         if not done.duplicate:
-            self.maps.builder(mission_id).add_scan(frame.uav_id, frame.seq, frame.pose, frame.points, check_seq=False)
+            self.maps.add(mission_id, frame)  # LiDAR to the map's clouds, depth to the search's
         return done
 
     def _restore_scans(self) -> None:

@@ -48,8 +48,8 @@ class ScanFigures:
     ``sent``/``acked`` come from the agents' own link counters (their 1 Hz ``trace``
     lines, differenced over the mission); ``stored`` from the ground station's durable
     scan store when it reports one; ``in_map`` is the scans ingested into the mission's
-    live map (``GET /api/maps/{id}``, summed over UAVs), ``duplicates``/``stale`` what the
-    map refused as such.
+    live clouds (``GET /api/maps/{id}``, summed over UAVs: the map's LiDAR ``scans`` and the
+    search's ``depth_scans``), ``duplicates``/``stale`` what the map refused as such.
     """
 
     sent: int | None = None

@@ -516,7 +516,7 @@ class Demo(FaultInjection):
             sent=witness.summed(witness.counter_delta(u.events, "scans_sent", t0, t1) for u in self.uavs),
             acked=witness.summed(witness.counter_delta(u.events, "scans_acked", t0, t1) for u in self.uavs),
             stored=total("stored"),
-            in_map=total("scans"),
+            in_map=None if total("scans") is None else int(total("scans") or 0) + int(total("depth_scans") or 0),
             duplicates=total("duplicates"),
             stale=total("stale"),
         )
@@ -733,7 +733,10 @@ class Demo(FaultInjection):
             last = summary or (traced[-1] if traced else None)
             mine = [v for m in self.final_maps.values() for k, v in m.items() if k == u.id]
             acked = None if last is None else last.get("scans_acked")
-            in_maps = sum(int(v.get("scans", 0)) for v in mine) if self.final_maps else None
+            # LiDAR scans in the map plus depth-camera frames in the search's clouds: both acked
+            in_maps = (
+                sum(int(v.get("scans", 0)) + int(v.get("depth_scans", 0)) for v in mine) if self.final_maps else None
+            )
             dups = sum(int(v.get("duplicates", 0)) for v in mine) if self.final_maps else None
             out[u.id] = {
                 "sent": None if last is None else last.get("scans_sent"),

@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from coopsar.protocol import SENSOR_DEPTH, SENSOR_LIDAR, SENSORS
+
 Pose4 = tuple[float, float, float, float]
 
 _BITS = 21
@@ -223,8 +225,8 @@ class MapBuilder:
         keep = np.isfinite(rng) & (rng >= self.config.min_range) & (rng <= self.config.max_range)
         kept = pts[keep]
         world = body_to_odom(pose4, kept)
-        # Unit vectors from each return back to the vehicle, in the odometry frame.
-        view = body_to_odom((0.0, 0.0, 0.0, pose4[3]), -kept / np.maximum(rng[keep], 1e-9)[:, None])
+        # Vectors from each return back to the vehicle, in the odometry frame.
+        view = body_to_odom((0.0, 0.0, 0.0, pose4[3]), self._toward_sensor(kept, rng[keep]))
         with self._lock:
             g = self._grids.get(uav_id)
             if g is None:
@@ -251,6 +253,10 @@ class MapBuilder:
                 if g.pending_points >= self.config.flush_points:
                     self._consolidate(g)
             return True
+
+    def _toward_sensor(self, points: NDArray[np.float64], ranges: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Body-frame vectors each voxel sums for :meth:`views`: unit vectors back to the vehicle."""
+        return -points / np.maximum(ranges, 1e-9)[:, None]
 
     def _extend_trajectory(self, g: _UavGrid, pose: Pose4) -> None:
         if g.trajectory:
@@ -353,3 +359,70 @@ class MapBuilder:
             return UavMapStats(
                 uav_id, g.scans, g.duplicates, g.stale, g.points_in, int(g.keys.size), g.voxel_size, g.coarsened
             )
+
+
+class DepthBuilder(MapBuilder):
+    """Per-UAV voxel clouds of depth-camera points: the search's second input, never merged.
+
+    The same voxel grid as :class:`MapBuilder` (5 cm, so the detector's DBSCAN sees the
+    density it was tuned on), but each voxel sums the whole vector back to the camera
+    rather than its unit direction: :meth:`cloud_views_ranges` gives, besides the view
+    directions, the mean range each voxel was seen at. The detector needs it because the
+    stereo depth error grows as ``0.005 z^2`` (1 cm at 1.4 m, 4.5 cm at 3 m): its structure
+    tolerance for a depth point widens with the range it was seen from
+    (:func:`gcs.search.detect.point_margins`).
+    """
+
+    def _toward_sensor(self, points: NDArray[np.float64], ranges: NDArray[np.float64]) -> NDArray[np.float64]:
+        return -points
+
+    def cloud_views_ranges(self, uav_id: str) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Voxel centroids, unit view directions (0 where seen from opposite sides) and mean
+        ranges (m; ``nan`` where the views cancel), under one lock, row for row."""
+        with self._lock:
+            g = self._grids.get(uav_id)
+            if g is None:
+                return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
+            self._consolidate(g)
+            n = np.maximum(g.counts, 1)[:, None]
+            v = g.view_sums / n
+            rng = np.linalg.norm(v, axis=1)
+            # a mean vector much shorter than the ranges summed: seen from opposite sides
+            ok = rng > 0.2
+            views = np.where(ok[:, None], v / np.maximum(rng, 1e-12)[:, None], 0.0)
+            return g.sums / n, views, np.where(ok, rng, np.nan)
+
+
+@dataclass
+class SensorClouds:
+    """One mission's clouds, one builder per sensor: what a scan frame's sensor byte routes to.
+
+    ``lidar`` is the map's input (:func:`gcs.mapping.mission.build_mission_map` merges it and
+    nothing else); ``depth`` holds the depth-camera points, for the search only. The server
+    (:class:`gcs.clouds.MissionClouds`) and the simulated evaluation
+    (:mod:`gcs.search.evaluate`) both add scans through :meth:`add_scan`.
+    """
+
+    lidar: MapBuilder = field(default_factory=MapBuilder)
+    depth: DepthBuilder = field(default_factory=DepthBuilder)
+
+    def add_scan(
+        self,
+        sensor: int,
+        uav_id: str,
+        seq: int,
+        pose: tuple[float, float, float, float],
+        points: NDArray[np.floating],
+        *,
+        check_seq: bool = True,
+    ) -> bool:
+        """:meth:`MapBuilder.add_scan` on the builder of ``sensor``.
+
+        Raises:
+            ValueError: an unknown sensor, or what :meth:`MapBuilder.add_scan` raises.
+        """
+        if sensor == SENSOR_LIDAR:
+            return self.lidar.add_scan(uav_id, seq, pose, points, check_seq=check_seq)
+        if sensor == SENSOR_DEPTH:
+            return self.depth.add_scan(uav_id, seq, pose, points, check_seq=check_seq)
+        raise ValueError(f"unknown sensor {sensor!r}; known: {sorted(SENSORS)}")

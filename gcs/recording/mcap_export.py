@@ -19,8 +19,9 @@ be exported, also after a restart. Channels (log time = the event's or scan's ti
   node path in ``world`` (node positions; the yaw is left at 0).
 - ``/uav/<id>/pose`` (``foxglove.PoseInFrame``): the UAV's pose at each stored scan (the
   SLAM pose the scan carries) in ``<uav>/odom``.
-- ``/uav/<id>/scan`` (``foxglove.PointCloud``): every stored scan, the body-frame points as
-  float32 ``x y z`` with the scan pose as the cloud's pose, frame ``<uav>/odom``.
+- ``/uav/<id>/scan`` (``foxglove.PointCloud``): every stored LiDAR scan, the body-frame points
+  as float32 ``x y z`` with the scan pose as the cloud's pose, frame ``<uav>/odom``;
+  ``/uav/<id>/depth``: the same for the depth-camera frames (protocol 4).
 - ``/telemetry`` (``coopsar.TelemetrySummary``, a plain JSON schema): each stored summary
   (count, first/last time, last position, lowest battery, top speed, distance) at its last time.
 
@@ -47,7 +48,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from coopsar.graph import WaypointGraph
-from coopsar.protocol import ScanFrame
+from coopsar.protocol import SENSOR_DEPTH, ScanFrame
 from coopsar.scenario import Scenario, ScenarioError, parse_scenario
 from gcs.mission.records import Event, MissionRecord
 from gcs.recording.schemas import (
@@ -248,7 +249,9 @@ def _scan_items(scans: ScanLog, mission_id: str, uav_id: str, unreadable: list[i
             "fields": [{"name": n, "offset": 4 * i, "type": FLOAT32} for i, n in enumerate("xyz")],
             "data": base64.b64encode(data).decode("ascii"),
         }
-        yield t, 1, f"/uav/{uav_id}/scan", "foxglove.PointCloud", cloud
+        # depth-camera points on their own topic: /scan stays the map's LiDAR input
+        topic = "depth" if f.sensor == SENSOR_DEPTH else "scan"
+        yield t, 1, f"/uav/{uav_id}/{topic}", "foxglove.PointCloud", cloud
 
 
 def export_mission(store: Store, scans: ScanLog, mission_id: str, path: str | Path) -> RecordingStats:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sqlite3
 from pathlib import Path
 
@@ -129,4 +130,30 @@ def test_received_time_kept_and_an_older_index_gains_the_column(tmp_path: Path) 
     log.append("m0001", *scan(1, "uav2"), received=99.0)
     assert [(f.seq, t) for f, t in log.replay_timed("m0001", uav_id="uav1")] == [(1, None), (2, 1234.5)]
     assert log.uavs("m0001") == ["uav1", "uav2"]
+    log.close()
+
+
+def test_frames_go_to_the_clouds_of_their_sensor_live_and_on_replay(tmp_path: Path) -> None:
+    """LiDAR frames build the mission's map clouds, depth frames its depth clouds (the search's),
+    when they arrive and when a restarted server replays them; one seq space for both."""
+    log = ScanLog(tmp_path / "gcs.db", tmp_path / "data")
+    clouds = MissionClouds(log)
+    for seq in range(12):
+        f, data = scan(seq, n=200)
+        if seq % 3 == 2:  # every third frame is depth-camera points
+            data = proto.encode_scan(dataclasses.replace(f, sensor=proto.SENSOR_DEPTH))
+            f = proto.decode_scan(data)
+        log.append("m0001", f, data)
+        clouds.add("m0001", f)
+    lidar, depth = clouds["m0001"].point_count("uav1"), clouds.depth("m0001").point_count("uav1")
+    assert 1500 < lidar <= 1600 and 700 < depth <= 800 and clouds["m0001"].stats("uav1").scans == 8
+    assert clouds.depth("m0001").stats("uav1").scans == 4
+    log.close()
+    log = ScanLog(tmp_path / "gcs.db", tmp_path / "data")
+    again = MissionClouds(log)
+    assert again.depth("m0001").point_count("uav1") == depth  # loads the mission whole
+    assert again["m0001"].point_count("uav1") == lidar
+    r = again.restored["m0001"]
+    assert (r.scans, r.points, r.depth_points) == (12, lidar, depth)
+    assert again.depth("m0009").point_count("uav1") == 0  # a mission with nothing: empty
     log.close()

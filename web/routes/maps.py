@@ -29,11 +29,20 @@ def _info(rt: Runtime, mission_id: str) -> MapInfo:
     uavs: dict[str, dict] = {}
     problem = rt.map_errors.get(mission_id)
     if b is not None:
+        depth = rt.maps.depth(mission_id)
         for u in b.uav_ids():
             try:
                 stats = {k: v for k, v in vars(b.stats(u)).items() if isinstance(v, int | float | str)}
-                # "stored": scans of this UAV in the durable scan log (what was acknowledged)
-                uavs[u] = {"points": b.point_count(u), **stats, "stored": rt.scanlog.count(mission_id, u)}
+                # "stored": scans of this UAV in the durable scan log (what was acknowledged),
+                # LiDAR and depth frames; "scans"/"points" are the map's (LiDAR), "depth_*" the search's
+                seen = u in depth.uav_ids()
+                uavs[u] = {
+                    "points": b.point_count(u),
+                    **stats,
+                    "depth_scans": depth.stats(u).scans if seen else 0,
+                    "depth_points": depth.point_count(u) if seen else 0,
+                    "stored": rt.scanlog.count(mission_id, u),
+                }
             except ValueError as exc:
                 uavs[u] = {"points": 0, "error": str(exc)}
                 problem = problem or f"{u}: {exc}"

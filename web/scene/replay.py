@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopsar.graph import WaypointGraph
+from coopsar.protocol import SENSOR_LIDAR
 from coopsar.scenario import Scenario
 from gcs.mapping.ingest import body_to_odom
 from gcs.mission.records import Event
@@ -168,6 +169,8 @@ class MissionReplay:
         for uav_id in scans.uavs(mission_id):
             rows = []
             for t, f in timed_scans(scans, mission_id, uav_id, unreadable):
+                if f.sensor != SENSOR_LIDAR:
+                    continue  # the replay draws the map's LiDAR; depth points are the search's
                 rows.append((t - start, f.pose, np.asarray(f.points, dtype=np.float64).reshape(-1, 3)))
             raw[uav_id] = rows
         total = sum(len(p) for rows in raw.values() for _, _, p in rows)
