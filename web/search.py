@@ -6,8 +6,10 @@ its routes (:mod:`web.routes.targets`) and subscribes it to the runtime's event 
 
 * while a mission runs, every :data:`LIVE_PERIOD_S` seconds the UAV clouds that have grown
   are searched (:class:`gcs.search.live.LiveSearch`, in a worker thread: the drone links'
-  event loop never waits on it);
-* on ``map_built`` the merged map is searched once more (the final pass);
+  event loop never waits on it), each UAV's LiDAR and depth-camera points together;
+* on ``map_built`` the merged map is searched once more (the final pass), with the depth
+  points of each registered UAV placed by the transform the (LiDAR-only) merge found for it
+  (:func:`gcs.search.live.with_depth`);
 * every new or changed target is published as ``target_found`` / ``target_updated``, one
   the final map contradicts as ``target_withdrawn`` (the bus persists events in the SQLite
   store and fans them out to the dashboards), and an
@@ -31,7 +33,7 @@ from coopsar.geometry import Boxes, segment_clear
 from gcs.mapping.mission import home_priors
 from gcs.mission.events import Event
 from gcs.search.fusion import FINAL, Track
-from gcs.search.live import LiveSearch
+from gcs.search.live import LiveSearch, with_depth
 from web.scene.targets import TargetMarkers
 
 log = logging.getLogger(__name__)
@@ -107,7 +109,8 @@ class SearchService:
         if builder is None:
             return
         try:
-            events = await self.search_for(mission_id).update(builder, self.rt.clock())
+            depth = self.rt.maps.depth(mission_id)
+            events = await self.search_for(mission_id).update(builder, self.rt.clock(), depth)
         except Exception as exc:  # a search must never take the server down; the operator is told
             log.exception("live search of %s failed", mission_id)
             self._failed(mission_id, exc)
@@ -122,7 +125,8 @@ class SearchService:
                 await self.live_pass(m.id)
 
     async def final_pass(self, mission_id: str) -> None:
-        """Search the stored merged map (its normals are the view directions)."""
+        """Search the stored merged map (its normals are the view directions) with the
+        registered UAVs' depth points, placed by their merge transforms (``merge.json``)."""
         mm = self.rt.stored_map(mission_id)
         if mm is None:
             return
@@ -130,7 +134,12 @@ class SearchService:
             points, views = await asyncio.to_thread(_read_with_normals, str(mm.merged_ply))
             frames = mm.record.get("frames", {})
             covered = [u for u, f in frames.items() if isinstance(f, dict) and f.get("registered")]
-            await self.search_cloud(mission_id, FINAL, points, views, self.rt.clock(), covered)
+            poses = {u: np.asarray(frames[u]["pose_matrix"], dtype=np.float64) for u in covered}
+            depth = self.rt.maps.depth(mission_id) if mission_id in self.rt.maps else None
+            points, views, ranges = with_depth(points, views, depth, poses, covered)
+            live = self.search_for(mission_id)
+            events = await asyncio.to_thread(live.final, points, views, self.rt.clock(), covered, ranges)
+            self.publish(mission_id, events)
         except Exception as exc:
             log.exception("final search of %s failed", mission_id)
             self._failed(mission_id, exc)

@@ -11,6 +11,11 @@ gives the per-UAV clouds the merge works on; the ground truth comes along.
 The SLAM z: onboard, the altitude filter replaces SLAM's drifting z before scans are sent
 (the paper's fix), so by default the scan z carries that filter's residual error
 (:class:`ScanPoseNoise`); ``z_source="raw"`` keeps the SLAM model's drifting z instead.
+With ``depth`` the UAVs also send their forward depth camera's points
+(:func:`coopsar.depthcloud.depth_points` of the SITL's camera image, the function the
+onboard agent sends with), as :data:`coopsar.protocol.SENSOR_DEPTH` scans in the same
+``seq`` space, for the search's evaluation; without it the flight is LiDAR only, as before.
+
 This module is for simulation only; the ground station itself never imports ``sim``.
 """
 
@@ -25,7 +30,9 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from coopsar.depthcloud import DepthPointsConfig, depth_points
 from coopsar.graph import WaypointGraph
+from coopsar.protocol import SENSOR_DEPTH, SENSOR_LIDAR
 from coopsar.scenario import MappingMission, Scenario, parse_scenario
 from gcs.mapping.ingest import IngestConfig, MapBuilder, Pose4
 from gcs.mapping.transforms import pose_to_matrix
@@ -52,13 +59,19 @@ class ScanPoseNoise:
 
 @dataclass
 class FlightScan:
-    """One scan as the link delivers it, plus its ground truth."""
+    """One scan as the link delivers it, plus its ground truth.
+
+    ``t``: seconds since the UAV's take-off (distance flown over cruise speed); ``sensor``:
+    :data:`~coopsar.protocol.SENSOR_LIDAR` or :data:`~coopsar.protocol.SENSOR_DEPTH`.
+    """
 
     uav_id: str
     seq: int
     pose: Pose4
     points: NDArray[np.float32]
     true_pose: Pose4
+    t: float = 0.0
+    sensor: int = SENSOR_LIDAR
 
 
 @dataclass
@@ -142,6 +155,8 @@ def fly(
     routes: dict[str, list[str]] | None = None,
     lidar_params: object | None = None,
     slam_params: object | None = None,
+    depth: DepthPointsConfig | None = None,
+    depth_camera: object | None = None,
 ) -> Iterator[FlightScan]:
     """Fly every UAV's mapping route and yield its scans (UAV by UAV, in flight order).
 
@@ -157,10 +172,20 @@ def fly(
         routes: uav id -> node route; default :func:`flight_nodes`.
         lidar_params: :class:`sim.sensors.lidar3d.Lidar3DParams` (default: VLP-16).
         slam_params: :class:`sim.sensors.odometry.SlamOdometryParams` (default model).
+        depth: also send depth-camera points with these settings (range, thinning, rate;
+            the field of view and mount offset are the camera's), each frame right after the
+            LiDAR sweep taken at the same place, every ``round(speed / rate / spacing)``-th
+            place (every one at the default 2 Hz, 0.6 m/s, 0.3 m); ``None``: LiDAR only
+            (seqs ``0, 1, ...`` as before).
+        depth_camera: :class:`sim.sensors.depth.DepthCameraParams` (default: the SITL
+            vehicle's, :class:`sim.sitl.suite.SuiteParams`: 64 x 48, the D455's 87 x 58
+            degrees, its noise and holes).
     """
     from sim.scene import SimScene
+    from sim.sensors.depth import DepthCamera, DepthCameraParams
     from sim.sensors.lidar3d import Lidar3D
     from sim.sensors.odometry import SlamOdometry, SlamOdometryParams, feature_poorness
+    from sim.sitl.suite import SuiteParams
 
     noise = pose_noise or ScanPoseNoise()
     rng = np.random.default_rng(seed)
@@ -170,6 +195,18 @@ def fly(
     mount = np.array([0.0, 0.0, lidar.params.up_offset], dtype=np.float32)
     sp = slam_params if isinstance(slam_params, SlamOdometryParams) else SlamOdometryParams()
     plan = routes or flight_nodes(scenario, g)
+    camera = None
+    if depth is not None:
+        cam = depth_camera if isinstance(depth_camera, DepthCameraParams) else SuiteParams().depth
+        camera = DepthCamera(scene, cam)
+        depth = DepthPointsConfig(
+            hfov_deg=cam.hfov_deg,
+            vfov_deg=cam.vfov_deg,
+            max_depth=depth.max_depth,
+            max_grid=depth.max_grid,
+            offset=(cam.forward_offset, 0.0, cam.up_offset),
+            rate_hz=depth.rate_hz,
+        )
     for ui, uav in enumerate(scenario.uavs):
         nodes = plan.get(uav.id, [])
         if not nodes:
@@ -183,6 +220,11 @@ def fly(
         z_err = rng.normal(0.0, noise.z_residual_std)
         a_z = math.exp(-dt / noise.z_residual_tau)
         key = int(np.random.default_rng([seed, ui, 7]).integers(1, 2**62))
+        depth_key = np.random.default_rng([seed, ui, 11]).integers(1, 2**62, size=1).astype(np.uint64)
+        every = 0
+        if depth is not None and depth.rate_hz > 0:
+            every = max(1, round(uav.cruise_speed / depth.rate_hz / scan_spacing))
+        seq = 0
         for k in range(len(pos)):
             est = slam.step(pos[k : k + 1], yaw[k], dt, float(poor[k]))
             z_err = a_z * z_err + math.sqrt(1.0 - a_z * a_z) * rng.normal(0.0, noise.z_residual_std)
@@ -194,7 +236,14 @@ def fly(
             e_odom = home[:3, :3] @ e_world + home[:3, 3]
             truth: Pose4 = (float(t_odom[0]), float(t_odom[1]), float(t_odom[2]), float(yaw[k] - uav.home.yaw))
             pose: Pose4 = (float(e_odom[0]), float(e_odom[1]), float(e_odom[2]), float(est.yaw[0] - uav.home.yaw))
-            yield FlightScan(uav.id, k, pose, points, truth)
+            yield FlightScan(uav.id, seq, pose, points, truth, k * dt)
+            seq += 1
+            if camera is not None and every and k % every == 0:
+                image = camera.render(pos[k : k + 1], yaw[k : k + 1], depth_key, np.array([k + 1], np.uint64))[0]
+                cloud = depth_points(image, depth)
+                if len(cloud):
+                    yield FlightScan(uav.id, seq, pose, cloud, truth, k * dt, SENSOR_DEPTH)
+                    seq += 1
 
 
 def simulate_map(

@@ -26,6 +26,11 @@ def register(cli: CommandLine) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="seeds the sensor noise and SLAM errors")
     p.add_argument("--period", type=float, default=5.0, help="mission seconds between live searches")
+    p.add_argument(
+        "--no-depth",
+        action="store_true",
+        help="LiDAR only: the UAVs send no depth-camera points (default: both sensors, as the agent does)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -46,7 +51,7 @@ def _targets(args: argparse.Namespace) -> int:
         if not scenario.targets:
             print(f"coopsar eval targets: scenario {name!r} has no targets to score", file=sys.stderr)
             return 2
-        records.append(evaluate(scenario, args.seed, args.period))
+        records.append(evaluate(scenario, args.seed, args.period, depth=not args.no_depth))
     ok = all(r["pass"] for r in records)
     if args.json:
         print(json.dumps({"scenarios": records, "pass": ok}))

@@ -1,6 +1,8 @@
 """One detection pass over a world-frame cloud: subtract, cluster, classify, localise.
 
-1. **Subtract** the known structure (:func:`gcs.search.structure.residual`).
+1. **Subtract** the known structure (:func:`gcs.search.structure.residual`). LiDAR points
+   within ``margin`` of it are structure; a depth-camera point's tolerance widens with the
+   range it was seen from (:func:`point_margins`: the stereo error grows as ``c z^2``).
 2. **Cluster** the rest with open3d's DBSCAN (density-based: no cluster count to guess,
    and the sparse leftovers of misregistered walls fall out as noise).
 3. **Classify** each cluster by its oriented box: the rectangle of least area round its
@@ -50,6 +52,13 @@ class DetectorConfig:
         min_confidence: detections below this are dropped.
         link: unclassified clusters this close (bounding-box gap, m) are tried together
             (:func:`fragments`); below the placement gap between objects.
+        depth_noise: ``c`` of the depth camera's error ``sigma_z = c z^2``, 1/m (D455: 2 %
+            RMS at 4 m, 0.005; :class:`sim.sensors.depth.DepthCameraParams` models the same).
+        depth_sigmas: a depth point seen at range ``r`` is structure within
+            ``hypot(margin, depth_sigmas * c r^2)`` (3: 0.073 m at 1 m, 0.087 at 2 m,
+            0.15 at 3 m); see :func:`point_margins`.
+        depth_trim: a cluster's extent over its depth points runs from this quantile to
+            ``1 -`` it along each axis, not extreme to extreme (:func:`robust_bounds`).
     """
 
     margin: float = 0.07
@@ -59,6 +68,9 @@ class DetectorConfig:
     max_gap: float = 0.2
     min_confidence: float = 0.3
     link: float = 0.25
+    depth_noise: float = 0.005
+    depth_sigmas: float = 3.0
+    depth_trim: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -168,14 +180,42 @@ def _complete(lo: float, hi: float, size: float, view: float) -> float:
     return hi - size / 2 if view > 0 else lo + size / 2
 
 
-def describe(cluster: F64, views: F64 | None, boxes: Boxes, ground_z: float, cfg: DetectorConfig) -> Detection | None:
-    """Classify and place one cluster (``None``: it fits no target model)."""
-    zmin, zmax = float(cluster[:, 2].min()), float(cluster[:, 2].max())
+def robust_bounds(values: F64, depth: NDArray[np.bool_] | None, trim: float) -> tuple[F64, F64]:
+    """Per-column ``lo``/``hi`` of ``values`` ``(N, D)``: the extremes of the LiDAR rows, widened
+    to the ``trim`` / ``1 - trim`` quantiles of the depth-camera rows (``depth``), not their
+    extremes. The stereo error (2-4.5 cm at 2-3 m, along the ray) scatters a few of the
+    thousands of depth points a target collects well past its faces; their extremes made
+    sapience's 0.4 x 0.3 m boxes read 0.54 x 0.38 m, outside the box model."""
+    if depth is None or not depth.any():
+        return values.min(axis=0), values.max(axis=0)
+    dq = np.quantile(values[depth], [trim, 1.0 - trim], axis=0)
+    if depth.all():
+        return dq[0], dq[1]
+    lidar = values[~depth]
+    return np.minimum(lidar.min(axis=0), dq[0]), np.maximum(lidar.max(axis=0), dq[1])
+
+
+def describe(
+    cluster: F64,
+    views: F64 | None,
+    boxes: Boxes,
+    ground_z: float,
+    cfg: DetectorConfig,
+    depth: NDArray[np.bool_] | None = None,
+) -> Detection | None:
+    """Classify and place one cluster (``None``: it fits no target model); ``depth`` marks
+    its depth-camera points, whose extent is read robustly (:func:`robust_bounds`)."""
+    zmin = float(cluster[:, 2].min())
+    zmax = float(robust_bounds(cluster[:, 2:3], depth, cfg.depth_trim)[1][0])
     centre = cluster[:, :2].mean(axis=0)
     support = support_height(centre, zmin + 0.02, boxes, ground_z)
     if zmin - support > cfg.max_gap:
         return None  # floating: a table top, a shelf, an overhang
     yaw, lo, hi = min_area_rectangle(cluster[:, :2] - centre)
+    if depth is not None and depth.any():
+        a = yaw
+        rot = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+        lo, hi = robust_bounds((cluster[:, :2] - centre) @ rot, depth, cfg.depth_trim)
     ext = hi - lo
     swap = ext[1] > ext[0]
     if swap:
@@ -209,6 +249,24 @@ def describe(cluster: F64, views: F64 | None, boxes: Boxes, ground_z: float, cfg
     )
 
 
+def point_margins(ranges: F64 | None, n: int, cfg: DetectorConfig) -> F64:
+    """Per-point structure tolerance, m: ``cfg.margin`` for LiDAR points (``nan`` range, or
+    ``ranges`` ``None``), ``hypot(margin, depth_sigmas * depth_noise * r^2)`` for a depth
+    point seen at range ``r``: the LiDAR's own allowance (noise, altitude residual, merge
+    error) plus the stereo error, which dominates past 2 m. A fixed margin would either
+    leave a fuzz of noisy wall and floor points 3 m away (which cluster into false
+    objects) or swallow the lower half of a box seen from 1 m."""
+    m = np.full(n, cfg.margin)
+    if ranges is None:
+        return m
+    r = np.asarray(ranges, dtype=np.float64).reshape(-1)
+    if r.shape != (n,):
+        raise ValueError(f"ranges must be ({n},), got shape {r.shape}")
+    depth = np.isfinite(r)
+    m[depth] = np.hypot(cfg.margin, cfg.depth_sigmas * cfg.depth_noise * r[depth] ** 2)
+    return m
+
+
 def cluster_labels(points: F64, eps: float, min_points: int) -> NDArray[np.int64]:
     """open3d DBSCAN labels (``-1``: noise)."""
     import open3d as o3d
@@ -220,7 +278,11 @@ def cluster_labels(points: F64, eps: float, min_points: int) -> NDArray[np.int64
 
 
 def detect(
-    points: F64, scenario: Scenario, views: F64 | None = None, config: DetectorConfig | None = None
+    points: F64,
+    scenario: Scenario,
+    views: F64 | None = None,
+    config: DetectorConfig | None = None,
+    ranges: F64 | None = None,
 ) -> list[Detection]:
     """Targets in a world-frame cloud ``(N, 3)`` of ``scenario``'s building.
 
@@ -229,12 +291,15 @@ def detect(
         scenario: the building: only its structure (boxes, ground, bounds) is used, never
             its ``targets`` or ``clutter``.
         views: ``(N, 3)`` unit directions from each point towards the sensor that saw it
-            (the merged map's normals); without them, half-seen objects are placed at the
-            middle of what was seen.
+            (the merged map's normals; a depth point's camera ray); without them,
+            half-seen objects are placed at the middle of what was seen.
         config: settings.
+        ranges: ``(N,)`` range each point was seen at by the depth camera, ``nan`` for LiDAR
+            points; ``None``: all LiDAR. Only the structure tolerance differs
+            (:func:`point_margins`): after it, a depth point is a point like any other.
 
     Raises:
-        ValueError: ``points`` or ``views`` of the wrong shape.
+        ValueError: ``points``, ``views`` or ``ranges`` of the wrong shape.
     """
     cfg = config or DetectorConfig()
     p = np.asarray(points, dtype=np.float64)
@@ -242,7 +307,8 @@ def detect(
         raise ValueError(f"points must be (N, 3), got shape {p.shape}")
     if views is not None and np.shape(views) != p.shape:
         raise ValueError(f"views must match points {p.shape}, got shape {np.shape(views)}")
-    keep = residual(p, scenario, cfg.margin)
+    keep = residual(p, scenario, point_margins(ranges, p.shape[0], cfg))
+    rest_depth = None if ranges is None else np.isfinite(np.asarray(ranges, dtype=np.float64).reshape(-1))[keep]
     rest = p[keep]
     rest_views = None if views is None else np.asarray(views, dtype=np.float64)[keep]
     labels = cluster_labels(rest, cfg.eps, cfg.min_points)
@@ -250,7 +316,8 @@ def detect(
     ground = float(scenario.arena.min[2])
 
     def look(idx: NDArray[np.int64]) -> Detection | None:
-        return describe(rest[idx], None if rest_views is None else rest_views[idx], boxes, ground, cfg)
+        views_i = None if rest_views is None else rest_views[idx]
+        return describe(rest[idx], views_i, boxes, ground, cfg, None if rest_depth is None else rest_depth[idx])
 
     out: list[Detection] = []
     left: list[NDArray[np.int64]] = []

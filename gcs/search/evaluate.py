@@ -1,12 +1,16 @@
 """``coopsar eval targets``: fly the mapping mission in simulation, search, score against the truth.
 
 The flight is the simulated 2-UAV mapping mission (:func:`gcs.mapping.simulate.fly`: each
-UAV's route, its VLP-16 scans and SLAM poses as the link delivers them). The scans of all
-UAVs are replayed in mission-time order (scan ``k`` of a UAV at ``k * spacing / speed``);
-every ``period`` seconds the live search (:class:`gcs.search.live.LiveSearch`) runs on the
-clouds that have grown, as the server does. At the end the clouds are merged
-(:func:`gcs.mapping.posegraph.merge_fleet`) and the merged map is searched (timed: the
-issue's "detection on the final map"). Scoring, in the competition's style: each scenario
+UAV's route, its VLP-16 scans and SLAM poses as the link delivers them, and, unless
+``depth`` is off, its depth-camera frames, made by the function the onboard agent sends
+with). The scans of all UAVs are replayed in mission-time order (scan ``k`` of a UAV at
+``k * spacing / speed``) into one :class:`gcs.mapping.ingest.SensorClouds`, which routes
+them by sensor as the server's :class:`gcs.clouds.MissionClouds` does; every ``period``
+seconds the live search (:class:`gcs.search.live.LiveSearch`) runs on the clouds that have
+grown, both sensors, as the server does. At the end the LiDAR clouds are merged
+(:func:`gcs.mapping.posegraph.merge_fleet`) and the merged map, with each registered UAV's
+depth points placed by its merge transform (:func:`gcs.search.live.with_depth`), is
+searched (timed: the issue's "detection on the final map"). Scoring, in the competition's style: each scenario
 target is matched to at most one reported target within :data:`MATCH_RADIUS` (nearest
 first); matched targets are found (kind right or not), unmatched reports are false
 positives, unmatched targets are misses; the localisation error is the 3-D distance of
@@ -22,13 +26,14 @@ from typing import Any
 
 import numpy as np
 
+from coopsar.depthcloud import DepthPointsConfig
 from coopsar.scenario import Scenario
-from gcs.mapping.ingest import MapBuilder
+from gcs.mapping.ingest import SensorClouds
 from gcs.mapping.mission import home_priors
 from gcs.mapping.posegraph import merge_fleet
 from gcs.mapping.transforms import apply
 from gcs.search.fusion import Track
-from gcs.search.live import LiveSearch
+from gcs.search.live import LiveSearch, with_depth
 
 #: A report within this distance of a target (and nearer than any other) has found it, m.
 MATCH_RADIUS = 0.5
@@ -39,39 +44,52 @@ UNSEEN_TARGETS = {"found_fraction": 0.9, "false_positives": 1}
 FINAL_SECONDS = 2.0
 
 
-def fly_and_search(scenario: Scenario, seed: int = 0, period: float = 5.0, scan_spacing: float = 0.3) -> dict:
-    """Fly, search live and on the final map; return the tracks and timings (not yet scored)."""
+def fly_and_search(
+    scenario: Scenario, seed: int = 0, period: float = 5.0, scan_spacing: float = 0.3, depth: bool = True
+) -> dict:
+    """Fly, search live and on the final map; return the tracks and timings (not yet scored).
+
+    ``depth``: the UAVs also send depth-camera points (:class:`coopsar.depthcloud.DepthPointsConfig`
+    defaults, as the agent does) and the search uses them; off: LiDAR only.
+    """
     from gcs.mapping.simulate import fly
 
-    speed = {u.id: u.cruise_speed for u in scenario.uavs}
-    scans = sorted(fly(scenario, seed, scan_spacing=scan_spacing), key=lambda s: s.seq * scan_spacing / speed[s.uav_id])
+    stream = DepthPointsConfig() if depth else None
+    scans = sorted(fly(scenario, seed, scan_spacing=scan_spacing, depth=stream), key=lambda s: (s.t, s.seq))
     priors = home_priors(scenario)
-    builder = MapBuilder()
+    clouds = SensorClouds()
+    builder = clouds.lidar
     live = LiveSearch(scenario, priors)
     next_t, t = period, 0.0
     for s in scans:
-        t = s.seq * scan_spacing / speed[s.uav_id]
+        t = s.t
         if t >= next_t:
-            live.step(builder, t)
+            live.step(builder, t, clouds.depth if depth else None)
             next_t = t + period
-        builder.add_scan(s.uav_id, s.seq, s.pose, s.points)
-    live.step(builder, t)
+        clouds.add_scan(s.sensor, s.uav_id, s.seq, s.pose, s.points)
+    live.step(builder, t, clouds.depth if depth else None)
     live_s = sum(d for _, d in live.timing.passes)
     ids = [u.id for u in scenario.uavs if builder.point_count(u.id) > 0]
     both = {u: builder.cloud_and_views(u) for u in ids}
-    clouds = {u: c for u, (c, _) in both.items()}
-    fleet = merge_fleet(clouds, {u: priors[u] for u in ids}, ids[0], views={u: v for u, (_, v) in both.items()})
+    lidar = {u: c for u, (c, _) in both.items()}
+    fleet = merge_fleet(lidar, {u: priors[u] for u in ids}, ids[0], views={u: v for u, (_, v) in both.items()})
     reg = [u for u in ids if fleet.frames[u].registered]
     pts = np.concatenate([apply(fleet.frames[u].pose, both[u][0]) for u in reg])
     views = np.concatenate([both[u][1] @ fleet.frames[u].pose[:3, :3].T for u in reg])
+    map_points = int(pts.shape[0])
+    poses = {u: fleet.frames[u].pose for u in reg}
     t0 = time.perf_counter()
-    live.final(pts, views, t, covered=reg)
+    pts, views, ranges = with_depth(pts, views, clouds.depth if depth else None, poses, reg)
+    live.final(pts, views, t, covered=reg, ranges=ranges)
     final_s = time.perf_counter() - t0
     return {
         "tracks": live.tracker.current(),
+        "sensors": ["lidar", "depth"] if depth else ["lidar"],
         "mission_s": t,
-        "scans": len(scans),
+        "scans": sum(1 for s in scans if s.sensor == 0),
+        "depth_frames": sum(1 for s in scans if s.sensor != 0),
         "registered": reg,
+        "map_points": map_points,
         "final_points": int(pts.shape[0]),
         "final_detect_s": final_s,
         "live_passes": len(live.timing.passes) - 1,
@@ -137,9 +155,10 @@ def score(scenario: Scenario, tracks: list[Track]) -> dict[str, Any]:
     }
 
 
-def evaluate(scenario: Scenario, seed: int = 0, period: float = 5.0) -> dict[str, Any]:
-    """One scenario's full record: the flight, the score, and the issue's checks."""
-    run = fly_and_search(scenario, seed, period)
+def evaluate(scenario: Scenario, seed: int = 0, period: float = 5.0, depth: bool = True) -> dict[str, Any]:
+    """One scenario's full record: the flight, the score, and the issue's checks (``depth``:
+    see :func:`fly_and_search`)."""
+    run = fly_and_search(scenario, seed, period, depth=depth)
     sc = score(scenario, run.pop("tracks"))
     checks: dict[str, bool] = {}
     if scenario.name == "sapience":
@@ -163,8 +182,8 @@ def format_table(records: list[dict[str, Any]]) -> str:
             f"{r['scenario']} (seed {r['seed']}): found {r['found']}/{r['targets']}, kind right {r['kind_right']}, "
             f"false positives {r['false_positives']}, missed {r['missed']}, "
             f"error mean {_m(r['mean_error_m'])} max {_m(r['max_error_m'])}; final-map detection "
-            f"{r['final_detect_s']:.2f} s on {r['final_points']} points; mission {r['mission_s']:.0f} s, "
-            f"registered {','.join(r['registered'])}"
+            f"{r['final_detect_s']:.2f} s on {r['final_points']} points ({'+'.join(r['sensors'])}); "
+            f"mission {r['mission_s']:.0f} s, registered {','.join(r['registered'])}"
         )
         lines.append(f"  {'target':<12} {'kind':<10} {'found':<6} {'as':<10} {'error m':>8} {'first s':>8}  seen by")
         for t in r["per_target"]:

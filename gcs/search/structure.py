@@ -19,9 +19,10 @@ F64 = NDArray[np.float64]
 
 
 @nb.njit(cache=True, parallel=True)
-def _far_from(p: F64, lo: F64, hi: F64, ground_z: float, margin: float, out: NDArray[np.bool_]) -> None:
+def _far_from(p: F64, lo: F64, hi: F64, ground_z: float, margins: F64, out: NDArray[np.bool_]) -> None:
     for i in nb.prange(p.shape[0]):
         x, y, z = p[i, 0], p[i, 1], p[i, 2]
+        margin = margins[i]
         far = abs(z - ground_z) > margin
         m2 = margin * margin
         b = 0
@@ -35,8 +36,11 @@ def _far_from(p: F64, lo: F64, hi: F64, ground_z: float, margin: float, out: NDA
         out[i] = far
 
 
-def far_from_structure(points: F64, boxes: Boxes, ground_z: float, margin: float) -> NDArray[np.bool_]:
+def far_from_structure(points: F64, boxes: Boxes, ground_z: float, margin: float | F64) -> NDArray[np.bool_]:
     """True where a point is farther than ``margin`` from every structure box and the ground plane.
+
+    ``margin`` is one tolerance for all points, or ``(N,)``, one per point (a depth-camera
+    point's grows with the range it was seen from: :func:`gcs.search.detect.point_margins`).
 
     A point inside a box counts as on it (distance 0): noise and registration push wall
     returns a little inside. One parallel numba pass with an early exit per point: the
@@ -47,12 +51,14 @@ def far_from_structure(points: F64, boxes: Boxes, ground_z: float, margin: float
     out = np.empty(p.shape[0], dtype=np.bool_)
     lo = np.ascontiguousarray(boxes.lo, dtype=np.float64).reshape(-1, 3)
     hi = np.ascontiguousarray(boxes.hi, dtype=np.float64).reshape(-1, 3)
-    _far_from(p, lo, hi, float(ground_z), float(margin), out)
+    m = np.ascontiguousarray(np.broadcast_to(np.asarray(margin, dtype=np.float64), (p.shape[0],)))
+    _far_from(p, lo, hi, float(ground_z), m, out)
     return out
 
 
-def residual(points: F64, scenario: Scenario, margin: float) -> NDArray[np.bool_]:
-    """True for points farther than ``margin`` from the known structure and inside the arena."""
+def residual(points: F64, scenario: Scenario, margin: float | F64) -> NDArray[np.bool_]:
+    """True for points farther than ``margin`` (one, or one per point) from the known structure
+    and inside the arena."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     lo, hi = np.array(scenario.arena.min), np.array(scenario.arena.max)
     inside = np.all((p >= lo) & (p <= hi), axis=1)

@@ -9,10 +9,16 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from coopsar.depthcloud import depth_points
 from coopsar.objects import object_parts
-from coopsar.scenario import Clutter, Target, parse_scenario
-from gcs.search.detect import detect, min_area_rectangle
+from coopsar.scenario import Clutter, Scenario, Target, parse_scenario
+from gcs.mapping.ingest import DepthBuilder
+from gcs.search.detect import DetectorConfig, detect, min_area_rectangle, point_margins, robust_bounds
+from gcs.search.live import depth_ranges
 from gcs.search.structure import residual
+from sim.scene import SimScene
+from sim.sensors.depth import DepthCamera
+from sim.sitl.suite import SuiteParams
 from tests.gcs.search.synthetic import box_surface, scene_cloud, structure_cloud
 from tests.sim.sensors.test_targets import hall
 
@@ -109,3 +115,66 @@ def test_bad_shapes_are_refused() -> None:
         detect(np.zeros((4, 2)), HALL)
     with pytest.raises(ValueError, match="views must match"):
         detect(np.zeros((4, 3)), HALL, np.zeros((3, 3)))
+
+
+def _depth_cloud(s: Scenario, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What a UAV's depth stream gives of ``s``: the SITL camera's noisy images (its c z^2 error,
+    holes) along a pass towards the hall's middle, through the agent's back-projection into a
+    real :class:`DepthBuilder`: voxel centroids, view directions and ranges (world = odometry)."""
+    scene = SimScene.from_scenario(s)
+    cam = DepthCamera(scene, SuiteParams().depth)
+    b = DepthBuilder()
+    poses = [(x, y, 0.0) for y in (2.6, 3.0, 3.4) for x in np.arange(0.6, 2.2, 0.15)]
+    for k, (x, y, yaw) in enumerate(poses):
+        image = cam.render([[x, y, 1.0]], [yaw], np.array([seed + 1], np.uint64), np.array([k + 1], np.uint64))[0]
+        b.add_scan("uav1", k, (x, y, 1.0, yaw), depth_points(image))
+    return b.cloud_views_ranges("uav1")
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_box_only_depth_points_see_is_found_where_it_is(seed: int) -> None:
+    """LiDAR structure only (the box under its blind cone), the box in the depth points: found,
+    a box, where it is; the depth noise round it (4.5 cm at 3 m) makes nothing else."""
+    t = Target(id="b", kind="box", position=(3.3, 3.0, 0.0))
+    data = hall(objects=False)
+    data["targets"] = [{"id": "b", "kind": "box", "position": list(t.position)}]
+    dp, dv, dr = _depth_cloud(parse_scenario(data), seed)
+    lp, lv = structure_cloud(HALL)
+    lp = lp + np.random.default_rng(seed).normal(0.0, 0.015, lp.shape)
+    assert detect(lp, HALL, lv) == []  # the LiDAR alone: nothing to find
+    pts, views = np.concatenate([lp, dp]), np.concatenate([lv, dv])
+    ranges = np.concatenate([np.full(len(lp), np.nan), depth_ranges(dr)])
+    (d,) = detect(pts, HALL, views, ranges=ranges)
+    assert d.kind == "box" and math.dist(d.position, t.position) < 0.08, d
+
+
+def test_depth_points_of_bare_structure_are_structure_within_their_range_tolerance() -> None:
+    """The stereo error grows as c z^2: with the LiDAR's fixed 7 cm many of the floor and wall
+    points 2-3 m away are left as 'objects'; the range-grown tolerance keeps them structure."""
+    dp, dv, dr = _depth_cloud(HALL, 5)
+    ranges = depth_ranges(dr)
+    assert np.nanmax(dr) > 2.9  # the stream reaches its 3 m limit (z-depth; range a bit more)
+    fixed = residual(dp, HALL, 0.07).sum()
+    grown = residual(dp, HALL, point_margins(ranges, len(dp), DetectorConfig())).sum()
+    assert fixed > 10 * max(grown, 1) and grown < 0.002 * len(dp), (fixed, grown, len(dp))
+    assert detect(dp, HALL, dv, ranges=ranges) == []
+
+
+def test_point_margins_and_robust_bounds() -> None:
+    cfg = DetectorConfig()
+    m = point_margins(np.array([np.nan, 1.0, 2.0, 3.0]), 4, cfg)
+    assert m[0] == cfg.margin and m[1] == pytest.approx(math.hypot(0.07, 0.015))
+    assert m[3] == pytest.approx(math.hypot(0.07, 3 * 0.005 * 9)) and np.all(np.diff(m) > 0)
+    assert np.all(point_margins(None, 3, cfg) == cfg.margin)
+    with pytest.raises(ValueError, match="ranges"):
+        point_margins(np.zeros(2), 3, cfg)
+    v = np.concatenate([np.linspace(0.0, 1.0, 101), [5.0, -5.0]])[:, None]  # two far outliers
+    depth = np.zeros(len(v), bool)
+    lo, hi = robust_bounds(v, None, 0.05)
+    assert (lo[0], hi[0]) == (-5.0, 5.0)  # LiDAR: the extremes
+    depth[:] = True
+    lo, hi = robust_bounds(v, depth, 0.05)
+    assert -0.01 < lo[0] < 0.1 and 0.9 < hi[0] < 1.01  # depth: the outliers trimmed
+    depth[-1] = False  # one LiDAR point at -5 still counts whole
+    lo, hi = robust_bounds(v, depth, 0.05)
+    assert lo[0] == -5.0 and hi[0] < 1.01
