@@ -8,7 +8,8 @@
 3. **Classify** each cluster by its oriented box: the rectangle of least area round its
    footprint (searched over yaw; a half-seen L-shaped footprint still gives the object's
    axes) and its height above the surface it rests on, against the known target models
-   (:data:`coopsar.objects.DEFAULT_SIZES`: the competition's targets are known objects).
+   (:data:`coopsar.objects.DEFAULT_SIZES`: the competition's targets are known objects);
+   over depth-camera points the extent runs between quantiles (:func:`robust_bounds`).
    Sizes are checked with tolerances that allow for a side the sensors did not see; a
    cluster that fits no model (furniture, rubble) is not reported.
 4. **Localise** at the footprint centre on the support surface (the scenario's targets
@@ -295,8 +296,9 @@ def detect(
             half-seen objects are placed at the middle of what was seen.
         config: settings.
         ranges: ``(N,)`` range each point was seen at by the depth camera, ``nan`` for LiDAR
-            points; ``None``: all LiDAR. Only the structure tolerance differs
-            (:func:`point_margins`): after it, a depth point is a point like any other.
+            points; ``None``: all LiDAR. Two things differ for depth points: the structure
+            tolerance (:func:`point_margins`) and a cluster's extent over them
+            (:func:`robust_bounds`); clustering, models and localisation are the same.
 
     Raises:
         ValueError: ``points``, ``views`` or ``ranges`` of the wrong shape.
