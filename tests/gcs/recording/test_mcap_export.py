@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from coopsar import protocol as proto
 from gcs.recording import UnknownMission, export_mission
 from gcs.recording.mcap_export import mission_events
 from gcs.scanlog import ScanLog
@@ -135,3 +136,20 @@ def test_every_message_validates_against_its_channel_schema(recorded: Recorded, 
             v = validators[schema.id] = jsonschema.Draft202012Validator(body)
         v.validate(json.loads(m.data))
     assert len(validators) == 7
+
+
+def test_depth_camera_frames_have_their_own_topic(recorded: Recorded, tmp_path: Path) -> None:
+    """A stored depth-camera frame is exported on ``/uav/<id>/depth``; ``/scan`` keeps the LiDAR's."""
+    lidar = recorded.scans.count("m1", "uav1")
+    t = recorded.store.events("m1")[-1].t
+    for seq in (10_000, 10_001):
+        f = proto.ScanFrame("uav1", seq, t, (0.0, 0.0, 1.0, 0.0), np.ones((7, 3), np.float32), proto.SENSOR_DEPTH)
+        recorded.scans.append("m1", f, proto.encode_scan(f), received=t)
+    export_mission(recorded.store, recorded.scans, "m1", tmp_path / "m1.mcap")
+    _summary, messages = read(tmp_path / "m1.mcap")
+    counts = Counter(ch.topic for _s, ch, _m in messages)
+    assert counts["/uav/uav1/scan"] == lidar and counts["/uav/uav1/depth"] == 2
+    assert counts["/uav/uav1/pose"] == lidar + 2 and "/uav/uav2/depth" not in counts
+    msg = next(m for _s, ch, m in messages if ch.topic == "/uav/uav1/depth")
+    data = base64.b64decode(json.loads(msg.data)["data"])
+    np.testing.assert_array_equal(np.frombuffer(data, "<f4").reshape(-1, 3), np.ones((7, 3), np.float32))

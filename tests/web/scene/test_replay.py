@@ -13,6 +13,7 @@ import math
 import numpy as np
 import pytest
 
+from coopsar import protocol as proto
 from coopsar.scenario import Scenario
 from gcs.recording import UnknownMission
 from tests.gcs.recording.conftest import Recorded, fly_with_scans
@@ -217,3 +218,19 @@ def test_the_panel_opens_plays_to_the_end_and_closes(scene: SceneServer, recorde
         assert panel.open("m9") is False and "Cannot replay m9" in panel.status.content
     finally:
         ws.close()
+
+
+def test_depth_camera_frames_are_not_drawn(sapience: Scenario, tmp_path) -> None:
+    """The replay draws the map's input, the LiDAR frames; stored depth-camera frames are left out."""
+    r = fly_with_scans(sapience, tmp_path / "gcs.db", tmp_path / "data")
+    try:
+        pts = np.ones((500, 3), np.float32)
+        depth = proto.ScanFrame("uav1", 10_000, 0.0, (0.0, 0.0, 1.0, 0.0), pts, proto.SENSOR_DEPTH)
+        r.scans.append("m1", depth, proto.encode_scan(depth), received=r.store.events("m1")[-1].t)
+        rep = MissionReplay.load(r.store, r.scans, "m1")
+        lidar = sum(len(f.points) for f in r.frames.values() if f.uav_id == "uav1")
+        assert int(rep.tracks["uav1"].offsets[-1]) == lidar
+        assert len(rep.tracks["uav1"].times) == sum(1 for f in r.frames.values() if f.uav_id == "uav1")
+    finally:
+        r.scans.close()
+        r.store.close()
