@@ -135,8 +135,13 @@ class SearchService:
             frames = mm.record.get("frames", {})
             covered = [u for u, f in frames.items() if isinstance(f, dict) and f.get("registered")]
             poses = {u: np.asarray(frames[u]["pose_matrix"], dtype=np.float64) for u in covered}
-            depth = self.rt.maps.depth(mission_id) if mission_id in self.rt.maps else None
-            points, views, ranges = with_depth(points, views, depth, poses, covered)
+
+            def with_depth_points() -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+                # in the worker thread: a mission only on disk is replayed here, not on the loop
+                depth = self.rt.maps.depth(mission_id) if mission_id in self.rt.maps else None
+                return with_depth(points, views, depth, poses, covered)
+
+            points, views, ranges = await asyncio.to_thread(with_depth_points)
             live = self.search_for(mission_id)
             events = await asyncio.to_thread(live.final, points, views, self.rt.clock(), covered, ranges)
             self.publish(mission_id, events)
