@@ -37,7 +37,6 @@ the solvers handle (local search prices segment reversals from both directions).
 
 from __future__ import annotations
 
-import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -249,17 +248,17 @@ class CostTable:
         return out
 
 
-_TABLES: weakref.WeakKeyDictionary[WaypointGraph, dict[CostModel, CostTable]] = weakref.WeakKeyDictionary()
-
-
 def shared_table(graph: WaypointGraph, model: CostModel) -> CostTable:
     """The :class:`CostTable` of ``graph`` under ``model``, built once and then shared.
 
     Every mission on the server's graph plans with the same table; building it (Dijkstra
     over the whole graph under the ``time`` model) in each new mission's first allocation
-    held the event loop for milliseconds at every mission start.
+    held the event loop for milliseconds at every mission start. The tables are kept on the
+    graph itself: a table refers to its graph, so a module-level map keyed by the graph
+    (even a weak one) would keep every graph ever planned on alive; on the graph, graph and
+    tables go together once nothing else holds them (a new scenario's graph replaces the old).
     """
-    tables = _TABLES.setdefault(graph, {})
+    tables: dict[CostModel, CostTable] = graph.__dict__.setdefault("_cost_tables", {})
     table = tables.get(model)
     if table is None:
         table = tables[model] = CostTable(graph, model)

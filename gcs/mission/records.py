@@ -166,7 +166,7 @@ class AssignmentRecord:
         rerouted: True when conflict resolution picked a longer path.
         method: what chose the task: the allocator's name (``greedy``, ``gat``...) or, for
             ``auto``, the planner stage whose plan it came from (``exact``, ``gat+rr``,
-            ``ortools(...)``, ``fallback:last-plan``...); ``override:nearest`` when the
+            ``fallback:last-plan``...); ``override:nearest`` when the
             mission replaced the allocator's choice; None for returns.
     """
 

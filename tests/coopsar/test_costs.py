@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import gc
 import math
+import weakref
 
 import numpy as np
 import pytest
 
-from coopsar.costs import CLIMB_SPEED, CostModel, CostTable
+from coopsar.costs import CLIMB_SPEED, CostModel, CostTable, shared_table
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import load_scenario, parse_scenario, shipped_scenario
 from gcs.allocation.instance import from_scenario
@@ -147,3 +149,16 @@ def test_flight_times_hand_computed() -> None:
     np.testing.assert_allclose(d, [20.0, 2.4])
     with pytest.raises(ValueError, match="cruise_speed"):
         CostModel("time").flight_times(pts, 0.0)
+
+
+def test_a_shared_table_is_built_once_per_graph_and_model_and_dies_with_its_graph() -> None:
+    graph = WaypointGraph(ridge_scenario())
+    time_model = CostModel("time", cruise_speed=0.6, climb_speed=0.3)
+    first = shared_table(graph, time_model)
+    assert shared_table(graph, time_model) is first
+    assert shared_table(graph, CostModel("distance")) is not first
+    assert shared_table(WaypointGraph(ridge_scenario()), time_model) is not first
+    alive = weakref.ref(graph)
+    del graph, first
+    gc.collect()
+    assert alive() is None  # a server that loads scenario after scenario keeps only the current graph
