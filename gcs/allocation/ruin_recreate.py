@@ -46,6 +46,12 @@ REASSIGN_MAX_UAVS = 6
 DESCENT_MOVES = 50
 """Most moves one descent applies, per task."""
 
+SETTLED_LEAST = 1000
+"""The search stops before its deadline once the best routes have not improved for as many
+iterations as it took to find them, and for at least this many: on unseen 5 x 50 problems
+the last improvement of a one-second search came within its first 0.24 s, so the rest of
+the second only kept a core busy beside the server (and the UAVs waited for nothing)."""
+
 CHUNK = 25
 """Iterations per kernel call between two looks at the clock."""
 
@@ -520,7 +526,8 @@ def search(
         n: number of UAVs.
         routes: a complete plan (task indices ``0..m-1`` per UAV) to start from.
         offsets: ``(n,)`` cost each UAV has already flown.
-        deadline: when to stop (checked every :data:`CHUNK` iterations).
+        deadline: when to stop at the latest (checked every :data:`CHUNK` iterations); it
+            stops earlier once settled (:data:`SETTLED_LEAST`).
         seed: random seed (the search is deterministic for a given number of chunks).
         on_better: called with the best routes after each chunk that improved them (an
             anytime caller keeps them in case it has to stop listening).
@@ -539,16 +546,18 @@ def search(
     near = _neighbours(dist, n)
     perms = _orders(n)
     most = int(min(m, max(RUIN_LEAST, round(RUIN_SHARE * m))))
-    chunk = 0
-    while (now := time.perf_counter()) < deadline:
+    chunk, last_gain = 0, 0
+    while (now := time.perf_counter()) < deadline and chunk - last_gain < max(SETTLED_LEAST // CHUNK, last_gain):
         span = max(deadline - start, 1e-9)
         threshold = THRESHOLD * max(0.0, (deadline - now) / span)
         gains = _iterate(
             dist, n, offsets, near, most, perms, cur, cur_lens, best, best_lens, CHUNK, threshold, seed + chunk
         )
         chunk += 1
-        if gains and on_better is not None:
-            on_better(_unpack(best, best_lens))
+        if gains:
+            last_gain = chunk
+            if on_better is not None:
+                on_better(_unpack(best, best_lens))
     return _unpack(best, best_lens)
 
 
@@ -561,4 +570,4 @@ def warm_up() -> None:
     rng = np.random.default_rng(0)
     pts = rng.random((6, 2))
     dist = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
-    search(dist, 2, [[0, 1], [2, 3]], np.zeros(2), time.perf_counter() + 0.01)
+    iterate(dist, 2, [[0, 1], [2, 3]], np.zeros(2), 2)  # by count: a clock may run out before the first compile ends
