@@ -130,9 +130,17 @@ def test_wrong_token_is_refused_without_retry_storm(server: ScriptedServer) -> N
 
 
 def test_silence_tracks_the_server(server: ScriptedServer) -> None:
-    link = link_for(server.url)
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    unheard = link_for(f"ws://127.0.0.1:{port}/ws/uav")  # nobody listens: it never hears anything
     try:
-        assert link.silence_s() == float("inf")
+        assert not unheard.wait_connected(0.5)
+        assert unheard.silence_s() == float("inf")
+    finally:
+        unheard.close()
+    link = link_for(server.url)  # (its first message can arrive before any check here, under load)
+    try:
         assert link.wait_connected(5)
         assert link.silence_s() < 1.0
         server.close()
