@@ -7,14 +7,17 @@ each skipped once the deadline has passed:
 
 1. ``gat``: the GAT's greedy decision for the UAVs that ask (one forward pass,
    milliseconds). It is a decision, not a plan (:attr:`PlanResult.complete` is False).
-2. ``auction-bundles``: the bundle auction's routes for the whole problem (milliseconds).
+2. ``auction-bundles``: the bundle auction's routes for the whole problem (milliseconds),
+   then ``auction-bundles+ls``, the same at a local optimum of ruin and recreate's moves
+   (:func:`ruin_recreate.polish`, 2 ms at 5 x 50, which took one from 55.4 to 32.0 m).
 3. Whole missions simulated with each classical baseline (``greedy``, ``matching``,
    ``auction``); each mission's routes are a plan, so the result is never worse than the
    best baseline run from the same state.
 4. On small problems (up to :func:`reference.exact_limit` tasks) the ``exact`` Held-Karp
    DP with :data:`EXACT_SHARE` of the time left; it ends the search with the optimum when
    it finishes in time.
-5. ``gat``: a whole mission with the GAT's greedy decoding, one more start.
+5. ``gat``: a whole mission with the GAT's greedy decoding, one more start (not for
+   deadlines up to :data:`SHORT_DEADLINE_S`).
 6. ``+rr``: ruin and recreate (:mod:`gcs.allocation.ruin_recreate`) from the best plan so
    far for the rest of the deadline, each improvement emitted as it is found (at most every
    :data:`EMIT_EVERY_S`).
@@ -45,6 +48,10 @@ EXACT_SHARE = 0.6
 """Share of the time left given to the exact DP on small problems, tried right after the
 classical plans: when it finishes the optimum is returned at once, else ruin and recreate
 gets the rest."""
+
+SHORT_DEADLINE_S = 0.2
+"""Deadlines up to this skip the GAT's whole mission (tens of milliseconds at 5 x 50): ruin
+and recreate does more with the time."""
 
 EMIT_EVERY_S = 0.02
 """Least time between two improvements emitted by the ruin-and-recreate stage."""
@@ -220,6 +227,7 @@ def search(
     Returns:
         The best complete plan (the auction's bundles at least: that stage always runs).
     """
+    from gcs.allocation import ruin_recreate
     from gcs.allocation.auction import AuctionAllocator
     from gcs.allocation.reference import SolveTimeout, exact_limit, solve_exact
     from gcs.allocation.registry import make_allocator
@@ -239,7 +247,11 @@ def search(
     decision = first_decision(problem, gat)
     if decision is not None:
         emit(PlanResult(decision, float("inf"), float("inf"), "gat", time.perf_counter() - t0, complete=False))
-    best.offer(make_result(problem, AuctionAllocator().bundles(problem.state()), "auction-bundles", t0))
+    bundles = AuctionAllocator().bundles(problem.state())
+    best.offer(make_result(problem, bundles, "auction-bundles", t0))
+    if left() > 0:
+        polished = ruin_recreate.polish(problem.dist, n, bundles, problem.offsets)
+        best.offer(make_result(problem, polished, "auction-bundles+ls", t0))
     for name in ("greedy", "matching", "auction"):
         if left() <= 0:
             break
@@ -255,7 +267,7 @@ def search(
             return best.plan  # the optimum: nothing left to improve
         except SolveTimeout:
             pass
-    if gat is not None and left() > 0:
+    if gat is not None and deadline_s > SHORT_DEADLINE_S and left() > 0:
         routes = fly(gat, problem, end)
         if routes is not None:
             best.offer(make_result(problem, routes, "gat", t0))
