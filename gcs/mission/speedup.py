@@ -93,6 +93,27 @@ def minmax_split(scenario: Scenario, n_uavs: int, closed: bool) -> float | None:
     return float(min(max(tables[0][s], tables[1][full ^ s]) for s in range(full + 1)))
 
 
+def time_bound(scenario: Scenario, n_uavs: int) -> float | None:
+    """Exact min-max time, seconds, of the first mapping mission as open paths with the first
+    ``n_uavs`` UAVs, under the ``time`` cost model the server plans with (cruise and climb
+    speeds, pass-through dwell at each task): the yardstick of issue 22's speed-up target,
+    which a bound in graph metres is not once the plan balances seconds. ``None`` above
+    :func:`~gcs.allocation.reference.exact_limit`.
+    """
+    from gcs.allocation.instance import from_scenario
+    from gcs.allocation.reference import exact_limit, solve_exact
+
+    inst = from_scenario(scenario, costs="time")
+    if inst.n_tasks > exact_limit(n_uavs):
+        return None
+    n = inst.n_uavs
+    return float(solve_exact(inst.dist[:n_uavs, n:], inst.dist[n:, n:]).makespan)
+
+
+TIME_BOUND_POINTS = 0.05
+"""Issue 22's target: the team's ratio to the lone UAV at most this far above the time bound's."""
+
+
 def _run_one(scenario: str, uavs: int, policy: str, speed: float, allocator: str | None, run_dir: Path) -> SpeedupRun:
     from coopsar.demo.runner import Demo, DemoConfig
 
@@ -155,9 +176,12 @@ def run(
         bounds = {
             n: {"open": minmax_split(sc, n, closed=False), "closed": minmax_split(sc, n, closed=True)} for n in runs
         }
+        seconds = {n: time_bound(sc, n) for n in runs}
         out["scenarios"][sc.name] = {
             "runs": {str(n): r.__dict__ for n, r in runs.items()},
             "bounds_m": {str(n): b for n, b in bounds.items()},
+            "bounds_time_s": {str(n): b for n, b in seconds.items()},
+            "ratio_time_bound": _ratio(seconds[n_all], seconds[1]),
             "ratio_tasks_done": _ratio(team.tasks_done_s, one.tasks_done_s),
             "ratio_mission": _ratio(team.mission_s, one.mission_s),
             "ratio_bound_open": _ratio(bounds[n_all]["open"], bounds[1]["open"]),
@@ -201,6 +225,15 @@ def render(result: dict[str, Any]) -> str:
         fair = waste is None or waste <= 1.25
         verdict = ("met" if met else "MISSED") if fair else "not judged"
         lines.append(f"{'':<10} team/1-UAV: {text} (target <= 50% on tasks done: {verdict})")
+        tb = s.get("ratio_time_bound")
+        if tb is not None and s["ratio_tasks_done"] is not None:
+            gap = 100 * (s["ratio_tasks_done"] - tb)
+            ok = "met" if gap <= 100 * TIME_BOUND_POINTS else "MISSED"
+            secs = " / ".join(f"{n} UAV {_f(b)} s" for n, b in s["bounds_time_s"].items())
+            lines.append(
+                f"{'':<10} time bound {100 * tb:.1f}% ({secs}): tasks done {gap:+.1f} points "
+                f"(target <= +{100 * TIME_BOUND_POINTS:.0f}: {ok})"
+            )
         if not fair:
             lines.append(
                 f"{'':<10} warning: the lone UAV flew {waste:.2f}x the best route's graph metres; "

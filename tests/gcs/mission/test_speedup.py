@@ -11,7 +11,10 @@ import pytest
 
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import load_scenario, parse_scenario, shipped_scenario
-from gcs.mission.speedup import minmax_split, render
+from gcs.allocation.instance import AllocationInstance, from_scenario
+from gcs.allocation.registry import make_allocator
+from gcs.allocation.training.rollout import rollout
+from gcs.mission.speedup import minmax_split, render, time_bound
 
 TASKS = ["T1", "T3", "T5", "T7", "T8"]
 
@@ -100,3 +103,37 @@ def test_render_names_the_target_and_the_misses() -> None:
     assert "flew 1.90x the best route" in render(result) and "not judged" in render(result)
     result["scenarios"]["demo"]["ratio_tasks_done"] = 0.45
     assert "met" in render(result)
+
+
+def test_the_time_bound_is_the_exact_split_in_seconds_and_judges_the_team_against_it() -> None:
+    sc = load_scenario(shipped_scenario("demo"))
+    one, two = time_bound(sc, 1), time_bound(sc, 2)
+    assert one is not None and two is not None and two < one  # (from two homes, under half is possible)
+    inst = from_scenario(sc, costs="time")
+    keep = [0, *range(inst.n_uavs, len(inst.dist))]  # uav1 alone with every task
+    lone = rollout(make_allocator("greedy"), AllocationInstance(inst.dist[np.ix_(keep, keep)], 1, "lone"))
+    assert one <= lone.makespan + 1e-9  # no single-UAV route beats the bound
+    run = {
+        "state": "completed",
+        "tasks_done": 8,
+        "tasks_total": 8,
+        "mission_s": 50.0,
+        "makespan_graph_m": 10.0,
+        "flown_max_m": 11.0,
+        "collisions": 0,
+    }
+    scen = {
+        "runs": {"1": {**run, "tasks_done_s": 40.0}, "2": {**run, "tasks_done_s": 24.0}},
+        "bounds_m": {"1": {"open": 20.0, "closed": 24.0}, "2": {"open": 10.0, "closed": 14.0}},
+        "bounds_time_s": {"1": one, "2": two},
+        "ratio_time_bound": two / one,
+        "ratio_tasks_done": 0.6,
+        "ratio_mission": 0.6,
+        "ratio_bound_open": 0.5,
+        "ratio_bound_closed": 0.58,
+        "target": 0.5,
+    }
+    text = render({"policy": "learned", "speed": 1.0, "allocator": "auto", "scenarios": {"demo": scen}})
+    points = 100 * (0.6 - two / one)
+    assert f"tasks done {points:+.1f} points" in text
+    assert ("MISSED" if points > 5 else "(target <= +5: met)") in text.split("time bound")[1]
