@@ -5,7 +5,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from coopsar.geometry import (
@@ -59,8 +59,9 @@ def test_points_in_boxes_and_clearance() -> None:
 
 @settings(max_examples=100, deadline=None)
 @given(st.floats(0.5, 5.0), st.floats(-0.4, 0.4), st.floats(-0.4, 0.4))
+@example(5.0, 0.4, 0.03125)  # the ray of slope 0.4 over 5 m reaches y = 2.0: it grazed a +-2 m wall's edge
 def test_raycast_wall_at_known_distance(dist, dy, dz) -> None:
-    wall = one_box((dist, -2.0, -2.0), (dist + 0.1, 2.0, 2.0))
+    wall = one_box((dist, -3.0, -3.0), (dist + 0.1, 3.0, 3.0))  # wider than any ray's reach (5 x 0.4 = 2 m)
     d = np.array([1.0, dy, dz])
     d /= np.linalg.norm(d)
     r = raycast(np.zeros((1, 3)), d[None], wall)[0]

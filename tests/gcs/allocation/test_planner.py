@@ -18,6 +18,7 @@ import pytest
 
 from gcs.allocation.anytime import PlanProblem
 from gcs.allocation.planner import Planner
+from gcs.allocation.reference import solve_exact
 from tests.gcs.allocation.strategies import random_instance
 
 pytestmark = pytest.mark.integration
@@ -39,9 +40,12 @@ def planner() -> Iterator[Planner]:
 
 
 def test_worker_answers_with_a_complete_plan(planner: Planner) -> None:
-    out = planner.plan_sync(problem(1, 2, 8), 30.0)
+    p = problem(1, 2, 8)
+    out = planner.plan_sync(p, 30.0)
     assert out.status == "complete" and not out.fallback and out.reason is None
-    assert out.plan is not None and out.plan.method == "exact"
+    # the optimum (the exact DP proves it; an earlier stage may have found it first and keeps its name)
+    opt = solve_exact(p.dist[:2, 2:], p.dist[2:, 2:]).makespan
+    assert out.plan is not None and out.plan.makespan == pytest.approx(opt)
     assert sorted(k for r in out.plan.routes for k in r) == list(range(8))
 
 

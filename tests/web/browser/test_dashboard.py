@@ -58,13 +58,17 @@ def click(page: Any, selector: str) -> None:
     assert found, f"nothing matches {selector}"
 
 
-def select(page: Any, selector: str, value: str) -> None:
-    """Choose an option of a <select> and fire ``change`` (through the DOM, like ``click``)."""
-    ok = page.evaluate(
-        """([sel, value]) => { const e = document.querySelector(sel);
-            if (!e || ![...e.options].some((o) => o.value === value)) return false;
-            e.value = value; e.dispatchEvent(new Event('change')); return true; }""",
-        [selector, value],
+def select(page: Any, selector: str, value: str, timeout_s: float = 30.0) -> None:
+    """Choose an option of a <select> and fire ``change`` (through the DOM, like ``click``).
+
+    Waits for the option first: the page fills some lists (the scenario's missions) from a
+    request of its own after the UAV cards, and under load a test could come first.
+    """
+    pick = """([sel, value]) => { const e = document.querySelector(sel);
+        if (!e || ![...e.options].some((o) => o.value === value)) return false;
+        e.value = value; e.dispatchEvent(new Event('change')); return true; }"""
+    ok = wait_until(
+        lambda: page.evaluate(pick, [selector, value]), timeout=timeout_s, what=f"{selector} option {value!r}"
     )
     assert ok, f"{selector} has no option {value!r}"
 
