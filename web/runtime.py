@@ -43,7 +43,7 @@ from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario, load_scenario, parse_scenario
 from gcs.clouds import MissionClouds
 from gcs.mapping.ingest import MapBuilder
-from gcs.mapping.mission import MissionMap, build_mission_map, load_mission_map
+from gcs.mapping.mission import MissionMap, build_mission_map, load_mission_map, mission_map_dir
 from gcs.mavlink_ground import GroundStation, MavlinkRejection, Vehicle
 from gcs.mission import EventBus, Mission, MissionState, create_mission, restore_mission
 from gcs.mission.base import Command, MissionConfig
@@ -1043,7 +1043,10 @@ class Runtime:
         if mission_id in self.built_maps:
             return self.built_maps[mission_id]
         try:
-            mm = load_mission_map(mission_id, self.settings.data_dir)
+            # By id only: the id is a URL segment, never a path (the CLI's form, a directory
+            # path tried first, would let a request open any directory, or fail on a name
+            # too long for the file system). mission_map_dir refuses unsafe ids (ValueError).
+            mm = load_mission_map(mission_map_dir(self.settings.data_dir, mission_id))
         except (FileNotFoundError, ValueError):
             return None
         self.built_maps[mission_id] = mm

@@ -95,6 +95,11 @@ def test_stored_map_files_download_and_inspection_reads_them_from_disk(api: Api,
     assert missing.status_code == 404 and "it has: merged.pcd, merged.ply" in missing.json()["detail"]
     assert api.get(f"/api/maps/{mid}/files/scenario.json").status_code == 404
     assert api.get("/api/maps/nope/files/merged.pcd").status_code == 404
+    # an id is a name, never a path: too long for the file system, or not a safe name (the
+    # fuzzer's 500 came from a 300-character Unicode id tried as a directory first)
+    for bad in ("x" * 300, "T\u0330o\u035e invoke"):
+        r = api.get(f"/api/maps/{bad}")
+        assert r.status_code == 404 and "no scans or stored map" in r.json()["detail"], (bad, r.text)
     (past,) = [m for m in api.get("/api/missions/history").json() if m["id"] == mid]
     assert past["has_map"] is True
     from web.scene.map_source import completed_with_maps, mission_map
