@@ -165,10 +165,8 @@ class _Best:
         self.emit, self.t0 = emit, t0
         self.plan: PlanResult | None = None
         self.history: list[tuple[float, str, float]] = []
-        self.seen: list[PlanResult] = []  # every complete plan offered, for local search to pick from
 
     def offer(self, result: PlanResult) -> bool:
-        self.seen.append(result)
         cur = self.plan
         if cur is not None and not (
             result.makespan < cur.makespan - _EPS

@@ -451,6 +451,11 @@ def _orders(n: int) -> NDArray[np.int64]:
     return np.array(list(itertools.permutations(range(n))), dtype=np.int64).reshape(-1, n)
 
 
+def _ruin_most(m: int) -> int:
+    """Most tasks one ruin of an ``m``-task problem removes (:data:`RUIN_SHARE`, :data:`RUIN_LEAST`)."""
+    return int(min(m, max(RUIN_LEAST, round(RUIN_SHARE * m))))
+
+
 def _neighbours(dist: NDArray[np.float64], n: int) -> NDArray[np.int64]:
     """Each task's tasks by symmetric distance, itself first."""
     tt = dist[n:, n:]
@@ -490,7 +495,7 @@ def iterate(
     dist, offsets = np.ascontiguousarray(dist, dtype=np.float64), np.asarray(offsets, dtype=np.float64)
     cur, lens = _pack(routes, m)
     best, best_lens = cur.copy(), lens.copy()
-    most = int(min(m, max(RUIN_LEAST, round(RUIN_SHARE * m))))
+    most = _ruin_most(m)
     if m >= 2:
         _iterate(
             dist,
@@ -545,7 +550,7 @@ def search(
     best, best_lens = cur.copy(), cur_lens.copy()
     near = _neighbours(dist, n)
     perms = _orders(n)
-    most = int(min(m, max(RUIN_LEAST, round(RUIN_SHARE * m))))
+    most = _ruin_most(m)
     chunk, last_gain = 0, 0
     while (now := time.perf_counter()) < deadline and chunk - last_gain < max(SETTLED_LEAST // CHUNK, last_gain):
         span = max(deadline - start, 1e-9)
