@@ -326,15 +326,22 @@ class MapBuilder:
 
     def cloud_and_views(self, uav_id: str) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """:meth:`cloud` and :meth:`views` taken under one lock, so they match row for row."""
+        centroids, views, _ = self._means(uav_id)
+        return centroids, views
+
+    def _means(self, uav_id: str) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Voxel centroids, unit mean views (0 where the mean vector is 0.2 or shorter: seen from
+        opposite sides) and the mean vectors' lengths, under one lock, row for row."""
         with self._lock:
             g = self._grids.get(uav_id)
             if g is None:
-                return np.zeros((0, 3)), np.zeros((0, 3))
+                return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
             self._consolidate(g)
             n = np.maximum(g.counts, 1)[:, None]
             v = g.view_sums / n
-            norm = np.linalg.norm(v, axis=1, keepdims=True)
-            return g.sums / n, np.where(norm > 0.2, v / np.maximum(norm, 1e-12), 0.0)
+            length = np.linalg.norm(v, axis=1)
+            ok = length > 0.2
+            return g.sums / n, np.where(ok[:, None], v / np.maximum(length, 1e-12)[:, None], 0.0), length
 
     def weights(self, uav_id: str) -> NDArray[np.int64]:
         """Points that fell in each voxel of :meth:`cloud` (same order)."""
@@ -378,19 +385,11 @@ class DepthBuilder(MapBuilder):
 
     def cloud_views_ranges(self, uav_id: str) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Voxel centroids, unit view directions (0 where seen from opposite sides) and mean
-        ranges (m; ``nan`` where the views cancel), under one lock, row for row."""
-        with self._lock:
-            g = self._grids.get(uav_id)
-            if g is None:
-                return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
-            self._consolidate(g)
-            n = np.maximum(g.counts, 1)[:, None]
-            v = g.view_sums / n
-            rng = np.linalg.norm(v, axis=1)
-            # a mean vector much shorter than the ranges summed: seen from opposite sides
-            ok = rng > 0.2
-            views = np.where(ok[:, None], v / np.maximum(rng, 1e-12)[:, None], 0.0)
-            return g.sums / n, views, np.where(ok, rng, np.nan)
+        ranges (m; ``nan`` where the views cancel), under one lock, row for row. Here each
+        voxel sums whole vectors back to the camera, so a mean vector's length is the mean
+        range it was seen at."""
+        centroids, views, length = self._means(uav_id)
+        return centroids, views, np.where(length > 0.2, length, np.nan)
 
 
 @dataclass
