@@ -26,6 +26,15 @@ benchmarks. Two models, picked by name:
   - synchronised hold (``sync_hold_s``, default 5 s): the expected wait at a synchronised
     delivery for the last peer to report ``ready``, on top of its landing.
 
+  A UAV on the ground pays a take-off (``takeoff_s``, default 4 s) before its first move
+  (:meth:`CostModel.start_dwell`): arming, PX4's one second of setpoint stream before
+  offboard, and the climb to the first node. ``bench mapping`` measured 3.6 to 4.2 s from
+  the assignment to ``airborne`` over 12 take-offs, and each UAV's first leg took 3.9 to
+  4.9 s over what the same flights' other legs predict. It is the same for every grounded
+  UAV, so it moves no plan of a team that starts together; it is what a team cannot halve
+  (two UAVs take off at once), so without it the time bound of ``bench mapping`` promises
+  a ratio no team can reach, and it prices a UAV still on the ground against one in the air.
+
   One matrix prices every UAV, so the team's slowest cruise speed is used
   (:meth:`CostModel.for_scenario`): the shipped teams fly at one speed.
 
@@ -64,6 +73,9 @@ PASS_THROUGH_S = 1.5
 SYNC_HOLD_S = 5.0
 """Expected wait at a synchronised delivery for the last peer, seconds."""
 
+TAKEOFF_S = 4.0
+"""A grounded UAV's arming and take-off before its first move, seconds (see the module docstring)."""
+
 
 @dataclass(frozen=True)
 class CostModel:
@@ -75,6 +87,7 @@ class CostModel:
         climb_speed: vertical speed for climbs and descents, m/s (time model).
         pass_through_s: dwell of a mapping task node, seconds (time model).
         sync_hold_s: extra dwell of a synchronised delivery, seconds (time model).
+        takeoff_s: arming and take-off of a UAV on the ground, seconds (time model).
     """
 
     kind: CostKind = "distance"
@@ -82,6 +95,7 @@ class CostModel:
     climb_speed: float = CLIMB_SPEED
     pass_through_s: float = PASS_THROUGH_S
     sync_hold_s: float = SYNC_HOLD_S
+    takeoff_s: float = TAKEOFF_S
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -90,7 +104,7 @@ class CostModel:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"cost model {name} must be a positive speed in m/s, got {v!r}")
-        for name in ("pass_through_s", "sync_hold_s"):
+        for name in ("pass_through_s", "sync_hold_s", "takeoff_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"cost model {name} must be a non-negative duration in s, got {v!r}")
@@ -137,6 +151,10 @@ class CostModel:
         if self.kind == "distance":
             return np.linalg.norm(d, axis=1) / cruise_speed
         return np.linalg.norm(d[:, :2], axis=1) / cruise_speed + np.abs(d[:, 2]) / self.climb_speed
+
+    def start_dwell(self, grounded: bool) -> float:
+        """What a UAV pays before its first move: the take-off when it is on the ground (0 in the distance model)."""
+        return self.takeoff_s if grounded and self.kind == "time" else 0.0
 
     def dwell(
         self,

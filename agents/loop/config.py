@@ -39,6 +39,11 @@ class LoopConfig:
         follow: node reach tolerances.
         max_run_s: stop the loop after this long (vehicle time); ``None`` runs until stopped.
         trace_hz: rate of ``trace`` events (pose, target, action, command) while following a path; 0: off.
+        turn_rate: yaw rate of the turn in place that starts an edge the UAV does not face
+            (:meth:`agents.loop.phases.fly.FlyPhase._turn`), rad/s: about 100 deg/s, inside
+            the SITL's 2 rad/s command limit and PX4's ``MC_YAWRATE_MAX`` (200 deg/s). The
+            policy's own yaw rate is 1 rad/s (``SafetyConfig.yaw_rate_max``), and it turned
+            a reversal nearly in place in 3.5 to 4 s.
         approach_radius: inside this horizontal distance of the target node the loop flies
             straight at it (see :meth:`agents.loop.phases.fly.FlyPhase._track`), metres.
         stall_s: the policy getting no ``stall_progress_m`` closer to the node for this long
@@ -117,6 +122,7 @@ class LoopConfig:
     follow: FollowConfig = field(default_factory=FollowConfig)
     max_run_s: float | None = None
     trace_hz: float = 0.0
+    turn_rate: float = 1.8
     approach_radius: float = 0.8
     stall_s: float = 4.0
     stall_progress_m: float = 0.3

@@ -68,7 +68,8 @@ def from_scenario(
         mission_id: a mapping mission id; default the first mapping mission, or all task
             nodes when the scenario has none.
         costs: the cost model (:mod:`coopsar.costs`) or its name; with ``time`` the matrix
-            is in seconds, mapping pass-through dwell included.
+            is in seconds, mapping pass-through dwell and each UAV's take-off from its home
+            (:meth:`~coopsar.costs.CostModel.start_dwell`) included.
 
     Raises:
         ValueError: when ``mission_id`` is not a mapping mission of the scenario.
@@ -89,6 +90,7 @@ def from_scenario(
     starts = [graph.index[graph.home_node(u)] for u in uav_ids]
     dwell = [model.dwell("pass_through")] * len(tasks)
     dist = CostTable(graph, model).matrix(starts, [graph.index[t] for t in tasks], dwell)
+    dist[: len(starts), len(starts) :] += model.start_dwell(grounded=True)  # every UAV starts at home, landed
     return AllocationInstance(dist, len(starts), scenario.name, None, uav_ids, tuple(tasks))
 
 

@@ -612,17 +612,27 @@ class Mission(Replanning, PlannedDispatch):
         )
         return state, rows, tasks
 
+    def _grounded(self, uav_id: str) -> bool:
+        """Whether the UAV is on the ground: it has flown nothing in this mission yet, or it
+        has finished (landed at its final node). Agents take off on their first assignment
+        and land when they finish, so the mission's own records tell it without telemetry."""
+        if self.uavs[uav_id].phase == "finished":
+            return True
+        return not any(a.uav == uav_id for a in self.assignments.values())
+
     def _busy_for(self, uav_id: str) -> float:
         """Time-model offset of a UAV: seconds until it is free at the node it flies to.
 
         Every UAV has flown since the mission started, so the time already flown is the same
         for all and drops out of the min-max; what differs is how long each is still busy:
-        the rest of its leg (its predicted trajectory) plus the cost model's dwell there.
+        the rest of its leg (its predicted trajectory) plus the cost model's dwell there. A
+        UAV still on the ground (:meth:`_grounded`) owes its take-off
+        (:meth:`~coopsar.costs.CostModel.start_dwell`) instead.
         """
         a = self.current(uav_id)
         traj = self.trajectories.get(uav_id)
         if a is None or traj is None:
-            return 0.0
+            return self.costs.start_dwell(grounded=self._grounded(uav_id))
         rest = max(0.0, traj.arrival - self.clock())
         if a.task is not None and a.task in self.tasks:
             rest += self._task_cost_dwell(self.tasks[a.task])

@@ -260,7 +260,8 @@ def test_task_then_synchronised_delivery_then_return_home(rig: Rig) -> None:
     assert ev.index("land_command") < ev.index("landed") < ev.index("action_done")
     assert rig.loop.phase == Phase.GROUND and not rig.ap.telemetry().armed
     assert np.linalg.norm(ned_to_enu(rig.peer.ned)[:2]) < 0.35  # home
-    assert rig.loop.tasks_done == ["T1"] and rig.loop.distance_m > 5.0
+    # 6 m of path, less the corners cut inside the 0.4 m pass radius at W, T1 and D1
+    assert rig.loop.tasks_done == ["T1"] and rig.loop.distance_m > 4.5
     assert rig.link.stats.scans_acked > 0
     assert wait(lambda: [m for m in rig.server.messages if isinstance(m, P.Telemetry)][-1].landed, 3)
     assert any(isinstance(m, P.Telemetry) and not m.landed for m in rig.server.messages)

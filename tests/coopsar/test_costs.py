@@ -74,10 +74,19 @@ def test_dwell_hand_computed() -> None:
 
 def test_instance_charges_dwell_on_arrival_only() -> None:
     inst = from_scenario(ridge_scenario(), costs="time")
-    # row 0: the UAV at H; column 1: the task T (1.5 s pass-through dwell on arrival)
-    assert inst.dist[0, 1] == pytest.approx(14.0 / 0.6 + 1.5)
+    # row 0: the UAV landed at H (4 s take-off); column 1: the task T (1.5 s pass-through
+    # dwell on arrival)
+    assert inst.dist[0, 1] == pytest.approx(4.0 + 14.0 / 0.6 + 1.5)
     assert inst.dist[1, 0] == pytest.approx(14.0 / 0.6)
     assert inst.dist[1, 1] == 0.0
+
+
+def test_only_a_grounded_uav_pays_the_take_off() -> None:
+    m = CostModel("time", takeoff_s=3.0)
+    assert (m.start_dwell(grounded=True), m.start_dwell(grounded=False)) == (3.0, 0.0)
+    assert CostModel("distance").start_dwell(grounded=True) == 0.0
+    with pytest.raises(ValueError, match="takeoff_s"):
+        CostModel("time", takeoff_s=-1.0)
 
 
 def test_team_plans_at_its_slowest_cruise_speed() -> None:

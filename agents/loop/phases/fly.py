@@ -6,7 +6,10 @@ UAV pushed off the edge is pulled back onto the segment the graph checked. Near 
 progress and after ``stall_s`` of progress slower than ``slow_speed`` the loop flies
 straight along the edge instead of the policy (:meth:`FlyPhase._track`); the safety layer's
 braking, emergency back-off and ledge rule apply either way, and neither climbs above the
-edge's height (:func:`edge_climb_cap`: nothing onboard sees a ceiling). Nodes are
+edge's height (:func:`edge_climb_cap`: nothing onboard sees a ceiling). An edge the UAV
+does not face when it starts flying it (a reversal at a pass-through node, a corner, the
+first edge after take-off) begins with a turn in place at ``turn_rate``
+(:meth:`FlyPhase._turn`). Nodes are
 reported ``reached`` one by one; at the goal the assignment's ``on_arrival`` runs. An edge
 flown without progress for ``blocked.after_s`` is reported blocked (:mod:`agents.blocked`).
 """
@@ -36,6 +39,10 @@ if TYPE_CHECKING:
 CLIMB_HEADROOM = 0.8
 #: The policy counts as facing its aim (the slow rule measures it) within this heading error, radians.
 FACING = math.radians(45.0)
+#: A turn in place at the start of an edge ends within this heading error of the aim, radians.
+TURNED = math.radians(15.0)
+#: Yaw rate per radian of heading error in the turn in place, 1/s (capped at ``turn_rate``).
+TURN_GAIN = 2.5
 
 ProgressKey = tuple[int, int]
 
@@ -72,6 +79,8 @@ class FlyPhase(PhaseBase):
         self._best_t = 0.0
         self._window: tuple[ProgressKey, float, float] | None = None  # key, t, distance at its start
         self._handover: tuple[ProgressKey, str] | None = None  # the edge handed to the tracker, and why
+        self._turn_key: ProgressKey | None = None  # the last edge whose start was checked for a turn
+        self._turn_at: NDArray[np.float64] | None = None  # where the turn in place holds, while it runs
 
     @property
     def policy_share(self) -> float:
@@ -81,6 +90,7 @@ class FlyPhase(PhaseBase):
     def reset_progress(self) -> None:
         """Forget the stall bookkeeping (keyed on assignment ids, which every mission restarts)."""
         self._progress_key, self._handover, self._window, self._best_dist = None, None, None, math.inf
+        self._turn_key, self._turn_at = None, None
 
     def tick(self, tel: Telemetry, t: float) -> None:
         lp = self.loop
@@ -112,13 +122,16 @@ class FlyPhase(PhaseBase):
         aim = job.follower.carrot(pos, lp.cfg.lookahead, start=job.start_position)
         climb = target[2] - pos[2] > lp.cfg.track_climb_dz
         tracked = "approach" if dist < lp.cfg.approach_radius else "climb" if climb else None
-        why = self._watch_progress(key, dist, t, tracked is None and self._facing(aim)) or tracked
+        turning = self._turning(key, aim, tracked is None)
+        why = None if turning else self._watch_progress(key, dist, t, tracked is None and self._facing(aim)) or tracked
         if self._watch_edge(job, pos, target, t):
             return
         edge = job.follower.edge_at(pos, start=job.start_position)
         v_xy = np.nan_to_num(np.asarray(tel.velocity[:2], dtype=np.float64))  # none yet: no feed-forward
         cap = edge_climb_cap(float(pos[2]), v_xy, edge, lp.cfg.edge_climb_margin, lp.cfg.hover_gain)
-        if why is not None:
+        if turning:
+            self._turn(aim)
+        elif why is not None:
             self._track(aim, job.follower.stop_distance(pos), edge.grade, cap, why)
         else:
             self._steer(aim if lp.cfg.policy_goal == "carrot" else target, job.follower.stop_distance(pos), cap)
@@ -146,14 +159,67 @@ class FlyPhase(PhaseBase):
             self._window = (key, t, dist)
         return None if self._handover is None else self._handover[1]
 
-    def _facing(self, aim: NDArray[np.float64]) -> bool:
-        """The UAV heads within :data:`FACING` of ``aim`` (or is on it)."""
+    def _turning(self, key: ProgressKey, aim: NDArray[np.float64], may_turn: bool) -> bool:
+        """Whether this tick belongs to the turn in place that starts edge ``key``.
+
+        The turn starts on an edge's first tick when ``may_turn`` (the policy would steer:
+        the tracker flies the last metre to a node and the big climbs in any heading) and
+        the UAV heads more than :data:`FACING` away from its aim; it lasts until the heading
+        is within :data:`TURNED`. Only an edge's start turns: a policy swerving off its aim
+        mid-edge (around an obstacle) keeps flying. The stall rule does not run meanwhile
+        (:meth:`_watch_progress` starts its clock on the first tick after): turning is no stall.
+        """
+        lp = self.loop
+        if self._turn_key != key:
+            self._turn_key = key
+            start = may_turn and lp.cfg.turn_rate > 0.0 and self._heading_error(aim) > FACING
+            self._turn_at = lp.est.position.copy() if start else None
+        elif self._turn_at is not None and self._heading_error(aim) <= TURNED:
+            self._turn_at = None
+        return self._turn_at is not None
+
+    def _turn(self, aim: NDArray[np.float64]) -> None:
+        """Yaw toward ``aim`` at up to ``turn_rate``, holding the point where the turn began.
+
+        The learned policy turns toward an aim behind it at its own 1 rad/s while barely
+        moving, and a reversal at a pass-through node cost 3.5 to 4 s of a 2 to 6 s leg.
+        Turning in place first keeps the forward depth camera on the direction of travel
+        (flying toward an aim behind the nose would be blind to what is below the scan
+        plane). The safety layer's emergency back-off still applies.
+        """
+        lp = self.loop
+        e = lp.est
+        assert self._turn_at is not None
+        yaw_rate = float(np.clip(TURN_GAIN * self._heading_offset(aim), -lp.cfg.turn_rate, lp.cfg.turn_rate))
+        v_xy = lp.hold_xy(self._turn_at)
+        vz = float(np.clip(lp.cfg.hover_gain * (self._turn_at[2] - e.position[2]), -0.3, 0.3))
+        c, s = math.cos(e.yaw), math.sin(e.yaw)
+        body = np.array([c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1], vz])
+        body, avoided = lp.safety.avoid(body, lp.frame.scan, self._obstacle_points(), None)
+        if "emergency" in avoided:
+            yaw_rate = 0.0
+        lp.ledge_hold = False
+        self.track_ticks += 1
+        fwd, left, up = (float(v) for v in body)
+        lp.command_body(fwd, left, up, yaw_rate)
+        self._maybe_trace(aim, None, (fwd, left, up, yaw_rate), ["turn", *avoided])
+
+    def _heading_offset(self, aim: NDArray[np.float64]) -> float:
+        """Signed heading error to ``aim``, radians in ``[-pi, pi]``, CCW positive (0 on it)."""
         e = self.loop.est
         d = aim[:2] - e.position[:2]
         if float(np.hypot(d[0], d[1])) < 1e-6:
-            return True
+            return 0.0
         err = math.atan2(d[1], d[0]) - e.yaw
-        return abs(math.atan2(math.sin(err), math.cos(err))) <= FACING
+        return math.atan2(math.sin(err), math.cos(err))
+
+    def _heading_error(self, aim: NDArray[np.float64]) -> float:
+        """Absolute heading error to ``aim``, radians (0 on it)."""
+        return abs(self._heading_offset(aim))
+
+    def _facing(self, aim: NDArray[np.float64]) -> bool:
+        """The UAV heads within :data:`FACING` of ``aim`` (or is on it)."""
+        return self._heading_error(aim) <= FACING
 
     def _watch_edge(self, job: Job, pos: NDArray[np.float64], target: NDArray[np.float64], t: float) -> bool:
         """Report the current edge blocked after ``blocked.after_s`` without progress; True when it was."""

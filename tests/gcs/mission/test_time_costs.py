@@ -66,4 +66,5 @@ def test_time_offsets_are_the_rest_of_the_leg_plus_dwell() -> None:
     state, rows, _ = m._allocation_state(["uav2"])
     i = rows.index("uav1")
     assert state.travelled[i] == pytest.approx(AROUND_S - 10.0 + 1.5)
-    assert np.all(state.travelled[[j for j in range(len(rows)) if j != i]] == 0.0)
+    # uav2 has flown nothing in this mission: it is on the ground and owes its take-off
+    assert np.all(state.travelled[[j for j in range(len(rows)) if j != i]] == m.costs.takeoff_s)

@@ -108,3 +108,30 @@ def test_a_policy_that_turns_first_then_cruises_keeps_the_edge() -> None:
     flight, _ = _fly(_hall([], (1.0, 2.0, 1.0), (13.0, 2.0, 1.0)), policy, math.pi / 2, 40.0)
     assert flight.loop.tasks_done == ["B"]
     assert not {"track:slow", "track:stalled"} & _overrides(flight)
+
+
+def test_an_edge_behind_the_nose_starts_with_a_turn_in_place() -> None:
+    """A reversal at a pass-through node: the policy would turn at its own 1 rad/s while
+    barely moving; the loop turns in place at ``turn_rate`` first, holding its point, and
+    hands the faced edge to the policy."""
+    policy = ScriptedPolicy(forward=0.8, climb=0.0, cruise_only_facing=True)
+    flight, _ = _fly(_hall([], (7.0, 2.0, 1.0), (13.0, 2.0, 1.0)), policy, math.pi, 40.0)
+    assert flight.loop.tasks_done == ["B"] and not flight.collided
+    traces = [e for e in flight.events.events if e["event"] == "trace"]
+    turning = [e for e in traces if "turn" in e["overrides"]]
+    assert turning and traces.index(turning[-1]) < len(traces) - 1  # the turn ends, the edge is flown
+    assert max(abs(c) for e in turning for c in (e["cmd"][0], e["cmd"][1])) < 0.1  # in place
+    assert max(abs(e["cmd"][3]) for e in turning) > 1.5  # faster than the policy's 1 rad/s
+    after = traces[traces.index(turning[-1]) + 1]
+    assert abs(math.atan2(math.sin(after["yaw"]), math.cos(after["yaw"]))) < math.radians(20.0)
+    # held its point: nothing moved it more than a few centimetres while it turned
+    p = np.array([e["pos"] for e in turning])
+    assert float(np.max(np.linalg.norm(p[:, :2] - p[0, :2], axis=1))) < 0.1
+
+
+def test_an_edge_ahead_of_the_nose_is_flown_without_a_turn() -> None:
+    """Within 45 degrees of the aim the policy steers from the first tick (and no turn)."""
+    policy = ScriptedPolicy(forward=0.8, climb=0.0, cruise_only_facing=True)
+    flight, _ = _fly(_hall([], (1.0, 2.0, 1.0), (13.0, 2.0, 1.0)), policy, math.radians(30.0), 40.0)
+    assert flight.loop.tasks_done == ["B"]
+    assert "turn" not in _overrides(flight)
