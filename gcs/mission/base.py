@@ -589,7 +589,15 @@ class Mission(Replanning, PlannedDispatch):
             a = self.current(u)
             uav_nodes.append(self.graph.index[a.nodes[-1] if a is not None else self.uavs[u].node])
         row_of = {u: i for i, u in enumerate(rows)}
-        visited = np.array([t.status == "done" or (t.status == "pending" and not self.eligible(t)) for t in tasks])
+        # Not plannable: done, locked (``eligible``), or behind edges blocked for every active UAV
+        # (it waits for an operator to clear the mark; planning it sent each asking UAV's
+        # request into a new plan round that nobody could fly, every second).
+        visited = np.array(
+            [
+                t.status == "done" or (t.status == "pending" and not (self.eligible(t) and self._reachable_by_any(t)))
+                for t in tasks
+            ]
+        )
         held = np.array(
             [row_of.get(t.uav, IDLE) if t.status == "assigned" and t.uav else IDLE for t in tasks], dtype=np.int64
         )

@@ -155,27 +155,33 @@ class Replanning:
 
     def _check_unreachable(self: Mission) -> None:
         """Raise ``task_unreachable`` (critical) once for each pending task no active UAV can reach."""
-        active = [u for u, r in self.uavs.items() if r.active]
         for t in self.tasks.values():
-            if t.status != "pending" or t.id in self._unreachable:
+            if t.status != "pending" or t.id in self._unreachable or self._reachable_by_any(t):
                 continue
-            reach = False
-            for uid in active:
-                g = self.graph_for(uid)
-                start = self.current(uid).nodes[-1] if self.current(uid) is not None else self.uavs[uid].node
-                if np.isfinite(g.dist[g.index[start], g.index[t.node]]):
-                    reach = True
-                    break
-            if not reach:
-                self._unreachable.add(t.id)
-                self.emit(
-                    "task_unreachable",
-                    None,
-                    task=t.id,
-                    node=t.node,
-                    blocked=[f"{m.a}-{m.b}" for m in self.blocked.marks.values()],
-                    reason="every route to it crosses an edge blocked for every active UAV; clear the mark or abort",
-                )
+            self._unreachable.add(t.id)
+            self.emit(
+                "task_unreachable",
+                None,
+                task=t.id,
+                node=t.node,
+                blocked=[f"{m.a}-{m.b}" for m in self.blocked.marks.values()],
+                reason="every route to it crosses an edge blocked for every active UAV; clear the mark or abort",
+            )
+
+    def _reachable_by_any(self: Mission, task: TaskRecord) -> bool:
+        """Whether some active UAV reaches ``task``'s node on its own graph (:meth:`graph_for`) from
+        where it is or is flying to. Always true while no edge is marked blocked."""
+        if not len(self.blocked):
+            return True
+        for uid, rec in self.uavs.items():
+            if not rec.active:
+                continue
+            g = self.graph_for(uid)
+            a = self.current(uid)
+            start = a.nodes[-1] if a is not None else rec.node
+            if np.isfinite(g.dist[g.index[start], g.index[task.node]]):
+                return True
+        return False
 
     def _reachable_choice(
         self: Mission, state: AllocationState, rows: list[str], tasks: list[TaskRecord], choice: np.ndarray

@@ -224,3 +224,42 @@ def test_a_new_plan_is_adopted_only_where_nothing_is_committed(rig, planner: Pla
     done = Counter(e.data["task"] for e in r.kinds("task_completed"))
     assert set(done.values()) == {1}
     assert next(e.uav_id for e in r.kinds("task_completed") if e.data["task"] == during_task) == a.uav
+
+
+def test_a_task_nobody_can_reach_is_not_planned_again_at_every_request(rig, planner: Planner) -> None:
+    """A task behind edges blocked for every UAV waits for the operator (``task_unreachable``).
+    Planning it anyway answered each waiting UAV's request with a new plan round that nobody
+    could fly: a ``plan_ready`` event every second until the operator acted (seen on a
+    generated building whose 0.9 m door the stack cannot pass)."""
+    r = rig
+
+    async def main() -> tuple[LoopMission, str]:
+        lm = LoopMission(r, planner, 0.3)
+        m = lm.m
+        lm.start()
+        await lm.settle()
+        held = {a.task for a in m.open_assignments()}
+        walled = next(t for t in m.tasks.values() if t.status == "pending" and t.id not in held)
+        for e in m.graph.edges:
+            if walled.node in (e.a, e.b):
+                m.blocked.mark(e.a, e.b, 0.0, "uav1", r.clock.t, "test: walled in")
+        m._check_unreachable()
+        end = r.clock.t + 300.0  # fake clock: the UAVs finish the rest, then ask every few seconds
+        while lm.fleet.queue and r.clock.t < end:
+            if m.plan_round is not None:
+                await asyncio.sleep(0.005)
+                continue
+            lm.fleet.step()
+            await asyncio.sleep(0)
+        return lm, walled.id
+
+    lm, walled = asyncio.run(main())
+    m = lm.m
+    (alert,) = r.kinds("task_unreachable")
+    assert alert.data["task"] == walled and m.tasks[walled].status == "pending"
+    assert all(t.status == "done" for t in m.tasks.values() if t.id != walled)
+    assert all(a.task != walled for a in m.assignments.values())
+    last_done = max(e.seq for e in r.kinds("task_completed"))
+    idles = sum(log.messages.count("idle") for log in lm.fleet.log.values())
+    assert idles >= 20  # both UAVs waited and asked again and again
+    assert [e for e in r.kinds("plan_ready") if e.seq > last_done] == []
