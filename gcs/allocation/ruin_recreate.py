@@ -81,6 +81,20 @@ def _route_cost(dist, routes, lens, offsets, u: int, n: int) -> float:
 
 
 @nb.njit(cache=True)
+def _route_costs(dist, routes, lens, offsets, n: int, costs) -> None:
+    """Fill ``costs`` with every route's cost."""
+    for u in range(costs.shape[0]):
+        costs[u] = _route_cost(dist, routes, lens, offsets, u, n)
+
+
+@nb.njit(cache=True)
+def _recost(dist, routes, lens, costs, offsets, n: int, a: int, b: int) -> None:
+    """Price again the two routes ``a`` and ``b`` a move has changed."""
+    costs[a] = _route_cost(dist, routes, lens, offsets, a, n)
+    costs[b] = _route_cost(dist, routes, lens, offsets, b, n)
+
+
+@nb.njit(cache=True)
 def _max_except(costs, a: int, b: int) -> float:
     out = -np.inf
     for u in range(costs.shape[0]):
@@ -151,8 +165,7 @@ def _relocate(dist, routes, lens, costs, offsets, n: int) -> bool:
     a, i, b, j = move
     task = _remove(routes, lens, a, i)
     _insert(routes, lens, b, j, task)
-    costs[a] = _route_cost(dist, routes, lens, offsets, a, n)
-    costs[b] = _route_cost(dist, routes, lens, offsets, b, n)
+    _recost(dist, routes, lens, costs, offsets, n, a, b)
     return True
 
 
@@ -186,8 +199,7 @@ def _swap(dist, routes, lens, costs, offsets, n: int) -> bool:
         return False
     a, i, b, j = move
     routes[a, i], routes[b, j] = routes[b, j], routes[a, i]
-    costs[a] = _route_cost(dist, routes, lens, offsets, a, n)
-    costs[b] = _route_cost(dist, routes, lens, offsets, b, n)
+    _recost(dist, routes, lens, costs, offsets, n, a, b)
     return True
 
 
@@ -244,8 +256,7 @@ def _tails(dist, routes, lens, costs, offsets, n: int) -> bool:
     routes[a, i : i + tb.shape[0]] = tb
     routes[b, j : j + ta.shape[0]] = ta
     lens[a], lens[b] = i + tb.shape[0], j + ta.shape[0]
-    costs[a] = _route_cost(dist, routes, lens, offsets, a, n)
-    costs[b] = _route_cost(dist, routes, lens, offsets, b, n)
+    _recost(dist, routes, lens, costs, offsets, n, a, b)
     return True
 
 
@@ -331,8 +342,7 @@ def _reassign(dist, routes, lens, costs, offsets, n: int, perms) -> bool:
         routes[u, :] = old[r, :]
         if ln > 0 and dist[u, n + old[r, ln - 1]] + bwd[r] < dist[u, n + old[r, 0]] + fwd[r]:
             routes[u, :ln] = old[r, :ln][::-1].copy()
-    for u in range(nu):
-        costs[u] = _route_cost(dist, routes, lens, offsets, u, n)
+    _route_costs(dist, routes, lens, offsets, n, costs)
     return True
 
 
@@ -384,8 +394,7 @@ def _ruin(dist, routes, lens, costs, n: int, near, most: int, removed) -> int:
 def _recreate(dist, routes, lens, costs, offsets, n: int, removed, count: int) -> None:
     """Put each removed task (in random order) where the makespan, then the total, grows least."""
     nu = costs.shape[0]
-    for u in range(nu):
-        costs[u] = _route_cost(dist, routes, lens, offsets, u, n)
+    _route_costs(dist, routes, lens, offsets, n, costs)
     order = np.random.permutation(count)
     for r in order:
         x = n + removed[r]
@@ -411,11 +420,9 @@ def _iterate(dist, n, offsets, near, most, perms, cur, cur_lens, best, best_lens
     np.random.seed(seed)
     nu = cur.shape[0]
     costs = np.empty(nu)
-    for u in range(nu):
-        costs[u] = _route_cost(dist, cur, cur_lens, offsets, u, n)
+    _route_costs(dist, cur, cur_lens, offsets, n, costs)
     best_costs = np.empty(nu)
-    for u in range(nu):
-        best_costs[u] = _route_cost(dist, best, best_lens, offsets, u, n)
+    _route_costs(dist, best, best_lens, offsets, n, best_costs)
     removed = np.empty(most, np.int64)
     gains = 0
     for _ in range(iters):
@@ -474,7 +481,8 @@ def polish(
     m = dist.shape[0] - n
     arr, lens = _pack(routes, m)
     dist, offsets = np.ascontiguousarray(dist, dtype=np.float64), np.asarray(offsets, dtype=np.float64)
-    costs = np.array([_route_cost(dist, arr, lens, offsets, u, n) for u in range(n)])
+    costs = np.empty(n)
+    _route_costs(dist, arr, lens, offsets, n, costs)
     if m:
         _descend(dist, arr, lens, costs, offsets, n, _orders(n))
     return _unpack(arr, lens)
