@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike
 
 from agents.sensors import SensorFrame
 from coopsar import protocol as P
+from coopsar.frames import world_to_body
 from coopsar.scenario import Scenario
 
 PolicyKind = Literal["learned", "apf"]
@@ -71,10 +72,7 @@ class LockstepVehicle:
         )
 
     def set_velocity(self, velocity_enu: tuple[float, float, float], yaw_rate: float) -> None:
-        yaw = float(self.quad.yaw[0])
-        c, s = math.cos(yaw), math.sin(yaw)
-        vx, vy, vz = (float(v) for v in velocity_enu)
-        self.cmd = np.array([c * vx + s * vy, -s * vx + c * vy, vz, float(yaw_rate)])
+        self.cmd = np.append(world_to_body(velocity_enu, float(self.quad.yaw[0])), float(yaw_rate))
 
     def advance(self, dt: float) -> None:
         z0 = float(self.quad.pos[0, 2])

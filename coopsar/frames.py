@@ -19,6 +19,14 @@ def wrap_angle(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def world_to_body(v: ArrayLike, yaw: float) -> NDArray[np.float64]:
+    """A world-frame (ENU) ``(3,)`` velocity in the body frame (FLU) of a UAV heading ``yaw``:
+    the horizontal part rotated by ``-yaw``, the vertical part as it is."""
+    x, y, z = (float(c) for c in np.asarray(v, dtype=np.float64).reshape(3))
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([c * x + s * y, -s * x + c * y, z])
+
+
 def enu_to_ned(v: ArrayLike) -> NDArray[np.float64]:
     """Convert ``(..., 3)`` ENU positions or velocities to NED."""
     a = np.asarray(v, dtype=np.float64)

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from coopsar.frames import world_to_body
 from coopsar.graph import WaypointGraph
 from coopsar.scenario import Scenario
 from sim.dynamics import Quadrotor, QuadrotorParams
@@ -261,11 +262,6 @@ def _wrap(a: F64) -> F64:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _to_body(v: F64, yaw: float) -> F64:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
-
-
 def follow_command(fp: FollowerParams, lg: Leg, start: F64, target: F64, pos: F64, yaw: float) -> F64:
     """Body-frame velocity and yaw-rate command ``(4,)`` that flies the line ``start -> target``.
 
@@ -275,7 +271,7 @@ def follow_command(fp: FollowerParams, lg: Leg, start: F64, target: F64, pos: F6
     more than ``turn_first``. A landing leg descends at the leg speed, holding x, y.
     """
     if lg.label == "land":
-        b = _to_body(fp.position_gain * np.array([target[0] - pos[0], target[1] - pos[1], 0.0]), yaw)
+        b = world_to_body(fp.position_gain * np.array([target[0] - pos[0], target[1] - pos[1], 0.0]), yaw)
         return np.array([b[0], b[1], -lg.speed, 0.0])
     seg = target - start
     length = float(np.linalg.norm(seg))
@@ -294,7 +290,7 @@ def follow_command(fp: FollowerParams, lg: Leg, start: F64, target: F64, pos: F6
         if abs(yaw_err) > fp.turn_first:
             v = fp.position_gain * (closest - pos)
     rate = min(max(fp.yaw_gain * yaw_err, -fp.yaw_rate_max), fp.yaw_rate_max)
-    b = _to_body(v, yaw)
+    b = world_to_body(v, yaw)
     return np.array([b[0], b[1], b[2], rate])
 
 
@@ -357,7 +353,7 @@ def fly(
                     target = np.asarray(lg.target)
             cmd[i] = follow_command(fp, lg, leg_start[i], target, quad.pos[i], float(quad.yaw[i]))
             if not quad.landed[i]:
-                cmd[i, :3] += _to_body(gust[i], float(quad.yaw[i]))
+                cmd[i, :3] += world_to_body(gust[i], float(quad.yaw[i]))
         if done.all():
             break
         quad.step(cmd, fp.dt, active=~done)

@@ -29,7 +29,8 @@ from agents.path import EdgeHeight, Waypoint
 from agents.safety import depth_obstacle_points, floor_footprint
 from agents.sensors import resize_depth
 from coopsar import protocol as P
-from coopsar.guidance_io import normalise_depth, normalise_scan, state_vector
+from coopsar.frames import world_to_body
+from coopsar.guidance_io import heading_error, normalise_depth, normalise_scan, state_vector
 
 if TYPE_CHECKING:
     from agents.loop.onboard import OnboardLoop
@@ -193,8 +194,7 @@ class FlyPhase(PhaseBase):
         yaw_rate = float(np.clip(TURN_GAIN * self._heading_offset(aim), -lp.cfg.turn_rate, lp.cfg.turn_rate))
         v_xy = lp.hold_xy(self._turn_at)
         vz = float(np.clip(lp.cfg.hover_gain * (self._turn_at[2] - e.position[2]), -0.3, 0.3))
-        c, s = math.cos(e.yaw), math.sin(e.yaw)
-        body = np.array([c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1], vz])
+        body = world_to_body((v_xy[0], v_xy[1], vz), e.yaw)
         body, avoided = lp.safety.avoid(body, lp.frame.scan, self._obstacle_points(), None)
         if "emergency" in avoided:
             yaw_rate = 0.0
@@ -205,13 +205,12 @@ class FlyPhase(PhaseBase):
         self._maybe_trace(aim, None, (fwd, left, up, yaw_rate), ["turn", *avoided])
 
     def _heading_offset(self, aim: NDArray[np.float64]) -> float:
-        """Signed heading error to ``aim``, radians in ``[-pi, pi]``, CCW positive (0 on it)."""
+        """Signed heading error to ``aim``, radians in ``[-pi, pi)``, CCW positive (0 on it)."""
         e = self.loop.est
         d = aim[:2] - e.position[:2]
         if float(np.hypot(d[0], d[1])) < 1e-6:
             return 0.0
-        err = math.atan2(d[1], d[0]) - e.yaw
-        return math.atan2(math.sin(err), math.cos(err))
+        return float(heading_error(e.position, e.yaw, aim))
 
     def _heading_error(self, aim: NDArray[np.float64]) -> float:
         """Absolute heading error to ``aim``, radians (0 on it)."""
@@ -278,8 +277,7 @@ class FlyPhase(PhaseBase):
         heading = math.atan2(d[1], d[0]) if horiz > 0.3 else e.yaw
         err = math.atan2(math.sin(heading - e.yaw), math.cos(heading - e.yaw))
         yaw_rate = float(np.clip(1.5 * err, -lp.safety.config.yaw_rate_max, lp.safety.config.yaw_rate_max))
-        c, s = math.cos(e.yaw), math.sin(e.yaw)
-        body = np.array([c * v_xy[0] + s * v_xy[1], -s * v_xy[0] + c * v_xy[1], vz])
+        body = world_to_body((v_xy[0], v_xy[1], vz), e.yaw)
         # The same brake and emergency back-off as the policy's commands: the closing parts
         # go, the line along the edge stays (a doorway is flown through, not backed out of).
         body, avoided = lp.safety.avoid(body, f.scan, self._obstacle_points(), climb_cap)
