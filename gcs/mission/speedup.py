@@ -96,8 +96,9 @@ def minmax_split(scenario: Scenario, n_uavs: int, closed: bool) -> float | None:
 def time_bound(scenario: Scenario, n_uavs: int) -> float | None:
     """Exact min-max time, seconds, of the first mapping mission as open paths with the first
     ``n_uavs`` UAVs, under the ``time`` cost model the server plans with (cruise and climb
-    speeds, pass-through dwell at each task): the yardstick of issue 22's speed-up target,
-    which a bound in graph metres is not once the plan balances seconds. ``None`` above
+    speeds, pass-through dwell at each task, each UAV's take-off from its home): the
+    yardstick of issue 22's speed-up target, which a bound in graph metres is not once the
+    plan balances seconds. ``None`` above
     :func:`~gcs.allocation.reference.exact_limit`.
     """
     from gcs.allocation.instance import from_scenario
