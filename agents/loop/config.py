@@ -33,6 +33,7 @@ class LoopConfig:
             sweeps in the sensor frame; they are sent in the body frame the map expects
             (the SITL's VLP-16 sits 0.1 m above the vehicle centre).
         request_retry_s: re-ask for a task this often while none is assigned.
+        request_timeout_s: a task request unanswered this long (vehicle time) is asked again.
         link_loss_timeout_s: link down this long (vehicle time) triggers the failsafe.
         link_loss_action: ``rtl`` (back along the flown nodes, land at home) or ``land``.
         sensor_timeout_s: no sensor frame this long while flying: hover on the autopilot.
@@ -116,6 +117,7 @@ class LoopConfig:
     scan_max_points: int = 4000
     lidar_offset: tuple[float, float, float] = (0.0, 0.0, 0.1)
     request_retry_s: float = 1.0
+    request_timeout_s: float = 5.0
     link_loss_timeout_s: float = 20.0
     link_loss_action: Literal["rtl", "land"] = "rtl"
     sensor_timeout_s: float = 1.0

@@ -30,6 +30,7 @@ class GroundMessages:
         self.loop = loop
         self.request_id = 0
         self.outstanding_request: int | None = None
+        self.requested_at = -math.inf
 
     def handle(self, msg: BaseModel) -> None:
         lp = self.loop
@@ -119,12 +120,26 @@ class GroundMessages:
                 lp.next_request_t = t + lp.cfg.request_retry_s
 
     def request_task(self, t: float) -> None:
-        """Ask the server for a task, unless a request is outstanding or it is too soon."""
+        """Ask the server for a task, unless a request is outstanding or it is too soon.
+
+        The server answers every request, but an answer can be lost (a reply sent as the link
+        dropped, a ground station that restarted between the two): a request unanswered for
+        ``request_timeout_s`` is given up with a ``request_unanswered`` event and asked again,
+        so that a lost reply never grounds the UAV for the rest of the mission.
+        """
         lp = self.loop
-        if not lp.link.connected or self.outstanding_request is not None or t < lp.next_request_t:
+        if not lp.link.connected:
+            return
+        if self.outstanding_request is not None:
+            if t - self.requested_at < lp.cfg.request_timeout_s:
+                return
+            lp.events("request_unanswered", t, request_id=self.outstanding_request, waited_s=t - self.requested_at)
+            self.outstanding_request = None
+        elif t < lp.next_request_t:
             return
         self.request_id += 1
         self.outstanding_request = self.request_id
+        self.requested_at = t
         lp.link.send(P.TaskRequest(request_id=self.request_id, node=lp.node))
         lp.next_request_t = t + lp.cfg.request_retry_s
 

@@ -451,6 +451,31 @@ def test_a_new_mission_resets_the_onboard_mission_state(rig: Rig) -> None:
     assert reached[:2] == [(1, "T"), (1, "H1")]  # the second mission's assignment 1 was flown, not ignored
 
 
+def test_a_task_request_whose_answer_is_lost_is_asked_again(rig: Rig) -> None:
+    """A reply lost between the server and the UAV (the suite's own race: the first request
+    went out before the test set its reply) once grounded the UAV for the whole mission. The
+    unanswered request is now given up after ``request_timeout_s`` with an event, and asked again."""
+    answered: list[int] = []
+
+    def reply(msg: BaseModel) -> list[BaseModel]:
+        if not isinstance(msg, P.TaskRequest):
+            return []
+        if not any(isinstance(m, P.TaskRequest) for m in rig.server.messages[:-1]):
+            return []  # the first request's answer is lost
+        if answered:
+            return []
+        answered.append(msg.request_id)
+        path = [pp("H1", 0, 0, 1), pp("T", 1.0, 0, 1)]
+        return [P.Assignment(assignment_id=1, mission_id="m", request_id=msg.request_id, path=path, speed=0.6)]
+
+    rig.server.reply = reply
+    assert wait(lambda: any(isinstance(m, P.Reached) and m.node == "T" for m in rig.server.messages), 60), rig.kinds()
+    (lost,) = [e for e in rig.events.events if e["event"] == "request_unanswered"][:1]
+    first = next(m for m in rig.server.messages if isinstance(m, P.TaskRequest))
+    assert lost["request_id"] == first.request_id and lost["waited_s"] >= rig.loop.cfg.request_timeout_s
+    assert answered and answered[0] > first.request_id
+
+
 def test_a_take_off_decided_in_the_first_tick_starts_from_the_floor() -> None:
     """The soak's grounded UAV: the first altitude update stalls (a numba compile on a loaded
     machine) while the welcome brings an open assignment, so the same tick takes off. The next
