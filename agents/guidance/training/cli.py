@@ -28,6 +28,7 @@ _TRAIN_OPTIONS: tuple[tuple[str, str, type, str], ...] = (
     ("--eval-runs", "eval_runs_val", int, "validation runs per snapshot evaluation"),
     ("--family-buildings", "family_buildings", int, "train-split buildings per generator family in the env mix"),
     ("--teacher-half-width", "teacher_half_width", float, "blend teacher's swept-path half width, m (0: half-plane)"),
+    ("--teacher-depth-band", "teacher_depth_band", float, "blend teacher's depth band, m (0: the planar scan only)"),
 )
 """``coopsar train guidance`` options: flag, :class:`TrainConfig` field, type, help. Defaults are the dataclass's."""
 

@@ -28,6 +28,15 @@ to the strip behind the UAV (:func:`_reverse_cap`), since that is where a back-o
 Nothing laterally clear of the swept path is an obstacle for an action space with no
 lateral velocity.
 
+Depth band (``depth_band``, issue 18): the planar scan cuts the world at the UAV's height,
+so a crate whose top is 0.2 m under it is invisible to the scan and still within the
+0.4 m sphere the simulator checks for contact (the teacher crashed on them in ``clutter``
+buildings, and its clone inherited it). With ``depth_band`` the forward depth image's points
+within that height of the UAV, floor excluded, are folded into the scan as the 3-D range
+to each point (:func:`depth_band_scan`): what the student's depth branch sees, the teacher
+now avoids. Walls change nothing (their depth points are never nearer than the scan's
+return in the same sector).
+
 Near the goal the forward speed is capped at ``range / 1 m`` (at least 0.15): the paper's
 ``v_x* = cos(theta)`` with a saturated yaw rate has a limit cycle, an orbit of radius
 ``v / omega`` round the goal that never enters a 0.3 m goal radius (seen on the climbs of the
@@ -43,7 +52,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coopsar.apf import INFLUENCE, reference_action
-from coopsar.guidance_io import ALT_ERROR_SCALE, GOAL_RANGE_SCALE, SCAN_MAX, sector_bearings
+from coopsar.guidance_io import (
+    ALT_ERROR_SCALE,
+    DEPTH_MAX,
+    GOAL_RANGE_SCALE,
+    REL_HEIGHT_SCALE,
+    SCAN_MAX,
+    SCAN_SECTORS,
+    sector_bearings,
+)
 
 SLOW_RADIUS = 1.0
 """Inside this goal range the blend's forward speed is capped at ``range / SLOW_RADIUS``, metres."""
@@ -57,6 +74,46 @@ PATH_MARGIN = 0.05
 """Lateral margin of the swept path beyond the UAV's radius, metres."""
 SWEPT_HALF_WIDTH = UAV_RADIUS + PATH_MARGIN
 """Half width of the swept path the blend's ``half_width`` takes in the issue-18 recipe, metres."""
+
+
+DEPTH_BAND = UAV_RADIUS - 0.05
+"""Half height of the band of depth points the issue-18 teacher folds into its scan, metres:
+a point farther above or below than this touches the 0.4 m sphere only from right over it."""
+FLOOR_MARGIN = 0.15
+"""Depth points less than this above the floor under the UAV are the floor, metres."""
+CAMERA_FOV_DEG = (87.0, 58.0)
+"""The forward depth camera's field of view (horizontal, vertical), as the simulator renders it."""
+
+
+def depth_band_scan(
+    depth: NDArray, state: NDArray, band: float, fov_deg: tuple[float, float] = CAMERA_FOV_DEG
+) -> NDArray:
+    """``(N, 72)`` ranges of the forward depth image's points within ``band`` of the UAV's height.
+
+    Each valid pixel (normalised depth in (0, 1): neither a hole nor out of range) is
+    back-projected with the pinhole model of :class:`sim.sensors.depth.DepthCameraParams`;
+    points within ``band`` vertically and more than :data:`FLOOR_MARGIN` above the floor
+    (the state's height above it) count, at their 3-D range, in the sector of their bearing.
+    Sectors with no such point are ``inf``.
+    """
+    d = np.asarray(depth, np.float64).reshape(len(state), *np.shape(depth)[-2:])
+    n, h, w = d.shape
+    fx = (w / 2.0) / math.tan(math.radians(fov_deg[0]) / 2.0)
+    fy = (h / 2.0) / math.tan(math.radians(fov_deg[1]) / 2.0)
+    lateral = (np.arange(w) + 0.5 - w / 2.0) / fx  # -y / z per column
+    vertical = (np.arange(h) + 0.5 - h / 2.0) / fy  # -z / z per row
+    z = d * DEPTH_MAX
+    dz = -vertical[None, :, None] * z
+    horiz = z * np.sqrt(1.0 + lateral**2)[None, None, :]
+    floor = np.asarray(state, np.float64)[:, 4] * REL_HEIGHT_SCALE
+    keep = (d > 0.0) & (d < 1.0) & (np.abs(dz) < band) & (dz > -(floor[:, None, None] - FLOOR_MARGIN))
+    rng = np.where(keep, np.sqrt(horiz**2 + dz**2), np.inf)
+    width = 2.0 * math.pi / SCAN_SECTORS
+    sector = np.round(np.mod(np.arctan2(-lateral, 1.0), 2.0 * math.pi) / width).astype(np.int64) % SCAN_SECTORS
+    out = np.full((n, SCAN_SECTORS), np.inf)
+    flat = rng.min(axis=1)  # nearest in each column: (N, W)
+    np.minimum.at(out, (np.arange(n)[:, None], np.broadcast_to(sector, (n, w))), flat)
+    return out
 
 
 def _decode(scan: NDArray, state: NDArray) -> tuple[NDArray, NDArray, NDArray]:
@@ -103,6 +160,7 @@ def blend_teacher(
     influence: float = INFLUENCE,
     d_safe: float = D_SAFE,
     half_width: float | None = None,
+    depth_band: float = 0.0,
 ) -> NDArray[np.float64]:
     """Proximity-blended APF (see module docstring) on batched normalised observations.
 
@@ -112,8 +170,12 @@ def blend_teacher(
     in the path, where the blend is already fully repulsive, or beside or behind the UAV,
     where flying on does not close on it) and replaced by the back-off's cap
     (:func:`_reverse_cap`). ``None`` or ``<= 0``: the whole forward half-plane counts.
+    ``depth_band`` (> 0, for example :data:`DEPTH_BAND`): the depth image's points within
+    this height of the UAV are obstacles too (:func:`depth_band_scan`).
     """
     theta, dz, scan_m = _decode(obs["scan"], obs["state"])
+    if depth_band > 0.0:
+        scan_m = np.minimum(scan_m, depth_band_scan(obs["depth"], obs["state"], depth_band))
     z0 = np.zeros_like(dz)
     far = np.full_like(scan_m, np.inf)
     attractive = reference_action(theta, z0, dz, far, influence)

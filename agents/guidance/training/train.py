@@ -98,6 +98,8 @@ class TrainConfig:
             graph walks each, :mod:`.envs`; 0 = none).
         teacher_half_width: the blend teacher's swept-path half width, metres
             (:func:`.teacher.blend_teacher`; 0 = the whole forward half-plane).
+        teacher_depth_band: the blend teacher's depth band, metres: depth points within
+            this height of the UAV are obstacles too (:func:`.teacher.depth_band_scan`; 0 = the scan only).
         net: network sizes (:class:`agents.guidance.networks.NetworkConfig`).
     """
 
@@ -127,6 +129,7 @@ class TrainConfig:
     threads: int = 1
     family_buildings: int = 6
     teacher_half_width: float = SWEPT_HALF_WIDTH
+    teacher_depth_band: float = 0.0
     net: NetworkConfig = field(default_factory=NetworkConfig)
 
     def td3(self) -> TD3Config:
@@ -142,7 +145,7 @@ class TrainConfig:
 
     def teacher(self, obs: dict) -> np.ndarray:
         """The blend teacher's labels for a batch of observations, with this run's swept path."""
-        return blend_teacher(obs, half_width=self.teacher_half_width)
+        return blend_teacher(obs, half_width=self.teacher_half_width, depth_band=self.teacher_depth_band)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -165,6 +168,7 @@ class TrainConfig:
         d.pop("warmup_steps", None)
         d.setdefault("family_buildings", 0)  # runs saved before issue 18's recipe
         d.setdefault("teacher_half_width", 0.0)
+        d.setdefault("teacher_depth_band", 0.0)
         old_td3 = d.pop("td3", None)  # runs saved before the settings were one dataclass
         if old_td3 is not None:
             d.update({k: v for k, v in old_td3.items() if k != "freeze_encoder"})

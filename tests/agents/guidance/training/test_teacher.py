@@ -114,3 +114,83 @@ def test_swept_blend_backs_off_only_as_far_as_the_path_behind_allows() -> None:
     assert blend_teacher(_obs(near, theta=0.0), half_width=SWEPT_HALF_WIDTH)[0][0] == pytest.approx(-0.5)
     near[36] = 0.6
     assert blend_teacher(_obs(near, theta=0.0), half_width=SWEPT_HALF_WIDTH)[0][0] == pytest.approx(-0.05 / 0.45)
+
+
+def _crate_flight(depth_band: float) -> dict:
+    """Fly the swept blend 8 m along y = 3 m at 1 m past a 0.8 m crate 0.2 m off the line:
+    under the scan plane, inside the 0.4 m sphere; the simulator's own sensors and contact."""
+    from agents.guidance.training.teacher import SWEPT_HALF_WIDTH
+    from coopsar.scenario import parse_scenario
+    from sim.envs import BatchedGuidanceEnv, GoalSequence, GuidanceEnvConfig
+
+    scenario = parse_scenario(
+        {
+            "name": "crate",
+            "arena": {
+                "min": [0, 0, 0],
+                "max": [12, 6, 3],
+                "boxes": [{"id": "crate", "min": [4.0, 3.2, 0.0], "max": [4.8, 4.0, 0.8]}],
+            },
+            "uavs": [{"id": "u1", "home": {"position": [1.0, 1.0, 0.0]}, "radius": 0.4}],
+            "graph": {
+                "nodes": [
+                    {"id": "A", "position": [1, 1, 1.0], "kind": "home"},
+                    {"id": "B", "position": [9, 1, 1.0], "kind": "task"},
+                ],
+                "edges": [["A", "B"]],
+            },
+        },
+        "crate test",
+    )
+    goals = GoalSequence(start=(1.0, 3.0, 1.0), goals=((9.0, 3.0, 1.0),), start_yaw=0.0)
+    env = BatchedGuidanceEnv(1, GuidanceEnvConfig(scenario=scenario, goals=goals, horizon=300))
+    obs, _ = env.reset(seed=1)
+    first = obs
+    try:
+        for _ in range(300):
+            obs, _r, term, trunc, info = env.step(
+                blend_teacher(obs, half_width=SWEPT_HALF_WIDTH, depth_band=depth_band)
+            )
+            if term[0] or trunc[0]:
+                return {"first": first, "reached": bool(info["reached"][0]), "collided": bool(info["collided"][0])}
+    finally:
+        env.close()
+    raise AssertionError("the episode did not end in 300 steps")
+
+
+def test_the_depth_band_sees_a_crate_under_the_scan_plane_and_the_teacher_flies_past_it() -> None:
+    from agents.guidance.training.teacher import DEPTH_BAND, depth_band_scan
+
+    with_band = _crate_flight(DEPTH_BAND)
+    first = with_band["first"]
+    assert np.all(first["scan"][0] * 6.0 > 5.0)  # the planar scan sees nothing ahead
+    band = depth_band_scan(first["depth"], first["state"], DEPTH_BAND)[0]
+    # the crate's near face, 3 m ahead and a little to the left (sectors 1, 2), and nothing else
+    assert 2.9 < band[1] < 3.1 and 2.9 < band[2] < 3.1
+    assert np.isinf(band[[0, 70, 71]]).all() and np.isinf(band[5:67]).all()
+    assert with_band["reached"] and not with_band["collided"]
+    without = _crate_flight(0.0)
+    assert without["collided"]  # the scan-only teacher flies into it
+
+
+def _floor_and_wall(height: float, wall: float) -> np.ndarray:
+    """Normalised 24 x 32 depth of a level camera ``height`` over a floor, a wall ``wall`` m ahead."""
+    h, w = 24, 32
+    v = (np.arange(h) + 0.5 - h / 2.0) / ((h / 2.0) / np.tan(np.radians(58.0) / 2.0))
+    floor = np.where(v > 0, height / np.maximum(v, 1e-9), np.inf)  # z-depth of the floor
+    img = np.minimum(floor, wall)[:, None] * np.ones((1, w))
+    return np.clip(img / 6.0, 0.0, 1.0)[None, None].astype(np.float32)
+
+
+def test_the_depth_band_leaves_the_floor_and_walls_to_the_scan() -> None:
+    """No floor point is an obstacle, at 1 m or at 0.3 m; a wall's points are never nearer than the scan."""
+    from agents.guidance.training.teacher import DEPTH_BAND, depth_band_scan
+
+    for height in (1.0, 0.3):
+        obs = _obs(np.full(72, 3.0))
+        obs["depth"] = _floor_and_wall(height, 2.0)
+        obs["state"][0, 4] = height / 3.0
+        band = depth_band_scan(obs["depth"], obs["state"], DEPTH_BAND)[0]
+        assert np.isfinite(band[0]) and band.min() >= 2.0 - 1e-6, height  # the wall, at its planar range
+        obs["depth"] = _floor_and_wall(height, 9.0)  # the floor alone
+        assert np.isinf(depth_band_scan(obs["depth"], obs["state"], DEPTH_BAND)).all(), height
