@@ -13,6 +13,17 @@ from pathlib import Path
 from coopsar.cli.main import CommandLine
 from coopsar.threads import use_threads
 
+
+def _yes_no(text: str) -> bool:
+    """``yes``/``no`` (or ``true``/``false``, ``1``/``0``) for a boolean training option."""
+    t = text.strip().lower()
+    if t in ("yes", "true", "1"):
+        return True
+    if t in ("no", "false", "0"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected yes or no, got {text!r}")
+
+
 _TRAIN_OPTIONS: tuple[tuple[str, str, type, str], ...] = (
     ("--steps", "steps", int, "TD3 env steps after the warm start"),
     ("--seed", "seed", int, "seed of torch, numpy and the envs"),
@@ -29,6 +40,13 @@ _TRAIN_OPTIONS: tuple[tuple[str, str, type, str], ...] = (
     ("--family-buildings", "family_buildings", int, "train-split buildings per generator family in the env mix"),
     ("--teacher-half-width", "teacher_half_width", float, "blend teacher's swept-path half width, m (0: half-plane)"),
     ("--teacher-depth-band", "teacher_depth_band", float, "blend teacher's depth band, m (0: the planar scan only)"),
+    ("--teacher-gap-lookahead", "teacher_gap_lookahead", float, "blend teacher's clear-heading lookahead, m (0: off)"),
+    (
+        "--teacher-turn-first",
+        "teacher_turn_first",
+        _yes_no,
+        "blend teacher turns first, keeps floor and overhang clearance (yes|no)",
+    ),
 )
 """``coopsar train guidance`` options: flag, :class:`TrainConfig` field, type, help. Defaults are the dataclass's."""
 

@@ -37,6 +37,20 @@ to each point (:func:`depth_band_scan`): what the student's depth branch sees, t
 now avoids. Walls change nothing (their depth points are never nearer than the scan's
 return in the same sector).
 
+Clear heading and turn first (``gap_lookahead``, ``turn_first``; issue 18, traced on the
+held-out ``rooms`` and ``mezzanine`` buildings): the blend seeks the goal's bearing only, so a
+UAV beside a door, with a jamb between it and the goal, hovers there for good (repulsion and
+attraction cancel), and one that starts facing away arcs round at ``v = cos(theta)`` and ends
+up beside the door. With ``gap_lookahead`` the teacher aims for the heading nearest the
+goal's whose swept path is clear for ``min(goal range, gap_lookahead)`` (:func:`gap_heading`)
+and turns toward it whatever is near (a turn in place hits nothing); with ``turn_first``
+it flies on at full attractive speed only within 30 degrees of its aim and not at all beyond
+60 (the deployed loop turns in place too), which also ends the orbit round a goal that a
+saturated yaw rate leaves. ``turn_first`` also keeps the vertical clear: no descent within
+:data:`FLOOR_CLEARANCE` of the floor below (a goal beyond a mezzanine's edge is not reached
+by sinking onto the slab), and no climb within :data:`CEILING_MARGIN` of an overhang the depth
+camera sees (:func:`ceiling_clearance`; the climb under a slab's edge).
+
 Near the goal the forward speed is capped at ``range / 1 m`` (at least 0.15): the paper's
 ``v_x* = cos(theta)`` with a saturated yaw rate has a limit cycle, an orbit of radius
 ``v / omega`` round the goal that never enters a 0.3 m goal radius (seen on the climbs of the
@@ -85,6 +99,54 @@ CAMERA_FOV_DEG = (87.0, 58.0)
 """The forward depth camera's field of view (horizontal, vertical), as the simulator renders it."""
 
 
+CEILING_BAND = UAV_RADIUS - 0.02
+"""Depth points higher above the UAV than this are never hit flying level: the climb rule
+(:func:`ceiling_clearance`) keeps to them, the depth band does not count them, metres."""
+CEILING_REACH = 1.5
+"""Depth points this near horizontally, or nearer, are the ceiling the climb rule sees, metres."""
+OVERHANG_GAP = 0.3
+"""A depth point above the UAV this much nearer than the scan's return in its bearing is an overhang, metres."""
+CEILING_MARGIN = 0.55
+"""The climb stops this far below the ceiling (radius 0.4 + 0.15), metres."""
+
+
+def _depth_points(depth: NDArray, n: int, fov_deg: tuple[float, float]) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Valid-pixel mask, height above the UAV and horizontal range of each pixel of a
+    batch of normalised depth images, and the columns' lateral slopes."""
+    d = np.asarray(depth, np.float64).reshape(n, *np.shape(depth)[-2:])
+    _, h, w = d.shape
+    fx = (w / 2.0) / math.tan(math.radians(fov_deg[0]) / 2.0)
+    fy = (h / 2.0) / math.tan(math.radians(fov_deg[1]) / 2.0)
+    lateral = (np.arange(w) + 0.5 - w / 2.0) / fx  # -y / z per column
+    vertical = (np.arange(h) + 0.5 - h / 2.0) / fy  # -z / z per row
+    z = d * DEPTH_MAX
+    dz = -vertical[None, :, None] * z
+    horiz = z * np.sqrt(1.0 + lateral**2)[None, None, :]
+    return (d > 0.0) & (d < 1.0), dz, horiz, lateral
+
+
+def _column_sectors(lateral: NDArray) -> NDArray[np.int64]:
+    """Scan sector of each image column's bearing."""
+    width = 2.0 * math.pi / SCAN_SECTORS
+    return np.round(np.mod(np.arctan2(-lateral, 1.0), 2.0 * math.pi) / width).astype(np.int64) % SCAN_SECTORS
+
+
+def ceiling_clearance(
+    depth: NDArray, scan_m: NDArray, fov_deg: tuple[float, float] = CAMERA_FOV_DEG
+) -> NDArray[np.float64]:
+    """``(N,)`` height above the UAV of the lowest overhang within :data:`CEILING_REACH`, metres (inf: none).
+
+    An overhang point is above the UAV and nearer horizontally than the scan's return in
+    its bearing by more than :data:`OVERHANG_GAP`: a slab's edge or underside, not a wall
+    (a wall's points above are as far as its return at the UAV's height).
+    """
+    n = len(scan_m)
+    valid, dz, horiz, lateral = _depth_points(depth, n, fov_deg)
+    wall = np.asarray(scan_m, np.float64)[:, _column_sectors(lateral)][:, None, :]  # (N, 1, W)
+    above = valid & (dz > 0.05) & (horiz < CEILING_REACH) & (horiz < wall - OVERHANG_GAP)
+    return np.where(above, dz, np.inf).reshape(n, -1).min(axis=1)
+
+
 def depth_band_scan(
     depth: NDArray, state: NDArray, band: float, fov_deg: tuple[float, float] = CAMERA_FOV_DEG
 ) -> NDArray:
@@ -96,24 +158,52 @@ def depth_band_scan(
     (the state's height above it) count, at their 3-D range, in the sector of their bearing.
     Sectors with no such point are ``inf``.
     """
-    d = np.asarray(depth, np.float64).reshape(len(state), *np.shape(depth)[-2:])
-    n, h, w = d.shape
-    fx = (w / 2.0) / math.tan(math.radians(fov_deg[0]) / 2.0)
-    fy = (h / 2.0) / math.tan(math.radians(fov_deg[1]) / 2.0)
-    lateral = (np.arange(w) + 0.5 - w / 2.0) / fx  # -y / z per column
-    vertical = (np.arange(h) + 0.5 - h / 2.0) / fy  # -z / z per row
-    z = d * DEPTH_MAX
-    dz = -vertical[None, :, None] * z
-    horiz = z * np.sqrt(1.0 + lateral**2)[None, None, :]
+    valid, dz, horiz, lateral = _depth_points(depth, len(state), fov_deg)
+    n, w = len(state), lateral.shape[0]
     floor = np.asarray(state, np.float64)[:, 4] * REL_HEIGHT_SCALE
-    keep = (d > 0.0) & (d < 1.0) & (np.abs(dz) < band) & (dz > -(floor[:, None, None] - FLOOR_MARGIN))
+    keep = valid & (dz < CEILING_BAND) & (dz > -band) & (dz > -(floor[:, None, None] - FLOOR_MARGIN))
     rng = np.where(keep, np.sqrt(horiz**2 + dz**2), np.inf)
-    width = 2.0 * math.pi / SCAN_SECTORS
-    sector = np.round(np.mod(np.arctan2(-lateral, 1.0), 2.0 * math.pi) / width).astype(np.int64) % SCAN_SECTORS
+    sector = _column_sectors(lateral)
     out = np.full((n, SCAN_SECTORS), np.inf)
     flat = rng.min(axis=1)  # nearest in each column: (N, W)
     np.minimum.at(out, (np.arange(n)[:, None], np.broadcast_to(sector, (n, w))), flat)
     return out
+
+
+TURN_FIRST_COS = (math.cos(math.radians(30.0)), math.cos(math.radians(60.0)))
+"""With ``turn_first`` the attractive forward speed is full within 30 degrees of the heading and none beyond 60."""
+
+
+FLOOR_CLEARANCE = 0.6
+"""No descent nearer the floor below than this (metres): a goal beyond a platform's edge is
+not reached by sinking onto the platform."""
+
+
+def gap_heading(
+    scan_m: NDArray, theta: NDArray, goal_range: NDArray, half_width: float, lookahead: float
+) -> NDArray[np.float64]:
+    """The heading nearest the goal's whose swept path is clear: ``(N,)`` radians, body frame.
+
+    The path along heading ``phi`` is the strip ``half_width`` to either side of the ray
+    from the UAV; it is clear when no return lies in it nearer than ``min(goal range,
+    lookahead)``. When the goal's own heading ``theta`` is clear it is kept; otherwise the
+    clear sector bearing with the least turn from ``theta``; when none is clear, ``theta``.
+    """
+    r = np.where(np.asarray(scan_m, np.float64) < SCAN_MAX - 1e-3, scan_m, np.inf)  # (N, 72)
+    b = sector_bearings()
+    cand = np.concatenate([np.asarray(theta, np.float64)[:, None], np.broadcast_to(b, (len(r), len(b)))], axis=1)
+    rel = b[None, None, :] - cand[:, :, None]  # (N, 1 + 72 candidates, 72 returns)
+    with np.errstate(invalid="ignore"):
+        along = r[:, None, :] * np.cos(rel)
+        lateral = np.abs(r[:, None, :] * np.sin(rel))
+    blocking = np.isfinite(along) & (along > 0.0) & (lateral < half_width)
+    free = np.where(blocking, along, np.inf).min(axis=2)  # (N, 73)
+    need = np.minimum(np.asarray(goal_range, np.float64), lookahead)[:, None]
+    clear = free >= need
+    turn = np.abs(np.arctan2(np.sin(cand - cand[:, :1]), np.cos(cand - cand[:, :1])))
+    turn[:, 0] = -1.0  # the goal's own heading first
+    best = np.argmin(np.where(clear, turn, np.inf), axis=1)
+    return np.where(clear.any(axis=1), cand[np.arange(len(r)), best], cand[:, 0])
 
 
 def _decode(scan: NDArray, state: NDArray) -> tuple[NDArray, NDArray, NDArray]:
@@ -161,6 +251,8 @@ def blend_teacher(
     d_safe: float = D_SAFE,
     half_width: float | None = None,
     depth_band: float = 0.0,
+    gap_lookahead: float = 0.0,
+    turn_first: bool = False,
 ) -> NDArray[np.float64]:
     """Proximity-blended APF (see module docstring) on batched normalised observations.
 
@@ -176,9 +268,16 @@ def blend_teacher(
     theta, dz, scan_m = _decode(obs["scan"], obs["state"])
     if depth_band > 0.0:
         scan_m = np.minimum(scan_m, depth_band_scan(obs["depth"], obs["state"], depth_band))
+    goal_range = np.asarray(obs["state"], np.float64)[:, 0] * GOAL_RANGE_SCALE
+    steer_gap = gap_lookahead > 0.0 and half_width is not None and half_width > 0.0
+    if steer_gap:
+        theta = gap_heading(scan_m, theta, goal_range, half_width, gap_lookahead)
     z0 = np.zeros_like(dz)
     far = np.full_like(scan_m, np.inf)
     attractive = reference_action(theta, z0, dz, far, influence)
+    if turn_first:
+        c = np.cos(theta)
+        attractive[:, 0] *= np.clip((c - TURN_FIRST_COS[1]) / (TURN_FIRST_COS[0] - TURN_FIRST_COS[1]), 0.0, 1.0)
     bearings = sector_bearings()
     if half_width is not None and half_width <= 0.0:
         half_width = None
@@ -198,7 +297,13 @@ def blend_teacher(
     else:
         a[:, 0] = np.maximum(a[:, 0], -_reverse_cap(scan_m, half_width, influence, d_safe))
     a[:, 2] = attractive[:, 2]
-    goal_range = np.asarray(obs["state"], np.float64)[:, 0] * GOAL_RANGE_SCALE
+    if turn_first:
+        floor_h = np.asarray(obs["state"], np.float64)[:, 4] * REL_HEIGHT_SCALE
+        a[:, 2] = np.maximum(a[:, 2], -np.clip((floor_h - FLOOR_CLEARANCE) / 0.3, 0.0, 1.0))
+        up = ceiling_clearance(obs["depth"], np.asarray(obs["scan"], np.float64) * SCAN_MAX)
+        a[:, 2] = np.minimum(a[:, 2], np.clip((up - CEILING_MARGIN) / 0.3, 0.0, 1.0))
+    if steer_gap:
+        a[:, 1] = attractive[:, 1]  # turning in place is safe: toward the clear heading, whatever is near
     a[:, 0] = np.minimum(a[:, 0], np.maximum(goal_range / SLOW_RADIUS, V_MIN))
     return np.clip(a, -1.0, 1.0)
 

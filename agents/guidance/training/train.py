@@ -100,6 +100,10 @@ class TrainConfig:
             (:func:`.teacher.blend_teacher`; 0 = the whole forward half-plane).
         teacher_depth_band: the blend teacher's depth band, metres: depth points within
             this height of the UAV are obstacles too (:func:`.teacher.depth_band_scan`; 0 = the scan only).
+        teacher_gap_lookahead: the blend teacher steers for the clear heading nearest the goal's,
+            clear this far ahead (:func:`.teacher.gap_heading`), metres; 0 = toward the goal.
+        teacher_turn_first: the blend teacher turns before it flies on (full speed within
+            30 degrees of its aim, none beyond 60), and keeps clear of the floor and of overhangs.
         net: network sizes (:class:`agents.guidance.networks.NetworkConfig`).
     """
 
@@ -130,6 +134,8 @@ class TrainConfig:
     family_buildings: int = 6
     teacher_half_width: float = SWEPT_HALF_WIDTH
     teacher_depth_band: float = 0.0
+    teacher_gap_lookahead: float = 0.0
+    teacher_turn_first: bool = False
     net: NetworkConfig = field(default_factory=NetworkConfig)
 
     def td3(self) -> TD3Config:
@@ -145,7 +151,13 @@ class TrainConfig:
 
     def teacher(self, obs: dict) -> np.ndarray:
         """The blend teacher's labels for a batch of observations, with this run's swept path."""
-        return blend_teacher(obs, half_width=self.teacher_half_width, depth_band=self.teacher_depth_band)
+        return blend_teacher(
+            obs,
+            half_width=self.teacher_half_width,
+            depth_band=self.teacher_depth_band,
+            gap_lookahead=self.teacher_gap_lookahead,
+            turn_first=self.teacher_turn_first,
+        )
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -169,6 +181,8 @@ class TrainConfig:
         d.setdefault("family_buildings", 0)  # runs saved before issue 18's recipe
         d.setdefault("teacher_half_width", 0.0)
         d.setdefault("teacher_depth_band", 0.0)
+        d.setdefault("teacher_gap_lookahead", 0.0)
+        d.setdefault("teacher_turn_first", False)
         old_td3 = d.pop("td3", None)  # runs saved before the settings were one dataclass
         if old_td3 is not None:
             d.update({k: v for k, v in old_td3.items() if k != "freeze_encoder"})

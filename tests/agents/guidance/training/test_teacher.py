@@ -194,3 +194,107 @@ def test_the_depth_band_leaves_the_floor_and_walls_to_the_scan() -> None:
         assert np.isfinite(band[0]) and band.min() >= 2.0 - 1e-6, height  # the wall, at its planar range
         obs["depth"] = _floor_and_wall(height, 9.0)  # the floor alone
         assert np.isinf(depth_band_scan(obs["depth"], obs["state"], DEPTH_BAND)).all(), height
+
+
+def _door_flight(**teacher: object) -> dict:
+    """From 2 m east of a 1.1 m door, facing away from it, to a goal 4 m west of it."""
+    from agents.guidance.training.teacher import SWEPT_HALF_WIDTH
+    from coopsar.scenario import parse_scenario
+    from sim.envs import BatchedGuidanceEnv, GoalSequence, GuidanceEnvConfig
+
+    wall = {"min": [4.95, 0.0, 0.0], "max": [5.05, 1.45, 2.4]}
+    scenario = parse_scenario(
+        {
+            "name": "door",
+            "arena": {
+                "min": [0, 0, 0],
+                "max": [10, 4, 2.4],
+                "boxes": [{"id": "s", **wall}, {"id": "n", "min": [4.95, 2.55, 0.0], "max": [5.05, 4.0, 2.4]}],
+            },
+            "uavs": [{"id": "u1", "home": {"position": [8.0, 2.0, 0.0]}, "radius": 0.4}],
+            "graph": {
+                "nodes": [
+                    {"id": "A", "position": [8, 2, 1.0], "kind": "home"},
+                    {"id": "B", "position": [1, 2, 1.0], "kind": "task"},
+                ],
+                "edges": [["A", "B"]],
+            },
+        },
+        "door test",
+    )
+    goals = GoalSequence(start=(7.0, 2.0, 1.0), goals=((1.0, 2.0, 1.0),), start_yaw=0.0)
+    env = BatchedGuidanceEnv(1, GuidanceEnvConfig(scenario=scenario, goals=goals, horizon=400))
+    obs, _ = env.reset(seed=3)
+    try:
+        for _ in range(400):
+            act = blend_teacher(obs, half_width=SWEPT_HALF_WIDTH, **teacher)
+            obs, _r, term, trunc, info = env.step(act)
+            if term[0] or trunc[0]:
+                return {"reached": bool(info["reached"][0]), "collided": bool(info["collided"][0])}
+    finally:
+        env.close()
+    raise AssertionError("the episode did not end in 400 steps")
+
+
+def test_turning_first_toward_the_clear_heading_takes_the_door_the_goal_seeking_teacher_misses() -> None:
+    """The ``rooms:7`` time-out: facing away from the door, the goal-seeking blend arcs round,
+    ends beside the door with a jamb in its path and hovers there for good."""
+    assert _door_flight() == {"reached": False, "collided": False}
+    assert _door_flight(gap_lookahead=2.0, turn_first=True) == {"reached": True, "collided": False}
+
+
+def test_gap_heading_keeps_a_clear_goal_heading_and_otherwise_turns_least() -> None:
+    from agents.guidance.training.teacher import SWEPT_HALF_WIDTH, gap_heading
+    from coopsar.guidance_io import sector_bearings
+
+    b = sector_bearings()
+    x, y = 1.0, np.array([-0.05])  # a wall 1 m ahead, square to the heading, with a door at y in [0.3, 1.4]
+    with np.errstate(divide="ignore"):
+        along = np.where(np.abs(b) < np.pi / 2, x / np.cos(b), np.inf)
+    lateral = along * np.sin(b)
+    wall = np.where((lateral < 0.3 + y) | (lateral > 1.4), along, 6.0)
+    wall = np.where(np.isfinite(wall), np.minimum(wall, 6.0), 6.0)[None]
+    clear = gap_heading(np.full((1, 72), 6.0), np.array([0.2]), np.array([4.0]), SWEPT_HALF_WIDTH, 2.0)
+    assert clear[0] == pytest.approx(0.2)  # nothing in the way: the goal's heading
+    through = gap_heading(wall, np.array([0.0]), np.array([4.0]), SWEPT_HALF_WIDTH, 2.0)[0]
+    # the least turn left that fits the door's 1.1 m: its centre line is at 0.85 m
+    assert 0.3 < through < 1.0
+    assert np.all(np.abs(wall[0] * np.sin(b - through))[(np.abs(b - through) < np.pi / 2) & (wall[0] < 2.0)] >= 0.45)
+    blocked = np.full((1, 72), 0.5)  # boxed in: no heading is clear, the goal's is kept
+    assert gap_heading(blocked, np.array([0.7]), np.array([4.0]), SWEPT_HALF_WIDTH, 2.0)[0] == pytest.approx(0.7)
+
+
+def test_turn_first_holds_the_forward_speed_until_the_aim_is_near_the_nose() -> None:
+    open_scan = np.full(72, 3.0)
+    for deg, most in ((20.0, np.cos(np.radians(20.0))), (45.0, 0.566 * np.cos(np.radians(45.0))), (70.0, 0.0)):
+        a = blend_teacher(_obs(open_scan, theta=np.radians(deg)), turn_first=True)[0]
+        assert a[0] == pytest.approx(min(most, 1.0), abs=0.03), deg
+        assert a[1] > 0.3  # and turns toward it
+    paper = blend_teacher(_obs(open_scan, theta=np.radians(70.0)))[0]
+    assert paper[0] == pytest.approx(np.cos(np.radians(70.0)), abs=1e-5)  # the paper's: flies on while turning
+
+
+def test_turn_first_keeps_the_floor_clearance_and_stops_climbing_under_an_overhang() -> None:
+    from agents.guidance.training.teacher import FLOOR_CLEARANCE, ceiling_clearance
+
+    open_scan = np.full(72, 6.0)
+    low = _obs(open_scan, theta=0.0, dz=-1.0)
+    low["state"][0, 4] = FLOOR_CLEARANCE / 3.0  # at the clearance, a goal 1 m lower
+    assert blend_teacher(low)[0][2] < -0.9  # the paper's sinks on
+    assert blend_teacher(low, turn_first=True)[0][2] > -1e-6
+    # an overhang 0.45 m above, 1 m ahead (a slab's underside), and nothing at the UAV's height
+    h, w = 24, 32
+    v = (np.arange(h) + 0.5 - h / 2.0) / ((h / 2.0) / np.tan(np.radians(29.0)))
+    z = np.where(v < 0, 0.45 / np.maximum(-v, 1e-9), np.inf)  # z-depth of a ceiling 0.45 m up
+    depth = np.clip(np.minimum(z, 9.0)[:, None] * np.ones((1, w)) / 6.0, 0.0, 1.0)[None, None].astype(np.float32)
+    up = _obs(open_scan, theta=0.0, dz=1.0)
+    up["depth"] = depth
+    assert ceiling_clearance(depth, open_scan[None]) == pytest.approx(0.45, abs=0.05)
+    assert blend_teacher(up)[0][2] > 0.9
+    assert blend_teacher(up, turn_first=True)[0][2] == 0.0
+    # the same points on a wall the scan sees 1 m ahead are no overhang: the climb goes on
+    from coopsar.guidance_io import sector_bearings
+
+    b = sector_bearings()
+    wall_scan = np.where(np.abs(b) < np.radians(60.0), 1.0 / np.cos(np.clip(b, -1.2, 1.2)), 6.0)
+    assert np.isinf(ceiling_clearance(np.minimum(depth, 1.0 / 6.0), wall_scan[None]))
