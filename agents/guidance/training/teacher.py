@@ -32,10 +32,10 @@ Depth band (``depth_band``, issue 18): the planar scan cuts the world at the UAV
 so a crate whose top is 0.2 m under it is invisible to the scan and still within the
 0.4 m sphere the simulator checks for contact (the teacher crashed on them in ``clutter``
 buildings, and its clone inherited it). With ``depth_band`` the forward depth image's points
-within that height of the UAV, floor excluded, are folded into the scan as the 3-D range
-to each point (:func:`depth_band_scan`): what the student's depth branch sees, the teacher
-now avoids. Walls change nothing (their depth points are never nearer than the scan's
-return in the same sector).
+down to that far below the UAV (and up to :data:`CEILING_BAND` above), floor excluded, are
+folded into the scan as the 3-D range to each point (:func:`depth_band_scan`): what the
+student's depth branch sees, the teacher now avoids. Walls change nothing (their depth
+points are never nearer than the scan's return in the same sector).
 
 Clear heading and turn first (``gap_lookahead``, ``turn_first``; issue 18, traced on the
 held-out ``rooms`` and ``mezzanine`` buildings): the blend seeks the goal's bearing only, so a
@@ -90,9 +90,12 @@ SWEPT_HALF_WIDTH = UAV_RADIUS + PATH_MARGIN
 """Half width of the swept path the blend's ``half_width`` takes in the issue-18 recipe, metres."""
 
 
-DEPTH_BAND = UAV_RADIUS - 0.05
-"""Half height of the band of depth points the issue-18 teacher folds into its scan, metres:
-a point farther above or below than this touches the 0.4 m sphere only from right over it."""
+DEPTH_BAND = UAV_RADIUS + PATH_MARGIN
+"""How far below the UAV the issue-18 teacher's depth band reaches, metres: every point the
+0.4 m sphere can touch flying level, and the swept path's margin (above, the band stops at
+:data:`CEILING_BAND`)."""
+GAP_LOOKAHEAD = 2.0
+"""How far ahead the issue-18 teacher's clear heading must be clear (:func:`gap_heading`), metres."""
 FLOOR_MARGIN = 0.15
 """Depth points less than this above the floor under the UAV are the floor, metres."""
 CAMERA_FOV_DEG = (87.0, 58.0)
@@ -150,11 +153,11 @@ def ceiling_clearance(
 def depth_band_scan(
     depth: NDArray, state: NDArray, band: float, fov_deg: tuple[float, float] = CAMERA_FOV_DEG
 ) -> NDArray:
-    """``(N, 72)`` ranges of the forward depth image's points within ``band`` of the UAV's height.
+    """``(N, 72)`` ranges of the forward depth image's points from ``band`` below the UAV to :data:`CEILING_BAND` above.
 
     Each valid pixel (normalised depth in (0, 1): neither a hole nor out of range) is
     back-projected with the pinhole model of :class:`sim.sensors.depth.DepthCameraParams`;
-    points within ``band`` vertically and more than :data:`FLOOR_MARGIN` above the floor
+    points in that height band and more than :data:`FLOOR_MARGIN` above the floor
     (the state's height above it) count, at their 3-D range, in the sector of their bearing.
     Sectors with no such point are ``inf``.
     """
@@ -177,6 +180,27 @@ TURN_FIRST_COS = (math.cos(math.radians(30.0)), math.cos(math.radians(60.0)))
 FLOOR_CLEARANCE = 0.6
 """No descent nearer the floor below than this (metres): a goal beyond a platform's edge is
 not reached by sinking onto the platform."""
+
+
+NARROW_REACH = (1.0, 0.8)
+"""Returns ahead within this range (metres along) and beside the path within this (metres
+lateral) make a passage narrow for :func:`narrow_speed`."""
+NARROW_SPEED = 0.4
+"""Forward speed (normalised) through a passage that leaves the swept path no margin."""
+
+
+def narrow_speed(scan_m: NDArray, half_width: float) -> NDArray[np.float64]:
+    """``(N,)`` forward-speed cap in narrow passages: :data:`NARROW_SPEED` when a return ahead
+    is at the swept path's edge, full speed when the nearest is :data:`NARROW_REACH` aside.
+    A door or aisle is taken slowly, as a pilot takes it: the clone's errors there cost
+    less lateral drift per metre, and the margin is 5 cm."""
+    b = sector_bearings()
+    r = np.asarray(scan_m, np.float64)
+    along, lateral = r * np.cos(b), np.abs(r * np.sin(b))
+    near = (along > 0.0) & (along < NARROW_REACH[0]) & (lateral < NARROW_REACH[1])
+    side = np.where(near, lateral, np.inf).min(axis=-1)
+    f = np.clip((side - half_width) / (NARROW_REACH[1] - half_width), 0.0, 1.0)
+    return NARROW_SPEED + (1.0 - NARROW_SPEED) * f
 
 
 def gap_heading(
@@ -302,6 +326,8 @@ def blend_teacher(
         a[:, 2] = np.maximum(a[:, 2], -np.clip((floor_h - FLOOR_CLEARANCE) / 0.3, 0.0, 1.0))
         up = ceiling_clearance(obs["depth"], np.asarray(obs["scan"], np.float64) * SCAN_MAX)
         a[:, 2] = np.minimum(a[:, 2], np.clip((up - CEILING_MARGIN) / 0.3, 0.0, 1.0))
+    if turn_first and half_width is not None:
+        a[:, 0] = np.minimum(a[:, 0], narrow_speed(scan_m, half_width))
     if steer_gap:
         a[:, 1] = attractive[:, 1]  # turning in place is safe: toward the clear heading, whatever is near
     a[:, 0] = np.minimum(a[:, 0], np.maximum(goal_range / SLOW_RADIUS, V_MIN))

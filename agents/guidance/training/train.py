@@ -38,7 +38,7 @@ import torch
 from agents.guidance.networks import NetworkConfig
 from agents.guidance.training.replay import ReplayBuffer, obs_to_tensors
 from agents.guidance.training.td3 import TD3, TD3Config, export_actor
-from agents.guidance.training.teacher import SWEPT_HALF_WIDTH, blend_teacher
+from agents.guidance.training.teacher import DEPTH_BAND, GAP_LOOKAHEAD, SWEPT_HALF_WIDTH, blend_teacher
 from coopsar.threads import use_threads
 
 CSV_FIELDS = (
@@ -110,9 +110,9 @@ class TrainConfig:
     steps: int = 14_000
     seed: int = 0
     envs_per_group: int = 4
-    dagger_rounds: int = 4
-    bc_round_steps: int = 10_000
-    bc_updates: int = 2_000
+    dagger_rounds: int = 5
+    bc_round_steps: int = 16_000
+    bc_updates: int = 6_000
     bc_batch: int = 64
     critic_updates: int = 100
     updates_per_iter: int = 1
@@ -131,11 +131,11 @@ class TrainConfig:
     eval_runs_val: int = 2
     eval_runs_train: int = 1
     threads: int = 1
-    family_buildings: int = 6
+    family_buildings: int = 12
     teacher_half_width: float = SWEPT_HALF_WIDTH
-    teacher_depth_band: float = 0.0
-    teacher_gap_lookahead: float = 0.0
-    teacher_turn_first: bool = False
+    teacher_depth_band: float = DEPTH_BAND
+    teacher_gap_lookahead: float = GAP_LOOKAHEAD
+    teacher_turn_first: bool = True
     net: NetworkConfig = field(default_factory=NetworkConfig)
 
     def td3(self) -> TD3Config:

@@ -298,3 +298,16 @@ def test_turn_first_keeps_the_floor_clearance_and_stops_climbing_under_an_overha
     b = sector_bearings()
     wall_scan = np.where(np.abs(b) < np.radians(60.0), 1.0 / np.cos(np.clip(b, -1.2, 1.2)), 6.0)
     assert np.isinf(ceiling_clearance(np.minimum(depth, 1.0 / 6.0), wall_scan[None]))
+
+
+def test_a_narrow_passage_is_taken_slowly_and_open_space_at_full_speed() -> None:
+    from agents.guidance.training.teacher import NARROW_SPEED, SWEPT_HALF_WIDTH, narrow_speed
+
+    assert narrow_speed(np.full((1, 72), 6.0), SWEPT_HALF_WIDTH)[0] == pytest.approx(1.0)
+    tight = _strip(0.47)[None]  # walls 0.47 m either side: 2 cm outside the swept path
+    assert narrow_speed(tight, SWEPT_HALF_WIDTH)[0] == pytest.approx(NARROW_SPEED, abs=0.05)
+    roomy = _strip(0.7)[None]
+    assert NARROW_SPEED + 0.1 < narrow_speed(roomy, SWEPT_HALF_WIDTH)[0] < 1.0
+    a = blend_teacher(_obs(tight[0], theta=0.0), half_width=SWEPT_HALF_WIDTH, turn_first=True)[0]
+    assert a[0] == pytest.approx(NARROW_SPEED, abs=0.05)
+    assert blend_teacher(_obs(tight[0], theta=0.0), half_width=SWEPT_HALF_WIDTH)[0][0] > 0.9

@@ -46,16 +46,19 @@ def test_the_config_defaults_are_the_shipped_weights_command() -> None:
         "seed": 0,
         "eval_every": 4000,
         "envs_per_group": 4,
-        "dagger_rounds": 4,
-        "bc_round_steps": 10000,
-        "bc_updates": 2000,
+        "dagger_rounds": 5,
+        "bc_round_steps": 16000,
+        "bc_updates": 6000,
         "bc_batch": 64,
         "critic_updates": 100,
         "eval_runs_val": 2,
         "eval_runs_train": 1,
         "bc_weight": 1.0,
-        "family_buildings": 6,
+        "family_buildings": 12,
         "teacher_half_width": 0.45,
+        "teacher_depth_band": 0.45,
+        "teacher_gap_lookahead": 2.0,
+        "teacher_turn_first": True,
     }
     assert {k: getattr(cfg, k) for k in shipped} == shipped
     td3 = cfg.td3()
@@ -89,9 +92,12 @@ def test_the_family_mix_takes_train_seeds_of_every_family_only() -> None:
 
 
 def test_a_config_saved_before_the_family_mix_resumes_as_it_was_run() -> None:
-    """A run made before issue 18's recipe had neither field; it must not pick up the new defaults."""
+    """A run made before issue 18's recipes had none of their fields; it must not pick up the new defaults."""
     old = TrainConfig().to_dict()
     old.pop("family_buildings")
     old.pop("teacher_half_width")
+    for k in ("teacher_depth_band", "teacher_gap_lookahead", "teacher_turn_first"):
+        old.pop(k)
     cfg = TrainConfig.from_dict(old)
     assert cfg.family_mix() == () and cfg.teacher_half_width == 0.0
+    assert cfg.teacher_depth_band == 0.0 and cfg.teacher_gap_lookahead == 0.0 and not cfg.teacher_turn_first
