@@ -110,9 +110,9 @@ class TrainConfig:
     steps: int = 14_000
     seed: int = 0
     envs_per_group: int = 4
-    dagger_rounds: int = 5
+    dagger_rounds: int = 8
     bc_round_steps: int = 16_000
-    bc_updates: int = 6_000
+    bc_updates: int = 3_000
     bc_batch: int = 64
     critic_updates: int = 100
     updates_per_iter: int = 1
