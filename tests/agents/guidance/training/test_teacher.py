@@ -116,46 +116,61 @@ def test_swept_blend_backs_off_only_as_far_as_the_path_behind_allows() -> None:
     assert blend_teacher(_obs(near, theta=0.0), half_width=SWEPT_HALF_WIDTH)[0][0] == pytest.approx(-0.05 / 0.45)
 
 
-def _crate_flight(depth_band: float) -> dict:
-    """Fly the swept blend 8 m along y = 3 m at 1 m past a 0.8 m crate 0.2 m off the line:
-    under the scan plane, inside the 0.4 m sphere; the simulator's own sensors and contact."""
+def _teacher_flight(
+    name: str,
+    top: tuple[float, float, float],
+    boxes: list[dict],
+    nodes: tuple[tuple[float, float], tuple[float, float]],
+    leg: tuple[tuple[float, float, float], tuple[float, float, float]],
+    seed: int,
+    steps: int,
+    **teacher: object,
+) -> dict:
+    """Fly the swept blend along ``leg`` (start facing east) in a box hall of ``boxes``, with the
+    simulator's own sensors and contact; ``nodes``: the scenario's graph edge (a valid one).
+
+    Returns the first observation and whether the goal was reached or a box touched."""
     from agents.guidance.training.teacher import SWEPT_HALF_WIDTH
     from coopsar.scenario import parse_scenario
     from sim.envs import BatchedGuidanceEnv, GoalSequence, GuidanceEnvConfig
 
+    (ax, ay), (bx, by) = nodes
     scenario = parse_scenario(
         {
-            "name": "crate",
-            "arena": {
-                "min": [0, 0, 0],
-                "max": [12, 6, 3],
-                "boxes": [{"id": "crate", "min": [4.0, 3.2, 0.0], "max": [4.8, 4.0, 0.8]}],
-            },
-            "uavs": [{"id": "u1", "home": {"position": [1.0, 1.0, 0.0]}, "radius": 0.4}],
+            "name": name,
+            "arena": {"min": [0, 0, 0], "max": list(top), "boxes": boxes},
+            "uavs": [{"id": "u1", "home": {"position": [ax, ay, 0.0]}, "radius": 0.4}],
             "graph": {
                 "nodes": [
-                    {"id": "A", "position": [1, 1, 1.0], "kind": "home"},
-                    {"id": "B", "position": [9, 1, 1.0], "kind": "task"},
+                    {"id": "A", "position": [ax, ay, 1.0], "kind": "home"},
+                    {"id": "B", "position": [bx, by, 1.0], "kind": "task"},
                 ],
                 "edges": [["A", "B"]],
             },
         },
-        "crate test",
+        f"{name} test",
     )
-    goals = GoalSequence(start=(1.0, 3.0, 1.0), goals=((9.0, 3.0, 1.0),), start_yaw=0.0)
-    env = BatchedGuidanceEnv(1, GuidanceEnvConfig(scenario=scenario, goals=goals, horizon=300))
-    obs, _ = env.reset(seed=1)
+    goals = GoalSequence(start=leg[0], goals=(leg[1],), start_yaw=0.0)
+    env = BatchedGuidanceEnv(1, GuidanceEnvConfig(scenario=scenario, goals=goals, horizon=steps))
+    obs, _ = env.reset(seed=seed)
     first = obs
     try:
-        for _ in range(300):
-            obs, _r, term, trunc, info = env.step(
-                blend_teacher(obs, half_width=SWEPT_HALF_WIDTH, depth_band=depth_band)
-            )
+        for _ in range(steps):
+            act = blend_teacher(obs, half_width=SWEPT_HALF_WIDTH, **teacher)
+            obs, _r, term, trunc, info = env.step(act)
             if term[0] or trunc[0]:
                 return {"first": first, "reached": bool(info["reached"][0]), "collided": bool(info["collided"][0])}
     finally:
         env.close()
-    raise AssertionError("the episode did not end in 300 steps")
+    raise AssertionError(f"the episode did not end in {steps} steps")
+
+
+def _crate_flight(depth_band: float) -> dict:
+    """8 m along y = 3 m at 1 m past a 0.8 m crate 0.2 m off the line: under the scan plane,
+    inside the 0.4 m sphere."""
+    crate = {"id": "crate", "min": [4.0, 3.2, 0.0], "max": [4.8, 4.0, 0.8]}
+    leg = ((1.0, 3.0, 1.0), (9.0, 3.0, 1.0))
+    return _teacher_flight("crate", (12, 6, 3), [crate], ((1, 1), (9, 1)), leg, 1, 300, depth_band=depth_band)
 
 
 def test_the_depth_band_sees_a_crate_under_the_scan_plane_and_the_teacher_flies_past_it() -> None:
@@ -198,42 +213,13 @@ def test_the_depth_band_leaves_the_floor_and_walls_to_the_scan() -> None:
 
 def _door_flight(**teacher: object) -> dict:
     """From 2 m east of a 1.1 m door, facing away from it, to a goal 4 m west of it."""
-    from agents.guidance.training.teacher import SWEPT_HALF_WIDTH
-    from coopsar.scenario import parse_scenario
-    from sim.envs import BatchedGuidanceEnv, GoalSequence, GuidanceEnvConfig
-
-    wall = {"min": [4.95, 0.0, 0.0], "max": [5.05, 1.45, 2.4]}
-    scenario = parse_scenario(
-        {
-            "name": "door",
-            "arena": {
-                "min": [0, 0, 0],
-                "max": [10, 4, 2.4],
-                "boxes": [{"id": "s", **wall}, {"id": "n", "min": [4.95, 2.55, 0.0], "max": [5.05, 4.0, 2.4]}],
-            },
-            "uavs": [{"id": "u1", "home": {"position": [8.0, 2.0, 0.0]}, "radius": 0.4}],
-            "graph": {
-                "nodes": [
-                    {"id": "A", "position": [8, 2, 1.0], "kind": "home"},
-                    {"id": "B", "position": [1, 2, 1.0], "kind": "task"},
-                ],
-                "edges": [["A", "B"]],
-            },
-        },
-        "door test",
-    )
-    goals = GoalSequence(start=(7.0, 2.0, 1.0), goals=((1.0, 2.0, 1.0),), start_yaw=0.0)
-    env = BatchedGuidanceEnv(1, GuidanceEnvConfig(scenario=scenario, goals=goals, horizon=400))
-    obs, _ = env.reset(seed=3)
-    try:
-        for _ in range(400):
-            act = blend_teacher(obs, half_width=SWEPT_HALF_WIDTH, **teacher)
-            obs, _r, term, trunc, info = env.step(act)
-            if term[0] or trunc[0]:
-                return {"reached": bool(info["reached"][0]), "collided": bool(info["collided"][0])}
-    finally:
-        env.close()
-    raise AssertionError("the episode did not end in 400 steps")
+    walls = [
+        {"id": "s", "min": [4.95, 0.0, 0.0], "max": [5.05, 1.45, 2.4]},
+        {"id": "n", "min": [4.95, 2.55, 0.0], "max": [5.05, 4.0, 2.4]},
+    ]
+    leg = ((7.0, 2.0, 1.0), (1.0, 2.0, 1.0))
+    out = _teacher_flight("door", (10, 4, 2.4), walls, ((8, 2), (1, 2)), leg, 3, 400, **teacher)
+    return {"reached": out["reached"], "collided": out["collided"]}
 
 
 def test_turning_first_toward_the_clear_heading_takes_the_door_the_goal_seeking_teacher_misses() -> None:
