@@ -269,6 +269,16 @@ def _reverse_cap(scan_m: NDArray, half_width: float, influence: float, d_safe: f
     return np.clip((d_back - d_safe) / (influence - d_safe), 0.0, 1.0)
 
 
+def _keep_vertical_clearance(v_z: NDArray, obs: dict[str, NDArray]) -> NDArray[np.float64]:
+    """``v_z`` with no descent within :data:`FLOOR_CLEARANCE` of the floor below and no climb
+    within :data:`CEILING_MARGIN` of an overhang (:func:`ceiling_clearance`); each rule ramps
+    over 0.3 m and never pushes the other way."""
+    floor_h = np.asarray(obs["state"], np.float64)[:, 4] * REL_HEIGHT_SCALE
+    v_z = np.maximum(v_z, -np.clip((floor_h - FLOOR_CLEARANCE) / 0.3, 0.0, 1.0))
+    up = ceiling_clearance(obs["depth"], np.asarray(obs["scan"], np.float64) * SCAN_MAX)
+    return np.minimum(v_z, np.clip((up - CEILING_MARGIN) / 0.3, 0.0, 1.0))
+
+
 def blend_teacher(
     obs: dict[str, NDArray],
     influence: float = INFLUENCE,
@@ -286,8 +296,13 @@ def blend_teacher(
     in the path, where the blend is already fully repulsive, or beside or behind the UAV,
     where flying on does not close on it) and replaced by the back-off's cap
     (:func:`_reverse_cap`). ``None`` or ``<= 0``: the whole forward half-plane counts.
-    ``depth_band`` (> 0, for example :data:`DEPTH_BAND`): the depth image's points within
-    this height of the UAV are obstacles too (:func:`depth_band_scan`).
+    ``depth_band`` (> 0, for example :data:`DEPTH_BAND`): the depth image's points down to
+    this far below the UAV (and up to :data:`CEILING_BAND` above) are obstacles too
+    (:func:`depth_band_scan`). ``gap_lookahead`` (> 0, with a swept path): aim for the clear
+    heading nearest the goal's (:func:`gap_heading`) and turn toward it whatever is near.
+    ``turn_first``: forward speed only near the aim (:data:`TURN_FIRST_COS`), floor and
+    overhang clearance (:func:`_keep_vertical_clearance`), narrow passages slowly
+    (:func:`narrow_speed`).
     """
     theta, dz, scan_m = _decode(obs["scan"], obs["state"])
     if depth_band > 0.0:
@@ -322,12 +337,9 @@ def blend_teacher(
         a[:, 0] = np.maximum(a[:, 0], -_reverse_cap(scan_m, half_width, influence, d_safe))
     a[:, 2] = attractive[:, 2]
     if turn_first:
-        floor_h = np.asarray(obs["state"], np.float64)[:, 4] * REL_HEIGHT_SCALE
-        a[:, 2] = np.maximum(a[:, 2], -np.clip((floor_h - FLOOR_CLEARANCE) / 0.3, 0.0, 1.0))
-        up = ceiling_clearance(obs["depth"], np.asarray(obs["scan"], np.float64) * SCAN_MAX)
-        a[:, 2] = np.minimum(a[:, 2], np.clip((up - CEILING_MARGIN) / 0.3, 0.0, 1.0))
-    if turn_first and half_width is not None:
-        a[:, 0] = np.minimum(a[:, 0], narrow_speed(scan_m, half_width))
+        a[:, 2] = _keep_vertical_clearance(a[:, 2], obs)
+        if half_width is not None:
+            a[:, 0] = np.minimum(a[:, 0], narrow_speed(scan_m, half_width))
     if steer_gap:
         a[:, 1] = attractive[:, 1]  # turning in place is safe: toward the clear heading, whatever is near
     a[:, 0] = np.minimum(a[:, 0], np.maximum(goal_range / SLOW_RADIUS, V_MIN))
