@@ -74,6 +74,7 @@ from coopsar.guidance_io import (
     SCAN_MAX,
     SCAN_SECTORS,
     sector_bearings,
+    sectorise,
 )
 
 SLOW_RADIUS = 1.0
@@ -162,15 +163,10 @@ def depth_band_scan(
     Sectors with no such point are ``inf``.
     """
     valid, dz, horiz, lateral = _depth_points(depth, len(state), fov_deg)
-    n, w = len(state), lateral.shape[0]
     floor = np.asarray(state, np.float64)[:, 4] * REL_HEIGHT_SCALE
     keep = valid & (dz < CEILING_BAND) & (dz > -band) & (dz > -(floor[:, None, None] - FLOOR_MARGIN))
     rng = np.where(keep, np.sqrt(horiz**2 + dz**2), np.inf)
-    sector = _column_sectors(lateral)
-    out = np.full((n, SCAN_SECTORS), np.inf)
-    flat = rng.min(axis=1)  # nearest in each column: (N, W)
-    np.minimum.at(out, (np.arange(n)[:, None], np.broadcast_to(sector, (n, w))), flat)
-    return out
+    return sectorise(np.arctan2(-lateral, 1.0), rng.min(axis=1))  # the nearest in each column
 
 
 TURN_FIRST_COS = (math.cos(math.radians(30.0)), math.cos(math.radians(60.0)))
