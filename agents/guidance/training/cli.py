@@ -45,7 +45,7 @@ _TRAIN_OPTIONS: tuple[tuple[str, str, type, str], ...] = (
         "--teacher-turn-first",
         "teacher_turn_first",
         _yes_no,
-        "blend teacher turns first, keeps floor and overhang clearance (yes|no)",
+        "blend teacher turns first, keeps floor and overhang clearance, slows in narrow passages (yes|no)",
     ),
 )
 """``coopsar train guidance`` options: flag, :class:`TrainConfig` field, type, help. Defaults are the dataclass's."""

@@ -98,12 +98,13 @@ class TrainConfig:
             graph walks each, :mod:`.envs`; 0 = none).
         teacher_half_width: the blend teacher's swept-path half width, metres
             (:func:`.teacher.blend_teacher`; 0 = the whole forward half-plane).
-        teacher_depth_band: the blend teacher's depth band, metres: depth points within
-            this height of the UAV are obstacles too (:func:`.teacher.depth_band_scan`; 0 = the scan only).
+        teacher_depth_band: the blend teacher's depth band, metres: depth points down to this
+            far below the UAV are obstacles too (:func:`.teacher.depth_band_scan`; 0 = the scan only).
         teacher_gap_lookahead: the blend teacher steers for the clear heading nearest the goal's,
             clear this far ahead (:func:`.teacher.gap_heading`), metres; 0 = toward the goal.
         teacher_turn_first: the blend teacher turns before it flies on (full speed within
-            30 degrees of its aim, none beyond 60), and keeps clear of the floor and of overhangs.
+            30 degrees of its aim, none beyond 60), keeps clear of the floor and of overhangs,
+            and takes narrow passages slowly (:func:`.teacher.narrow_speed`).
         net: network sizes (:class:`agents.guidance.networks.NetworkConfig`).
     """
 
